@@ -1,0 +1,798 @@
+//! Scenario configuration: everything the simulator needs to build a test
+//! set, as serde/TOML with documented defaults.
+//!
+//! A scenario is a preset name (`room-10x15`, `room-25x25`) or a TOML file.
+//! A file may start from a preset with `preset = "room-25x25"` and override
+//! any field; fields it does not name keep the preset's (or, without a
+//! preset, `room-10x15`'s) value. Unknown fields are errors.
+//!
+//! ```toml
+//! preset = "room-10x15"
+//! name = "crowded"
+//! [pedestrians]
+//! count = 20
+//! yield_to_robot = false
+//! [lidar]
+//! noise_std = 0.02
+//! ```
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::kinematics::VelocityLimits;
+use crate::msg::{MAX_BEAMS, MAX_PEDESTRIANS};
+
+/// The preset names, in the order the benchmark runs them.
+pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown scenario preset `{0}` (known: {known})", known = PRESETS.join(", "))]
+    UnknownPreset(String),
+    #[error("cannot read scenario file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("scenario file {path}: field `{field}`: {message}")]
+    Parse {
+        path: PathBuf,
+        field: String,
+        message: String,
+    },
+    #[error("scenario `{scenario}`: field `{field}` = {value}: {reason}")]
+    Invalid {
+        scenario: String,
+        field: &'static str,
+        value: String,
+        reason: String,
+    },
+}
+
+/// A whole scenario: the room, what is in it, the robot and its sensor, the
+/// episode rules, the reward and the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioConfig {
+    /// Start from this preset and override it (only meaningful in a file).
+    /// Example: `preset = "room-25x25"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// The name shown in tables and file names. Example: `name = "crowded"`.
+    pub name: String,
+    pub room: RoomConfig,
+    pub obstacles: ObstacleConfig,
+    pub pedestrians: PedestrianConfig,
+    pub robot: RobotConfig,
+    pub lidar: LidarConfig,
+    pub episode: EpisodeConfig,
+    pub reward: RewardConfig,
+    pub seeds: SeedConfig,
+}
+
+/// The closed rectangular room; the world spans [0, width] x [0, height].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoomConfig {
+    /// Extent along x, metres. Default 10.
+    pub width: f32,
+    /// Extent along y, metres. Default 15.
+    pub height: f32,
+}
+
+/// Static obstacles, placed at random from the scenario seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObstacleConfig {
+    /// How many. Default 20.
+    pub count: usize,
+    /// Smallest size, metres: a box side, a circle's diameter, a polygon's
+    /// circumscribed diameter. Default 0.3.
+    pub size_min: f32,
+    /// Largest size, metres. Default 1.5.
+    pub size_max: f32,
+    /// Relative weight of boxes (at any rotation). Default 1.
+    pub weight_box: f32,
+    /// Relative weight of circles. Default 1.
+    pub weight_circle: f32,
+    /// Relative weight of convex polygons (5 to 8 vertices). Default 1.
+    pub weight_polygon: f32,
+}
+
+/// How pedestrians move.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PedestrianModel {
+    /// Helbing & Molnar's social force model, walking between waypoints.
+    SocialForce,
+    /// Straight lines at constant velocity, bouncing off the walls and
+    /// passing through obstacles: for simple tests.
+    ConstantVelocity,
+}
+
+/// Pedestrians: moving discs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PedestrianConfig {
+    /// How many. Default 10.
+    pub count: usize,
+    /// `"social-force"` (default) or `"constant-velocity"`.
+    pub model: PedestrianModel,
+    /// Body radius, metres. Default 0.25.
+    pub radius: f32,
+    /// Desired walking speeds are drawn uniformly from
+    /// [speed_min, speed_max], m/s. Default 1.0.
+    pub speed_min: f32,
+    /// Default 1.3.
+    pub speed_max: f32,
+    /// A pedestrian's speed is capped at this times its desired speed.
+    /// Default 1.3.
+    pub max_speed_factor: f32,
+    /// Whether pedestrians treat the robot as another agent and give way.
+    /// `false` makes them ignore it. Default true.
+    pub yield_to_robot: bool,
+    /// A waypoint counts as reached within this distance, metres; the next
+    /// one is drawn at random from the free space. Default 0.5.
+    pub waypoint_tolerance: f32,
+    /// A pedestrian that has not reached its waypoint in this many seconds
+    /// picks another (it may be stuck behind an obstacle). Default 20.
+    pub waypoint_timeout_s: f32,
+    /// Pedestrians start at least this far from the robot's start, metres.
+    /// Default 1.5.
+    pub start_clearance: f32,
+    /// Social force model parameters.
+    pub social: SocialForceConfig,
+}
+
+/// Helbing & Molnar (1995), "Social force model for pedestrian dynamics".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SocialForceConfig {
+    /// Relaxation time towards the desired velocity, s. Default 0.5.
+    pub relaxation_time: f32,
+    /// Pedestrian repulsion strength V0, m^2/s^2. Default 2.1.
+    pub v0: f32,
+    /// Pedestrian repulsion range sigma, m. Default 0.3.
+    pub sigma: f32,
+    /// Obstacle repulsion strength U0, m^2/s^2. Default 10.
+    pub u0: f32,
+    /// Obstacle repulsion range R, m. Default 0.2.
+    pub r: f32,
+    /// Half-angle of the field of view, degrees. Default 100.
+    pub fov_half_angle_deg: f32,
+    /// Weight of forces from outside the field of view. Default 0.5.
+    pub behind_weight: f32,
+    /// Time the other agent's step is extrapolated over for the elliptic
+    /// repulsion, s. Default 0.4.
+    pub step_time: f32,
+    /// Other agents and obstacles farther than this are ignored, m (their
+    /// force is negligible by then). Default 3.
+    pub cutoff: f32,
+}
+
+/// The differential-drive robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Disc radius, metres. Default 0.2.
+    pub radius: f32,
+    /// Largest forward speed, m/s. Default 1.2.
+    pub v_max: f32,
+    /// Largest turn rate, rad/s. Default 1.57.
+    pub w_max: f32,
+    /// Linear acceleration limit, m/s^2. Default 2.5.
+    pub acc_v: f32,
+    /// Angular acceleration limit, rad/s^2. Default 3.2.
+    pub acc_w: f32,
+}
+
+/// The 2D LiDAR.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LidarConfig {
+    /// Number of beams, evenly spread over the field of view. Default 360.
+    pub beams: usize,
+    /// Field of view, degrees, centred on the robot's heading. Default 360.
+    pub fov_deg: f32,
+    /// Maximum range, metres; a beam that hits nothing reports it.
+    /// Default 10.
+    pub range_max: f32,
+    /// Standard deviation of Gaussian range noise, metres. Default 0.
+    pub noise_std: f32,
+    /// Probability that a beam returns nothing (reported as range_max).
+    /// Default 0.
+    pub dropout: f32,
+}
+
+/// Episode rules.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    /// Control period, s. Default 0.1.
+    pub dt: f32,
+    /// An episode times out after this many steps. Default 300.
+    pub max_steps: u32,
+    /// The goal is reached when the robot's centre is this close, m.
+    /// Default 0.3.
+    pub goal_tolerance: f32,
+    /// Start and goal are at least this far apart, m. Default 8.
+    pub min_start_goal_distance: f32,
+    /// Start and goal keep this much free space beyond the robot's radius
+    /// to walls and obstacles, m. Default 0.3.
+    pub free_margin: f32,
+    /// In training mode, the start pose changes every this many episodes
+    /// (paper, Section III). Default 20.
+    pub start_change_every: u32,
+    /// Cell size of the grid that checks a start-goal path exists, m.
+    /// Default 0.1.
+    pub grid_resolution: f32,
+    /// Attempts at drawing a valid layout before giving up with an error.
+    /// Default 100.
+    pub max_attempts: u32,
+}
+
+/// Reward weights. Per step:
+/// `progress * (d_prev - d_now) + time + proximity * max(0, 1 - c / proximity_distance)`,
+/// plus `goal` when the goal is reached and `collision` on a collision;
+/// `d` is the straight-line distance to the goal and `c` the clearance
+/// (distance from the robot's disc to the nearest wall, obstacle or
+/// pedestrian).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Per metre of progress toward the goal. Default 1.
+    pub progress: f32,
+    /// Once, on reaching the goal. Default 10.
+    pub goal: f32,
+    /// Once, on a collision (negative). Default -10.
+    pub collision: f32,
+    /// Scale of the proximity penalty (negative). Default -0.1.
+    pub proximity: f32,
+    /// Clearance below which the proximity penalty applies, m. Default 0.5.
+    pub proximity_distance: f32,
+    /// Every step (negative). Default -0.01.
+    pub time: f32,
+}
+
+/// Seeds. Training and evaluation draw from separate seed domains, so no
+/// evaluation scenario is ever a training one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SeedConfig {
+    /// Base of the training sequence. Default 0.
+    pub train: u64,
+    /// Evaluation seeds, one scenario each. Empty (the default) means
+    /// `eval_start .. eval_start + eval_count`.
+    pub eval: Vec<u64>,
+    /// First evaluation seed when `eval` is empty. Default 0.
+    pub eval_start: u64,
+    /// Number of evaluation seeds when `eval` is empty. Default 100.
+    pub eval_count: u64,
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self::room_10x15()
+    }
+}
+
+impl Default for RoomConfig {
+    fn default() -> Self {
+        Self {
+            width: 10.0,
+            height: 15.0,
+        }
+    }
+}
+
+impl Default for ObstacleConfig {
+    fn default() -> Self {
+        Self {
+            count: 20,
+            size_min: 0.3,
+            size_max: 1.5,
+            weight_box: 1.0,
+            weight_circle: 1.0,
+            weight_polygon: 1.0,
+        }
+    }
+}
+
+impl Default for PedestrianConfig {
+    fn default() -> Self {
+        Self {
+            count: 10,
+            model: PedestrianModel::SocialForce,
+            radius: 0.25,
+            speed_min: 1.0,
+            speed_max: 1.3,
+            max_speed_factor: 1.3,
+            yield_to_robot: true,
+            waypoint_tolerance: 0.5,
+            waypoint_timeout_s: 20.0,
+            start_clearance: 1.5,
+            social: SocialForceConfig::default(),
+        }
+    }
+}
+
+impl Default for SocialForceConfig {
+    fn default() -> Self {
+        Self {
+            relaxation_time: 0.5,
+            v0: 2.1,
+            sigma: 0.3,
+            u0: 10.0,
+            r: 0.2,
+            fov_half_angle_deg: 100.0,
+            behind_weight: 0.5,
+            step_time: 0.4,
+            cutoff: 3.0,
+        }
+    }
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            radius: 0.2,
+            v_max: 1.2,
+            w_max: 1.57,
+            acc_v: 2.5,
+            acc_w: 3.2,
+        }
+    }
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        Self {
+            beams: 360,
+            fov_deg: 360.0,
+            range_max: 10.0,
+            noise_std: 0.0,
+            dropout: 0.0,
+        }
+    }
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        Self {
+            dt: 0.1,
+            max_steps: 300,
+            goal_tolerance: 0.3,
+            min_start_goal_distance: 8.0,
+            free_margin: 0.3,
+            start_change_every: 20,
+            grid_resolution: 0.1,
+            max_attempts: 100,
+        }
+    }
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            progress: 1.0,
+            goal: 10.0,
+            collision: -10.0,
+            proximity: -0.1,
+            proximity_distance: 0.5,
+            time: -0.01,
+        }
+    }
+}
+
+impl Default for SeedConfig {
+    fn default() -> Self {
+        Self {
+            train: 0,
+            eval: Vec::new(),
+            eval_start: 0,
+            eval_count: 100,
+        }
+    }
+}
+
+impl RobotConfig {
+    pub fn limits(&self) -> VelocityLimits {
+        VelocityLimits {
+            v_max: self.v_max,
+            w_max: self.w_max,
+            acc_v: self.acc_v,
+            acc_w: self.acc_w,
+        }
+    }
+}
+
+impl SeedConfig {
+    /// The evaluation seeds, in order.
+    pub fn eval_seeds(&self) -> Vec<u64> {
+        if self.eval.is_empty() {
+            (self.eval_start..self.eval_start + self.eval_count).collect()
+        } else {
+            self.eval.clone()
+        }
+    }
+}
+
+impl ScenarioConfig {
+    /// The 10 x 15 m room of the paper's Table I.
+    pub fn room_10x15() -> Self {
+        Self {
+            preset: None,
+            name: "room-10x15".into(),
+            room: RoomConfig::default(),
+            obstacles: ObstacleConfig::default(),
+            pedestrians: PedestrianConfig::default(),
+            robot: RobotConfig::default(),
+            lidar: LidarConfig::default(),
+            episode: EpisodeConfig::default(),
+            reward: RewardConfig::default(),
+            seeds: SeedConfig::default(),
+        }
+    }
+
+    /// The 25 x 25 m room of Table II: the same obstacle and pedestrian
+    /// counts, start and goal at least 15 m apart.
+    pub fn room_25x25() -> Self {
+        let mut c = Self::room_10x15();
+        c.name = "room-25x25".into();
+        c.room = RoomConfig {
+            width: 25.0,
+            height: 25.0,
+        };
+        c.episode.min_start_goal_distance = 15.0;
+        c
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "room-10x15" => Ok(Self::room_10x15()),
+            "room-25x25" => Ok(Self::room_25x25()),
+            other => Err(ConfigError::UnknownPreset(other.to_string())),
+        }
+    }
+
+    /// A preset name, or else a path to a TOML file.
+    pub fn resolve(name_or_path: &str) -> Result<Self, ConfigError> {
+        if PRESETS.contains(&name_or_path) {
+            return Self::preset(name_or_path);
+        }
+        let path = Path::new(name_or_path);
+        if !path.exists() && !name_or_path.ends_with(".toml") {
+            return Err(ConfigError::UnknownPreset(name_or_path.to_string()));
+        }
+        Self::from_file(path)
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut cfg = Self::from_toml_str(&text, path)?;
+        // A file that does not name its scenario is named after itself.
+        if !text_names_key(&text, "name")
+            && let Some(stem) = path.file_stem()
+        {
+            cfg.name = stem.to_string_lossy().into_owned();
+        }
+        Ok(cfg)
+    }
+
+    /// Parses TOML text; `path` only labels errors.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let parse_err = |field: String, message: String| ConfigError::Parse {
+            path: path.to_path_buf(),
+            field,
+            message,
+        };
+        let de = toml::Deserializer::parse(text)
+            .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
+        // First pass: types and field names, with the path of a bad field.
+        let plain: ScenarioConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let field = e.path().to_string();
+            parse_err(field, e.into_inner().message().trim().to_string())
+        })?;
+        let cfg = match &plain.preset {
+            None => plain,
+            Some(preset) => {
+                // Second pass: the file's tables laid over the preset's.
+                let base = Self::preset(preset)?;
+                let mut merged = toml::Table::try_from(&base)
+                    .map_err(|e| parse_err("preset".into(), e.to_string()))?;
+                let file: toml::Table = toml::from_str(text)
+                    .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
+                merge(&mut merged, file);
+                let mut cfg: ScenarioConfig = merged
+                    .try_into()
+                    .map_err(|e: toml::de::Error| parse_err("(merged)".into(), e.to_string()))?;
+                if !text_names_key(text, "name") {
+                    cfg.name = base.name;
+                }
+                cfg
+            }
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a ScenarioConfig always serialises")
+    }
+
+    /// Checks ranges and relations the types cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, value: String, reason: &str| {
+            Err(ConfigError::Invalid {
+                scenario: self.name.clone(),
+                field,
+                value,
+                reason: reason.to_string(),
+            })
+        };
+        macro_rules! positive {
+            ($($f:ident).+) => {
+                let v = self.$($f).+;
+                if !(v.is_finite() && v > 0.0) {
+                    return bad(stringify!($($f).+), v.to_string(), "must be a finite number > 0");
+                }
+            };
+        }
+        macro_rules! non_negative {
+            ($($f:ident).+) => {
+                let v = self.$($f).+;
+                if !(v.is_finite() && v >= 0.0) {
+                    return bad(stringify!($($f).+), v.to_string(), "must be a finite number >= 0");
+                }
+            };
+        }
+        macro_rules! probability {
+            ($($f:ident).+) => {
+                let v = self.$($f).+;
+                if !(0.0..=1.0).contains(&v) {
+                    return bad(stringify!($($f).+), v.to_string(), "must lie in [0, 1]");
+                }
+            };
+        }
+        positive!(room.width);
+        positive!(room.height);
+        positive!(obstacles.size_min);
+        positive!(obstacles.size_max);
+        non_negative!(obstacles.weight_box);
+        non_negative!(obstacles.weight_circle);
+        non_negative!(obstacles.weight_polygon);
+        positive!(pedestrians.radius);
+        positive!(pedestrians.speed_min);
+        positive!(pedestrians.speed_max);
+        positive!(pedestrians.max_speed_factor);
+        positive!(pedestrians.waypoint_tolerance);
+        positive!(pedestrians.waypoint_timeout_s);
+        non_negative!(pedestrians.start_clearance);
+        positive!(pedestrians.social.relaxation_time);
+        non_negative!(pedestrians.social.v0);
+        positive!(pedestrians.social.sigma);
+        non_negative!(pedestrians.social.u0);
+        positive!(pedestrians.social.r);
+        probability!(pedestrians.social.behind_weight);
+        non_negative!(pedestrians.social.step_time);
+        positive!(pedestrians.social.cutoff);
+        positive!(robot.radius);
+        positive!(robot.v_max);
+        positive!(robot.w_max);
+        positive!(robot.acc_v);
+        positive!(robot.acc_w);
+        positive!(lidar.fov_deg);
+        positive!(lidar.range_max);
+        non_negative!(lidar.noise_std);
+        probability!(lidar.dropout);
+        positive!(episode.dt);
+        positive!(episode.goal_tolerance);
+        non_negative!(episode.min_start_goal_distance);
+        non_negative!(episode.free_margin);
+        positive!(episode.grid_resolution);
+        non_negative!(reward.proximity_distance);
+
+        let o = &self.obstacles;
+        if o.size_min > o.size_max {
+            return bad(
+                "obstacles.size_min",
+                o.size_min.to_string(),
+                &format!("must not exceed obstacles.size_max = {}", o.size_max),
+            );
+        }
+        if o.count > 0 && o.weight_box + o.weight_circle + o.weight_polygon <= 0.0 {
+            return bad(
+                "obstacles.weight_box",
+                o.weight_box.to_string(),
+                "at least one shape weight must be > 0",
+            );
+        }
+        let p = &self.pedestrians;
+        if p.speed_min > p.speed_max {
+            return bad(
+                "pedestrians.speed_min",
+                p.speed_min.to_string(),
+                &format!("must not exceed pedestrians.speed_max = {}", p.speed_max),
+            );
+        }
+        if p.max_speed_factor < 1.0 {
+            return bad(
+                "pedestrians.max_speed_factor",
+                p.max_speed_factor.to_string(),
+                "must be >= 1",
+            );
+        }
+        if p.count > MAX_PEDESTRIANS {
+            return bad(
+                "pedestrians.count",
+                p.count.to_string(),
+                &format!("at most {MAX_PEDESTRIANS} fit in an observation"),
+            );
+        }
+        if self.lidar.beams == 0 || self.lidar.beams > MAX_BEAMS {
+            return bad(
+                "lidar.beams",
+                self.lidar.beams.to_string(),
+                &format!("must lie in 1..={MAX_BEAMS}"),
+            );
+        }
+        if self.lidar.fov_deg > 360.0 {
+            return bad(
+                "lidar.fov_deg",
+                self.lidar.fov_deg.to_string(),
+                "must be <= 360",
+            );
+        }
+        if self.episode.max_steps == 0 {
+            return bad("episode.max_steps", "0".into(), "must be >= 1");
+        }
+        if self.episode.start_change_every == 0 {
+            return bad("episode.start_change_every", "0".into(), "must be >= 1");
+        }
+        if self.episode.max_attempts == 0 {
+            return bad("episode.max_attempts", "0".into(), "must be >= 1");
+        }
+        let cells = (self.room.width / self.episode.grid_resolution) as f64
+            * (self.room.height / self.episode.grid_resolution) as f64;
+        if cells > 16.0e6 {
+            return bad(
+                "episode.grid_resolution",
+                self.episode.grid_resolution.to_string(),
+                &format!("gives {cells:.0} cells for this room; at most 16 million"),
+            );
+        }
+        let clear = 2.0 * (self.robot.radius + self.episode.free_margin);
+        if self.room.width <= clear || self.room.height <= clear {
+            return bad(
+                "room.width",
+                format!("{} x {}", self.room.width, self.room.height),
+                "the room is too small for the robot and its free margin",
+            );
+        }
+        if self.seeds.eval.is_empty() && self.seeds.eval_start.checked_add(self.seeds.eval_count).is_none() {
+            return bad(
+                "seeds.eval_count",
+                self.seeds.eval_count.to_string(),
+                "eval_start + eval_count overflows",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Lays `over` onto `base`, table by table.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn text_names_key(text: &str, key: &str) -> bool {
+    toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key(key))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<ScenarioConfig, ConfigError> {
+        ScenarioConfig::from_toml_str(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn presets_resolve() {
+        let a = ScenarioConfig::resolve("room-10x15").unwrap();
+        let b = ScenarioConfig::resolve("room-25x25").unwrap();
+        assert_eq!((a.room.width, a.room.height), (10.0, 15.0));
+        assert_eq!((b.room.width, b.room.height), (25.0, 25.0));
+        assert_eq!(a.obstacles.count, b.obstacles.count);
+        assert_eq!(a.pedestrians.count, b.pedestrians.count);
+        assert_eq!(b.episode.min_start_goal_distance, 15.0);
+        assert!(matches!(
+            ScenarioConfig::resolve("room-1x1"),
+            Err(ConfigError::UnknownPreset(_))
+        ));
+    }
+
+    #[test]
+    fn empty_file_is_the_default() {
+        assert_eq!(parse("").unwrap(), ScenarioConfig::room_10x15());
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = ScenarioConfig::room_25x25();
+        assert_eq!(parse(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn preset_with_overrides() {
+        let c = parse("preset = \"room-25x25\"\n[pedestrians]\ncount = 4\n").unwrap();
+        assert_eq!(c.room.width, 25.0);
+        assert_eq!(c.episode.min_start_goal_distance, 15.0);
+        assert_eq!(c.pedestrians.count, 4);
+        assert_eq!(c.pedestrians.speed_max, 1.3);
+        assert_eq!(c.name, "room-25x25");
+    }
+
+    #[test]
+    fn wrong_type_names_the_field() {
+        let e = parse("[room]\nwidth = \"ten\"\n").unwrap_err().to_string();
+        assert!(e.contains("room.width"), "{e}");
+        assert!(e.contains("test.toml"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_names_the_field() {
+        let e = parse("[lidar]\nbeems = 12\n").unwrap_err().to_string();
+        assert!(e.contains("beems"), "{e}");
+        assert!(e.contains("lidar"), "{e}");
+    }
+
+    #[test]
+    fn bad_model_names_the_field() {
+        let e = parse("[pedestrians]\nmodel = \"teleport\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pedestrians.model"), "{e}");
+    }
+
+    #[test]
+    fn syntax_error_is_reported() {
+        let e = parse("[room\nwidth = 3").unwrap_err().to_string();
+        assert!(e.contains("test.toml"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_field_and_value() {
+        let e = parse("[obstacles]\nsize_min = -1.0\n").unwrap_err().to_string();
+        assert!(e.contains("obstacles.size_min") && e.contains("-1"), "{e}");
+        let e = parse("[obstacles]\nsize_min = 2.0\nsize_max = 1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("obstacles.size_min"), "{e}");
+        let e = parse("[lidar]\nbeams = 100000\n").unwrap_err().to_string();
+        assert!(e.contains("lidar.beams") && e.contains("100000"), "{e}");
+        let e = parse("[lidar]\ndropout = 1.5\n").unwrap_err().to_string();
+        assert!(e.contains("lidar.dropout"), "{e}");
+        let e = parse("[room]\nwidth = nan\n").unwrap_err().to_string();
+        assert!(e.contains("room.width"), "{e}");
+    }
+
+    #[test]
+    fn eval_seeds_from_range_or_list() {
+        let mut s = SeedConfig::default();
+        assert_eq!(s.eval_seeds(), (0..100).collect::<Vec<_>>());
+        s.eval = vec![7, 3];
+        assert_eq!(s.eval_seeds(), vec![7, 3]);
+    }
+}

@@ -1,0 +1,21 @@
+//! What two or more td3-dwa processes agree on.
+//!
+//! - [`config`]: the scenario configuration (serde/TOML, documented
+//!   defaults, presets `room-10x15` and `room-25x25`).
+//! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
+//!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
+//! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
+//!
+//! ```
+//! use common::config::ScenarioConfig;
+//! use common::kinematics::{integrate_arc, Pose2, Twist};
+//!
+//! let cfg = ScenarioConfig::resolve("room-25x25").unwrap();
+//! assert_eq!(cfg.room.width, 25.0);
+//! let p = integrate_arc(Pose2::default(), Twist::new(1.0, 0.0), cfg.episode.dt);
+//! assert!((p.x - 0.1).abs() < 1e-6);
+//! ```
+
+pub mod config;
+pub mod kinematics;
+pub mod msg;
