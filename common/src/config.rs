@@ -673,7 +673,13 @@ impl ScenarioConfig {
                 "the room is too small for the robot and its free margin",
             );
         }
-        if self.seeds.eval.is_empty() && self.seeds.eval_start.checked_add(self.seeds.eval_count).is_none() {
+        if self.seeds.eval.is_empty()
+            && self
+                .seeds
+                .eval_start
+                .checked_add(self.seeds.eval_count)
+                .is_none()
+        {
             return bad(
                 "seeds.eval_count",
                 self.seeds.eval_count.to_string(),
@@ -774,7 +780,9 @@ mod tests {
 
     #[test]
     fn out_of_range_values_name_field_and_value() {
-        let e = parse("[obstacles]\nsize_min = -1.0\n").unwrap_err().to_string();
+        let e = parse("[obstacles]\nsize_min = -1.0\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("obstacles.size_min") && e.contains("-1"), "{e}");
         let e = parse("[obstacles]\nsize_min = 2.0\nsize_max = 1.0\n")
             .unwrap_err()

@@ -1,1 +1,37 @@
-//! (in progress)
+//! The td3-dwa simulator: a closed room with static obstacles and walking
+//! pedestrians, a differential-drive robot with a 2D LiDAR, and episodes
+//! with outcomes, rewards and metrics. Pure computation: no IPC, no I/O
+//! (but [`render`], which only builds images in memory).
+//!
+//! - [`world`]: the room and its parry2d obstacles in a BVH; ray casts and
+//!   distance queries.
+//! - [`scenario`]: layouts, starts, goals and pedestrians drawn from a seed,
+//!   with a path check on an inflated occupancy grid.
+//! - [`crowd`]: pedestrians (social force or constant velocity).
+//! - [`robot`]: the unicycle with its limits.
+//! - [`lidar`]: the scan.
+//! - [`reward`]: the reward, term by term.
+//! - [`env`]: episodes, observations, metrics, the step profile.
+//! - [`render`]: a scenario and an episode drawn to SVG or PNG.
+//!
+//! ```
+//! use common::config::ScenarioConfig;
+//! use common::kinematics::Twist;
+//! use sim_proc::env::Env;
+//!
+//! let mut env = Env::eval(ScenarioConfig::room_10x15(), 42).unwrap();
+//! let obs = env.observation();
+//! assert_eq!(obs.scan.len, 360);
+//! let out = env.step(Twist::new(0.2, 0.0)).unwrap();
+//! assert_eq!(env.step_count(), 1);
+//! # let _ = out;
+//! ```
+
+pub mod crowd;
+pub mod env;
+pub mod lidar;
+pub mod render;
+pub mod reward;
+pub mod robot;
+pub mod scenario;
+pub mod world;

@@ -1,0 +1,641 @@
+//! Episodes: the world stepped one command at a time, with outcomes,
+//! rewards, observations and per-episode metrics.
+
+use common::config::ScenarioConfig;
+use common::kinematics::{Point2, Twist};
+use common::msg::{MAX_PEDESTRIANS, Observation, Outcome, PROTOCOL_VERSION, PedestrianObs};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::time::{Duration, Instant};
+
+use crate::crowd::{Agent, Crowd};
+use crate::lidar::Lidar;
+use crate::reward::reward;
+use crate::robot::{CommandError, Robot};
+use crate::scenario::{Layout, Scenario, ScenarioError, SeedDomain, derive_seed};
+
+/// Where episodes come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Mode {
+    /// Endless training episodes from the training seed domain; the layout
+    /// and start pose change every `episode.start_change_every` episodes,
+    /// the goal and pedestrians every episode.
+    Train,
+    /// One episode per evaluation seed, in order; `reset` past the last
+    /// seed wraps around.
+    Eval(Vec<u64>),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StepError {
+    #[error(transparent)]
+    Command(#[from] CommandError),
+    #[error("episode {episode} is over ({outcome}); reset before stepping")]
+    EpisodeOver { episode: u64, outcome: &'static str },
+}
+
+/// What one episode did.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct EpisodeMetrics {
+    pub episode: u64,
+    pub outcome: Outcome,
+    pub steps: u32,
+    pub time_s: f32,
+    pub path_length_m: f32,
+    /// Smallest gap between the robot's disc and anything, m.
+    pub min_clearance_m: f32,
+    pub clamped_commands: u32,
+    pub return_: f32,
+}
+
+/// The result of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f32,
+    pub outcome: Outcome,
+    /// The velocity actually applied (after clamping).
+    pub applied: Twist,
+}
+
+/// Time spent in each part of a step, summed over steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Profile {
+    pub steps: u64,
+    pub resets: u64,
+    pub robot: Duration,
+    pub pedestrians: Duration,
+    pub collisions: Duration,
+    pub lidar: Duration,
+    pub reset: Duration,
+}
+
+/// One environment: a scenario being driven through an episode.
+#[derive(Debug, Clone)]
+pub struct Env {
+    cfg: ScenarioConfig,
+    mode: Mode,
+    layout: Option<Layout>,
+    scenario: Scenario,
+    robot: Robot,
+    crowd: Crowd,
+    lidar: Lidar,
+    rng: ChaCha8Rng,
+    ranges: Vec<f32>,
+    /// Episodes started so far (the current one is `episode`).
+    episode: u64,
+    step: u32,
+    outcome: Outcome,
+    last_reward: f32,
+    goal_distance: f32,
+    metrics: EpisodeMetrics,
+    profile: Option<Profile>,
+}
+
+impl Env {
+    /// An environment with its first episode ready.
+    pub fn new(cfg: ScenarioConfig, mode: Mode) -> Result<Self, ScenarioError> {
+        let (layout, scenario) = Self::draw(&cfg, &mode, 0, None)?;
+        let robot = Robot::new(&cfg.robot, scenario.start);
+        let crowd = Crowd::new(&cfg.pedestrians, &scenario.pedestrians);
+        let mut env = Self {
+            lidar: Lidar::new(&cfg.lidar),
+            ranges: vec![0.0; cfg.lidar.beams],
+            rng: ChaCha8Rng::seed_from_u64(scenario.episode_seed),
+            cfg,
+            mode,
+            layout,
+            scenario,
+            robot,
+            crowd,
+            episode: 0,
+            step: 0,
+            outcome: Outcome::Running,
+            last_reward: 0.0,
+            goal_distance: 0.0,
+            metrics: EpisodeMetrics::empty(0),
+            profile: None,
+        };
+        env.begin();
+        Ok(env)
+    }
+
+    /// An evaluation environment for a single seed.
+    pub fn eval(cfg: ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
+        Self::new(cfg, Mode::Eval(vec![seed]))
+    }
+
+    fn draw(
+        cfg: &ScenarioConfig,
+        mode: &Mode,
+        episode: u64,
+        layout: Option<&Layout>,
+    ) -> Result<(Option<Layout>, Scenario), ScenarioError> {
+        match mode {
+            Mode::Eval(seeds) => {
+                let seed = if seeds.is_empty() {
+                    episode
+                } else {
+                    seeds[(episode % seeds.len() as u64) as usize]
+                };
+                Ok((None, Scenario::eval(cfg, seed)?))
+            }
+            Mode::Train => {
+                let every = cfg.episode.start_change_every as u64;
+                let block = episode / every;
+                let layout = match layout {
+                    Some(l) if episode % every != 0 => l.clone(),
+                    _ => Layout::generate(
+                        cfg,
+                        derive_seed(SeedDomain::Train, cfg.seeds.train, 2 * block),
+                    )?,
+                };
+                let ep_seed = derive_seed(SeedDomain::Train, cfg.seeds.train, 2 * episode + 1);
+                let scenario = layout.episode(cfg, ep_seed)?;
+                Ok((Some(layout), scenario))
+            }
+        }
+    }
+
+    /// Starts the next episode of the mode's sequence.
+    pub fn reset(&mut self) -> Result<(), ScenarioError> {
+        let t0 = self.profile.is_some().then(Instant::now);
+        let next = self.episode + 1;
+        let (layout, scenario) = Self::draw(&self.cfg, &self.mode, next, self.layout.as_ref())?;
+        self.layout = layout;
+        self.scenario = scenario;
+        self.episode = next;
+        self.robot = Robot::new(&self.cfg.robot, self.scenario.start);
+        self.crowd = Crowd::new(&self.cfg.pedestrians, &self.scenario.pedestrians);
+        self.rng = ChaCha8Rng::seed_from_u64(self.scenario.episode_seed);
+        self.begin();
+        if let (Some(p), Some(t0)) = (&mut self.profile, t0) {
+            p.resets += 1;
+            p.reset += t0.elapsed();
+        }
+        Ok(())
+    }
+
+    fn begin(&mut self) {
+        self.step = 0;
+        self.outcome = Outcome::Running;
+        self.last_reward = 0.0;
+        self.goal_distance = self.robot.pose.position().distance(self.scenario.goal);
+        let clearance = self.clearance();
+        self.metrics = EpisodeMetrics::empty(self.episode);
+        self.metrics.min_clearance_m = clearance;
+        self.lidar.scan(
+            &self.scenario.map,
+            &self.crowd.pedestrians,
+            self.robot.pose,
+            &mut self.rng,
+            &mut self.ranges,
+        );
+    }
+
+    /// Turns timing of each part of a step on (for benchmarks).
+    pub fn enable_profile(&mut self) {
+        self.profile = Some(Profile::default());
+    }
+
+    pub fn profile(&self) -> Option<&Profile> {
+        self.profile.as_ref()
+    }
+
+    /// Applies `cmd` for one step `dt`: robot, then pedestrians, then the
+    /// collision, goal and timeout checks, the reward, and a new scan.
+    pub fn step(&mut self, cmd: Twist) -> Result<StepOutcome, StepError> {
+        if self.outcome.is_terminal() {
+            return Err(StepError::EpisodeOver {
+                episode: self.episode,
+                outcome: self.outcome.as_str(),
+            });
+        }
+        let dt = self.cfg.episode.dt;
+        let profiling = self.profile.is_some();
+        let mut t = profiling.then(Instant::now);
+        let mut lap = |slot: fn(&mut Profile) -> &mut Duration, profile: &mut Option<Profile>| {
+            if let (Some(p), Some(t0)) = (profile.as_mut(), t.as_mut()) {
+                let now = Instant::now();
+                *slot(p) += now - *t0;
+                *t0 = now;
+            }
+        };
+
+        let before = self.robot.pose.position();
+        let applied = self.robot.apply(cmd, dt)?;
+        self.step += 1;
+        lap(|p| &mut p.robot, &mut self.profile);
+
+        let pose = self.robot.pose;
+        let agent = Agent {
+            position: pose.position(),
+            velocity: Point2::new(applied.v * pose.theta.cos(), applied.v * pose.theta.sin()),
+        };
+        self.crowd
+            .step(&self.scenario.map, Some(agent), dt, &mut self.rng);
+        lap(|p| &mut p.pedestrians, &mut self.profile);
+
+        let clearance = self.clearance();
+        let d = pose.position().distance(self.scenario.goal);
+        self.outcome = if clearance <= 0.0 {
+            Outcome::Collision
+        } else if d <= self.cfg.episode.goal_tolerance {
+            Outcome::Goal
+        } else if self.step >= self.cfg.episode.max_steps {
+            Outcome::Timeout
+        } else {
+            Outcome::Running
+        };
+        lap(|p| &mut p.collisions, &mut self.profile);
+
+        let r = reward(
+            &self.cfg.reward,
+            self.goal_distance,
+            d,
+            clearance,
+            self.outcome,
+        );
+        self.goal_distance = d;
+        self.last_reward = r;
+        let m = &mut self.metrics;
+        m.steps = self.step;
+        m.time_s = self.step as f32 * dt;
+        m.path_length_m += before.distance(pose.position());
+        m.min_clearance_m = m.min_clearance_m.min(clearance);
+        m.clamped_commands = self.robot.clamped;
+        m.outcome = self.outcome;
+        m.return_ += r;
+
+        self.lidar.scan(
+            &self.scenario.map,
+            &self.crowd.pedestrians,
+            pose,
+            &mut self.rng,
+            &mut self.ranges,
+        );
+        lap(|p| &mut p.lidar, &mut self.profile);
+        if let Some(p) = &mut self.profile {
+            p.steps += 1;
+        }
+        Ok(StepOutcome {
+            reward: r,
+            outcome: self.outcome,
+            applied,
+        })
+    }
+
+    /// Gap between the robot's disc and the nearest wall, obstacle or
+    /// pedestrian; zero or less means they touch.
+    pub fn clearance(&self) -> f32 {
+        let p = self.robot.pose.position();
+        let r = self.robot.radius;
+        let mut c = self.scenario.map.distance(p) - r;
+        for q in &self.crowd.pedestrians {
+            c = c.min(q.position.distance(p) - r - q.radius);
+        }
+        c
+    }
+
+    /// Writes the current observation into `obs` (in place: the simulator
+    /// process writes straight into shared memory).
+    pub fn observe(&self, obs: &mut Observation) {
+        obs.version = PROTOCOL_VERSION;
+        obs.outcome = self.outcome.code();
+        obs.episode = self.episode;
+        obs.step = self.step;
+        obs.reward = self.last_reward;
+        obs.pose = self.robot.pose;
+        obs.velocity = self.robot.twist;
+        obs.goal = self.scenario.goal;
+        obs.scan.angle_min = self.lidar.angle_min;
+        obs.scan.angle_increment = self.lidar.angle_increment;
+        obs.scan.range_max = self.lidar.range_max;
+        obs.scan.len = self.ranges.len() as u32;
+        obs.scan.ranges[..self.ranges.len()].copy_from_slice(&self.ranges);
+        let origin = self.robot.pose.position();
+        let range = self.lidar.range_max;
+        let mut n = 0;
+        for p in &self.crowd.pedestrians {
+            if n == MAX_PEDESTRIANS {
+                break;
+            }
+            let d = origin.distance(p.position);
+            if d - p.radius > range {
+                continue;
+            }
+            // In line of sight: no static obstacle before its near side.
+            let visible = d <= p.radius || {
+                let dir = Point2::new((p.position.x - origin.x) / d, (p.position.y - origin.y) / d);
+                self.scenario.map.cast_ray(origin, dir, d) >= d - p.radius
+            };
+            if visible {
+                obs.pedestrians[n] = PedestrianObs {
+                    position: p.position,
+                    velocity: p.velocity,
+                    radius: p.radius,
+                };
+                n += 1;
+            }
+        }
+        obs.pedestrian_count = n as u32;
+    }
+
+    /// The current observation as a fresh value.
+    pub fn observation(&self) -> Observation {
+        let mut obs = Observation::empty();
+        self.observe(&mut obs);
+        obs
+    }
+
+    pub fn config(&self) -> &ScenarioConfig {
+        &self.cfg
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    pub fn crowd(&self) -> &Crowd {
+        &self.crowd
+    }
+
+    pub fn ranges(&self) -> &[f32] {
+        &self.ranges
+    }
+
+    pub fn lidar(&self) -> &Lidar {
+        &self.lidar
+    }
+
+    pub fn outcome(&self) -> Outcome {
+        self.outcome
+    }
+
+    pub fn episode(&self) -> u64 {
+        self.episode
+    }
+
+    pub fn step_count(&self) -> u32 {
+        self.step
+    }
+
+    pub fn metrics(&self) -> &EpisodeMetrics {
+        &self.metrics
+    }
+}
+
+impl EpisodeMetrics {
+    fn empty(episode: u64) -> Self {
+        Self {
+            episode,
+            outcome: Outcome::Running,
+            steps: 0,
+            time_s: 0.0,
+            path_length_m: 0.0,
+            min_clearance_m: f32::INFINITY,
+            clamped_commands: 0,
+            return_: 0.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::{Obstacle, ObstacleShape, StaticMap};
+    use common::config::PedestrianModel;
+    use common::kinematics::Pose2;
+
+    /// A controller that needs nothing but the observation: turn to the
+    /// goal, drive when roughly facing it.
+    fn seek(obs: &Observation) -> Twist {
+        let g = obs.pose.to_local(obs.goal);
+        let bearing = g.y.atan2(g.x);
+        Twist::new(if bearing.abs() < 0.5 { 1.2 } else { 0.1 }, 2.0 * bearing)
+    }
+
+    fn empty_room_env() -> Env {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.obstacles.count = 0;
+        cfg.pedestrians.count = 0;
+        Env::eval(cfg, 1).unwrap()
+    }
+
+    /// Puts the robot at `pose` in a room with the given obstacles.
+    fn place(env: &mut Env, obstacles: Vec<Obstacle>, pose: Pose2) {
+        env.scenario.map = StaticMap::new(10.0, 15.0, obstacles);
+        env.robot.pose = pose;
+        env.begin();
+    }
+
+    #[test]
+    fn reaches_the_goal_in_an_empty_room() {
+        let mut env = empty_room_env();
+        while !env.outcome().is_terminal() {
+            let cmd = seek(&env.observation());
+            env.step(cmd).unwrap();
+        }
+        let m = env.metrics();
+        assert_eq!(m.outcome, Outcome::Goal, "{m:?}");
+        let straight = env
+            .scenario()
+            .start
+            .position()
+            .distance(env.scenario().goal);
+        assert!(
+            m.path_length_m >= straight - 0.31 && m.path_length_m < straight + 2.0,
+            "{m:?}"
+        );
+        assert!(m.return_ > 10.0);
+        assert!(matches!(
+            env.step(Twist::default()),
+            Err(StepError::EpisodeOver { .. })
+        ));
+    }
+
+    #[test]
+    fn collision_exactly_at_contact_and_not_before() {
+        let mut env = empty_room_env();
+        let wall = Obstacle::new(
+            ObstacleShape::Box {
+                half_extents: Point2::new(0.5, 5.0),
+            },
+            Pose2::new(5.5, 7.5, 0.0),
+        )
+        .unwrap();
+        // Exactly representable numbers: face at x = 5.0, radius 0.25,
+        // steps of 0.125 m.
+        env.cfg.episode.dt = 0.125;
+        env.robot.radius = 0.25;
+        place(&mut env, vec![wall.clone()], Pose2::new(4.5, 7.5, 0.0));
+        env.robot.twist = Twist::new(1.0, 0.0);
+        env.step(Twist::new(1.0, 0.0)).unwrap();
+        assert_eq!(env.outcome(), Outcome::Running);
+        assert_eq!(env.clearance(), 0.125);
+        // The next step brings the disc's edge exactly onto the face.
+        let out = env.step(Twist::new(1.0, 0.0)).unwrap();
+        assert_eq!(env.robot().pose.x, 4.75);
+        assert_eq!(env.clearance(), 0.0);
+        assert_eq!(out.outcome, Outcome::Collision);
+        assert!(out.reward < -9.0);
+
+        // A hair before contact is no collision.
+        place(&mut env, vec![wall], Pose2::new(4.7499, 7.5, 0.0));
+        env.robot.twist = Twist::default();
+        let out = env.step(Twist::new(0.0, 0.0)).unwrap();
+        assert_eq!(out.outcome, Outcome::Running, "{}", env.clearance());
+    }
+
+    #[test]
+    fn walls_and_pedestrians_collide_too() {
+        let mut env = empty_room_env();
+        place(
+            &mut env,
+            vec![],
+            Pose2::new(0.25, 7.5, std::f32::consts::PI),
+        );
+        env.robot.twist = Twist::new(1.0, 0.0);
+        let out = env.step(Twist::new(1.0, 0.0)).unwrap();
+        assert_eq!(out.outcome, Outcome::Collision);
+
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.obstacles.count = 0;
+        cfg.pedestrians.count = 1;
+        cfg.pedestrians.model = PedestrianModel::ConstantVelocity;
+        let mut env = Env::eval(cfg, 1).unwrap();
+        let p = env.robot.pose.position();
+        env.crowd.pedestrians[0].position = Point2::new(p.x + 0.44, p.y);
+        env.crowd.pedestrians[0].velocity = Point2::new(-0.2, 0.0);
+        let out = env.step(Twist::default()).unwrap();
+        assert_eq!(out.outcome, Outcome::Collision);
+    }
+
+    #[test]
+    fn nan_command_is_rejected_and_state_kept() {
+        let mut env = empty_room_env();
+        let before = env.observation();
+        assert!(matches!(
+            env.step(Twist::new(f32::NAN, 0.0)),
+            Err(StepError::Command(_))
+        ));
+        assert_eq!(env.observation(), before);
+    }
+
+    #[test]
+    fn times_out() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 5;
+        let mut env = Env::eval(cfg, 3).unwrap();
+        for _ in 0..4 {
+            assert_eq!(
+                env.step(Twist::default()).unwrap().outcome,
+                Outcome::Running
+            );
+        }
+        assert_eq!(
+            env.step(Twist::default()).unwrap().outcome,
+            Outcome::Timeout
+        );
+        assert_eq!(env.metrics().steps, 5);
+        assert!((env.metrics().time_s - 0.5).abs() < 1e-6);
+    }
+
+    fn run_episode(env: &mut Env) -> Vec<Observation> {
+        let mut out = vec![env.observation()];
+        while !env.outcome().is_terminal() {
+            let cmd = seek(out.last().unwrap());
+            env.step(cmd).unwrap();
+            out.push(env.observation());
+        }
+        out
+    }
+
+    fn bits(obs: &Observation) -> Vec<u32> {
+        let mut v = vec![
+            obs.pose.x.to_bits(),
+            obs.pose.y.to_bits(),
+            obs.pose.theta.to_bits(),
+            obs.reward.to_bits(),
+        ];
+        v.extend(obs.scan.ranges().iter().map(|r| r.to_bits()));
+        v.extend(
+            obs.pedestrians()
+                .iter()
+                .flat_map(|p| [p.position.x.to_bits(), p.position.y.to_bits()]),
+        );
+        v
+    }
+
+    #[test]
+    fn same_seed_same_episode_bit_for_bit() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.lidar.noise_std = 0.02;
+        cfg.lidar.dropout = 0.05;
+        let a = run_episode(&mut Env::eval(cfg.clone(), 11).unwrap());
+        let b = run_episode(&mut Env::eval(cfg.clone(), 11).unwrap());
+        assert_eq!(a.len(), b.len());
+        assert!(a.len() > 10);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(bits(x), bits(y));
+        }
+        let c = run_episode(&mut Env::eval(cfg, 12).unwrap());
+        assert_ne!(bits(&a[0]), bits(&c[0]));
+    }
+
+    #[test]
+    fn training_changes_the_start_every_block() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.start_change_every = 3;
+        let mut env = Env::new(cfg, Mode::Train).unwrap();
+        let mut starts = vec![];
+        let mut goals = vec![];
+        for _ in 0..7 {
+            starts.push(env.scenario().start);
+            goals.push(env.scenario().goal);
+            env.reset().unwrap();
+        }
+        assert_eq!(starts[0], starts[1]);
+        assert_eq!(starts[1], starts[2]);
+        assert_ne!(starts[2], starts[3]);
+        assert_eq!(starts[3], starts[5]);
+        assert_ne!(starts[5], starts[6]);
+        assert_ne!(goals[0], goals[1]);
+    }
+
+    #[test]
+    fn eval_mode_walks_its_seed_list() {
+        let cfg = ScenarioConfig::room_10x15();
+        let mut env = Env::new(cfg.clone(), Mode::Eval(vec![5, 9])).unwrap();
+        let first = env.scenario().start;
+        env.reset().unwrap();
+        assert_eq!(env.scenario().start, Scenario::eval(&cfg, 9).unwrap().start);
+        env.reset().unwrap();
+        assert_eq!(env.scenario().start, first);
+        assert_eq!(env.episode(), 2);
+    }
+
+    #[test]
+    fn pedestrians_behind_obstacles_are_hidden() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.obstacles.count = 0;
+        cfg.pedestrians.count = 2;
+        let mut env = Env::eval(cfg, 1).unwrap();
+        let wall = Obstacle::new(
+            ObstacleShape::Box {
+                half_extents: Point2::new(0.2, 1.0),
+            },
+            Pose2::new(5.0, 7.5, 0.0),
+        )
+        .unwrap();
+        place(&mut env, vec![wall], Pose2::new(3.0, 7.5, 0.0));
+        env.crowd.pedestrians[0].position = Point2::new(7.0, 7.5); // behind
+        env.crowd.pedestrians[1].position = Point2::new(3.0, 10.0); // in view
+        let obs = env.observation();
+        assert_eq!(obs.pedestrian_count, 1);
+        assert_eq!(obs.pedestrians()[0].position, Point2::new(3.0, 10.0));
+    }
+}

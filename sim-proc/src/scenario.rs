@@ -1,0 +1,488 @@
+//! Scenario generation from a seed: obstacles, a start and a goal joined by
+//! a collision-free path, and the pedestrians' starting states.
+
+use common::config::ScenarioConfig;
+use common::grid::OccupancyGrid;
+use common::kinematics::{Point2, Pose2};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
+use std::f32::consts::{PI, TAU};
+
+use crate::world::{Obstacle, ObstacleShape, StaticMap};
+
+/// Seed domains: a training layout and an evaluation layout never share a
+/// random stream, whatever their numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeedDomain {
+    Train = 1,
+    Eval = 2,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error(
+        "scenario `{scenario}` (seed {seed}): no valid layout after {attempts} attempts: {reason} \
+         (fewer or smaller obstacles, a larger room or a smaller min_start_goal_distance may help)"
+    )]
+    Infeasible {
+        scenario: String,
+        seed: u64,
+        attempts: u32,
+        reason: String,
+    },
+}
+
+/// Where a pedestrian starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PedestrianSpawn {
+    pub position: Point2,
+    /// Initial velocity (the constant-velocity model keeps it).
+    pub velocity: Point2,
+    pub desired_speed: f32,
+    pub waypoint: Point2,
+}
+
+/// A room layout with a start pose: what training keeps for
+/// `start_change_every` episodes.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    pub seed: u64,
+    pub map: StaticMap,
+    pub start: Pose2,
+    /// Grid cells that make valid goals for this start: free with the
+    /// margin, far enough, and reachable.
+    goal_cells: Vec<Point2>,
+}
+
+/// Everything an episode starts from.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub name: String,
+    pub layout_seed: u64,
+    pub episode_seed: u64,
+    pub map: StaticMap,
+    pub start: Pose2,
+    pub goal: Point2,
+    pub pedestrians: Vec<PedestrianSpawn>,
+}
+
+/// A seed mixed from a domain and two numbers (splitmix64 rounds).
+pub fn derive_seed(domain: SeedDomain, a: u64, b: u64) -> u64 {
+    fn mix(mut z: u64) -> u64 {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    mix(mix(mix(domain as u64) ^ a) ^ b)
+}
+
+impl Scenario {
+    /// The evaluation scenario for `seed`.
+    pub fn eval(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
+        let layout_seed = derive_seed(SeedDomain::Eval, seed, 0);
+        let layout = Layout::generate(cfg, layout_seed)?;
+        layout.episode(cfg, derive_seed(SeedDomain::Eval, seed, 1))
+    }
+}
+
+impl Layout {
+    /// Draws obstacles and a start pose until the start has at least one
+    /// valid goal, at most `episode.max_attempts` times.
+    pub fn generate(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let attempts = cfg.episode.max_attempts;
+        let mut reason = String::new();
+        for _ in 0..attempts {
+            let map = StaticMap::new(
+                cfg.room.width,
+                cfg.room.height,
+                draw_obstacles(cfg, &mut rng),
+            );
+            let clearance = cfg.robot.radius + cfg.episode.free_margin;
+            // Inflate by half a cell diagonal more than the radius, so a path
+            // through free cell centres is free for the disc everywhere.
+            let res = cfg.episode.grid_resolution;
+            let grid = occupancy(
+                &map,
+                res,
+                cfg.robot.radius + res * std::f32::consts::FRAC_1_SQRT_2,
+            );
+            let mut found = None;
+            for _ in 0..20 {
+                let Some(start) = free_point(&map, clearance, &mut rng, 200) else {
+                    reason = "no free start position".into();
+                    continue;
+                };
+                let goals = goal_cells(
+                    &map,
+                    &grid,
+                    start,
+                    clearance,
+                    cfg.episode.min_start_goal_distance,
+                );
+                if goals.is_empty() {
+                    reason = format!(
+                        "no reachable goal at least {} m from the start",
+                        cfg.episode.min_start_goal_distance
+                    );
+                    continue;
+                }
+                found = Some((start, goals));
+                break;
+            }
+            if let Some((start, goal_cells)) = found {
+                let theta = rng.random_range(-PI..PI);
+                return Ok(Self {
+                    seed,
+                    map,
+                    start: Pose2::new(start.x, start.y, theta),
+                    goal_cells,
+                });
+            }
+        }
+        Err(ScenarioError::Infeasible {
+            scenario: cfg.name.clone(),
+            seed,
+            attempts,
+            reason,
+        })
+    }
+
+    /// An episode on this layout: a goal and the pedestrians, from `seed`.
+    pub fn episode(&self, cfg: &ScenarioConfig, seed: u64) -> Result<Scenario, ScenarioError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let goal = self.goal_cells[rng.random_range(0..self.goal_cells.len())];
+        let pedestrians = spawn_pedestrians(cfg, &self.map, self.start.position(), &mut rng)
+            .ok_or_else(|| ScenarioError::Infeasible {
+                scenario: cfg.name.clone(),
+                seed,
+                attempts: 1,
+                reason: format!("no room for {} pedestrians", cfg.pedestrians.count),
+            })?;
+        Ok(Scenario {
+            name: cfg.name.clone(),
+            layout_seed: self.seed,
+            episode_seed: seed,
+            map: self.map.clone(),
+            start: self.start,
+            goal,
+            pedestrians,
+        })
+    }
+}
+
+/// The static map rasterised: a cell is occupied when its centre is closer
+/// than `inflate` to a wall or an obstacle.
+pub fn occupancy(map: &StaticMap, resolution: f32, inflate: f32) -> OccupancyGrid {
+    let mut grid = OccupancyGrid::new(map.width, map.height, resolution);
+    for row in 0..grid.rows {
+        for col in 0..grid.cols {
+            if map.wall_distance(grid.center(col, row)) < inflate {
+                let i = grid.index(col, row);
+                grid.occupied[i] = true;
+            }
+        }
+    }
+    for o in map.obstacles() {
+        let (c, r) = (o.center(), o.bound_radius() + inflate);
+        let lo = grid.cell_of(Point2::new((c.x - r).max(0.0), (c.y - r).max(0.0)));
+        let hi = grid.cell_of(Point2::new(
+            (c.x + r).min(map.width - 1e-4),
+            (c.y + r).min(map.height - 1e-4),
+        ));
+        let (Some(lo), Some(hi)) = (lo, hi) else {
+            continue;
+        };
+        for row in lo.1..=hi.1 {
+            for col in lo.0..=hi.0 {
+                let i = grid.index(col, row);
+                if !grid.occupied[i] && o.distance(grid.center(col, row)) < inflate {
+                    grid.occupied[i] = true;
+                }
+            }
+        }
+    }
+    grid
+}
+
+/// Cell centres reachable from `start` that make valid goals.
+fn goal_cells(
+    map: &StaticMap,
+    grid: &OccupancyGrid,
+    start: Point2,
+    clearance: f32,
+    min_dist: f32,
+) -> Vec<Point2> {
+    let Some(s) = grid.cell_of(start) else {
+        return Vec::new();
+    };
+    if !grid.is_free(s.0, s.1) {
+        return Vec::new();
+    }
+    let mut seen = vec![false; grid.occupied.len()];
+    seen[grid.index(s.0, s.1)] = true;
+    let mut queue = VecDeque::from([s]);
+    let mut goals = Vec::new();
+    while let Some((c, r)) = queue.pop_front() {
+        let p = grid.center(c, r);
+        if p.distance(start) >= min_dist && map.distance(p) > clearance {
+            goals.push(p);
+        }
+        for (nc, nr) in [
+            (c.wrapping_sub(1), r),
+            (c + 1, r),
+            (c, r.wrapping_sub(1)),
+            (c, r + 1),
+        ] {
+            if nc < grid.cols && nr < grid.rows {
+                let i = grid.index(nc, nr);
+                if !seen[i] && !grid.occupied[i] {
+                    seen[i] = true;
+                    queue.push_back((nc, nr));
+                }
+            }
+        }
+    }
+    goals
+}
+
+fn draw_obstacles(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng) -> Vec<Obstacle> {
+    let o = &cfg.obstacles;
+    let total = o.weight_box + o.weight_circle + o.weight_polygon;
+    let mut placed: Vec<Obstacle> = Vec::with_capacity(o.count);
+    for _ in 0..o.count {
+        let size = |rng: &mut ChaCha8Rng| {
+            if o.size_max > o.size_min {
+                rng.random_range(o.size_min..=o.size_max)
+            } else {
+                o.size_min
+            }
+        };
+        let pick = rng.random_range(0.0..total.max(f32::MIN_POSITIVE));
+        let shape = if pick < o.weight_box {
+            ObstacleShape::Box {
+                half_extents: Point2::new(0.5 * size(rng), 0.5 * size(rng)),
+            }
+        } else if pick < o.weight_box + o.weight_circle {
+            ObstacleShape::Circle {
+                radius: 0.5 * size(rng),
+            }
+        } else {
+            // Vertices on a circle, in angular order: always convex.
+            let n = rng.random_range(5..=8usize);
+            let r = 0.5 * size(rng);
+            let step = TAU / n as f32;
+            let vertices = (0..n)
+                .map(|i| {
+                    let a = (i as f32 + rng.random_range(-0.3..0.3)) * step;
+                    Point2::new(r * a.cos(), r * a.sin())
+                })
+                .collect();
+            ObstacleShape::Polygon { vertices }
+        };
+        // Keep inside the room; avoid overlapping earlier obstacles when a
+        // few tries allow it.
+        let mut best = None;
+        for _ in 0..20 {
+            let theta = rng.random_range(0.0..PI);
+            let probe =
+                Obstacle::new(shape.clone(), Pose2::new(0.0, 0.0, theta)).expect("convex shape");
+            let br = probe
+                .bound_radius()
+                .min(0.5 * cfg.room.width.min(cfg.room.height) - 1e-3);
+            let x = rng.random_range(br..=(cfg.room.width - br).max(br));
+            let y = rng.random_range(br..=(cfg.room.height - br).max(br));
+            let candidate =
+                Obstacle::new(shape.clone(), Pose2::new(x, y, theta)).expect("convex shape");
+            let overlaps = placed.iter().any(|p| {
+                p.center().distance(candidate.center())
+                    < p.bound_radius() + candidate.bound_radius()
+            });
+            best = Some(candidate);
+            if !overlaps {
+                break;
+            }
+        }
+        placed.extend(best);
+    }
+    placed
+}
+
+/// A uniformly drawn point whose clearance to walls and obstacles exceeds
+/// `clearance`.
+pub fn free_point(
+    map: &StaticMap,
+    clearance: f32,
+    rng: &mut ChaCha8Rng,
+    tries: u32,
+) -> Option<Point2> {
+    if map.width <= 2.0 * clearance || map.height <= 2.0 * clearance {
+        return None;
+    }
+    (0..tries).find_map(|_| {
+        let p = Point2::new(
+            rng.random_range(clearance..map.width - clearance),
+            rng.random_range(clearance..map.height - clearance),
+        );
+        map.disc_is_free(p, clearance).then_some(p)
+    })
+}
+
+fn spawn_pedestrians(
+    cfg: &ScenarioConfig,
+    map: &StaticMap,
+    robot: Point2,
+    rng: &mut ChaCha8Rng,
+) -> Option<Vec<PedestrianSpawn>> {
+    let p = &cfg.pedestrians;
+    let clearance = p.radius + 0.05;
+    let mut out: Vec<PedestrianSpawn> = Vec::with_capacity(p.count);
+    for _ in 0..p.count {
+        let position = (0..500).find_map(|_| {
+            let q = free_point(map, clearance, rng, 1)?;
+            let ok = q.distance(robot) >= p.start_clearance + cfg.robot.radius
+                && out
+                    .iter()
+                    .all(|o| o.position.distance(q) > 2.0 * p.radius + 0.1);
+            ok.then_some(q)
+        })?;
+        let desired_speed = if p.speed_max > p.speed_min {
+            rng.random_range(p.speed_min..=p.speed_max)
+        } else {
+            p.speed_min
+        };
+        let waypoint = free_point(map, clearance, rng, 500)?;
+        let heading = rng.random_range(-PI..PI);
+        out.push(PedestrianSpawn {
+            position,
+            velocity: Point2::new(desired_speed * heading.cos(), desired_speed * heading.sin()),
+            desired_speed,
+            waypoint,
+        });
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Checks what every generated scenario must satisfy.
+    fn check(cfg: &ScenarioConfig, s: &Scenario) {
+        let r = cfg.robot.radius;
+        let margin = r + cfg.episode.free_margin;
+        let (w, h) = (cfg.room.width, cfg.room.height);
+        for o in s.map.obstacles() {
+            for p in o.outline() {
+                assert!(
+                    p.x >= -1e-3 && p.x <= w + 1e-3 && p.y >= -1e-3 && p.y <= h + 1e-3,
+                    "obstacle outside: {o:?}"
+                );
+            }
+            let d = o.distance(Point2::new(0.0, 0.0)); // shape is sane
+            assert!(d.is_finite());
+        }
+        assert!(s.map.contains(s.start.position()) && s.map.contains(s.goal));
+        assert!(
+            s.map.distance(s.start.position()) > margin,
+            "start not free"
+        );
+        assert!(s.map.distance(s.goal) > margin, "goal not free");
+        assert!(s.start.position().distance(s.goal) >= cfg.episode.min_start_goal_distance);
+        // An independent check of the path on a finer grid than the
+        // generator's.
+        let grid = occupancy(&s.map, 0.05, r + 0.05 * std::f32::consts::FRAC_1_SQRT_2);
+        assert!(
+            grid.reachable(s.start.position(), s.goal),
+            "no path from start to goal"
+        );
+        assert_eq!(s.pedestrians.len(), cfg.pedestrians.count);
+        for p in &s.pedestrians {
+            assert!(s.map.contains(p.position) && s.map.contains(p.waypoint));
+            assert!(s.map.distance(p.position) > cfg.pedestrians.radius);
+        }
+    }
+
+    #[test]
+    fn a_thousand_scenarios_of_each_preset_are_valid() {
+        for name in common::config::PRESETS {
+            let cfg = ScenarioConfig::preset(name).unwrap();
+            for seed in 0..1000 {
+                let s = Scenario::eval(&cfg, seed).unwrap_or_else(|e| panic!("{e}"));
+                assert_eq!(s.map.obstacles().len(), cfg.obstacles.count);
+                check(&cfg, &s);
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_same_world() {
+        let cfg = ScenarioConfig::room_10x15();
+        let (a, b) = (
+            Scenario::eval(&cfg, 17).unwrap(),
+            Scenario::eval(&cfg, 17).unwrap(),
+        );
+        assert_eq!(a.start, b.start);
+        assert_eq!(a.goal, b.goal);
+        assert_eq!(a.pedestrians, b.pedestrians);
+        for (x, y) in a.map.obstacles().iter().zip(b.map.obstacles()) {
+            assert_eq!(x.shape, y.shape);
+            assert_eq!(x.pose, y.pose);
+        }
+        let c = Scenario::eval(&cfg, 18).unwrap();
+        assert_ne!(a.start, c.start);
+    }
+
+    #[test]
+    fn training_and_eval_domains_differ() {
+        assert_ne!(
+            derive_seed(SeedDomain::Train, 5, 0),
+            derive_seed(SeedDomain::Eval, 5, 0)
+        );
+    }
+
+    #[test]
+    fn impossible_configuration_is_an_error_not_a_hang() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.min_start_goal_distance = 30.0; // longer than the diagonal
+        cfg.episode.max_attempts = 3;
+        let e = Scenario::eval(&cfg, 0).unwrap_err().to_string();
+        assert!(
+            e.contains("no reachable goal") && e.contains("3 attempts"),
+            "{e}"
+        );
+
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.obstacles.count = 400;
+        cfg.obstacles.size_min = 1.4;
+        cfg.episode.max_attempts = 2;
+        assert!(Scenario::eval(&cfg, 0).is_err());
+    }
+
+    #[test]
+    fn a_wall_of_obstacles_blocks_the_path() {
+        // A room split by a full-height box: start and goal on opposite
+        // sides can never be joined.
+        let map = StaticMap::new(
+            10.0,
+            4.0,
+            vec![
+                Obstacle::new(
+                    ObstacleShape::Box {
+                        half_extents: Point2::new(0.2, 2.0),
+                    },
+                    Pose2::new(5.0, 2.0, 0.0),
+                )
+                .unwrap(),
+            ],
+        );
+        let grid = occupancy(&map, 0.1, 0.3);
+        assert!(!grid.reachable(Point2::new(1.0, 2.0), Point2::new(9.0, 2.0)));
+        assert!(grid.reachable(Point2::new(1.0, 2.0), Point2::new(1.0, 3.0)));
+        let goals = goal_cells(&map, &grid, Point2::new(1.0, 2.0), 0.5, 3.0);
+        assert!(goals.iter().all(|g| g.x < 5.0));
+        assert!(!goals.is_empty());
+    }
+}
