@@ -35,7 +35,7 @@ impl OccupancyGrid {
     pub fn cell_of(&self, p: Point2) -> Option<(usize, usize)> {
         let (c, r) = (p.x / self.resolution, p.y / self.resolution);
         (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then(|| (c as usize, r as usize))
+            .then_some((c as usize, r as usize))
     }
 
     pub fn center(&self, col: usize, row: usize) -> Point2 {

@@ -12,7 +12,7 @@ use crate::crowd::{Agent, Crowd};
 use crate::lidar::Lidar;
 use crate::reward::reward;
 use crate::robot::{CommandError, Robot};
-use crate::scenario::{Layout, Scenario, ScenarioError, SeedDomain, derive_seed};
+use crate::scenario::{Layout, Scenario, ScenarioError};
 
 /// Where episodes come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,17 +140,7 @@ impl Env {
                 Ok((None, Scenario::eval(cfg, seed)?))
             }
             Mode::Train => {
-                let every = cfg.episode.start_change_every as u64;
-                let block = episode / every;
-                let layout = match layout {
-                    Some(l) if episode % every != 0 => l.clone(),
-                    _ => Layout::generate(
-                        cfg,
-                        derive_seed(SeedDomain::Train, cfg.seeds.train, 2 * block),
-                    )?,
-                };
-                let ep_seed = derive_seed(SeedDomain::Train, cfg.seeds.train, 2 * episode + 1);
-                let scenario = layout.episode(cfg, ep_seed)?;
+                let (layout, scenario) = Scenario::train(cfg, cfg.seeds.train, episode, layout)?;
                 Ok((Some(layout), scenario))
             }
         }

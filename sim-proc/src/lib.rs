@@ -12,6 +12,7 @@
 //! - [`lidar`]: the scan.
 //! - [`reward`]: the reward, term by term.
 //! - [`env`]: episodes, observations, metrics, the step profile.
+//! - [`bench`]: the env-steps-per-second benchmark behind `launch sim-bench`.
 //! - [`render`]: a scenario and an episode drawn to SVG or PNG.
 //!
 //! ```
@@ -27,6 +28,7 @@
 //! # let _ = out;
 //! ```
 
+pub mod bench;
 pub mod crowd;
 pub mod env;
 pub mod lidar;

@@ -22,12 +22,13 @@ pub enum SeedDomain {
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     #[error(
-        "scenario `{scenario}` (seed {seed}): no valid layout after {attempts} attempts: {reason} \
+        "scenario `{scenario}` ({seed}): no valid layout after {attempts} attempts: {reason} \
          (fewer or smaller obstacles, a larger room or a smaller min_start_goal_distance may help)"
     )]
     Infeasible {
         scenario: String,
-        seed: u64,
+        /// Which seed, as the caller knows it, e.g. "eval seed 7".
+        seed: String,
         attempts: u32,
         reason: String,
     },
@@ -78,12 +79,55 @@ pub fn derive_seed(domain: SeedDomain, a: u64, b: u64) -> u64 {
     mix(mix(mix(domain as u64) ^ a) ^ b)
 }
 
+impl ScenarioError {
+    fn with_seed(self, label: String) -> Self {
+        match self {
+            Self::Infeasible {
+                scenario,
+                attempts,
+                reason,
+                ..
+            } => Self::Infeasible {
+                scenario,
+                seed: label,
+                attempts,
+                reason,
+            },
+        }
+    }
+}
+
 impl Scenario {
     /// The evaluation scenario for `seed`.
     pub fn eval(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
         let layout_seed = derive_seed(SeedDomain::Eval, seed, 0);
-        let layout = Layout::generate(cfg, layout_seed)?;
-        layout.episode(cfg, derive_seed(SeedDomain::Eval, seed, 1))
+        let label = || format!("eval seed {seed}");
+        let layout = Layout::generate(cfg, layout_seed).map_err(|e| e.with_seed(label()))?;
+        layout
+            .episode(cfg, derive_seed(SeedDomain::Eval, seed, 1))
+            .map_err(|e| e.with_seed(label()))
+    }
+
+    /// Training episode `episode` (counted from 0) from the training seed
+    /// base `base`, on `layout` (drawn for the episode's block when `None`).
+    pub fn train(
+        cfg: &ScenarioConfig,
+        base: u64,
+        episode: u64,
+        layout: Option<&Layout>,
+    ) -> Result<(Layout, Self), ScenarioError> {
+        let every = cfg.episode.start_change_every as u64;
+        let block = episode / every;
+        let label = || format!("training seed {base}, episode {episode}");
+        let layout = match layout {
+            Some(l) if !episode.is_multiple_of(every) => l.clone(),
+            _ => Layout::generate(cfg, derive_seed(SeedDomain::Train, base, 2 * block))
+                .map_err(|e| e.with_seed(label()))?,
+        };
+        let scenario = layout
+            .episode(cfg, derive_seed(SeedDomain::Train, base, 2 * episode + 1))
+            .map_err(|e| e.with_seed(label()))?;
+        Ok((layout, scenario))
     }
 }
 
@@ -144,7 +188,7 @@ impl Layout {
         }
         Err(ScenarioError::Infeasible {
             scenario: cfg.name.clone(),
-            seed,
+            seed: format!("layout seed {seed}"),
             attempts,
             reason,
         })
@@ -157,7 +201,7 @@ impl Layout {
         let pedestrians = spawn_pedestrians(cfg, &self.map, self.start.position(), &mut rng)
             .ok_or_else(|| ScenarioError::Infeasible {
                 scenario: cfg.name.clone(),
-                seed,
+                seed: format!("episode seed {seed}"),
                 attempts: 1,
                 reason: format!("no room for {} pedestrians", cfg.pedestrians.count),
             })?;

@@ -1,0 +1,26 @@
+//! The td3-dwa command line. One module per subcommand under [`cmd`].
+
+use clap::{Parser, Subcommand};
+
+pub mod cmd;
+
+/// td3-dwa: collision-free robot navigation with DWA, TEB and learned planners.
+#[derive(Debug, Parser)]
+#[command(name = "launch", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    Render(cmd::render::Args),
+    SimBench(cmd::sim_bench::Args),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Render(a) => cmd::render::run(a),
+        Command::SimBench(a) => cmd::sim_bench::run(a),
+    }
+}
