@@ -49,22 +49,15 @@ impl OccupancyGrid {
         !self.occupied[self.index(col, row)]
     }
 
-    /// Whether a 4-connected path of free cells joins the cells of `a` and
-    /// `b`. False if either is off the grid or occupied.
-    pub fn reachable(&self, a: Point2, b: Point2) -> bool {
-        let (Some(start), Some(goal)) = (self.cell_of(a), self.cell_of(b)) else {
-            return false;
-        };
-        if !self.is_free(start.0, start.1) || !self.is_free(goal.0, goal.1) {
-            return false;
-        }
+    /// The free cells that a 4-connected path of free cells joins to the
+    /// cell of `from`, as a mask over `occupied`'s indices; `None` if `from`
+    /// is off the grid or occupied.
+    pub fn reachable_from(&self, from: Point2) -> Option<Vec<bool>> {
+        let start = self.cell_of(from).filter(|&(c, r)| self.is_free(c, r))?;
         let mut seen = vec![false; self.occupied.len()];
         let mut queue = VecDeque::from([start]);
         seen[self.index(start.0, start.1)] = true;
         while let Some((c, r)) = queue.pop_front() {
-            if (c, r) == goal {
-                return true;
-            }
             let neighbours = [
                 (c.wrapping_sub(1), r),
                 (c + 1, r),
@@ -81,7 +74,17 @@ impl OccupancyGrid {
                 }
             }
         }
-        false
+        Some(seen)
+    }
+
+    /// Whether a 4-connected path of free cells joins the cells of `a` and
+    /// `b`. False if either is off the grid or occupied.
+    pub fn reachable(&self, a: Point2, b: Point2) -> bool {
+        let Some(goal) = self.cell_of(b) else {
+            return false;
+        };
+        self.reachable_from(a)
+            .is_some_and(|mask| mask[self.index(goal.0, goal.1)])
     }
 }
 

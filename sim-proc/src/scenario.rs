@@ -6,7 +6,6 @@ use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::collections::VecDeque;
 use std::f32::consts::{PI, TAU};
 
 use crate::world::{Obstacle, ObstacleShape, StaticMap};
@@ -259,37 +258,15 @@ fn goal_cells(
     clearance: f32,
     min_dist: f32,
 ) -> Vec<Point2> {
-    let Some(s) = grid.cell_of(start) else {
+    let Some(mask) = grid.reachable_from(start) else {
         return Vec::new();
     };
-    if !grid.is_free(s.0, s.1) {
-        return Vec::new();
-    }
-    let mut seen = vec![false; grid.occupied.len()];
-    seen[grid.index(s.0, s.1)] = true;
-    let mut queue = VecDeque::from([s]);
-    let mut goals = Vec::new();
-    while let Some((c, r)) = queue.pop_front() {
-        let p = grid.center(c, r);
-        if p.distance(start) >= min_dist && map.distance(p) > clearance {
-            goals.push(p);
-        }
-        for (nc, nr) in [
-            (c.wrapping_sub(1), r),
-            (c + 1, r),
-            (c, r.wrapping_sub(1)),
-            (c, r + 1),
-        ] {
-            if nc < grid.cols && nr < grid.rows {
-                let i = grid.index(nc, nr);
-                if !seen[i] && !grid.occupied[i] {
-                    seen[i] = true;
-                    queue.push_back((nc, nr));
-                }
-            }
-        }
-    }
-    goals
+    (0..grid.rows)
+        .flat_map(|r| (0..grid.cols).map(move |c| (c, r)))
+        .filter(|&(c, r)| mask[grid.index(c, r)])
+        .map(|(c, r)| grid.center(c, r))
+        .filter(|p| p.distance(start) >= min_dist && map.distance(*p) > clearance)
+        .collect()
 }
 
 fn draw_obstacles(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng) -> Vec<Obstacle> {

@@ -199,18 +199,12 @@ impl StaticMap {
     /// Distance from `p` to the nearest obstacle, 0 inside one, or `max`
     /// if none is closer than `max`.
     pub fn obstacle_distance(&self, p: Point2, max: f32) -> f32 {
-        self.bvh
-            .project_point(vec2(p), max, |i, _| {
-                let o = &self.obstacles[i as usize];
-                Some(o.collider.project_point(&o.iso, vec2(p), true))
-            })
-            .map_or(
-                max,
-                |(_, (d, proj))| if proj.is_inside { 0.0 } else { d.min(max) },
-            )
+        self.nearest_obstacle(p, max)
+            .map_or(max, |(_, d)| d.min(max))
     }
 
-    /// The nearest obstacle to `p` within `max`: its index and distance.
+    /// The nearest obstacle to `p` within `max`: its index and distance
+    /// (0 inside it).
     pub fn nearest_obstacle(&self, p: Point2, max: f32) -> Option<(usize, f32)> {
         self.bvh
             .project_point(vec2(p), max, |i, _| {
