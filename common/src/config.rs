@@ -22,6 +22,9 @@ use std::path::{Path, PathBuf};
 use crate::kinematics::VelocityLimits;
 use crate::msg::{MAX_BEAMS, MAX_PEDESTRIANS};
 
+/// The most static obstacles a scenario may ask for.
+pub const MAX_OBSTACLES: usize = 10_000;
+
 /// The preset names, in the order the benchmark runs them.
 pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
 
@@ -611,6 +614,13 @@ impl ScenarioConfig {
                 "at least one shape weight must be > 0",
             );
         }
+        if o.count > MAX_OBSTACLES {
+            return bad(
+                "obstacles.count",
+                o.count.to_string(),
+                &format!("at most {MAX_OBSTACLES}"),
+            );
+        }
         let p = &self.pedestrians;
         if p.speed_min > p.speed_max {
             return bad(
@@ -790,6 +800,10 @@ mod tests {
         assert!(e.contains("obstacles.size_min"), "{e}");
         let e = parse("[lidar]\nbeams = 100000\n").unwrap_err().to_string();
         assert!(e.contains("lidar.beams") && e.contains("100000"), "{e}");
+        let e = parse("[obstacles]\ncount = 1000000000\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("obstacles.count"), "{e}");
         let e = parse("[lidar]\ndropout = 1.5\n").unwrap_err().to_string();
         assert!(e.contains("lidar.dropout"), "{e}");
         let e = parse("[room]\nwidth = nan\n").unwrap_err().to_string();

@@ -303,6 +303,16 @@ fn draw_obstacles(cfg: &ScenarioConfig, rng: &mut ChaCha8Rng) -> Vec<Obstacle> {
                 .collect();
             ObstacleShape::Polygon { vertices }
         };
+        // parry2d refuses degenerate polygons (only possible for tiny
+        // sizes); such an obstacle becomes a disc. The local shape does not
+        // depend on the pose, so the `expect`s below hold.
+        let shape = if Obstacle::new(shape.clone(), Pose2::default()).is_some() {
+            shape
+        } else {
+            ObstacleShape::Circle {
+                radius: 0.5 * o.size_min,
+            }
+        };
         // Keep inside the room; avoid overlapping earlier obstacles when a
         // few tries allow it.
         let mut best = None;
