@@ -4,6 +4,7 @@
 //! - [`gap`]: a reactive gap follower, the simple controller that drives
 //!   episodes for rendering and smoke tests. DWA, TEB and the learned
 //!   planners join it here.
+//! - [`global`]: A* on the inflated static map and the carrot along it.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
@@ -21,6 +22,7 @@ use common::kinematics::Twist;
 use common::msg::Observation;
 
 pub mod gap;
+pub mod global;
 
 /// A local planner.
 pub trait Planner {

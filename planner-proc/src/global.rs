@@ -1,0 +1,384 @@
+//! The global path: A* on the inflated occupancy grid of the static map,
+//! and the carrot a local planner follows at a lookahead along it.
+
+use common::grid::OccupancyGrid;
+use common::kinematics::Point2;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PathError {
+    #[error("start ({x:.2}, {y:.2}) is off the map or inside an inflated obstacle")]
+    BlockedStart { x: f32, y: f32 },
+    #[error("goal ({x:.2}, {y:.2}) is off the map or inside an inflated obstacle")]
+    BlockedGoal { x: f32, y: f32 },
+    #[error("no path from start to goal on the inflated static map")]
+    Unreachable,
+}
+
+/// A polyline from the start to the goal through free cell centres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GlobalPath {
+    pub points: Vec<Point2>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+struct Open {
+    f: f32,
+    g: f32,
+    cell: usize,
+}
+
+impl Eq for Open {}
+
+impl Ord for Open {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Smallest f first; ties broken by largest g (deeper first), then by
+        // cell index, so the search is deterministic.
+        other
+            .f
+            .total_cmp(&self.f)
+            .then(self.g.total_cmp(&other.g))
+            .then(other.cell.cmp(&self.cell))
+    }
+}
+
+impl PartialOrd for Open {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+/// Shortest 8-connected path of free cells from `start` to `goal` (A* with
+/// the octile heuristic; a diagonal move needs both side cells free, so the
+/// path never cuts an occupied corner). The returned points run from
+/// `start` through the cell centres to `goal`.
+pub fn astar(grid: &OccupancyGrid, start: Point2, goal: Point2) -> Result<GlobalPath, PathError> {
+    let s = grid
+        .cell_of(start)
+        .filter(|&(c, r)| grid.is_free(c, r))
+        .ok_or(PathError::BlockedStart {
+            x: start.x,
+            y: start.y,
+        })?;
+    let g = grid
+        .cell_of(goal)
+        .filter(|&(c, r)| grid.is_free(c, r))
+        .ok_or(PathError::BlockedGoal {
+            x: goal.x,
+            y: goal.y,
+        })?;
+    let n = grid.occupied.len();
+    let (si, gi) = (grid.index(s.0, s.1), grid.index(g.0, g.1));
+    let h = |i: usize| {
+        let (c, r) = (i % grid.cols, i / grid.cols);
+        let dx = (c as f32 - g.0 as f32).abs();
+        let dy = (r as f32 - g.1 as f32).abs();
+        dx.max(dy) + (std::f32::consts::SQRT_2 - 1.0) * dx.min(dy)
+    };
+    let mut cost = vec![f32::INFINITY; n];
+    let mut parent = vec![usize::MAX; n];
+    let mut closed = vec![false; n];
+    let mut open = BinaryHeap::new();
+    cost[si] = 0.0;
+    open.push(Open {
+        f: h(si),
+        g: 0.0,
+        cell: si,
+    });
+    while let Some(Open { g: gc, cell, .. }) = open.pop() {
+        if closed[cell] {
+            continue;
+        }
+        closed[cell] = true;
+        if cell == gi {
+            break;
+        }
+        let (c, r) = ((cell % grid.cols) as i64, (cell / grid.cols) as i64);
+        for (dc, dr) in [
+            (-1, 0),
+            (1, 0),
+            (0, -1),
+            (0, 1),
+            (-1, -1),
+            (-1, 1),
+            (1, -1),
+            (1, 1),
+        ] {
+            let (nc, nr) = (c + dc, r + dr);
+            if nc < 0 || nr < 0 || nc >= grid.cols as i64 || nr >= grid.rows as i64 {
+                continue;
+            }
+            let (ncu, nru) = (nc as usize, nr as usize);
+            if !grid.is_free(ncu, nru) {
+                continue;
+            }
+            let diagonal = dc != 0 && dr != 0;
+            if diagonal && !(grid.is_free(ncu, r as usize) && grid.is_free(c as usize, nru)) {
+                continue;
+            }
+            let ni = grid.index(ncu, nru);
+            let step = if diagonal {
+                std::f32::consts::SQRT_2
+            } else {
+                1.0
+            };
+            let ng = gc + step;
+            if ng < cost[ni] {
+                cost[ni] = ng;
+                parent[ni] = cell;
+                open.push(Open {
+                    f: ng + h(ni),
+                    g: ng,
+                    cell: ni,
+                });
+            }
+        }
+    }
+    if !closed[gi] {
+        return Err(PathError::Unreachable);
+    }
+    let mut cells = vec![gi];
+    while let Some(&last) = cells.last() {
+        if last == si {
+            break;
+        }
+        cells.push(parent[last]);
+    }
+    cells.reverse();
+    let mut points = Vec::with_capacity(cells.len() + 2);
+    points.push(start);
+    points.extend(
+        cells[1..cells.len().saturating_sub(1)]
+            .iter()
+            .map(|&i| grid.center(i % grid.cols, i / grid.cols)),
+    );
+    points.push(goal);
+    Ok(GlobalPath { points })
+}
+
+impl GlobalPath {
+    /// Total length, metres.
+    pub fn length(&self) -> f32 {
+        self.points.windows(2).map(|w| w[0].distance(w[1])).sum()
+    }
+
+    /// The point `lookahead` metres along the path beyond the path point
+    /// nearest to `p` (the goal when the rest is shorter).
+    pub fn carrot(&self, p: Point2, lookahead: f32) -> Point2 {
+        let Some(&last) = self.points.last() else {
+            return p;
+        };
+        // The nearest point on any segment.
+        let mut best = (f32::INFINITY, 0usize, 0.0f32);
+        for (i, w) in self.points.windows(2).enumerate() {
+            let (a, b) = (w[0], w[1]);
+            let (dx, dy) = (b.x - a.x, b.y - a.y);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let q = Point2::new(a.x + t * dx, a.y + t * dy);
+            let d = q.distance(p);
+            if d < best.0 {
+                best = (d, i, t);
+            }
+        }
+        let (_, mut i, t) = best;
+        let mut left = lookahead;
+        let mut from = {
+            let (a, b) = (
+                self.points[i],
+                self.points.get(i + 1).copied().unwrap_or(last),
+            );
+            Point2::new(a.x + t * (b.x - a.x), a.y + t * (b.y - a.y))
+        };
+        while i + 1 < self.points.len() {
+            let to = self.points[i + 1];
+            let seg = from.distance(to);
+            if seg >= left {
+                let k = left / seg;
+                return Point2::new(from.x + k * (to.x - from.x), from.y + k * (to.y - from.y));
+            }
+            left -= seg;
+            from = to;
+            i += 1;
+        }
+        last
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(rows: &[&str]) -> OccupancyGrid {
+        // Rows given top (largest y) first, '#' occupied.
+        let mut g = OccupancyGrid::new(rows[0].len() as f32, rows.len() as f32, 1.0);
+        for (k, row) in rows.iter().enumerate() {
+            let r = rows.len() - 1 - k;
+            for (c, ch) in row.chars().enumerate() {
+                let i = g.index(c, r);
+                g.occupied[i] = ch == '#';
+            }
+        }
+        g
+    }
+
+    fn cell(c: usize, r: usize) -> Point2 {
+        Point2::new(c as f32 + 0.5, r as f32 + 0.5)
+    }
+
+    #[test]
+    fn straight_and_diagonal_shortest_paths() {
+        let g = grid(&[".....", ".....", "....."]);
+        let p = astar(&g, cell(0, 1), cell(4, 1)).unwrap();
+        assert!((p.length() - 4.0).abs() < 1e-5);
+        let p = astar(&g, cell(0, 0), cell(2, 2)).unwrap();
+        assert!((p.length() - 2.0 * std::f32::consts::SQRT_2).abs() < 1e-5);
+    }
+
+    #[test]
+    fn goes_around_a_wall_by_the_shortest_side() {
+        let g = grid(&[
+            ".......", //
+            "...#...", //
+            "...#...", //
+            "...#...", //
+            ".......", //
+            ".......", //
+        ]);
+        // Around an end of a 3-cell wall without cutting its corners: one
+        // diagonal, two straight moves past the end, and the same mirrored.
+        let p = astar(&g, cell(1, 3), cell(5, 3)).unwrap();
+        let want = 4.0 + 2.0 * std::f32::consts::SQRT_2;
+        assert!((p.length() - want).abs() < 1e-4, "{}", p.length());
+        assert!((p.length() - dijkstra(&g, (1, 3), (5, 3))).abs() < 1e-4);
+        for q in &p.points {
+            let (c, r) = g.cell_of(*q).unwrap();
+            assert!(g.is_free(c, r));
+        }
+    }
+
+    #[test]
+    fn reports_an_unreachable_goal_and_blocked_ends() {
+        let g = grid(&["..#..", "..#..", "..#.."]);
+        assert_eq!(
+            astar(&g, cell(0, 0), cell(4, 0)),
+            Err(PathError::Unreachable)
+        );
+        assert!(matches!(
+            astar(&g, cell(2, 0), cell(4, 0)),
+            Err(PathError::BlockedStart { .. })
+        ));
+        assert!(matches!(
+            astar(&g, cell(0, 0), cell(9, 0)),
+            Err(PathError::BlockedGoal { .. })
+        ));
+    }
+
+    #[test]
+    fn never_cuts_an_occupied_corner() {
+        let g = grid(&["..", "#."]);
+        // From (0,1) to (1,0): the diagonal would cut the occupied (0,0).
+        let p = astar(&g, cell(0, 1), cell(1, 0)).unwrap();
+        assert!((p.length() - 2.0).abs() < 1e-5, "{:?}", p.points);
+    }
+
+    #[test]
+    fn matches_dijkstra_on_random_grids() {
+        let mut state = 12345u64;
+        let mut rand = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..200 {
+            let mut g = OccupancyGrid::new(12.0, 9.0, 1.0);
+            for o in g.occupied.iter_mut() {
+                *o = rand() % 100 < 30;
+            }
+            let (a, b) = ((0, 0), (11, 8));
+            let ia = g.index(a.0, a.1);
+            let ib = g.index(b.0, b.1);
+            g.occupied[ia] = false;
+            g.occupied[ib] = false;
+            let want = dijkstra(&g, a, b);
+            match astar(&g, cell(a.0, a.1), cell(b.0, b.1)) {
+                Ok(p) => assert!((p.length() - want).abs() < 1e-3, "{} vs {want}", p.length()),
+                Err(PathError::Unreachable) => assert!(want.is_infinite()),
+                Err(e) => panic!("{e}"),
+            }
+        }
+    }
+
+    #[test]
+    fn carrot_walks_along_the_path() {
+        let path = GlobalPath {
+            points: vec![
+                Point2::new(0.0, 0.0),
+                Point2::new(4.0, 0.0),
+                Point2::new(4.0, 4.0),
+            ],
+        };
+        assert_eq!(
+            path.carrot(Point2::new(1.0, 0.5), 2.0),
+            Point2::new(3.0, 0.0)
+        );
+        assert_eq!(
+            path.carrot(Point2::new(3.5, 0.0), 2.0),
+            Point2::new(4.0, 1.5)
+        );
+        assert_eq!(
+            path.carrot(Point2::new(4.0, 3.0), 5.0),
+            Point2::new(4.0, 4.0)
+        );
+    }
+
+    /// Plain Dijkstra with the same move rules, for reference.
+    fn dijkstra(g: &OccupancyGrid, a: (usize, usize), b: (usize, usize)) -> f32 {
+        let n = g.occupied.len();
+        let mut d = vec![f32::INFINITY; n];
+        let mut done = vec![false; n];
+        d[g.index(a.0, a.1)] = 0.0;
+        while let Some(u) = (0..n)
+            .filter(|&i| !done[i] && d[i].is_finite())
+            .min_by(|&i, &j| d[i].total_cmp(&d[j]))
+        {
+            done[u] = true;
+            let (c, r) = ((u % g.cols) as i64, (u / g.cols) as i64);
+            for (dc, dr) in [
+                (-1, 0),
+                (1, 0),
+                (0, -1),
+                (0, 1),
+                (-1, -1),
+                (-1, 1),
+                (1, -1),
+                (1, 1),
+            ] {
+                let (nc, nr) = (c + dc, r + dr);
+                if nc < 0 || nr < 0 || nc >= g.cols as i64 || nr >= g.rows as i64 {
+                    continue;
+                }
+                let (ncu, nru) = (nc as usize, nr as usize);
+                if !g.is_free(ncu, nru) {
+                    continue;
+                }
+                let diag = dc != 0 && dr != 0;
+                if diag && !(g.is_free(ncu, r as usize) && g.is_free(c as usize, nru)) {
+                    continue;
+                }
+                let v = g.index(ncu, nru);
+                let w = d[u] + if diag { std::f32::consts::SQRT_2 } else { 1.0 };
+                if w < d[v] {
+                    d[v] = w;
+                }
+            }
+        }
+        d[g.index(b.0, b.1)]
+    }
+}
