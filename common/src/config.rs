@@ -23,7 +23,10 @@ use crate::kinematics::VelocityLimits;
 use crate::msg::{MAX_BEAMS, MAX_PEDESTRIANS};
 
 /// The most static obstacles a scenario may ask for.
-pub const MAX_OBSTACLES: usize = 10_000;
+pub const MAX_OBSTACLES: usize = 1_000;
+
+/// The most layouts a scenario may try before giving up.
+pub const MAX_ATTEMPTS: u32 = 10_000;
 
 /// The preset names, in the order the benchmark runs them.
 pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
@@ -43,9 +46,10 @@ pub enum ConfigError {
         field: String,
         message: String,
     },
-    #[error("scenario `{scenario}`: field `{field}` = {value}: {reason}")]
+    #[error("{origin}: field `{field}` = {value}: {reason}")]
     Invalid {
-        scenario: String,
+        /// The file, or the scenario when it came from no file.
+        origin: String,
         field: &'static str,
         value: String,
         reason: String,
@@ -504,7 +508,8 @@ impl ScenarioConfig {
             None => plain,
             Some(preset) => {
                 // Second pass: the file's tables laid over the preset's.
-                let base = Self::preset(preset)?;
+                let base =
+                    Self::preset(preset).map_err(|e| parse_err("preset".into(), e.to_string()))?;
                 let mut merged = toml::Table::try_from(&base)
                     .map_err(|e| parse_err("preset".into(), e.to_string()))?;
                 let file: toml::Table = toml::from_str(text)
@@ -519,7 +524,20 @@ impl ScenarioConfig {
                 cfg
             }
         };
-        cfg.validate()?;
+        cfg.validate().map_err(|e| match e {
+            ConfigError::Invalid {
+                field,
+                value,
+                reason,
+                ..
+            } => ConfigError::Invalid {
+                origin: format!("scenario file {}", path.display()),
+                field,
+                value,
+                reason,
+            },
+            other => other,
+        })?;
         Ok(cfg)
     }
 
@@ -531,7 +549,7 @@ impl ScenarioConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |field: &'static str, value: String, reason: &str| {
             Err(ConfigError::Invalid {
-                scenario: self.name.clone(),
+                origin: format!("scenario `{}`", self.name),
                 field,
                 value,
                 reason: reason.to_string(),
@@ -607,11 +625,15 @@ impl ScenarioConfig {
                 &format!("must not exceed obstacles.size_max = {}", o.size_max),
             );
         }
-        if o.count > 0 && o.weight_box + o.weight_circle + o.weight_polygon <= 0.0 {
+        let total = o.weight_box + o.weight_circle + o.weight_polygon;
+        if o.count > 0 && !(total > 0.0 && total.is_finite()) {
             return bad(
                 "obstacles.weight_box",
-                o.weight_box.to_string(),
-                "at least one shape weight must be > 0",
+                format!(
+                    "{} + {} + {}",
+                    o.weight_box, o.weight_circle, o.weight_polygon
+                ),
+                "the shape weights must add up to a finite number > 0",
             );
         }
         if o.count > MAX_OBSTACLES {
@@ -663,8 +685,46 @@ impl ScenarioConfig {
         if self.episode.start_change_every == 0 {
             return bad("episode.start_change_every", "0".into(), "must be >= 1");
         }
-        if self.episode.max_attempts == 0 {
-            return bad("episode.max_attempts", "0".into(), "must be >= 1");
+        if !(1..=MAX_ATTEMPTS).contains(&self.episode.max_attempts) {
+            return bad(
+                "episode.max_attempts",
+                self.episode.max_attempts.to_string(),
+                &format!("must lie in 1..={MAX_ATTEMPTS}"),
+            );
+        }
+        if self.episode.dt > 1.0 {
+            return bad(
+                "episode.dt",
+                self.episode.dt.to_string(),
+                "must be at most 1 s",
+            );
+        }
+        let fov = self.pedestrians.social.fov_half_angle_deg;
+        if !(0.0..=180.0).contains(&fov) {
+            return bad(
+                "pedestrians.social.fov_half_angle_deg",
+                fov.to_string(),
+                "must lie in [0, 180]",
+            );
+        }
+        let r = &self.reward;
+        for (field, v) in [
+            ("reward.progress", r.progress),
+            ("reward.goal", r.goal),
+            ("reward.collision", r.collision),
+            ("reward.proximity", r.proximity),
+            ("reward.time", r.time),
+        ] {
+            if !v.is_finite() {
+                return bad(field, v.to_string(), "must be a finite number");
+            }
+        }
+        if self.obstacles.size_max >= self.room.width.min(self.room.height) {
+            return bad(
+                "obstacles.size_max",
+                self.obstacles.size_max.to_string(),
+                "must be smaller than the room's shorter side",
+            );
         }
         let cells = (self.room.width / self.episode.grid_resolution) as f64
             * (self.room.height / self.episode.grid_resolution) as f64;

@@ -88,6 +88,70 @@ impl OccupancyGrid {
     }
 }
 
+impl OccupancyGrid {
+    /// A copy with every cell whose centre lies within `radius` of an
+    /// occupied cell's centre, or of the grid's border (the room's walls),
+    /// marked occupied: the configuration space of a disc of that radius.
+    pub fn inflated(&self, radius: f32) -> OccupancyGrid {
+        let mut out = self.clone();
+        let res = self.resolution;
+        let k = (radius / res).ceil() as i64;
+        let r2 = (radius / res) * (radius / res);
+        for row in 0..self.rows {
+            for col in 0..self.cols {
+                let c = self.center(col, row);
+                let wall =
+                    c.x.min(c.y)
+                        .min(self.cols as f32 * res - c.x)
+                        .min(self.rows as f32 * res - c.y);
+                if wall < radius {
+                    let i = self.index(col, row);
+                    out.occupied[i] = true;
+                }
+            }
+        }
+        // Stamp a disc around each occupied cell that borders a free one
+        // (interior cells are covered by their border's discs).
+        for row in 0..self.rows {
+            for col in 0..self.cols {
+                if !self.occupied[self.index(col, row)] {
+                    continue;
+                }
+                let border = [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)]
+                    .iter()
+                    .any(|(dc, dr)| {
+                        let (nc, nr) = (col as i64 + dc, row as i64 + dr);
+                        nc >= 0
+                            && nr >= 0
+                            && (nc as usize) < self.cols
+                            && (nr as usize) < self.rows
+                            && !self.occupied[self.index(nc as usize, nr as usize)]
+                    });
+                if !border {
+                    continue;
+                }
+                for dr in -k..=k {
+                    for dc in -k..=k {
+                        if (dc * dc + dr * dr) as f32 > r2 {
+                            continue;
+                        }
+                        let (nc, nr) = (col as i64 + dc, row as i64 + dr);
+                        if nc >= 0
+                            && nr >= 0
+                            && (nc as usize) < self.cols
+                            && (nr as usize) < self.rows
+                        {
+                            let i = self.index(nc as usize, nr as usize);
+                            out.occupied[i] = true;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -108,5 +172,20 @@ mod tests {
         assert!(!g.reachable(a, b));
         assert!(!g.reachable(a, Point2::new(7.0, 0.5)));
         assert!(!g.reachable(a, Point2::new(2.5, 0.5)));
+    }
+
+    #[test]
+    fn inflation_grows_obstacles_and_walls() {
+        let mut g = OccupancyGrid::new(2.0, 2.0, 0.1);
+        let i = g.index(10, 10);
+        g.occupied[i] = true;
+        let f = g.inflated(0.25);
+        // Centre (1.05, 1.05); cells within 0.25 m of it are occupied.
+        assert!(!f.is_free(12, 10) && !f.is_free(10, 8) && !f.is_free(12, 11));
+        assert!(f.is_free(13, 10) && f.is_free(10, 6));
+        // The walls: the outer 2 rings (centres 0.05 and 0.15 from the edge).
+        assert!(!f.is_free(0, 5) && !f.is_free(1, 5) && !f.is_free(5, 19));
+        assert!(f.is_free(3, 5));
+        assert!(g.is_free(0, 5), "the original is unchanged");
     }
 }

@@ -46,6 +46,12 @@ impl Pose2 {
         Point2::new(c * dx + s * dy, -s * dx + c * dy)
     }
 
+    /// A pose given in this pose's frame, expressed in the world frame.
+    pub fn compose(&self, p: Pose2) -> Pose2 {
+        let w = self.to_world(p.position());
+        Pose2::new(w.x, w.y, wrap_angle(self.theta + p.theta))
+    }
+
     /// A point of this pose's frame expressed in the world frame.
     pub fn to_world(&self, p: Point2) -> Point2 {
         let (s, c) = self.theta.sin_cos();

@@ -5,6 +5,7 @@
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
+//! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //!
 //! ```
@@ -21,3 +22,4 @@ pub mod config;
 pub mod grid;
 pub mod kinematics;
 pub mod msg;
+pub mod planner_config;

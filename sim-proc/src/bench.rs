@@ -6,8 +6,16 @@ use common::config::ScenarioConfig;
 use common::kinematics::Twist;
 use std::time::{Duration, Instant};
 
-use crate::env::{Env, Mode, Profile};
+use crate::env::{Env, Mode, Profile, StepError};
 use crate::scenario::ScenarioError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("scenario `{scenario}`: {source}")]
+    Step { scenario: String, source: StepError },
+}
 
 #[derive(Debug, Clone)]
 pub struct BenchResult {
@@ -43,7 +51,7 @@ pub fn seek_goal(env: &Env) -> Twist {
 
 /// Runs `steps` training steps of `cfg` (resetting at each episode's end)
 /// and times them. `profile` adds the per-part timers (which cost a little).
-pub fn run(cfg: &ScenarioConfig, steps: u64, profile: bool) -> Result<BenchResult, ScenarioError> {
+pub fn run(cfg: &ScenarioConfig, steps: u64, profile: bool) -> Result<BenchResult, BenchError> {
     let mut env = Env::new(cfg.clone(), Mode::Train)?;
     if profile {
         env.enable_profile();
@@ -52,7 +60,10 @@ pub fn run(cfg: &ScenarioConfig, steps: u64, profile: bool) -> Result<BenchResul
     let t0 = Instant::now();
     for _ in 0..steps {
         let cmd = seek_goal(&env);
-        let out = env.step(cmd).expect("finite command on a running episode");
+        let out = env.step(cmd).map_err(|source| BenchError::Step {
+            scenario: cfg.name.clone(),
+            source,
+        })?;
         if out.outcome.is_terminal() {
             episodes += 1;
             env.reset()?;

@@ -16,7 +16,7 @@
 //! Speeds are capped at `max_speed_factor * v0_a`. After each step a
 //! pedestrian pushed into a wall or obstacle is moved back to its surface.
 
-use common::config::{PedestrianConfig, PedestrianModel};
+use common::config::{PedestrianConfig, PedestrianModel, SocialForceConfig};
 use common::kinematics::Point2;
 use rand_chacha::ChaCha8Rng;
 
@@ -141,11 +141,7 @@ impl Crowd {
                 if norm(r) > s.cutoff {
                     continue;
                 }
-                let fab = repulsion(r, b.velocity, s.v0, s.sigma, s.step_time);
-                // -fab points towards the other agent: is it in view?
-                let fn_ = norm(fab);
-                let seen = -(e.x * fab.x + e.y * fab.y) >= fn_ * cos_fov;
-                f = add(f, scale(fab, if seen { 1.0 } else { s.behind_weight }));
+                f = add(f, weighted_repulsion(e, r, b.velocity, s, cos_fov));
             }
             // Walls.
             let p = pa.position;
@@ -192,8 +188,9 @@ impl Crowd {
                 v = scale(v, cap / speed);
             }
             p.velocity = v;
+            let before = p.position;
             p.position = add(p.position, scale(v, dt));
-            resolve_penetration(map, p);
+            resolve_penetration(map, p, before);
             p.waypoint_age += dt;
             if p.position.distance(p.waypoint) < cfg.waypoint_tolerance
                 || p.waypoint_age > cfg.waypoint_timeout_s
@@ -233,6 +230,22 @@ pub fn repulsion(r: Point2, v_b: Point2, v0: f32, sigma: f32, step_time: f32) ->
     scale(g, v0 / sigma * (-b / sigma).exp())
 }
 
+/// [`repulsion`] weighted by the field of view: full strength when the
+/// other agent lies within `acos(cos_fov)` of the walking direction `e`,
+/// `behind_weight` otherwise.
+pub fn weighted_repulsion(
+    e: Point2,
+    r: Point2,
+    v_b: Point2,
+    s: &SocialForceConfig,
+    cos_fov: f32,
+) -> Point2 {
+    let fab = repulsion(r, v_b, s.v0, s.sigma, s.step_time);
+    // -fab points towards the other agent.
+    let seen = -(e.x * fab.x + e.y * fab.y) >= norm(fab) * cos_fov;
+    scale(fab, if seen { 1.0 } else { s.behind_weight })
+}
+
 fn bounce(x: &mut f32, v: &mut f32, lo: f32, hi: f32) {
     if *x < lo {
         *x = (2.0 * lo - *x).min(hi);
@@ -244,41 +257,49 @@ fn bounce(x: &mut f32, v: &mut f32, lo: f32, hi: f32) {
 }
 
 /// Moves a pedestrian that overlaps a wall or an obstacle back out, and
-/// removes the part of its velocity that points inwards.
-fn resolve_penetration(map: &StaticMap, p: &mut Pedestrian) {
+/// removes the part of its velocity that points inwards. Pushes from one
+/// obstacle can land in another (or in a wall): a few rounds settle it,
+/// and a pedestrian still wedged goes back to `before` and stops.
+fn resolve_penetration(map: &StaticMap, p: &mut Pedestrian, before: Point2) {
     let r = p.radius;
-    p.position.x = p.position.x.clamp(r, map.width - r);
-    p.position.y = p.position.y.clamp(r, map.height - r);
-    if let Some((i, d)) = map.nearest_obstacle(p.position, r) {
+    for _ in 0..4 {
+        p.position.x = p.position.x.clamp(r, map.width - r);
+        p.position.y = p.position.y.clamp(r, map.height - r);
+        let Some((i, d)) = map.nearest_obstacle(p.position, r) else {
+            return;
+        };
         if d >= r {
             return;
         }
         let o = &map.obstacles()[i];
+        // Outward normal: from the surface point, or (inside) from the
+        // centre, or (at the centre) any direction.
         let q = o.closest_point(p.position);
+        let c = o.center();
         let mut n = Point2::new(p.position.x - q.x, p.position.y - q.y);
         if d <= 1e-6 {
-            let c = o.center();
             n = Point2::new(p.position.x - c.x, p.position.y - c.y);
         }
-        let nn = norm(n).max(1e-6);
-        let n = scale(n, 1.0 / nn);
+        if norm(n) < 1e-6 {
+            n = Point2::new(1.0, 0.0);
+        }
+        let n = scale(n, 1.0 / norm(n));
         let base = if d <= 1e-6 { p.position } else { q };
-        // From the surface point (or, deep inside, from where we are) out
-        // along the normal until the disc clears.
         let mut pos = add(base, scale(n, r + 1e-3));
         let mut k = 0;
-        while o.distance(pos) < r && k < 20 {
+        while o.distance(pos) < r && k < 40 {
             pos = add(pos, scale(n, 0.05));
             k += 1;
         }
-        p.position = Point2::new(
-            pos.x.clamp(r, map.width - r),
-            pos.y.clamp(r, map.height - r),
-        );
+        p.position = pos;
         let vn = p.velocity.x * n.x + p.velocity.y * n.y;
         if vn < 0.0 {
             p.velocity = Point2::new(p.velocity.x - vn * n.x, p.velocity.y - vn * n.y);
         }
+    }
+    if map.distance(p.position) < r {
+        p.position = before;
+        p.velocity = Point2::default();
     }
 }
 
@@ -309,6 +330,62 @@ mod tests {
         let towards = repulsion(Point2::new(1.0, 0.0), Point2::new(1.0, 0.0), 2.1, 0.3, 0.4);
         let away = repulsion(Point2::new(1.0, 0.0), Point2::new(-1.0, 0.0), 2.1, 0.3, 0.4);
         assert!(towards.x > away.x);
+    }
+
+    #[test]
+    fn agents_behind_push_at_half_strength() {
+        let s = SocialForceConfig::default();
+        let cos_fov = s.fov_half_angle_deg.to_radians().cos();
+        let e = Point2::new(1.0, 0.0);
+        // The other agent 0.8 m ahead (r = x_a - x_b points back) and 0.8 m behind.
+        let ahead = weighted_repulsion(e, Point2::new(-0.8, 0.0), Point2::default(), &s, cos_fov);
+        let behind = weighted_repulsion(e, Point2::new(0.8, 0.0), Point2::default(), &s, cos_fov);
+        assert!(ahead.x < 0.0 && behind.x > 0.0);
+        assert!(
+            (behind.x / -ahead.x - 0.5).abs() < 1e-5,
+            "{ahead:?} {behind:?}"
+        );
+        // 90 degrees to the side is within the 100-degree half-angle.
+        let side = weighted_repulsion(e, Point2::new(0.0, -0.8), Point2::default(), &s, cos_fov);
+        assert!((norm(side) - norm(ahead)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_pedestrian_pushed_towards_a_wall_and_an_obstacle_ends_up_clear() {
+        use crate::world::{Obstacle, ObstacleShape};
+        use common::kinematics::Pose2;
+        // A circle 0.3 m from the west wall: a 0.25 m pedestrian fits
+        // nowhere in between.
+        let map = StaticMap::new(
+            10.0,
+            10.0,
+            vec![
+                Obstacle::new(
+                    ObstacleShape::Circle { radius: 0.5 },
+                    Pose2::new(0.8, 5.0, 0.0),
+                )
+                .unwrap(),
+            ],
+        );
+        for start in [
+            Point2::new(0.8, 5.0),
+            Point2::new(0.2, 5.0),
+            Point2::new(1.1, 5.1),
+        ] {
+            let mut p = Pedestrian {
+                position: start,
+                velocity: Point2::new(-1.0, 0.0),
+                radius: 0.25,
+                desired_speed: 1.0,
+                waypoint: Point2::default(),
+                waypoint_age: 0.0,
+            };
+            resolve_penetration(&map, &mut p, Point2::new(2.0, 5.0));
+            assert!(
+                map.distance(p.position) >= p.radius - 1e-4,
+                "{start:?} -> {p:?}"
+            );
+        }
     }
 
     #[test]

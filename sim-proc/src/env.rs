@@ -14,6 +14,12 @@ use crate::reward::reward;
 use crate::robot::{CommandError, Robot};
 use crate::scenario::{Layout, Scenario, ScenarioError};
 
+/// The seed of an episode's own random stream (waypoints, sensor noise):
+/// not the stream that drew its goal and pedestrians.
+fn stream_seed(episode_seed: u64) -> u64 {
+    crate::scenario::derive_seed(crate::scenario::SeedDomain::Stream, episode_seed, 0)
+}
+
 /// Where episodes come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Mode {
@@ -100,7 +106,7 @@ impl Env {
         let mut env = Self {
             lidar: Lidar::new(&cfg.lidar),
             ranges: vec![0.0; cfg.lidar.beams],
-            rng: ChaCha8Rng::seed_from_u64(scenario.episode_seed),
+            rng: ChaCha8Rng::seed_from_u64(stream_seed(scenario.episode_seed)),
             cfg,
             mode,
             layout,
@@ -156,7 +162,7 @@ impl Env {
         self.episode = next;
         self.robot = Robot::new(&self.cfg.robot, self.scenario.start);
         self.crowd = Crowd::new(&self.cfg.pedestrians, &self.scenario.pedestrians);
-        self.rng = ChaCha8Rng::seed_from_u64(self.scenario.episode_seed);
+        self.rng = ChaCha8Rng::seed_from_u64(stream_seed(self.scenario.episode_seed));
         self.begin();
         if let (Some(p), Some(t0)) = (&mut self.profile, t0) {
             p.resets += 1;
@@ -302,23 +308,24 @@ impl Env {
         obs.scan.range_max = self.lidar.range_max;
         obs.scan.len = self.ranges.len() as u32;
         obs.scan.ranges[..self.ranges.len()].copy_from_slice(&self.ranges);
-        let origin = self.robot.pose.position();
-        let range = self.lidar.range_max;
+        // The pedestrians the LiDAR sees: those some beam ends on. That
+        // accounts for range, field of view, and occlusion by obstacles and
+        // by other pedestrians, as the sensor itself does.
+        let mut seen = [false; MAX_PEDESTRIANS];
+        for &h in self.lidar.pedestrian_hits() {
+            if let Some(s) = seen.get_mut(h as usize) {
+                *s = true;
+            }
+        }
         let mut n = 0;
-        for p in &self.crowd.pedestrians {
-            if n == MAX_PEDESTRIANS {
-                break;
-            }
-            let d = origin.distance(p.position);
-            if d - p.radius > range {
-                continue;
-            }
-            // In line of sight: no static obstacle before its near side.
-            let visible = d <= p.radius || {
-                let dir = Point2::new((p.position.x - origin.x) / d, (p.position.y - origin.y) / d);
-                self.scenario.map.cast_ray(origin, dir, d) >= d - p.radius
-            };
-            if visible {
+        for (j, p) in self
+            .crowd
+            .pedestrians
+            .iter()
+            .enumerate()
+            .take(MAX_PEDESTRIANS)
+        {
+            if seen[j] {
                 obs.pedestrians[n] = PedestrianObs {
                     position: p.position,
                     velocity: p.velocity,
@@ -498,8 +505,11 @@ mod tests {
         cfg.pedestrians.model = PedestrianModel::ConstantVelocity;
         let mut env = Env::eval(cfg, 1).unwrap();
         let p = env.robot.pose.position();
-        env.crowd.pedestrians[0].position = Point2::new(p.x + 0.44, p.y);
+        // 0.46 m apart, 0.45 m of radii: clear now, touching after the
+        // pedestrian's 0.02 m step towards the robot.
+        env.crowd.pedestrians[0].position = Point2::new(p.x + 0.46, p.y);
         env.crowd.pedestrians[0].velocity = Point2::new(-0.2, 0.0);
+        assert!(env.clearance() > 0.0);
         let out = env.step(Twist::default()).unwrap();
         assert_eq!(out.outcome, Outcome::Collision);
     }
@@ -624,8 +634,23 @@ mod tests {
         place(&mut env, vec![wall], Pose2::new(3.0, 7.5, 0.0));
         env.crowd.pedestrians[0].position = Point2::new(7.0, 7.5); // behind
         env.crowd.pedestrians[1].position = Point2::new(3.0, 10.0); // in view
+        env.begin(); // rescan with the pedestrians where they now are
         let obs = env.observation();
         assert_eq!(obs.pedestrian_count, 1);
         assert_eq!(obs.pedestrians()[0].position, Point2::new(3.0, 10.0));
+
+        // One pedestrian wholly behind another is hidden too.
+        env.crowd.pedestrians[0].position = Point2::new(3.0, 12.0);
+        env.begin();
+        assert_eq!(env.observation().pedestrian_count, 1);
+
+        // A 90-degree LiDAR facing +x does not see the one at +y.
+        env.cfg.lidar.fov_deg = 90.0;
+        env.lidar = Lidar::new(&env.cfg.lidar);
+        env.crowd.pedestrians[0].position = Point2::new(4.5, 7.0); // ahead, before the wall
+        env.begin();
+        let obs = env.observation();
+        assert_eq!(obs.pedestrian_count, 1);
+        assert_eq!(obs.pedestrians()[0].position, Point2::new(4.5, 7.0));
     }
 }

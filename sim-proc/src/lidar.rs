@@ -31,7 +31,12 @@ pub struct Lidar {
     local_dirs: Vec<Point2>,
     /// Beam directions in the world frame for the current scan.
     dirs: Vec<Point2>,
+    /// Per beam of the last scan, the pedestrian it hit, or `NO_HIT`.
+    hits: Vec<u32>,
 }
+
+/// A beam that hit no pedestrian.
+pub const NO_HIT: u32 = u32::MAX;
 
 impl Lidar {
     pub fn new(cfg: &LidarConfig) -> Self {
@@ -61,11 +66,18 @@ impl Lidar {
             dropout: cfg.dropout,
             local_dirs,
             dirs: Vec::with_capacity(n),
+            hits: vec![NO_HIT; n],
         }
     }
 
     pub fn beams(&self) -> usize {
         self.local_dirs.len()
+    }
+
+    /// Per beam of the last scan, the index of the pedestrian it hit (the
+    /// nearest thing on that beam), or [`NO_HIT`].
+    pub fn pedestrian_hits(&self) -> &[u32] {
+        &self.hits
     }
 
     /// The world direction of beam `i` in the last scan.
@@ -109,20 +121,36 @@ impl Lidar {
             dirs: &self.dirs,
         };
         map.for_each_obstacle_in(lo, hi, |o| {
-            sweep.shape(ranges, o.center(), o.bound_radius(), |dir, max| {
-                o.cast_ray(origin, dir, max)
-            });
+            sweep.shape(
+                ranges,
+                o.center(),
+                o.bound_radius(),
+                |dir, max| o.cast_ray(origin, dir, max),
+                |_| {},
+            );
         });
-        for p in pedestrians {
-            sweep.shape(ranges, p.position, p.radius, |dir, max| {
-                ray_circle(origin, dir, p.position, p.radius, max)
-            });
+        // Pedestrians last: a beam a pedestrian lowers ends on it.
+        let hits = &mut self.hits;
+        hits.iter_mut().for_each(|h| *h = NO_HIT);
+        for (j, p) in pedestrians.iter().enumerate() {
+            sweep.shape(
+                ranges,
+                p.position,
+                p.radius,
+                |dir, max| ray_circle(origin, dir, p.position, p.radius, max),
+                |i| hits[i] = j as u32,
+            );
         }
         if self.noise.is_some() || self.dropout > 0.0 {
-            for r in ranges.iter_mut() {
+            for (r, h) in ranges.iter_mut().zip(self.hits.iter_mut()) {
                 if self.dropout > 0.0 && rng.random_bool(self.dropout as f64) {
                     *r = self.range_max;
-                } else if let Some(noise) = &self.noise {
+                    *h = NO_HIT;
+                } else if let Some(noise) = &self.noise
+                    && *r < self.range_max
+                {
+                    // Noise on returns only: a beam that hit nothing still
+                    // reads the maximum range.
                     *r = (*r + noise.sample(rng)).clamp(0.0, self.range_max);
                 }
             }
@@ -142,13 +170,15 @@ struct Sweep<'a> {
 
 impl Sweep<'_> {
     /// Lowers `ranges` where beams hit the shape bounded by the circle
-    /// (`center`, `radius`); `hit(dir, max)` is the exact test.
+    /// (`center`, `radius`); `hit(dir, max)` is the exact test, and
+    /// `lowered(i)` is told of each beam the shape lowered.
     fn shape(
         &self,
         ranges: &mut [f32],
         center: Point2,
         radius: f32,
         hit: impl Fn(Point2, f32) -> Option<f32>,
+        mut lowered: impl FnMut(usize),
     ) {
         let n = ranges.len();
         let d = self.origin.distance(center);
@@ -160,7 +190,10 @@ impl Sweep<'_> {
             if near < ranges[i]
                 && let Some(t) = hit(self.dirs[i], ranges[i])
             {
-                ranges[i] = ranges[i].min(t);
+                if t < ranges[i] {
+                    ranges[i] = t;
+                    lowered(i);
+                }
             }
         };
         if d <= radius || self.angle_increment == 0.0 {
@@ -179,8 +212,16 @@ impl Sweep<'_> {
                 test(k.rem_euclid(n as i64) as usize);
             }
         } else {
-            for k in first.max(0)..=last.min(n as i64 - 1) {
-                test(k as usize);
+            // The span may straddle the half-turn behind the robot, so look
+            // for its beams one turn either side as well.
+            let turn = std::f32::consts::TAU / self.angle_increment;
+            for shift in [-turn, 0.0, turn] {
+                let lo = (((rel - half) / self.angle_increment + shift).ceil() as i64).max(0);
+                let hi = (((rel + half) / self.angle_increment + shift).floor() as i64)
+                    .min(n as i64 - 1);
+                for k in lo..=hi {
+                    test(k as usize);
+                }
             }
         }
     }
@@ -299,6 +340,55 @@ mod tests {
         }
     }
 
+    /// The same for partial fields of view (where an obstacle's span can
+    /// straddle the half-turn behind the robot) and with pedestrians.
+    #[test]
+    fn sweep_equals_beam_by_beam_for_partial_views_and_pedestrians() {
+        let base = ScenarioConfig::room_10x15();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (fov, beams) in [
+            (359.0, 359),
+            (350.0, 700),
+            (270.0, 270),
+            (90.0, 31),
+            (180.0, 1),
+        ] {
+            let mut lidar = Lidar::new(&LidarConfig {
+                fov_deg: fov,
+                beams,
+                ..LidarConfig::default()
+            });
+            for seed in 0..15 {
+                let s = Scenario::eval(&base, seed).unwrap();
+                let peds: Vec<Pedestrian> = s
+                    .pedestrians
+                    .iter()
+                    .map(|p| ped(p.position.x, p.position.y))
+                    .collect();
+                for _ in 0..8 {
+                    let p = crate::scenario::free_point(&s.map, 0.05, &mut rng, 100).unwrap();
+                    let pose = Pose2::new(p.x, p.y, rng.random_range(-3.1..3.1));
+                    let r = scan(&mut lidar, &s.map, &peds, pose);
+                    for (i, got) in r.iter().enumerate() {
+                        let dir = lidar.dir(i);
+                        let mut want = s.map.cast_ray(pose.position(), dir, 10.0);
+                        for q in &peds {
+                            if let Some(t) =
+                                ray_circle(pose.position(), dir, q.position, q.radius, want)
+                            {
+                                want = want.min(t);
+                            }
+                        }
+                        assert!(
+                            (got - want).abs() < 1e-4,
+                            "fov {fov} seed {seed} beam {i}: {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn noise_and_dropout_are_seeded() {
         let cfg = LidarConfig {
@@ -316,8 +406,17 @@ mod tests {
         assert_eq!(a, b);
         let dropped = a.iter().filter(|&&x| x == 10.0).count();
         assert!((15..=60).contains(&dropped), "{dropped}");
-        // Beam 180 points along +x, 5 m to the wall.
         let noisy: Vec<f32> = a.iter().copied().filter(|&x| x < 10.0).collect();
         assert!(noisy.iter().any(|&x| (x - 5.0).abs() > 1e-3));
+        // With a short range most beams hit nothing; noise leaves them at
+        // the maximum.
+        let mut short = Lidar::new(&LidarConfig {
+            noise_std: 0.05,
+            range_max: 2.0,
+            ..LidarConfig::default()
+        });
+        let mut c = vec![0.0; 360];
+        short.scan(&map, &[], pose, &mut ChaCha8Rng::seed_from_u64(9), &mut c);
+        assert!(c.iter().all(|&x| x == 2.0), "{c:?}");
     }
 }

@@ -115,7 +115,7 @@ pub fn draw(trace: &Trace, step: usize) -> Drawing {
         width: s.map.width,
         height: s.map.height,
         margin: 0.3,
-        title: format!("{} seed {} step {}", s.name, s.episode_seed, step),
+        title: format!("{}, {}, step {}", s.name, s.label, step),
         items: Vec::new(),
     };
     let (w, h) = (s.map.width, s.map.height);
@@ -227,6 +227,13 @@ pub fn draw(trace: &Trace, step: usize) -> Drawing {
     d
 }
 
+fn xml_escape(text: &str) -> String {
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
 fn css(c: Rgba) -> String {
     format!("rgba({},{},{},{:.3})", c.0, c.1, c.2, c.3 as f32 / 255.0)
 }
@@ -248,7 +255,7 @@ impl Drawing {
             s,
             r#"<svg xmlns="http://www.w3.org/2000/svg" width="{wp}" height="{hp}" viewBox="0 0 {wp} {hp}">"#
         );
-        let _ = writeln!(s, "<title>{}</title>", self.title);
+        let _ = writeln!(s, "<title>{}</title>", xml_escape(&self.title));
         let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
         let m = self.margin;
         let _ = writeln!(
@@ -479,6 +486,18 @@ mod tests {
         let d = draw(&trace(), 5);
         let svg = d.to_svg(30.0);
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert!(
+            svg.contains("<title>room-10x15, eval seed 4, step 5</title>"),
+            "{}",
+            &svg[..300]
+        );
+        let mut named = draw(&trace(), 5);
+        named.title = "a<b & \"c\"".into();
+        assert!(
+            named
+                .to_svg(10.0)
+                .contains("<title>a&lt;b &amp; &quot;c&quot;</title>")
+        );
         assert_eq!(
             svg.matches("<polygon").count(),
             1 + trace().scenario.map.obstacles().len()

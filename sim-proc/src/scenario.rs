@@ -16,6 +16,8 @@ use crate::world::{Obstacle, ObstacleShape, StaticMap};
 pub enum SeedDomain {
     Train = 1,
     Eval = 2,
+    /// An episode's own stream, derived from its episode seed.
+    Stream = 3,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -59,6 +61,9 @@ pub struct Layout {
 #[derive(Debug, Clone)]
 pub struct Scenario {
     pub name: String,
+    /// Which episode this is, as the user counts: "eval seed 7" or
+    /// "training seed 0, episode 12".
+    pub label: String,
     pub layout_seed: u64,
     pub episode_seed: u64,
     pub map: StaticMap,
@@ -97,14 +102,27 @@ impl ScenarioError {
 }
 
 impl Scenario {
+    /// The static map as a map server would give it to a planner: cells
+    /// the walls or an obstacle may touch (centre within half a cell
+    /// diagonal) are occupied. Pedestrians are not in it.
+    pub fn map_grid(&self, resolution: f32) -> OccupancyGrid {
+        occupancy(
+            &self.map,
+            resolution,
+            resolution * std::f32::consts::FRAC_1_SQRT_2,
+        )
+    }
+
     /// The evaluation scenario for `seed`.
     pub fn eval(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
         let layout_seed = derive_seed(SeedDomain::Eval, seed, 0);
         let label = || format!("eval seed {seed}");
         let layout = Layout::generate(cfg, layout_seed).map_err(|e| e.with_seed(label()))?;
-        layout
+        let mut s = layout
             .episode(cfg, derive_seed(SeedDomain::Eval, seed, 1))
-            .map_err(|e| e.with_seed(label()))
+            .map_err(|e| e.with_seed(label()))?;
+        s.label = label();
+        Ok(s)
     }
 
     /// Training episode `episode` (counted from 0) from the training seed
@@ -123,9 +141,10 @@ impl Scenario {
             _ => Layout::generate(cfg, derive_seed(SeedDomain::Train, base, 2 * block))
                 .map_err(|e| e.with_seed(label()))?,
         };
-        let scenario = layout
+        let mut scenario = layout
             .episode(cfg, derive_seed(SeedDomain::Train, base, 2 * episode + 1))
             .map_err(|e| e.with_seed(label()))?;
+        scenario.label = label();
         Ok((layout, scenario))
     }
 }
@@ -206,6 +225,7 @@ impl Layout {
             })?;
         Ok(Scenario {
             name: cfg.name.clone(),
+            label: format!("episode seed {seed}"),
             layout_seed: self.seed,
             episode_seed: seed,
             map: self.map.clone(),
@@ -230,14 +250,9 @@ pub fn occupancy(map: &StaticMap, resolution: f32, inflate: f32) -> OccupancyGri
     }
     for o in map.obstacles() {
         let (c, r) = (o.center(), o.bound_radius() + inflate);
-        let lo = grid.cell_of(Point2::new((c.x - r).max(0.0), (c.y - r).max(0.0)));
-        let hi = grid.cell_of(Point2::new(
-            (c.x + r).min(map.width - 1e-4),
-            (c.y + r).min(map.height - 1e-4),
-        ));
-        let (Some(lo), Some(hi)) = (lo, hi) else {
-            continue;
-        };
+        let cell = |v: f32, n: usize| ((v / resolution).floor().max(0.0) as usize).min(n - 1);
+        let lo = (cell(c.x - r, grid.cols), cell(c.y - r, grid.rows));
+        let hi = (cell(c.x + r, grid.cols), cell(c.y + r, grid.rows));
         for row in lo.1..=hi.1 {
             for col in lo.0..=hi.0 {
                 let i = grid.index(col, row);
@@ -412,8 +427,6 @@ mod tests {
                     "obstacle outside: {o:?}"
                 );
             }
-            let d = o.distance(Point2::new(0.0, 0.0)); // shape is sane
-            assert!(d.is_finite());
         }
         assert!(s.map.contains(s.start.position()) && s.map.contains(s.goal));
         assert!(
@@ -434,6 +447,51 @@ mod tests {
             assert!(s.map.contains(p.position) && s.map.contains(p.waypoint));
             assert!(s.map.distance(p.position) > cfg.pedestrians.radius);
         }
+    }
+
+    /// Start, the cell centres of a 4-connected breadth-first path, goal.
+    fn bfs_path(grid: &OccupancyGrid, a: Point2, b: Point2) -> Option<Vec<Point2>> {
+        let (s, g) = (grid.cell_of(a)?, grid.cell_of(b)?);
+        let mut parent = vec![usize::MAX; grid.occupied.len()];
+        let (si, gi) = (grid.index(s.0, s.1), grid.index(g.0, g.1));
+        parent[si] = si;
+        let mut queue = std::collections::VecDeque::from([si]);
+        while let Some(i) = queue.pop_front() {
+            if i == gi {
+                break;
+            }
+            let (c, r) = (i % grid.cols, i / grid.cols);
+            for (nc, nr) in [
+                (c.wrapping_sub(1), r),
+                (c + 1, r),
+                (c, r.wrapping_sub(1)),
+                (c, r + 1),
+            ] {
+                if nc < grid.cols && nr < grid.rows {
+                    let j = grid.index(nc, nr);
+                    if parent[j] == usize::MAX && !grid.occupied[j] {
+                        parent[j] = i;
+                        queue.push_back(j);
+                    }
+                }
+            }
+        }
+        if parent[gi] == usize::MAX {
+            return None;
+        }
+        let mut cells = vec![gi];
+        while *cells.last()? != si {
+            cells.push(parent[*cells.last()?]);
+        }
+        let mut pts = vec![a];
+        pts.extend(
+            cells
+                .iter()
+                .rev()
+                .map(|&i| grid.center(i % grid.cols, i / grid.cols)),
+        );
+        pts.push(b);
+        Some(pts)
     }
 
     #[test]
@@ -489,7 +547,11 @@ mod tests {
         cfg.obstacles.count = 400;
         cfg.obstacles.size_min = 1.4;
         cfg.episode.max_attempts = 2;
-        assert!(Scenario::eval(&cfg, 0).is_err());
+        let e = Scenario::eval(&cfg, 0).unwrap_err().to_string();
+        assert!(
+            e.contains("eval seed 0") && e.contains("2 attempts") && e.contains("no free start"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -1,0 +1,257 @@
+//! Planner configuration: the global path, DWA and TEB, as serde/TOML with
+//! documented defaults. Robot limits come from the scenario's `[robot]`.
+//!
+//! ```toml
+//! [dwa]
+//! n_v = 10
+//! n_w = 15
+//! alpha = 1.5
+//! [teb]
+//! max_iterations = 8
+//! ```
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::config::ConfigError;
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    pub path: PathConfig,
+    pub dwa: DwaConfig,
+    pub teb: TebConfig,
+}
+
+/// The global path that local planners follow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PathConfig {
+    /// Cell size of the occupancy grid A* searches, m. Default 0.1.
+    pub resolution: f32,
+    /// Inflation beyond the robot's radius, m. Default 0.1. Where no path
+    /// exists with it, the search retries with the radius alone.
+    pub margin: f32,
+    /// The carrot is this far along the path beyond the robot's nearest
+    /// path point, m. Default 1.5.
+    pub lookahead: f32,
+}
+
+/// The Dynamic Window Approach (paper, Section II.A).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DwaConfig {
+    /// Linear velocity samples across the window (the sampling interval is
+    /// the window's width over n_v - 1). Default 20.
+    pub n_v: usize,
+    /// Angular velocity samples across the window. Default 20.
+    pub n_w: usize,
+    /// Prediction horizon, s. Default 2.
+    pub horizon_s: f32,
+    /// Rollout step, s. Default 0.1.
+    pub step_s: f32,
+    /// Weight of the obstacle term `dist`. Default 1.
+    pub alpha: f32,
+    /// Weight of the heading term. Default 2.
+    pub beta: f32,
+    /// Weight of the velocity term. Default 1.
+    pub gamma: f32,
+    /// A rollout pose closer than the robot's radius plus this to a scan
+    /// point is a collision, m. Default 0.05.
+    pub safety_margin: f32,
+    /// Free arc length beyond which the obstacle term no longer cares, m.
+    /// Default 3.
+    pub dist_cap: f32,
+    /// Cell size of the per-cycle distance field over the scan, m.
+    /// Default 0.05.
+    pub field_resolution: f32,
+}
+
+/// The Timed Elastic Band (after teb_local_planner).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TebConfig {
+    /// Reference time between band poses, s. Default 0.3.
+    pub dt_ref: f32,
+    /// Hysteresis around dt_ref before poses are added or removed, s.
+    /// Default 0.1.
+    pub dt_hysteresis: f32,
+    /// Fewest and most poses in the band. Defaults 3 and 30.
+    pub min_samples: usize,
+    pub max_samples: usize,
+    /// Levenberg-Marquardt iterations per cycle. Default 10.
+    pub max_iterations: usize,
+    /// Minimum distance to obstacle points and pedestrians, m (beyond the
+    /// robot's radius). Default 0.15.
+    pub min_obstacle_dist: f32,
+    /// Obstacle points farther than this from a pose are ignored, m.
+    /// Default 1.5.
+    pub obstacle_influence: f32,
+    /// Penalty weights (teb_local_planner's names).
+    pub weight_max_vel: f32,
+    pub weight_acc: f32,
+    pub weight_kinematics_nh: f32,
+    pub weight_kinematics_forward: f32,
+    pub weight_optimaltime: f32,
+    pub weight_obstacle: f32,
+    pub weight_dynamic_obstacle: f32,
+    pub weight_viapoint: f32,
+}
+
+impl Default for PathConfig {
+    fn default() -> Self {
+        Self {
+            resolution: 0.1,
+            margin: 0.1,
+            lookahead: 1.5,
+        }
+    }
+}
+
+impl Default for DwaConfig {
+    fn default() -> Self {
+        Self {
+            n_v: 20,
+            n_w: 20,
+            horizon_s: 2.0,
+            step_s: 0.1,
+            alpha: 1.0,
+            beta: 2.0,
+            gamma: 1.0,
+            safety_margin: 0.05,
+            dist_cap: 3.0,
+            field_resolution: 0.05,
+        }
+    }
+}
+
+impl Default for TebConfig {
+    fn default() -> Self {
+        Self {
+            dt_ref: 0.3,
+            dt_hysteresis: 0.1,
+            min_samples: 3,
+            max_samples: 30,
+            max_iterations: 10,
+            min_obstacle_dist: 0.15,
+            obstacle_influence: 1.5,
+            weight_max_vel: 2.0,
+            weight_acc: 1.0,
+            weight_kinematics_nh: 1000.0,
+            weight_kinematics_forward: 1.0,
+            weight_optimaltime: 1.0,
+            weight_obstacle: 50.0,
+            weight_dynamic_obstacle: 50.0,
+            weight_viapoint: 1.0,
+        }
+    }
+}
+
+impl PlannerConfig {
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let parse_err = |field: String, message: String| ConfigError::Parse {
+            path: path.to_path_buf(),
+            field,
+            message,
+        };
+        let de = toml::Deserializer::parse(&text)
+            .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
+        let cfg: Self = serde_path_to_error::deserialize(de).map_err(|e| {
+            parse_err(
+                e.path().to_string(),
+                e.into_inner().message().trim().to_string(),
+            )
+        })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self, source: &Path) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, value: String, reason: &str| {
+            Err(ConfigError::Invalid {
+                origin: format!("planner config {}", source.display()),
+                field,
+                value,
+                reason: reason.to_string(),
+            })
+        };
+        let positive = [
+            ("path.resolution", self.path.resolution),
+            ("path.lookahead", self.path.lookahead),
+            ("dwa.horizon_s", self.dwa.horizon_s),
+            ("dwa.step_s", self.dwa.step_s),
+            ("dwa.dist_cap", self.dwa.dist_cap),
+            ("dwa.field_resolution", self.dwa.field_resolution),
+            ("teb.dt_ref", self.teb.dt_ref),
+            ("teb.obstacle_influence", self.teb.obstacle_influence),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v.to_string(), "must be a finite number > 0");
+            }
+        }
+        let non_negative = [
+            ("path.margin", self.path.margin),
+            ("dwa.alpha", self.dwa.alpha),
+            ("dwa.beta", self.dwa.beta),
+            ("dwa.gamma", self.dwa.gamma),
+            ("dwa.safety_margin", self.dwa.safety_margin),
+            ("teb.dt_hysteresis", self.teb.dt_hysteresis),
+            ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
+        ];
+        for (field, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v.to_string(), "must be a finite number >= 0");
+            }
+        }
+        if self.dwa.n_v < 1 || self.dwa.n_w < 1 || self.dwa.n_v * self.dwa.n_w > 10_000 {
+            return bad(
+                "dwa.n_v",
+                format!("{} x {}", self.dwa.n_v, self.dwa.n_w),
+                "n_v and n_w must be >= 1 with at most 10000 samples",
+            );
+        }
+        if self.dwa.horizon_s / self.dwa.step_s > 1000.0 {
+            return bad(
+                "dwa.step_s",
+                self.dwa.step_s.to_string(),
+                "at most 1000 rollout steps",
+            );
+        }
+        if self.teb.min_samples < 2
+            || self.teb.min_samples > self.teb.max_samples
+            || self.teb.max_samples > 200
+        {
+            return bad(
+                "teb.min_samples",
+                format!("{}..{}", self.teb.min_samples, self.teb.max_samples),
+                "need 2 <= min_samples <= max_samples <= 200",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_errors_name_the_field() {
+        let dir = std::env::temp_dir().join(format!("td3dwa-pcfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("p.toml");
+        std::fs::write(&f, "[dwa]\nn_v = -3\n").unwrap();
+        let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
+        assert!(e.contains("dwa.n_v") && e.contains("p.toml"), "{e}");
+        std::fs::write(&f, "[dwa]\nhorizon_s = 0.0\n").unwrap();
+        let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
+        assert!(e.contains("dwa.horizon_s"), "{e}");
+        std::fs::write(&f, "[dwa]\nn_v = 5\n").unwrap();
+        assert_eq!(PlannerConfig::from_file(&f).unwrap().dwa.n_v, 5);
+    }
+}
