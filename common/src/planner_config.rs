@@ -52,7 +52,7 @@ pub struct DwaConfig {
     pub step_s: f32,
     /// Weight of the obstacle term `dist`. Default 1.
     pub alpha: f32,
-    /// Weight of the heading term. Default 2.
+    /// Weight of the heading term. Default 1.
     pub beta: f32,
     /// Weight of the velocity term. Default 1.
     pub gamma: f32,
@@ -60,7 +60,7 @@ pub struct DwaConfig {
     /// point is a collision, m. Default 0.05.
     pub safety_margin: f32,
     /// Free arc length beyond which the obstacle term no longer cares, m.
-    /// Default 3.
+    /// Default 1.
     pub dist_cap: f32,
     /// Cell size of the per-cycle distance field over the scan, m.
     /// Default 0.05.
@@ -116,10 +116,10 @@ impl Default for DwaConfig {
             horizon_s: 2.0,
             step_s: 0.1,
             alpha: 1.0,
-            beta: 2.0,
+            beta: 1.0,
             gamma: 1.0,
             safety_margin: 0.05,
-            dist_cap: 3.0,
+            dist_cap: 1.0,
             field_resolution: 0.05,
         }
     }

@@ -14,12 +14,14 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    Bench(cmd::bench::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Bench(a) => cmd::bench::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),
     }

@@ -6,7 +6,7 @@ use common::config::RobotConfig;
 use common::kinematics::{Twist, wrap_angle};
 use common::msg::Observation;
 
-use crate::Planner;
+use crate::{EpisodeStart, PlanError, Planner};
 
 #[derive(Debug, Clone)]
 pub struct GapFollower {
@@ -46,6 +46,11 @@ impl GapFollower {
 impl Planner for GapFollower {
     fn name(&self) -> &str {
         "gap"
+    }
+
+    /// The gap follower steers for the goal itself and needs no map.
+    fn reset(&mut self, _episode: &EpisodeStart) -> Result<(), PlanError> {
+        Ok(())
     }
 
     fn plan(&mut self, obs: &Observation) -> Twist {

@@ -163,13 +163,8 @@ impl GlobalPath {
         self.points.windows(2).map(|w| w[0].distance(w[1])).sum()
     }
 
-    /// The point `lookahead` metres along the path beyond the path point
-    /// nearest to `p` (the goal when the rest is shorter).
-    pub fn carrot(&self, p: Point2, lookahead: f32) -> Point2 {
-        let Some(&last) = self.points.last() else {
-            return p;
-        };
-        // The nearest point on any segment.
+    /// The point on the path nearest to `p`: segment index and fraction.
+    fn nearest(&self, p: Point2) -> (usize, f32) {
         let mut best = (f32::INFINITY, 0usize, 0.0f32);
         for (i, w) in self.points.windows(2).enumerate() {
             let (a, b) = (w[0], w[1]);
@@ -180,13 +175,56 @@ impl GlobalPath {
             } else {
                 0.0
             };
-            let q = Point2::new(a.x + t * dx, a.y + t * dy);
-            let d = q.distance(p);
+            let d = Point2::new(a.x + t * dx, a.y + t * dy).distance(p);
             if d < best.0 {
                 best = (d, i, t);
             }
         }
-        let (_, mut i, t) = best;
+        (best.1, best.2)
+    }
+
+    /// Points every `spacing` metres along the path, from the path point
+    /// nearest to `p` for `length` metres (or to the goal).
+    pub fn resample(&self, p: Point2, length: f32, spacing: f32, out: &mut Vec<Point2>) {
+        out.clear();
+        if self.points.len() < 2 {
+            out.extend(self.points.first().copied());
+            return;
+        }
+        let (mut i, t) = self.nearest(p);
+        let (a, b) = (self.points[i], self.points[i + 1]);
+        let mut from = Point2::new(a.x + t * (b.x - a.x), a.y + t * (b.y - a.y));
+        out.push(from);
+        let mut walked = 0.0;
+        let mut to_next = spacing;
+        while walked < length && i + 1 < self.points.len() {
+            let to = self.points[i + 1];
+            let seg = from.distance(to);
+            if seg >= to_next {
+                let k = to_next / seg;
+                from = Point2::new(from.x + k * (to.x - from.x), from.y + k * (to.y - from.y));
+                walked += to_next;
+                to_next = spacing;
+                out.push(from);
+            } else {
+                to_next -= seg;
+                walked += seg;
+                from = to;
+                i += 1;
+            }
+        }
+        if i + 1 >= self.points.len() && out.last() != self.points.last() {
+            out.extend(self.points.last().copied());
+        }
+    }
+
+    /// The point `lookahead` metres along the path beyond the path point
+    /// nearest to `p` (the goal when the rest is shorter).
+    pub fn carrot(&self, p: Point2, lookahead: f32) -> Point2 {
+        let Some(&last) = self.points.last() else {
+            return p;
+        };
+        let (mut i, t) = self.nearest(p);
         let mut left = lookahead;
         let mut from = {
             let (a, b) = (
@@ -207,6 +245,47 @@ impl GlobalPath {
             i += 1;
         }
         last
+    }
+}
+
+/// The global path of an episode and how to follow it.
+#[derive(Debug, Clone)]
+pub struct Route {
+    pub path: GlobalPath,
+    pub lookahead: f32,
+    /// The inflation the path was found with, m.
+    pub inflation: f32,
+}
+
+impl Route {
+    /// A* on `map` inflated by `radius + margin`, or by `radius` alone when
+    /// the margin closes every way.
+    pub fn plan(
+        map: &OccupancyGrid,
+        start: Point2,
+        goal: Point2,
+        radius: f32,
+        margin: f32,
+        lookahead: f32,
+    ) -> Result<Self, PathError> {
+        let mut last = PathError::Unreachable;
+        for inflation in [radius + margin, radius] {
+            match astar(&map.inflated(inflation), start, goal) {
+                Ok(path) => {
+                    return Ok(Self {
+                        path,
+                        lookahead,
+                        inflation,
+                    });
+                }
+                Err(e) => last = e,
+            }
+        }
+        Err(last)
+    }
+
+    pub fn carrot(&self, p: Point2) -> Point2 {
+        self.path.carrot(p, self.lookahead)
     }
 }
 

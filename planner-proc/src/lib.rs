@@ -1,37 +1,104 @@
-//! td3-dwa local planners: an observation in, a (v, w) command out.
+//! td3-dwa local planners: an observation in, a (v, w) command out, and on
+//! request what the planner considered.
 //!
-//! - [`Planner`]: the interface every planner implements.
-//! - [`gap`]: a reactive gap follower, the simple controller that drives
-//!   episodes for rendering and smoke tests. DWA, TEB and the learned
-//!   planners join it here.
+//! - [`Planner`]: the interface every planner implements; [`EpisodeStart`]
+//!   is what it learns once per episode (the static map, start and goal).
 //! - [`global`]: A* on the inflated static map and the carrot along it.
+//! - [`field`]: the per-cycle distance field over the scan's points.
+//! - [`dwa`]: the Dynamic Window Approach (paper, Section II.A).
+//! - [`gap`]: a reactive gap follower, the simple controller for renders.
+//! - [`eval`]: the evaluation harness: N episodes in one process.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
-//! use planner_proc::{gap::GapFollower, Planner};
+//! use common::planner_config::PlannerConfig;
+//! use planner_proc::{dwa::Dwa, EpisodeStart, Planner};
 //! use sim_proc::env::Env;
 //!
 //! let cfg = ScenarioConfig::room_10x15();
 //! let mut env = Env::eval(cfg.clone(), 0).unwrap();
-//! let mut planner = GapFollower::new(&cfg.robot);
+//! let mut planner = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
+//! let s = env.scenario();
+//! planner.reset(&EpisodeStart { map: s.map_grid(0.1), start: s.start, goal: s.goal }).unwrap();
 //! let cmd = planner.plan(&env.observation());
 //! env.step(cmd).unwrap();
 //! ```
 
-use common::kinematics::Twist;
+use common::grid::OccupancyGrid;
+use common::kinematics::{Point2, Pose2, Twist};
 use common::msg::Observation;
 
+pub mod dwa;
+pub mod eval;
+pub mod field;
 pub mod gap;
 pub mod global;
 
+/// What a planner is told when an episode starts: the static map as a map
+/// server gives it (walls and obstacles, no pedestrians), and the task.
+#[derive(Debug, Clone)]
+pub struct EpisodeStart {
+    pub map: OccupancyGrid,
+    pub start: Pose2,
+    pub goal: Point2,
+}
+
+/// Which process produced a candidate trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CandidateKind {
+    /// A constant (v, w) sample of the dynamic window.
+    Sampled,
+    /// A trajectory from a learned policy.
+    Learned,
+    /// An optimised band (TEB).
+    Band,
+}
+
+/// One trajectory a planner weighed, world frame.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Candidate {
+    pub kind: CandidateKind,
+    /// The command it starts with.
+    pub twist: Twist,
+    pub poses: Vec<Pose2>,
+    /// Total cost, lower is better; infinite when not admissible.
+    pub cost: f32,
+    pub admissible: bool,
+}
+
+/// What a planner considered in one cycle.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Deliberation {
+    pub candidates: Vec<Candidate>,
+    /// Index of the chosen candidate, if one was chosen (a fallback
+    /// command chooses none).
+    pub chosen: Option<usize>,
+    /// The carrot the planner steered for.
+    pub carrot: Option<Point2>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error(transparent)]
+    Path(#[from] global::PathError),
+}
+
 /// A local planner.
 pub trait Planner {
-    /// A short name for tables and logs, e.g. `"gap"`.
+    /// A short name for tables and logs, e.g. `"dwa"`.
     fn name(&self) -> &str;
 
-    /// Forgets per-episode state; called before an episode starts.
-    fn reset(&mut self) {}
+    /// Prepares for a new episode (a global path, cleared warm starts).
+    fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError>;
 
-    /// The command for the next step. Must be finite.
+    /// The command for the next step. Always finite.
     fn plan(&mut self, obs: &Observation) -> Twist;
+
+    /// The same as [`Planner::plan`], also telling what was considered.
+    /// Planners that weigh no candidates leave `deliberation` empty.
+    fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
+        *deliberation = Deliberation::default();
+        self.plan(obs)
+    }
 }

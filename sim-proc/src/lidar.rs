@@ -189,11 +189,10 @@ impl Sweep<'_> {
         let mut test = |i: usize| {
             if near < ranges[i]
                 && let Some(t) = hit(self.dirs[i], ranges[i])
+                && t < ranges[i]
             {
-                if t < ranges[i] {
-                    ranges[i] = t;
-                    lowered(i);
-                }
+                ranges[i] = t;
+                lowered(i);
             }
         };
         if d <= radius || self.angle_increment == 0.0 {

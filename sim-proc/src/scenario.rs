@@ -435,13 +435,26 @@ mod tests {
         );
         assert!(s.map.distance(s.goal) > margin, "goal not free");
         assert!(s.start.position().distance(s.goal) >= cfg.episode.min_start_goal_distance);
-        // An independent check of the path on a finer grid than the
-        // generator's.
-        let grid = occupancy(&s.map, 0.05, r + 0.05 * std::f32::consts::FRAC_1_SQRT_2);
-        assert!(
-            grid.reachable(s.start.position(), s.goal),
-            "no path from start to goal"
-        );
+        // The path the generator's grid promises, checked in continuous
+        // space: a breadth-first path of cell centres from start to goal,
+        // sampled every 2 cm, keeps the disc clear of everything static.
+        let res = cfg.episode.grid_resolution;
+        let grid = occupancy(&s.map, res, r + res * std::f32::consts::FRAC_1_SQRT_2);
+        let path = bfs_path(&grid, s.start.position(), s.goal).expect("no path from start to goal");
+        for w in path.windows(2) {
+            let n = (w[0].distance(w[1]) / 0.02).ceil().max(1.0) as usize;
+            for k in 0..=n {
+                let t = k as f32 / n as f32;
+                let p = Point2::new(
+                    w[0].x + t * (w[1].x - w[0].x),
+                    w[0].y + t * (w[1].y - w[0].y),
+                );
+                assert!(
+                    s.map.distance(p) > r,
+                    "path point {p:?} is not free for the disc"
+                );
+            }
+        }
         assert_eq!(s.pedestrians.len(), cfg.pedestrians.count);
         for p in &s.pedestrians {
             assert!(s.map.contains(p.position) && s.map.contains(p.waypoint));

@@ -21,7 +21,7 @@ fn render_writes_a_png_of_the_episode() {
         stdout.contains("wrote") && stdout.contains("20 obstacles, 10 pedestrians"),
         "{stdout}"
     );
-    assert!(stdout.contains("episode (gap follower):"), "{stdout}");
+    assert!(stdout.contains("episode (gap):"), "{stdout}");
     let png = std::fs::read(&out).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     // Width and height in the IHDR chunk: 40 px/m over 10.6 x 15.6 m.

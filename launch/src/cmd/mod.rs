@@ -1,3 +1,4 @@
+pub mod bench;
 pub mod render;
 pub mod sim_bench;
 

@@ -8,8 +8,8 @@
 //! ```
 
 use anyhow::bail;
-use planner_proc::Planner;
-use planner_proc::gap::GapFollower;
+use common::planner_config::PlannerConfig;
+use planner_proc::EpisodeStart;
 use sim_proc::env::Env;
 use sim_proc::render::{Trace, draw};
 use std::path::PathBuf;
@@ -35,6 +35,9 @@ pub struct Args {
     /// Pixels per metre.
     #[arg(long, default_value_t = 40.0)]
     pub scale: f32,
+    /// The planner that drives the episode (see `launch bench --help`).
+    #[arg(long, default_value = "gap")]
+    pub planner: String,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -53,7 +56,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = Env::eval(cfg.clone(), args.seed)?;
     let mut trace = Trace::start(&env);
     if !args.no_episode {
-        let mut planner = GapFollower::new(&cfg.robot);
+        let mut planner = super::bench::make(&args.planner, &cfg, &PlannerConfig::default())?;
+        let s = env.scenario();
+        planner.reset(&EpisodeStart {
+            map: s.map_grid(PlannerConfig::default().path.resolution),
+            start: s.start,
+            goal: s.goal,
+        })?;
         while !env.outcome().is_terminal() {
             let cmd = planner.plan(&env.observation());
             env.step(cmd)?;
@@ -90,7 +99,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.no_episode {
         let m = env.metrics();
         println!(
-            "episode (gap follower): {} after {:.1} s, path {:.2} m, min clearance {:.3} m; drawn at step {step}",
+            "episode ({}): {} after {:.1} s, path {:.2} m, min clearance {:.3} m; drawn at step {step}",
+            args.planner,
             m.outcome.as_str(),
             m.time_s,
             m.path_length_m,

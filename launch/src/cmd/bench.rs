@@ -1,0 +1,198 @@
+//! `launch bench`: the paper's Table I/II, measured.
+//!
+//! ```text
+//! launch bench                                    # dwa (and teb) on both rooms, 100 test episodes each
+//! launch bench --planners dwa --episodes 20 --json out/bench.json
+//! launch bench --scenario my-room.toml --seed-start 5000
+//! ```
+
+use anyhow::{Context, bail};
+use common::config::ScenarioConfig;
+use common::planner_config::PlannerConfig;
+use planner_proc::Planner;
+use planner_proc::dwa::Dwa;
+use planner_proc::eval::{EvalOutcome, Summary, evaluate};
+use planner_proc::gap::GapFollower;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The planners `--planners` knows.
+pub const PLANNERS: [&str; 2] = ["dwa", "gap"];
+
+/// Benchmark planners on the test episodes of each scenario and print the
+/// paper's table; also written to CSV and JSON.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Preset name or TOML file; repeat for several. Default: both presets.
+    #[arg(long = "scenario")]
+    pub scenarios: Vec<String>,
+    /// Test episodes per scenario and planner.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: u64,
+    /// First test seed (evaluation seeds never overlap training ones).
+    /// Default: the scenario's `seeds.eval_start`.
+    #[arg(long)]
+    pub seed_start: Option<u64>,
+    /// Comma-separated planners.
+    #[arg(long, default_value = "dwa", value_delimiter = ',')]
+    pub planners: Vec<String>,
+    /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
+    #[arg(long)]
+    pub planner_config: Option<PathBuf>,
+    /// Where the JSON results go.
+    #[arg(long, default_value = "out/bench.json")]
+    pub json: PathBuf,
+    /// Where the CSV results go.
+    #[arg(long, default_value = "out/bench.csv")]
+    pub csv: PathBuf,
+}
+
+pub fn make(
+    name: &str,
+    cfg: &ScenarioConfig,
+    pcfg: &PlannerConfig,
+) -> anyhow::Result<Box<dyn Planner>> {
+    Ok(match name {
+        "dwa" => Box::new(Dwa::new(&cfg.robot, cfg.episode.dt, pcfg)),
+        "gap" => Box::new(GapFollower::new(&cfg.robot)),
+        other => bail!("unknown planner `{other}` (known: {})", PLANNERS.join(", ")),
+    })
+}
+
+fn fmt(x: f32, digits: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.digits$}")
+    } else {
+        "-".into()
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let pcfg = match &args.planner_config {
+        Some(p) => PlannerConfig::from_file(p)?,
+        None => PlannerConfig::default(),
+    };
+    let names = if args.scenarios.is_empty() {
+        common::config::PRESETS
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        args.scenarios.clone()
+    };
+    let scenarios: Vec<ScenarioConfig> = names
+        .iter()
+        .map(|n| super::scenario(n))
+        .collect::<Result<_, _>>()?;
+    // Check every planner name before any work.
+    for p in &args.planners {
+        make(p, &scenarios[0], &pcfg)?;
+    }
+    let mut summaries: Vec<Summary> = Vec::new();
+    let t0 = Instant::now();
+    for cfg in &scenarios {
+        let start = args.seed_start.unwrap_or(cfg.seeds.eval_start);
+        let seeds: Vec<u64> = (start
+            ..start
+                .checked_add(args.episodes)
+                .context("--seed-start + --episodes overflows")?)
+            .collect();
+        for name in &args.planners {
+            let mut planner = make(name, cfg, &pcfg)?;
+            let mut done = 0;
+            let (mut goals, mut hits) = (0, 0);
+            let live = std::io::stderr().is_terminal();
+            let (summary, _) = evaluate(
+                cfg,
+                &seeds,
+                planner.as_mut(),
+                pcfg.path.resolution,
+                |r| {
+                    done += 1;
+                    goals += (r.outcome == EvalOutcome::Goal) as usize;
+                    hits += (r.outcome == EvalOutcome::Collision) as usize;
+                    // On a terminal, a line that counts up; elsewhere one
+                    // line per run.
+                    if !live && done < seeds.len() {
+                        return;
+                    }
+                    eprint!(
+                        "\r{:<12} {:<8} {done:>4}/{} episodes  goal {goals}  collision {hits}  ({:.0} s)",
+                        cfg.name,
+                        name,
+                        seeds.len(),
+                        t0.elapsed().as_secs_f32()
+                    );
+                    let _ = std::io::stderr().flush();
+                },
+            )?;
+            eprintln!();
+            summaries.push(summary);
+        }
+    }
+    print_tables(&summaries);
+    write_outputs(&args, &summaries)?;
+    Ok(())
+}
+
+fn print_tables(summaries: &[Summary]) {
+    let mut scenario = "";
+    for s in summaries {
+        if s.scenario != scenario {
+            scenario = &s.scenario;
+            println!("\n{scenario}");
+            println!(
+                "| Method | Collision | Avg. Time (s) | Avg. Path Length (m) | Success | Timeout | No path | Min clearance (m) | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) |"
+            );
+            println!("|---|---|---|---|---|---|---|---|---|---|---|");
+        }
+        println!(
+            "| {} | {}/{} | {} | {} | {}/{} | {} | {} | {} | {} | {} | {} |",
+            s.planner.to_uppercase(),
+            s.collisions,
+            s.episodes,
+            fmt(s.avg_time_s, 1),
+            fmt(s.avg_path_m, 1),
+            s.successes,
+            s.episodes,
+            s.timeouts,
+            s.no_path,
+            fmt(s.min_clearance_m, 3),
+            fmt(s.jerk, 1),
+            fmt(s.plan_ms_mean, 3),
+            fmt(s.plan_ms_p99, 3),
+        );
+    }
+}
+
+fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(summaries).context("encoding the results as JSON")?;
+    super::write_atomic(&args.json, json.as_bytes())?;
+    let mut csv = String::from(
+        "scenario,planner,episodes,collisions,successes,timeouts,no_path,avg_time_s,avg_path_m,min_clearance_m,worst_clearance_m,jerk,plan_ms_mean,plan_ms_p99\n",
+    );
+    for s in summaries {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            s.scenario,
+            s.planner,
+            s.episodes,
+            s.collisions,
+            s.successes,
+            s.timeouts,
+            s.no_path,
+            s.avg_time_s,
+            s.avg_path_m,
+            s.min_clearance_m,
+            s.worst_clearance_m,
+            s.jerk,
+            s.plan_ms_mean,
+            s.plan_ms_p99
+        ));
+    }
+    super::write_atomic(&args.csv, csv.as_bytes())?;
+    eprintln!("wrote {} and {}", args.json.display(), args.csv.display());
+    Ok(())
+}

@@ -1,0 +1,587 @@
+//! The Dynamic Window Approach, paper Section II.A.
+//!
+//! Each cycle: the dynamic window around the current velocity (eqs. 2-3,
+//! within the absolute limits); an `n_v x n_w` grid of (v, w) samples in
+//! it; each sample rolled out with eq. (1) over the prediction horizon in
+//! the robot frame; a rollout that comes within the robot's radius plus a
+//! safety margin of a scan point, or could not stop before one, is
+//! dropped; the rest are scored with
+//!
+//! ```text
+//! G(v, w) = alpha * dist + beta * heading + gamma * vel      (lower is better)
+//! dist    = 1 - min(free arc length, dist_cap) / dist_cap      (Fox et al.:
+//!           how far the sample's arc, extended beyond the horizon, runs
+//!           before it meets an obstacle; turning in place never does)
+//! heading = |bearing of the carrot seen from the rollout's poses| / pi,
+//!           averaged over poses every 0.5 s and the last one; for each, the
+//!           carrot lies along the global path as far beyond the robot as the
+//!           rollout has travelled plus the lookahead (so a rollout that
+//!           loops back is not rewarded for ending up facing the path)
+//! vel     = (v_max - v) / v_max
+//! ```
+//!
+//! each term normalised to [0, 1] over the admissible candidates (min-max:
+//! our reading of the paper's sigma). The best candidate's (v, w) is the command. With no
+//! admissible candidate the robot stops as fast as the window allows and
+//! turns in place away from the nearest scan point.
+//!
+//! Clearances come from a [`DistanceField`] built over the scan once per
+//! cycle, so a rollout pose costs one lookup.
+
+use common::config::RobotConfig;
+use common::kinematics::{DynamicWindow, Point2, Pose2, Twist, VelocityLimits, wrap_angle};
+use common::msg::Observation;
+use common::planner_config::{DwaConfig, PathConfig, PlannerConfig};
+
+use crate::field::DistanceField;
+use crate::global::Route;
+use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
+
+/// A trajectory to be scored: its first command, its mean speed, and what
+/// its rollout found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scored {
+    pub twist: Twist,
+    /// Mean linear speed over the rollout, m/s.
+    pub speed: f32,
+    /// Smallest clearance (distance to a scan point minus the radius).
+    pub min_clearance: f32,
+    /// How far the trajectory's path runs before it meets an obstacle,
+    /// capped at `dist_cap`, m.
+    pub free_length: f32,
+    /// Mean heading error along the rollout, in [0, 1].
+    pub heading: f32,
+    /// The last pose of the horizon (robot frame).
+    pub last: Pose2,
+    pub admissible: bool,
+    pub cost: f32,
+}
+
+#[derive(Debug, Clone)]
+pub struct Dwa {
+    pub cfg: DwaConfig,
+    pub path_cfg: PathConfig,
+    pub radius: f32,
+    pub limits: VelocityLimits,
+    /// The control period the window is computed for, s.
+    pub control_dt: f32,
+    field: DistanceField,
+    route: Option<Route>,
+    scored: Vec<Scored>,
+    poses: Vec<Pose2>,
+    /// The path ahead in the robot frame, every `PATH_SPACING` metres.
+    local_path: Vec<Point2>,
+}
+
+/// Spacing of the local path the heading term measures against, m.
+const PATH_SPACING: f32 = 0.1;
+
+/// The heading term looks at every this many rollout poses (and the last).
+const HEADING_EVERY: usize = 5;
+
+impl Dwa {
+    pub fn new(robot: &RobotConfig, control_dt: f32, cfg: &PlannerConfig) -> Self {
+        let reach = robot.v_max * cfg.dwa.horizon_s.max(robot.v_max / robot.acc_v);
+        let half = reach.max(cfg.dwa.dist_cap) + robot.radius + 0.5;
+        Self {
+            cfg: cfg.dwa.clone(),
+            path_cfg: cfg.path.clone(),
+            radius: robot.radius,
+            limits: robot.limits(),
+            control_dt,
+            field: DistanceField::new(half, cfg.dwa.field_resolution),
+            route: None,
+            scored: Vec::new(),
+            poses: Vec::new(),
+            local_path: Vec::new(),
+        }
+    }
+
+    /// The carrot in the world frame: along the global path when there is
+    /// one, else the goal.
+    pub fn carrot(&self, obs: &Observation) -> Point2 {
+        self.route
+            .as_ref()
+            .map_or(obs.goal, |r| r.carrot(obs.pose.position()))
+    }
+
+    pub fn route(&self) -> Option<&Route> {
+        self.route.as_ref()
+    }
+
+    /// The global path ahead of the robot (or the straight line to the
+    /// goal without one) in the robot frame, far enough for any rollout's
+    /// last pose plus the lookahead.
+    pub fn path_ahead(&self, obs: &Observation, out: &mut Vec<Point2>) {
+        let reach = self.limits.v_max * self.cfg.horizon_s + self.path_cfg.lookahead + 1.0;
+        match &self.route {
+            Some(r) => r
+                .path
+                .resample(obs.pose.position(), reach, PATH_SPACING, out),
+            None => {
+                let g = obs.pose.to_local(obs.goal);
+                let len = g.x.hypot(g.y).min(reach);
+                let n = (len / PATH_SPACING).ceil().max(1.0) as usize;
+                let scale = len / g.x.hypot(g.y).max(1e-6);
+                out.clear();
+                out.extend((0..=n).map(|i| {
+                    let k = scale * i as f32 / n as f32;
+                    obs.pose.to_world(Point2::new(k * g.x, k * g.y))
+                }));
+            }
+        }
+        for p in out.iter_mut() {
+            *p = obs.pose.to_local(*p);
+        }
+    }
+
+    /// Rebuilds the distance field from `obs`'s scan; returns the robot's
+    /// current clearance.
+    pub fn sense(&mut self, obs: &Observation) -> f32 {
+        self.field.build(obs.scan.points());
+        self.field.distance(Point2::new(0.0, 0.0)) - self.radius
+    }
+
+    /// The velocity samples of the window, v-major.
+    pub fn samples(&self, window: &DynamicWindow) -> impl Iterator<Item = Twist> + use<> {
+        let window = *window;
+        let lerp = |lo: f32, hi: f32, i: usize, n: usize| {
+            if n <= 1 {
+                0.5 * (lo + hi)
+            } else {
+                lo + (hi - lo) * i as f32 / (n - 1) as f32
+            }
+        };
+        let (nv, nw) = (self.cfg.n_v, self.cfg.n_w);
+        (0..nv).flat_map(move |i| {
+            (0..nw).map(move |j| {
+                Twist::new(
+                    lerp(window.v_min, window.v_max, i, nv),
+                    lerp(window.w_min, window.w_max, j, nw),
+                )
+            })
+        })
+    }
+
+    /// Rolls a constant (v, w) out from the robot-frame origin over the
+    /// horizon (longer if stopping from v takes longer), calling `visit`
+    /// on each pose after the first step.
+    pub fn rollout(&self, t: Twist, mut visit: impl FnMut(Pose2)) {
+        let dt = self.cfg.step_s;
+        let time = self.cfg.horizon_s.max(t.v / self.limits.acc_v);
+        let steps = (time / dt).ceil() as usize;
+        // Exact arcs, advanced by rotating the chord direction: no
+        // trigonometry inside the loop.
+        let dth = t.w * dt;
+        let half = 0.5 * dth;
+        let chord = t.v
+            * dt
+            * if half.abs() < 1e-3 {
+                1.0 - half * half / 6.0
+            } else {
+                half.sin() / half
+            };
+        let (mut dx, mut dy) = (half.cos(), half.sin());
+        let (rc, rs) = (dth.cos(), dth.sin());
+        let (mut x, mut y) = (0.0f32, 0.0f32);
+        for k in 1..=steps {
+            x += chord * dx;
+            y += chord * dy;
+            (dx, dy) = (dx * rc - dy * rs, dx * rs + dy * rc);
+            visit(Pose2::new(x, y, k as f32 * dth));
+        }
+    }
+
+    /// The clearance limit below which a rollout is dropped, given the
+    /// robot's clearance now: the safety margin, relaxed when the robot is
+    /// already inside it so that moving away stays allowed.
+    fn limit(&self, now: f32) -> f32 {
+        self.cfg.safety_margin.min(now - 0.01).max(0.0)
+    }
+
+    /// How far the arc of curvature w / v runs from the origin before its
+    /// clearance drops to `limit`, up to `dist_cap`.
+    fn free_length(&self, t: Twist, limit: f32) -> f32 {
+        let cap = self.cfg.dist_cap;
+        if t.v.abs() < 1e-3 {
+            return cap;
+        }
+        let ds = 0.1f32;
+        let dth = t.w / t.v * ds;
+        let half = 0.5 * dth;
+        let chord = ds
+            * if half.abs() < 1e-3 {
+                1.0 - half * half / 6.0
+            } else {
+                half.sin() / half
+            };
+        let (mut dx, mut dy) = (half.cos(), half.sin());
+        let (rc, rs) = (dth.cos(), dth.sin());
+        let (mut x, mut y) = (0.0f32, 0.0f32);
+        let steps = (cap / ds).ceil() as usize;
+        for k in 1..=steps {
+            x += chord * dx;
+            y += chord * dy;
+            (dx, dy) = (dx * rc - dy * rs, dx * rs + dy * rc);
+            if self.field.distance(Point2::new(x, y)) - self.radius <= limit {
+                return (k - 1) as f32 * ds;
+            }
+        }
+        cap
+    }
+
+    /// Rolls out and checks one constant sample.
+    pub fn evaluate_sample(&self, t: Twist, now: f32, path: &[Point2]) -> Scored {
+        let limit = self.limit(now);
+        let horizon_steps = (self.cfg.horizon_s / self.cfg.step_s).ceil() as usize;
+        let mut min_clearance = f32::INFINITY;
+        let mut last = Pose2::default();
+        let (mut heading, mut looks) = (0.0f32, 0u32);
+        let mut k = 0;
+        self.rollout(t, |p| {
+            k += 1;
+            min_clearance = min_clearance.min(self.field.distance(p.position()) - self.radius);
+            if k <= horizon_steps && (k % HEADING_EVERY == 0 || k == horizon_steps) {
+                heading += self.heading_error(path, p, t.v.abs() * k as f32 * self.cfg.step_s);
+                looks += 1;
+            }
+            if k == horizon_steps {
+                last = p;
+            }
+        });
+        Scored {
+            twist: t,
+            speed: t.v,
+            min_clearance,
+            free_length: self.free_length(t, limit),
+            heading: if looks > 0 {
+                heading / looks as f32
+            } else {
+                0.0
+            },
+            last,
+            admissible: min_clearance > limit,
+            cost: f32::INFINITY,
+        }
+    }
+
+    /// How far (as a fraction of a half-turn) `pose` faces away from the
+    /// carrot for a robot that has travelled `travelled` metres: the path
+    /// point that far plus the lookahead along `path`.
+    pub fn heading_error(&self, path: &[Point2], pose: Pose2, travelled: f32) -> f32 {
+        let Some(&end) = path.last() else {
+            return 0.0;
+        };
+        let along = ((travelled + self.path_cfg.lookahead) / PATH_SPACING).round() as usize;
+        let target = path.get(along).copied().unwrap_or(end);
+        let (dx, dy) = (target.x - pose.x, target.y - pose.y);
+        if dx.hypot(dy) < 0.1 {
+            0.0
+        } else {
+            wrap_angle(dy.atan2(dx) - pose.theta).abs() / std::f32::consts::PI
+        }
+    }
+
+    /// Scores `candidates` in place under G, normalising each term over
+    /// the admissible ones. Returns the index of the best.
+    pub fn score(&self, candidates: &mut [Scored]) -> Option<usize> {
+        let cap = self.cfg.dist_cap;
+        let raw = |c: &Scored| {
+            let dist = 1.0 - c.free_length.min(cap) / cap;
+            let heading = c.heading;
+            let vel = (self.limits.v_max - c.speed).max(0.0) / self.limits.v_max;
+            (dist, heading, vel)
+        };
+        // Min-max normalisation over the admissible candidates puts the
+        // three terms on the same [0, 1] scale, so the weights mean what
+        // they say.
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for c in candidates.iter().filter(|c| c.admissible) {
+            let (d, h, v) = raw(c);
+            for (k, x) in [d, h, v].into_iter().enumerate() {
+                lo[k] = lo[k].min(x);
+                hi[k] = hi[k].max(x);
+            }
+        }
+        let norm = |k: usize, x: f32| {
+            if hi[k] > lo[k] {
+                (x - lo[k]) / (hi[k] - lo[k])
+            } else {
+                0.0
+            }
+        };
+        let mut best: Option<(usize, f32)> = None;
+        for (i, c) in candidates.iter_mut().enumerate() {
+            if !c.admissible {
+                c.cost = f32::INFINITY;
+                continue;
+            }
+            let (d, h, v) = raw(c);
+            c.cost = self.cfg.alpha * norm(0, d)
+                + self.cfg.beta * norm(1, h)
+                + self.cfg.gamma * norm(2, v);
+            if best.is_none_or(|(_, b)| c.cost < b) {
+                best = Some((i, c.cost));
+            }
+        }
+        best.map(|(i, _)| i)
+    }
+
+    /// Stop as fast as the window allows and turn away from the nearest
+    /// scan point.
+    pub fn fallback(&self, obs: &Observation, window: &DynamicWindow) -> Twist {
+        let nearest = obs
+            .scan
+            .ranges()
+            .iter()
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, _)| wrap_angle(obs.scan.angle(i)));
+        let w = match nearest {
+            Some(b) if b > 0.0 => window.w_min,
+            Some(_) => window.w_max,
+            None => 0.5 * (window.w_min + window.w_max),
+        };
+        Twist::new(window.v_min, w)
+    }
+
+    fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
+        let now = self.sense(obs);
+        let window = self.limits.window(obs.velocity, self.control_dt);
+        let carrot = self.carrot(obs);
+        let mut path = std::mem::take(&mut self.local_path);
+        self.path_ahead(obs, &mut path);
+        let mut scored = std::mem::take(&mut self.scored);
+        scored.clear();
+        scored.extend(
+            self.samples(&window)
+                .map(|t| self.evaluate_sample(t, now, &path)),
+        );
+        let best = self.score(&mut scored);
+        self.local_path = path;
+        if let Some(d) = explain {
+            d.carrot = Some(carrot);
+            d.chosen = best;
+            d.candidates.clear();
+            for s in &scored {
+                let mut poses = std::mem::take(&mut self.poses);
+                poses.clear();
+                self.rollout(s.twist, |p| poses.push(obs.pose.compose(p)));
+                poses.truncate((self.cfg.horizon_s / self.cfg.step_s).ceil() as usize);
+                d.candidates.push(Candidate {
+                    kind: CandidateKind::Sampled,
+                    twist: s.twist,
+                    poses: poses.clone(),
+                    cost: s.cost,
+                    admissible: s.admissible,
+                });
+                self.poses = poses;
+            }
+        }
+        let cmd = match best {
+            Some(i) => scored[i].twist,
+            None => self.fallback(obs, &window),
+        };
+        self.scored = scored;
+        cmd
+    }
+}
+
+impl Planner for Dwa {
+    fn name(&self) -> &str {
+        "dwa"
+    }
+
+    fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
+        self.route = Some(Route::plan(
+            &episode.map,
+            episode.start.position(),
+            episode.goal,
+            self.radius,
+            self.path_cfg.margin,
+            self.path_cfg.lookahead,
+        )?);
+        Ok(())
+    }
+
+    fn plan(&mut self, obs: &Observation) -> Twist {
+        self.cycle(obs, None)
+    }
+
+    fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
+        self.cycle(obs, Some(deliberation))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::msg::Scan;
+
+    fn dwa() -> Dwa {
+        Dwa::new(&RobotConfig::default(), 0.1, &PlannerConfig::default())
+    }
+
+    /// An observation at the origin heading +x, with the goal at `goal`
+    /// and scan points from `wall` (robot frame = world frame here).
+    fn obs(velocity: Twist, goal: Point2, wall: &dyn Fn(f32) -> f32) -> Observation {
+        let mut o = Observation::empty();
+        o.pose = Pose2::new(0.0, 0.0, 0.0);
+        o.velocity = velocity;
+        o.goal = goal;
+        o.scan = Scan::empty();
+        o.scan.len = 360;
+        o.scan.angle_min = -std::f32::consts::PI;
+        o.scan.angle_increment = std::f32::consts::TAU / 360.0;
+        o.scan.range_max = 10.0;
+        for i in 0..360 {
+            o.scan.ranges[i] = wall(o.scan.angle(i)).min(10.0);
+        }
+        o
+    }
+
+    /// Range to the walls of a corridor |y| = half along x.
+    fn corridor(half: f32) -> impl Fn(f32) -> f32 {
+        move |a: f32| {
+            if a.sin().abs() < 1e-6 {
+                10.0
+            } else {
+                half / a.sin().abs()
+            }
+        }
+    }
+
+    #[test]
+    fn drives_straight_at_speed_in_a_clear_corridor() {
+        let mut p = dwa();
+        let mut v = Twist::new(1.2, 0.0);
+        let c = corridor(1.0);
+        for _ in 0..5 {
+            let cmd = p.plan(&obs(v, Point2::new(8.0, 0.0), &c));
+            assert!(cmd.v > 1.15, "{cmd:?}");
+            assert!(cmd.w.abs() < 0.1, "{cmd:?}");
+            v = cmd;
+        }
+    }
+
+    #[test]
+    fn turns_with_a_wall_ahead() {
+        // A 2 m wall across the straight line to the goal (x = 3, y in
+        // [2, 4]); the map has it, so the global path bends round one end.
+        let mut map = common::grid::OccupancyGrid::new(8.0, 6.0, 0.1);
+        for row in 20..40 {
+            for col in 29..31 {
+                let i = map.index(col, row);
+                map.occupied[i] = true;
+            }
+        }
+        let start = Pose2::new(1.0, 3.0, 0.0);
+        let goal = Point2::new(7.0, 3.0);
+        let mut p = dwa();
+        p.reset(&EpisodeStart { map, start, goal }).unwrap();
+        let mut pose = start;
+        let mut vel = Twist::new(0.8, 0.0);
+        let mut turned = false;
+        for _ in 0..80 {
+            let here = pose;
+            let wall = move |a: f32| {
+                let (s, c) = (here.theta + a).sin_cos();
+                if c.abs() <= 1e-6 {
+                    return 10.0;
+                }
+                let t = (2.95 - here.x) / c;
+                let y = here.y + t * s;
+                if t >= 0.0 && (2.0..=4.0).contains(&y) {
+                    t
+                } else {
+                    10.0
+                }
+            };
+            let mut o = obs(vel, goal, &wall);
+            o.pose = pose;
+            let cmd = p.plan(&o);
+            turned |= cmd.w.abs() > 0.3;
+            pose = common::kinematics::integrate_arc(pose, cmd, 0.1);
+            vel = cmd;
+            let near_wall = pose.x > 2.95 - 0.2
+                && pose.x < 3.15 + 0.2
+                && pose.y > 2.0 - 0.2
+                && pose.y < 4.0 + 0.2;
+            assert!(!near_wall, "touched the wall at {pose:?}");
+            if pose.position().distance(goal) < 0.3 {
+                break;
+            }
+        }
+        assert!(turned);
+        assert!(
+            pose.position().distance(goal) < 0.3,
+            "went round the wall to the goal: {pose:?}"
+        );
+    }
+
+    #[test]
+    fn stops_when_it_cannot_avoid_an_obstacle() {
+        let mut p = dwa();
+        // Boxed in at 0.4 m all round: no sample stays clear.
+        let cmd = p.plan(&obs(Twist::new(1.0, 0.0), Point2::new(5.0, 0.0), &|_| 0.3));
+        let mut d = Deliberation::default();
+        let cmd2 = p.plan_explained(
+            &obs(Twist::new(1.0, 0.0), Point2::new(5.0, 0.0), &|_| 0.3),
+            &mut d,
+        );
+        assert_eq!(cmd, cmd2);
+        assert!(d.chosen.is_none() && d.candidates.iter().all(|c| !c.admissible));
+        // Decelerate as hard as allowed: 1.0 - 2.5 * 0.1.
+        assert!((cmd.v - 0.75).abs() < 1e-5, "{cmd:?}");
+        assert!(cmd.w.is_finite());
+    }
+
+    #[test]
+    fn never_leaves_the_window() {
+        let mut p = dwa();
+        let limits = RobotConfig::default().limits();
+        for (v, w) in [(0.0, 0.0), (1.2, 1.57), (0.5, -1.0), (0.3, 0.2)] {
+            for wall in [corridor(0.6), corridor(3.0)] {
+                let o = obs(Twist::new(v, w), Point2::new(3.0, 2.0), &wall);
+                let cmd = p.plan(&o);
+                let win = limits.window(o.velocity, 0.1);
+                assert!(win.contains(cmd), "{cmd:?} outside {win:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn rollout_matches_exact_integration() {
+        let p = dwa();
+        let t = Twist::new(1.0, 1.2);
+        let mut poses = vec![];
+        p.rollout(t, |q| poses.push(q));
+        let mut exact = Pose2::default();
+        for q in &poses {
+            exact = common::kinematics::integrate_arc(exact, t, 0.1);
+            assert!((q.x - exact.x).abs() < 1e-4 && (q.y - exact.y).abs() < 1e-4);
+        }
+        assert_eq!(poses.len(), 20);
+    }
+
+    #[test]
+    fn deliberation_lists_every_sample_with_the_chosen_one_cheapest() {
+        let mut p = dwa();
+        let mut d = Deliberation::default();
+        let cmd = p.plan_explained(
+            &obs(Twist::new(0.5, 0.0), Point2::new(5.0, 1.0), &corridor(1.5)),
+            &mut d,
+        );
+        assert_eq!(d.candidates.len(), 400);
+        let i = d.chosen.unwrap();
+        assert_eq!(d.candidates[i].twist, cmd);
+        let min = d
+            .candidates
+            .iter()
+            .map(|c| c.cost)
+            .fold(f32::INFINITY, f32::min);
+        assert_eq!(d.candidates[i].cost, min);
+        assert!(d.candidates.iter().all(|c| c.poses.len() == 20));
+    }
+}

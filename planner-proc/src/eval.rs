@@ -1,0 +1,252 @@
+//! The evaluation harness: N episodes of a scenario with a planner, in one
+//! process, deterministic by seed.
+
+use common::config::ScenarioConfig;
+use common::msg::Outcome;
+use serde::Serialize;
+use std::time::Instant;
+
+use crate::{EpisodeStart, PlanError, Planner};
+use sim_proc::env::Env;
+use sim_proc::scenario::ScenarioError;
+
+/// How an evaluated episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalOutcome {
+    Goal,
+    Collision,
+    Timeout,
+    /// The planner found no global path on the static map.
+    NoPath,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeResult {
+    pub seed: u64,
+    pub outcome: EvalOutcome,
+    pub steps: u32,
+    pub time_s: f32,
+    pub path_m: f32,
+    pub min_clearance_m: f32,
+    /// Mean magnitude of the linear jerk, m/s^3.
+    pub jerk: f32,
+    /// Planning time of every step, ms.
+    #[serde(skip)]
+    pub plan_ms: Vec<f32>,
+}
+
+/// The figures of a run, as `launch bench` prints and writes them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub planner: String,
+    pub episodes: usize,
+    pub collisions: usize,
+    pub successes: usize,
+    pub timeouts: usize,
+    pub no_path: usize,
+    /// Over successful episodes; NaN (null in JSON) with none.
+    pub avg_time_s: f32,
+    pub avg_path_m: f32,
+    /// Mean over episodes of each episode's smallest clearance.
+    pub min_clearance_m: f32,
+    /// The smallest clearance of any episode.
+    pub worst_clearance_m: f32,
+    pub jerk: f32,
+    pub plan_ms_mean: f32,
+    pub plan_ms_p99: f32,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("planner {planner} gave a non-finite command at step {step} of seed {seed}")]
+    BadCommand {
+        planner: String,
+        seed: u64,
+        step: u32,
+    },
+}
+
+/// Runs the evaluation episode of `seed` with `planner`.
+pub fn run_episode(
+    cfg: &ScenarioConfig,
+    seed: u64,
+    planner: &mut dyn Planner,
+    map_resolution: f32,
+) -> Result<EpisodeResult, EvalError> {
+    let mut env = Env::eval(cfg.clone(), seed)?;
+    let s = env.scenario();
+    let start = EpisodeStart {
+        map: s.map_grid(map_resolution),
+        start: s.start,
+        goal: s.goal,
+    };
+    let mut result = EpisodeResult {
+        seed,
+        outcome: EvalOutcome::NoPath,
+        steps: 0,
+        time_s: 0.0,
+        path_m: 0.0,
+        min_clearance_m: env.metrics().min_clearance_m,
+        jerk: 0.0,
+        plan_ms: Vec::new(),
+    };
+    match planner.reset(&start) {
+        Ok(()) => {}
+        Err(PlanError::Path(_)) => return Ok(result),
+    }
+    let dt = cfg.episode.dt;
+    let (mut v_prev, mut a_prev) = (0.0f32, 0.0f32);
+    let mut jerk_sum = 0.0f32;
+    while !env.outcome().is_terminal() {
+        let obs = env.observation();
+        let t0 = Instant::now();
+        let cmd = planner.plan(&obs);
+        result.plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
+        let out = env.step(cmd).map_err(|_| EvalError::BadCommand {
+            planner: planner.name().to_string(),
+            seed,
+            step: env.step_count(),
+        })?;
+        let a = (out.applied.v - v_prev) / dt;
+        if env.step_count() > 1 {
+            jerk_sum += ((a - a_prev) / dt).abs();
+        }
+        (v_prev, a_prev) = (out.applied.v, a);
+    }
+    let m = env.metrics();
+    result.outcome = match m.outcome {
+        Outcome::Goal => EvalOutcome::Goal,
+        Outcome::Collision => EvalOutcome::Collision,
+        Outcome::Timeout | Outcome::Running => EvalOutcome::Timeout,
+    };
+    result.steps = m.steps;
+    result.time_s = m.time_s;
+    result.path_m = m.path_length_m;
+    result.min_clearance_m = m.min_clearance_m;
+    result.jerk = if m.steps > 1 {
+        jerk_sum / (m.steps - 1) as f32
+    } else {
+        0.0
+    };
+    Ok(result)
+}
+
+/// Runs every seed; `progress` is called after each episode.
+pub fn evaluate(
+    cfg: &ScenarioConfig,
+    seeds: &[u64],
+    planner: &mut dyn Planner,
+    map_resolution: f32,
+    mut progress: impl FnMut(&EpisodeResult),
+) -> Result<(Summary, Vec<EpisodeResult>), EvalError> {
+    let mut results = Vec::with_capacity(seeds.len());
+    for &seed in seeds {
+        let r = run_episode(cfg, seed, planner, map_resolution)?;
+        progress(&r);
+        results.push(r);
+    }
+    Ok((summarize(&cfg.name, planner.name(), &results), results))
+}
+
+pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Summary {
+    let count = |o| results.iter().filter(|r| r.outcome == o).count();
+    let goals: Vec<&EpisodeResult> = results
+        .iter()
+        .filter(|r| r.outcome == EvalOutcome::Goal)
+        .collect();
+    let mean = |xs: &mut dyn Iterator<Item = f32>| {
+        let (s, n) = xs.fold((0.0f64, 0usize), |(s, n), x| (s + x as f64, n + 1));
+        if n == 0 {
+            f32::NAN
+        } else {
+            (s / n as f64) as f32
+        }
+    };
+    let mut times: Vec<f32> = results
+        .iter()
+        .flat_map(|r| r.plan_ms.iter().copied())
+        .collect();
+    times.sort_by(f32::total_cmp);
+    let p99 = if times.is_empty() {
+        f32::NAN
+    } else {
+        times[((times.len() as f64 * 0.99).ceil() as usize).clamp(1, times.len()) - 1]
+    };
+    Summary {
+        scenario: scenario.to_string(),
+        planner: planner.to_string(),
+        episodes: results.len(),
+        collisions: count(EvalOutcome::Collision),
+        successes: count(EvalOutcome::Goal),
+        timeouts: count(EvalOutcome::Timeout),
+        no_path: count(EvalOutcome::NoPath),
+        avg_time_s: mean(&mut goals.iter().map(|r| r.time_s)),
+        avg_path_m: mean(&mut goals.iter().map(|r| r.path_m)),
+        min_clearance_m: mean(&mut results.iter().map(|r| r.min_clearance_m)),
+        worst_clearance_m: results
+            .iter()
+            .map(|r| r.min_clearance_m)
+            .fold(f32::INFINITY, f32::min),
+        jerk: mean(&mut results.iter().map(|r| r.jerk)),
+        plan_ms_mean: mean(&mut times.iter().copied()),
+        plan_ms_p99: p99,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gap::GapFollower;
+
+    #[test]
+    fn same_seeds_same_results() {
+        let cfg = ScenarioConfig::room_10x15();
+        let mut a = GapFollower::new(&cfg.robot);
+        let mut b = GapFollower::new(&cfg.robot);
+        let (sa, ra) = evaluate(&cfg, &[1, 2, 3], &mut a, 0.1, |_| {}).unwrap();
+        let (sb, rb) = evaluate(&cfg, &[1, 2, 3], &mut b, 0.1, |_| {}).unwrap();
+        let strip = |r: &[EpisodeResult]| {
+            r.iter()
+                .map(|e| (e.seed, e.outcome, e.steps, e.path_m.to_bits()))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(strip(&ra), strip(&rb));
+        assert_eq!(sa.successes + sa.collisions + sa.timeouts + sa.no_path, 3);
+        assert_eq!((sa.successes, sa.collisions), (sb.successes, sb.collisions));
+    }
+
+    #[test]
+    fn summary_counts_and_averages_over_successes() {
+        let r = |outcome, time_s, path_m, clr| EpisodeResult {
+            seed: 0,
+            outcome,
+            steps: 10,
+            time_s,
+            path_m,
+            min_clearance_m: clr,
+            jerk: 1.0,
+            plan_ms: vec![1.0; 99].into_iter().chain([5.0]).collect(),
+        };
+        let s = summarize(
+            "x",
+            "p",
+            &[
+                r(EvalOutcome::Goal, 10.0, 12.0, 0.2),
+                r(EvalOutcome::Goal, 20.0, 14.0, 0.4),
+                r(EvalOutcome::Collision, 3.0, 2.0, -0.1),
+                r(EvalOutcome::Timeout, 30.0, 9.0, 0.5),
+            ],
+        );
+        assert_eq!((s.successes, s.collisions, s.timeouts), (2, 1, 1));
+        assert_eq!((s.avg_time_s, s.avg_path_m), (15.0, 13.0));
+        assert_eq!(s.worst_clearance_m, -0.1);
+        assert!((s.min_clearance_m - 0.25).abs() < 1e-6);
+        // 400 samples, 4 of them 5 ms: the 99th percentile is the 396th.
+        assert_eq!(s.plan_ms_p99, 1.0);
+        assert!((s.plan_ms_mean - 1.04).abs() < 1e-4);
+    }
+}

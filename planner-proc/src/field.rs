@@ -1,0 +1,181 @@
+//! A distance field over the scan's points, built once per planning cycle:
+//! the exact Euclidean distance transform of Felzenszwalb & Huttenlocher
+//! (2012) on a grid centred on the robot, so a rollout pose's clearance is
+//! one lookup instead of a pass over every scan point.
+
+use common::kinematics::Point2;
+
+/// Squared distances in cells stand in for "no point" with this.
+const FAR: f32 = 1e12;
+
+#[derive(Debug, Clone)]
+pub struct DistanceField {
+    resolution: f32,
+    half_extent: f32,
+    n: usize,
+    /// Distance in metres from each cell centre to the nearest seeded cell
+    /// centre; row-major, x fastest.
+    dist: Vec<f32>,
+    scratch_f: Vec<f32>,
+    scratch_d: Vec<f32>,
+    scratch_v: Vec<usize>,
+    scratch_z: Vec<f32>,
+}
+
+impl DistanceField {
+    /// A field over `[-half_extent, half_extent]^2` (robot frame).
+    pub fn new(half_extent: f32, resolution: f32) -> Self {
+        let n = ((2.0 * half_extent / resolution).ceil() as usize).max(1);
+        Self {
+            resolution,
+            half_extent,
+            n,
+            dist: vec![f32::INFINITY; n * n],
+            scratch_f: vec![0.0; n],
+            scratch_d: vec![0.0; n],
+            scratch_v: vec![0; n],
+            scratch_z: vec![0.0; n + 1],
+        }
+    }
+
+    fn cell(&self, p: Point2) -> Option<(usize, usize)> {
+        let cx = (p.x + self.half_extent) / self.resolution;
+        let cy = (p.y + self.half_extent) / self.resolution;
+        (cx >= 0.0 && cy >= 0.0 && (cx as usize) < self.n && (cy as usize) < self.n)
+            .then_some((cx as usize, cy as usize))
+    }
+
+    /// Rebuilds the field from `points` (robot frame); points off the grid
+    /// are ignored. With no point on the grid every distance is infinite.
+    pub fn build(&mut self, points: impl Iterator<Item = Point2>) {
+        let n = self.n;
+        let mut d2 = std::mem::take(&mut self.dist);
+        d2.iter_mut().for_each(|d| *d = FAR);
+        let mut any = false;
+        for p in points {
+            if let Some((x, y)) = self.cell(p) {
+                d2[y * n + x] = 0.0;
+                any = true;
+            }
+        }
+        if !any {
+            d2.iter_mut().for_each(|d| *d = f32::INFINITY);
+            self.dist = d2;
+            return;
+        }
+        // Columns, then rows.
+        for x in 0..n {
+            for y in 0..n {
+                self.scratch_f[y] = d2[y * n + x];
+            }
+            edt_1d(
+                &self.scratch_f,
+                &mut self.scratch_d,
+                &mut self.scratch_v,
+                &mut self.scratch_z,
+            );
+            for y in 0..n {
+                d2[y * n + x] = self.scratch_d[y];
+            }
+        }
+        for y in 0..n {
+            self.scratch_f.copy_from_slice(&d2[y * n..(y + 1) * n]);
+            edt_1d(
+                &self.scratch_f,
+                &mut self.scratch_d,
+                &mut self.scratch_v,
+                &mut self.scratch_z,
+            );
+            d2[y * n..(y + 1) * n].copy_from_slice(&self.scratch_d);
+        }
+        let res = self.resolution;
+        d2.iter_mut().for_each(|d| *d = d.sqrt() * res);
+        self.dist = d2;
+    }
+
+    /// Distance from `p` to the nearest scan point, to within half a cell
+    /// diagonal; infinite off the grid.
+    pub fn distance(&self, p: Point2) -> f32 {
+        self.cell(p)
+            .map_or(f32::INFINITY, |(x, y)| self.dist[y * self.n + x])
+    }
+}
+
+/// The 1D squared distance transform of `f` into `d` (lower envelope of
+/// parabolas rooted at each cell).
+fn edt_1d(f: &[f32], d: &mut [f32], v: &mut [usize], z: &mut [f32]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f32::NEG_INFINITY;
+    z[1] = f32::INFINITY;
+    for q in 1..n {
+        let fq = f[q] + (q * q) as f32;
+        let meet = |p: usize| (fq - (f[p] + (p * p) as f32)) / (2.0 * (q - p) as f32);
+        // z[0] is -inf, so this stops at k = 0 at the latest.
+        let mut s = meet(v[k]);
+        while s <= z[k] {
+            k -= 1;
+            s = meet(v[k]);
+        }
+        k += 1;
+        v[k] = q;
+        z[k] = s;
+        z[k + 1] = f32::INFINITY;
+    }
+    k = 0;
+    for (q, out) in d.iter_mut().enumerate().take(n) {
+        while z[k + 1] < q as f32 {
+            k += 1;
+        }
+        let p = v[k];
+        let dq = q as f32 - p as f32;
+        *out = dq * dq + f[p];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_brute_force_within_a_cell() {
+        let mut state = 99u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % 10_000) as f32 / 10_000.0
+        };
+        let mut field = DistanceField::new(3.0, 0.05);
+        for _ in 0..5 {
+            let pts: Vec<Point2> = (0..60)
+                .map(|_| Point2::new(6.0 * next() - 3.0, 6.0 * next() - 3.0))
+                .collect();
+            field.build(pts.iter().copied());
+            for _ in 0..300 {
+                let q = Point2::new(5.8 * next() - 2.9, 5.8 * next() - 2.9);
+                let want = pts
+                    .iter()
+                    .map(|p| p.distance(q))
+                    .fold(f32::INFINITY, f32::min);
+                let got = field.distance(q);
+                // Both the seed and the query snap to cell centres.
+                assert!(
+                    (got - want).abs() <= 0.05 * std::f32::consts::SQRT_2 + 1e-4,
+                    "{got} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn empty_and_off_grid() {
+        let mut field = DistanceField::new(1.0, 0.1);
+        field.build(std::iter::empty());
+        assert!(field.distance(Point2::new(0.0, 0.0)).is_infinite());
+        field.build([Point2::new(0.55, 0.05)].into_iter());
+        assert!((field.distance(Point2::new(0.05, 0.05)) - 0.5).abs() < 1e-5);
+        assert!(field.distance(Point2::new(5.0, 0.0)).is_infinite());
+    }
+}
