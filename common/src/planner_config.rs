@@ -81,13 +81,16 @@ pub struct TebConfig {
     pub max_samples: usize,
     /// Levenberg-Marquardt iterations per cycle. Default 10.
     pub max_iterations: usize,
+    /// The band ends this far along the global path, m. Default 3.
+    pub goal_lookahead: f32,
     /// Minimum distance to obstacle points and pedestrians, m (beyond the
     /// robot's radius). Default 0.15.
     pub min_obstacle_dist: f32,
     /// Obstacle points farther than this from a pose are ignored, m.
     /// Default 1.5.
     pub obstacle_influence: f32,
-    /// Penalty weights (teb_local_planner's names).
+    /// Penalty weights (teb_local_planner's names; forward drive is much
+    /// heavier than teb's default because this robot cannot reverse).
     pub weight_max_vel: f32,
     pub weight_acc: f32,
     pub weight_kinematics_nh: f32,
@@ -133,12 +136,13 @@ impl Default for TebConfig {
             min_samples: 3,
             max_samples: 30,
             max_iterations: 10,
+            goal_lookahead: 3.0,
             min_obstacle_dist: 0.15,
             obstacle_influence: 1.5,
             weight_max_vel: 2.0,
             weight_acc: 1.0,
             weight_kinematics_nh: 1000.0,
-            weight_kinematics_forward: 1.0,
+            weight_kinematics_forward: 1000.0,
             weight_optimaltime: 1.0,
             weight_obstacle: 50.0,
             weight_dynamic_obstacle: 50.0,
@@ -188,6 +192,7 @@ impl PlannerConfig {
             ("dwa.field_resolution", self.dwa.field_resolution),
             ("teb.dt_ref", self.teb.dt_ref),
             ("teb.obstacle_influence", self.teb.obstacle_influence),
+            ("teb.goal_lookahead", self.teb.goal_lookahead),
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {

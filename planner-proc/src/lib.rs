@@ -6,6 +6,7 @@
 //! - [`global`]: A* on the inflated static map and the carrot along it.
 //! - [`field`]: the per-cycle distance field over the scan's points.
 //! - [`dwa`]: the Dynamic Window Approach (paper, Section II.A).
+//! - [`teb`]: the Timed Elastic Band, optimised by Levenberg-Marquardt.
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
 //! - [`eval`]: the evaluation harness: N episodes in one process.
 //!
@@ -33,6 +34,7 @@ pub mod eval;
 pub mod field;
 pub mod gap;
 pub mod global;
+pub mod teb;
 
 /// What a planner is told when an episode starts: the static map as a map
 /// server gives it (walls and obstacles, no pedestrians), and the task.

@@ -13,12 +13,13 @@ use planner_proc::Planner;
 use planner_proc::dwa::Dwa;
 use planner_proc::eval::{EvalOutcome, Summary, evaluate};
 use planner_proc::gap::GapFollower;
+use planner_proc::teb::Teb;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Instant;
 
 /// The planners `--planners` knows.
-pub const PLANNERS: [&str; 2] = ["dwa", "gap"];
+pub const PLANNERS: [&str; 3] = ["dwa", "teb", "gap"];
 
 /// Benchmark planners on the test episodes of each scenario and print the
 /// paper's table; also written to CSV and JSON.
@@ -35,7 +36,7 @@ pub struct Args {
     #[arg(long)]
     pub seed_start: Option<u64>,
     /// Comma-separated planners.
-    #[arg(long, default_value = "dwa", value_delimiter = ',')]
+    #[arg(long, default_value = "dwa,teb", value_delimiter = ',')]
     pub planners: Vec<String>,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
     #[arg(long)]
@@ -55,6 +56,7 @@ pub fn make(
 ) -> anyhow::Result<Box<dyn Planner>> {
     Ok(match name {
         "dwa" => Box::new(Dwa::new(&cfg.robot, cfg.episode.dt, pcfg)),
+        "teb" => Box::new(Teb::new(&cfg.robot, cfg.episode.dt, pcfg)),
         "gap" => Box::new(GapFollower::new(&cfg.robot)),
         other => bail!("unknown planner `{other}` (known: {})", PLANNERS.join(", ")),
     })

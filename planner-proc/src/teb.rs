@@ -1,0 +1,842 @@
+//! The Timed Elastic Band, after teb_local_planner (Rösmann et al.).
+//!
+//! A band of poses `p_0 .. p_{n-1}` and time intervals `dT_0 .. dT_{n-2}`
+//! from the robot (fixed) to a carrot on the global path (fixed), optimised
+//! each cycle by Levenberg-Marquardt over weighted squared penalties:
+//!
+//! - velocity: `v_i = |p_{i+1} - p_i| / dT_i` (signed by the heading) within
+//!   `[0, v_max]`, `w_i = (th_{i+1} - th_i) / dT_i` within `±w_max`;
+//! - acceleration between segments, and from the robot's current velocity
+//!   into the first one, within `±acc_v`, `±acc_w`;
+//! - non-holonomic kinematics: `(cos th_i + cos th_{i+1}) dy - (sin th_i +
+//!   sin th_{i+1}) dx = 0` (the two poses lie on a common arc), and driving
+//!   forward only;
+//! - clearance to the nearest scan point at least `radius +
+//!   min_obstacle_dist`;
+//! - clearance to each detected pedestrian, predicted at constant velocity
+//!   to the pose's time `t_i = sum dT_k`;
+//! - time optimality (`dT_i` itself);
+//! - following the path (distance from each pose to the global path).
+//!
+//! Penalties on bounds use teb's `penaltyBoundToInterval` with a small
+//! epsilon. The band is resized automatically (a pose inserted where
+//! `dT > dt_ref + hysteresis`, removed where `dT < dt_ref - hysteresis`)
+//! and warm-started from the previous cycle. The first segment gives the
+//! command.
+//!
+//! The solver is our own small dense Levenberg-Marquardt: each residual
+//! depends on a handful of variables, its Jacobian block is taken by finite
+//! differences on those alone, the normal equations are accumulated block
+//! by block and solved with nalgebra's Cholesky.
+
+use common::config::RobotConfig;
+use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, wrap_angle};
+use common::msg::Observation;
+use common::planner_config::{PathConfig, PlannerConfig, TebConfig};
+use nalgebra::{DMatrix, DVector};
+
+use crate::global::Route;
+use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
+
+/// Penalty margin inside the bounds (teb's `penalty_epsilon`).
+const EPSILON: f64 = 0.05;
+/// Smallest time interval the optimiser may set, s.
+const MIN_DT: f64 = 0.01;
+
+#[derive(Debug, Clone)]
+pub struct Teb {
+    pub cfg: TebConfig,
+    pub path_cfg: PathConfig,
+    pub radius: f32,
+    pub limits: VelocityLimits,
+    pub control_dt: f32,
+    route: Option<Route>,
+    /// The band in the world frame, kept between cycles.
+    poses: Vec<Pose2>,
+    dts: Vec<f32>,
+    /// Cost after each accepted iteration of the last cycle.
+    pub cost_history: Vec<f64>,
+}
+
+/// Everything the residuals need that does not change within a cycle.
+struct Problem<'a> {
+    cfg: &'a TebConfig,
+    radius: f64,
+    limits: VelocityLimits,
+    v_now: f64,
+    w_now: f64,
+    n: usize,
+    /// Scan points near the band, robot frame.
+    points: &'a [Point2],
+    /// Pedestrians: position, velocity (robot frame), radius.
+    peds: &'a [(Point2, Point2, f32)],
+    /// The global path ahead, robot frame.
+    path: &'a [Point2],
+    /// Pose times at the start of the iteration.
+    times: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Factor {
+    Velocity(usize),
+    Acceleration(usize),
+    StartAcceleration,
+    Kinematics(usize),
+    Obstacle(usize),
+    /// Clearance of the midpoint of segment `i`, so a long segment cannot
+    /// step over a thin obstacle.
+    ObstacleMid(usize),
+    Pedestrian(usize, usize),
+    Time(usize),
+    Path(usize),
+}
+
+fn bound(x: f64, lo: f64, hi: f64) -> f64 {
+    if x < lo + EPSILON {
+        lo + EPSILON - x
+    } else if x > hi - EPSILON {
+        x - hi + EPSILON
+    } else {
+        0.0
+    }
+}
+
+impl Problem<'_> {
+    fn pose(&self, x: &[f64], i: usize) -> (f64, f64, f64) {
+        (x[3 * i], x[3 * i + 1], x[3 * i + 2])
+    }
+
+    fn dt(&self, x: &[f64], i: usize) -> f64 {
+        x[3 * self.n + i].max(MIN_DT)
+    }
+
+    /// Signed linear and angular velocity of segment `i`.
+    fn segment_velocity(&self, x: &[f64], i: usize) -> (f64, f64) {
+        let (x0, y0, t0) = self.pose(x, i);
+        let (x1, y1, t1) = self.pose(x, i + 1);
+        let (dx, dy) = (x1 - x0, y1 - y0);
+        let dt = self.dt(x, i);
+        let forward = dx * t0.cos() + dy * t0.sin();
+        let v = dx
+            .hypot(dy)
+            .copysign(if forward >= 0.0 { 1.0 } else { -1.0 })
+            / dt;
+        let w = wrap_angle((t1 - t0) as f32) as f64 / dt;
+        (v, w)
+    }
+
+    fn vars(&self, f: Factor, out: &mut Vec<usize>) {
+        out.clear();
+        let pose = |out: &mut Vec<usize>, i: usize| out.extend([3 * i, 3 * i + 1, 3 * i + 2]);
+        let dt = |i: usize| 3 * self.n + i;
+        match f {
+            Factor::Velocity(i) | Factor::Kinematics(i) => {
+                pose(out, i);
+                pose(out, i + 1);
+                out.push(dt(i));
+            }
+            Factor::Acceleration(i) => {
+                pose(out, i);
+                pose(out, i + 1);
+                pose(out, i + 2);
+                out.extend([dt(i), dt(i + 1)]);
+            }
+            Factor::StartAcceleration => {
+                pose(out, 0);
+                pose(out, 1);
+                out.push(dt(0));
+            }
+            Factor::Obstacle(i) | Factor::Pedestrian(i, _) | Factor::Path(i) => {
+                out.extend([3 * i, 3 * i + 1])
+            }
+            Factor::ObstacleMid(i) => out.extend([3 * i, 3 * i + 1, 3 * i + 3, 3 * i + 4]),
+            Factor::Time(i) => out.push(dt(i)),
+        }
+    }
+
+    /// The factor's weighted residuals.
+    fn residuals(&self, f: Factor, x: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        let c = self.cfg;
+        let w = |weight: f32| (weight as f64).sqrt();
+        let l = &self.limits;
+        match f {
+            Factor::Velocity(i) => {
+                let (v, om) = self.segment_velocity(x, i);
+                out.push(w(c.weight_max_vel) * bound(v, -EPSILON, l.v_max as f64));
+                out.push(w(c.weight_max_vel) * bound(om, -l.w_max as f64, l.w_max as f64));
+            }
+            Factor::Acceleration(i) => {
+                let (v0, w0) = self.segment_velocity(x, i);
+                let (v1, w1) = self.segment_velocity(x, i + 1);
+                let t = 0.5 * (self.dt(x, i) + self.dt(x, i + 1));
+                out.push(w(c.weight_acc) * bound((v1 - v0) / t, -l.acc_v as f64, l.acc_v as f64));
+                out.push(w(c.weight_acc) * bound((w1 - w0) / t, -l.acc_w as f64, l.acc_w as f64));
+            }
+            Factor::StartAcceleration => {
+                let (v0, w0) = self.segment_velocity(x, 0);
+                let t = self.dt(x, 0);
+                out.push(
+                    w(c.weight_acc) * bound((v0 - self.v_now) / t, -l.acc_v as f64, l.acc_v as f64),
+                );
+                out.push(
+                    w(c.weight_acc) * bound((w0 - self.w_now) / t, -l.acc_w as f64, l.acc_w as f64),
+                );
+            }
+            Factor::Kinematics(i) => {
+                let (x0, y0, t0) = self.pose(x, i);
+                let (x1, y1, t1) = self.pose(x, i + 1);
+                let (dx, dy) = (x1 - x0, y1 - y0);
+                out.push(
+                    w(c.weight_kinematics_nh)
+                        * ((t0.cos() + t1.cos()) * dy - (t0.sin() + t1.sin()) * dx),
+                );
+                let forward = dx * t0.cos() + dy * t0.sin();
+                out.push(w(c.weight_kinematics_forward) * (-forward).max(0.0));
+            }
+            Factor::Obstacle(_) | Factor::ObstacleMid(_) => {
+                let (px, py) = match f {
+                    Factor::Obstacle(i) => (x[3 * i], x[3 * i + 1]),
+                    Factor::ObstacleMid(i) => (
+                        0.5 * (x[3 * i] + x[3 * i + 3]),
+                        0.5 * (x[3 * i + 1] + x[3 * i + 4]),
+                    ),
+                    _ => unreachable!("matched above"),
+                };
+                let d = self
+                    .points
+                    .iter()
+                    .map(|q| (px - q.x as f64).hypot(py - q.y as f64))
+                    .fold(f64::INFINITY, f64::min);
+                let need = self.radius + c.min_obstacle_dist as f64;
+                out.push(w(c.weight_obstacle) * (need - d).max(0.0));
+            }
+            Factor::Pedestrian(i, j) => {
+                let (px, py, _) = self.pose(x, i);
+                let (q, v, r) = self.peds[j];
+                let t = self.times[i];
+                let (qx, qy) = (q.x as f64 + v.x as f64 * t, q.y as f64 + v.y as f64 * t);
+                let d = (px - qx).hypot(py - qy);
+                let need = self.radius + r as f64 + c.min_obstacle_dist as f64;
+                out.push(w(c.weight_dynamic_obstacle) * (need - d).max(0.0));
+            }
+            Factor::Time(i) => out.push(w(c.weight_optimaltime) * self.dt(x, i)),
+            Factor::Path(i) => {
+                let (px, py, _) = self.pose(x, i);
+                let d = self
+                    .path
+                    .iter()
+                    .map(|q| (px - q.x as f64).hypot(py - q.y as f64))
+                    .fold(f64::INFINITY, f64::min);
+                out.push(w(c.weight_viapoint) * if d.is_finite() { d } else { 0.0 });
+            }
+        }
+    }
+
+    fn factors(&self) -> Vec<Factor> {
+        let n = self.n;
+        let mut f = Vec::with_capacity(8 * n);
+        f.push(Factor::StartAcceleration);
+        for i in 0..n - 1 {
+            f.extend([
+                Factor::Velocity(i),
+                Factor::Kinematics(i),
+                Factor::Time(i),
+                Factor::ObstacleMid(i),
+            ]);
+        }
+        for i in 0..n.saturating_sub(2) {
+            f.push(Factor::Acceleration(i));
+        }
+        for i in 1..n - 1 {
+            f.extend([Factor::Obstacle(i), Factor::Path(i)]);
+            f.extend((0..self.peds.len()).map(|j| Factor::Pedestrian(i, j)));
+        }
+        f
+    }
+
+    fn cost(&self, factors: &[Factor], x: &[f64], buf: &mut Vec<f64>) -> f64 {
+        factors
+            .iter()
+            .map(|&f| {
+                self.residuals(f, x, buf);
+                buf.iter().map(|r| r * r).sum::<f64>()
+            })
+            .sum()
+    }
+}
+
+impl Teb {
+    pub fn new(robot: &RobotConfig, control_dt: f32, cfg: &PlannerConfig) -> Self {
+        Self {
+            cfg: cfg.teb.clone(),
+            path_cfg: cfg.path.clone(),
+            radius: robot.radius,
+            limits: robot.limits(),
+            control_dt,
+            route: None,
+            poses: Vec::new(),
+            dts: Vec::new(),
+            cost_history: Vec::new(),
+        }
+    }
+
+    /// The band in the world frame.
+    pub fn band(&self) -> (&[Pose2], &[f32]) {
+        (&self.poses, &self.dts)
+    }
+
+    /// Where the band ends: on the global path (or towards the goal), with
+    /// the path's direction there.
+    fn band_goal(&self, obs: &Observation) -> Pose2 {
+        let here = obs.pose.position();
+        let (goal, before) = match &self.route {
+            Some(r) => {
+                let g = r.path.carrot(here, self.cfg.goal_lookahead);
+                let b = r
+                    .path
+                    .carrot(here, (self.cfg.goal_lookahead - 0.3).max(0.0));
+                (g, b)
+            }
+            None => (obs.goal, here),
+        };
+        let dir = if goal.distance(before) > 1e-3 {
+            (goal.y - before.y).atan2(goal.x - before.x)
+        } else {
+            (goal.y - here.y).atan2(goal.x - here.x)
+        };
+        Pose2::new(goal.x, goal.y, dir)
+    }
+
+    /// A fresh band along the global path to `goal` (the straight line
+    /// without a path), poses `0.6 v_max dt_ref` apart.
+    fn init_band(&mut self, start: Pose2, goal: Pose2) {
+        let mut along = Vec::new();
+        if let Some(r) = &self.route {
+            let length = self.cfg.goal_lookahead;
+            r.path.resample(
+                start.position(),
+                length,
+                0.6 * self.limits.v_max * self.cfg.dt_ref,
+                &mut along,
+            );
+        }
+        if along.len() >= 3 && along.len() <= self.cfg.max_samples {
+            self.poses.clear();
+            self.poses.push(start);
+            for w in along[1..along.len() - 1].windows(2) {
+                let theta = (w[1].y - w[0].y).atan2(w[1].x - w[0].x);
+                self.poses.push(Pose2::new(w[0].x, w[0].y, theta));
+            }
+            self.poses.push(goal);
+            self.dts = self
+                .poses
+                .windows(2)
+                .map(|w| {
+                    (w[0].position().distance(w[1].position()) / (0.6 * self.limits.v_max))
+                        .max(MIN_DT as f32)
+                })
+                .collect();
+            return;
+        }
+        let dist = start.position().distance(goal.position());
+        let step = 0.6 * self.limits.v_max * self.cfg.dt_ref;
+        let segments = ((dist / step).ceil() as usize)
+            .clamp(self.cfg.min_samples - 1, self.cfg.max_samples - 1);
+        let heading = if dist > 1e-3 {
+            (goal.y - start.y).atan2(goal.x - start.x)
+        } else {
+            start.theta
+        };
+        self.poses.clear();
+        self.dts.clear();
+        for k in 0..=segments {
+            let t = k as f32 / segments as f32;
+            let theta = if k == 0 {
+                start.theta
+            } else if k == segments {
+                goal.theta
+            } else {
+                heading
+            };
+            self.poses.push(Pose2::new(
+                start.x + t * (goal.x - start.x),
+                start.y + t * (goal.y - start.y),
+                theta,
+            ));
+        }
+        let dt = (dist / segments as f32) / (0.6 * self.limits.v_max);
+        self.dts = vec![dt.max(MIN_DT as f32); segments];
+    }
+
+    /// Moves the previous band onto the robot's new pose and goal: drops
+    /// the poses already passed, pins both ends, and starts over when the
+    /// goal has jumped.
+    fn warm_start(&mut self, start: Pose2, goal: Pose2) {
+        if self.poses.len() < 2
+            || self
+                .poses
+                .last()
+                .is_some_and(|g| g.position().distance(goal.position()) > 1.0)
+        {
+            self.init_band(start, goal);
+            return;
+        }
+        let here = start.position();
+        let nearest = self
+            .poses
+            .iter()
+            .enumerate()
+            .min_by(|a, b| {
+                a.1.position()
+                    .distance(here)
+                    .total_cmp(&b.1.position().distance(here))
+            })
+            .map_or(0, |(i, _)| i);
+        let drop = nearest.min(self.poses.len() - 2);
+        self.poses.drain(..drop);
+        self.dts.drain(..drop);
+        self.poses[0] = start;
+        *self.poses.last_mut().expect("two poses") = goal;
+    }
+
+    /// Inserts poses where intervals are long and removes them where short.
+    fn resize(&mut self) {
+        let (hi, lo) = (
+            self.cfg.dt_ref + self.cfg.dt_hysteresis,
+            self.cfg.dt_ref - self.cfg.dt_hysteresis,
+        );
+        for _ in 0..100 {
+            let mut changed = false;
+            let mut i = 0;
+            while i < self.dts.len() {
+                if self.dts[i] > hi && self.poses.len() < self.cfg.max_samples {
+                    let (a, b) = (self.poses[i], self.poses[i + 1]);
+                    let mid = Pose2::new(
+                        0.5 * (a.x + b.x),
+                        0.5 * (a.y + b.y),
+                        a.theta + 0.5 * wrap_angle(b.theta - a.theta),
+                    );
+                    let half = 0.5 * self.dts[i];
+                    self.poses.insert(i + 1, mid);
+                    self.dts[i] = half;
+                    self.dts.insert(i + 1, half);
+                    changed = true;
+                    i += 2;
+                } else if self.dts[i] < lo
+                    && self.poses.len() > self.cfg.min_samples
+                    && i + 2 < self.poses.len()
+                {
+                    // Remove pose i + 1, merging its two intervals.
+                    let merged = self.dts[i] + self.dts[i + 1];
+                    self.poses.remove(i + 1);
+                    self.dts.remove(i + 1);
+                    self.dts[i] = merged;
+                    changed = true;
+                    i += 1;
+                } else {
+                    i += 1;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+    }
+
+    /// One planning cycle: warm start, resize, optimise, command.
+    fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
+        let goal = self.band_goal(obs);
+        self.warm_start(obs.pose, goal);
+        self.resize();
+
+        // Into the robot frame for the optimisation.
+        let frame = obs.pose;
+        let n = self.poses.len();
+        let mut x: Vec<f64> = Vec::with_capacity(4 * n);
+        for p in &self.poses {
+            let q = frame.to_local(p.position());
+            // Unwrap headings along the band so differences stay small.
+            x.extend([
+                q.x as f64,
+                q.y as f64,
+                wrap_angle(p.theta - frame.theta) as f64,
+            ]);
+        }
+        x.extend(self.dts.iter().map(|&d| d as f64));
+        let reach = self
+            .poses
+            .iter()
+            .map(|p| p.position().distance(frame.position()))
+            .fold(0.0f32, f32::max)
+            + self.cfg.obstacle_influence;
+        let points: Vec<Point2> = obs
+            .scan
+            .points()
+            .filter(|p| p.x.hypot(p.y) <= reach)
+            .collect();
+        let peds: Vec<(Point2, Point2, f32)> = obs
+            .pedestrians()
+            .iter()
+            .map(|p| {
+                let v = p.velocity;
+                let (s, c) = frame.theta.sin_cos();
+                (
+                    frame.to_local(p.position),
+                    Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y),
+                    p.radius,
+                )
+            })
+            .collect();
+        let mut path = Vec::new();
+        if let Some(r) = &self.route {
+            r.path.resample(
+                frame.position(),
+                self.cfg.goal_lookahead + 1.0,
+                0.1,
+                &mut path,
+            );
+            for p in path.iter_mut() {
+                *p = frame.to_local(*p);
+            }
+        }
+        let mut problem = Problem {
+            cfg: &self.cfg,
+            radius: self.radius as f64,
+            limits: self.limits,
+            v_now: obs.velocity.v as f64,
+            w_now: obs.velocity.w as f64,
+            n,
+            points: &points,
+            peds: &peds,
+            path: &path,
+            times: Vec::new(),
+        };
+        self.cost_history = optimise(&mut problem, &mut x, self.cfg.max_iterations);
+
+        // Back to the world frame.
+        for (i, p) in self.poses.iter_mut().enumerate() {
+            let w = frame.to_world(Point2::new(x[3 * i] as f32, x[3 * i + 1] as f32));
+            *p = Pose2::new(w.x, w.y, wrap_angle(frame.theta + x[3 * i + 2] as f32));
+        }
+        for (i, d) in self.dts.iter_mut().enumerate() {
+            *d = x[3 * n + i].max(MIN_DT) as f32;
+        }
+
+        let (v, w) = problem.segment_velocity(&x, 0);
+        let window = self.limits.window(obs.velocity, self.control_dt);
+        let cmd = if v.is_finite() && w.is_finite() {
+            window.clamp(Twist::new(v as f32, w as f32))
+        } else {
+            window.clamp(Twist::default())
+        };
+        if let Some(d) = explain {
+            d.candidates.clear();
+            d.candidates.push(Candidate {
+                kind: CandidateKind::Band,
+                twist: cmd,
+                poses: self.poses.clone(),
+                cost: self.cost_history.last().copied().unwrap_or(0.0) as f32,
+                admissible: true,
+            });
+            d.chosen = Some(0);
+            d.carrot = Some(goal.position());
+        }
+        cmd
+    }
+}
+
+/// Levenberg-Marquardt on the free variables (all but the first and last
+/// poses). Returns the cost before the first and after each accepted step.
+fn optimise(p: &mut Problem, x: &mut [f64], iterations: usize) -> Vec<f64> {
+    let n = p.n;
+    // Free variables: interior poses and every interval.
+    let free: Vec<usize> = (3..3 * (n - 1)).chain(3 * n..3 * n + n - 1).collect();
+    let mut slot = vec![usize::MAX; x.len()];
+    for (k, &v) in free.iter().enumerate() {
+        slot[v] = k;
+    }
+    let m = free.len();
+    let mut buf = Vec::new();
+    let mut plus = Vec::new();
+    let mut vars = Vec::new();
+    let mut jac: Vec<f64> = Vec::new();
+    let update_times = |p: &mut Problem, x: &[f64]| {
+        p.times.clear();
+        let mut t = 0.0;
+        for i in 0..n {
+            p.times.push(t);
+            if i + 1 < n {
+                t += x[3 * n + i].max(MIN_DT);
+            }
+        }
+    };
+    update_times(p, x);
+    let factors = p.factors();
+    let mut cost = p.cost(&factors, x, &mut buf);
+    let mut history = vec![cost];
+    let mut lambda = 1e-3;
+    for _ in 0..iterations {
+        let mut h = DMatrix::<f64>::zeros(m, m);
+        let mut g = DVector::<f64>::zeros(m);
+        for &f in &factors {
+            p.vars(f, &mut vars);
+            p.residuals(f, x, &mut buf);
+            let rows = buf.len();
+            jac.clear();
+            jac.resize(rows * vars.len(), 0.0);
+            for (c, &v) in vars.iter().enumerate() {
+                if slot[v] == usize::MAX {
+                    continue;
+                }
+                let step = 1e-6 * x[v].abs().max(1.0);
+                let keep = x[v];
+                x[v] = keep + step;
+                p.residuals(f, x, &mut plus);
+                x[v] = keep;
+                for r in 0..rows {
+                    jac[r * vars.len() + c] = (plus[r] - buf[r]) / step;
+                }
+            }
+            for r in 0..rows {
+                for (a, &va) in vars.iter().enumerate() {
+                    let ka = slot[va];
+                    let ja = jac[r * vars.len() + a];
+                    if ka == usize::MAX || ja == 0.0 {
+                        continue;
+                    }
+                    g[ka] += ja * buf[r];
+                    for (b, &vb) in vars.iter().enumerate() {
+                        let kb = slot[vb];
+                        if kb != usize::MAX {
+                            h[(ka, kb)] += ja * jac[r * vars.len() + b];
+                        }
+                    }
+                }
+            }
+        }
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut a = h.clone();
+            for k in 0..m {
+                a[(k, k)] += lambda * h[(k, k)].max(1e-6) + 1e-9;
+            }
+            let Some(chol) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let delta = chol.solve(&(-&g));
+            let mut trial = x.to_vec();
+            for (k, &v) in free.iter().enumerate() {
+                trial[v] += delta[k];
+                if v >= 3 * n {
+                    trial[v] = trial[v].max(MIN_DT);
+                }
+            }
+            let c = p.cost(&factors, &trial, &mut buf);
+            if c.is_finite() && c < cost {
+                x.copy_from_slice(&trial);
+                cost = c;
+                lambda = (lambda * 0.3).max(1e-7);
+                improved = true;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+        history.push(cost);
+        update_times(p, x);
+        cost = p.cost(&factors, x, &mut buf);
+        if history.len() > 2 && (history[history.len() - 2] - cost).abs() < 1e-9 * (1.0 + cost) {
+            break;
+        }
+    }
+    history
+}
+
+impl Planner for Teb {
+    fn name(&self) -> &str {
+        "teb"
+    }
+
+    fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
+        self.poses.clear();
+        self.dts.clear();
+        self.route = Some(Route::plan(
+            &episode.map,
+            episode.start.position(),
+            episode.goal,
+            self.radius,
+            self.path_cfg.margin,
+            self.path_cfg.lookahead,
+        )?);
+        Ok(())
+    }
+
+    fn plan(&mut self, obs: &Observation) -> Twist {
+        self.cycle(obs, None)
+    }
+
+    fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
+        self.cycle(obs, Some(deliberation))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::msg::Scan;
+
+    fn teb() -> Teb {
+        Teb::new(&RobotConfig::default(), 0.1, &PlannerConfig::default())
+    }
+
+    /// The robot at (1, 2) heading +x, the goal 3 m ahead, and a post (a
+    /// disc of radius 0.2) at `post`, seen by a 360-beam scan.
+    fn obs(post: Option<Point2>) -> Observation {
+        let mut o = Observation::empty();
+        o.pose = Pose2::new(1.0, 2.0, 0.0);
+        o.goal = Point2::new(4.0, 2.0);
+        o.velocity = Twist::new(0.5, 0.0);
+        o.scan = Scan::empty();
+        o.scan.len = 360;
+        o.scan.angle_min = -std::f32::consts::PI;
+        o.scan.angle_increment = std::f32::consts::TAU / 360.0;
+        o.scan.range_max = 10.0;
+        for i in 0..360 {
+            let (s, c) = o.scan.angle(i).sin_cos();
+            let mut r = 10.0f32;
+            if let Some(q) = post
+                && let Some(t) =
+                    sim_proc::world::ray_circle(o.pose.position(), Point2::new(c, s), q, 0.2, 10.0)
+            {
+                r = t;
+            }
+            o.scan.ranges[i] = r;
+        }
+        o
+    }
+
+    /// The static map of that scene: a 6 x 4 m room with the post in it.
+    fn map(post: Option<Point2>) -> EpisodeStart {
+        let mut grid = common::grid::OccupancyGrid::new(6.0, 4.0, 0.1);
+        if let Some(q) = post {
+            for row in 0..grid.rows {
+                for col in 0..grid.cols {
+                    if grid.center(col, row).distance(q) <= 0.2 + 0.07 {
+                        let i = grid.index(col, row);
+                        grid.occupied[i] = true;
+                    }
+                }
+            }
+        }
+        EpisodeStart {
+            map: grid,
+            start: Pose2::new(1.0, 2.0, 0.0),
+            goal: Point2::new(4.0, 2.0),
+        }
+    }
+
+    fn velocities(t: &Teb) -> Vec<(f32, f32)> {
+        let (p, d) = t.band();
+        p.windows(2)
+            .zip(d)
+            .map(|(w, &dt)| {
+                (
+                    w[0].position().distance(w[1].position()) / dt,
+                    wrap_angle(w[1].theta - w[0].theta) / dt,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn band_respects_velocity_and_clearance_limits() {
+        let mut t = teb();
+        let post = Point2::new(2.5, 2.05);
+        t.reset(&map(Some(post))).unwrap();
+        let o = obs(Some(post));
+        // The band is warm-started: over a few cycles (the robot held
+        // still) it settles.
+        let mut cmd = Twist::default();
+        for _ in 0..20 {
+            cmd = t.plan(&o);
+        }
+        let l = RobotConfig::default().limits();
+        for (v, w) in velocities(&t) {
+            assert!(
+                v <= l.v_max + 0.05,
+                "v {v}: {:?} {:?}",
+                velocities(&t),
+                t.band()
+            );
+            assert!(w.abs() <= l.w_max + 0.1, "w {w}");
+        }
+        // Every pose keeps the radius plus most of the minimum distance
+        // from the post's surface.
+        let need = 0.2 + 0.2 + 0.15 - 0.05;
+        for p in t.band().0 {
+            assert!(
+                p.position().distance(post) >= need,
+                "{p:?} too close to the post"
+            );
+        }
+        assert!(cmd.v > 0.0 && cmd.v.is_finite() && cmd.w.is_finite());
+        // The band ends at the carrot 3 m along the global path, which
+        // bends round the post just short of the goal; so does the band.
+        let (poses, _) = t.band();
+        let end = *poses.last().unwrap();
+        assert!(end.position().distance(t.band_goal(&o).position()) < 1e-4, "{end:?}");
+        assert!(end.position().distance(o.goal) < 0.6, "{end:?}");
+        assert!(poses.iter().any(|p| (p.y - 2.0).abs() > 0.3));
+    }
+
+    #[test]
+    fn cost_decreases_over_iterations() {
+        let mut t = teb();
+
+        t.plan(&obs(Some(Point2::new(1.5, 0.0))));
+        let h = &t.cost_history;
+        assert!(h.len() >= 3, "{h:?}");
+        assert!(h.windows(2).all(|w| w[1] <= w[0]), "{h:?}");
+        assert!(h.last().unwrap() < &(0.7 * h[0]), "{h:?}");
+    }
+
+    #[test]
+    fn resizes_towards_dt_ref() {
+        let mut t = teb();
+        t.init_band(Pose2::default(), Pose2::new(1.0, 0.0, 0.0));
+        t.dts.iter_mut().for_each(|d| *d = 1.0);
+        t.resize();
+        let (lo, hi) = (
+            t.cfg.dt_ref - t.cfg.dt_hysteresis,
+            t.cfg.dt_ref + t.cfg.dt_hysteresis,
+        );
+        assert!(t.dts.iter().all(|&d| d <= hi + 1e-6), "{:?}", t.dts);
+        t.dts.iter_mut().for_each(|d| *d = 0.05);
+        t.resize();
+        assert!(
+            t.dts.iter().all(|&d| d >= lo - 1e-6) || t.poses.len() == t.cfg.min_samples,
+            "{:?}",
+            t.dts
+        );
+        assert_eq!(t.poses.len(), t.dts.len() + 1);
+    }
+
+    #[test]
+    fn warm_start_keeps_the_band_and_drops_passed_poses() {
+        let mut t = teb();
+        let o = obs(None);
+        t.plan(&o);
+        let before = t.band().0.len();
+        let mut o2 = o;
+        o2.pose = Pose2::new(1.5, 2.0, 0.0);
+        t.plan(&o2);
+        let (poses, dts) = t.band();
+        assert_eq!(poses[0], o2.pose);
+        assert_eq!(poses.len(), dts.len() + 1);
+        assert!(poses.len() <= before + 2);
+    }
+}
