@@ -788,7 +788,10 @@ mod tests {
         // bends round the post just short of the goal; so does the band.
         let (poses, _) = t.band();
         let end = *poses.last().unwrap();
-        assert!(end.position().distance(t.band_goal(&o).position()) < 1e-4, "{end:?}");
+        assert!(
+            end.position().distance(t.band_goal(&o).position()) < 1e-4,
+            "{end:?}"
+        );
         assert!(end.position().distance(o.goal) < 0.6, "{end:?}");
         assert!(poses.iter().any(|p| (p.y - 2.0).abs() > 0.3));
     }

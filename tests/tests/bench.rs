@@ -105,3 +105,36 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
     let e = text(&o.stderr);
     assert!(e.contains("dwa.n_v") && e.contains("p.toml"), "{e}");
 }
+
+#[test]
+fn bench_takes_its_episodes_from_the_scenarios_seed_list() {
+    let dir = scratch("bench-seeds");
+    let f = dir.join("three.toml");
+    std::fs::write(&f, "preset = \"room-25x25\"\n[seeds]\neval = [3, 14, 15]\n").unwrap();
+    let json = dir.join("o.json");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        f.to_str().unwrap(),
+        "--planners",
+        "dwa",
+        "--json",
+        json.to_str().unwrap(),
+        "--csv",
+        dir.join("o.csv").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v[0]["episodes"], 3);
+    assert_eq!(v[0]["scenario"], "three");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        f.to_str().unwrap(),
+        "--episodes",
+        "4",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o.stderr).contains("has 3 evaluation seeds"));
+}

@@ -28,11 +28,13 @@ pub struct Args {
     /// Preset name or TOML file; repeat for several. Default: both presets.
     #[arg(long = "scenario")]
     pub scenarios: Vec<String>,
-    /// Test episodes per scenario and planner.
-    #[arg(long, default_value_t = 100)]
-    pub episodes: u64,
-    /// First test seed (evaluation seeds never overlap training ones).
-    /// Default: the scenario's `seeds.eval_start`.
+    /// Test episodes per scenario and planner. Default: all of the
+    /// scenario's evaluation seeds (`[seeds]`: 100 unless it says otherwise).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// First test seed; the episodes then use consecutive seeds. Default:
+    /// the scenario's own evaluation seeds. (Evaluation seeds live in their
+    /// own domain: no training episode ever uses one.)
     #[arg(long)]
     pub seed_start: Option<u64>,
     /// Comma-separated planners.
@@ -71,7 +73,7 @@ fn fmt(x: f32, digits: usize) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    anyhow::ensure!(args.episodes != Some(0), "--episodes must be at least 1");
     let pcfg = match &args.planner_config {
         Some(p) => PlannerConfig::from_file(p)?,
         None => PlannerConfig::default(),
@@ -95,12 +97,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut summaries: Vec<Summary> = Vec::new();
     let t0 = Instant::now();
     for cfg in &scenarios {
-        let start = args.seed_start.unwrap_or(cfg.seeds.eval_start);
-        let seeds: Vec<u64> = (start
-            ..start
-                .checked_add(args.episodes)
-                .context("--seed-start + --episodes overflows")?)
-            .collect();
+        let seeds: Vec<u64> = match args.seed_start {
+            Some(start) => {
+                let end = start
+                    .checked_add(args.episodes.unwrap_or(100))
+                    .context("--seed-start + --episodes overflows")?;
+                (start..end).collect()
+            }
+            None => {
+                let mut seeds = cfg.seeds.eval_seeds();
+                if let Some(n) = args.episodes {
+                    anyhow::ensure!(
+                        n as usize <= seeds.len(),
+                        "--episodes {n}: scenario `{}` has {} evaluation seeds; use --seed-start for more",
+                        cfg.name,
+                        seeds.len()
+                    );
+                    seeds.truncate(n as usize);
+                }
+                seeds
+            }
+        };
         for name in &args.planners {
             let mut planner = make(name, cfg, &pcfg)?;
             let mut done = 0;
