@@ -1,13 +1,23 @@
 //! td3-dwa learner: the replay memory and the TD3 and DQN training that
 //! the learner process runs.
 //!
-//! Nothing is implemented here yet. The planned module map:
+//! - [`replay`]: prioritized replay on a sum tree (alpha, annealed beta,
+//!   new items at the largest priority), and uniform replay.
 //!
-//! - `replay`: prioritized replay on a sum tree, and uniform replay.
-//! - `td3`: twin critics, delayed actor updates, target-policy smoothing.
-//! - `dqn`: double DQN over the DWA's discrete velocity samples.
-//! - `checkpoint`: networks, optimiser state and counters, written
-//!   atomically and resumable.
+//! Still to come: `td3` (twin critics, delayed actor updates, target-policy
+//! smoothing), `dqn` (double DQN over the DWA's velocity samples) and
+//! `checkpoint` (networks, optimiser state and counters, written atomically
+//! and resumable), and the binary that consumes transitions and publishes
+//! weights over iceoryx2.
 //!
-//! The binary that consumes transitions and publishes weights over
-//! iceoryx2 comes with the process graph.
+//! ```
+//! use learner_proc::replay::PrioritizedReplay;
+//! use rand::SeedableRng;
+//!
+//! let mut memory = PrioritizedReplay::new(1000, 0.6);
+//! memory.push("transition", None);
+//! let batch = memory.sample(4, 0.4, &mut rand::rngs::StdRng::seed_from_u64(0));
+//! assert_eq!(batch.indices, vec![0; 4]);
+//! ```
+
+pub mod replay;

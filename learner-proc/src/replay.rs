@@ -1,0 +1,353 @@
+//! Replay memories: prioritized replay on a sum tree (Schaul et al. 2016)
+//! and uniform replay, both ring buffers of fixed capacity.
+//!
+//! Prioritized: item `i` is drawn with probability `p_i^alpha / sum_j
+//! p_j^alpha` (stratified: one draw per equal slice of the total mass) and
+//! carries the importance weight `(N P(i))^-beta / max_j (N P(j))^-beta`.
+//! New items get the largest priority seen so far unless their sender
+//! gives one.
+
+use rand::{Rng, RngExt};
+
+/// A complete binary tree over `capacity` leaves whose inner nodes hold the
+/// sum of their children (and, in `mins`, the minimum), so sampling by
+/// mass and the total are O(log n).
+#[derive(Debug, Clone)]
+pub struct SumTree {
+    capacity: usize,
+    sums: Vec<f64>,
+    mins: Vec<f64>,
+}
+
+impl SumTree {
+    pub fn new(capacity: usize) -> Self {
+        let capacity = capacity.max(1).next_power_of_two();
+        Self {
+            capacity,
+            sums: vec![0.0; 2 * capacity],
+            mins: vec![f64::INFINITY; 2 * capacity],
+        }
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    pub fn total(&self) -> f64 {
+        self.sums[1]
+    }
+
+    /// The smallest value among the leaves that were ever set.
+    pub fn min(&self) -> f64 {
+        self.mins[1]
+    }
+
+    pub fn get(&self, i: usize) -> f64 {
+        self.sums[self.capacity + i]
+    }
+
+    pub fn set(&mut self, i: usize, value: f64) {
+        assert!(i < self.capacity, "leaf {i} of {}", self.capacity);
+        assert!(value.is_finite() && value >= 0.0, "priority {value}");
+        let mut k = self.capacity + i;
+        self.sums[k] = value;
+        self.mins[k] = value;
+        while k > 1 {
+            k /= 2;
+            self.sums[k] = self.sums[2 * k] + self.sums[2 * k + 1];
+            self.mins[k] = self.mins[2 * k].min(self.mins[2 * k + 1]);
+        }
+    }
+
+    /// The leaf where the running sum of values passes `mass` (clamped into
+    /// `[0, total)`).
+    pub fn find(&self, mass: f64) -> usize {
+        let mut mass = mass.clamp(0.0, self.total());
+        let mut k = 1;
+        while k < self.capacity {
+            let left = self.sums[2 * k];
+            if mass < left || self.sums[2 * k + 1] == 0.0 {
+                k *= 2;
+            } else {
+                mass -= left;
+                k = 2 * k + 1;
+            }
+        }
+        k - self.capacity
+    }
+}
+
+/// One sampled batch: where the items are, and their importance weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    pub indices: Vec<usize>,
+    pub weights: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct PrioritizedReplay<T> {
+    tree: SumTree,
+    items: Vec<T>,
+    capacity: usize,
+    next: usize,
+    pub alpha: f64,
+    max_priority: f64,
+    /// Added to |TD error| so no item's priority reaches zero.
+    pub epsilon: f64,
+}
+
+impl<T> PrioritizedReplay<T> {
+    pub fn new(capacity: usize, alpha: f64) -> Self {
+        Self {
+            tree: SumTree::new(capacity),
+            items: Vec::with_capacity(capacity.min(1 << 20)),
+            capacity: capacity.max(1),
+            next: 0,
+            alpha,
+            max_priority: 1.0,
+            epsilon: 1e-6,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    pub fn get(&self, i: usize) -> &T {
+        &self.items[i]
+    }
+
+    /// Stores `item`, overwriting the oldest once full. `priority` is the
+    /// sender's (e.g. its |TD error|); `None` takes the largest so far.
+    pub fn push(&mut self, item: T, priority: Option<f64>) {
+        let p = match priority {
+            Some(p) if p.is_finite() && p >= 0.0 => p + self.epsilon,
+            _ => self.max_priority,
+        };
+        self.max_priority = self.max_priority.max(p);
+        let slot = self.next;
+        if self.items.len() < self.capacity {
+            self.items.push(item);
+        } else {
+            self.items[slot] = item;
+        }
+        self.tree.set(slot, p.powf(self.alpha));
+        self.next = (self.next + 1) % self.capacity;
+    }
+
+    /// `n` items drawn by priority, one from each equal slice of the mass,
+    /// with importance weights for `beta`. Empty when the memory is.
+    pub fn sample(&self, n: usize, beta: f64, rng: &mut impl Rng) -> Batch {
+        let mut batch = Batch {
+            indices: Vec::with_capacity(n),
+            weights: Vec::with_capacity(n),
+        };
+        if self.is_empty() || n == 0 {
+            return batch;
+        }
+        let total = self.tree.total();
+        let len = self.len() as f64;
+        let slice = total / n as f64;
+        // The largest weight belongs to the smallest priority.
+        let max_w = (len * self.tree.min() / total).powf(-beta);
+        for k in 0..n {
+            let mass = slice * (k as f64 + rng.random::<f64>());
+            let i = self.tree.find(mass).min(self.len() - 1);
+            let p = self.tree.get(i) / total;
+            batch.indices.push(i);
+            batch.weights.push(((len * p).powf(-beta) / max_w) as f32);
+        }
+        batch
+    }
+
+    /// New priorities (|TD error|) for sampled items.
+    pub fn update(&mut self, indices: &[usize], td_errors: &[f32]) {
+        for (&i, &e) in indices.iter().zip(td_errors) {
+            if i >= self.len() || !e.is_finite() {
+                continue;
+            }
+            let p = e.abs() as f64 + self.epsilon;
+            self.max_priority = self.max_priority.max(p);
+            self.tree.set(i, p.powf(self.alpha));
+        }
+    }
+}
+
+/// Uniform replay: every stored item equally likely, all weights 1.
+#[derive(Debug, Clone)]
+pub struct UniformReplay<T> {
+    items: Vec<T>,
+    capacity: usize,
+    next: usize,
+}
+
+impl<T> UniformReplay<T> {
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            items: Vec::with_capacity(capacity.min(1 << 20)),
+            capacity: capacity.max(1),
+            next: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    pub fn get(&self, i: usize) -> &T {
+        &self.items[i]
+    }
+
+    pub fn push(&mut self, item: T) {
+        if self.items.len() < self.capacity {
+            self.items.push(item);
+        } else {
+            self.items[self.next] = item;
+        }
+        self.next = (self.next + 1) % self.capacity;
+    }
+
+    pub fn sample(&self, n: usize, rng: &mut impl Rng) -> Batch {
+        if self.is_empty() {
+            return Batch {
+                indices: vec![],
+                weights: vec![],
+            };
+        }
+        Batch {
+            indices: (0..n).map(|_| rng.random_range(0..self.len())).collect(),
+            weights: vec![1.0; n],
+        }
+    }
+}
+
+/// Beta annealed linearly from `start` to 1 over `steps`.
+pub fn beta_at(start: f64, steps: u64, step: u64) -> f64 {
+    if steps == 0 {
+        return 1.0;
+    }
+    (start + (1.0 - start) * step as f64 / steps as f64).min(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn sum_tree_totals_and_finds() {
+        let mut t = SumTree::new(5);
+        assert_eq!(t.capacity(), 8);
+        for (i, v) in [1.0, 2.0, 3.0, 4.0, 0.0].iter().enumerate() {
+            t.set(i, *v);
+        }
+        assert_eq!(t.total(), 10.0);
+        assert_eq!(t.min(), 0.0);
+        assert_eq!(t.find(0.5), 0);
+        assert_eq!(t.find(1.0), 1);
+        assert_eq!(t.find(2.99), 1);
+        assert_eq!(t.find(3.0), 2);
+        assert_eq!(t.find(9.99), 3);
+        assert_eq!(
+            t.find(100.0),
+            3,
+            "past the end lands on the last non-empty leaf"
+        );
+        t.set(1, 0.5);
+        assert_eq!(t.total(), 8.5);
+        assert_eq!(t.find(1.2), 1);
+        assert_eq!(t.find(1.6), 2);
+    }
+
+    #[test]
+    fn samples_in_proportion_to_priority() {
+        // Priorities 1, 2, 3, 4 with alpha 1: probabilities 0.1 .. 0.4.
+        let mut r = PrioritizedReplay::new(4, 1.0);
+        r.epsilon = 0.0;
+        for p in [1.0, 2.0, 3.0, 4.0] {
+            r.push(p as u32, Some(p));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut counts = [0usize; 4];
+        let draws = 40_000;
+        for _ in 0..draws / 8 {
+            for &i in &r.sample(8, 0.4, &mut rng).indices {
+                counts[i] += 1;
+            }
+        }
+        // Chi-square with 3 degrees of freedom: 16.3 is the 0.1% tail.
+        let chi2: f64 = counts
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| {
+                let e = draws as f64 * (i + 1) as f64 / 10.0;
+                (c as f64 - e).powi(2) / e
+            })
+            .sum();
+        assert!(chi2 < 16.3, "{counts:?} chi2 {chi2}");
+    }
+
+    #[test]
+    fn alpha_flattens_and_weights_correct_the_bias() {
+        let mut r = PrioritizedReplay::new(2, 0.5);
+        r.epsilon = 0.0;
+        r.push('a', Some(1.0));
+        r.push('b', Some(4.0));
+        // alpha 0.5: masses 1 and 2.
+        assert_eq!(r.tree.total(), 3.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let b = r.sample(2, 1.0, &mut rng);
+        // beta 1: w_i = 1 / (N P(i)), normalised by the largest.
+        for (&i, &w) in b.indices.iter().zip(&b.weights) {
+            let want = if i == 0 { 1.0 } else { 0.5 };
+            assert!((w - want).abs() < 1e-6, "{i} {w}");
+        }
+    }
+
+    #[test]
+    fn new_items_get_the_largest_priority_and_updates_take() {
+        let mut r = PrioritizedReplay::new(3, 1.0);
+        r.push(0, Some(5.0));
+        r.push(1, None);
+        assert!((r.tree.get(1) - r.tree.get(0)).abs() < 1e-9);
+        r.update(&[0, 1], &[0.5, -2.0]);
+        assert!((r.tree.get(0) - 0.5).abs() < 1e-5);
+        assert!((r.tree.get(1) - 2.0).abs() < 1e-5);
+        // Non-finite errors and stale indices are ignored.
+        r.update(&[0, 7], &[f32::NAN, 1.0]);
+        assert!((r.tree.get(0) - 0.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn ring_buffers_overwrite_the_oldest() {
+        let mut r = PrioritizedReplay::new(2, 0.6);
+        for k in 0..5 {
+            r.push(k, None);
+        }
+        assert_eq!(r.len(), 2);
+        assert_eq!((*r.get(0), *r.get(1)), (4, 3));
+        let mut u = UniformReplay::new(3);
+        for k in 0..4 {
+            u.push(k);
+        }
+        assert_eq!((u.len(), *u.get(0)), (3, 3));
+        let b = u.sample(10, &mut ChaCha8Rng::seed_from_u64(0));
+        assert!(b.indices.iter().all(|&i| i < 3) && b.weights.iter().all(|&w| w == 1.0));
+    }
+
+    #[test]
+    fn beta_anneals_to_one() {
+        assert_eq!(beta_at(0.4, 100, 0), 0.4);
+        assert!((beta_at(0.4, 100, 50) - 0.7).abs() < 1e-12);
+        assert_eq!(beta_at(0.4, 100, 500), 1.0);
+    }
+}
