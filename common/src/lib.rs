@@ -2,6 +2,7 @@
 //!
 //! - [`config`]: the scenario configuration (serde/TOML, documented
 //!   defaults, presets `room-10x15` and `room-25x25`).
+//! - [`encoding`]: the observation as a learned policy sees it.
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
@@ -19,6 +20,7 @@
 //! ```
 
 pub mod config;
+pub mod encoding;
 pub mod grid;
 pub mod kinematics;
 pub mod msg;

@@ -86,8 +86,8 @@ pub struct TebConfig {
     /// Minimum distance to obstacle points and pedestrians, m (beyond the
     /// robot's radius). Default 0.15.
     pub min_obstacle_dist: f32,
-    /// Obstacle points farther than this from a pose are ignored, m.
-    /// Default 1.5.
+    /// Scan points farther from the robot than the band reaches plus this
+    /// are left out of the optimisation, m. Default 1.5.
     pub obstacle_influence: f32,
     /// Penalty weights (teb_local_planner's names; forward drive is much
     /// heavier than teb's default because this robot cannot reverse).
@@ -213,11 +213,62 @@ impl PlannerConfig {
                 return bad(field, v.to_string(), "must be a finite number >= 0");
             }
         }
-        if self.dwa.n_v < 1 || self.dwa.n_w < 1 || self.dwa.n_v * self.dwa.n_w > 10_000 {
+        let upper = [
+            ("path.resolution", self.path.resolution, 0.01, 1.0),
+            ("path.lookahead", self.path.lookahead, 0.0, 20.0),
+            ("path.margin", self.path.margin, 0.0, 2.0),
+            ("dwa.horizon_s", self.dwa.horizon_s, 0.0, 10.0),
+            ("dwa.step_s", self.dwa.step_s, 0.01, 1.0),
+            ("dwa.dist_cap", self.dwa.dist_cap, 0.0, 10.0),
+            ("dwa.field_resolution", self.dwa.field_resolution, 0.01, 0.5),
+            ("dwa.safety_margin", self.dwa.safety_margin, 0.0, 2.0),
+            ("teb.dt_ref", self.teb.dt_ref, 0.01, 5.0),
+            (
+                "teb.obstacle_influence",
+                self.teb.obstacle_influence,
+                0.0,
+                10.0,
+            ),
+            ("teb.goal_lookahead", self.teb.goal_lookahead, 0.0, 20.0),
+            (
+                "teb.min_obstacle_dist",
+                self.teb.min_obstacle_dist,
+                0.0,
+                5.0,
+            ),
+        ];
+        for (field, v, lo, hi) in upper {
+            if !(lo..=hi).contains(&v) {
+                return bad(field, v.to_string(), &format!("must lie in [{lo}, {hi}]"));
+            }
+        }
+        let t = &self.teb;
+        for (field, v) in [
+            ("teb.weight_max_vel", t.weight_max_vel),
+            ("teb.weight_acc", t.weight_acc),
+            ("teb.weight_kinematics_nh", t.weight_kinematics_nh),
+            ("teb.weight_kinematics_forward", t.weight_kinematics_forward),
+            ("teb.weight_optimaltime", t.weight_optimaltime),
+            ("teb.weight_obstacle", t.weight_obstacle),
+            ("teb.weight_dynamic_obstacle", t.weight_dynamic_obstacle),
+            ("teb.weight_viapoint", t.weight_viapoint),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v.to_string(), "must be a finite number >= 0");
+            }
+        }
+        if !(1..=100).contains(&t.max_iterations) {
+            return bad(
+                "teb.max_iterations",
+                t.max_iterations.to_string(),
+                "must lie in 1..=100",
+            );
+        }
+        if !(1..=100).contains(&self.dwa.n_v) || !(1..=100).contains(&self.dwa.n_w) {
             return bad(
                 "dwa.n_v",
                 format!("{} x {}", self.dwa.n_v, self.dwa.n_w),
-                "n_v and n_w must be >= 1 with at most 10000 samples",
+                "n_v and n_w must each lie in 1..=100",
             );
         }
         if self.dwa.horizon_s / self.dwa.step_s > 1000.0 {
@@ -256,6 +307,18 @@ mod tests {
         std::fs::write(&f, "[dwa]\nhorizon_s = 0.0\n").unwrap();
         let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
         assert!(e.contains("dwa.horizon_s"), "{e}");
+        for bad in [
+            "[dwa]\nfield_resolution = 1e-5\n",
+            "[path]\nresolution = 1e-5\n",
+            "[dwa]\nhorizon_s = 1e9\nstep_s = 1e7\n",
+            "[dwa]\nn_v = 4294967296\nn_w = 4294967296\n",
+            "[teb]\nweight_obstacle = -1.0\n",
+            "[teb]\nmax_iterations = 0\n",
+        ] {
+            std::fs::write(&f, bad).unwrap();
+            let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
+            assert!(e.contains("p.toml"), "{bad}: {e}");
+        }
         std::fs::write(&f, "[dwa]\nn_v = 5\n").unwrap();
         assert_eq!(PlannerConfig::from_file(&f).unwrap().dwa.n_v, 5);
     }

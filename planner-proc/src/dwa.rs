@@ -66,6 +66,8 @@ pub struct Dwa {
     /// The control period the window is computed for, s.
     pub control_dt: f32,
     field: DistanceField,
+    /// How much the field may overstate a distance, m.
+    field_error: f32,
     route: Option<Route>,
     scored: Vec<Scored>,
     poses: Vec<Pose2>,
@@ -90,6 +92,7 @@ impl Dwa {
             limits: robot.limits(),
             control_dt,
             field: DistanceField::new(half, cfg.dwa.field_resolution),
+            field_error: cfg.dwa.field_resolution * std::f32::consts::SQRT_2,
             route: None,
             scored: Vec::new(),
             poses: Vec::new(),
@@ -139,7 +142,7 @@ impl Dwa {
     /// current clearance.
     pub fn sense(&mut self, obs: &Observation) -> f32 {
         self.field.build(obs.scan.points());
-        self.field.distance(Point2::new(0.0, 0.0)) - self.radius
+        self.clearance(Point2::new(0.0, 0.0))
     }
 
     /// The velocity samples of the window, v-major.
@@ -196,7 +199,14 @@ impl Dwa {
     /// robot's clearance now: the safety margin, relaxed when the robot is
     /// already inside it so that moving away stays allowed.
     fn limit(&self, now: f32) -> f32 {
-        self.cfg.safety_margin.min(now - 0.01).max(0.0)
+        self.cfg.safety_margin.min(now - 0.002).max(0.0)
+    }
+
+    /// Clearance of a robot-frame point: the field's distance less the
+    /// radius and less the field's own error (up to one cell diagonal), so
+    /// the margins hold for the true distance.
+    fn clearance(&self, p: Point2) -> f32 {
+        self.field.distance(p) - self.radius - self.field_error
     }
 
     /// How far the arc of curvature w / v runs from the origin before its
@@ -223,7 +233,7 @@ impl Dwa {
             x += chord * dx;
             y += chord * dy;
             (dx, dy) = (dx * rc - dy * rs, dx * rs + dy * rc);
-            if self.field.distance(Point2::new(x, y)) - self.radius <= limit {
+            if self.clearance(Point2::new(x, y)) <= limit {
                 return (k - 1) as f32 * ds;
             }
         }
@@ -240,7 +250,7 @@ impl Dwa {
         let mut k = 0;
         self.rollout(t, |p| {
             k += 1;
-            min_clearance = min_clearance.min(self.field.distance(p.position()) - self.radius);
+            min_clearance = min_clearance.min(self.clearance(p.position()));
             if k <= horizon_steps && (k % HEADING_EVERY == 0 || k == horizon_steps) {
                 heading += self.heading_error(path, p, t.v.abs() * k as f32 * self.cfg.step_s);
                 looks += 1;
@@ -348,7 +358,13 @@ impl Dwa {
 
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
         let now = self.sense(obs);
-        let window = self.limits.window(obs.velocity, self.control_dt);
+        // A velocity that is not a number gives no window: plan from rest.
+        let velocity = if obs.velocity.is_finite() {
+            obs.velocity
+        } else {
+            Twist::default()
+        };
+        let window = self.limits.window(velocity, self.control_dt);
         let carrot = self.carrot(obs);
         let mut path = std::mem::take(&mut self.local_path);
         self.path_ahead(obs, &mut path);
@@ -394,6 +410,7 @@ impl Planner for Dwa {
     }
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
+        self.route = None;
         self.route = Some(Route::plan(
             &episode.map,
             episode.start.position(),
@@ -483,7 +500,7 @@ mod tests {
         let mut pose = start;
         let mut vel = Twist::new(0.8, 0.0);
         let mut turned = false;
-        for _ in 0..80 {
+        for _ in 0..150 {
             let here = pose;
             let wall = move |a: f32| {
                 let (s, c) = (here.theta + a).sin_cos();
@@ -523,7 +540,8 @@ mod tests {
     #[test]
     fn stops_when_it_cannot_avoid_an_obstacle() {
         let mut p = dwa();
-        // Boxed in at 0.4 m all round: no sample stays clear.
+        // Boxed in at 0.3 m all round, the nearest point a little to the
+        // left: no sample stays clear.
         let cmd = p.plan(&obs(Twist::new(1.0, 0.0), Point2::new(5.0, 0.0), &|_| 0.3));
         let mut d = Deliberation::default();
         let cmd2 = p.plan_explained(
@@ -534,19 +552,70 @@ mod tests {
         assert!(d.chosen.is_none() && d.candidates.iter().all(|c| !c.admissible));
         // Decelerate as hard as allowed: 1.0 - 2.5 * 0.1.
         assert!((cmd.v - 0.75).abs() < 1e-5, "{cmd:?}");
-        assert!(cmd.w.is_finite());
+        // ... and turns away (right) from the nearest point on the left.
+        assert!((cmd.w + 0.32).abs() < 1e-5, "{cmd:?}");
     }
 
     #[test]
-    fn never_leaves_the_window() {
+    fn never_commands_beyond_the_acceleration_limits() {
         let mut p = dwa();
-        let limits = RobotConfig::default().limits();
-        for (v, w) in [(0.0, 0.0), (1.2, 1.57), (0.5, -1.0), (0.3, 0.2)] {
+        // 2.5 m/s^2 and 3.2 rad/s^2 over 0.1 s, within [0, 1.2] x [-1.57, 1.57].
+        for (v, w) in [
+            (0.0, 0.0),
+            (1.2, 1.57),
+            (0.5, -1.0),
+            (0.3, 0.2),
+            (1.0, -1.57),
+        ] {
             for wall in [corridor(0.6), corridor(3.0)] {
-                let o = obs(Twist::new(v, w), Point2::new(3.0, 2.0), &wall);
-                let cmd = p.plan(&o);
-                let win = limits.window(o.velocity, 0.1);
-                assert!(win.contains(cmd), "{cmd:?} outside {win:?}");
+                for goal in [
+                    Point2::new(3.0, 2.0),
+                    Point2::new(-3.0, 0.0),
+                    Point2::new(0.5, -4.0),
+                ] {
+                    let cmd = p.plan(&obs(Twist::new(v, w), goal, &wall));
+                    assert!(
+                        (cmd.v - v).abs() <= 0.25 + 1e-5 && (0.0..=1.2).contains(&cmd.v),
+                        "{cmd:?} from {v}"
+                    );
+                    assert!(
+                        (cmd.w - w).abs() <= 0.32 + 1e-5 && cmd.w.abs() <= 1.57 + 1e-6,
+                        "{cmd:?} from {w}"
+                    );
+                }
+            }
+        }
+        // A velocity that is not a number plans from rest.
+        let cmd = p.plan(&obs(
+            Twist::new(f32::NAN, 0.0),
+            Point2::new(3.0, 0.0),
+            &corridor(2.0),
+        ));
+        assert!(cmd.v <= 0.25 && cmd.w.abs() <= 0.32, "{cmd:?}");
+    }
+
+    #[test]
+    fn keeps_the_safety_margin_to_the_true_distance() {
+        // A wall 1 m ahead across the corridor: rollouts that end closer
+        // than radius + margin to its true position are not chosen.
+        let mut p = dwa();
+        let wall = |a: f32| {
+            let c = a.cos();
+            if c > 1e-3 { (1.0 / c).min(10.0) } else { 10.0 }
+        };
+        let mut d = Deliberation::default();
+        p.plan_explained(
+            &obs(Twist::new(1.0, 0.0), Point2::new(5.0, 0.0), &wall),
+            &mut d,
+        );
+        for c in d.candidates.iter().filter(|c| c.admissible) {
+            for q in &c.poses {
+                assert!(
+                    1.0 - q.x >= 0.2 + 0.05 - 1e-4,
+                    "{:?} reaches x = {}",
+                    c.twist,
+                    q.x
+                );
             }
         }
     }

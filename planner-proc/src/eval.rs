@@ -49,10 +49,12 @@ pub struct Summary {
     /// Over successful episodes; NaN (null in JSON) with none.
     pub avg_time_s: f32,
     pub avg_path_m: f32,
-    /// Mean over episodes of each episode's smallest clearance.
+    /// Mean over driven episodes (all but those without a path) of each
+    /// episode's smallest clearance.
     pub min_clearance_m: f32,
-    /// The smallest clearance of any episode.
+    /// The smallest clearance of any driven episode.
     pub worst_clearance_m: f32,
+    /// Mean over driven episodes of the mean linear jerk, m/s^3.
     pub jerk: f32,
     pub plan_ms_mean: f32,
     pub plan_ms_p99: f32,
@@ -62,11 +64,12 @@ pub struct Summary {
 pub enum EvalError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
-    #[error("planner {planner} gave a non-finite command at step {step} of seed {seed}")]
-    BadCommand {
+    #[error("planner {planner}, seed {seed}, step {step}: {source}")]
+    Step {
         planner: String,
         seed: u64,
         step: u32,
+        source: sim_proc::env::StepError,
     },
 }
 
@@ -106,10 +109,11 @@ pub fn run_episode(
         let t0 = Instant::now();
         let cmd = planner.plan(&obs);
         result.plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
-        let out = env.step(cmd).map_err(|_| EvalError::BadCommand {
+        let out = env.step(cmd).map_err(|source| EvalError::Step {
             planner: planner.name().to_string(),
             seed,
             step: env.step_count(),
+            source,
         })?;
         let a = (out.applied.v - v_prev) / dt;
         if env.step_count() > 1 {
@@ -158,6 +162,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         .iter()
         .filter(|r| r.outcome == EvalOutcome::Goal)
         .collect();
+    let driven = || results.iter().filter(|r| r.outcome != EvalOutcome::NoPath);
     let mean = |xs: &mut dyn Iterator<Item = f32>| {
         let (s, n) = xs.fold((0.0f64, 0usize), |(s, n), x| (s + x as f64, n + 1));
         if n == 0 {
@@ -186,12 +191,11 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         no_path: count(EvalOutcome::NoPath),
         avg_time_s: mean(&mut goals.iter().map(|r| r.time_s)),
         avg_path_m: mean(&mut goals.iter().map(|r| r.path_m)),
-        min_clearance_m: mean(&mut results.iter().map(|r| r.min_clearance_m)),
-        worst_clearance_m: results
-            .iter()
+        min_clearance_m: mean(&mut driven().map(|r| r.min_clearance_m)),
+        worst_clearance_m: driven()
             .map(|r| r.min_clearance_m)
             .fold(f32::INFINITY, f32::min),
-        jerk: mean(&mut results.iter().map(|r| r.jerk)),
+        jerk: mean(&mut driven().map(|r| r.jerk)),
         plan_ms_mean: mean(&mut times.iter().copied()),
         plan_ms_p99: p99,
     }
@@ -229,7 +233,12 @@ mod tests {
             path_m,
             min_clearance_m: clr,
             jerk: 1.0,
-            plan_ms: vec![1.0; 99].into_iter().chain([5.0]).collect(),
+            // No planning without a path.
+            plan_ms: if outcome == EvalOutcome::NoPath {
+                vec![]
+            } else {
+                vec![1.0; 99].into_iter().chain([5.0]).collect()
+            },
         };
         let s = summarize(
             "x",
@@ -239,8 +248,10 @@ mod tests {
                 r(EvalOutcome::Goal, 20.0, 14.0, 0.4),
                 r(EvalOutcome::Collision, 3.0, 2.0, -0.1),
                 r(EvalOutcome::Timeout, 30.0, 9.0, 0.5),
+                r(EvalOutcome::NoPath, 0.0, 0.0, 9.0),
             ],
         );
+        assert_eq!(s.no_path, 1);
         assert_eq!((s.successes, s.collisions, s.timeouts), (2, 1, 1));
         assert_eq!((s.avg_time_s, s.avg_path_m), (15.0, 13.0));
         assert_eq!(s.worst_clearance_m, -0.1);

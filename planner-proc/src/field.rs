@@ -93,8 +93,9 @@ impl DistanceField {
         self.dist = d2;
     }
 
-    /// Distance from `p` to the nearest scan point, to within half a cell
-    /// diagonal; infinite off the grid.
+    /// Distance from `p` to the nearest scan point, to within one cell
+    /// diagonal (both the point and `p` snap to cell centres); infinite off
+    /// the grid.
     pub fn distance(&self, p: Point2) -> f32 {
         self.cell(p)
             .map_or(f32::INFINITY, |(x, y)| self.dist[y * self.n + x])

@@ -148,8 +148,15 @@ pub fn astar(grid: &OccupancyGrid, start: Point2, goal: Point2) -> Result<Global
     cells.reverse();
     let mut points = Vec::with_capacity(cells.len() + 2);
     points.push(start);
+    // The cell centres between the start's cell and the goal's (none when
+    // they share a cell).
+    let inner = if cells.len() > 2 {
+        &cells[1..cells.len() - 1]
+    } else {
+        &[][..]
+    };
     points.extend(
-        cells[1..cells.len().saturating_sub(1)]
+        inner
             .iter()
             .map(|&i| grid.center(i % grid.cols, i / grid.cols)),
     );
@@ -356,6 +363,70 @@ mod tests {
             astar(&g, cell(0, 0), cell(9, 0)),
             Err(PathError::BlockedGoal { .. })
         ));
+    }
+
+    #[test]
+    fn start_and_goal_in_one_cell_or_next_to_each_other() {
+        let g = grid(&["....", "...."]);
+        let p = astar(&g, Point2::new(0.4, 0.4), Point2::new(0.6, 0.6)).unwrap();
+        assert_eq!(p.points, vec![Point2::new(0.4, 0.4), Point2::new(0.6, 0.6)]);
+        let p = astar(&g, cell(0, 0), cell(1, 0)).unwrap();
+        assert_eq!(p.points, vec![cell(0, 0), cell(1, 0)]);
+        // The carrot of a two-point path and of a one-point path.
+        assert_eq!(p.carrot(cell(0, 0), 0.5), Point2::new(1.0, 0.5));
+        let one = GlobalPath {
+            points: vec![cell(2, 1)],
+        };
+        assert_eq!(one.carrot(cell(0, 0), 1.0), cell(2, 1));
+        let mut pts = vec![];
+        one.resample(cell(0, 0), 1.0, 0.1, &mut pts);
+        assert_eq!(pts, vec![cell(2, 1)]);
+    }
+
+    #[test]
+    fn route_falls_back_to_the_bare_radius() {
+        // A 0.5 m gap: open for a 0.2 m disc, closed with a 0.1 m margin.
+        let mut g = OccupancyGrid::new(4.0, 3.0, 0.1);
+        for row in 0..g.rows {
+            let y = g.center(0, row).y;
+            if !(1.25..=1.75).contains(&y) {
+                for col in 19..21 {
+                    let i = g.index(col, row);
+                    g.occupied[i] = true;
+                }
+            }
+        }
+        let r = Route::plan(
+            &g,
+            Point2::new(0.5, 1.5),
+            Point2::new(3.5, 1.5),
+            0.2,
+            0.1,
+            1.0,
+        )
+        .unwrap();
+        assert_eq!(r.inflation, 0.2);
+        let wide = Route::plan(
+            &g,
+            Point2::new(0.5, 1.5),
+            Point2::new(3.5, 1.5),
+            0.1,
+            0.05,
+            1.0,
+        )
+        .unwrap();
+        assert!((wide.inflation - 0.15).abs() < 1e-6);
+        assert!(
+            Route::plan(
+                &g,
+                Point2::new(0.5, 1.5),
+                Point2::new(3.5, 1.5),
+                0.35,
+                0.1,
+                1.0
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -91,6 +91,14 @@ enum Factor {
     Path(usize),
 }
 
+/// Wraps an angle into (-pi, pi] in f64 (the f32 version would round the
+/// finite-difference steps away).
+fn wrap(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let r = (a + PI).rem_euclid(TAU) - PI;
+    if r <= -PI { r + TAU } else { r }
+}
+
 fn bound(x: f64, lo: f64, hi: f64) -> f64 {
     if x < lo + EPSILON {
         lo + EPSILON - x
@@ -121,7 +129,7 @@ impl Problem<'_> {
             .hypot(dy)
             .copysign(if forward >= 0.0 { 1.0 } else { -1.0 })
             / dt;
-        let w = wrap_angle((t1 - t0) as f32) as f64 / dt;
+        let w = wrap(t1 - t0) / dt;
         (v, w)
     }
 
@@ -324,9 +332,11 @@ impl Teb {
         if along.len() >= 3 && along.len() <= self.cfg.max_samples {
             self.poses.clear();
             self.poses.push(start);
-            for w in along[1..along.len() - 1].windows(2) {
-                let theta = (w[1].y - w[0].y).atan2(w[1].x - w[0].x);
-                self.poses.push(Pose2::new(w[0].x, w[0].y, theta));
+            // Interior poses at the path points, each facing the next.
+            for k in 1..along.len() - 1 {
+                let (a, b) = (along[k], along[k + 1]);
+                self.poses
+                    .push(Pose2::new(a.x, a.y, (b.y - a.y).atan2(b.x - a.x)));
             }
             self.poses.push(goal);
             self.dts = self
@@ -373,12 +383,16 @@ impl Teb {
     /// the poses already passed, pins both ends, and starts over when the
     /// goal has jumped.
     fn warm_start(&mut self, start: Pose2, goal: Pose2) {
-        if self.poses.len() < 2
-            || self
-                .poses
-                .last()
-                .is_some_and(|g| g.position().distance(goal.position()) > 1.0)
-        {
+        let broken = self
+            .poses
+            .iter()
+            .any(|p| !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()))
+            || self.dts.iter().any(|d| !d.is_finite());
+        let jumped = self
+            .poses
+            .last()
+            .is_none_or(|g| g.position().distance(goal.position()) > 1.0);
+        if self.poses.len() < 2 || broken || jumped {
             self.init_band(start, goal);
             return;
         }
@@ -446,6 +460,18 @@ impl Teb {
 
     /// One planning cycle: warm start, resize, optimise, command.
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
+        let finite = obs.pose.x.is_finite() && obs.pose.y.is_finite() && obs.pose.theta.is_finite();
+        if !finite {
+            // Nothing to plan from: stop, and start a fresh band next time.
+            self.poses.clear();
+            self.dts.clear();
+            return Twist::default();
+        }
+        let velocity = if obs.velocity.is_finite() {
+            obs.velocity
+        } else {
+            Twist::default()
+        };
         let goal = self.band_goal(obs);
         self.warm_start(obs.pose, goal);
         self.resize();
@@ -504,8 +530,8 @@ impl Teb {
             cfg: &self.cfg,
             radius: self.radius as f64,
             limits: self.limits,
-            v_now: obs.velocity.v as f64,
-            w_now: obs.velocity.w as f64,
+            v_now: velocity.v as f64,
+            w_now: velocity.w as f64,
             n,
             points: &points,
             peds: &peds,
@@ -524,10 +550,13 @@ impl Teb {
         }
 
         let (v, w) = problem.segment_velocity(&x, 0);
-        let window = self.limits.window(obs.velocity, self.control_dt);
+        let window = self.limits.window(velocity, self.control_dt);
         let cmd = if v.is_finite() && w.is_finite() {
             window.clamp(Twist::new(v as f32, w as f32))
         } else {
+            // A band that went wrong: brake, and rebuild it next cycle.
+            self.poses.clear();
+            self.dts.clear();
             window.clamp(Twist::default())
         };
         if let Some(d) = explain {
@@ -664,6 +693,7 @@ impl Planner for Teb {
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
         self.poses.clear();
         self.dts.clear();
+        self.route = None;
         self.route = Some(Route::plan(
             &episode.map,
             episode.start.position(),
@@ -841,5 +871,35 @@ mod tests {
         assert_eq!(poses[0], o2.pose);
         assert_eq!(poses.len(), dts.len() + 1);
         assert!(poses.len() <= before + 2);
+        // Nothing of the old band is left behind the robot.
+        assert!(poses[1..].iter().all(|p| p.x > o2.pose.x), "{poses:?}");
+    }
+
+    #[test]
+    fn a_band_gone_wrong_is_rebuilt() {
+        let mut t = teb();
+        t.reset(&map(None)).unwrap();
+        t.plan(&obs(None));
+        t.poses[2].x = f32::NAN;
+        let cmd = t.plan(&obs(None));
+        assert!(cmd.is_finite() && cmd.v > 0.5, "{cmd:?}");
+        assert!(t.band().0.iter().all(|p| p.x.is_finite()));
+    }
+
+    #[test]
+    fn survives_observations_that_are_not_numbers() {
+        let mut t = teb();
+        t.reset(&map(None)).unwrap();
+        let mut o = obs(None);
+        o.pose.x = f32::NAN;
+        assert_eq!(t.plan(&o), Twist::default());
+        let mut o = obs(None);
+        o.velocity = Twist::new(f32::NAN, f32::INFINITY);
+        let cmd = t.plan(&o);
+        assert!(cmd.is_finite() && cmd.v <= 0.25 + 1e-6, "{cmd:?}");
+        // And plans normally afterwards.
+        let cmd = t.plan(&obs(None));
+        assert!(cmd.v > 0.5, "{cmd:?}");
+        assert!(t.band().0.iter().all(|p| p.x.is_finite()));
     }
 }

@@ -192,11 +192,13 @@ fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
     let mut csv = String::from(
         "scenario,planner,episodes,collisions,successes,timeouts,no_path,avg_time_s,avg_path_m,min_clearance_m,worst_clearance_m,jerk,plan_ms_mean,plan_ms_p99\n",
     );
+    // Names are quoted (a scenario file may be called anything).
+    let quote = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
     for s in summaries {
         csv.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            s.scenario,
-            s.planner,
+            quote(&s.scenario),
+            quote(&s.planner),
             s.episodes,
             s.collisions,
             s.successes,
