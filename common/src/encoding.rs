@@ -1,16 +1,22 @@
-//! The observation as a learned policy sees it: one function, used by
-//! training and inference alike.
+//! The observation as a learned policy sees it, and the policy's action as
+//! a velocity: one set of functions, used by training and inference alike.
 //!
-//! `[s_0 .. s_{k-1}, d, sin b, cos b, v / v_max, w / w_max]`: the scan
-//! min-pooled into `k` equal angular sectors and divided by the range
-//! maximum (so 1 is "nothing there"); the carrot's distance over
-//! `distance_scale`, clipped to 1, and its bearing `b` in the robot frame as
-//! sine and cosine; the current velocity over its limits.
+//! Observation: `[s_0 .. s_{k-1}, d, sin b, cos b, v / v_max, w / w_max]`,
+//! the obstacle points min-pooled by distance into `k` equal angular
+//! sectors of the full turn (sector 0 starts straight behind, -pi) and
+//! divided by the sensor range (1 means "nothing there"); the carrot's
+//! distance over `distance_scale`, clipped to 1, and its bearing `b` as sine
+//! and cosine; the velocity over its limits. The points are those of the
+//! scan in the frame of the pose being encoded, so the same function
+//! encodes the current pose and any pose predicted along a horizon (the
+//! scan's points moved into it).
+//!
+//! Action: `a` in `[-1, 1]^2` spans the dynamic window, `-1` its lower
+//! edge and `1` its upper, so every action is feasible.
 
 use serde::{Deserialize, Serialize};
 
-use crate::kinematics::{Point2, Pose2, Twist, VelocityLimits};
-use crate::msg::Scan;
+use crate::kinematics::{DynamicWindow, Point2, Twist, VelocityLimits};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -37,47 +43,71 @@ impl EncodingConfig {
     }
 }
 
-/// Writes the encoding of (`scan`, `pose`, `velocity`, `carrot`) into
-/// `out` (of length [`EncodingConfig::dims`]). `pose` may be a predicted
-/// pose with the scan's points already moved into it: the encoding only
-/// reads the scan as given.
+/// Writes the encoding into `out` (of length [`EncodingConfig::dims`]).
+/// `points` and `carrot` are in the frame of the pose being encoded;
+/// `range_max` is the sensor's range.
 pub fn encode(
     cfg: &EncodingConfig,
     limits: &VelocityLimits,
-    scan: &Scan,
-    pose: Pose2,
+    points: impl Iterator<Item = Point2>,
+    range_max: f32,
     velocity: Twist,
     carrot: Point2,
     out: &mut [f32],
 ) {
     assert_eq!(out.len(), cfg.dims(), "encoding length");
     let k = cfg.sectors.max(1);
-    let ranges = scan.ranges();
-    let range_max = if scan.range_max > 0.0 {
-        scan.range_max
-    } else {
-        1.0
-    };
+    let range_max = if range_max > 0.0 { range_max } else { 1.0 };
     out[..k].iter_mut().for_each(|s| *s = 1.0);
-    let n = ranges.len();
-    for (i, &r) in ranges.iter().enumerate() {
-        // Beams are spread evenly over the field of view; sector by index.
-        let s = (i * k / n.max(1)).min(k - 1);
-        let v = if r.is_finite() {
-            (r / range_max).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        out[s] = out[s].min(v);
+    let width = std::f32::consts::TAU / k as f32;
+    for p in points {
+        let d = p.x.hypot(p.y);
+        if !d.is_finite() {
+            continue;
+        }
+        let a = p.y.atan2(p.x) + std::f32::consts::PI;
+        let s = ((a / width) as usize).min(k - 1);
+        out[s] = out[s].min((d / range_max).clamp(0.0, 1.0));
     }
-    let local = pose.to_local(carrot);
-    let d = local.x.hypot(local.y);
-    let b = local.y.atan2(local.x);
+    let d = carrot.x.hypot(carrot.y);
+    let b = carrot.y.atan2(carrot.x);
     out[k] = (d / cfg.distance_scale).min(1.0);
     out[k + 1] = b.sin();
     out[k + 2] = b.cos();
     out[k + 3] = velocity.v / limits.v_max;
     out[k + 4] = velocity.w / limits.w_max;
+}
+
+/// The velocity an action in `[-1, 1]^2` stands for in `window`
+/// (out-of-range or non-finite components are clamped, NaN to the middle).
+pub fn action_to_twist(action: [f32; 2], window: &DynamicWindow) -> Twist {
+    let unit = |a: f32| {
+        if a.is_finite() {
+            0.5 * (a.clamp(-1.0, 1.0) + 1.0)
+        } else {
+            0.5
+        }
+    };
+    Twist::new(
+        window.v_min + unit(action[0]) * (window.v_max - window.v_min),
+        window.w_min + unit(action[1]) * (window.w_max - window.w_min),
+    )
+}
+
+/// The action that stands for `twist` in `window` (the inverse of
+/// [`action_to_twist`]; a degenerate window maps to 0).
+pub fn twist_to_action(twist: Twist, window: &DynamicWindow) -> [f32; 2] {
+    let a = |x: f32, lo: f32, hi: f32| {
+        if hi > lo {
+            (2.0 * (x - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        }
+    };
+    [
+        a(twist.v, window.v_min, window.v_max),
+        a(twist.w, window.w_min, window.w_max),
+    ]
 }
 
 #[cfg(test)]
@@ -99,25 +129,56 @@ mod tests {
             sectors: 4,
             distance_scale: 5.0,
         };
-        let mut scan = Scan::empty();
-        scan.len = 8;
-        scan.range_max = 10.0;
-        scan.ranges[..8].copy_from_slice(&[10.0, 5.0, 10.0, 10.0, 2.0, 8.0, 10.0, f32::NAN]);
+        // Sectors: [-pi, -pi/2) behind-right, [-pi/2, 0) front-right,
+        // [0, pi/2) front-left, [pi/2, pi) behind-left.
+        let points = [
+            Point2::new(-5.0, -0.1), // behind, right: 0.5
+            Point2::new(2.0, 0.5),   // front left: 0.206
+            Point2::new(3.0, 3.0),   // front left, farther
+            Point2::new(f32::NAN, 1.0),
+        ];
         let mut out = vec![0.0; cfg.dims()];
-        let pose = Pose2::new(1.0, 1.0, std::f32::consts::FRAC_PI_2);
         encode(
             &cfg,
             &limits(),
-            &scan,
-            pose,
+            points.into_iter(),
+            10.0,
             Twist::new(0.6, -1.57),
-            Point2::new(1.0, 3.0),
+            Point2::new(0.0, 2.0),
             &mut out,
         );
-        assert_eq!(&out[..4], &[0.5, 1.0, 0.2, 1.0]);
-        // The carrot 2 m straight ahead.
+        assert!((out[0] - 0.50009996).abs() < 1e-5, "{out:?}");
+        assert_eq!(out[1], 1.0);
+        assert!((out[2] - 0.2061553).abs() < 1e-5, "{out:?}");
+        assert_eq!(out[3], 1.0);
+        // The carrot 2 m to the left.
         assert!((out[4] - 0.4).abs() < 1e-6);
-        assert!(out[5].abs() < 1e-6 && (out[6] - 1.0).abs() < 1e-6);
+        assert!((out[5] - 1.0).abs() < 1e-6 && out[6].abs() < 1e-6);
         assert_eq!((out[7], out[8]), (0.5, -1.0));
+    }
+
+    #[test]
+    fn actions_span_the_window_and_invert() {
+        let w = limits().window(Twist::new(0.5, 0.0), 0.1);
+        assert_eq!(
+            action_to_twist([-1.0, -1.0], &w),
+            Twist::new(w.v_min, w.w_min)
+        );
+        assert_eq!(
+            action_to_twist([1.0, 1.0], &w),
+            Twist::new(w.v_max, w.w_max)
+        );
+        assert_eq!(
+            action_to_twist([5.0, f32::NAN], &w),
+            Twist::new(w.v_max, 0.5 * (w.w_min + w.w_max))
+        );
+        for a in [[-0.5f32, 0.25], [0.9, -0.9], [0.0, 0.0]] {
+            let back = twist_to_action(action_to_twist(a, &w), &w);
+            assert!(
+                (back[0] - a[0]).abs() < 1e-5 && (back[1] - a[1]).abs() < 1e-5,
+                "{a:?} {back:?}"
+            );
+            assert!(w.contains(action_to_twist(a, &w)));
+        }
     }
 }
