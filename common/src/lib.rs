@@ -6,6 +6,7 @@
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
+//! - [`nets`]: the policy networks (burn) and their byte encoding.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //!
@@ -24,4 +25,5 @@ pub mod encoding;
 pub mod grid;
 pub mod kinematics;
 pub mod msg;
+pub mod nets;
 pub mod planner_config;

@@ -15,6 +15,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     Bench(cmd::bench::Args),
+    LearnerBench(cmd::learner_bench::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
 }
@@ -22,6 +23,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bench(a) => cmd::bench::run(a),
+        Command::LearnerBench(a) => cmd::learner_bench::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),
     }

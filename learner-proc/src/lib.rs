@@ -4,8 +4,10 @@
 //! - [`replay`]: prioritized replay on a sum tree (alpha, annealed beta,
 //!   new items at the largest priority), and uniform replay.
 //!
-//! Still to come: `td3` (twin critics, delayed actor updates, target-policy
-//! smoothing), `dqn` (double DQN over the DWA's velocity samples) and
+//! - [`td3`]: TD3's update (twin critics, delayed actor updates,
+//!   target-policy smoothing, Polyak targets) and its checkpoint as bytes.
+//!
+//! Still to come: the training loop over the simulator, `dqn` (double DQN over the DWA's velocity samples) and
 //! `checkpoint` (networks, optimiser state and counters, written atomically
 //! and resumable), and the binary that consumes transitions and publishes
 //! weights over iceoryx2.
@@ -21,3 +23,4 @@
 //! ```
 
 pub mod replay;
+pub mod td3;

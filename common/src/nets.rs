@@ -1,0 +1,186 @@
+//! The policy networks (burn, CPU backend `Device::flex()`), shared by the
+//! learner that trains them and the planners that run them, and their
+//! byte encoding.
+//!
+//! - [`Actor`]: encoded observation to an action in `[-1, 1]^2` (tanh).
+//! - [`Critic`]: (observation, action) to a Q value.
+//! - [`module_to_bytes`] / [`module_from_bytes`]: weights as one burnpack
+//!   blob (parameter paths, ids and data), loaded back bit for bit.
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
+
+#[derive(Debug, thiserror::Error)]
+#[error("network weights: {0}")]
+pub struct WeightsError(String);
+
+impl WeightsError {
+    pub fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+}
+
+/// Actions are (v, w) in window coordinates.
+pub const ACT_DIM: usize = 2;
+
+/// `&[f32]` (row-major) -> `Tensor<2>` of shape `[rows, cols]` on `device`.
+pub fn tensor2(data: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    assert_eq!(data.len(), rows * cols, "tensor data length");
+    Tensor::from_data(TensorData::new(data.to_vec(), [rows, cols]), device)
+}
+
+/// Any float tensor -> `Vec<f32>` (row-major). Works for autodiff and plain tensors.
+pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}
+
+/// burn-flex's RNG is one process-global `Mutex<Option<Rng>>`, and `LinearConfig::init` creates
+/// *lazy* params that draw from it on first use. For reproducible init (e.g. under parallel
+/// `cargo test`), seed + create + force-initialise under one lock (`valid()` materialises params).
+static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn seeded_init<T>(device: &Device, seed: Option<u64>, build: impl FnOnce() -> T) -> T {
+    let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(seed) = seed {
+        device.seed(seed);
+    }
+    build()
+}
+
+/// Force lazy parameters to initialise now (shares the lazy cell with `m`, so `m` sees it).
+pub fn materialize<M: Module>(m: M) -> M {
+    let _ = m.valid();
+    m
+}
+
+#[derive(Module, Debug)]
+pub struct Actor {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+}
+
+impl Actor {
+    pub fn new(obs_dim: usize, hidden: usize, device: &Device) -> Self {
+        Self {
+            l1: LinearConfig::new(obs_dim, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            l3: LinearConfig::new(hidden, ACT_DIM).init(device),
+        }
+    }
+
+    /// `[B, obs_dim] -> [B, 2]` in `[-1, 1]`.
+    pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
+        let x = relu(self.l1.forward(obs));
+        let x = relu(self.l2.forward(x));
+        self.l3.forward(x).tanh()
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+}
+
+impl Critic {
+    pub fn new(obs_dim: usize, hidden: usize, device: &Device) -> Self {
+        Self {
+            l1: LinearConfig::new(obs_dim + ACT_DIM, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            l3: LinearConfig::new(hidden, 1).init(device),
+        }
+    }
+
+    /// `([B, obs_dim], [B, 2]) -> [B, 1]`.
+    pub fn forward(&self, obs: Tensor<2>, act: Tensor<2>) -> Tensor<2> {
+        let x = Tensor::cat(vec![obs, act], 1);
+        let x = relu(self.l1.forward(x));
+        let x = relu(self.l2.forward(x));
+        self.l3.forward(x)
+    }
+}
+
+/// Module -> burnpack byte blob (parameter paths, ids and data).
+pub fn module_to_bytes<M: Module>(m: &M) -> Result<Vec<u8>, WeightsError> {
+    let bytes: Bytes = m
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| WeightsError(format!("encoding: {e}")))?;
+    Ok(bytes.to_vec())
+}
+
+/// Byte blob -> parameters loaded into `fresh` (which fixes the device and
+/// autodiff context). The recorded parameter ids are restored, so optimiser
+/// state keyed by id stays valid. A blob of another network is an error.
+pub fn module_from_bytes<M: Module>(fresh: M, bytes: &[u8]) -> Result<M, WeightsError> {
+    let record = burn::store::ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
+        .map_err(|e| WeightsError(format!("decoding: {e}")))?;
+    fresh
+        .try_load_record(record)
+        .map_err(|e| WeightsError(format!("loading: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn weights_bytes_round_trip_bit_for_bit() {
+        let dev = Device::flex().autodiff();
+        let (actor, fresh) = seeded_init(&dev, Some(3), || {
+            (
+                materialize(Actor::new(6, 32, &dev)),
+                materialize(Actor::new(6, 32, &dev)),
+            )
+        });
+        let bytes = module_to_bytes(&actor).unwrap();
+        let x = tensor2(
+            &(0..18).map(|i| i as f32 * 0.1 - 0.9).collect::<Vec<_>>(),
+            3,
+            6,
+            &dev,
+        );
+        assert_ne!(
+            bits(&to_vec(fresh.forward(x.clone()))),
+            bits(&to_vec(actor.forward(x.clone())))
+        );
+        let loaded = module_from_bytes(fresh, &bytes).unwrap();
+        assert_eq!(
+            bits(&to_vec(loaded.forward(x.clone()))),
+            bits(&to_vec(actor.forward(x)))
+        );
+    }
+
+    #[test]
+    fn a_blob_of_another_network_is_an_error() {
+        let dev = Device::flex();
+        let (small, big) = seeded_init(&dev, None, || {
+            (
+                materialize(Actor::new(6, 8, &dev)),
+                materialize(Actor::new(6, 16, &dev)),
+            )
+        });
+        let bytes = module_to_bytes(&small).unwrap();
+        assert!(module_from_bytes(big, &bytes).is_err());
+        assert!(module_from_bytes(small, b"not a network").is_err());
+    }
+
+    #[test]
+    fn actions_are_bounded() {
+        let dev = Device::flex();
+        let actor = seeded_init(&dev, Some(1), || materialize(Actor::new(4, 16, &dev)));
+        let x = tensor2(&[100.0, -50.0, 3.0, 9.0, 0.0, 0.0, 0.0, 0.0], 2, 4, &dev);
+        let a = to_vec(actor.forward(x));
+        assert_eq!(a.len(), 4);
+        assert!(a.iter().all(|v| v.abs() <= 1.0));
+    }
+}

@@ -1,0 +1,84 @@
+//! `launch learner-bench`: TD3 updates per second, the ceiling of the
+//! training pipeline.
+//!
+//! ```text
+//! launch learner-bench                       # hidden 256 and 64, batch 256, 200 updates x 3 runs
+//! launch learner-bench --hidden 256 --batch 128 --updates 500
+//! ```
+
+use learner_proc::td3::{Td3, Td3Config};
+use rand::{RngExt, SeedableRng};
+use std::time::Instant;
+
+/// Time TD3 updates (twin critics every update, actor and targets every
+/// 2nd) on random batches; prints `td3 hidden=H batch=B updates_per_s=FLOAT`
+/// per size (the median of the runs).
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Hidden layer widths to time; repeat for several. Default: 256 and 64.
+    #[arg(long)]
+    pub hidden: Vec<usize>,
+    /// Batch size.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Updates per run.
+    #[arg(long, default_value_t = 200)]
+    pub updates: usize,
+    /// Timed runs; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.batch > 0 && args.updates > 0 && args.runs > 0,
+        "--batch, --updates and --runs must be at least 1"
+    );
+    let sizes = if args.hidden.is_empty() {
+        vec![256, 64]
+    } else {
+        args.hidden.clone()
+    };
+    anyhow::ensure!(
+        sizes.iter().all(|&h| (1..=4096).contains(&h)),
+        "--hidden must lie in 1..=4096"
+    );
+    let obs_dim = Td3Config::default().obs_dim;
+    let b = args.batch;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let mut random =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+    let (obs, act, rew, next) = (
+        random(b * obs_dim),
+        random(b * 2),
+        random(b),
+        random(b * obs_dim),
+    );
+    let done: Vec<f32> = (0..b).map(|i| (i % 10 == 0) as u8 as f32).collect();
+    let weights = vec![1.0f32; b];
+    for hidden in sizes {
+        let mut td3 = Td3::new(Td3Config::new(obs_dim, hidden));
+        for _ in 0..10 {
+            td3.update(&obs, &act, &rew, &next, &done, b, &weights);
+        }
+        let mut rates: Vec<f64> = (0..args.runs)
+            .map(|_| {
+                let t0 = Instant::now();
+                for _ in 0..args.updates {
+                    td3.update(&obs, &act, &rew, &next, &done, b, &weights);
+                }
+                args.updates as f64 / t0.elapsed().as_secs_f64()
+            })
+            .collect();
+        rates.sort_by(f64::total_cmp);
+        println!(
+            "td3 hidden={hidden} batch={b} updates_per_s={:.1}",
+            rates[rates.len() / 2]
+        );
+        eprintln!(
+            "  runs: {:?} updates/s (obs_dim {obs_dim})",
+            rates.iter().map(|r| r.round()).collect::<Vec<_>>()
+        );
+    }
+    Ok(())
+}
