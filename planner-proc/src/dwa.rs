@@ -411,14 +411,7 @@ impl Planner for Dwa {
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
         self.route = None;
-        self.route = Some(Route::plan(
-            &episode.map,
-            episode.start.position(),
-            episode.goal,
-            self.radius,
-            self.path_cfg.margin,
-            self.path_cfg.lookahead,
-        )?);
+        self.route = Some(Route::for_episode(episode, self.radius, &self.path_cfg)?);
         Ok(())
     }
 

@@ -49,6 +49,46 @@ impl PartialOrd for Open {
     }
 }
 
+/// The cells one move from `cell` (index) and the moves' lengths in
+/// cells: the 8 neighbours that are free, a diagonal only when both cells
+/// beside it are free too (a move never cuts an occupied corner).
+pub fn moves(grid: &OccupancyGrid, cell: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+    let (c, r) = ((cell % grid.cols) as i64, (cell / grid.cols) as i64);
+    let free = move |c: i64, r: i64| {
+        c >= 0
+            && r >= 0
+            && (c as usize) < grid.cols
+            && (r as usize) < grid.rows
+            && grid.is_free(c as usize, r as usize)
+    };
+    [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (-1, 1),
+        (1, -1),
+        (1, 1),
+    ]
+    .into_iter()
+    .filter(move |&(dc, dr)| {
+        let diagonal = dc != 0 && dr != 0;
+        free(c + dc, r + dr) && (!diagonal || (free(c + dc, r) && free(c, r + dr)))
+    })
+    .map(move |(dc, dr)| {
+        let i = grid.index((c + dc) as usize, (r + dr) as usize);
+        (
+            i,
+            if dc != 0 && dr != 0 {
+                std::f32::consts::SQRT_2
+            } else {
+                1.0
+            },
+        )
+    })
+}
+
 /// Shortest 8-connected path of free cells from `start` to `goal` (A* with
 /// the octile heuristic; a diagonal move needs both side cells free, so the
 /// path never cuts an occupied corner). The returned points run from
@@ -94,35 +134,7 @@ pub fn astar(grid: &OccupancyGrid, start: Point2, goal: Point2) -> Result<Global
         if cell == gi {
             break;
         }
-        let (c, r) = ((cell % grid.cols) as i64, (cell / grid.cols) as i64);
-        for (dc, dr) in [
-            (-1, 0),
-            (1, 0),
-            (0, -1),
-            (0, 1),
-            (-1, -1),
-            (-1, 1),
-            (1, -1),
-            (1, 1),
-        ] {
-            let (nc, nr) = (c + dc, r + dr);
-            if nc < 0 || nr < 0 || nc >= grid.cols as i64 || nr >= grid.rows as i64 {
-                continue;
-            }
-            let (ncu, nru) = (nc as usize, nr as usize);
-            if !grid.is_free(ncu, nru) {
-                continue;
-            }
-            let diagonal = dc != 0 && dr != 0;
-            if diagonal && !(grid.is_free(ncu, r as usize) && grid.is_free(c as usize, nru)) {
-                continue;
-            }
-            let ni = grid.index(ncu, nru);
-            let step = if diagonal {
-                std::f32::consts::SQRT_2
-            } else {
-                1.0
-            };
+        for (ni, step) in moves(grid, cell) {
             let ng = gc + step;
             if ng < cost[ni] {
                 cost[ni] = ng;
@@ -293,6 +305,23 @@ impl Route {
 
     pub fn carrot(&self, p: Point2) -> Point2 {
         self.path.carrot(p, self.lookahead)
+    }
+
+    /// The route of an episode for a robot of `radius`, with `cfg`'s margin
+    /// and lookahead.
+    pub fn for_episode(
+        episode: &crate::EpisodeStart,
+        radius: f32,
+        cfg: &common::planner_config::PathConfig,
+    ) -> Result<Self, PathError> {
+        Self::plan(
+            &episode.map,
+            episode.start.position(),
+            episode.goal,
+            radius,
+            cfg.margin,
+            cfg.lookahead,
+        )
     }
 }
 
@@ -499,31 +528,8 @@ mod tests {
             .min_by(|&i, &j| d[i].total_cmp(&d[j]))
         {
             done[u] = true;
-            let (c, r) = ((u % g.cols) as i64, (u / g.cols) as i64);
-            for (dc, dr) in [
-                (-1, 0),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nc, nr) = (c + dc, r + dr);
-                if nc < 0 || nr < 0 || nc >= g.cols as i64 || nr >= g.rows as i64 {
-                    continue;
-                }
-                let (ncu, nru) = (nc as usize, nr as usize);
-                if !g.is_free(ncu, nru) {
-                    continue;
-                }
-                let diag = dc != 0 && dr != 0;
-                if diag && !(g.is_free(ncu, r as usize) && g.is_free(c as usize, nru)) {
-                    continue;
-                }
-                let v = g.index(ncu, nru);
-                let w = d[u] + if diag { std::f32::consts::SQRT_2 } else { 1.0 };
+            for (v, step) in moves(g, u) {
+                let w = d[u] + step;
                 if w < d[v] {
                     d[v] = w;
                 }

@@ -694,14 +694,7 @@ impl Planner for Teb {
         self.poses.clear();
         self.dts.clear();
         self.route = None;
-        self.route = Some(Route::plan(
-            &episode.map,
-            episode.start.position(),
-            episode.goal,
-            self.radius,
-            self.path_cfg.margin,
-            self.path_cfg.lookahead,
-        )?);
+        self.route = Some(Route::for_episode(episode, self.radius, &self.path_cfg)?);
         Ok(())
     }
 
