@@ -24,3 +24,4 @@
 
 pub mod replay;
 pub mod td3;
+pub mod train;
