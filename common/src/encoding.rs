@@ -39,7 +39,7 @@ impl Default for EncodingConfig {
 impl EncodingConfig {
     /// Length of an encoded observation.
     pub fn dims(&self) -> usize {
-        self.sectors + 5
+        self.sectors.max(1) + 5
     }
 }
 
@@ -79,13 +79,14 @@ pub fn encode(
 }
 
 /// The velocity an action in `[-1, 1]^2` stands for in `window`
-/// (out-of-range or non-finite components are clamped, NaN to the middle).
+/// (out-of-range components, infinities included, are clamped to the
+/// edges; NaN goes to the middle).
 pub fn action_to_twist(action: [f32; 2], window: &DynamicWindow) -> Twist {
     let unit = |a: f32| {
-        if a.is_finite() {
-            0.5 * (a.clamp(-1.0, 1.0) + 1.0)
-        } else {
+        if a.is_nan() {
             0.5
+        } else {
+            0.5 * (a.clamp(-1.0, 1.0) + 1.0)
         }
     };
     Twist::new(
@@ -171,6 +172,10 @@ mod tests {
         assert_eq!(
             action_to_twist([5.0, f32::NAN], &w),
             Twist::new(w.v_max, 0.5 * (w.w_min + w.w_max))
+        );
+        assert_eq!(
+            action_to_twist([f32::NEG_INFINITY, f32::INFINITY], &w),
+            Twist::new(w.v_min, w.w_max)
         );
         for a in [[-0.5f32, 0.25], [0.9, -0.9], [0.0, 0.0]] {
             let back = twist_to_action(action_to_twist(a, &w), &w);

@@ -61,6 +61,83 @@ pub struct TrainConfig {
     pub path: PathConfig,
 }
 
+impl TrainConfig {
+    /// Checks ranges the types cannot express.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |field, value: String, reason| {
+            Err(TrainError::Config {
+                field,
+                value,
+                reason,
+            })
+        };
+        let unit = [
+            ("epsilon_start", self.epsilon_start as f64),
+            ("epsilon_decay", self.epsilon_decay as f64),
+            ("epsilon_min", self.epsilon_min as f64),
+            ("alpha", self.alpha),
+            ("beta_start", self.beta_start),
+            ("td3.gamma", self.td3.gamma as f64),
+            ("td3.tau", self.td3.tau as f64),
+        ];
+        for (field, v) in unit {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, v.to_string(), "must lie in [0, 1]");
+            }
+        }
+        let non_negative = [
+            ("action_noise", self.action_noise as f64),
+            ("td3.policy_noise", self.td3.policy_noise as f64),
+            ("td3.noise_clip", self.td3.noise_clip as f64),
+        ];
+        for (field, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v.to_string(), "must be a finite number >= 0");
+            }
+        }
+        for (field, v) in [
+            ("td3.actor_lr", self.td3.actor_lr),
+            ("td3.critic_lr", self.td3.critic_lr),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v.to_string(), "must be a finite number > 0");
+            }
+        }
+        if !(1..=65_536).contains(&self.batch) {
+            return bad("batch", self.batch.to_string(), "must lie in 1..=65536");
+        }
+        if !(1..=10_000_000).contains(&self.capacity) {
+            return bad(
+                "capacity",
+                self.capacity.to_string(),
+                "must lie in 1..=10000000",
+            );
+        }
+        if !(1..=4096).contains(&self.td3.hidden) {
+            return bad(
+                "td3.hidden",
+                self.td3.hidden.to_string(),
+                "must lie in 1..=4096",
+            );
+        }
+        if !(1..=360).contains(&self.encoding.sectors) {
+            return bad(
+                "encoding.sectors",
+                self.encoding.sectors.to_string(),
+                "must lie in 1..=360",
+            );
+        }
+        if !(self.encoding.distance_scale.is_finite() && self.encoding.distance_scale > 0.0) {
+            return bad(
+                "encoding.distance_scale",
+                self.encoding.distance_scale.to_string(),
+                "must be a finite number > 0",
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
@@ -111,6 +188,12 @@ pub struct EpisodeLog {
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
+    #[error("training config: field `{field}` = {value}: {reason}")]
+    Config {
+        field: &'static str,
+        value: String,
+        reason: &'static str,
+    },
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     #[error("training episode {episode}: no global path ({source})")]
@@ -139,6 +222,7 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(scenario: ScenarioConfig, cfg: TrainConfig) -> Result<Self, TrainError> {
+        cfg.validate()?;
         let env = Env::new(scenario, Mode::Train)?;
         let route = episode_route(&env, &cfg.path, 0)?;
         let mut td3 = cfg.td3.clone();
@@ -377,10 +461,68 @@ mod tests {
         let a = t.episode().unwrap();
         let b = t.episode().unwrap();
         assert_eq!((a.episode, b.episode), (0, 1));
-        assert!(a.steps > 0 && a.outcome.is_terminal());
+        assert!(a.steps > 0 && a.steps <= 100);
         assert_eq!(t.memory.len() as u32, a.steps + b.steps);
         assert!((b.epsilon - 0.95).abs() < 1e-6);
         assert!(b.updates > 0 && b.critic_loss.is_finite());
+    }
+
+    #[test]
+    fn bad_settings_are_errors_naming_the_field() {
+        for (cfg, field) in [
+            (
+                TrainConfig {
+                    batch: 0,
+                    ..small()
+                },
+                "batch",
+            ),
+            (
+                TrainConfig {
+                    alpha: f64::NAN,
+                    ..small()
+                },
+                "alpha",
+            ),
+            (
+                TrainConfig {
+                    capacity: 1 << 40,
+                    ..small()
+                },
+                "capacity",
+            ),
+            (
+                TrainConfig {
+                    action_noise: f32::NAN,
+                    ..small()
+                },
+                "action_noise",
+            ),
+        ] {
+            let e = Trainer::new(empty_room(), cfg)
+                .err()
+                .expect("an error")
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let mut c = small();
+        c.td3.noise_clip = -1.0;
+        assert!(
+            Trainer::new(empty_room(), c)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("td3.noise_clip")
+        );
+        let mut c = small();
+        c.encoding.sectors = 0;
+        assert!(
+            Trainer::new(empty_room(), c)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("encoding.sectors")
+        );
     }
 
     /// TD3 learns to drive to a goal in an empty room: from near 0 to

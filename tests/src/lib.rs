@@ -19,7 +19,9 @@ pub fn binary(name: &str) -> PathBuf {
     BUILT.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "--quiet", "-p", "launch"]);
+        // The whole workspace with all its targets: the same features as
+        // `cargo test --workspace` resolves, so nothing is compiled again.
+        cmd.args(["build", "--quiet", "--workspace", "--all-targets"]);
         if profile_dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }
@@ -27,7 +29,10 @@ pub fn binary(name: &str) -> PathBuf {
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .status()
             .expect("running cargo build");
-        assert!(status.success(), "cargo build -p launch failed");
+        assert!(
+            status.success(),
+            "cargo build --workspace --all-targets failed"
+        );
     });
     profile_dir.join(name)
 }
