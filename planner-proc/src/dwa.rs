@@ -57,6 +57,28 @@ pub struct Scored {
     pub cost: f32,
 }
 
+/// The poses after each of `steps` equal steps along an arc from the
+/// origin heading +x: `length` of arc and `turn` radians per step (exact,
+/// in chord form; the chord direction is advanced by a rotation, so there
+/// is no trigonometry per step).
+pub fn arc_steps(length: f32, turn: f32, steps: usize) -> impl Iterator<Item = Pose2> {
+    let half = 0.5 * turn;
+    let chord = length
+        * if half.abs() < 1e-3 {
+            1.0 - half * half / 6.0
+        } else {
+            half.sin() / half
+        };
+    let (rc, rs) = (turn.cos(), turn.sin());
+    let mut state = (0.0f32, 0.0f32, half.cos(), half.sin());
+    (1..=steps).map(move |k| {
+        let (x, y, dx, dy) = state;
+        let (x, y) = (x + chord * dx, y + chord * dy);
+        state = (x, y, dx * rc - dy * rs, dx * rs + dy * rc);
+        Pose2::new(x, y, k as f32 * turn)
+    })
+}
+
 #[derive(Debug, Clone)]
 pub struct Dwa {
     pub cfg: DwaConfig,
@@ -173,26 +195,7 @@ impl Dwa {
         let dt = self.cfg.step_s;
         let time = self.cfg.horizon_s.max(t.v / self.limits.acc_v);
         let steps = (time / dt).ceil() as usize;
-        // Exact arcs, advanced by rotating the chord direction: no
-        // trigonometry inside the loop.
-        let dth = t.w * dt;
-        let half = 0.5 * dth;
-        let chord = t.v
-            * dt
-            * if half.abs() < 1e-3 {
-                1.0 - half * half / 6.0
-            } else {
-                half.sin() / half
-            };
-        let (mut dx, mut dy) = (half.cos(), half.sin());
-        let (rc, rs) = (dth.cos(), dth.sin());
-        let (mut x, mut y) = (0.0f32, 0.0f32);
-        for k in 1..=steps {
-            x += chord * dx;
-            y += chord * dy;
-            (dx, dy) = (dx * rc - dy * rs, dx * rs + dy * rc);
-            visit(Pose2::new(x, y, k as f32 * dth));
-        }
+        arc_steps(t.v * dt, t.w * dt, steps).for_each(&mut visit);
     }
 
     /// The clearance limit below which a rollout is dropped, given the
@@ -217,27 +220,10 @@ impl Dwa {
             return cap;
         }
         let ds = 0.1f32;
-        let dth = t.w / t.v * ds;
-        let half = 0.5 * dth;
-        let chord = ds
-            * if half.abs() < 1e-3 {
-                1.0 - half * half / 6.0
-            } else {
-                half.sin() / half
-            };
-        let (mut dx, mut dy) = (half.cos(), half.sin());
-        let (rc, rs) = (dth.cos(), dth.sin());
-        let (mut x, mut y) = (0.0f32, 0.0f32);
         let steps = (cap / ds).ceil() as usize;
-        for k in 1..=steps {
-            x += chord * dx;
-            y += chord * dy;
-            (dx, dy) = (dx * rc - dy * rs, dx * rs + dy * rc);
-            if self.clearance(Point2::new(x, y)) <= limit {
-                return (k - 1) as f32 * ds;
-            }
-        }
-        cap
+        arc_steps(ds, t.w / t.v * ds, steps)
+            .position(|p| self.clearance(p.position()) <= limit)
+            .map_or(cap, |k| k as f32 * ds)
     }
 
     /// Rolls out and checks one constant sample.

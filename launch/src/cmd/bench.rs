@@ -78,14 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => PlannerConfig::from_file(p)?,
         None => PlannerConfig::default(),
     };
-    let names = if args.scenarios.is_empty() {
-        common::config::PRESETS
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-    } else {
-        args.scenarios.clone()
-    };
+    let names = super::scenario_names(&args.scenarios);
     let scenarios: Vec<ScenarioConfig> = names
         .iter()
         .map(|n| super::scenario(n))

@@ -6,6 +6,18 @@ pub mod sim_bench;
 use anyhow::Context;
 use common::config::ScenarioConfig;
 
+/// The scenarios a command was given, or both presets when none.
+pub fn scenario_names(given: &[String]) -> Vec<String> {
+    if given.is_empty() {
+        common::config::PRESETS
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        given.to_vec()
+    }
+}
+
 /// A preset name or a TOML file, with a message that says which failed.
 pub fn scenario(name_or_path: &str) -> anyhow::Result<ScenarioConfig> {
     ScenarioConfig::resolve(name_or_path).with_context(|| format!("scenario `{name_or_path}`"))

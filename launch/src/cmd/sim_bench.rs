@@ -27,14 +27,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.steps > 0, "--steps must be at least 1");
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
-    let names = if args.scenarios.is_empty() {
-        common::config::PRESETS
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-    } else {
-        args.scenarios
-    };
+    let names = super::scenario_names(&args.scenarios);
     for name in &names {
         let cfg = super::scenario(name)?;
         // Warm up caches and the allocator.
