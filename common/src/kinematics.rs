@@ -181,13 +181,9 @@ mod tests {
     use proptest::prelude::*;
     use std::f32::consts::PI;
 
+    /// The default robot's: 1.2 m/s, 1.57 rad/s, 2.5 m/s^2, 3.2 rad/s^2.
     fn limits() -> VelocityLimits {
-        VelocityLimits {
-            v_max: 1.2,
-            w_max: 1.57,
-            acc_v: 2.5,
-            acc_w: 3.2,
-        }
+        crate::config::RobotConfig::default().limits()
     }
 
     #[test]

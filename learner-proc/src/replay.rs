@@ -77,6 +77,36 @@ impl SumTree {
     }
 }
 
+/// A ring buffer of fixed capacity: the storage both memories share.
+#[derive(Debug, Clone)]
+struct Ring<T> {
+    items: Vec<T>,
+    capacity: usize,
+    next: usize,
+}
+
+impl<T> Ring<T> {
+    fn new(capacity: usize) -> Self {
+        Self {
+            items: Vec::with_capacity(capacity.min(1 << 20)),
+            capacity: capacity.max(1),
+            next: 0,
+        }
+    }
+
+    /// Stores `item` over the oldest once full; returns its slot.
+    fn push(&mut self, item: T) -> usize {
+        let slot = self.next;
+        if self.items.len() < self.capacity {
+            self.items.push(item);
+        } else {
+            self.items[slot] = item;
+        }
+        self.next = (self.next + 1) % self.capacity;
+        slot
+    }
+}
+
 /// One sampled batch: where the items are, and their importance weights.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
@@ -87,9 +117,7 @@ pub struct Batch {
 #[derive(Debug, Clone)]
 pub struct PrioritizedReplay<T> {
     tree: SumTree,
-    items: Vec<T>,
-    capacity: usize,
-    next: usize,
+    ring: Ring<T>,
     pub alpha: f64,
     max_priority: f64,
     /// Added to |TD error| so no item's priority reaches zero.
@@ -100,9 +128,7 @@ impl<T> PrioritizedReplay<T> {
     pub fn new(capacity: usize, alpha: f64) -> Self {
         Self {
             tree: SumTree::new(capacity),
-            items: Vec::with_capacity(capacity.min(1 << 20)),
-            capacity: capacity.max(1),
-            next: 0,
+            ring: Ring::new(capacity),
             alpha,
             max_priority: 1.0,
             epsilon: 1e-6,
@@ -110,15 +136,15 @@ impl<T> PrioritizedReplay<T> {
     }
 
     pub fn len(&self) -> usize {
-        self.items.len()
+        self.ring.items.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.ring.items.is_empty()
     }
 
     pub fn get(&self, i: usize) -> &T {
-        &self.items[i]
+        &self.ring.items[i]
     }
 
     /// Stores `item`, overwriting the oldest once full. `priority` is the
@@ -129,14 +155,8 @@ impl<T> PrioritizedReplay<T> {
             _ => self.max_priority,
         };
         self.max_priority = self.max_priority.max(p);
-        let slot = self.next;
-        if self.items.len() < self.capacity {
-            self.items.push(item);
-        } else {
-            self.items[slot] = item;
-        }
+        let slot = self.ring.push(item);
         self.tree.set(slot, p.powf(self.alpha));
-        self.next = (self.next + 1) % self.capacity;
     }
 
     /// `n` items drawn by priority, one from each equal slice of the mass,
@@ -180,39 +200,30 @@ impl<T> PrioritizedReplay<T> {
 /// Uniform replay: every stored item equally likely, all weights 1.
 #[derive(Debug, Clone)]
 pub struct UniformReplay<T> {
-    items: Vec<T>,
-    capacity: usize,
-    next: usize,
+    ring: Ring<T>,
 }
 
 impl<T> UniformReplay<T> {
     pub fn new(capacity: usize) -> Self {
         Self {
-            items: Vec::with_capacity(capacity.min(1 << 20)),
-            capacity: capacity.max(1),
-            next: 0,
+            ring: Ring::new(capacity),
         }
     }
 
     pub fn len(&self) -> usize {
-        self.items.len()
+        self.ring.items.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.ring.items.is_empty()
     }
 
     pub fn get(&self, i: usize) -> &T {
-        &self.items[i]
+        &self.ring.items[i]
     }
 
     pub fn push(&mut self, item: T) {
-        if self.items.len() < self.capacity {
-            self.items.push(item);
-        } else {
-            self.items[self.next] = item;
-        }
-        self.next = (self.next + 1) % self.capacity;
+        self.ring.push(item);
     }
 
     pub fn sample(&self, n: usize, rng: &mut impl Rng) -> Batch {
