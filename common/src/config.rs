@@ -28,6 +28,27 @@ pub const MAX_OBSTACLES: usize = 1_000;
 /// The most layouts a scenario may try before giving up.
 pub const MAX_ATTEMPTS: u32 = 10_000;
 
+/// Reads a TOML file into `T`; an error names the file and the field.
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let parse_err = |field: String, message: String| ConfigError::Parse {
+        path: path.to_path_buf(),
+        field,
+        message,
+    };
+    let de = toml::Deserializer::parse(&text)
+        .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        parse_err(
+            e.path().to_string(),
+            e.into_inner().message().trim().to_string(),
+        )
+    })
+}
+
 /// The preset names, in the order the benchmark runs them.
 pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
 
@@ -35,12 +56,12 @@ pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
 pub enum ConfigError {
     #[error("unknown scenario preset `{0}` (known: {known})", known = PRESETS.join(", "))]
     UnknownPreset(String),
-    #[error("cannot read scenario file {path}: {source}")]
+    #[error("cannot read {path}: {source}")]
     Read {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("scenario file {path}: field `{field}`: {message}")]
+    #[error("{path}: field `{field}`: {message}")]
     Parse {
         path: PathBuf,
         field: String,

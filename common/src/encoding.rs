@@ -3,8 +3,10 @@
 //!
 //! Observation: `[s_0 .. s_{k-1}, d, sin b, cos b, v / v_max, w / w_max]`,
 //! the obstacle points min-pooled by distance into `k` equal angular
-//! sectors of the full turn (sector 0 starts straight behind, -pi) and
-//! divided by the sensor range (1 means "nothing there"); the carrot's
+//! sectors of the full turn (sector 0 starts straight behind, -pi),
+//! clipped to `scan_range` and divided by it (1 means "nothing that
+//! near"; the near field, where avoiding happens, keeps its resolution
+//! instead of being squeezed by a 10 m sensor range); the carrot's
 //! distance over `distance_scale`, clipped to 1, and its bearing `b` as sine
 //! and cosine; the velocity over its limits. The points are those of the
 //! scan in the frame of the pose being encoded, so the same function
@@ -23,6 +25,9 @@ use crate::kinematics::{DynamicWindow, Point2, Twist, VelocityLimits};
 pub struct EncodingConfig {
     /// Angular sectors the scan is min-pooled into. Default 36.
     pub sectors: usize,
+    /// Sector distances are clipped to this and divided by it (or by the
+    /// sensor's range where that is shorter), m. Default 3.
+    pub scan_range: f32,
     /// Carrot distances are divided by this and clipped to 1, m. Default 5.
     pub distance_scale: f32,
 }
@@ -31,6 +36,7 @@ impl Default for EncodingConfig {
     fn default() -> Self {
         Self {
             sectors: 36,
+            scan_range: 3.0,
             distance_scale: 5.0,
         }
     }
@@ -57,7 +63,12 @@ pub fn encode(
 ) {
     assert_eq!(out.len(), cfg.dims(), "encoding length");
     let k = cfg.sectors.max(1);
-    let range_max = if range_max > 0.0 { range_max } else { 1.0 };
+    let scale = match (range_max > 0.0, cfg.scan_range > 0.0) {
+        (true, true) => range_max.min(cfg.scan_range),
+        (true, false) => range_max,
+        (false, true) => cfg.scan_range,
+        (false, false) => 1.0,
+    };
     out[..k].iter_mut().for_each(|s| *s = 1.0);
     let width = std::f32::consts::TAU / k as f32;
     for p in points {
@@ -67,7 +78,7 @@ pub fn encode(
         }
         let a = p.y.atan2(p.x) + std::f32::consts::PI;
         let s = ((a / width) as usize).min(k - 1);
-        out[s] = out[s].min((d / range_max).clamp(0.0, 1.0));
+        out[s] = out[s].min((d / scale).clamp(0.0, 1.0));
     }
     let d = carrot.x.hypot(carrot.y);
     let b = carrot.y.atan2(carrot.x);
@@ -111,6 +122,60 @@ pub fn twist_to_action(twist: Twist, window: &DynamicWindow) -> [f32; 2] {
     ]
 }
 
+/// A discrete action set: an `n_v x n_w` grid over the window, the same
+/// points as the DWA's `n_v x n_w` velocity samples (v-major: index
+/// `i * n_w + j` is the i-th speed and the j-th turn rate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionGrid {
+    pub n_v: usize,
+    pub n_w: usize,
+}
+
+impl Default for ActionGrid {
+    /// 5 speeds x 7 turn rates.
+    fn default() -> Self {
+        Self { n_v: 5, n_w: 7 }
+    }
+}
+
+impl ActionGrid {
+    pub fn len(&self) -> usize {
+        self.n_v * self.n_w
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The window coordinates of action `index`.
+    pub fn action(&self, index: usize) -> [f32; 2] {
+        let coord = |k: usize, n: usize| {
+            if n <= 1 {
+                0.0
+            } else {
+                -1.0 + 2.0 * k as f32 / (n - 1) as f32
+            }
+        };
+        [
+            coord(index / self.n_w.max(1), self.n_v),
+            coord(index % self.n_w.max(1), self.n_w),
+        ]
+    }
+
+    /// The index of the grid point nearest `action`.
+    pub fn index(&self, action: [f32; 2]) -> usize {
+        let k = |a: f32, n: usize| {
+            if n <= 1 || a.is_nan() {
+                0
+            } else {
+                (((a.clamp(-1.0, 1.0) + 1.0) * 0.5 * (n - 1) as f32).round() as usize).min(n - 1)
+            }
+        };
+        k(action[0], self.n_v) * self.n_w + k(action[1], self.n_w)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,6 +189,7 @@ mod tests {
     fn pools_sectors_and_places_the_carrot() {
         let cfg = EncodingConfig {
             sectors: 4,
+            scan_range: 20.0,
             distance_scale: 5.0,
         };
         // Sectors: [-pi, -pi/2) behind-right, [-pi/2, 0) front-right,
@@ -152,6 +218,41 @@ mod tests {
         assert!((out[4] - 0.4).abs() < 1e-6);
         assert!((out[5] - 1.0).abs() < 1e-6 && out[6].abs() < 1e-6);
         assert_eq!((out[7], out[8]), (0.5, -1.0));
+        // Clipped at 3 m: the point 5 m behind reads as nothing near, the
+        // one at 2.06 m as 0.687.
+        let near = EncodingConfig {
+            scan_range: 3.0,
+            ..cfg
+        };
+        encode(
+            &near,
+            &limits(),
+            points.into_iter(),
+            10.0,
+            Twist::new(0.6, -1.57),
+            Point2::new(0.0, 2.0),
+            &mut out,
+        );
+        assert_eq!(out[0], 1.0);
+        assert!((out[2] - 2.0615528 / 3.0).abs() < 1e-5, "{out:?}");
+    }
+
+    #[test]
+    fn the_action_grid_is_the_dwa_samples_and_inverts() {
+        let g = ActionGrid::default();
+        assert_eq!(g.len(), 35);
+        let w = limits().window(Twist::new(0.5, 0.2), 0.1);
+        for i in 0..g.len() {
+            assert_eq!(g.index(g.action(i)), i);
+        }
+        assert_eq!(g.action(0), [-1.0, -1.0]);
+        assert_eq!(g.action(34), [1.0, 1.0]);
+        // Index 3 * 7 + 3: the fourth of five speeds, the middle turn rate.
+        let t = action_to_twist(g.action(24), &w);
+        assert!((t.v - (w.v_min + 0.75 * (w.v_max - w.v_min))).abs() < 1e-6);
+        assert!((t.w - 0.5 * (w.w_min + w.w_max)).abs() < 1e-6);
+        assert_eq!(g.index([0.9, -0.95]), 4 * 7);
+        assert_eq!(g.index([f32::NAN, 7.0]), 6);
     }
 
     #[test]

@@ -2,11 +2,13 @@
 //!
 //! - [`config`]: the scenario configuration (serde/TOML, documented
 //!   defaults, presets `room-10x15` and `room-25x25`).
+//! - [`container`]: the byte layout of checkpoints and policy files.
 //! - [`encoding`]: the observation as a learned policy sees it.
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
-//! - [`nets`]: the policy networks (burn) and their byte encoding.
+//! - [`nets`]: the policy networks (burn), their byte encoding and the
+//!   policy file planners load.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //!
@@ -21,6 +23,7 @@
 //! ```
 
 pub mod config;
+pub mod container;
 pub mod encoding;
 pub mod grid;
 pub mod kinematics;

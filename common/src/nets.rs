@@ -4,6 +4,7 @@
 //!
 //! - [`Actor`]: encoded observation to an action in `[-1, 1]^2` (tanh).
 //! - [`Critic`]: (observation, action) to a Q value.
+//! - [`QNet`]: observation to a Q value per discrete action (the DQN).
 //! - [`module_to_bytes`] / [`module_from_bytes`]: weights as one burnpack
 //!   blob (parameter paths, ids and data), loaded back bit for bit.
 
@@ -11,6 +12,9 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::encoding::{ActionGrid, EncodingConfig};
 
 #[derive(Debug, thiserror::Error)]
 #[error("network weights: {0}")]
@@ -104,6 +108,31 @@ impl Critic {
     }
 }
 
+/// The DQN's network: observation to one Q value per discrete action.
+#[derive(Module, Debug)]
+pub struct QNet {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+}
+
+impl QNet {
+    pub fn new(obs_dim: usize, hidden: usize, actions: usize, device: &Device) -> Self {
+        Self {
+            l1: LinearConfig::new(obs_dim, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            l3: LinearConfig::new(hidden, actions).init(device),
+        }
+    }
+
+    /// `[B, obs_dim] -> [B, actions]`.
+    pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
+        let x = relu(self.l1.forward(obs));
+        let x = relu(self.l2.forward(x));
+        self.l3.forward(x)
+    }
+}
+
 /// Module -> burnpack byte blob (parameter paths, ids and data).
 pub fn module_to_bytes<M: Module>(m: &M) -> Result<Vec<u8>, WeightsError> {
     let bytes: Bytes = m
@@ -123,6 +152,99 @@ pub fn module_from_bytes<M: Module>(fresh: M, bytes: &[u8]) -> Result<M, Weights
     fresh
         .try_load_record(record)
         .map_err(|e| WeightsError(format!("loading: {e}")))
+}
+
+/// Which network a policy file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// A TD3 actor: an action in window coordinates.
+    Td3,
+    /// A DQN: a Q value per point of an action grid.
+    Dqn,
+}
+
+/// What a planner needs to run a trained network: its kind and shape,
+/// the encoding it was trained on, and where it came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyHeader {
+    pub kind: PolicyKind,
+    pub obs_dim: usize,
+    pub hidden: usize,
+    /// The DQN's action set.
+    pub actions: Option<ActionGrid>,
+    pub encoding: EncodingConfig,
+    /// How it was trained (scenario, episodes, updates), for people.
+    pub provenance: String,
+}
+
+/// A trained network ready to run.
+#[derive(Debug, Clone)]
+pub enum PolicyNet {
+    Td3(Actor),
+    Dqn(QNet, ActionGrid),
+}
+
+/// A policy file's bytes: the header and the network's burnpack blob.
+pub fn policy_to_bytes(header: &PolicyHeader, weights: &[u8]) -> Result<Vec<u8>, WeightsError> {
+    crate::container::write("policy", header, &[("weights", weights)])
+        .map_err(|e| WeightsError(e.to_string()))
+}
+
+/// Reads a policy file's bytes into its header and a network on the plain
+/// CPU device.
+pub fn policy_from_bytes(bytes: &[u8]) -> Result<(PolicyHeader, PolicyNet), WeightsError> {
+    let (header, sections): (PolicyHeader, _) =
+        crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
+    let [(name, blob)] = sections.as_slice() else {
+        return Err(WeightsError(format!(
+            "a policy file has one section, this one {}",
+            sections.len()
+        )));
+    };
+    if name != "weights" {
+        return Err(WeightsError(format!(
+            "section `{name}`, expected `weights`"
+        )));
+    }
+    if header.obs_dim != header.encoding.dims() {
+        return Err(WeightsError(format!(
+            "obs_dim {} does not match the encoding's {} values",
+            header.obs_dim,
+            header.encoding.dims()
+        )));
+    }
+    if !(1..=4096).contains(&header.hidden) {
+        return Err(WeightsError(format!(
+            "hidden = {} must lie in 1..=4096",
+            header.hidden
+        )));
+    }
+    let dev = Device::flex();
+    let net = match (header.kind, header.actions) {
+        (PolicyKind::Td3, _) => PolicyNet::Td3(module_from_bytes(
+            seeded_init(&dev, None, || {
+                materialize(Actor::new(header.obs_dim, header.hidden, &dev))
+            }),
+            blob,
+        )?),
+        (PolicyKind::Dqn, Some(grid)) if (1..=1024).contains(&grid.len()) => PolicyNet::Dqn(
+            module_from_bytes(
+                seeded_init(&dev, None, || {
+                    materialize(QNet::new(header.obs_dim, header.hidden, grid.len(), &dev))
+                }),
+                blob,
+            )?,
+            grid,
+        ),
+        (PolicyKind::Dqn, grid) => {
+            return Err(WeightsError(format!(
+                "a DQN policy needs `actions` with 1..=1024 points, it has {grid:?}"
+            )));
+        }
+    };
+    Ok((header, net))
 }
 
 #[cfg(test)]
@@ -172,6 +294,49 @@ mod tests {
         let bytes = module_to_bytes(&small).unwrap();
         assert!(module_from_bytes(big, &bytes).is_err());
         assert!(module_from_bytes(small, b"not a network").is_err());
+    }
+
+    #[test]
+    fn a_policy_file_round_trips_and_checks_its_header() {
+        let dev = Device::flex();
+        let enc = EncodingConfig::default();
+        let q = seeded_init(&dev, Some(2), || {
+            materialize(QNet::new(enc.dims(), 8, 35, &dev))
+        });
+        let header = PolicyHeader {
+            kind: PolicyKind::Dqn,
+            obs_dim: enc.dims(),
+            hidden: 8,
+            actions: Some(ActionGrid::default()),
+            encoding: enc.clone(),
+            provenance: "a test".into(),
+        };
+        let bytes = policy_to_bytes(&header, &module_to_bytes(&q).unwrap()).unwrap();
+        let (h, net) = policy_from_bytes(&bytes).unwrap();
+        assert_eq!(h, header);
+        let x = tensor2(&vec![0.5; enc.dims()], 1, enc.dims(), &dev);
+        let PolicyNet::Dqn(loaded, grid) = net else {
+            panic!("a DQN")
+        };
+        assert_eq!(grid.len(), 35);
+        assert_eq!(
+            bits(&to_vec(loaded.forward(x.clone()))),
+            bits(&to_vec(q.forward(x)))
+        );
+        // The same blob declared as a TD3 actor does not load.
+        let wrong = PolicyHeader {
+            kind: PolicyKind::Td3,
+            ..header.clone()
+        };
+        let bytes = policy_to_bytes(&wrong, &module_to_bytes(&q).unwrap()).unwrap();
+        assert!(policy_from_bytes(&bytes).is_err());
+        let no_grid = PolicyHeader {
+            actions: None,
+            ..header
+        };
+        let bytes = policy_to_bytes(&no_grid, &module_to_bytes(&q).unwrap()).unwrap();
+        let e = policy_from_bytes(&bytes).unwrap_err().to_string();
+        assert!(e.contains("actions"), "{e}");
     }
 
     #[test]

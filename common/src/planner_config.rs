@@ -153,23 +153,7 @@ impl Default for TebConfig {
 
 impl PlannerConfig {
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let parse_err = |field: String, message: String| ConfigError::Parse {
-            path: path.to_path_buf(),
-            field,
-            message,
-        };
-        let de = toml::Deserializer::parse(&text)
-            .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
-        let cfg: Self = serde_path_to_error::deserialize(de).map_err(|e| {
-            parse_err(
-                e.path().to_string(),
-                e.into_inner().message().trim().to_string(),
-            )
-        })?;
+        let cfg: Self = crate::config::read_toml(path)?;
         cfg.validate(path)?;
         Ok(cfg)
     }

@@ -18,6 +18,7 @@ pub enum Command {
     LearnerBench(cmd::learner_bench::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
+    Train(cmd::train::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -26,5 +27,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::LearnerBench(a) => cmd::learner_bench::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),
+        Command::Train(a) => cmd::train::run(a),
     }
 }

@@ -7,10 +7,13 @@
 //! - [`td3`]: TD3's update (twin critics, delayed actor updates,
 //!   target-policy smoothing, Polyak targets) and its checkpoint as bytes.
 //!
-//! Still to come: the training loop over the simulator, `dqn` (double DQN over the DWA's velocity samples) and
-//! `checkpoint` (networks, optimiser state and counters, written atomically
-//! and resumable), and the binary that consumes transitions and publishes
-//! weights over iceoryx2.
+//! - [`dqn`]: double DQN over the DWA's velocity samples in the window.
+//!
+//! - [`train`]: one-process training (TD3 or DQN) over the simulator with
+//!   the paper's exploration schedule; checkpoints as bytes that resume.
+//!
+//! Still to come: the binary that consumes transitions from actors and
+//! publishes weights over iceoryx2.
 //!
 //! ```
 //! use learner_proc::replay::PrioritizedReplay;
@@ -22,6 +25,7 @@
 //! assert_eq!(batch.indices, vec![0; 4]);
 //! ```
 
+pub mod dqn;
 pub mod replay;
 pub mod td3;
 pub mod train;

@@ -1,15 +1,23 @@
-//! TD3 training in one process: the simulator, the global path, the
-//! encoding, exploration, the replay memory and the updates, episode after
-//! episode. The process graph runs the same pieces split across processes.
+//! Training in one process, TD3 or DQN: the simulator, the global path,
+//! the encoding, exploration, the replay memory and the updates, episode
+//! after episode. The process graph runs the same pieces split across
+//! processes.
 //!
 //! Per step: encode the observation (the scan's points, the carrot on the
 //! global path, the velocity); act (with probability epsilon a uniform
-//! random action, else the actor's plus Gaussian noise), map the action onto
-//! the dynamic window, step; store the transition (a timeout is not a
-//! terminal state for the bootstrap); once the memory holds `warmup`
-//! transitions, one TD3 update per step on a prioritized batch. Per episode
-//! epsilon decays by `epsilon_decay` down to `epsilon_min` (the paper's
-//! schedule: 1.0, 0.992, 0.05).
+//! random action, else the policy's: TD3's actor plus Gaussian noise, the
+//! DQN's greedy grid point), map the action onto the dynamic window, step;
+//! store the transition (a timeout is not a terminal state for the
+//! bootstrap); once the memory holds `warmup` transitions, one update every
+//! `update_every` steps on a prioritized batch. Per episode epsilon decays
+//! by `epsilon_decay` down to `epsilon_min` (the paper's schedule: 1.0,
+//! 0.992, 0.05).
+//!
+//! Exploration draws from a generator seeded by (seed, episode), so a run
+//! resumed from a [`Trainer::checkpoint`] explores as the uninterrupted run
+//! would have. The checkpoint holds the networks, the optimiser state, the
+//! counters and the resolved configuration, not the replay memory (up to
+//! hundreds of MB): a resumed run refills it through `warmup` first.
 
 use common::config::ScenarioConfig;
 use common::encoding::{EncodingConfig, action_to_twist, encode};
@@ -24,13 +32,39 @@ use serde::{Deserialize, Serialize};
 use sim_proc::env::{Env, Mode};
 use sim_proc::scenario::ScenarioError;
 
+use common::encoding::ActionGrid;
+use common::nets::{PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_to_bytes};
+
+use crate::dqn::{Dqn, DqnConfig};
 use crate::replay::{PrioritizedReplay, beta_at};
-use crate::td3::{Td3, Td3Config};
+use crate::td3::{Td3, Td3Checkpoint, Td3Config};
+
+/// Which learner trains the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algorithm {
+    /// TD3: continuous actions in the window (for TD3-DWA and pure TD3).
+    #[default]
+    Td3,
+    /// Double DQN over the window's sample grid (for DQN-DWA).
+    Dqn,
+}
+
+impl Algorithm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algorithm::Td3 => "td3",
+            Algorithm::Dqn => "dqn",
+        }
+    }
+}
 
 /// Training settings; defaults are the paper's protocol where it has one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// TD3 or DQN. Default TD3.
+    pub algorithm: Algorithm,
     /// Episodes to run. Default 3300.
     pub episodes: u64,
     /// Exploration: epsilon starts here... Default 1.0.
@@ -44,8 +78,15 @@ pub struct TrainConfig {
     pub action_noise: f32,
     /// Transitions stored before updates start. Default 2000.
     pub warmup: usize,
-    /// Batch size. Default 256.
+    /// Batch size. Default 128.
+    ///
+    /// The defaults for the batch and the hidden widths (`td3.hidden`,
+    /// `dqn.hidden`: 128, where the TD3 paper has 256) are what trains the
+    /// shipped weights in reasonable time on a CPU: an update at 128 x 128
+    /// costs about a third of one at 256 x 256.
     pub batch: usize,
+    /// One update every this many environment steps. Default 1.
+    pub update_every: u32,
     /// Replay capacity. Default 1,000,000.
     pub capacity: usize,
     /// Prioritized replay exponent. Default 0.6.
@@ -57,6 +98,7 @@ pub struct TrainConfig {
     /// Seeds exploration. Default 0.
     pub seed: u64,
     pub td3: Td3Config,
+    pub dqn: DqnConfig,
     pub encoding: EncodingConfig,
     pub path: PathConfig,
 }
@@ -79,6 +121,8 @@ impl TrainConfig {
             ("beta_start", self.beta_start),
             ("td3.gamma", self.td3.gamma as f64),
             ("td3.tau", self.td3.tau as f64),
+            ("dqn.gamma", self.dqn.gamma as f64),
+            ("dqn.tau", self.dqn.tau as f64),
         ];
         for (field, v) in unit {
             if !(0.0..=1.0).contains(&v) {
@@ -98,6 +142,7 @@ impl TrainConfig {
         for (field, v) in [
             ("td3.actor_lr", self.td3.actor_lr),
             ("td3.critic_lr", self.td3.critic_lr),
+            ("dqn.lr", self.dqn.lr),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(field, v.to_string(), "must be a finite number > 0");
@@ -113,11 +158,27 @@ impl TrainConfig {
                 "must lie in 1..=10000000",
             );
         }
-        if !(1..=4096).contains(&self.td3.hidden) {
+        for (field, v) in [
+            ("td3.hidden", self.td3.hidden),
+            ("dqn.hidden", self.dqn.hidden),
+        ] {
+            if !(1..=4096).contains(&v) {
+                return bad(field, v.to_string(), "must lie in 1..=4096");
+            }
+        }
+        let grid = self.dqn.actions;
+        if !(1..=32).contains(&grid.n_v) || !(1..=32).contains(&grid.n_w) {
             return bad(
-                "td3.hidden",
-                self.td3.hidden.to_string(),
-                "must lie in 1..=4096",
+                "dqn.actions",
+                format!("{} x {}", grid.n_v, grid.n_w),
+                "n_v and n_w must lie in 1..=32",
+            );
+        }
+        if !(1..=1000).contains(&self.update_every) {
+            return bad(
+                "update_every",
+                self.update_every.to_string(),
+                "must lie in 1..=1000",
             );
         }
         if !(1..=360).contains(&self.encoding.sectors) {
@@ -125,6 +186,13 @@ impl TrainConfig {
                 "encoding.sectors",
                 self.encoding.sectors.to_string(),
                 "must lie in 1..=360",
+            );
+        }
+        if !(self.encoding.scan_range.is_finite() && self.encoding.scan_range > 0.0) {
+            return bad(
+                "encoding.scan_range",
+                self.encoding.scan_range.to_string(),
+                "must be a finite number > 0",
             );
         }
         if !(self.encoding.distance_scale.is_finite() && self.encoding.distance_scale > 0.0) {
@@ -141,19 +209,22 @@ impl TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
+            algorithm: Algorithm::Td3,
             episodes: 3300,
             epsilon_start: 1.0,
             epsilon_decay: 0.992,
             epsilon_min: 0.05,
             action_noise: 0.1,
             warmup: 2000,
-            batch: 256,
+            batch: 128,
+            update_every: 1,
             capacity: 1_000_000,
             alpha: 0.6,
             beta_start: 0.4,
             beta_steps: 1_000_000,
             seed: 0,
-            td3: Td3Config::default(),
+            td3: Td3Config::new(EncodingConfig::default().dims(), 128),
+            dqn: DqnConfig::new(EncodingConfig::default().dims(), 128),
             encoding: EncodingConfig::default(),
             path: PathConfig::default(),
         }
@@ -206,34 +277,160 @@ pub enum TrainError {
         episode: u64,
         source: sim_proc::env::StepError,
     },
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+}
+
+/// The learning agent: TD3 or DQN. Both act in window coordinates.
+#[derive(Debug)]
+pub enum Agent {
+    Td3(Box<Td3>),
+    Dqn(Box<Dqn>),
+}
+
+impl Agent {
+    fn new(cfg: &TrainConfig) -> Self {
+        let obs_dim = cfg.encoding.dims();
+        match cfg.algorithm {
+            Algorithm::Td3 => Agent::Td3(Box::new(Td3::new(Td3Config {
+                obs_dim,
+                ..cfg.td3.clone()
+            }))),
+            Algorithm::Dqn => Agent::Dqn(Box::new(Dqn::new(DqnConfig {
+                obs_dim,
+                ..cfg.dqn.clone()
+            }))),
+        }
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        match self {
+            Agent::Td3(a) => a.updates,
+            Agent::Dqn(a) => a.updates,
+        }
+    }
+
+    /// The greedy action for one encoded state.
+    pub fn greedy(&self, state: &[f32]) -> [f32; 2] {
+        match self {
+            Agent::Td3(a) => {
+                let v = a.act(state, 1);
+                [v[0], v[1]]
+            }
+            Agent::Dqn(a) => a.cfg.actions.action(a.act(state, 1)[0]),
+        }
+    }
+
+    /// The planner's view of the current policy: a policy file's bytes.
+    pub fn policy_bytes(
+        &self,
+        cfg: &TrainConfig,
+        provenance: String,
+    ) -> Result<Vec<u8>, TrainError> {
+        let (kind, hidden, actions, weights) = match self {
+            Agent::Td3(a) => (
+                PolicyKind::Td3,
+                a.cfg.hidden,
+                None,
+                module_to_bytes(&a.actor)?,
+            ),
+            Agent::Dqn(a) => (
+                PolicyKind::Dqn,
+                a.cfg.hidden,
+                Some(a.cfg.actions),
+                module_to_bytes(&a.online)?,
+            ),
+        };
+        let header = PolicyHeader {
+            kind,
+            obs_dim: cfg.encoding.dims(),
+            hidden,
+            actions,
+            encoding: cfg.encoding.clone(),
+            provenance,
+        };
+        Ok(policy_to_bytes(&header, &weights)?)
+    }
+
+    fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
+        match self {
+            Agent::Td3(a) => Ok(a.checkpoint()?.blobs),
+            Agent::Dqn(a) => a.checkpoint(),
+        }
+    }
+
+    fn restore(&mut self, blobs: Vec<Vec<u8>>, updates: u64) -> Result<(), WeightsError> {
+        match self {
+            Agent::Td3(a) => {
+                let noise_seed = a.noise_seed;
+                a.restore(&Td3Checkpoint {
+                    blobs,
+                    updates,
+                    noise_seed,
+                })
+            }
+            Agent::Dqn(a) => a.restore(&blobs, updates),
+        }
+    }
+}
+
+/// The header of a checkpoint file (see [`common::container`]): the
+/// counters and the resolved configuration.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointHeader {
+    algorithm: Algorithm,
+    episodes_done: u64,
+    epsilon: f32,
+    updates: u64,
+    train: TrainConfig,
+    scenario: ScenarioConfig,
 }
 
 /// The trainer: an environment in training mode, the agent and its memory.
 pub struct Trainer {
     pub cfg: TrainConfig,
     pub env: Env,
-    pub agent: Td3,
+    pub agent: Agent,
     pub memory: PrioritizedReplay<Transition>,
     pub epsilon: f32,
     rng: StdRng,
     route: Route,
     episodes_done: u64,
+    steps: u64,
+}
+
+/// The exploration generator of one episode.
+fn episode_rng(seed: u64, episode: u64) -> StdRng {
+    StdRng::seed_from_u64(seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
 }
 
 impl Trainer {
     pub fn new(scenario: ScenarioConfig, cfg: TrainConfig) -> Result<Self, TrainError> {
+        Self::starting_at(scenario, cfg, 0)
+    }
+
+    fn starting_at(
+        scenario: ScenarioConfig,
+        cfg: TrainConfig,
+        episode: u64,
+    ) -> Result<Self, TrainError> {
         cfg.validate()?;
-        let env = Env::new(scenario, Mode::Train)?;
-        let route = episode_route(&env, &cfg.path, 0)?;
-        let mut td3 = cfg.td3.clone();
-        td3.obs_dim = cfg.encoding.dims();
+        let env = Env::starting_at(scenario, Mode::Train, episode)?;
+        let route = episode_route(&env, &cfg.path, episode)?;
+        let epsilon =
+            (cfg.epsilon_start * cfg.epsilon_decay.powf(episode as f32)).max(cfg.epsilon_min);
         Ok(Self {
-            agent: Td3::new(td3),
+            agent: Agent::new(&cfg),
             memory: PrioritizedReplay::new(cfg.capacity, cfg.alpha),
-            epsilon: cfg.epsilon_start,
-            rng: StdRng::seed_from_u64(cfg.seed),
+            epsilon,
+            rng: episode_rng(cfg.seed, episode),
             route,
-            episodes_done: 0,
+            episodes_done: episode,
+            steps: 0,
             env,
             cfg,
         })
@@ -242,6 +439,49 @@ impl Trainer {
     /// Training episodes finished so far.
     pub fn episodes_done(&self) -> u64 {
         self.episodes_done
+    }
+
+    /// Everything needed to resume: a checkpoint file's bytes.
+    pub fn checkpoint(&self) -> Result<Vec<u8>, TrainError> {
+        let header = CheckpointHeader {
+            algorithm: self.cfg.algorithm,
+            episodes_done: self.episodes_done,
+            epsilon: self.epsilon,
+            updates: self.agent.updates(),
+            train: self.cfg.clone(),
+            scenario: self.env.config().clone(),
+        };
+        let blobs = self.agent.blobs()?;
+        let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
+        let sections: Vec<(&str, &[u8])> = names
+            .iter()
+            .zip(&blobs)
+            .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .collect();
+        common::container::write("checkpoint", &header, &sections)
+            .map_err(|e| TrainError::Checkpoint(e.to_string()))
+    }
+
+    /// A trainer that continues the run `bytes` was checkpointed from,
+    /// with its configuration, at its next episode.
+    pub fn resume(bytes: &[u8]) -> Result<Self, TrainError> {
+        let (h, sections): (CheckpointHeader, _) = common::container::read("checkpoint", bytes)
+            .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        if h.algorithm != h.train.algorithm {
+            return Err(TrainError::Checkpoint(format!(
+                "header says {} but its config says {}",
+                h.algorithm.as_str(),
+                h.train.algorithm.as_str()
+            )));
+        }
+        h.scenario
+            .validate()
+            .map_err(|e| TrainError::Checkpoint(format!("scenario: {e}")))?;
+        let mut t = Self::starting_at(h.scenario, h.train, h.episodes_done)?;
+        t.agent
+            .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
+        t.epsilon = h.epsilon;
+        Ok(t)
     }
 
     /// The encoded state of `obs`.
@@ -261,30 +501,43 @@ impl Trainer {
         out
     }
 
+    /// The action for `state`: random with probability epsilon, else the
+    /// policy's with its exploration.
+    fn explore(&mut self, state: &[f32]) -> [f32; 2] {
+        if self.rng.random::<f32>() < self.epsilon {
+            return match &self.agent {
+                Agent::Td3(_) => [
+                    self.rng.random_range(-1.0..=1.0),
+                    self.rng.random_range(-1.0..=1.0),
+                ],
+                Agent::Dqn(d) => d
+                    .cfg
+                    .actions
+                    .action(self.rng.random_range(0..d.cfg.actions.len())),
+            };
+        }
+        let a = self.agent.greedy(state);
+        match self.agent {
+            Agent::Td3(_) => {
+                a.map(|x| (x + self.cfg.action_noise * gaussian(&mut self.rng)).clamp(-1.0, 1.0))
+            }
+            Agent::Dqn(_) => a,
+        }
+    }
+
     /// Runs one training episode and starts the next.
     pub fn episode(&mut self) -> Result<EpisodeLog, TrainError> {
         let episode = self.env.episode();
+        self.rng = episode_rng(self.cfg.seed, episode);
         let limits = self.env.config().robot.limits();
         let dt = self.env.config().episode.dt;
         let mut obs = self.env.observation();
         let mut state = self.state(&obs, &self.route);
         let (mut ret, mut closs, mut aloss, mut n_c, mut n_a) =
             (0.0f32, 0.0f32, 0.0f32, 0u32, 0u32);
-        let updates_before = self.agent.updates;
+        let updates_before = self.agent.updates();
         loop {
-            let action = if self.rng.random::<f32>() < self.epsilon {
-                [
-                    self.rng.random_range(-1.0..=1.0),
-                    self.rng.random_range(-1.0..=1.0),
-                ]
-            } else {
-                let a = self.agent.act(&state, 1);
-                let mut noisy = [0.0f32; 2];
-                for (k, n) in noisy.iter_mut().enumerate() {
-                    *n = (a[k] + self.cfg.action_noise * gaussian(&mut self.rng)).clamp(-1.0, 1.0);
-                }
-                noisy
-            };
+            let action = self.explore(&state);
             let window = limits.window(obs.velocity, dt);
             let twist: Twist = action_to_twist(action, &window);
             let out = self
@@ -305,7 +558,10 @@ impl Trainer {
                 },
                 None,
             );
-            if self.memory.len() >= self.cfg.warmup.max(self.cfg.batch) {
+            self.steps += 1;
+            if self.memory.len() >= self.cfg.warmup.max(self.cfg.batch)
+                && self.steps.is_multiple_of(self.cfg.update_every as u64)
+            {
                 let (c, a) = self.update();
                 closs += c;
                 n_c += 1;
@@ -335,7 +591,7 @@ impl Trainer {
             } else {
                 f32::NAN
             },
-            updates: self.agent.updates - updates_before,
+            updates: self.agent.updates() - updates_before,
         };
         self.epsilon = (self.epsilon * self.cfg.epsilon_decay).max(self.cfg.epsilon_min);
         self.episodes_done += 1;
@@ -344,11 +600,16 @@ impl Trainer {
         Ok(log)
     }
 
-    /// One TD3 update on a prioritized batch; new priorities from its TD
-    /// errors.
+    /// One update on a prioritized batch; new priorities from its TD
+    /// errors. Returns the (critic) loss and TD3's actor loss when the
+    /// actor was updated.
     fn update(&mut self) -> (f32, Option<f32>) {
         let b = self.cfg.batch;
-        let beta = beta_at(self.cfg.beta_start, self.cfg.beta_steps, self.agent.updates);
+        let beta = beta_at(
+            self.cfg.beta_start,
+            self.cfg.beta_steps,
+            self.agent.updates(),
+        );
         let batch = self.memory.sample(b, beta, &mut self.rng);
         let d = self.cfg.encoding.dims();
         let (mut s, mut a, mut r, mut n, mut done) = (
@@ -366,13 +627,21 @@ impl Trainer {
             n.extend_from_slice(&t.next);
             done.push(t.done);
         }
-        let (c, al, td) = self.agent.update(&s, &a, &r, &n, &done, b, &batch.weights);
+        let (loss, aux, td) = match &mut self.agent {
+            Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &done, b, &batch.weights),
+            Agent::Dqn(agent) => {
+                let grid: ActionGrid = agent.cfg.actions;
+                let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
+                let (l, td) = agent.update(&s, &idx, &r, &n, &done, b, &batch.weights);
+                (l, None, td)
+            }
+        };
         self.memory.update(&batch.indices, &td);
-        (c, al)
+        (loss, aux)
     }
 
-    /// Greedy (no exploration) success rate of the current actor on `seeds`
-    /// of the scenario's evaluation domain.
+    /// Greedy (no exploration) success rate of the current policy, acting
+    /// directly, on `seeds` of the scenario's evaluation domain.
     pub fn evaluate(&self, seeds: &[u64]) -> Result<f32, TrainError> {
         let cfg = self.env.config().clone();
         let limits = cfg.robot.limits();
@@ -382,9 +651,8 @@ impl Trainer {
             let route = episode_route(&env, &self.cfg.path, seed)?;
             while !env.outcome().is_terminal() {
                 let obs = env.observation();
-                let a = self.agent.act(&self.state(&obs, &route), 1);
-                let twist =
-                    action_to_twist([a[0], a[1]], &limits.window(obs.velocity, cfg.episode.dt));
+                let a = self.agent.greedy(&self.state(&obs, &route));
+                let twist = action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt));
                 env.step(twist).map_err(|source| TrainError::Step {
                     episode: seed,
                     source,
@@ -525,6 +793,71 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_resumed_run_continues_where_the_checkpoint_was_taken() {
+        let mut a = Trainer::new(
+            empty_room(),
+            TrainConfig {
+                warmup: 60,
+                batch: 16,
+                ..small()
+            },
+        )
+        .unwrap();
+        for _ in 0..3 {
+            a.episode().unwrap();
+        }
+        assert!(a.agent.updates() > 0);
+        let bytes = a.checkpoint().unwrap();
+        let mut b = Trainer::resume(&bytes).unwrap();
+        assert_eq!(b.episodes_done(), 3);
+        assert_eq!(b.env.episode(), 3);
+        assert_eq!(b.epsilon.to_bits(), a.epsilon.to_bits());
+        assert_eq!(b.agent.updates(), a.agent.updates());
+        assert_eq!(b.cfg, a.cfg);
+        let obs = a.env.observation();
+        let s = a.state(&obs, &a.route);
+        assert_eq!(a.agent.greedy(&s), b.agent.greedy(&s));
+        assert_eq!(b.env.scenario().start, a.env.scenario().start);
+        // Without updates in between (the resumed memory is empty and
+        // refills first), the next episode is the same step for step.
+        b.cfg.warmup = usize::MAX;
+        a.cfg.warmup = usize::MAX;
+        let (la, lb) = (a.episode().unwrap(), b.episode().unwrap());
+        assert_eq!(
+            (la.steps, la.return_.to_bits(), la.outcome, la.updates),
+            (lb.steps, lb.return_.to_bits(), lb.outcome, lb.updates)
+        );
+        assert_eq!(a.env.robot().pose, b.env.robot().pose);
+        // Damage is an error, not a panic.
+        for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
+            assert!(Trainer::resume(&bytes[..cut]).is_err());
+        }
+    }
+
+    #[test]
+    fn a_dqn_run_checkpoints_and_resumes() {
+        let cfg = TrainConfig {
+            algorithm: Algorithm::Dqn,
+            warmup: 60,
+            batch: 16,
+            ..small()
+        };
+        let mut a = Trainer::new(empty_room(), cfg).unwrap();
+        for _ in 0..2 {
+            a.episode().unwrap();
+        }
+        let b = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
+        let obs = a.env.observation();
+        let s = a.state(&obs, &a.route);
+        let act = b.agent.greedy(&s);
+        assert_eq!(a.agent.greedy(&s), act);
+        // A DQN acts on its grid.
+        let grid = ActionGrid::default();
+        assert_eq!(grid.action(grid.index(act)), act);
+        assert!(matches!(b.agent, Agent::Dqn(_)));
+    }
+
     /// TD3 learns to drive to a goal in an empty room: from near 0 to
     /// above 0.9 greedy success within a fixed budget (fixed seeds).
     #[test]
@@ -534,6 +867,33 @@ mod tests {
         let before = t.evaluate(&seeds).unwrap();
         let mut best = 0.0f32;
         for k in 0..300 {
+            t.episode().unwrap();
+            if k % 25 == 24 {
+                best = best.max(t.evaluate(&seeds).unwrap());
+                if best > 0.9 {
+                    break;
+                }
+            }
+        }
+        assert!(before < 0.3, "untrained success {before}");
+        assert!(
+            best > 0.9,
+            "success {best} after {} episodes",
+            t.episodes_done()
+        );
+    }
+
+    /// So does the DQN, acting on the 5 x 7 grid of the window.
+    #[test]
+    fn dqn_learns_to_reach_goals_in_an_empty_room() {
+        let mut cfg = small();
+        cfg.algorithm = Algorithm::Dqn;
+        cfg.dqn.hidden = 64;
+        let mut t = Trainer::new(empty_room(), cfg).unwrap();
+        let seeds: Vec<u64> = (0..20).collect();
+        let before = t.evaluate(&seeds).unwrap();
+        let mut best = 0.0f32;
+        for k in 0..400 {
             t.episode().unwrap();
             if k % 25 == 24 {
                 best = best.max(t.evaluate(&seeds).unwrap());

@@ -35,7 +35,9 @@ use common::planner_config::{DwaConfig, PathConfig, PlannerConfig};
 
 use crate::field::DistanceField;
 use crate::global::Route;
+use crate::learned::Policy;
 use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
+use common::nets::PolicyKind;
 
 /// A trajectory to be scored: its first command, its mean speed, and what
 /// its rollout found.
@@ -95,6 +97,10 @@ pub struct Dwa {
     poses: Vec<Pose2>,
     /// The path ahead in the robot frame, every `PATH_SPACING` metres.
     local_path: Vec<Point2>,
+    /// TD3-DWA / DQN-DWA: the policy whose trajectory joins the samples.
+    policy: Option<Policy>,
+    learned_commands: Vec<Twist>,
+    learned_poses: Vec<Pose2>,
 }
 
 /// Spacing of the local path the heading term measures against, m.
@@ -119,7 +125,29 @@ impl Dwa {
             scored: Vec::new(),
             poses: Vec::new(),
             local_path: Vec::new(),
+            policy: None,
+            learned_commands: Vec::new(),
+            learned_poses: Vec::new(),
         }
+    }
+
+    /// TD3-DWA (with a TD3 policy) or DQN-DWA (with a DQN): each cycle the
+    /// policy's trajectory over the horizon ([`Policy::rollout`]) is scored
+    /// with G next to the samples, and wins when it is cheapest.
+    pub fn with_policy(
+        robot: &RobotConfig,
+        control_dt: f32,
+        cfg: &PlannerConfig,
+        policy: Policy,
+    ) -> Self {
+        Self {
+            policy: Some(policy),
+            ..Self::new(robot, control_dt, cfg)
+        }
+    }
+
+    pub fn policy(&self) -> Option<&Policy> {
+        self.policy.as_ref()
     }
 
     /// The carrot in the world frame: along the global path when there is
@@ -278,6 +306,79 @@ impl Dwa {
         }
     }
 
+    /// Checks and measures a trajectory whose command changes step by step
+    /// (`commands[k]` held for one `step_s`, ending at `poses[k]`, robot
+    /// frame), as [`Dwa::evaluate_sample`] does a constant one: clearance
+    /// along it (and beyond the horizon while its last command could not
+    /// yet stop), the free length along it and then along its last
+    /// command's arc, and the heading error at the same poses.
+    pub fn evaluate_trajectory(
+        &self,
+        commands: &[Twist],
+        poses: &[Pose2],
+        now: f32,
+        path: &[Point2],
+    ) -> Scored {
+        let limit = self.limit(now);
+        let (dt, cap) = (self.cfg.step_s, self.cfg.dist_cap);
+        let n = commands.len().min(poses.len());
+        let (mut min_clearance, mut heading, mut looks) = (f32::INFINITY, 0.0f32, 0u32);
+        let (mut travelled, mut free) = (0.0f32, None);
+        for (k, (t, p)) in commands.iter().zip(poses).take(n).enumerate() {
+            let c = self.clearance(p.position());
+            min_clearance = min_clearance.min(c);
+            if free.is_none() && c <= limit {
+                free = Some(travelled);
+            }
+            travelled += t.v.abs() * dt;
+            if (k + 1) % HEADING_EVERY == 0 || k + 1 == n {
+                heading += self.heading_error(path, *p, travelled);
+                looks += 1;
+            }
+        }
+        let (last_t, last_p) = match (commands[..n].last(), poses[..n].last()) {
+            (Some(t), Some(p)) => (*t, *p),
+            _ => (Twist::default(), Pose2::default()),
+        };
+        // While stopping from the last speed takes longer than the horizon,
+        // the last command's arc continues (as a sample's rollout does).
+        let extra = ((last_t.v / self.limits.acc_v - self.cfg.horizon_s) / dt).ceil();
+        if extra > 0.0 {
+            for q in arc_steps(last_t.v * dt, last_t.w * dt, extra as usize) {
+                min_clearance = min_clearance.min(self.clearance(last_p.compose(q).position()));
+            }
+        }
+        let free_length = match free {
+            Some(f) => f.min(cap),
+            None if travelled >= cap || last_t.v.abs() < 1e-3 => cap,
+            None => {
+                let ds = 0.1f32;
+                let steps = ((cap - travelled) / ds).ceil() as usize;
+                arc_steps(ds, last_t.w / last_t.v * ds, steps)
+                    .position(|q| self.clearance(last_p.compose(q).position()) <= limit)
+                    .map_or(cap, |k| (travelled + k as f32 * ds).min(cap))
+            }
+        };
+        Scored {
+            twist: commands.first().copied().unwrap_or_default(),
+            speed: if n > 0 {
+                commands[..n].iter().map(|t| t.v).sum::<f32>() / n as f32
+            } else {
+                0.0
+            },
+            min_clearance,
+            free_length,
+            heading: if looks > 0 {
+                heading / looks as f32
+            } else {
+                0.0
+            },
+            last: last_p,
+            admissible: n > 0 && min_clearance > limit,
+            cost: f32::INFINITY,
+        }
+    }
+
     /// Scores `candidates` in place under G, normalising each term over
     /// the admissible ones. Returns the index of the best.
     pub fn score(&self, candidates: &mut [Scored]) -> Option<usize> {
@@ -342,6 +443,31 @@ impl Dwa {
         Twist::new(window.v_min, w)
     }
 
+    /// The policy's trajectory, scored, when there is a policy.
+    fn propose(&mut self, obs: &Observation, now: f32, path: &[Point2]) -> Option<Scored> {
+        let mut policy = self.policy.take()?;
+        let steps = (self.cfg.horizon_s / self.cfg.step_s).ceil() as usize;
+        let (mut commands, mut poses) = (
+            std::mem::take(&mut self.learned_commands),
+            std::mem::take(&mut self.learned_poses),
+        );
+        let route = self.route.as_ref();
+        policy.rollout(
+            obs,
+            &self.limits,
+            |p| route.map_or(obs.goal, |r| r.carrot(p)),
+            self.control_dt,
+            self.cfg.step_s,
+            steps,
+            &mut commands,
+            &mut poses,
+        );
+        let scored = self.evaluate_trajectory(&commands, &poses, now, path);
+        (self.learned_commands, self.learned_poses) = (commands, poses);
+        self.policy = Some(policy);
+        Some(scored)
+    }
+
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
         let now = self.sense(obs);
         // A velocity that is not a number gives no window: plan from rest.
@@ -360,19 +486,29 @@ impl Dwa {
             self.samples(&window)
                 .map(|t| self.evaluate_sample(t, now, &path)),
         );
+        let learned = self.propose(obs, now, &path).map(|s| {
+            scored.push(s);
+            scored.len() - 1
+        });
         let best = self.score(&mut scored);
         self.local_path = path;
         if let Some(d) = explain {
             d.carrot = Some(carrot);
             d.chosen = best;
             d.candidates.clear();
-            for s in &scored {
+            for (i, s) in scored.iter().enumerate() {
                 let mut poses = std::mem::take(&mut self.poses);
                 poses.clear();
-                self.rollout(s.twist, |p| poses.push(obs.pose.compose(p)));
-                poses.truncate((self.cfg.horizon_s / self.cfg.step_s).ceil() as usize);
+                let kind = if Some(i) == learned {
+                    poses.extend(self.learned_poses.iter().map(|p| obs.pose.compose(*p)));
+                    CandidateKind::Learned
+                } else {
+                    self.rollout(s.twist, |p| poses.push(obs.pose.compose(p)));
+                    poses.truncate((self.cfg.horizon_s / self.cfg.step_s).ceil() as usize);
+                    CandidateKind::Sampled
+                };
                 d.candidates.push(Candidate {
-                    kind: CandidateKind::Sampled,
+                    kind,
                     twist: s.twist,
                     poses: poses.clone(),
                     cost: s.cost,
@@ -392,7 +528,11 @@ impl Dwa {
 
 impl Planner for Dwa {
     fn name(&self) -> &str {
-        "dwa"
+        match self.policy.as_ref().map(Policy::kind) {
+            None => "dwa",
+            Some(PolicyKind::Td3) => "td3-dwa",
+            Some(PolicyKind::Dqn) => "dqn-dwa",
+        }
     }
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
@@ -413,40 +553,12 @@ impl Planner for Dwa {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::msg::Scan;
 
     fn dwa() -> Dwa {
         Dwa::new(&RobotConfig::default(), 0.1, &PlannerConfig::default())
     }
 
-    /// An observation at the origin heading +x, with the goal at `goal`
-    /// and scan points from `wall` (robot frame = world frame here).
-    fn obs(velocity: Twist, goal: Point2, wall: &dyn Fn(f32) -> f32) -> Observation {
-        let mut o = Observation::empty();
-        o.pose = Pose2::new(0.0, 0.0, 0.0);
-        o.velocity = velocity;
-        o.goal = goal;
-        o.scan = Scan::empty();
-        o.scan.len = 360;
-        o.scan.angle_min = -std::f32::consts::PI;
-        o.scan.angle_increment = std::f32::consts::TAU / 360.0;
-        o.scan.range_max = 10.0;
-        for i in 0..360 {
-            o.scan.ranges[i] = wall(o.scan.angle(i)).min(10.0);
-        }
-        o
-    }
-
-    /// Range to the walls of a corridor |y| = half along x.
-    fn corridor(half: f32) -> impl Fn(f32) -> f32 {
-        move |a: f32| {
-            if a.sin().abs() < 1e-6 {
-                10.0
-            } else {
-                half / a.sin().abs()
-            }
-        }
-    }
+    use crate::testing::{corridor, obs};
 
     #[test]
     fn drives_straight_at_speed_in_a_clear_corridor() {

@@ -7,6 +7,8 @@
 //! - [`field`]: the per-cycle distance field over the scan's points.
 //! - [`dwa`]: the Dynamic Window Approach (paper, Section II.A).
 //! - [`teb`]: the Timed Elastic Band, optimised by Levenberg-Marquardt.
+//! - [`learned`]: trained policies: their trajectory for TD3-DWA and
+//!   DQN-DWA (scored by [`dwa::Dwa::with_policy`]), and pure TD3.
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
 //! - [`eval`]: the evaluation harness: N episodes in one process.
 //!
@@ -34,6 +36,7 @@ pub mod eval;
 pub mod field;
 pub mod gap;
 pub mod global;
+pub mod learned;
 pub mod teb;
 
 /// What a planner is told when an episode starts: the static map as a map
@@ -102,5 +105,41 @@ pub trait Planner {
     fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
         *deliberation = Deliberation::default();
         self.plan(obs)
+    }
+}
+
+/// Hand-built observations for the planners' tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use common::kinematics::{Point2, Pose2, Twist};
+    use common::msg::{Observation, Scan};
+
+    /// An observation at the origin heading +x, with the goal at `goal`
+    /// and scan points from `wall` (robot frame = world frame here).
+    pub fn obs(velocity: Twist, goal: Point2, wall: &dyn Fn(f32) -> f32) -> Observation {
+        let mut o = Observation::empty();
+        o.pose = Pose2::new(0.0, 0.0, 0.0);
+        o.velocity = velocity;
+        o.goal = goal;
+        o.scan = Scan::empty();
+        o.scan.len = 360;
+        o.scan.angle_min = -std::f32::consts::PI;
+        o.scan.angle_increment = std::f32::consts::TAU / 360.0;
+        o.scan.range_max = 10.0;
+        for i in 0..360 {
+            o.scan.ranges[i] = wall(o.scan.angle(i)).min(10.0);
+        }
+        o
+    }
+
+    /// Range to the walls of a corridor |y| = half along x.
+    pub fn corridor(half: f32) -> impl Fn(f32) -> f32 {
+        move |a: f32| {
+            if a.sin().abs() < 1e-6 {
+                10.0
+            } else {
+                half / a.sin().abs()
+            }
+        }
     }
 }

@@ -100,7 +100,18 @@ pub struct Env {
 impl Env {
     /// An environment with its first episode ready.
     pub fn new(cfg: ScenarioConfig, mode: Mode) -> Result<Self, ScenarioError> {
-        let (layout, scenario) = Self::draw(&cfg, &mode, 0, None)?;
+        Self::starting_at(cfg, mode, 0)
+    }
+
+    /// An environment with episode `episode` of the mode's sequence ready,
+    /// the same episode a fresh one reaches after `episode` resets (how a
+    /// resumed training run continues where it stopped).
+    pub fn starting_at(
+        cfg: ScenarioConfig,
+        mode: Mode,
+        episode: u64,
+    ) -> Result<Self, ScenarioError> {
+        let (layout, scenario) = Self::draw(&cfg, &mode, episode, None)?;
         let robot = Robot::new(&cfg.robot, scenario.start);
         let crowd = Crowd::new(&cfg.pedestrians, &scenario.pedestrians);
         let mut env = Self {
@@ -113,12 +124,12 @@ impl Env {
             scenario,
             robot,
             crowd,
-            episode: 0,
+            episode,
             step: 0,
             outcome: Outcome::Running,
             last_reward: 0.0,
             goal_distance: 0.0,
-            metrics: EpisodeMetrics::empty(0),
+            metrics: EpisodeMetrics::empty(episode),
             profile: None,
         };
         env.begin();
@@ -427,6 +438,21 @@ mod tests {
         env.scenario.map = StaticMap::new(10.0, 15.0, obstacles);
         env.robot.pose = pose;
         env.begin();
+    }
+
+    #[test]
+    fn starting_at_an_episode_is_that_many_resets() {
+        let cfg = ScenarioConfig::room_10x15();
+        let mut a = Env::new(cfg.clone(), Mode::Train).unwrap();
+        for _ in 0..23 {
+            a.reset().unwrap();
+        }
+        let b = Env::starting_at(cfg, Mode::Train, 23).unwrap();
+        assert_eq!(b.episode(), 23);
+        assert_eq!(a.scenario().start, b.scenario().start);
+        assert_eq!(a.scenario().goal, b.scenario().goal);
+        assert_eq!(a.ranges(), b.ranges());
+        assert_eq!(b.metrics().episode, 23);
     }
 
     #[test]

@@ -2,6 +2,7 @@ pub mod bench;
 pub mod learner_bench;
 pub mod render;
 pub mod sim_bench;
+pub mod train;
 
 use anyhow::Context;
 use common::config::ScenarioConfig;

@@ -1,0 +1,399 @@
+//! `launch train`: one-process training of the TD3 or the DQN policy, with
+//! checkpoints that resume, a CSV log and a plot.
+//!
+//! ```text
+//! launch train                                  # TD3 on room-10x15, the paper's protocol (3300 episodes)
+//! launch train --algorithm dqn                  # the DQN for DQN-DWA
+//! launch train --run td3 --resume               # continue after a stop
+//! launch train --config my-train.toml --episodes 500 --run quick
+//! ```
+//!
+//! A run lives in `runs/NAME/` (NAME defaults to the algorithm):
+//!
+//! - `checkpoint.bin`: networks, optimiser state, counters and the resolved
+//!   configuration (see `common::container`), every `--checkpoint-every`
+//!   episodes, at the end and on Ctrl-C;
+//! - `policy.bin`: the policy as planners load it (`launch bench --weights`);
+//! - `log.csv`: one row per episode;
+//! - `plot.svg`: success and collision rates over episodes.
+//!
+//! Every file is written to a temporary file and renamed.
+
+use anyhow::{Context, bail};
+use learner_proc::train::{Algorithm, EpisodeLog, TrainConfig, Trainer};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use super::{scenario, write_atomic};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// td3 (for TD3-DWA and TD3) or dqn (for DQN-DWA). Overrides the
+    /// config file's `algorithm`.
+    #[arg(long)]
+    pub algorithm: Option<String>,
+    /// The training scenario: a preset name or a TOML file. Training draws
+    /// from its training seeds only.
+    #[arg(long, default_value = "room-10x15")]
+    pub scenario: String,
+    /// Training settings (TOML; see `learner_proc::train::TrainConfig`).
+    /// Default: built in (the paper's protocol).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Episodes in all (overrides the config's `episodes`).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// The run's name: its files go to `<runs>/<run>/`. Default: the
+    /// algorithm.
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Where runs live.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Continue the run from its checkpoint (with the checkpoint's
+    /// configuration; `--episodes` may raise the total).
+    #[arg(long)]
+    pub resume: bool,
+    /// Episodes between checkpoints.
+    #[arg(long, default_value_t = 50)]
+    pub checkpoint_every: u64,
+    /// Episodes the success and collision rates are averaged over, in the
+    /// progress line and the plot.
+    #[arg(long, default_value_t = 100)]
+    pub window: usize,
+}
+
+/// The files of a run.
+struct RunFiles {
+    dir: PathBuf,
+}
+
+impl RunFiles {
+    fn checkpoint(&self) -> PathBuf {
+        self.dir.join("checkpoint.bin")
+    }
+    fn policy(&self) -> PathBuf {
+        self.dir.join("policy.bin")
+    }
+    fn log(&self) -> PathBuf {
+        self.dir.join("log.csv")
+    }
+    fn plot(&self) -> PathBuf {
+        self.dir.join("plot.svg")
+    }
+}
+
+fn parse_algorithm(s: &str) -> anyhow::Result<Algorithm> {
+    match s {
+        "td3" => Ok(Algorithm::Td3),
+        "dqn" => Ok(Algorithm::Dqn),
+        other => bail!("--algorithm {other:?}: expected td3 or dqn"),
+    }
+}
+
+fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    let cfg: TrainConfig = common::config::read_toml(path).context("training config")?;
+    cfg.validate()
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(cfg)
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.checkpoint_every > 0,
+        "--checkpoint-every must be at least 1"
+    );
+    anyhow::ensure!(args.window > 0, "--window must be at least 1");
+    let algorithm = args.algorithm.as_deref().map(parse_algorithm).transpose()?;
+    let mut cfg = match &args.config {
+        Some(p) => load_config(p)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(a) = algorithm {
+        cfg.algorithm = a;
+    }
+    let name = args
+        .run
+        .clone()
+        .unwrap_or_else(|| cfg.algorithm.as_str().to_string());
+    anyhow::ensure!(
+        !name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+        "--run {name:?}: use letters, digits, '-', '_' and '.'"
+    );
+    let files = RunFiles {
+        dir: args.runs.join(&name),
+    };
+    let ck = files.checkpoint();
+    let (mut trainer, mut rows) = if args.resume {
+        let bytes =
+            std::fs::read(&ck).with_context(|| format!("--resume: reading {}", ck.display()))?;
+        let mut t = Trainer::resume(&bytes).with_context(|| format!("{}", ck.display()))?;
+        if let Some(a) = algorithm {
+            anyhow::ensure!(
+                a == t.cfg.algorithm,
+                "--algorithm {} but {} holds a {} run",
+                a.as_str(),
+                ck.display(),
+                t.cfg.algorithm.as_str()
+            );
+        }
+        if let Some(n) = args.episodes {
+            t.cfg.episodes = n;
+        }
+        let rows = read_log(&files.log(), t.episodes_done())?;
+        eprintln!(
+            "resuming {} at episode {} of {} (the replay memory refills first)",
+            ck.display(),
+            t.episodes_done(),
+            t.cfg.episodes
+        );
+        (t, rows)
+    } else {
+        if ck.exists() {
+            bail!(
+                "{} exists: pass --resume to continue that run, or --run NAME to start another",
+                ck.display()
+            );
+        }
+        if let Some(n) = args.episodes {
+            cfg.episodes = n;
+        }
+        let scenario_cfg = scenario(&args.scenario)?;
+        let t = Trainer::new(scenario_cfg, cfg).context("starting training")?;
+        (t, Vec::new())
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let total = trainer.cfg.episodes;
+    let scenario_name = trainer.env.config().name.clone();
+    eprintln!(
+        "training {} on {} for {} episodes into {}",
+        trainer.cfg.algorithm.as_str(),
+        scenario_name,
+        total,
+        files.dir.display()
+    );
+    let started = Instant::now();
+    let mut steps_since = 0u64;
+    let mut since = Instant::now();
+    while trainer.episodes_done() < total && !stop.load(Ordering::SeqCst) {
+        let t0 = Instant::now();
+        let log = trainer
+            .episode()
+            .with_context(|| format!("run {}", files.dir.display()))?;
+        let secs = t0.elapsed().as_secs_f64();
+        steps_since += log.steps as u64;
+        rows.push(Row {
+            updates_per_s: if secs > 0.0 {
+                log.updates as f64 / secs
+            } else {
+                0.0
+            },
+            log,
+        });
+        let done = trainer.episodes_done();
+        if done.is_multiple_of(args.checkpoint_every) || done == total {
+            save(&trainer, &files, &rows, args.window)?;
+        }
+        if since.elapsed().as_secs_f64() >= 5.0 || done == total {
+            let (success, collision) = rates(&rows, args.window);
+            eprintln!(
+                "episode {done}/{total}  success {:.2}  collision {:.2}  epsilon {:.3}  \
+                 memory {}  updates {}  {:.0} steps/s  {:.0} s",
+                success,
+                collision,
+                trainer.epsilon,
+                trainer.memory.len(),
+                trainer.agent.updates(),
+                steps_since as f64 / since.elapsed().as_secs_f64(),
+                started.elapsed().as_secs_f64()
+            );
+            steps_since = 0;
+            since = Instant::now();
+        }
+    }
+    save(&trainer, &files, &rows, args.window)?;
+    if stop.load(Ordering::SeqCst) {
+        eprintln!(
+            "stopped at episode {}; `launch train --run {name} --resume` continues",
+            trainer.episodes_done()
+        );
+    }
+    eprintln!(
+        "wrote {} and {} ({:.0} s)",
+        files.policy().display(),
+        files.checkpoint().display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+struct Row {
+    log: EpisodeLog,
+    updates_per_s: f64,
+}
+
+const HEADER: &str =
+    "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s";
+
+fn csv(rows: &[Row]) -> String {
+    let mut s = format!("{HEADER}\n");
+    for r in rows {
+        let l = &r.log;
+        s += &format!(
+            "{},{},{},{},{},{},{},{},{:.1}\n",
+            l.episode,
+            l.steps,
+            l.return_,
+            l.outcome.as_str(),
+            l.epsilon,
+            l.critic_loss,
+            l.actor_loss,
+            l.updates,
+            r.updates_per_s
+        );
+    }
+    s
+}
+
+/// The rows of an existing log before episode `upto` (a resumed run
+/// rewrites the log from its checkpoint on).
+fn read_log(path: &Path, upto: u64) -> anyhow::Result<Vec<Row>> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(Vec::new());
+    };
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || {
+            anyhow::anyhow!(
+                "{} line {}: {line:?} is not a log row",
+                path.display(),
+                i + 1
+            )
+        };
+        if f.len() != 9 {
+            return Err(bad());
+        }
+        let num = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
+        let outcome = match f[3] {
+            "goal" => common::msg::Outcome::Goal,
+            "collision" => common::msg::Outcome::Collision,
+            "timeout" => common::msg::Outcome::Timeout,
+            "running" => common::msg::Outcome::Running,
+            _ => return Err(bad()),
+        };
+        let episode = num(0)? as u64;
+        if episode >= upto {
+            break;
+        }
+        rows.push(Row {
+            log: EpisodeLog {
+                episode,
+                steps: num(1)? as u32,
+                return_: num(2)? as f32,
+                outcome,
+                epsilon: num(4)? as f32,
+                critic_loss: num(5)? as f32,
+                actor_loss: num(6)? as f32,
+                updates: num(7)? as u64,
+            },
+            updates_per_s: num(8)?,
+        });
+    }
+    Ok(rows)
+}
+
+/// Success and collision rates over the last `window` rows.
+fn rates(rows: &[Row], window: usize) -> (f64, f64) {
+    let tail = &rows[rows.len().saturating_sub(window)..];
+    let n = tail.len().max(1) as f64;
+    let count = |o| tail.iter().filter(|r| r.log.outcome == o).count() as f64 / n;
+    (
+        count(common::msg::Outcome::Goal),
+        count(common::msg::Outcome::Collision),
+    )
+}
+
+fn save(trainer: &Trainer, files: &RunFiles, rows: &[Row], window: usize) -> anyhow::Result<()> {
+    let provenance = format!(
+        "launch train: {} on {}, {} episodes, {} updates",
+        trainer.cfg.algorithm.as_str(),
+        trainer.env.config().name,
+        trainer.episodes_done(),
+        trainer.agent.updates()
+    );
+    let policy = trainer.agent.policy_bytes(&trainer.cfg, provenance)?;
+    let ck = trainer.checkpoint()?;
+    write_atomic(&files.checkpoint(), &ck)?;
+    write_atomic(&files.policy(), &policy)?;
+    write_atomic(&files.log(), csv(rows).as_bytes())?;
+    write_atomic(&files.plot(), plot(rows, window).as_bytes())?;
+    Ok(())
+}
+
+/// An SVG chart of the success and collision rates (rolling over `window`
+/// episodes) and epsilon, against the episode.
+fn plot(rows: &[Row], window: usize) -> String {
+    let (w, h, m) = (720.0f64, 360.0f64, 40.0f64);
+    let n = rows.len().max(2) as f64;
+    let x = |i: usize| m + (w - 2.0 * m) * i as f64 / (n - 1.0);
+    let y = |v: f64| h - m - (h - 2.0 * m) * v.clamp(0.0, 1.0);
+    let mut series: [Vec<(f64, f64)>; 3] = Default::default();
+    for i in 0..rows.len() {
+        let (s, c) = rates(&rows[..=i], window);
+        series[0].push((x(i), y(s)));
+        series[1].push((x(i), y(c)));
+        series[2].push((x(i), y(rows[i].log.epsilon as f64)));
+    }
+    let mut svg = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" \
+         font-family=\"sans-serif\" font-size=\"12\">\n\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+         <text x=\"{m}\" y=\"20\">rates over the last {window} training episodes</text>\n"
+    );
+    for k in 0..=4 {
+        let v = k as f64 / 4.0;
+        svg += &format!(
+            "<line x1=\"{m}\" x2=\"{}\" y1=\"{y0:.1}\" y2=\"{y0:.1}\" stroke=\"#ddd\"/>\
+             <text x=\"8\" y=\"{y1:.1}\">{v:.2}</text>\n",
+            w - m,
+            y0 = y(v),
+            y1 = y(v) + 4.0
+        );
+    }
+    svg += &format!(
+        "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">episode {}</text>\n",
+        w - m,
+        h - 12.0,
+        rows.last().map_or(0, |r| r.log.episode + 1)
+    );
+    for (k, (pts, (color, label))) in series
+        .iter()
+        .zip([
+            ("#2a7", "success"),
+            ("#d33", "collision"),
+            ("#999", "epsilon"),
+        ])
+        .enumerate()
+    {
+        let path: Vec<String> = pts.iter().map(|(a, b)| format!("{a:.1},{b:.1}")).collect();
+        svg += &format!(
+            "<polyline fill=\"none\" stroke=\"{color}\" stroke-width=\"1.5\" points=\"{}\"/>\n\
+             <text x=\"{}\" y=\"20\" fill=\"{color}\">{label}</text>\n",
+            path.join(" "),
+            w - m - 200.0 + 70.0 * k as f64
+        );
+    }
+    svg + "</svg>\n"
+}

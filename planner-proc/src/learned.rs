@@ -1,0 +1,418 @@
+//! The learned planners: a trained policy (TD3's actor or the DQN) run on
+//! the encoded observation, alone or fused with the DWA.
+//!
+//! - [`Policy`]: a policy file loaded for inference; `act` maps an encoded
+//!   observation to an action in window coordinates.
+//! - [`Policy::rollout`]: the fusion's trajectory (paper Section II.B as
+//!   `DESIGN.md` reads it). From the robot's pose and velocity, for each
+//!   step of the DWA's horizon: move the scan's points into the predicted
+//!   pose, encode them with the carrot the global path gives at that pose
+//!   and the predicted velocity, ask the policy for an action, map it onto
+//!   the dynamic window around the predicted velocity, and advance by the
+//!   exact arc. The velocity changes from step to step as the policy
+//!   decides, instead of staying at one sample of the window. The DWA then
+//!   scores this trajectory with its own G next to its samples
+//!   ([`crate::dwa::Dwa::with_policy`]): that is TD3-DWA, or DQN-DWA with
+//!   the DQN.
+//! - [`PolicyPlanner`]: the policy's action executed directly (pure TD3),
+//!   for comparison.
+
+use std::path::Path;
+
+use common::config::RobotConfig;
+use common::encoding::{action_to_twist, encode};
+use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc};
+use common::msg::Observation;
+use common::nets::to_vec;
+use common::nets::{PolicyHeader, PolicyKind, PolicyNet, WeightsError, policy_from_bytes, tensor2};
+use common::planner_config::{PathConfig, PlannerConfig};
+
+use crate::global::Route;
+use crate::{EpisodeStart, PlanError, Planner};
+
+/// A trained policy ready for inference on the CPU.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    pub header: PolicyHeader,
+    net: PolicyNet,
+    device: burn::tensor::Device,
+    state: Vec<f32>,
+    points: Vec<Point2>,
+}
+
+impl Policy {
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
+        let (header, net) = policy_from_bytes(bytes)?;
+        Ok(Self {
+            state: vec![0.0; header.encoding.dims()],
+            header,
+            net,
+            device: burn::tensor::Device::flex(),
+            points: Vec::new(),
+        })
+    }
+
+    /// Reads a policy file; the error names the file.
+    pub fn from_file(path: &Path) -> Result<Self, WeightsError> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| WeightsError::new(format!("reading {}: {e}", path.display())))?;
+        Self::from_bytes(&bytes).map_err(|e| WeightsError::new(format!("{}: {e}", path.display())))
+    }
+
+    pub fn kind(&self) -> PolicyKind {
+        self.header.kind
+    }
+
+    /// The action for an encoded observation, in window coordinates.
+    pub fn act(&self, state: &[f32]) -> [f32; 2] {
+        let x = tensor2(state, 1, state.len(), &self.device);
+        match &self.net {
+            PolicyNet::Td3(actor) => {
+                let a = to_vec(actor.forward(x));
+                [a[0], a[1]]
+            }
+            PolicyNet::Dqn(q, grid) => {
+                let q = to_vec(q.forward(x));
+                let best = q
+                    .iter()
+                    .enumerate()
+                    .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
+                        if v > bv { (i, v) } else { (bi, bv) }
+                    })
+                    .0;
+                grid.action(best)
+            }
+        }
+    }
+
+    /// The command the policy gives at `pose` (world frame) moving at
+    /// `velocity`, seeing `points` (world frame), steering for `carrot`
+    /// (world frame), with the window of `control_dt`.
+    fn command_at(
+        &mut self,
+        limits: &VelocityLimits,
+        range_max: f32,
+        pose: Pose2,
+        velocity: Twist,
+        carrot: Point2,
+        control_dt: f32,
+    ) -> Twist {
+        let mut state = std::mem::take(&mut self.state);
+        encode(
+            &self.header.encoding,
+            limits,
+            self.points.iter().map(|p| pose.to_local(*p)),
+            range_max,
+            velocity,
+            pose.to_local(carrot),
+            &mut state,
+        );
+        let a = self.act(&state);
+        self.state = state;
+        action_to_twist(a, &limits.window(velocity, control_dt))
+    }
+
+    /// The policy's trajectory over `steps` steps of `step_s` from the
+    /// observed pose and velocity: the commands and the poses after each,
+    /// in the robot frame. `carrot` gives the carrot for a world position
+    /// (the global path's, as in training).
+    #[allow(clippy::too_many_arguments)]
+    pub fn rollout(
+        &mut self,
+        obs: &Observation,
+        limits: &VelocityLimits,
+        carrot: impl Fn(Point2) -> Point2,
+        control_dt: f32,
+        step_s: f32,
+        steps: usize,
+        commands: &mut Vec<Twist>,
+        poses: &mut Vec<Pose2>,
+    ) {
+        commands.clear();
+        poses.clear();
+        self.points.clear();
+        self.points
+            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        let mut world = obs.pose;
+        let mut velocity = if obs.velocity.is_finite() {
+            obs.velocity
+        } else {
+            Twist::default()
+        };
+        for _ in 0..steps {
+            let t = self.command_at(
+                limits,
+                obs.scan.range_max,
+                world,
+                velocity,
+                carrot(world.position()),
+                control_dt,
+            );
+            world = integrate_arc(world, t, step_s);
+            velocity = t;
+            commands.push(t);
+            let local = obs.pose.to_local(world.position());
+            poses.push(Pose2::new(
+                local.x,
+                local.y,
+                common::kinematics::wrap_angle(world.theta - obs.pose.theta),
+            ));
+        }
+    }
+}
+
+/// The policy's action executed directly: pure TD3 (or pure DQN).
+#[derive(Debug, Clone)]
+pub struct PolicyPlanner {
+    pub policy: Policy,
+    pub path_cfg: PathConfig,
+    pub radius: f32,
+    pub limits: VelocityLimits,
+    pub control_dt: f32,
+    route: Option<Route>,
+}
+
+impl PolicyPlanner {
+    pub fn new(robot: &RobotConfig, control_dt: f32, cfg: &PlannerConfig, policy: Policy) -> Self {
+        Self {
+            policy,
+            path_cfg: cfg.path.clone(),
+            radius: robot.radius,
+            limits: robot.limits(),
+            control_dt,
+            route: None,
+        }
+    }
+}
+
+impl Planner for PolicyPlanner {
+    fn name(&self) -> &str {
+        match self.policy.kind() {
+            PolicyKind::Td3 => "td3",
+            PolicyKind::Dqn => "dqn",
+        }
+    }
+
+    fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
+        self.route = None;
+        self.route = Some(Route::for_episode(episode, self.radius, &self.path_cfg)?);
+        Ok(())
+    }
+
+    fn plan(&mut self, obs: &Observation) -> Twist {
+        let carrot = self
+            .route
+            .as_ref()
+            .map_or(obs.goal, |r| r.carrot(obs.pose.position()));
+        self.policy.points.clear();
+        self.policy
+            .points
+            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        let velocity = if obs.velocity.is_finite() {
+            obs.velocity
+        } else {
+            Twist::default()
+        };
+        self.policy.command_at(
+            &self.limits,
+            obs.scan.range_max,
+            obs.pose,
+            velocity,
+            carrot,
+            self.control_dt,
+        )
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::dwa::Dwa;
+    use crate::testing::{corridor, obs};
+    use crate::{CandidateKind, Deliberation};
+    use burn::module::Param;
+    use burn::tensor::{Tensor, TensorData};
+    use common::encoding::EncodingConfig;
+    use common::nets::{Actor, materialize, module_to_bytes, policy_to_bytes, seeded_init};
+
+    /// A TD3 policy that always answers `action` (zero last layer, the
+    /// action's atanh as its bias).
+    pub fn constant_policy(action: [f32; 2]) -> Policy {
+        let dev = burn::tensor::Device::flex();
+        let enc = EncodingConfig::default();
+        let mut actor = seeded_init(&dev, Some(0), || {
+            materialize(Actor::new(enc.dims(), 8, &dev))
+        });
+        actor.l3.weight = Param::from_tensor(Tensor::zeros([8, 2], &dev));
+        let bias = action.map(|a| a.clamp(-0.999, 0.999).atanh());
+        actor.l3.bias = Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(bias.to_vec(), [2]),
+            &dev,
+        )));
+        let header = PolicyHeader {
+            kind: PolicyKind::Td3,
+            obs_dim: enc.dims(),
+            hidden: 8,
+            actions: None,
+            encoding: enc,
+            provenance: "test".into(),
+        };
+        Policy::from_bytes(&policy_to_bytes(&header, &module_to_bytes(&actor).unwrap()).unwrap())
+            .unwrap()
+    }
+
+    fn robot() -> RobotConfig {
+        RobotConfig::default()
+    }
+
+    #[test]
+    fn the_trajectory_changes_velocity_step_by_step_within_the_window() {
+        let mut p = constant_policy([1.0, 1.0]);
+        let o = obs(Twist::new(0.2, 0.0), Point2::new(5.0, 0.0), &corridor(3.0));
+        let limits = robot().limits();
+        let (mut cmds, mut poses) = (vec![], vec![]);
+        p.rollout(&o, &limits, |_| o.goal, 0.1, 0.1, 20, &mut cmds, &mut poses);
+        assert_eq!((cmds.len(), poses.len()), (20, 20));
+        // Full acceleration every step: 0.45, 0.7, 0.95, 1.2, then v_max.
+        let v: Vec<f32> = cmds.iter().map(|t| t.v).collect();
+        for (k, want) in [0.45, 0.7, 0.95, 1.2, 1.2].into_iter().enumerate() {
+            assert!((v[k] - want).abs() < 1e-3, "{v:?}");
+        }
+        assert!((cmds[0].w - 0.32).abs() < 1e-3 && (cmds[5].w - 1.57).abs() < 1e-3);
+        let mut prev = o.velocity;
+        let mut pose = Pose2::default();
+        for (t, q) in cmds.iter().zip(&poses) {
+            assert!(limits.window(prev, 0.1).contains(*t), "{t:?} from {prev:?}");
+            pose = integrate_arc(pose, *t, 0.1);
+            assert!((pose.x - q.x).abs() < 1e-4 && (pose.y - q.y).abs() < 1e-4);
+            prev = *t;
+        }
+    }
+
+    #[test]
+    fn the_learned_trajectory_competes_under_g() {
+        // Cruising down a clear corridor, a policy that holds the speed and
+        // goes straight proposes the best trajectory there is.
+        let mut p = Dwa::with_policy(
+            &robot(),
+            0.1,
+            &PlannerConfig::default(),
+            constant_policy([1.0, 0.0]),
+        );
+        assert_eq!(p.name(), "td3-dwa");
+        let mut d = Deliberation::default();
+        let o = obs(Twist::new(1.2, 0.0), Point2::new(9.0, 0.0), &corridor(1.5));
+        let cmd = p.plan_explained(&o, &mut d);
+        assert_eq!(d.candidates.len(), 401);
+        let learned: Vec<_> = d
+            .candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.kind == CandidateKind::Learned)
+            .collect();
+        assert_eq!(learned.len(), 1);
+        let (i, c) = learned[0];
+        assert!(c.admissible && c.poses.len() == 20);
+        let min = d
+            .candidates
+            .iter()
+            .map(|c| c.cost)
+            .fold(f32::INFINITY, f32::min);
+        assert_eq!(d.candidates[d.chosen.unwrap()].cost, min);
+        assert!(c.cost <= min + 1e-6, "learned {} vs best {min}", c.cost);
+        assert_eq!(d.chosen, Some(i));
+        assert_eq!(cmd, c.twist);
+    }
+
+    #[test]
+    fn a_learned_trajectory_into_a_wall_is_not_admissible() {
+        // A wall 1 m ahead; the policy insists on full speed straight on.
+        let wall = |a: f32| {
+            let c = a.cos();
+            if c > 1e-3 { (1.0 / c).min(10.0) } else { 10.0 }
+        };
+        let mut p = Dwa::with_policy(
+            &robot(),
+            0.1,
+            &PlannerConfig::default(),
+            constant_policy([1.0, 0.0]),
+        );
+        let mut d = Deliberation::default();
+        let cmd = p.plan_explained(
+            &obs(Twist::new(0.3, 0.0), Point2::new(5.0, 0.0), &wall),
+            &mut d,
+        );
+        let c = d
+            .candidates
+            .iter()
+            .find(|c| c.kind == CandidateKind::Learned)
+            .unwrap();
+        assert!(!c.admissible && c.cost.is_infinite());
+        let chosen = &d.candidates[d.chosen.unwrap()];
+        assert_eq!(chosen.kind, CandidateKind::Sampled);
+        assert_eq!(cmd, chosen.twist);
+        assert!(chosen.poses.iter().all(|q| 1.0 - q.x >= 0.25 - 1e-4));
+    }
+
+    #[test]
+    fn a_constant_trajectory_scores_as_the_sample() {
+        // The same constant command, as a sample and as a trajectory,
+        // measures the same.
+        let mut p = Dwa::new(&robot(), 0.1, &PlannerConfig::default());
+        let o = obs(Twist::new(0.6, 0.3), Point2::new(4.0, 2.0), &corridor(1.2));
+        let now = p.sense(&o);
+        let mut path = vec![];
+        p.path_ahead(&o, &mut path);
+        for t in [
+            Twist::new(0.6, 0.3),
+            Twist::new(0.8, -0.5),
+            Twist::new(0.0, 1.0),
+        ] {
+            let s = p.evaluate_sample(t, now, &path);
+            let mut poses = vec![];
+            p.rollout(t, |q| poses.push(q));
+            let tr = p.evaluate_trajectory(&vec![t; poses.len()], &poses, now, &path);
+            assert_eq!(s.admissible, tr.admissible, "{t:?}");
+            assert!((s.min_clearance - tr.min_clearance).abs() < 1e-4, "{t:?}");
+            assert!((s.heading - tr.heading).abs() < 1e-4, "{t:?} {s:?} {tr:?}");
+            assert!(
+                (s.free_length - tr.free_length).abs() <= 0.1 + 1e-4,
+                "{t:?} {s:?} {tr:?}"
+            );
+            assert!((s.speed - tr.speed).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn pure_td3_executes_the_action_in_the_window() {
+        let mut p = PolicyPlanner::new(
+            &robot(),
+            0.1,
+            &PlannerConfig::default(),
+            constant_policy([1.0, -1.0]),
+        );
+        assert_eq!(p.name(), "td3");
+        let cmd = p.plan(&obs(
+            Twist::new(0.5, 0.0),
+            Point2::new(3.0, 0.0),
+            &corridor(2.0),
+        ));
+        assert!(
+            (cmd.v - 0.75).abs() < 1e-3 && (cmd.w + 0.32).abs() < 1e-3,
+            "{cmd:?}"
+        );
+        let cmd = p.plan(&obs(
+            Twist::new(f32::NAN, 0.0),
+            Point2::new(3.0, 0.0),
+            &corridor(2.0),
+        ));
+        assert!(cmd.is_finite() && cmd.v <= 0.25 + 1e-6);
+    }
+
+    #[test]
+    fn a_damaged_policy_file_is_an_error_naming_it() {
+        let e = Policy::from_file(Path::new("/nonexistent/td3.policy")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/td3.policy"));
+        assert!(Policy::from_bytes(b"td3-dwa policy 1\n3\nabc").is_err());
+    }
+}
