@@ -2,9 +2,10 @@
 //! set: the DWA's velocity samples in the dynamic window
 //! ([`ActionGrid`], 5 x 7 by default).
 //!
-//! The target of a transition is `r + gamma (1 - done) Q_target(s', a*)`
+//! The target of a transition is `r + discount Q_target(s', a*)`
 //! with `a* = argmax_a Q_online(s', a)`: the online network picks, the
-//! target network values. The loss is the Huber loss of the TD error,
+//! target network values; `discount` is gamma^n for an n-step return
+//! and 0 at a terminal state. The loss is the Huber loss of the TD error,
 //! scaled per sample by the importance weight; |TD errors| come back as
 //! priorities. The target network tracks the online one by Polyak
 //! averaging, as TD3's do. A checkpoint is both networks and the optimiser
@@ -34,7 +35,7 @@ pub struct DqnConfig {
     pub actions: ActionGrid,
     /// Adam learning rate. Default 3e-4.
     pub lr: f64,
-    /// Discount. Default 0.99.
+    /// Discount per step. Default 0.99.
     pub gamma: f32,
     /// Polyak rate of the target network. Default 0.005.
     pub tau: f32,
@@ -125,7 +126,8 @@ impl Dqn {
         argmax_rows(&self.q_values(obs, batch), self.cfg.actions.len())
     }
 
-    /// One double-DQN step on a batch; `act` holds action indices.
+    /// One double-DQN step on a batch; `act` holds action indices,
+    /// `discount` each sample's bootstrap factor.
     /// Returns `(loss, |TD error| per sample)`.
     #[allow(clippy::too_many_arguments)]
     pub fn update(
@@ -134,7 +136,7 @@ impl Dqn {
         act: &[usize],
         rew: &[f32],
         next_obs: &[f32],
-        done: &[f32],
+        discount: &[f32],
         batch: usize,
         weights: &[f32],
     ) -> (f32, Vec<f32>) {
@@ -143,7 +145,7 @@ impl Dqn {
         let pick = argmax_rows(&to_vec(self.online.valid().forward(next_t.clone())), n);
         let q_next = to_vec(self.target.forward(next_t));
         let y: Vec<f32> = (0..batch)
-            .map(|i| rew[i] + self.cfg.gamma * (1.0 - done[i]) * q_next[i * n + pick[i]])
+            .map(|i| rew[i] + discount[i] * q_next[i * n + pick[i]])
             .collect();
         let mut one_hot = vec![0.0f32; batch * n];
         for (i, &a) in act.iter().enumerate() {
@@ -219,10 +221,10 @@ mod tests {
         let obs: Vec<f32> = (0..b).flat_map(|_| [0.5, -0.5, 1.0]).collect();
         let act: Vec<usize> = (0..b).collect();
         let rew: Vec<f32> = act.iter().map(|&a| (a == 4) as u8 as f32).collect();
-        let done = vec![1.0; b];
+        let terminal = vec![0.0; b];
         let w = vec![1.0; b];
         for _ in 0..400 {
-            dqn.update(&obs, &act, &rew, &obs, &done, b, &w);
+            dqn.update(&obs, &act, &rew, &obs, &terminal, b, &w);
         }
         let q = dqn.q_values(&obs[..3], 1);
         assert_eq!(dqn.act(&obs[..3], 1), vec![4]);
@@ -234,9 +236,10 @@ mod tests {
     fn a_checkpoint_resumes_bit_for_bit() {
         let mut a = Dqn::new(DqnConfig::new(3, 16));
         let obs = vec![0.1, 0.2, 0.3, -0.3, 0.0, 0.9];
-        let (act, rew, done, w) = (vec![2, 9], vec![1.0, -0.5], vec![0.0, 1.0], vec![1.0, 0.5]);
+        let (act, rew, discount, w) =
+            (vec![2, 9], vec![1.0, -0.5], vec![0.99, 0.0], vec![1.0, 0.5]);
         for _ in 0..5 {
-            a.update(&obs, &act, &rew, &obs, &done, 2, &w);
+            a.update(&obs, &act, &rew, &obs, &discount, 2, &w);
         }
         let ck = a.checkpoint().unwrap();
         let mut b = Dqn::new(DqnConfig {
@@ -245,8 +248,8 @@ mod tests {
         });
         b.restore(&ck, a.updates).unwrap();
         for _ in 0..3 {
-            let (la, _) = a.update(&obs, &act, &rew, &obs, &done, 2, &w);
-            let (lb, _) = b.update(&obs, &act, &rew, &obs, &done, 2, &w);
+            let (la, _) = a.update(&obs, &act, &rew, &obs, &discount, 2, &w);
+            let (lb, _) = b.update(&obs, &act, &rew, &obs, &discount, 2, &w);
             assert_eq!(la.to_bits(), lb.to_bits());
         }
         let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

@@ -129,7 +129,7 @@ pub struct Td3Config {
     /// Adam learning rates. Defaults 3e-4.
     pub actor_lr: f64,
     pub critic_lr: f64,
-    /// Discount. Default 0.99.
+    /// Discount per step. Default 0.99.
     pub gamma: f32,
     /// Polyak rate of the targets. Default 0.005.
     pub tau: f32,
@@ -257,7 +257,9 @@ impl Td3 {
         tensor2(&v, batch, ACT_DIM, &self.plain)
     }
 
-    /// One TD3 step. Returns `(critic_loss, actor_loss if updated, |q1 - y| per sample)`.
+    /// One TD3 step. `discount` is each sample's bootstrap factor: gamma^n
+    /// for an n-step return, 0 at a terminal state. Returns `(critic_loss,
+    /// actor_loss if updated, |q1 - y| per sample)`.
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -265,7 +267,7 @@ impl Td3 {
         act: &[f32],
         rew: &[f32],
         next_obs: &[f32],
-        done: &[f32],
+        discount: &[f32],
         batch: usize,
         weights: &[f32],
     ) -> (f32, Option<f32>, Vec<f32>) {
@@ -275,7 +277,7 @@ impl Td3 {
         // ---- targets, no gradient: plain-device tensors and plain (valid) target nets ----
         let next_obs_t = tensor2(next_obs, batch, d, plain);
         let rew_t = tensor2(rew, batch, 1, plain);
-        let done_t = tensor2(done, batch, 1, plain);
+        let discount_t = tensor2(discount, batch, 1, plain);
         let next_act = (self.actor_target.forward(next_obs_t.clone())
             + self.smoothing_noise(batch))
         .clamp(-1.0, 1.0);
@@ -283,8 +285,7 @@ impl Td3 {
             .critic1_target
             .forward(next_obs_t.clone(), next_act.clone());
         let q2_t = self.critic2_target.forward(next_obs_t, next_act);
-        let not_done = done_t.neg().add_scalar(1.0);
-        let y = rew_t + not_done * q1_t.min_pair(q2_t).mul_scalar(self.cfg.gamma);
+        let y = rew_t + discount_t * q1_t.min_pair(q2_t);
         // Bring the constant target into the autodiff context (no require_grad => constant).
         let y = y.autodiff();
 
@@ -397,11 +398,11 @@ mod tests {
         act: Vec<f32>,
         rew: Vec<f32>,
         next_obs: Vec<f32>,
-        done: Vec<f32>,
+        discount: Vec<f32>,
         w: Vec<f32>,
     }
 
-    /// reward = -sum_i (a_i - 0.5)^2, done = 1.
+    /// reward = -sum_i (a_i - 0.5)^2, every transition terminal.
     fn bandit_batch(rng: &mut StdRng, obs_dim: usize, b: usize) -> Batch {
         let act = rand_vec(rng, b * ACT_DIM, -1.0, 1.0);
         let rew = act
@@ -413,7 +414,7 @@ mod tests {
             act,
             rew,
             next_obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
-            done: vec![1.0; b],
+            discount: vec![0.0; b],
             w: vec![1.0; b],
         }
     }
@@ -424,15 +425,23 @@ mod tests {
             act: rand_vec(rng, b * ACT_DIM, -1.0, 1.0),
             rew: rand_vec(rng, b, -1.0, 1.0),
             next_obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
-            done: (0..b)
-                .map(|i| if i % 10 == 0 { 1.0 } else { 0.0 })
+            discount: (0..b)
+                .map(|i| if i % 10 == 0 { 0.0 } else { 0.99 })
                 .collect(),
             w: rand_vec(rng, b, 0.5, 1.0),
         }
     }
 
     fn step(td3: &mut Td3, bt: &Batch, b: usize) -> (f32, Option<f32>, Vec<f32>) {
-        td3.update(&bt.obs, &bt.act, &bt.rew, &bt.next_obs, &bt.done, b, &bt.w)
+        td3.update(
+            &bt.obs,
+            &bt.act,
+            &bt.rew,
+            &bt.next_obs,
+            &bt.discount,
+            b,
+            &bt.w,
+        )
     }
 
     #[test]

@@ -87,6 +87,10 @@ pub struct TrainConfig {
     pub batch: usize,
     /// One update every this many environment steps. Default 1.
     pub update_every: u32,
+    /// Steps of reward summed before bootstrapping (n-step returns).
+    /// Default: 1 for TD3, 3 for the DQN (Ape-X's choice; with one step the
+    /// DQN's greedy policy settled on standing still in `room-10x15`).
+    pub n_step: Option<u32>,
     /// Replay capacity. Default 1,000,000.
     pub capacity: usize,
     /// Prioritized replay exponent. Default 0.6.
@@ -174,6 +178,9 @@ impl TrainConfig {
                 "n_v and n_w must lie in 1..=32",
             );
         }
+        if !(1..=100).contains(&self.n_steps()) {
+            return bad("n_step", self.n_steps().to_string(), "must lie in 1..=100");
+        }
         if !(1..=1000).contains(&self.update_every) {
             return bad(
                 "update_every",
@@ -206,6 +213,24 @@ impl TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// The n of the n-step returns.
+    pub fn n_steps(&self) -> u32 {
+        self.n_step.unwrap_or(match self.algorithm {
+            Algorithm::Td3 => 1,
+            Algorithm::Dqn => 3,
+        })
+    }
+
+    /// The per-step discount of the algorithm.
+    pub fn gamma(&self) -> f32 {
+        match self.algorithm {
+            Algorithm::Td3 => self.td3.gamma,
+            Algorithm::Dqn => self.dqn.gamma,
+        }
+    }
+}
+
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
@@ -218,6 +243,7 @@ impl Default for TrainConfig {
             warmup: 2000,
             batch: 128,
             update_every: 1,
+            n_step: None,
             capacity: 1_000_000,
             alpha: 0.6,
             beta_start: 0.4,
@@ -231,16 +257,70 @@ impl Default for TrainConfig {
     }
 }
 
-/// One stored transition.
+/// One stored transition: an n-step return from `state` and `action`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transition {
     pub state: Vec<f32>,
     pub action: [f32; 2],
+    /// The discounted sum of the next m <= n rewards.
     pub reward: f32,
+    /// The state m steps on.
     pub next: Vec<f32>,
-    /// 1 at a terminal state (goal, collision), 0 otherwise (a timeout
+    /// The bootstrap factor: gamma^m, or 0 when the episode ended at a
+    /// terminal state (goal, collision) within those steps (a timeout
     /// bootstraps).
-    pub done: f32,
+    pub discount: f32,
+}
+
+/// Turns single steps into n-step transitions.
+#[derive(Debug, Default)]
+struct NStep {
+    /// (state, action, reward) of the steps not yet stored.
+    pending: std::collections::VecDeque<(Vec<f32>, [f32; 2], f32)>,
+}
+
+impl NStep {
+    /// Takes one step (its start state, action, reward and end state) and
+    /// hands out the transitions that are complete: the oldest once n
+    /// steps are pending, all of them when the episode ended.
+    fn push(
+        &mut self,
+        step: (Vec<f32>, [f32; 2], f32),
+        next: &[f32],
+        n: usize,
+        gamma: f32,
+        end: Option<bool>,
+        mut out: impl FnMut(Transition),
+    ) {
+        self.pending.push_back(step);
+        let emit = |pending: &std::collections::VecDeque<(Vec<f32>, [f32; 2], f32)>,
+                    terminal: bool| {
+            let (ret, g) = pending
+                .iter()
+                .fold((0.0f32, 1.0f32), |(r, g), s| (r + g * s.2, g * gamma));
+            let (state, action, _) = &pending[0];
+            Transition {
+                state: state.clone(),
+                action: *action,
+                reward: ret,
+                next: next.to_vec(),
+                discount: if terminal { 0.0 } else { g },
+            }
+        };
+        match end {
+            Some(terminal) => {
+                while !self.pending.is_empty() {
+                    out(emit(&self.pending, terminal));
+                    self.pending.pop_front();
+                }
+            }
+            None if self.pending.len() >= n => {
+                out(emit(&self.pending, false));
+                self.pending.pop_front();
+            }
+            None => {}
+        }
+    }
 }
 
 /// A line of the training log.
@@ -536,6 +616,8 @@ impl Trainer {
         let (mut ret, mut closs, mut aloss, mut n_c, mut n_a) =
             (0.0f32, 0.0f32, 0.0f32, 0u32, 0u32);
         let updates_before = self.agent.updates();
+        let (n, gamma) = (self.cfg.n_steps() as usize, self.cfg.gamma());
+        let mut nstep = NStep::default();
         loop {
             let action = self.explore(&state);
             let window = limits.window(obs.velocity, dt);
@@ -547,16 +629,22 @@ impl Trainer {
             obs = self.env.observation();
             let next = self.state(&obs, &self.route);
             ret += out.reward;
-            let done = matches!(out.outcome, Outcome::Goal | Outcome::Collision) as u8 as f32;
-            self.memory.push(
-                Transition {
-                    state: std::mem::replace(&mut state, next.clone()),
+            let end = out
+                .outcome
+                .is_terminal()
+                .then_some(matches!(out.outcome, Outcome::Goal | Outcome::Collision));
+            let memory = &mut self.memory;
+            nstep.push(
+                (
+                    std::mem::replace(&mut state, next.clone()),
                     action,
-                    reward: out.reward,
-                    next,
-                    done,
-                },
-                None,
+                    out.reward,
+                ),
+                &next,
+                n,
+                gamma,
+                end,
+                |t| memory.push(t, None),
             );
             self.steps += 1;
             if self.memory.len() >= self.cfg.warmup.max(self.cfg.batch)
@@ -612,7 +700,7 @@ impl Trainer {
         );
         let batch = self.memory.sample(b, beta, &mut self.rng);
         let d = self.cfg.encoding.dims();
-        let (mut s, mut a, mut r, mut n, mut done) = (
+        let (mut s, mut a, mut r, mut n, mut discount) = (
             Vec::with_capacity(b * d),
             Vec::with_capacity(2 * b),
             Vec::with_capacity(b),
@@ -625,14 +713,14 @@ impl Trainer {
             a.extend_from_slice(&t.action);
             r.push(t.reward);
             n.extend_from_slice(&t.next);
-            done.push(t.done);
+            discount.push(t.discount);
         }
         let (loss, aux, td) = match &mut self.agent {
-            Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &done, b, &batch.weights),
+            Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &discount, b, &batch.weights),
             Agent::Dqn(agent) => {
                 let grid: ActionGrid = agent.cfg.actions;
                 let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
-                let (l, td) = agent.update(&s, &idx, &r, &n, &done, b, &batch.weights);
+                let (l, td) = agent.update(&s, &idx, &r, &n, &discount, b, &batch.weights);
                 (l, None, td)
             }
         };
@@ -712,6 +800,9 @@ mod tests {
         t.td3.hidden = 64;
         t.td3.actor_lr = 1e-3;
         t.td3.critic_lr = 1e-3;
+        // The whole 6 m room in view: with the default 3 m the far walls
+        // read as nothing, and seed 0 needed 400 episodes instead of 75.
+        t.encoding.scan_range = 10.0;
         t
     }
 
@@ -733,6 +824,55 @@ mod tests {
         assert_eq!(t.memory.len() as u32, a.steps + b.steps);
         assert!((b.epsilon - 0.95).abs() < 1e-6);
         assert!(b.updates > 0 && b.critic_loss.is_finite());
+    }
+
+    #[test]
+    fn n_step_transitions_sum_rewards_and_stop_at_the_end() {
+        let mut ns = NStep::default();
+        let mut out = vec![];
+        let g = 0.5;
+        for k in 0..4 {
+            let end = (k == 3).then_some(true);
+            ns.push(
+                (vec![k as f32], [0.0, 0.0], 1.0 + k as f32),
+                &[k as f32 + 1.0],
+                3,
+                g,
+                end,
+                |t| out.push(t),
+            );
+        }
+        // Rewards 1, 2, 3, 4; terminal after the 4th step.
+        assert_eq!(out.len(), 4);
+        assert_eq!(
+            (out[0].state[0], out[0].reward, out[0].discount),
+            (0.0, 1.0 + 1.0 + 0.75, 0.125)
+        );
+        assert_eq!(out[0].next, vec![3.0]);
+        assert_eq!((out[1].reward, out[1].discount), (2.0 + 1.5 + 1.0, 0.0));
+        assert_eq!(
+            (out[3].state[0], out[3].reward, out[3].discount),
+            (3.0, 4.0, 0.0)
+        );
+        assert!(out[1..].iter().all(|t| t.next == vec![4.0]));
+        // A timeout bootstraps from the last state with gamma^m.
+        let mut out = vec![];
+        for k in 0..2 {
+            let end = (k == 1).then_some(false);
+            ns.push((vec![0.0], [0.0, 0.0], 1.0), &[9.0], 3, g, end, |t| {
+                out.push(t)
+            });
+        }
+        assert_eq!(
+            out.iter().map(|t| t.discount).collect::<Vec<_>>(),
+            vec![0.25, 0.5]
+        );
+        // One step: the plain transition.
+        let mut out = vec![];
+        ns.push((vec![1.0], [0.5, 0.5], 2.0), &[2.0], 1, 0.99, None, |t| {
+            out.push(t)
+        });
+        assert_eq!((out[0].reward, out[0].discount), (2.0, 0.99));
     }
 
     #[test]

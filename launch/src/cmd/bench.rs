@@ -1,7 +1,8 @@
 //! `launch bench`: the paper's Table I/II, measured.
 //!
 //! ```text
-//! launch bench                                    # dwa (and teb) on both rooms, 100 test episodes each
+//! launch bench                                    # all five planners on both rooms, 100 test episodes each
+//! launch bench --planners dwa,td3-dwa --weights runs/td3   # a freshly trained policy
 //! launch bench --planners dwa --episodes 20 --json out/bench.json
 //! launch bench --scenario my-room.toml --seed-start 5000
 //! ```
@@ -13,13 +14,63 @@ use planner_proc::Planner;
 use planner_proc::dwa::Dwa;
 use planner_proc::eval::{EvalOutcome, Summary, evaluate};
 use planner_proc::gap::GapFollower;
+use planner_proc::learned::{Policy, PolicyPlanner};
 use planner_proc::teb::Teb;
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The planners `--planners` knows.
-pub const PLANNERS: [&str; 3] = ["dwa", "teb", "gap"];
+pub const PLANNERS: [&str; 7] = ["dwa", "teb", "dqn-dwa", "td3-dwa", "td3", "dqn", "gap"];
+
+/// The shipped weights: `td3.policy` and `dqn.policy` (see README).
+pub fn default_weights() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights")
+}
+
+/// Where the planners that need a trained policy find it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WeightsArgs {
+    /// Folder with `td3.policy` (TD3-DWA, TD3) and `dqn.policy` (DQN-DWA),
+    /// or a `launch train` run folder (its `policy.bin`). Default: the
+    /// weights shipped in the repository.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+impl WeightsArgs {
+    /// The policy file for `algorithm` ("td3" or "dqn").
+    fn file(&self, algorithm: &str) -> PathBuf {
+        match &self.weights {
+            None => default_weights().join(format!("{algorithm}.policy")),
+            Some(dir) => {
+                let run = dir.join("policy.bin");
+                if run.exists() {
+                    run
+                } else {
+                    dir.join(format!("{algorithm}.policy"))
+                }
+            }
+        }
+    }
+
+    fn load(&self, algorithm: &str) -> anyhow::Result<Policy> {
+        let path = self.file(algorithm);
+        let policy = Policy::from_file(&path).with_context(|| {
+            format!("loading the {algorithm} policy (train one with `launch train --algorithm {algorithm}`)")
+        })?;
+        let kind = match policy.kind() {
+            common::nets::PolicyKind::Td3 => "td3",
+            common::nets::PolicyKind::Dqn => "dqn",
+        };
+        anyhow::ensure!(
+            kind == algorithm,
+            "{} holds a {kind} policy, a {algorithm} one is needed here",
+            path.display()
+        );
+        Ok(policy)
+    }
+}
 
 /// Benchmark planners on the test episodes of each scenario and print the
 /// paper's table; also written to CSV and JSON.
@@ -37,9 +88,16 @@ pub struct Args {
     /// own domain: no training episode ever uses one.)
     #[arg(long)]
     pub seed_start: Option<u64>,
-    /// Comma-separated planners.
-    #[arg(long, default_value = "dwa,teb", value_delimiter = ',')]
+    /// Comma-separated planners: dwa, teb, dqn-dwa, td3-dwa, td3 (pure
+    /// TD3: the actor's command executed), dqn (likewise), gap.
+    #[arg(
+        long,
+        default_value = "dwa,teb,dqn-dwa,td3-dwa,td3",
+        value_delimiter = ','
+    )]
     pub planners: Vec<String>,
+    #[command(flatten)]
+    pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
     #[arg(long)]
     pub planner_config: Option<PathBuf>,
@@ -55,9 +113,15 @@ pub fn make(
     name: &str,
     cfg: &ScenarioConfig,
     pcfg: &PlannerConfig,
+    weights: &WeightsArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
+    let (robot, dt) = (&cfg.robot, cfg.episode.dt);
     Ok(match name {
-        "dwa" => Box::new(Dwa::new(&cfg.robot, cfg.episode.dt, pcfg)),
+        "dwa" => Box::new(Dwa::new(robot, dt, pcfg)),
+        "td3-dwa" => Box::new(Dwa::with_policy(robot, dt, pcfg, weights.load("td3")?)),
+        "dqn-dwa" => Box::new(Dwa::with_policy(robot, dt, pcfg, weights.load("dqn")?)),
+        "td3" => Box::new(PolicyPlanner::new(robot, dt, pcfg, weights.load("td3")?)),
+        "dqn" => Box::new(PolicyPlanner::new(robot, dt, pcfg, weights.load("dqn")?)),
         "teb" => Box::new(Teb::new(&cfg.robot, cfg.episode.dt, pcfg)),
         "gap" => Box::new(GapFollower::new(&cfg.robot)),
         other => bail!("unknown planner `{other}` (known: {})", PLANNERS.join(", ")),
@@ -85,7 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .collect::<Result<_, _>>()?;
     // Check every planner name before any work.
     for p in &args.planners {
-        make(p, &scenarios[0], &pcfg)?;
+        make(p, &scenarios[0], &pcfg, &args.weights)?;
     }
     let mut summaries: Vec<Summary> = Vec::new();
     let t0 = Instant::now();
@@ -112,7 +176,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         };
         for name in &args.planners {
-            let mut planner = make(name, cfg, &pcfg)?;
+            let mut planner = make(name, cfg, &pcfg, &args.weights)?;
             let mut done = 0;
             let (mut goals, mut hits) = (0, 0);
             let live = std::io::stderr().is_terminal();

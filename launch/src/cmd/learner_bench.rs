@@ -54,18 +54,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         random(b),
         random(b * obs_dim),
     );
-    let done: Vec<f32> = (0..b).map(|i| (i % 10 == 0) as u8 as f32).collect();
+    // Every 10th transition terminal, the rest bootstrap.
+    let discount: Vec<f32> = (0..b)
+        .map(|i| if i % 10 == 0 { 0.0 } else { 0.99 })
+        .collect();
     let weights = vec![1.0f32; b];
     for hidden in sizes {
         let mut td3 = Td3::new(Td3Config::new(obs_dim, hidden));
         for _ in 0..10 {
-            td3.update(&obs, &act, &rew, &next, &done, b, &weights);
+            td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
         }
         let mut rates: Vec<f64> = (0..args.runs)
             .map(|_| {
                 let t0 = Instant::now();
                 for _ in 0..args.updates {
-                    td3.update(&obs, &act, &rew, &next, &done, b, &weights);
+                    td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
                 }
                 args.updates as f64 / t0.elapsed().as_secs_f64()
             })

@@ -38,6 +38,8 @@ pub struct Args {
     /// The planner that drives the episode (see `launch bench --help`).
     #[arg(long, default_value = "gap")]
     pub planner: String,
+    #[command(flatten)]
+    pub weights: super::bench::WeightsArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -56,7 +58,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = Env::eval(cfg.clone(), args.seed)?;
     let mut trace = Trace::start(&env);
     if !args.no_episode {
-        let mut planner = super::bench::make(&args.planner, &cfg, &PlannerConfig::default())?;
+        let mut planner = super::bench::make(
+            &args.planner,
+            &cfg,
+            &PlannerConfig::default(),
+            &args.weights,
+        )?;
         let s = env.scenario();
         planner.reset(&EpisodeStart {
             map: s.map_grid(PlannerConfig::default().path.resolution),
