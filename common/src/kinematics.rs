@@ -60,6 +60,10 @@ impl Pose2 {
 }
 
 impl Point2 {
+    pub fn is_finite(&self) -> bool {
+        self.x.is_finite() && self.y.is_finite()
+    }
+
     pub const fn new(x: f32, y: f32) -> Self {
         Self { x, y }
     }

@@ -65,6 +65,14 @@ pub struct DwaConfig {
     /// Cell size of the per-cycle distance field over the scan, m.
     /// Default 0.05.
     pub field_resolution: f32,
+    /// How far ahead the pedestrians in the observation are predicted
+    /// (constant velocity) against each rollout pose at its time, s; 0
+    /// turns it off and leaves the scan alone, as in the paper's DWA.
+    /// Default 2.
+    pub pedestrian_horizon_s: f32,
+    /// A rollout pose closer than the robot's radius plus this to a
+    /// predicted pedestrian is a collision, m. Default 0.1.
+    pub pedestrian_margin: f32,
 }
 
 /// The Timed Elastic Band (after teb_local_planner).
@@ -124,6 +132,8 @@ impl Default for DwaConfig {
             safety_margin: 0.05,
             dist_cap: 1.0,
             field_resolution: 0.05,
+            pedestrian_horizon_s: 2.0,
+            pedestrian_margin: 0.1,
         }
     }
 }
@@ -206,6 +216,18 @@ impl PlannerConfig {
             ("dwa.dist_cap", self.dwa.dist_cap, 0.0, 10.0),
             ("dwa.field_resolution", self.dwa.field_resolution, 0.01, 0.5),
             ("dwa.safety_margin", self.dwa.safety_margin, 0.0, 2.0),
+            (
+                "dwa.pedestrian_horizon_s",
+                self.dwa.pedestrian_horizon_s,
+                0.0,
+                10.0,
+            ),
+            (
+                "dwa.pedestrian_margin",
+                self.dwa.pedestrian_margin,
+                0.0,
+                2.0,
+            ),
             ("teb.dt_ref", self.teb.dt_ref, 0.01, 5.0),
             (
                 "teb.obstacle_influence",

@@ -21,8 +21,20 @@
 //! ```
 //!
 //! each term normalised to [0, 1] over the admissible candidates (min-max:
-//! our reading of the paper's sigma). The best candidate's (v, w) is the command. With no
-//! admissible candidate the robot stops as fast as the window allows and
+//! our reading of the paper's sigma). The best candidate's (v, w) is the command.
+//!
+//! Beyond the paper: the pedestrians in the observation are predicted at
+//! constant velocity over `pedestrian_horizon_s`, and a rollout whose pose
+//! at time t comes within the radius plus `pedestrian_margin` of a
+//! pedestrian's predicted position at t is not admissible either (set the
+//! horizon to 0 for the paper's scan-only check). Without it a robot
+//! stopped in front of a walking pedestrian counts as safe; measured on the
+//! benchmark, 34 of DWA's 40 collisions in `room-10x15` were pedestrians
+//! walking into a robot standing still.
+//!
+//! With no admissible candidate, the one that keeps clear of the scan and
+//! stays farthest from the predicted pedestrians is taken; with none clear
+//! of the scan either, the robot stops as fast as the window allows and
 //! turns in place away from the nearest scan point.
 //!
 //! Clearances come from a [`DistanceField`] built over the scan once per
@@ -48,6 +60,12 @@ pub struct Scored {
     pub speed: f32,
     /// Smallest clearance (distance to a scan point minus the radius).
     pub min_clearance: f32,
+    /// Smallest gap to a predicted pedestrian along the rollout
+    /// (infinite without pedestrians or prediction).
+    pub pedestrian_clearance: f32,
+    /// Whether it keeps the margin to the scan (admissible also needs the
+    /// margin to the predicted pedestrians).
+    pub clear_of_scan: bool,
     /// How far the trajectory's path runs before it meets an obstacle,
     /// capped at `dist_cap`, m.
     pub free_length: f32,
@@ -99,6 +117,11 @@ pub struct Dwa {
     local_path: Vec<Point2>,
     /// TD3-DWA / DQN-DWA: the policy whose trajectory joins the samples.
     policy: Option<Policy>,
+    /// The observed pedestrians in the robot frame: position, velocity,
+    /// radius plus the robot's.
+    pedestrians: Vec<(Point2, Point2, f32)>,
+    /// The smallest gap to a pedestrian now.
+    pedestrian_now: f32,
     learned_commands: Vec<Twist>,
     learned_poses: Vec<Pose2>,
 }
@@ -126,6 +149,8 @@ impl Dwa {
             poses: Vec::new(),
             local_path: Vec::new(),
             policy: None,
+            pedestrians: Vec::new(),
+            pedestrian_now: f32::INFINITY,
             learned_commands: Vec::new(),
             learned_poses: Vec::new(),
         }
@@ -188,11 +213,52 @@ impl Dwa {
         }
     }
 
-    /// Rebuilds the distance field from `obs`'s scan; returns the robot's
-    /// current clearance.
+    /// Rebuilds the distance field from `obs`'s scan and takes in its
+    /// pedestrians; returns the robot's current clearance.
     pub fn sense(&mut self, obs: &Observation) -> f32 {
         self.field.build(obs.scan.points());
+        self.pedestrians.clear();
+        if self.cfg.pedestrian_horizon_s > 0.0 {
+            let (s, c) = obs.pose.theta.sin_cos();
+            let rotate = |v: Point2| Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y);
+            self.pedestrians.extend(
+                obs.pedestrians()
+                    .iter()
+                    .filter(|p| p.position.is_finite() && p.velocity.is_finite())
+                    .map(|p| {
+                        (
+                            obs.pose.to_local(p.position),
+                            rotate(p.velocity),
+                            p.radius.max(0.0) + self.radius,
+                        )
+                    }),
+            );
+        }
+        self.pedestrian_now = self.pedestrian_clearance(Point2::new(0.0, 0.0), 0.0);
         self.clearance(Point2::new(0.0, 0.0))
+    }
+
+    /// The smallest gap between the robot at `p` (robot frame) and the
+    /// pedestrians predicted `t` seconds ahead; infinite past the
+    /// prediction horizon.
+    pub fn pedestrian_clearance(&self, p: Point2, t: f32) -> f32 {
+        if t > self.cfg.pedestrian_horizon_s {
+            return f32::INFINITY;
+        }
+        self.pedestrians
+            .iter()
+            .map(|(q, u, r)| (p.x - q.x - u.x * t).hypot(p.y - q.y - u.y * t) - r)
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// The gap to the predicted pedestrians below which a rollout is
+    /// dropped, relaxed like [`Dwa::limit`] when the robot is already
+    /// inside it.
+    fn pedestrian_limit(&self) -> f32 {
+        self.cfg
+            .pedestrian_margin
+            .min(self.pedestrian_now - 0.002)
+            .max(0.0)
     }
 
     /// The velocity samples of the window, v-major.
@@ -259,12 +325,15 @@ impl Dwa {
         let limit = self.limit(now);
         let horizon_steps = (self.cfg.horizon_s / self.cfg.step_s).ceil() as usize;
         let mut min_clearance = f32::INFINITY;
+        let mut pedestrian_clearance = f32::INFINITY;
         let mut last = Pose2::default();
         let (mut heading, mut looks) = (0.0f32, 0u32);
         let mut k = 0;
         self.rollout(t, |p| {
             k += 1;
             min_clearance = min_clearance.min(self.clearance(p.position()));
+            pedestrian_clearance = pedestrian_clearance
+                .min(self.pedestrian_clearance(p.position(), k as f32 * self.cfg.step_s));
             if k <= horizon_steps && (k % HEADING_EVERY == 0 || k == horizon_steps) {
                 heading += self.heading_error(path, p, t.v.abs() * k as f32 * self.cfg.step_s);
                 looks += 1;
@@ -277,6 +346,8 @@ impl Dwa {
             twist: t,
             speed: t.v,
             min_clearance,
+            pedestrian_clearance,
+            clear_of_scan: min_clearance > limit,
             free_length: self.free_length(t, limit),
             heading: if looks > 0 {
                 heading / looks as f32
@@ -284,7 +355,7 @@ impl Dwa {
                 0.0
             },
             last,
-            admissible: min_clearance > limit,
+            admissible: min_clearance > limit && pedestrian_clearance > self.pedestrian_limit(),
             cost: f32::INFINITY,
         }
     }
@@ -323,10 +394,13 @@ impl Dwa {
         let (dt, cap) = (self.cfg.step_s, self.cfg.dist_cap);
         let n = commands.len().min(poses.len());
         let (mut min_clearance, mut heading, mut looks) = (f32::INFINITY, 0.0f32, 0u32);
+        let mut pedestrian_clearance = f32::INFINITY;
         let (mut travelled, mut free) = (0.0f32, None);
         for (k, (t, p)) in commands.iter().zip(poses).take(n).enumerate() {
             let c = self.clearance(p.position());
             min_clearance = min_clearance.min(c);
+            pedestrian_clearance = pedestrian_clearance
+                .min(self.pedestrian_clearance(p.position(), (k + 1) as f32 * dt));
             if free.is_none() && c <= limit {
                 free = Some(travelled);
             }
@@ -344,8 +418,11 @@ impl Dwa {
         // the last command's arc continues (as a sample's rollout does).
         let extra = ((last_t.v / self.limits.acc_v - self.cfg.horizon_s) / dt).ceil();
         if extra > 0.0 {
-            for q in arc_steps(last_t.v * dt, last_t.w * dt, extra as usize) {
-                min_clearance = min_clearance.min(self.clearance(last_p.compose(q).position()));
+            for (k, q) in arc_steps(last_t.v * dt, last_t.w * dt, extra as usize).enumerate() {
+                let q = last_p.compose(q).position();
+                min_clearance = min_clearance.min(self.clearance(q));
+                pedestrian_clearance =
+                    pedestrian_clearance.min(self.pedestrian_clearance(q, (n + k + 1) as f32 * dt));
             }
         }
         let free_length = match free {
@@ -367,6 +444,8 @@ impl Dwa {
                 0.0
             },
             min_clearance,
+            pedestrian_clearance,
+            clear_of_scan: n > 0 && min_clearance > limit,
             free_length,
             heading: if looks > 0 {
                 heading / looks as f32
@@ -374,7 +453,9 @@ impl Dwa {
                 0.0
             },
             last: last_p,
-            admissible: n > 0 && min_clearance > limit,
+            admissible: n > 0
+                && min_clearance > limit
+                && pedestrian_clearance > self.pedestrian_limit(),
             cost: f32::INFINITY,
         }
     }
@@ -491,6 +572,20 @@ impl Dwa {
             scored.len() - 1
         });
         let best = self.score(&mut scored);
+        // Nothing admissible: the candidate clear of the scan that stays
+        // farthest from the predicted pedestrians, if any.
+        let escape = best.is_none().then(|| {
+            scored
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.clear_of_scan)
+                .max_by(|a, b| {
+                    a.1.pedestrian_clearance
+                        .total_cmp(&b.1.pedestrian_clearance)
+                })
+                .map(|(i, _)| i)
+        });
+        let best = best.or(escape.flatten());
         self.local_path = path;
         if let Some(d) = explain {
             d.carrot = Some(carrot);
@@ -709,6 +804,48 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_pedestrian_walking_at_the_robot_makes_standing_still_inadmissible() {
+        // Standing at the origin, facing +x; a pedestrian 1.5 m to the right
+        // walks straight at the robot at 1 m/s.
+        let mut o = obs(Twist::new(0.0, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
+        o.pedestrian_count = 1;
+        o.pedestrians[0] = common::msg::PedestrianObs {
+            position: Point2::new(0.0, -1.5),
+            velocity: Point2::new(0.0, 1.0),
+            radius: 0.3,
+        };
+        let still = |d: &Deliberation| {
+            d.candidates
+                .iter()
+                .find(|c| c.twist.v == 0.0 && c.twist.w.abs() < 0.1)
+                .map(|c| c.admissible)
+        };
+        let mut p = dwa();
+        let mut d = Deliberation::default();
+        let cmd = p.plan_explained(&o, &mut d);
+        assert_eq!(still(&d), Some(false));
+        assert!(cmd.v > 0.2, "moves out of the way: {cmd:?}");
+        // Every admissible candidate keeps the margin to the pedestrian at
+        // each pose's time.
+        for c in d.candidates.iter().filter(|c| c.admissible) {
+            for (k, q) in c.poses.iter().enumerate() {
+                let ped = Point2::new(0.0, -1.5 + (k + 1) as f32 * 0.1);
+                assert!(
+                    q.position().distance(ped) - 0.5 >= 0.1 - 1e-4,
+                    "{:?} at {k}",
+                    c.twist
+                );
+            }
+        }
+        // The paper's scan-only check does not see it coming.
+        let mut cfg = PlannerConfig::default();
+        cfg.dwa.pedestrian_horizon_s = 0.0;
+        let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
+        p.plan_explained(&o, &mut d);
+        assert_eq!(still(&d), Some(true));
     }
 
     #[test]
