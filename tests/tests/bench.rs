@@ -59,6 +59,31 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
 }
 
 #[test]
+fn bench_runs_every_planner_out_of_the_box() {
+    // The default planners, the learned ones on the shipped weights.
+    let dir = scratch("bench-all");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        "room-25x25",
+        "--episodes",
+        "1",
+        "--json",
+        dir.join("b.json").to_str().unwrap(),
+        "--csv",
+        dir.join("b.csv").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    for name in ["DWA", "TEB", "DQN-DWA", "TD3-DWA", "TD3"] {
+        assert!(
+            out.contains(&format!("| {name} | ")),
+            "{name} missing: {out}"
+        );
+    }
+}
+
+#[test]
 fn bench_is_deterministic_by_seed() {
     let dir = scratch("bench-det");
     let mut outs = vec![];

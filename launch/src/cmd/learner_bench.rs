@@ -1,26 +1,30 @@
-//! `launch learner-bench`: TD3 updates per second, the ceiling of the
-//! training pipeline.
+//! `launch learner-bench`: TD3 and DQN updates per second, the ceiling of
+//! the training pipeline.
 //!
 //! ```text
-//! launch learner-bench                       # hidden 256 and 64, batch 256, 200 updates x 3 runs
+//! launch learner-bench                       # hidden 128 and 256, batch 128, 200 updates x 3 runs
 //! launch learner-bench --hidden 256 --batch 128 --updates 500
 //! ```
 
+use learner_proc::dqn::{Dqn, DqnConfig};
 use learner_proc::td3::{Td3, Td3Config};
+use learner_proc::train::TrainConfig;
 use rand::{RngExt, SeedableRng};
 use std::time::Instant;
 
 /// Time TD3 updates (twin critics every update, actor and targets every
-/// 2nd) on random batches; prints `td3 hidden=H batch=B updates_per_s=FLOAT`
-/// per size (the median of the runs).
+/// 2nd) and double-DQN updates on random batches; prints
+/// `td3 hidden=H batch=B updates_per_s=FLOAT` and the same for `dqn`, per
+/// size (the median of the runs).
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Hidden layer widths to time; repeat for several. Default: 256 and 64.
+    /// Hidden layer widths to time; repeat for several. Default: the
+    /// training default (128) and the TD3 paper's 256.
     #[arg(long)]
     pub hidden: Vec<usize>,
-    /// Batch size.
-    #[arg(long, default_value_t = 256)]
-    pub batch: usize,
+    /// Batch size. Default: the training default (128).
+    #[arg(long)]
+    pub batch: Option<usize>,
     /// Updates per run.
     #[arg(long, default_value_t = 200)]
     pub updates: usize,
@@ -30,12 +34,14 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let defaults = TrainConfig::default();
+    let b = args.batch.unwrap_or(defaults.batch);
     anyhow::ensure!(
-        args.batch > 0 && args.updates > 0 && args.runs > 0,
+        b > 0 && args.updates > 0 && args.runs > 0,
         "--batch, --updates and --runs must be at least 1"
     );
     let sizes = if args.hidden.is_empty() {
-        vec![256, 64]
+        vec![defaults.td3.hidden, 256]
     } else {
         args.hidden.clone()
     };
@@ -43,8 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         sizes.iter().all(|&h| (1..=4096).contains(&h)),
         "--hidden must lie in 1..=4096"
     );
-    let obs_dim = Td3Config::default().obs_dim;
-    let b = args.batch;
+    let obs_dim = defaults.encoding.dims();
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let mut random =
         |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
@@ -59,29 +64,42 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|i| if i % 10 == 0 { 0.0 } else { 0.99 })
         .collect();
     let weights = vec![1.0f32; b];
-    for hidden in sizes {
-        let mut td3 = Td3::new(Td3Config::new(obs_dim, hidden));
+    let actions: Vec<usize> = (0..b).map(|i| i % defaults.dqn.actions.len()).collect();
+    // The median of the runs' rates, and the runs.
+    let time = |update: &mut dyn FnMut()| -> (f64, Vec<f64>) {
         for _ in 0..10 {
-            td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
+            update();
         }
         let mut rates: Vec<f64> = (0..args.runs)
             .map(|_| {
                 let t0 = Instant::now();
                 for _ in 0..args.updates {
-                    td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
+                    update();
                 }
                 args.updates as f64 / t0.elapsed().as_secs_f64()
             })
             .collect();
         rates.sort_by(f64::total_cmp);
-        println!(
-            "td3 hidden={hidden} batch={b} updates_per_s={:.1}",
-            rates[rates.len() / 2]
-        );
+        (rates[rates.len() / 2], rates)
+    };
+    let report = |name: &str, hidden: usize, (median, rates): (f64, Vec<f64>)| {
+        println!("{name} hidden={hidden} batch={b} updates_per_s={median:.1}");
         eprintln!(
             "  runs: {:?} updates/s (obs_dim {obs_dim})",
             rates.iter().map(|r| r.round()).collect::<Vec<_>>()
         );
+    };
+    for hidden in sizes {
+        let mut td3 = Td3::new(Td3Config::new(obs_dim, hidden));
+        let r = time(&mut || {
+            td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
+        });
+        report("td3", hidden, r);
+        let mut dqn = Dqn::new(DqnConfig::new(obs_dim, hidden));
+        let r = time(&mut || {
+            dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);
+        });
+        report("dqn", hidden, r);
     }
     Ok(())
 }

@@ -1,0 +1,228 @@
+//! `launch train`, run as a user runs it: files, resumption, Ctrl-C, bad
+//! input, and the trained policy in `launch bench`.
+
+use e2e_tests::{binary, launch, scratch, text};
+use std::path::Path;
+
+/// A training config small enough for a test.
+fn small_config(dir: &Path) -> String {
+    let f = dir.join("small.toml");
+    std::fs::write(
+        &f,
+        "warmup = 50\nbatch = 16\ncapacity = 10000\n[td3]\nhidden = 16\n[dqn]\nhidden = 16\n",
+    )
+    .unwrap();
+    f.to_str().unwrap().to_string()
+}
+
+fn log_episodes(run: &Path) -> Vec<u64> {
+    let log = std::fs::read_to_string(run.join("log.csv")).unwrap();
+    assert!(log.starts_with(
+        "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s\n"
+    ));
+    log.lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn train_writes_its_files_resumes_and_feeds_bench() {
+    let dir = scratch("train");
+    let cfg = small_config(&dir);
+    let runs = dir.join("runs");
+    let args = |extra: &[&str]| {
+        let mut a = vec![
+            "train",
+            "--config",
+            &cfg,
+            "--runs",
+            runs.to_str().unwrap(),
+            "--run",
+            "t",
+            "--checkpoint-every",
+            "2",
+        ];
+        a.extend_from_slice(extra);
+        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let run = |extra: &[&str]| {
+        let a = args(extra);
+        launch(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = run(&["--episodes", "4"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let t = runs.join("t");
+    for f in ["checkpoint.bin", "policy.bin", "log.csv", "plot.svg"] {
+        assert!(t.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(log_episodes(&t), vec![0, 1, 2, 3]);
+    assert!(
+        std::fs::read_to_string(t.join("plot.svg"))
+            .unwrap()
+            .contains("<polyline")
+    );
+    let ck = std::fs::read(t.join("checkpoint.bin")).unwrap();
+    assert!(ck.starts_with(b"td3-dwa checkpoint 1\n"));
+    assert!(text(&ck).contains("episodes_done = 4"));
+
+    // The same run again without --resume would overwrite it: refused.
+    let o = run(&["--episodes", "4"]);
+    assert!(!o.status.success());
+    assert!(text(&o.stderr).contains("--resume"), "{}", text(&o.stderr));
+
+    // Resumed, it continues at episode 4.
+    let o = run(&["--resume", "--episodes", "6"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("resuming"), "{}", text(&o.stderr));
+    assert_eq!(log_episodes(&t), vec![0, 1, 2, 3, 4, 5]);
+
+    // The run's policy drives the learned planners.
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        "room-10x15",
+        "--episodes",
+        "2",
+        "--planners",
+        "td3-dwa,td3",
+        "--weights",
+        t.to_str().unwrap(),
+        "--json",
+        dir.join("b.json").to_str().unwrap(),
+        "--csv",
+        dir.join("b.csv").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    assert!(
+        out.contains("| TD3-DWA | ") && out.contains("| TD3 | "),
+        "{out}"
+    );
+    // A TD3 policy is not a DQN.
+    let o = launch(&[
+        "bench",
+        "--episodes",
+        "1",
+        "--planners",
+        "dqn-dwa",
+        "--weights",
+        t.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("td3 policy"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
+#[test]
+fn ctrl_c_stops_training_after_a_final_checkpoint() {
+    let dir = scratch("train-ctrlc");
+    let cfg = small_config(&dir);
+    let runs = dir.join("runs");
+    let child = std::process::Command::new(binary("launch"))
+        .args([
+            "train",
+            "--algorithm",
+            "dqn",
+            "--config",
+            &cfg,
+            "--runs",
+            runs.to_str().unwrap(),
+            "--run",
+            "c",
+            "--checkpoint-every",
+            "100000",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it train a little (its log line appears at once), then interrupt.
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(err.contains("stopped at episode"), "{err}");
+    let episodes = log_episodes(&runs.join("c"));
+    assert!(!episodes.is_empty());
+    let ck = text(&std::fs::read(runs.join("c").join("checkpoint.bin")).unwrap());
+    assert!(
+        ck.contains(&format!("episodes_done = {}", episodes.len())),
+        "{ck:.400}"
+    );
+    assert!(ck.contains("algorithm = \"dqn\""));
+    // No temporary files are left behind.
+    for e in std::fs::read_dir(runs.join("c")).unwrap() {
+        let name = e.unwrap().file_name();
+        assert!(!name.to_string_lossy().contains(".tmp"), "{name:?}");
+    }
+}
+
+#[test]
+fn bad_training_input_is_an_error_naming_it() {
+    let dir = scratch("train-bad");
+    let f = dir.join("bad.toml");
+    std::fs::write(&f, "warmup = 50\nbatchh = 16\n").unwrap();
+    let o = launch(&[
+        "train",
+        "--config",
+        f.to_str().unwrap(),
+        "--runs",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = text(&o.stderr);
+    assert!(e.contains("bad.toml") && e.contains("batchh"), "{e}");
+
+    std::fs::write(&f, "[td3]\ntau = 2.0\n").unwrap();
+    let o = launch(&[
+        "train",
+        "--config",
+        f.to_str().unwrap(),
+        "--runs",
+        dir.to_str().unwrap(),
+    ]);
+    let e = text(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("td3.tau") && e.contains('2'),
+        "{e}"
+    );
+
+    let o = launch(&[
+        "train",
+        "--algorithm",
+        "ppo",
+        "--runs",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && text(&o.stderr).contains("ppo"));
+
+    // A damaged checkpoint is reported with its path, not a panic.
+    let run = dir.join("broken");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(
+        run.join("checkpoint.bin"),
+        b"td3-dwa checkpoint 1\n99999\nshort",
+    )
+    .unwrap();
+    let o = launch(&[
+        "train",
+        "--runs",
+        dir.to_str().unwrap(),
+        "--run",
+        "broken",
+        "--resume",
+    ]);
+    let e = text(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("checkpoint.bin") && !e.contains("panicked"),
+        "{e}"
+    );
+}
