@@ -1,5 +1,5 @@
-//! `launch render`: draw a scenario and an episode driven by the gap
-//! follower to PNG or SVG.
+//! `launch render`: draw a scenario and an episode driven by a planner (the
+//! gap follower by default) to PNG or SVG.
 //!
 //! ```text
 //! launch render                                   # room-10x15, seed 0 -> out/room-10x15-seed0.png
@@ -14,7 +14,8 @@ use sim_proc::env::Env;
 use sim_proc::render::{Trace, draw};
 use std::path::PathBuf;
 
-/// Render a scenario, and an episode driven by a simple controller, to PNG or SVG.
+/// Render a scenario, and an episode driven by a planner (the gap follower
+/// unless --planner says otherwise), to PNG or SVG.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Preset name or TOML file.

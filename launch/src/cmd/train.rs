@@ -28,6 +28,9 @@ use std::time::Instant;
 
 use super::{scenario, write_atomic};
 
+/// Train the TD3 or DQN policy in one process with the paper's protocol;
+/// checkpoints that resume, a CSV log, a plot and the policy file go to
+/// runs/NAME/.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// td3 (for TD3-DWA and TD3) or dqn (for DQN-DWA). Overrides the
