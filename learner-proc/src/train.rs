@@ -88,9 +88,10 @@ pub struct TrainConfig {
     /// One update every this many environment steps. Default 1.
     pub update_every: u32,
     /// Steps of reward summed before bootstrapping (n-step returns).
-    /// Default: 1 for TD3, 3 for the DQN (Ape-X's choice; with one step the
-    /// DQN's greedy policy settled on standing still in `room-10x15`).
-    pub n_step: Option<u32>,
+    /// Default 3, Ape-X's choice: with one step the DQN's greedy policy
+    /// settled on standing still in `room-10x15`, and TD3 learned more
+    /// slowly.
+    pub n_step: u32,
     /// Replay capacity. Default 1,000,000.
     pub capacity: usize,
     /// Prioritized replay exponent. Default 0.6.
@@ -178,8 +179,8 @@ impl TrainConfig {
                 "n_v and n_w must lie in 1..=32",
             );
         }
-        if !(1..=100).contains(&self.n_steps()) {
-            return bad("n_step", self.n_steps().to_string(), "must lie in 1..=100");
+        if !(1..=100).contains(&self.n_step) {
+            return bad("n_step", self.n_step.to_string(), "must lie in 1..=100");
         }
         if !(1..=1000).contains(&self.update_every) {
             return bad(
@@ -214,14 +215,6 @@ impl TrainConfig {
 }
 
 impl TrainConfig {
-    /// The n of the n-step returns.
-    pub fn n_steps(&self) -> u32 {
-        self.n_step.unwrap_or(match self.algorithm {
-            Algorithm::Td3 => 1,
-            Algorithm::Dqn => 3,
-        })
-    }
-
     /// The per-step discount of the algorithm.
     pub fn gamma(&self) -> f32 {
         match self.algorithm {
@@ -243,7 +236,7 @@ impl Default for TrainConfig {
             warmup: 2000,
             batch: 128,
             update_every: 1,
-            n_step: None,
+            n_step: 3,
             capacity: 1_000_000,
             alpha: 0.6,
             beta_start: 0.4,
@@ -616,7 +609,7 @@ impl Trainer {
         let (mut ret, mut closs, mut aloss, mut n_c, mut n_a) =
             (0.0f32, 0.0f32, 0.0f32, 0u32, 0u32);
         let updates_before = self.agent.updates();
-        let (n, gamma) = (self.cfg.n_steps() as usize, self.cfg.gamma());
+        let (n, gamma) = (self.cfg.n_step as usize, self.cfg.gamma());
         let mut nstep = NStep::default();
         loop {
             let action = self.explore(&state);
