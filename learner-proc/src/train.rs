@@ -27,13 +27,15 @@ use common::planner_config::PathConfig;
 use planner_proc::EpisodeStart;
 use planner_proc::global::Route;
 use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use sim_proc::env::{Env, Mode};
 use sim_proc::scenario::ScenarioError;
 
 use common::encoding::ActionGrid;
 use common::nets::{PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_to_bytes};
+
+pub use planner_proc::actor::Transition;
+use planner_proc::actor::{Explorer, NStep, episode_rng, epsilon_schedule};
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::replay::{PrioritizedReplay, beta_at};
@@ -250,72 +252,6 @@ impl Default for TrainConfig {
     }
 }
 
-/// One stored transition: an n-step return from `state` and `action`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Transition {
-    pub state: Vec<f32>,
-    pub action: [f32; 2],
-    /// The discounted sum of the next m <= n rewards.
-    pub reward: f32,
-    /// The state m steps on.
-    pub next: Vec<f32>,
-    /// The bootstrap factor: gamma^m, or 0 when the episode ended at a
-    /// terminal state (goal, collision) within those steps (a timeout
-    /// bootstraps).
-    pub discount: f32,
-}
-
-/// Turns single steps into n-step transitions.
-#[derive(Debug, Default)]
-struct NStep {
-    /// (state, action, reward) of the steps not yet stored.
-    pending: std::collections::VecDeque<(Vec<f32>, [f32; 2], f32)>,
-}
-
-impl NStep {
-    /// Takes one step (its start state, action, reward and end state) and
-    /// hands out the transitions that are complete: the oldest once n
-    /// steps are pending, all of them when the episode ended.
-    fn push(
-        &mut self,
-        step: (Vec<f32>, [f32; 2], f32),
-        next: &[f32],
-        n: usize,
-        gamma: f32,
-        end: Option<bool>,
-        mut out: impl FnMut(Transition),
-    ) {
-        self.pending.push_back(step);
-        let emit = |pending: &std::collections::VecDeque<(Vec<f32>, [f32; 2], f32)>,
-                    terminal: bool| {
-            let (ret, g) = pending
-                .iter()
-                .fold((0.0f32, 1.0f32), |(r, g), s| (r + g * s.2, g * gamma));
-            let (state, action, _) = &pending[0];
-            Transition {
-                state: state.clone(),
-                action: *action,
-                reward: ret,
-                next: next.to_vec(),
-                discount: if terminal { 0.0 } else { g },
-            }
-        };
-        match end {
-            Some(terminal) => {
-                while !self.pending.is_empty() {
-                    out(emit(&self.pending, terminal));
-                    self.pending.pop_front();
-                }
-            }
-            None if self.pending.len() >= n => {
-                out(emit(&self.pending, false));
-                self.pending.pop_front();
-            }
-            None => {}
-        }
-    }
-}
-
 /// A line of the training log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EpisodeLog {
@@ -476,11 +412,6 @@ pub struct Trainer {
     steps: u64,
 }
 
-/// The exploration generator of one episode.
-fn episode_rng(seed: u64, episode: u64) -> StdRng {
-    StdRng::seed_from_u64(seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
-}
-
 impl Trainer {
     pub fn new(scenario: ScenarioConfig, cfg: TrainConfig) -> Result<Self, TrainError> {
         Self::starting_at(scenario, cfg, 0)
@@ -494,8 +425,12 @@ impl Trainer {
         cfg.validate()?;
         let env = Env::starting_at(scenario, Mode::Train, episode)?;
         let route = episode_route(&env, &cfg.path, episode)?;
-        let epsilon =
-            (cfg.epsilon_start * cfg.epsilon_decay.powf(episode as f32)).max(cfg.epsilon_min);
+        let epsilon = epsilon_schedule(
+            cfg.epsilon_start,
+            cfg.epsilon_decay,
+            cfg.epsilon_min,
+            episode,
+        );
         Ok(Self {
             agent: Agent::new(&cfg),
             memory: PrioritizedReplay::new(cfg.capacity, cfg.alpha),
@@ -577,25 +512,16 @@ impl Trainer {
     /// The action for `state`: random with probability epsilon, else the
     /// policy's with its exploration.
     fn explore(&mut self, state: &[f32]) -> [f32; 2] {
-        if self.rng.random::<f32>() < self.epsilon {
-            return match &self.agent {
-                Agent::Td3(_) => [
-                    self.rng.random_range(-1.0..=1.0),
-                    self.rng.random_range(-1.0..=1.0),
-                ],
-                Agent::Dqn(d) => d
-                    .cfg
-                    .actions
-                    .action(self.rng.random_range(0..d.cfg.actions.len())),
-            };
-        }
-        let a = self.agent.greedy(state);
-        match self.agent {
-            Agent::Td3(_) => {
-                a.map(|x| (x + self.cfg.action_noise * gaussian(&mut self.rng)).clamp(-1.0, 1.0))
-            }
-            Agent::Dqn(_) => a,
-        }
+        let explorer = Explorer {
+            epsilon: self.epsilon,
+            action_noise: self.cfg.action_noise,
+            discrete: match &self.agent {
+                Agent::Td3(_) => None,
+                Agent::Dqn(d) => Some(d.cfg.actions),
+            },
+        };
+        let agent = &self.agent;
+        explorer.act(&mut self.rng, || agent.greedy(state))
     }
 
     /// Runs one training episode and starts the next.
@@ -756,13 +682,6 @@ fn episode_route(env: &Env, cfg: &PathConfig, episode: u64) -> Result<Route, Tra
         .map_err(|source| TrainError::NoPath { episode, source })
 }
 
-/// A standard normal draw (Box-Muller).
-fn gaussian(rng: &mut StdRng) -> f32 {
-    let u1 = rng.random::<f32>().max(1e-12);
-    let u2 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -817,55 +736,6 @@ mod tests {
         assert_eq!(t.memory.len() as u32, a.steps + b.steps);
         assert!((b.epsilon - 0.95).abs() < 1e-6);
         assert!(b.updates > 0 && b.critic_loss.is_finite());
-    }
-
-    #[test]
-    fn n_step_transitions_sum_rewards_and_stop_at_the_end() {
-        let mut ns = NStep::default();
-        let mut out = vec![];
-        let g = 0.5;
-        for k in 0..4 {
-            let end = (k == 3).then_some(true);
-            ns.push(
-                (vec![k as f32], [0.0, 0.0], 1.0 + k as f32),
-                &[k as f32 + 1.0],
-                3,
-                g,
-                end,
-                |t| out.push(t),
-            );
-        }
-        // Rewards 1, 2, 3, 4; terminal after the 4th step.
-        assert_eq!(out.len(), 4);
-        assert_eq!(
-            (out[0].state[0], out[0].reward, out[0].discount),
-            (0.0, 1.0 + 1.0 + 0.75, 0.125)
-        );
-        assert_eq!(out[0].next, vec![3.0]);
-        assert_eq!((out[1].reward, out[1].discount), (2.0 + 1.5 + 1.0, 0.0));
-        assert_eq!(
-            (out[3].state[0], out[3].reward, out[3].discount),
-            (3.0, 4.0, 0.0)
-        );
-        assert!(out[1..].iter().all(|t| t.next == vec![4.0]));
-        // A timeout bootstraps from the last state with gamma^m.
-        let mut out = vec![];
-        for k in 0..2 {
-            let end = (k == 1).then_some(false);
-            ns.push((vec![0.0], [0.0, 0.0], 1.0), &[9.0], 3, g, end, |t| {
-                out.push(t)
-            });
-        }
-        assert_eq!(
-            out.iter().map(|t| t.discount).collect::<Vec<_>>(),
-            vec![0.25, 0.5]
-        );
-        // One step: the plain transition.
-        let mut out = vec![];
-        ns.push((vec![1.0], [0.5, 0.5], 2.0), &[2.0], 1, 0.99, None, |t| {
-            out.push(t)
-        });
-        assert_eq!((out[0].reward, out[0].discount), (2.0, 0.99));
     }
 
     #[test]

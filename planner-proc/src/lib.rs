@@ -11,6 +11,7 @@
 //!   DQN-DWA (scored by [`dwa::Dwa::with_policy`]), and pure TD3.
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
 //! - [`eval`]: the evaluation harness: N episodes in one process.
+//! - [`actor`]: exploration and n-step transitions, for actors that train.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
@@ -31,6 +32,7 @@ use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2, Twist};
 use common::msg::Observation;
 
+pub mod actor;
 pub mod dwa;
 pub mod eval;
 pub mod field;
