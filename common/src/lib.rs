@@ -4,6 +4,7 @@
 //!   defaults, presets `room-10x15` and `room-25x25`).
 //! - [`container`]: the byte layout of checkpoints and policy files.
 //! - [`encoding`]: the observation as a learned policy sees it.
+//! - [`graph`]: the process graph's iceoryx2 services, named per run.
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
@@ -25,6 +26,7 @@
 pub mod config;
 pub mod container;
 pub mod encoding;
+pub mod graph;
 pub mod grid;
 pub mod kinematics;
 pub mod msg;

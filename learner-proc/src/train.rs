@@ -300,7 +300,7 @@ pub enum Agent {
 }
 
 impl Agent {
-    fn new(cfg: &TrainConfig) -> Self {
+    pub fn new(cfg: &TrainConfig) -> Self {
         let obs_dim = cfg.encoding.dims();
         match cfg.algorithm {
             Algorithm::Td3 => Agent::Td3(Box::new(Td3::new(Td3Config {
@@ -364,14 +364,15 @@ impl Agent {
         Ok(policy_to_bytes(&header, &weights)?)
     }
 
-    fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
+    /// Every network and optimiser as bytes (see [`Agent::restore`]).
+    pub fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
         match self {
             Agent::Td3(a) => Ok(a.checkpoint()?.blobs),
             Agent::Dqn(a) => a.checkpoint(),
         }
     }
 
-    fn restore(&mut self, blobs: Vec<Vec<u8>>, updates: u64) -> Result<(), WeightsError> {
+    pub fn restore(&mut self, blobs: Vec<Vec<u8>>, updates: u64) -> Result<(), WeightsError> {
         match self {
             Agent::Td3(a) => {
                 let noise_seed = a.noise_seed;
@@ -607,44 +608,9 @@ impl Trainer {
         Ok(log)
     }
 
-    /// One update on a prioritized batch; new priorities from its TD
-    /// errors. Returns the (critic) loss and TD3's actor loss when the
-    /// actor was updated.
+    /// One update on a prioritized batch.
     fn update(&mut self) -> (f32, Option<f32>) {
-        let b = self.cfg.batch;
-        let beta = beta_at(
-            self.cfg.beta_start,
-            self.cfg.beta_steps,
-            self.agent.updates(),
-        );
-        let batch = self.memory.sample(b, beta, &mut self.rng);
-        let d = self.cfg.encoding.dims();
-        let (mut s, mut a, mut r, mut n, mut discount) = (
-            Vec::with_capacity(b * d),
-            Vec::with_capacity(2 * b),
-            Vec::with_capacity(b),
-            Vec::with_capacity(b * d),
-            Vec::with_capacity(b),
-        );
-        for &i in &batch.indices {
-            let t = self.memory.get(i);
-            s.extend_from_slice(&t.state);
-            a.extend_from_slice(&t.action);
-            r.push(t.reward);
-            n.extend_from_slice(&t.next);
-            discount.push(t.discount);
-        }
-        let (loss, aux, td) = match &mut self.agent {
-            Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &discount, b, &batch.weights),
-            Agent::Dqn(agent) => {
-                let grid: ActionGrid = agent.cfg.actions;
-                let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
-                let (l, td) = agent.update(&s, &idx, &r, &n, &discount, b, &batch.weights);
-                (l, None, td)
-            }
-        };
-        self.memory.update(&batch.indices, &td);
-        (loss, aux)
+        learn(&self.cfg, &mut self.agent, &mut self.memory, &mut self.rng)
     }
 
     /// Greedy (no exploration) success rate of the current policy, acting
@@ -669,6 +635,48 @@ impl Trainer {
         }
         Ok(goals as f32 / seeds.len().max(1) as f32)
     }
+}
+
+/// One update of `agent` on a prioritized batch from `memory`; the batch's
+/// priorities become its |TD errors|. Returns the (critic or Q) loss and
+/// TD3's actor loss when the actor was updated. The one-process trainer
+/// and the learner process both learn through this.
+pub fn learn(
+    cfg: &TrainConfig,
+    agent: &mut Agent,
+    memory: &mut PrioritizedReplay<Transition>,
+    rng: &mut StdRng,
+) -> (f32, Option<f32>) {
+    let b = cfg.batch;
+    let beta = beta_at(cfg.beta_start, cfg.beta_steps, agent.updates());
+    let batch = memory.sample(b, beta, rng);
+    let d = cfg.encoding.dims();
+    let (mut s, mut a, mut r, mut n, mut discount) = (
+        Vec::with_capacity(b * d),
+        Vec::with_capacity(2 * b),
+        Vec::with_capacity(b),
+        Vec::with_capacity(b * d),
+        Vec::with_capacity(b),
+    );
+    for &i in &batch.indices {
+        let t = memory.get(i);
+        s.extend_from_slice(&t.state);
+        a.extend_from_slice(&t.action);
+        r.push(t.reward);
+        n.extend_from_slice(&t.next);
+        discount.push(t.discount);
+    }
+    let (loss, aux, td) = match agent {
+        Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &discount, b, &batch.weights),
+        Agent::Dqn(agent) => {
+            let grid: ActionGrid = agent.cfg.actions;
+            let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
+            let (l, td) = agent.update(&s, &idx, &r, &n, &discount, b, &batch.weights);
+            (l, None, td)
+        }
+    };
+    memory.update(&batch.indices, &td);
+    (loss, aux)
 }
 
 fn episode_route(env: &Env, cfg: &PathConfig, episode: u64) -> Result<Route, TrainError> {

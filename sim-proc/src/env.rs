@@ -141,6 +141,21 @@ impl Env {
         Self::new(cfg, Mode::Eval(vec![seed]))
     }
 
+    /// The scenario of episode `episode` of `mode`'s sequence, as an
+    /// environment would draw it: how a planner in another process gets
+    /// the static map of the episode it is handed.
+    pub fn scenario_of(
+        cfg: &ScenarioConfig,
+        mode: &Mode,
+        episode: u64,
+    ) -> Result<Scenario, ScenarioError> {
+        Self::draw(cfg, mode, episode, None).map(|(_, s)| s)
+    }
+
+    pub fn mode(&self) -> &Mode {
+        &self.mode
+    }
+
     fn draw(
         cfg: &ScenarioConfig,
         mode: &Mode,

@@ -36,4 +36,5 @@ pub mod render;
 pub mod reward;
 pub mod robot;
 pub mod scenario;
+pub mod slot;
 pub mod world;

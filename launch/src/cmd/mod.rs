@@ -1,4 +1,5 @@
 pub mod bench;
+pub mod graph;
 pub mod learner_bench;
 pub mod render;
 pub mod sim_bench;

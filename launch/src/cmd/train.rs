@@ -66,6 +66,15 @@ pub struct Args {
     /// progress line and the plot.
     #[arg(long, default_value_t = 100)]
     pub window: usize,
+    /// Train with the process graph instead of in one process: one
+    /// simulator, this many actors and one learner over iceoryx2
+    /// (`--episodes` then counts the actors' episodes together).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// The graph's exploration: `paper` (each actor runs the paper's
+    /// schedule) or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i).
+    #[arg(long, default_value = "paper")]
+    pub epsilon: String,
 }
 
 /// The files of a run.
@@ -121,16 +130,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .run
         .clone()
         .unwrap_or_else(|| cfg.algorithm.as_str().to_string());
-    anyhow::ensure!(
-        !name.is_empty()
-            && name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
-        "--run {name:?}: use letters, digits, '-', '_' and '.'"
-    );
+    // The name also prefixes the graph's iceoryx2 services.
+    common::graph::check_run_name(&name)?;
     let files = RunFiles {
         dir: args.runs.join(&name),
     };
+    if let Some(actors) = args.actors {
+        anyhow::ensure!(
+            matches!(args.epsilon.as_str(), "paper" | "apex"),
+            "--epsilon {:?}: expected paper or apex",
+            args.epsilon
+        );
+        super::scenario(&args.scenario)?;
+        return super::graph::run(super::graph::GraphRun {
+            run: &name,
+            dir: &files.dir,
+            scenario: &args.scenario,
+            actors,
+            algorithm: cfg.algorithm.as_str(),
+            config: args.config.as_deref(),
+            episodes: args.episodes.unwrap_or(cfg.episodes),
+            epsilon: &args.epsilon,
+            window: args.window,
+        });
+    }
     let ck = files.checkpoint();
     let (mut trainer, mut rows) = if args.resume {
         let bytes =

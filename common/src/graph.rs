@@ -1,0 +1,295 @@
+//! The process graph's services over iceoryx2: their names under a run's
+//! prefix, the headers of the messages that have no fixed size, and one
+//! builder per service, so every process opens a service with the same
+//! settings.
+//!
+//! ```text
+//! td3dwa/<run>/slot/<i>/obs     Observation                  sim -> actor i   (history 1: a late actor gets the current one)
+//! td3dwa/<run>/slot/<i>/cmd     Command                      actor i -> sim
+//! td3dwa/<run>/transitions      [f32] + TransitionHeader     actors -> learner
+//! td3dwa/<run>/weights          [u8] + WeightsHeader         learner -> actors (history 1: the latest at once)
+//! td3dwa/<run>/episodes         EpisodeReport                actors -> launch
+//! td3dwa/<run>/stats            LearnerStats                 learner -> launch (history 1)
+//! ```
+//!
+//! A transition on the wire is `state (obs_dim), action (2), reward,
+//! discount, next (obs_dim)`: [`TransitionHeader::stride`] floats.
+//! Every header carries [`GRAPH_VERSION`]; a receiver drops (and counts) a
+//! message of another version or with impossible values.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+
+use crate::msg::{Command, Observation};
+
+/// The version of the graph's messages.
+pub const GRAPH_VERSION: u32 = 1;
+
+/// Most actors (and slots) one graph serves.
+pub const MAX_ACTORS: usize = 64;
+
+/// Most transitions in one batch.
+pub const MAX_BATCH: usize = 64;
+
+/// Largest encoded observation on the wire.
+pub const MAX_OBS_DIM: usize = 512;
+
+/// Largest weights blob, bytes.
+pub const MAX_WEIGHTS: usize = 16 << 20;
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct TransitionHeader {
+    pub version: u32,
+    pub actor: u32,
+    pub count: u32,
+    pub obs_dim: u32,
+}
+
+impl TransitionHeader {
+    /// Floats per transition.
+    pub fn stride(&self) -> usize {
+        2 * self.obs_dim as usize + 4
+    }
+
+    /// Whether a payload of `len` floats matches this header.
+    pub fn valid(&self, len: usize) -> bool {
+        self.version == GRAPH_VERSION
+            && (1..=MAX_BATCH as u32).contains(&self.count)
+            && (1..=MAX_OBS_DIM as u32).contains(&self.obs_dim)
+            && len == self.count as usize * self.stride()
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct WeightsHeader {
+    pub version: u32,
+    /// Increases with every publication.
+    pub weights_version: u64,
+    /// Learner updates behind these weights.
+    pub updates: u64,
+}
+
+/// An actor's finished episode.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct EpisodeReport {
+    pub version: u32,
+    pub actor: u32,
+    pub episode: u64,
+    /// [`crate::msg::Outcome`] as its code.
+    pub outcome: u32,
+    pub steps: u32,
+    pub return_: f32,
+    pub epsilon: f32,
+    pub weights_version: u64,
+}
+
+/// The learner's figures, published about once a second.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct LearnerStats {
+    pub version: u32,
+    pub updates: u64,
+    pub updates_per_s: f32,
+    pub replay: u64,
+    pub transitions: u64,
+    pub transitions_per_s: f32,
+    /// Messages dropped as malformed.
+    pub dropped: u64,
+    pub weights_version: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 {what}: {message}")]
+pub struct GraphError {
+    pub what: String,
+    pub message: String,
+}
+
+fn err(what: impl Into<String>) -> impl FnOnce(String) -> GraphError {
+    let what = what.into();
+    move |message| GraphError { what, message }
+}
+
+/// Checks a run name: it becomes part of service names.
+pub fn check_run_name(run: &str) -> Result<(), GraphError> {
+    if run.is_empty()
+        || run.len() > 64
+        || !run
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(GraphError {
+            what: format!("run name {run:?}"),
+            message: "use 1-64 letters, digits, '-' or '_'".into(),
+        });
+    }
+    Ok(())
+}
+
+/// One process's handle on a run's services.
+pub struct Graph {
+    pub node: Node<ipc::Service>,
+    pub run: String,
+}
+
+impl std::fmt::Debug for Graph {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Graph").field("run", &self.run).finish()
+    }
+}
+
+impl Graph {
+    /// A node named `name` in run `run`. Dead nodes' resources of earlier
+    /// crashed graphs are reclaimed on the way (iceoryx2 does so on node
+    /// creation).
+    pub fn new(run: &str, name: &str) -> Result<Self, GraphError> {
+        check_run_name(run)?;
+        // Without a config file iceoryx2 warns that it uses its defaults,
+        // which is what the graph wants.
+        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        let node_name = NodeName::new(&format!("{run}/{name}"))
+            .map_err(|e| err("node name")(format!("{e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .create::<ipc::Service>()
+            .map_err(|e| err("node")(format!("{e:?}")))?;
+        Ok(Self {
+            node,
+            run: run.to_string(),
+        })
+    }
+
+    fn name(&self, suffix: &str) -> Result<ServiceName, GraphError> {
+        let full = format!("td3dwa/{}/{suffix}", self.run);
+        ServiceName::new(&full).map_err(|e| err(format!("service name {full}"))(format!("{e:?}")))
+    }
+
+    pub fn obs(&self, slot: usize) -> Result<PubSub<ipc::Service, Observation, ()>, GraphError> {
+        let name = self.name(&format!("slot/{slot}/obs"))?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<Observation>()
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .max_publishers(1)
+            .max_subscribers(4)
+            .max_nodes(8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn cmd(&self, slot: usize) -> Result<PubSub<ipc::Service, Command, ()>, GraphError> {
+        let name = self.name(&format!("slot/{slot}/cmd"))?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<Command>()
+            .subscriber_max_buffer_size(4)
+            .max_publishers(4)
+            .max_subscribers(1)
+            .max_nodes(8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn transitions(&self) -> Result<PubSub<ipc::Service, [f32], TransitionHeader>, GraphError> {
+        let name = self.name("transitions")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<TransitionHeader>()
+            .subscriber_max_buffer_size(256)
+            .subscriber_max_borrowed_samples(2)
+            .max_publishers(MAX_ACTORS)
+            .max_subscribers(1)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn weights(&self) -> Result<PubSub<ipc::Service, [u8], WeightsHeader>, GraphError> {
+        let name = self.name("weights")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<WeightsHeader>()
+            .history_size(1)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .max_publishers(1)
+            .max_subscribers(MAX_ACTORS + 2)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn episodes(&self) -> Result<PubSub<ipc::Service, EpisodeReport, ()>, GraphError> {
+        let name = self.name("episodes")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<EpisodeReport>()
+            .subscriber_max_buffer_size(256)
+            .max_publishers(MAX_ACTORS)
+            .max_subscribers(4)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn stats(&self) -> Result<PubSub<ipc::Service, LearnerStats, ()>, GraphError> {
+        let name = self.name("stats")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<LearnerStats>()
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .max_publishers(1)
+            .max_subscribers(4)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    /// Sleeps up to `d`; false when the process was asked to stop (SIGINT
+    /// or SIGTERM).
+    pub fn wait(&self, d: std::time::Duration) -> bool {
+        self.node.wait(d).is_ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transition_headers_check_the_payload() {
+        let h = TransitionHeader {
+            version: GRAPH_VERSION,
+            actor: 0,
+            count: 2,
+            obs_dim: 41,
+        };
+        assert_eq!(h.stride(), 86);
+        assert!(h.valid(172));
+        assert!(!h.valid(171));
+        assert!(!TransitionHeader { version: 9, ..h }.valid(172));
+        assert!(!TransitionHeader { count: 0, ..h }.valid(0));
+        assert!(
+            !TransitionHeader {
+                obs_dim: 100_000,
+                ..h
+            }
+            .valid(2 * 200_004)
+        );
+    }
+
+    #[test]
+    fn run_names_are_checked() {
+        assert!(check_run_name("td3-a_1").is_ok());
+        for bad in ["", "a/b", "a b", &"x".repeat(65)] {
+            assert!(check_run_name(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,257 @@
+//! `launch train --actors N`: the process graph. One `sim-proc` serving N
+//! slots, one `learner-proc`, N `planner-proc` actors, all over iceoryx2
+//! under the run's name; progress from the run's `episodes` and `stats`
+//! services. Children die with the launcher (parent-death signal), and on
+//! Ctrl-C or after `--episodes` episodes the launcher stops them (SIGINT:
+//! the learner writes its final checkpoint and policy) and waits for them.
+
+use anyhow::Context;
+use common::graph::{GRAPH_VERSION, Graph};
+use common::msg::Outcome;
+use std::collections::VecDeque;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What the graph is started with.
+pub struct GraphRun<'a> {
+    pub run: &'a str,
+    pub dir: &'a Path,
+    pub scenario: &'a str,
+    pub actors: usize,
+    pub algorithm: &'a str,
+    pub config: Option<&'a Path>,
+    pub episodes: u64,
+    pub epsilon: &'a str,
+    pub window: usize,
+}
+
+/// A sibling binary of this one (`cargo build` puts them side by side).
+fn sibling(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating launch")?;
+    let path = exe.with_file_name(name);
+    anyhow::ensure!(
+        path.exists(),
+        "{} not found next to launch (build the workspace: cargo build --release)",
+        path.display()
+    );
+    Ok(path)
+}
+
+/// Starts `bin` with `args`, its stderr into `log`, dying with us.
+fn spawn(bin: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+    let file = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let mut cmd = Command::new(sibling(bin)?);
+    cmd.args(args).stdout(Stdio::null()).stderr(file);
+    // SAFETY: prctl is async-signal-safe; it only sets this child's
+    // parent-death signal before exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn().with_context(|| format!("starting {bin}"))
+}
+
+fn interrupt(child: &Child) {
+    // SAFETY: sending a signal to our own child's pid.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+}
+
+pub fn run(g: GraphRun) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=common::graph::MAX_ACTORS).contains(&g.actors),
+        "--actors {}: must lie in 1..={}",
+        g.actors,
+        common::graph::MAX_ACTORS
+    );
+    std::fs::create_dir_all(g.dir).with_context(|| format!("creating {}", g.dir.display()))?;
+    let s = |x: &str| x.to_string();
+    let run = g.run.to_string();
+    let mut children: Vec<(String, Child)> = Vec::new();
+    let result = (|| -> anyhow::Result<()> {
+        children.push((
+            s("sim-proc"),
+            spawn(
+                "sim-proc",
+                &[
+                    s("--run"),
+                    run.clone(),
+                    s("--scenario"),
+                    s(g.scenario),
+                    s("--slots"),
+                    g.actors.to_string(),
+                ],
+                &g.dir.join("sim.log"),
+            )?,
+        ));
+        let mut learner = vec![
+            s("--run"),
+            run.clone(),
+            s("--algorithm"),
+            s(g.algorithm),
+            s("--checkpoint"),
+            g.dir.join("learner.bin").display().to_string(),
+            s("--policy"),
+            g.dir.join("policy.bin").display().to_string(),
+        ];
+        if let Some(c) = g.config {
+            learner.extend([s("--config"), c.display().to_string()]);
+        }
+        children.push((
+            s("learner-proc"),
+            spawn("learner-proc", &learner, &g.dir.join("learner.log"))?,
+        ));
+        for i in 0..g.actors {
+            children.push((
+                format!("actor {i}"),
+                spawn(
+                    "planner-proc",
+                    &[
+                        s("--run"),
+                        run.clone(),
+                        s("--scenario"),
+                        s(g.scenario),
+                        s("--slot"),
+                        i.to_string(),
+                        s("--actor"),
+                        i.to_string(),
+                        s("--actors"),
+                        g.actors.to_string(),
+                        s("--planner"),
+                        s(g.algorithm),
+                        s("--epsilon"),
+                        s(g.epsilon),
+                        s("--seed"),
+                        i.to_string(),
+                    ],
+                    &g.dir.join(format!("actor{i}.log")),
+                )?,
+            ));
+        }
+        watch(&g, &mut children)
+    })();
+    // Stop whatever still runs and wait for it.
+    for (_, c) in &children {
+        interrupt(c);
+    }
+    let deadline = Instant::now() + Duration::from_secs(20);
+    for (name, c) in &mut children {
+        loop {
+            match c.try_wait() {
+                Ok(Some(status)) => {
+                    if !status.success() {
+                        eprintln!("{name} exited with {status} (see {})", g.dir.display());
+                    }
+                    break;
+                }
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                _ => {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    break;
+                }
+            }
+        }
+    }
+    result?;
+    eprintln!(
+        "stopped; logs, learner.bin and policy.bin in {}",
+        g.dir.display()
+    );
+    Ok(())
+}
+
+/// Shows progress until `--episodes` episodes, Ctrl-C, or a child's death.
+fn watch(g: &GraphRun, children: &mut [(String, Child)]) -> anyhow::Result<()> {
+    let graph = Graph::new(g.run, "launch")?;
+    let episodes_service = graph.episodes()?;
+    let episodes = episodes_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
+    let stats_service = graph.stats()?;
+    let stats = stats_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
+    let mut recent: VecDeque<Outcome> = VecDeque::new();
+    let (mut done, mut latest) = (0u64, None);
+    let mut per_actor = vec![0u64; g.actors];
+    let mut shown = Instant::now();
+    let started = Instant::now();
+    eprintln!(
+        "graph `{}`: sim-proc, learner-proc ({}), {} actor(s); logs in {}",
+        g.run,
+        g.algorithm,
+        g.actors,
+        g.dir.display()
+    );
+    while graph.wait(Duration::from_millis(20)) {
+        while let Some(r) = episodes
+            .receive()
+            .map_err(|e| anyhow::anyhow!("episodes: {e:?}"))?
+        {
+            if r.version != GRAPH_VERSION {
+                continue;
+            }
+            let Some(o) = Outcome::from_code(r.outcome) else {
+                continue;
+            };
+            done += 1;
+            if let Some(n) = per_actor.get_mut(r.actor as usize) {
+                *n += 1;
+            }
+            recent.push_back(o);
+            if recent.len() > g.window {
+                recent.pop_front();
+            }
+        }
+        while let Some(s) = stats
+            .receive()
+            .map_err(|e| anyhow::anyhow!("stats: {e:?}"))?
+        {
+            latest = Some(*s);
+        }
+        for (name, c) in children.iter_mut() {
+            if let Some(status) = c.try_wait()? {
+                anyhow::bail!(
+                    "{name} stopped ({status}); see its log in {}",
+                    g.dir.display()
+                );
+            }
+        }
+        if shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes {
+            let n = recent.len().max(1) as f32;
+            let rate = |o| recent.iter().filter(|x| **x == o).count() as f32 / n;
+            let (u, ups, w, tps) = latest.map_or((0, 0.0, 0, 0.0), |s| {
+                (
+                    s.updates,
+                    s.updates_per_s,
+                    s.weights_version,
+                    s.transitions_per_s,
+                )
+            });
+            eprintln!(
+                "episodes {done}/{}  success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  transitions {tps:.0}/s  weights v{w}  {:.0} s",
+                g.episodes,
+                rate(Outcome::Goal),
+                rate(Outcome::Collision),
+                started.elapsed().as_secs_f32()
+            );
+            shown = Instant::now();
+        }
+        if done >= g.episodes {
+            break;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,281 @@
+//! `learner-proc`: the learner of the process graph. It takes transition
+//! batches from any number of actors (over iceoryx2, see `common::graph`)
+//! into the prioritized replay, trains TD3 (or the DQN) continuously, and
+//! publishes the policy every `--publish-every` updates as one blob with a
+//! version header (a late actor gets the latest at once). It checkpoints
+//! every `--checkpoint-every` updates and on SIGINT/SIGTERM, resumes from
+//! its checkpoint, and publishes its figures about once a second.
+//! Malformed batches are dropped and counted.
+
+use anyhow::Context;
+use clap::Parser;
+use common::graph::{GRAPH_VERSION, Graph, LearnerStats, WeightsHeader};
+use iceoryx2::port::update_connections::UpdateConnections;
+use learner_proc::replay::PrioritizedReplay;
+use learner_proc::train::{Agent, TrainConfig, Transition, learn};
+use planner_proc::actor::episode_rng;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "learner-proc",
+    about = "The td3-dwa learner: replay and TD3/DQN over iceoryx2"
+)]
+struct Args {
+    #[arg(long)]
+    run: String,
+    /// Training settings (TOML, as `launch train --config`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// td3 or dqn (overrides the config).
+    #[arg(long)]
+    algorithm: Option<String>,
+    /// Updates between weight publications.
+    #[arg(long, default_value_t = 100)]
+    publish_every: u64,
+    /// The checkpoint file: resumed from when it exists, written every
+    /// `--checkpoint-every` updates and on stop.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    #[arg(long, default_value_t = 5000)]
+    checkpoint_every: u64,
+    /// Where the final policy goes on stop (as `launch train`'s
+    /// `policy.bin`).
+    #[arg(long)]
+    policy: Option<PathBuf>,
+    /// Stop after this many updates (0: run until stopped).
+    #[arg(long, default_value_t = 0)]
+    max_updates: u64,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    updates: u64,
+    weights_version: u64,
+    transitions: u64,
+    train: TrainConfig,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("learner-proc: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn save(path: &PathBuf, agent: &Agent, header: &Header) -> anyhow::Result<()> {
+    let blobs = agent.blobs()?;
+    let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
+    let sections: Vec<(&str, &[u8])> = names
+        .iter()
+        .zip(&blobs)
+        .map(|(n, b)| (n.as_str(), b.as_slice()))
+        .collect();
+    let bytes = common::container::write("learner", header, &sections)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = match &args.config {
+        Some(p) => common::config::read_toml::<TrainConfig>(p).context("training config")?,
+        None => TrainConfig::default(),
+    };
+    match args.algorithm.as_deref() {
+        Some("td3") => cfg.algorithm = learner_proc::train::Algorithm::Td3,
+        Some("dqn") => cfg.algorithm = learner_proc::train::Algorithm::Dqn,
+        Some(other) => anyhow::bail!("--algorithm {other:?}: expected td3 or dqn"),
+        None => {}
+    }
+    cfg.validate()?;
+    anyhow::ensure!(
+        args.publish_every > 0 && args.checkpoint_every > 0,
+        "--publish-every and --checkpoint-every must be at least 1"
+    );
+    let mut agent = Agent::new(&cfg);
+    let (mut weights_version, mut transitions) = (0u64, 0u64);
+    if let Some(path) = args.checkpoint.as_ref().filter(|p| p.exists()) {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let (h, sections): (Header, _) = common::container::read("learner", &bytes)
+            .with_context(|| format!("{}", path.display()))?;
+        cfg = h.train;
+        cfg.validate()?;
+        agent = Agent::new(&cfg);
+        agent
+            .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)
+            .with_context(|| format!("{}", path.display()))?;
+        weights_version = h.weights_version;
+        transitions = h.transitions;
+        eprintln!(
+            "learner-proc: resumed {} at {} updates, weights version {}",
+            path.display(),
+            h.updates,
+            weights_version
+        );
+    }
+    let obs_dim = cfg.encoding.dims();
+    let mut memory: PrioritizedReplay<Transition> = PrioritizedReplay::new(cfg.capacity, cfg.alpha);
+    let mut rng = episode_rng(cfg.seed, 1 << 40);
+
+    let graph = Graph::new(&args.run, "learner")?;
+    let transitions_service = graph.transitions()?;
+    let subscriber = transitions_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("transitions subscriber: {e:?}"))?;
+    let weights_service = graph.weights()?;
+    // One provenance for every publication keeps the blob's size fixed.
+    let provenance = format!("learner-proc, run {}", args.run);
+    let first = agent.policy_bytes(&cfg, provenance.clone())?;
+    let publisher = weights_service
+        .publisher_builder()
+        .initial_max_slice_len(first.len())
+        .create()
+        .map_err(|e| anyhow::anyhow!("weights publisher: {e:?}"))?;
+    let stats_service = graph.stats()?;
+    let stats_pub = stats_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("stats publisher: {e:?}"))?;
+    let publish = |version: u64, updates: u64, bytes: &[u8]| -> anyhow::Result<()> {
+        let mut sample = publisher
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
+        *sample.user_header_mut() = WeightsHeader {
+            version: GRAPH_VERSION,
+            weights_version: version,
+            updates,
+        };
+        sample
+            .write_from_slice(bytes)
+            .send()
+            .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
+        Ok(())
+    };
+    weights_version += 1;
+    publish(weights_version, agent.updates(), &first)?;
+    eprintln!(
+        "learner-proc: run {} training {} (published weights version {weights_version})",
+        args.run,
+        cfg.algorithm.as_str()
+    );
+
+    let (mut dropped, mut last_updates, mut last_transitions) =
+        (0u64, agent.updates(), transitions);
+    let mut tick = Instant::now();
+    let header = |agent: &Agent, weights_version, transitions| Header {
+        updates: agent.updates(),
+        weights_version,
+        transitions,
+        train: cfg.clone(),
+    };
+    loop {
+        // Delivers the latest weights (history 1) to actors that have just
+        // attached.
+        let _ = publisher.update_connections();
+        let mut received = 0;
+        while let Some(sample) = subscriber
+            .receive()
+            .map_err(|e| anyhow::anyhow!("transitions: {e:?}"))?
+        {
+            let h = *sample.user_header();
+            let data = sample.payload();
+            if !h.valid(data.len())
+                || h.obs_dim as usize != obs_dim
+                || !data.iter().all(|x| x.is_finite())
+            {
+                dropped += 1;
+                continue;
+            }
+            for t in data.chunks(h.stride()) {
+                let (state, rest) = t.split_at(obs_dim);
+                memory.push(
+                    Transition {
+                        state: state.to_vec(),
+                        action: [rest[0].clamp(-1.0, 1.0), rest[1].clamp(-1.0, 1.0)],
+                        reward: rest[2],
+                        discount: rest[3].clamp(0.0, 1.0),
+                        next: rest[4..].to_vec(),
+                    },
+                    None,
+                );
+                transitions += 1;
+                received += 1;
+            }
+        }
+        let ready = memory.len() >= cfg.warmup.max(cfg.batch);
+        if ready {
+            learn(&cfg, &mut agent, &mut memory, &mut rng);
+            let u = agent.updates();
+            if u.is_multiple_of(args.publish_every) {
+                weights_version += 1;
+                publish(
+                    weights_version,
+                    u,
+                    &agent.policy_bytes(&cfg, provenance.clone())?,
+                )?;
+            }
+            if let Some(path) = &args.checkpoint
+                && u.is_multiple_of(args.checkpoint_every)
+            {
+                save(path, &agent, &header(&agent, weights_version, transitions))?;
+            }
+        }
+        if tick.elapsed() >= Duration::from_secs(1) {
+            let secs = tick.elapsed().as_secs_f32();
+            let stats = LearnerStats {
+                version: GRAPH_VERSION,
+                updates: agent.updates(),
+                updates_per_s: (agent.updates() - last_updates) as f32 / secs,
+                replay: memory.len() as u64,
+                transitions,
+                transitions_per_s: (transitions - last_transitions) as f32 / secs,
+                dropped,
+                weights_version,
+            };
+            let _ = stats_pub.send_copy(stats);
+            (last_updates, last_transitions) = (agent.updates(), transitions);
+            tick = Instant::now();
+        }
+        if args.max_updates > 0 && agent.updates() >= args.max_updates {
+            break;
+        }
+        let nap = if ready || received > 0 {
+            Duration::ZERO
+        } else {
+            Duration::from_millis(1)
+        };
+        if !graph.wait(nap) {
+            break;
+        }
+    }
+    if let Some(path) = &args.checkpoint {
+        save(path, &agent, &header(&agent, weights_version, transitions))?;
+    }
+    if let Some(path) = &args.policy {
+        let bytes = agent.policy_bytes(
+            &cfg,
+            format!(
+                "learner-proc, run {}, {} updates",
+                args.run,
+                agent.updates()
+            ),
+        )?;
+        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    }
+    eprintln!(
+        "learner-proc: stopped at {} updates, {transitions} transitions, weights version {weights_version}, {dropped} batches dropped",
+        agent.updates()
+    );
+    Ok(())
+}

@@ -1,0 +1,388 @@
+//! `planner-proc`: one actor of the process graph. It drives one
+//! environment slot of `sim-proc` over iceoryx2 (see `common::graph`).
+//!
+//! - `--mode train`: the latest published policy acts with exploration
+//!   (the paper's epsilon schedule over this actor's episodes, or Ape-X's
+//!   constant epsilon for actor i of N); n-step transitions go to the
+//!   learner in batches; new weights are loaded when their version changes.
+//! - `--mode eval`: any planner drives the slot greedily (the learned ones
+//!   on the latest published weights, or `--weights FILE`).
+//!
+//! Every finished episode is reported on the run's `episodes` service.
+//! Stops on SIGINT or SIGTERM.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use common::config::ScenarioConfig;
+use common::encoding::{action_to_twist, encode};
+use common::graph::{EpisodeReport, GRAPH_VERSION, Graph, MAX_BATCH, TransitionHeader};
+use common::msg::{Command, Observation, Outcome};
+use common::nets::PolicyKind;
+use common::planner_config::PlannerConfig;
+use planner_proc::actor::{
+    Explorer, NStep, Transition, apex_epsilon, episode_rng, epsilon_schedule,
+};
+use planner_proc::dwa::Dwa;
+use planner_proc::gap::GapFollower;
+use planner_proc::global::Route;
+use planner_proc::learned::{Policy, PolicyPlanner};
+use planner_proc::teb::Teb;
+use planner_proc::{EpisodeStart, Planner};
+use sim_proc::env::{Env, Mode};
+use sim_proc::slot::slot_config;
+use std::time::Duration;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "planner-proc",
+    about = "A td3-dwa actor: drives one simulator slot over iceoryx2"
+)]
+struct Args {
+    #[arg(long)]
+    run: String,
+    /// The slot of `sim-proc` to drive.
+    #[arg(long, default_value_t = 0)]
+    slot: usize,
+    /// The scenario `sim-proc` serves (to rebuild each episode's static map).
+    #[arg(long, default_value = "room-10x15")]
+    scenario: String,
+    /// train or eval; must match `sim-proc --mode`.
+    #[arg(long, default_value = "train")]
+    mode: String,
+    /// eval: dwa, teb, td3-dwa, dqn-dwa, td3, dqn or gap. train: td3 or dqn.
+    #[arg(long, default_value = "td3")]
+    planner: String,
+    /// A policy file instead of the graph's published weights (eval).
+    #[arg(long)]
+    weights: Option<std::path::PathBuf>,
+    /// Training exploration: `paper` (1.0 x 0.992 per episode, floor 0.05)
+    /// or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i of N).
+    #[arg(long, default_value = "paper")]
+    epsilon: String,
+    /// This actor's index and the number of actors (for `--epsilon apex`).
+    #[arg(long, default_value_t = 0)]
+    actor: usize,
+    #[arg(long, default_value_t = 1)]
+    actors: usize,
+    /// Transitions per message to the learner.
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// n of the n-step returns, and the discount.
+    #[arg(long, default_value_t = 3)]
+    n_step: usize,
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f32,
+    /// Gaussian noise on a continuous policy's action (window coordinates).
+    #[arg(long, default_value_t = 0.1)]
+    action_noise: f32,
+    /// Seeds exploration.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("planner-proc: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// The planner an eval actor runs.
+fn make(
+    name: &str,
+    cfg: &ScenarioConfig,
+    policy: Option<Policy>,
+) -> anyhow::Result<Box<dyn Planner>> {
+    let (robot, dt, pcfg) = (&cfg.robot, cfg.episode.dt, PlannerConfig::default());
+    let need = |p: Option<Policy>| p.context("no weights yet for a learned planner");
+    Ok(match name {
+        "dwa" => Box::new(Dwa::new(robot, dt, &pcfg)),
+        "teb" => Box::new(Teb::new(robot, dt, &pcfg)),
+        "gap" => Box::new(GapFollower::new(robot)),
+        "td3-dwa" | "dqn-dwa" => Box::new(Dwa::with_policy(robot, dt, &pcfg, need(policy)?)),
+        "td3" | "dqn" => Box::new(PolicyPlanner::new(robot, dt, &pcfg, need(policy)?)),
+        other => bail!("--planner {other:?}: expected dwa, teb, td3-dwa, dqn-dwa, td3, dqn or gap"),
+    })
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let train = match args.mode.as_str() {
+        "train" => true,
+        "eval" => false,
+        other => bail!("--mode {other:?}: expected train or eval"),
+    };
+    if train && !matches!(args.planner.as_str(), "td3" | "dqn") {
+        bail!("--mode train drives the policy itself: --planner td3 or dqn");
+    }
+    anyhow::ensure!(
+        (1..=MAX_BATCH).contains(&args.batch),
+        "--batch must lie in 1..={MAX_BATCH}"
+    );
+    anyhow::ensure!(
+        (1..=100).contains(&args.n_step),
+        "--n-step must lie in 1..=100"
+    );
+    let base = ScenarioConfig::resolve(&args.scenario)
+        .with_context(|| format!("scenario `{}`", args.scenario))?;
+    let cfg = slot_config(&base, args.slot);
+    let mode = if train {
+        Mode::Train
+    } else {
+        Mode::Eval(cfg.seeds.eval_seeds())
+    };
+    let learned = args.planner != "dwa" && args.planner != "teb" && args.planner != "gap";
+    let want_kind = if args.planner.starts_with("dqn") {
+        PolicyKind::Dqn
+    } else {
+        PolicyKind::Td3
+    };
+
+    let graph = Graph::new(&args.run, &format!("actor{}", args.actor))?;
+    let obs_service = graph.obs(args.slot)?;
+    let obs_sub = obs_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("obs subscriber: {e:?}"))?;
+    let cmd_service = graph.cmd(args.slot)?;
+    let cmd_pub = cmd_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cmd publisher: {e:?}"))?;
+    let weights_service = graph.weights()?;
+    let weights_sub = weights_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?;
+    let transitions_service = graph.transitions()?;
+    let episodes_service = graph.episodes()?;
+    let episodes_pub = episodes_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("episodes publisher: {e:?}"))?;
+
+    let mut policy: Option<Policy> = match &args.weights {
+        Some(p) => Some(Policy::from_file(p)?),
+        None => None,
+    };
+    let mut weights_version = 0u64;
+    let pcfg = PlannerConfig::default();
+    let limits = cfg.robot.limits();
+    let mut planner: Option<Box<dyn Planner>> = None;
+    let mut route: Option<Route> = None;
+    let mut nstep = NStep::default();
+    let mut pending: Option<(Vec<f32>, [f32; 2])> = None;
+    let mut outgoing: Vec<Transition> = Vec::new();
+    let mut transitions_pub = None;
+    let mut current: Option<(u64, u32)> = None;
+    let (mut episodes_done, mut ret, mut rng) =
+        (0u64, 0.0f32, episode_rng(args.seed ^ args.actor as u64, 0));
+    let mut epsilon = 1.0f32;
+    let mut dropped = 0u64;
+    eprintln!(
+        "planner-proc: actor {} on slot {} of run {} ({}, {})",
+        args.actor, args.slot, args.run, args.planner, args.mode
+    );
+
+    while graph.wait(Duration::from_micros(200)) {
+        // New weights: take the latest.
+        while let Some(sample) = weights_sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("weights: {e:?}"))?
+        {
+            let h = *sample.user_header();
+            if h.version != GRAPH_VERSION || h.weights_version <= weights_version {
+                continue;
+            }
+            match Policy::from_bytes(sample.payload()) {
+                Ok(p) if p.kind() == want_kind => {
+                    weights_version = h.weights_version;
+                    policy = Some(p);
+                    if !train && learned {
+                        planner = None; // rebuilt with the new weights at the next episode
+                    }
+                }
+                _ => dropped += 1,
+            }
+        }
+        let Some(sample) = obs_sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("obs: {e:?}"))?
+        else {
+            continue;
+        };
+        let obs: Observation = *sample;
+        drop(sample);
+        if obs.version != common::msg::PROTOCOL_VERSION || obs.outcome().is_none() {
+            dropped += 1;
+            continue;
+        }
+        if current.is_some_and(|(e, s)| (obs.episode, obs.step) <= (e, s))
+            && obs.outcome() == Some(Outcome::Running)
+        {
+            continue; // already answered
+        }
+        if train && policy.is_none() {
+            continue; // waiting for the learner's first weights
+        }
+        let outcome = obs.outcome().unwrap_or(Outcome::Running);
+        // The last transition of the current episode, and its report.
+        if current.is_some_and(|(e, _)| e == obs.episode) {
+            ret += obs.reward;
+        }
+        let state = route
+            .as_ref()
+            .map(|r| encode_state(&obs, r, &policy, &limits));
+        if let (true, Some((s, a)), Some(next)) = (train, pending.take(), state.clone())
+            && current.is_some_and(|(e, _)| e == obs.episode)
+        {
+            let end = outcome
+                .is_terminal()
+                .then_some(matches!(outcome, Outcome::Goal | Outcome::Collision));
+            nstep.push(
+                (s, a, obs.reward),
+                &next,
+                args.n_step,
+                args.gamma,
+                end,
+                |t| outgoing.push(t),
+            );
+        }
+        if outcome.is_terminal() {
+            let report = EpisodeReport {
+                version: GRAPH_VERSION,
+                actor: args.actor as u32,
+                episode: obs.episode,
+                outcome: outcome.code(),
+                steps: obs.step,
+                return_: ret,
+                epsilon: if train { epsilon } else { 0.0 },
+                weights_version,
+            };
+            let _ = episodes_pub.send_copy(report);
+            episodes_done += 1;
+            current = Some((obs.episode, obs.step));
+            pending = None;
+            continue;
+        }
+        // A new episode: its static map, its route, the planner's reset.
+        if current.is_none_or(|(e, _)| e != obs.episode) {
+            let scenario = Env::scenario_of(&cfg, &mode, obs.episode)?;
+            let start = EpisodeStart {
+                map: scenario.map_grid(pcfg.path.resolution),
+                start: scenario.start,
+                goal: scenario.goal,
+            };
+            route = Route::for_episode(&start, cfg.robot.radius, &pcfg.path).ok();
+            if !train {
+                planner = Some(make(&args.planner, &cfg, policy.clone())?);
+            }
+            if let Some(p) = planner.as_mut() {
+                let _ = p.reset(&start);
+            }
+            nstep = NStep::default();
+            ret = 0.0;
+            rng = episode_rng(args.seed ^ ((args.actor as u64) << 32), episodes_done);
+            epsilon = match args.epsilon.as_str() {
+                "apex" => apex_epsilon(args.actor, args.actors, 0.4, 7.0),
+                _ => epsilon_schedule(1.0, 0.992, 0.05, episodes_done),
+            };
+        }
+        current = Some((obs.episode, obs.step));
+        let twist = if train {
+            let (Some(p), Some(r)) = (policy.as_ref(), route.as_ref()) else {
+                continue;
+            };
+            let s = encode_state(&obs, r, &policy, &limits);
+            let explorer = Explorer {
+                epsilon,
+                action_noise: args.action_noise,
+                discrete: match p.kind() {
+                    PolicyKind::Td3 => None,
+                    PolicyKind::Dqn => p.header.actions,
+                },
+            };
+            let a = explorer.act(&mut rng, || p.act(&s));
+            pending = Some((s, a));
+            action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt))
+        } else {
+            match planner.as_mut() {
+                Some(p) => p.plan(&obs),
+                None => continue,
+            }
+        };
+        cmd_pub
+            .send_copy(Command::reply(&obs, twist))
+            .map_err(|e| anyhow::anyhow!("cmd: {e:?}"))?;
+        // Full batches go to the learner.
+        while outgoing.len() >= args.batch {
+            let publisher = match &transitions_pub {
+                Some(p) => p,
+                None => {
+                    let len = args.batch * (2 * state.as_ref().map_or(0, Vec::len) + 4);
+                    transitions_pub = Some(
+                        transitions_service
+                            .publisher_builder()
+                            .initial_max_slice_len(len)
+                            .create()
+                            .map_err(|e| anyhow::anyhow!("transitions publisher: {e:?}"))?,
+                    );
+                    transitions_pub.as_ref().unwrap()
+                }
+            };
+            let batch: Vec<Transition> = outgoing.drain(..args.batch).collect();
+            let obs_dim = batch[0].state.len();
+            let mut flat = Vec::with_capacity(batch.len() * (2 * obs_dim + 4));
+            for t in &batch {
+                flat.extend_from_slice(&t.state);
+                flat.extend_from_slice(&t.action);
+                flat.push(t.reward);
+                flat.push(t.discount);
+                flat.extend_from_slice(&t.next);
+            }
+            let mut sample = publisher
+                .loan_slice_uninit(flat.len())
+                .map_err(|e| anyhow::anyhow!("transitions loan: {e:?}"))?;
+            *sample.user_header_mut() = TransitionHeader {
+                version: GRAPH_VERSION,
+                actor: args.actor as u32,
+                count: batch.len() as u32,
+                obs_dim: obs_dim as u32,
+            };
+            sample
+                .write_from_slice(&flat)
+                .send()
+                .map_err(|e| anyhow::anyhow!("transitions send: {e:?}"))?;
+        }
+    }
+    eprintln!(
+        "planner-proc: actor {} stopped after {episodes_done} episodes (weights version {weights_version}, {dropped} messages dropped)",
+        args.actor
+    );
+    Ok(())
+}
+
+/// The encoded state of `obs` with the policy's encoding (the default
+/// without a policy).
+fn encode_state(
+    obs: &Observation,
+    route: &Route,
+    policy: &Option<Policy>,
+    limits: &common::kinematics::VelocityLimits,
+) -> Vec<f32> {
+    let enc = policy
+        .as_ref()
+        .map(|p| p.header.encoding.clone())
+        .unwrap_or_default();
+    let mut out = vec![0.0; enc.dims()];
+    let carrot = obs.pose.to_local(route.carrot(obs.pose.position()));
+    encode(
+        &enc,
+        limits,
+        obs.scan.points(),
+        obs.scan.range_max,
+        obs.velocity,
+        carrot,
+        &mut out,
+    );
+    out
+}

@@ -1,0 +1,137 @@
+//! One environment slot of the simulator process, without the IPC: the
+//! observation it stands at, and a command checked before it is applied.
+//! `sim-proc`'s binary moves these over iceoryx2.
+
+use common::config::ScenarioConfig;
+use common::msg::{Command, Observation, PROTOCOL_VERSION};
+
+use crate::env::{Env, Mode};
+use crate::scenario::ScenarioError;
+
+/// Why a command was not applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejected {
+    /// Another protocol version.
+    Version,
+    /// An answer to an earlier observation.
+    Stale,
+    /// NaN or infinite.
+    NotFinite,
+}
+
+/// What applying a command did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// The episode ended with this step; the slot has started the next one.
+    pub ended: bool,
+}
+
+pub struct Slot {
+    pub env: Env,
+    obs: Observation,
+    /// The observation at the end of the last finished episode.
+    last_terminal: Option<Observation>,
+}
+
+/// The configuration slot `slot` runs: its own training seeds, so slots
+/// do not repeat each other's episodes.
+pub fn slot_config(cfg: &ScenarioConfig, slot: usize) -> ScenarioConfig {
+    let mut c = cfg.clone();
+    c.seeds.train = c.seeds.train.wrapping_add(slot as u64);
+    c
+}
+
+impl Slot {
+    pub fn new(cfg: ScenarioConfig, mode: Mode) -> Result<Self, ScenarioError> {
+        let env = Env::new(cfg, mode)?;
+        let obs = env.observation();
+        Ok(Self {
+            env,
+            obs,
+            last_terminal: None,
+        })
+    }
+
+    /// The observation waiting for a command.
+    pub fn observation(&self) -> &Observation {
+        &self.obs
+    }
+
+    /// The final observation of the episode that just ended (its outcome
+    /// and last reward), once, after [`Applied::ended`].
+    pub fn take_terminal(&mut self) -> Option<Observation> {
+        self.last_terminal.take()
+    }
+
+    /// Applies `cmd` if it answers the current observation; on the end of
+    /// an episode starts the next.
+    pub fn apply(&mut self, cmd: &Command) -> Result<Result<Applied, Rejected>, ScenarioError> {
+        if cmd.version != PROTOCOL_VERSION {
+            return Ok(Err(Rejected::Version));
+        }
+        if cmd.episode != self.obs.episode || cmd.step != self.obs.step {
+            return Ok(Err(Rejected::Stale));
+        }
+        if !cmd.twist.is_finite() {
+            return Ok(Err(Rejected::NotFinite));
+        }
+        let out = match self.env.step(cmd.twist) {
+            Ok(out) => out,
+            // Finite commands on a running episode step; anything else is a
+            // command the slot does not take.
+            Err(_) => return Ok(Err(Rejected::NotFinite)),
+        };
+        let ended = out.outcome.is_terminal();
+        if ended {
+            self.last_terminal = Some(self.env.observation());
+            self.env.reset()?;
+        }
+        self.obs = self.env.observation();
+        Ok(Ok(Applied { ended }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::kinematics::Twist;
+
+    #[test]
+    fn takes_only_fresh_finite_commands_and_rolls_episodes_over() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 3;
+        let mut s = Slot::new(cfg, Mode::Train).unwrap();
+        let o = *s.observation();
+        assert_eq!((o.episode, o.step), (0, 0));
+        let mut stale = Command::reply(&o, Twist::new(0.1, 0.0));
+        stale.step = 7;
+        assert_eq!(s.apply(&stale).unwrap(), Err(Rejected::Stale));
+        let mut old = Command::reply(&o, Twist::new(0.1, 0.0));
+        old.version = 99;
+        assert_eq!(s.apply(&old).unwrap(), Err(Rejected::Version));
+        let nan = Command::reply(&o, Twist::new(f32::NAN, 0.0));
+        assert_eq!(s.apply(&nan).unwrap(), Err(Rejected::NotFinite));
+        assert_eq!(s.observation().step, 0);
+        for k in 1..=3 {
+            let c = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+            let a = s.apply(&c).unwrap().unwrap();
+            assert_eq!(a.ended, k == 3);
+        }
+        let end = s.take_terminal().unwrap();
+        assert_eq!((end.episode, end.step), (0, 3));
+        assert_eq!(end.outcome(), Some(common::msg::Outcome::Timeout));
+        assert_eq!((s.observation().episode, s.observation().step), (1, 0));
+        assert!(s.take_terminal().is_none());
+    }
+
+    #[test]
+    fn slots_draw_different_training_episodes() {
+        let cfg = ScenarioConfig::room_10x15();
+        let a = Slot::new(slot_config(&cfg, 0), Mode::Train).unwrap();
+        let b = Slot::new(slot_config(&cfg, 1), Mode::Train).unwrap();
+        assert_ne!(a.env.scenario().start, b.env.scenario().start);
+        let again = Env::scenario_of(&slot_config(&cfg, 1), &Mode::Train, 0).unwrap();
+        assert_eq!(again.start, b.env.scenario().start);
+        assert_eq!(again.goal, b.env.scenario().goal);
+    }
+}
