@@ -129,6 +129,20 @@ pub fn check_run_name(run: &str) -> Result<(), GraphError> {
     Ok(())
 }
 
+/// Removes what processes that died without cleaning up (SIGKILL, a
+/// crash) left in shared memory; returns how many such nodes there were.
+pub fn reclaim_dead_nodes() -> usize {
+    let mut dead = 0;
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(d) = state {
+            dead += 1;
+            let _ = d.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
 /// One process's handle on a run's services.
 pub struct Graph {
     pub node: Node<ipc::Service>,
@@ -150,6 +164,7 @@ impl Graph {
         // Without a config file iceoryx2 warns that it uses its defaults,
         // which is what the graph wants.
         iceoryx2::prelude::set_log_level(LogLevel::Error);
+        reclaim_dead_nodes();
         let node_name = NodeName::new(&format!("{run}/{name}"))
             .map_err(|e| err("node name")(format!("{e:?}")))?;
         let node = NodeBuilder::new()

@@ -183,7 +183,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.actor, args.slot, args.run, args.planner, args.mode
     );
 
-    while graph.wait(Duration::from_micros(200)) {
+    // Spin while observations flow, then nap: the simulator answers in
+    // microseconds, and an idle actor must not hold a core.
+    let mut idle = 0u32;
+    let mut waiting: Option<Observation> = None;
+    while graph.wait(if idle < 200 {
+        Duration::ZERO
+    } else {
+        Duration::from_micros(200)
+    }) {
+        idle = idle.saturating_add(1);
         // New weights: take the latest.
         while let Some(sample) = weights_sub
             .receive()
@@ -204,14 +213,21 @@ fn run(args: Args) -> anyhow::Result<()> {
                 _ => dropped += 1,
             }
         }
-        let Some(sample) = obs_sub
+        // The next observation, or the one that waited for the first
+        // weights.
+        let obs: Observation = match obs_sub
             .receive()
             .map_err(|e| anyhow::anyhow!("obs: {e:?}"))?
-        else {
-            continue;
+        {
+            Some(sample) => {
+                idle = 0;
+                *sample
+            }
+            None => match waiting.take() {
+                Some(o) => o,
+                None => continue,
+            },
         };
-        let obs: Observation = *sample;
-        drop(sample);
         if obs.version != common::msg::PROTOCOL_VERSION || obs.outcome().is_none() {
             dropped += 1;
             continue;
@@ -222,7 +238,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             continue; // already answered
         }
         if train && policy.is_none() {
-            continue; // waiting for the learner's first weights
+            waiting = Some(obs); // until the learner's first weights arrive
+            continue;
         }
         let outcome = obs.outcome().unwrap_or(Outcome::Running);
         // The last transition of the current episode, and its report.

@@ -90,3 +90,137 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         text(&ps.stdout)
     );
 }
+
+/// Starts `launch train --actors N` in the background.
+fn start_graph(
+    dir: &std::path::Path,
+    run: &str,
+    actors: &str,
+    episodes: &str,
+) -> std::process::Child {
+    let cfg = dir.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
+    )
+    .unwrap();
+    std::process::Command::new(e2e_tests::binary("launch"))
+        .args([
+            "train",
+            "--actors",
+            actors,
+            "--episodes",
+            episodes,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--runs",
+            dir.join("runs").to_str().unwrap(),
+            "--run",
+            run,
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn signal(sig: &str, pattern: &str) {
+    let ok = std::process::Command::new("pkill")
+        .args([sig, "-f", pattern])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "nothing matched {pattern}");
+}
+
+fn left_running(run: &str) -> String {
+    let ps = std::process::Command::new("pgrep")
+        .args(["-fa", &format!("--run {run} ")])
+        .output()
+        .unwrap();
+    text(&ps.stdout).trim().to_string()
+}
+
+#[test]
+fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
+    let dir = scratch("graph-kill");
+    let run = format!("e2e-kill-{}", std::process::id());
+    let child = start_graph(&dir, &run, "2", "1500");
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    signal("-KILL", &format!("planner-proc --run {run} .*--slot 0 "));
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    signal("-KILL", &format!("learner-proc --run {run} "));
+    let o = child.wait_with_output().unwrap();
+    let err = text(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("actor 0 stopped") && err.contains("learner-proc stopped"),
+        "{err}"
+    );
+    assert!(err.contains("episodes 1500/1500"), "{err}");
+    let d = dir.join("runs").join(&run);
+    let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
+    assert!(
+        learner.contains("resumed"),
+        "the learner resumes from its checkpoint: {learner}"
+    );
+    let actor1 = std::fs::read_to_string(d.join("actor1.log")).unwrap();
+    assert_eq!(
+        actor1.matches("planner-proc: actor 1 on slot 1").count(),
+        1,
+        "actor 1 ran on: {actor1}"
+    );
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+}
+
+#[test]
+fn ctrl_c_stops_the_graph_cleanly() {
+    let dir = scratch("graph-ctrlc");
+    let run = format!("e2e-ctrlc-{}", std::process::id());
+    let child = start_graph(&dir, &run, "2", "1000000");
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    // SIGINT to the launcher alone (a terminal's Ctrl-C reaches the whole
+    // group; the launcher must manage on its own as well).
+    let ok = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let o = child.wait_with_output().unwrap();
+    let err = text(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("stopped;"), "{err}");
+    let d = dir.join("runs").join(&run);
+    assert!(d.join("learner.bin").is_file() && d.join("policy.bin").is_file());
+    let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
+    assert!(learner.contains("stopped at"), "{learner}");
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+    for e in std::fs::read_dir(&d).unwrap() {
+        let name = e.unwrap().file_name();
+        assert!(!name.to_string_lossy().contains(".tmp"), "{name:?}");
+    }
+}
+
+#[test]
+fn two_runs_side_by_side_do_not_see_each_other() {
+    let dir = scratch("graph-two");
+    let (a, b) = (
+        format!("e2e-a-{}", std::process::id()),
+        format!("e2e-b-{}", std::process::id()),
+    );
+    let ca = start_graph(&dir, &a, "1", "40");
+    let cb = start_graph(&dir, &b, "2", "60");
+    let (oa, ob) = (
+        ca.wait_with_output().unwrap(),
+        cb.wait_with_output().unwrap(),
+    );
+    assert!(oa.status.success(), "{}", text(&oa.stderr));
+    assert!(ob.status.success(), "{}", text(&ob.stderr));
+    // Each launcher counted its own actors' episodes only.
+    assert!(text(&oa.stderr).contains("episodes 40/40"));
+    assert!(text(&ob.stderr).contains("episodes 60/60"));
+    let slots =
+        |run: &str| std::fs::read_to_string(dir.join("runs").join(run).join("sim.log")).unwrap();
+    assert!(slots(&a).contains("serving 1 slot(s)") && slots(&b).contains("serving 2 slot(s)"));
+    assert!(left_running(&a).is_empty() && left_running(&b).is_empty());
+}

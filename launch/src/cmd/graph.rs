@@ -39,9 +39,45 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
-/// Starts `bin` with `args`, its stderr into `log`, dying with us.
+/// One child of the graph and how to start it again.
+struct Proc {
+    name: String,
+    bin: &'static str,
+    args: Vec<String>,
+    log: PathBuf,
+    child: Child,
+    restarts: u32,
+}
+
+impl Proc {
+    fn start(
+        name: String,
+        bin: &'static str,
+        args: Vec<String>,
+        log: PathBuf,
+    ) -> anyhow::Result<Self> {
+        let child = spawn(bin, &args, &log)?;
+        Ok(Self {
+            name,
+            bin,
+            args,
+            log,
+            child,
+            restarts: 0,
+        })
+    }
+}
+
+/// Restarts of one child before the launcher gives up.
+const MAX_RESTARTS: u32 = 5;
+
+/// Starts `bin` with `args`, its stderr appended to `log`, dying with us.
 fn spawn(bin: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
-    let file = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
     let mut cmd = Command::new(sibling(bin)?);
     cmd.args(args).stdout(Stdio::null()).stderr(file);
     // SAFETY: prctl is async-signal-safe; it only sets this child's
@@ -74,23 +110,28 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
     std::fs::create_dir_all(g.dir).with_context(|| format!("creating {}", g.dir.display()))?;
     let s = |x: &str| x.to_string();
     let run = g.run.to_string();
-    let mut children: Vec<(String, Child)> = Vec::new();
+    let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<()> {
-        children.push((
+        let log = |name: &str| {
+            let p = g.dir.join(name);
+            // Each start of the graph begins its logs afresh; restarts of a
+            // child append.
+            let _ = std::fs::remove_file(&p);
+            p
+        };
+        children.push(Proc::start(
             s("sim-proc"),
-            spawn(
-                "sim-proc",
-                &[
-                    s("--run"),
-                    run.clone(),
-                    s("--scenario"),
-                    s(g.scenario),
-                    s("--slots"),
-                    g.actors.to_string(),
-                ],
-                &g.dir.join("sim.log"),
-            )?,
-        ));
+            "sim-proc",
+            vec![
+                s("--run"),
+                run.clone(),
+                s("--scenario"),
+                s(g.scenario),
+                s("--slots"),
+                g.actors.to_string(),
+            ],
+            log("sim.log"),
+        )?);
         let mut learner = vec![
             s("--run"),
             run.clone(),
@@ -98,56 +139,58 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
             s(g.algorithm),
             s("--checkpoint"),
             g.dir.join("learner.bin").display().to_string(),
+            s("--checkpoint-every"),
+            s("1000"),
             s("--policy"),
             g.dir.join("policy.bin").display().to_string(),
         ];
         if let Some(c) = g.config {
             learner.extend([s("--config"), c.display().to_string()]);
         }
-        children.push((
+        children.push(Proc::start(
             s("learner-proc"),
-            spawn("learner-proc", &learner, &g.dir.join("learner.log"))?,
-        ));
+            "learner-proc",
+            learner,
+            log("learner.log"),
+        )?);
         for i in 0..g.actors {
-            children.push((
+            children.push(Proc::start(
                 format!("actor {i}"),
-                spawn(
-                    "planner-proc",
-                    &[
-                        s("--run"),
-                        run.clone(),
-                        s("--scenario"),
-                        s(g.scenario),
-                        s("--slot"),
-                        i.to_string(),
-                        s("--actor"),
-                        i.to_string(),
-                        s("--actors"),
-                        g.actors.to_string(),
-                        s("--planner"),
-                        s(g.algorithm),
-                        s("--epsilon"),
-                        s(g.epsilon),
-                        s("--seed"),
-                        i.to_string(),
-                    ],
-                    &g.dir.join(format!("actor{i}.log")),
-                )?,
-            ));
+                "planner-proc",
+                vec![
+                    s("--run"),
+                    run.clone(),
+                    s("--scenario"),
+                    s(g.scenario),
+                    s("--slot"),
+                    i.to_string(),
+                    s("--actor"),
+                    i.to_string(),
+                    s("--actors"),
+                    g.actors.to_string(),
+                    s("--planner"),
+                    s(g.algorithm),
+                    s("--epsilon"),
+                    s(g.epsilon),
+                    s("--seed"),
+                    i.to_string(),
+                ],
+                log(&format!("actor{i}.log")),
+            )?);
         }
         watch(&g, &mut children)
     })();
     // Stop whatever still runs and wait for it.
-    for (_, c) in &children {
-        interrupt(c);
+    for p in &children {
+        interrupt(&p.child);
     }
     let deadline = Instant::now() + Duration::from_secs(20);
-    for (name, c) in &mut children {
+    for p in &mut children {
         loop {
-            match c.try_wait() {
+            match p.child.try_wait() {
                 Ok(Some(status)) => {
                     if !status.success() {
-                        eprintln!("{name} exited with {status} (see {})", g.dir.display());
+                        eprintln!("{} exited with {status} (see {})", p.name, p.log.display());
                     }
                     break;
                 }
@@ -155,8 +198,8 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
                     std::thread::sleep(Duration::from_millis(20))
                 }
                 _ => {
-                    let _ = c.kill();
-                    let _ = c.wait();
+                    let _ = p.child.kill();
+                    let _ = p.child.wait();
                     break;
                 }
             }
@@ -171,7 +214,7 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
 }
 
 /// Shows progress until `--episodes` episodes, Ctrl-C, or a child's death.
-fn watch(g: &GraphRun, children: &mut [(String, Child)]) -> anyhow::Result<()> {
+fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
     let graph = Graph::new(g.run, "launch")?;
     let episodes_service = graph.episodes()?;
     let episodes = episodes_service
@@ -221,13 +264,22 @@ fn watch(g: &GraphRun, children: &mut [(String, Child)]) -> anyhow::Result<()> {
         {
             latest = Some(*s);
         }
-        for (name, c) in children.iter_mut() {
-            if let Some(status) = c.try_wait()? {
-                anyhow::bail!(
-                    "{name} stopped ({status}); see its log in {}",
-                    g.dir.display()
-                );
+        // A dead actor or learner is started again (the learner from its
+        // checkpoint); the others go on meanwhile. Without the simulator
+        // there is no graph.
+        for p in children.iter_mut() {
+            let Some(status) = p.child.try_wait()? else {
+                continue;
+            };
+            if p.bin == "sim-proc" || p.restarts >= MAX_RESTARTS {
+                anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
             }
+            p.restarts += 1;
+            eprintln!(
+                "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
+                p.name, p.restarts
+            );
+            p.child = spawn(p.bin, &p.args, &p.log)?;
         }
         if shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes {
             let n = recent.len().max(1) as f32;
