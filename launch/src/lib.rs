@@ -15,6 +15,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     Bench(cmd::bench::Args),
+    GraphBench(cmd::graph_bench::Args),
+    IpcBench(cmd::ipc_bench::Args),
     LearnerBench(cmd::learner_bench::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
@@ -24,6 +26,8 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bench(a) => cmd::bench::run(a),
+        Command::GraphBench(a) => cmd::graph_bench::run(a),
+        Command::IpcBench(a) => cmd::ipc_bench::run(a),
         Command::LearnerBench(a) => cmd::learner_bench::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),

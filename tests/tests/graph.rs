@@ -224,3 +224,40 @@ fn two_runs_side_by_side_do_not_see_each_other() {
     assert!(slots(&a).contains("serving 1 slot(s)") && slots(&b).contains("serving 2 slot(s)"));
     assert!(left_running(&a).is_empty() && left_running(&b).is_empty());
 }
+
+#[test]
+fn the_graph_benchmarks_print_their_figures() {
+    let o = launch(&["ipc-bench", "--trips", "300", "--warmup", "20"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    for name in ["iceoryx2", "uds", "uds-polling"] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} rtt_us median=")))
+            .unwrap_or_else(|| panic!("no {name} line in {out}"));
+        let median: f64 = line
+            .split("median=")
+            .nth(1)
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap();
+        assert!(median > 0.0 && median < 100_000.0, "{line}");
+    }
+    let o = launch(&["graph-bench", "--actors", "1", "--seconds", "5"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("actors=1 env_steps_per_s="))
+        .unwrap_or_else(|| panic!("{out}"));
+    let steps: f64 = line
+        .split("env_steps_per_s=")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(steps > 0.0, "{line}");
+}

@@ -7,7 +7,7 @@
 
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph};
-use common::msg::Outcome;
+use common::msg::Outcome as EpisodeEnd;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -25,6 +25,17 @@ pub struct GraphRun<'a> {
     pub episodes: u64,
     pub epsilon: &'a str,
     pub window: usize,
+    /// Stop after this long (benchmarks), if not after `episodes`.
+    pub duration: Option<Duration>,
+    /// Print progress lines.
+    pub quiet: bool,
+}
+
+/// What a graph run did: the learner's figures as it published them.
+#[derive(Debug, Default)]
+pub struct Outcome {
+    pub episodes: u64,
+    pub stats: Vec<common::graph::LearnerStats>,
 }
 
 /// A sibling binary of this one (`cargo build` puts them side by side).
@@ -100,7 +111,7 @@ fn interrupt(child: &Child) {
     }
 }
 
-pub fn run(g: GraphRun) -> anyhow::Result<()> {
+pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&g.actors),
         "--actors {}: must lie in 1..={}",
@@ -111,7 +122,7 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
     let s = |x: &str| x.to_string();
     let run = g.run.to_string();
     let mut children: Vec<Proc> = Vec::new();
-    let result = (|| -> anyhow::Result<()> {
+    let result = (|| -> anyhow::Result<Outcome> {
         let log = |name: &str| {
             let p = g.dir.join(name);
             // Each start of the graph begins its logs afresh; restarts of a
@@ -205,16 +216,16 @@ pub fn run(g: GraphRun) -> anyhow::Result<()> {
             }
         }
     }
-    result?;
+    let outcome = result?;
     eprintln!(
         "stopped; logs, learner.bin and policy.bin in {}",
         g.dir.display()
     );
-    Ok(())
+    Ok(outcome)
 }
 
 /// Shows progress until `--episodes` episodes, Ctrl-C, or a child's death.
-fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
+fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
     let graph = Graph::new(g.run, "launch")?;
     let episodes_service = graph.episodes()?;
     let episodes = episodes_service
@@ -226,7 +237,8 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
-    let mut recent: VecDeque<Outcome> = VecDeque::new();
+    let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
+    let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
     let mut per_actor = vec![0u64; g.actors];
     let mut shown = Instant::now();
@@ -246,7 +258,7 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
             if r.version != GRAPH_VERSION {
                 continue;
             }
-            let Some(o) = Outcome::from_code(r.outcome) else {
+            let Some(o) = EpisodeEnd::from_code(r.outcome) else {
                 continue;
             };
             done += 1;
@@ -263,6 +275,7 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("stats: {e:?}"))?
         {
             latest = Some(*s);
+            all.push(*s);
         }
         // A dead actor or learner is started again (the learner from its
         // checkpoint); the others go on meanwhile. Without the simulator
@@ -281,7 +294,7 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
             );
             p.child = spawn(p.bin, &p.args, &p.log)?;
         }
-        if shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes {
+        if !g.quiet && (shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes) {
             let n = recent.len().max(1) as f32;
             let rate = |o| recent.iter().filter(|x| **x == o).count() as f32 / n;
             let (u, ups, w, tps) = latest.map_or((0, 0.0, 0, 0.0), |s| {
@@ -295,15 +308,18 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<()> {
             eprintln!(
                 "episodes {done}/{}  success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  transitions {tps:.0}/s  weights v{w}  {:.0} s",
                 g.episodes,
-                rate(Outcome::Goal),
-                rate(Outcome::Collision),
+                rate(EpisodeEnd::Goal),
+                rate(EpisodeEnd::Collision),
                 started.elapsed().as_secs_f32()
             );
             shown = Instant::now();
         }
-        if done >= g.episodes {
+        if done >= g.episodes || g.duration.is_some_and(|d| started.elapsed() >= d) {
             break;
         }
     }
-    Ok(())
+    Ok(Outcome {
+        episodes: done,
+        stats: all,
+    })
 }

@@ -15,7 +15,8 @@ use std::time::Instant;
 /// Time TD3 updates (twin critics every update, actor and targets every
 /// 2nd) and double-DQN updates on random batches; prints
 /// `td3 hidden=H batch=B updates_per_s=FLOAT` and the same for `dqn`, per
-/// size (the median of the runs).
+/// size (the median of the runs), then how many transitions per second the
+/// replay memory takes in (`replay ingest transitions_per_s=FLOAT`).
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Hidden layer widths to time; repeat for several. Default: the
@@ -101,5 +102,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
         report("dqn", hidden, r);
     }
+    // Ingest: decoding transitions from the wire layout into the
+    // prioritized replay, as the learner process does with each batch.
+    let stride = 2 * obs_dim + 4;
+    let n = 100_000;
+    let wire: Vec<f32> = (0..64 * stride).map(|i| (i % 97) as f32 * 0.01).collect();
+    let mut rates: Vec<f64> = (0..args.runs)
+        .map(|_| {
+            let mut memory = learner_proc::replay::PrioritizedReplay::new(n, defaults.alpha);
+            let t0 = Instant::now();
+            for k in 0..n {
+                let t = &wire[(k % 64) * stride..][..stride];
+                let (state, rest) = t.split_at(obs_dim);
+                memory.push(
+                    learner_proc::train::Transition {
+                        state: state.to_vec(),
+                        action: [rest[0], rest[1]],
+                        reward: rest[2],
+                        discount: rest[3],
+                        next: rest[4..].to_vec(),
+                    },
+                    None,
+                );
+            }
+            n as f64 / t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    println!(
+        "replay ingest transitions_per_s={:.0}",
+        rates[rates.len() / 2]
+    );
     Ok(())
 }

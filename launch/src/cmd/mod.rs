@@ -1,5 +1,7 @@
 pub mod bench;
 pub mod graph;
+pub mod graph_bench;
+pub mod ipc_bench;
 pub mod learner_bench;
 pub mod render;
 pub mod sim_bench;

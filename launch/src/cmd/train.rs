@@ -152,7 +152,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             episodes: args.episodes.unwrap_or(cfg.episodes),
             epsilon: &args.epsilon,
             window: args.window,
-        });
+            duration: None,
+            quiet: false,
+        })
+        .map(|_| ());
     }
     let ck = files.checkpoint();
     let (mut trainer, mut rows) = if args.resume {
