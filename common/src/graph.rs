@@ -17,6 +17,7 @@
 //! Every header carries [`GRAPH_VERSION`]; a receiver drops (and counts) a
 //! message of another version or with impossible values.
 
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
@@ -27,6 +28,10 @@ pub const GRAPH_VERSION: u32 = 1;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
+
+/// Slots a training graph's simulator serves beyond its actors, for
+/// actors attached later.
+pub const SPARE_SLOTS: usize = 2;
 
 /// Most transitions in one batch.
 pub const MAX_BATCH: usize = 64;
@@ -132,6 +137,7 @@ pub fn check_run_name(run: &str) -> Result<(), GraphError> {
 /// Removes what processes that died without cleaning up (SIGKILL, a
 /// crash) left in shared memory; returns how many such nodes there were.
 pub fn reclaim_dead_nodes() -> usize {
+    quiet();
     let mut dead = 0;
     let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Dead(d) = state {
@@ -141,6 +147,44 @@ pub fn reclaim_dead_nodes() -> usize {
         CallbackProgression::Continue
     });
     dead
+}
+
+/// Without a config file iceoryx2 warns that it uses its defaults, which
+/// is what the graph wants: only errors are shown.
+fn quiet() {
+    iceoryx2::prelude::set_log_level(LogLevel::Error);
+}
+
+/// A live process of some graph, from its iceoryx2 node.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveNode {
+    pub run: String,
+    /// sim, learner, actorN, launch, ...
+    pub role: String,
+    pub pid: i32,
+}
+
+/// The live nodes of every graph on this machine (names `run/role`).
+pub fn live_nodes() -> Vec<LiveNode> {
+    quiet();
+    let mut out = Vec::new();
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = state
+            && let Some(d) = view.details()
+        {
+            let name = d.name().as_str().to_string();
+            if let Some((run, role)) = name.split_once('/') {
+                out.push(LiveNode {
+                    run: run.to_string(),
+                    role: role.to_string(),
+                    pid: d.process_id().value(),
+                });
+            }
+        }
+        CallbackProgression::Continue
+    });
+    out.sort_by(|a, b| (&a.run, &a.role).cmp(&(&b.run, &b.role)));
+    out
 }
 
 /// One process's handle on a run's services.
@@ -161,9 +205,6 @@ impl Graph {
     /// creation).
     pub fn new(run: &str, name: &str) -> Result<Self, GraphError> {
         check_run_name(run)?;
-        // Without a config file iceoryx2 warns that it uses its defaults,
-        // which is what the graph wants.
-        iceoryx2::prelude::set_log_level(LogLevel::Error);
         reclaim_dead_nodes();
         let node_name = NodeName::new(&format!("{run}/{name}"))
             .map_err(|e| err("node name")(format!("{e:?}")))?;
@@ -265,6 +306,31 @@ impl Graph {
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    /// Whether the run's simulator serves slot `slot`.
+    pub fn slot_exists(&self, slot: usize) -> bool {
+        let Ok(name) = self.name(&format!("slot/{slot}/obs")) else {
+            return false;
+        };
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<Observation>()
+            .open()
+            .is_ok()
+    }
+
+    /// The first slot the simulator serves that no actor drives.
+    pub fn free_slot(&self) -> Result<Option<usize>, GraphError> {
+        for slot in 0..MAX_ACTORS + SPARE_SLOTS {
+            if !self.slot_exists(slot) {
+                return Ok(None);
+            }
+            if self.cmd(slot)?.dynamic_config().number_of_publishers() == 0 {
+                return Ok(Some(slot));
+            }
+        }
+        Ok(None)
     }
 
     /// Sleeps up to `d`; false when the process was asked to stop (SIGINT

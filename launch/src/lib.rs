@@ -14,23 +14,27 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    Attach(cmd::attach::Args),
     Bench(cmd::bench::Args),
     GraphBench(cmd::graph_bench::Args),
     IpcBench(cmd::ipc_bench::Args),
     LearnerBench(cmd::learner_bench::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
+    Status(cmd::status::Args),
     Train(cmd::train::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Attach(a) => cmd::attach::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::GraphBench(a) => cmd::graph_bench::run(a),
         Command::IpcBench(a) => cmd::ipc_bench::run(a),
         Command::LearnerBench(a) => cmd::learner_bench::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),
+        Command::Status(a) => cmd::status::run(a),
         Command::Train(a) => cmd::train::run(a),
     }
 }

@@ -276,6 +276,14 @@ fn run(args: Args) -> anyhow::Result<()> {
                 weights_version,
             };
             let _ = episodes_pub.send_copy(report);
+            if !train {
+                println!(
+                    "episode {}: {} after {} steps, return {ret:.2} (weights v{weights_version})",
+                    obs.episode,
+                    outcome.as_str(),
+                    obs.step
+                );
+            }
             episodes_done += 1;
             current = Some((obs.episode, obs.step));
             pending = None;

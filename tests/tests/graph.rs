@@ -178,6 +178,45 @@ fn ctrl_c_stops_the_graph_cleanly() {
     let run = format!("e2e-ctrlc-{}", std::process::id());
     let child = start_graph(&dir, &run, "2", "1000000");
     std::thread::sleep(std::time::Duration::from_secs(3));
+
+    // While it runs: `launch status` lists its processes and figures...
+    let o = launch(&["status", "--run", &run]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    for role in ["sim", "learner", "actor0", "actor1", "launch"] {
+        assert!(out.contains(&format!("  {role} ")), "{role} missing: {out}");
+    }
+    assert!(out.contains("weights v"), "{out}");
+    // ... and `launch attach` adds an eval actor on a spare slot, which
+    // reports the episodes it drives.
+    let attached = std::process::Command::new(e2e_tests::binary("launch"))
+        .args([
+            "attach",
+            "--run",
+            &run,
+            "--runs",
+            dir.join("runs").to_str().unwrap(),
+            "--planner",
+            "dwa",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    signal(
+        "-INT",
+        &format!("planner-proc --run {run} --scenario room-10x15 --slot 2 "),
+    );
+    let a = attached.wait_with_output().unwrap();
+    assert!(a.status.success(), "{}", text(&a.stderr));
+    assert!(text(&a.stderr).contains("to slot 2"), "{}", text(&a.stderr));
+    assert!(
+        text(&a.stdout).contains("episode 0: "),
+        "{}",
+        text(&a.stdout)
+    );
+
     // SIGINT to the launcher alone (a terminal's Ctrl-C reaches the whole
     // group; the launcher must manage on its own as well).
     let ok = std::process::Command::new("kill")

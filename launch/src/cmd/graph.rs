@@ -121,6 +121,15 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(g.dir).with_context(|| format!("creating {}", g.dir.display()))?;
     let s = |x: &str| x.to_string();
     let run = g.run.to_string();
+    // What `launch attach` needs to join this graph.
+    super::write_atomic(
+        &g.dir.join("graph.toml"),
+        format!(
+            "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\n",
+            g.scenario, g.algorithm, g.actors
+        )
+        .as_bytes(),
+    )?;
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Outcome> {
         let log = |name: &str| {
@@ -139,7 +148,7 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
                 s("--scenario"),
                 s(g.scenario),
                 s("--slots"),
-                g.actors.to_string(),
+                (g.actors + common::graph::SPARE_SLOTS).to_string(),
             ],
             log("sim.log"),
         )?);

@@ -1,3 +1,4 @@
+pub mod attach;
 pub mod bench;
 pub mod graph;
 pub mod graph_bench;
@@ -5,6 +6,7 @@ pub mod ipc_bench;
 pub mod learner_bench;
 pub mod render;
 pub mod sim_bench;
+pub mod status;
 pub mod train;
 
 use anyhow::Context;

@@ -1,0 +1,85 @@
+//! `launch attach`: adds an actor to a running graph, on the simulator's
+//! first slot that no actor drives (a training graph keeps spare ones).
+//! It runs in the foreground until Ctrl-C; an eval actor prints each
+//! episode it drives, so it can watch the policy improve.
+//!
+//! ```text
+//! launch attach --run td3                       # a greedy TD3-DWA actor on the latest weights
+//! launch attach --run td3 --planner dwa
+//! launch attach --run td3 --mode train          # one more exploring actor
+//! ```
+
+use anyhow::Context;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The running graph's name.
+    #[arg(long)]
+    pub run: String,
+    /// Where runs live (the graph's `graph.toml` names its scenario).
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// dwa, teb, td3-dwa, dqn-dwa, td3, dqn or gap (eval); td3 or dqn (train).
+    #[arg(long, default_value = "td3-dwa")]
+    pub planner: String,
+    /// eval (greedy, reports episodes) or train (explores, sends
+    /// transitions).
+    #[arg(long, default_value = "eval")]
+    pub mode: String,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    common::graph::check_run_name(&args.run)?;
+    let meta = args.runs.join(&args.run).join("graph.toml");
+    let text = std::fs::read_to_string(&meta).with_context(|| {
+        format!(
+            "reading {} (is `{}` a graph started by launch train --actors?)",
+            meta.display(),
+            args.run
+        )
+    })?;
+    let table: toml::Table = text
+        .parse()
+        .with_context(|| format!("{}: not valid TOML", meta.display()))?;
+    let scenario = table
+        .get("scenario")
+        .and_then(|v| v.as_str())
+        .with_context(|| format!("{}: no `scenario`", meta.display()))?
+        .to_string();
+    let graph = common::graph::Graph::new(&args.run, "attach")?;
+    anyhow::ensure!(
+        graph.slot_exists(0),
+        "no simulator of run `{}` is running",
+        args.run
+    );
+    let slot = graph
+        .free_slot()?
+        .with_context(|| format!("every slot of run `{}` has an actor", args.run))?;
+    drop(graph);
+    let exe = std::env::current_exe()?.with_file_name("planner-proc");
+    let actor = 1000 + slot;
+    eprintln!(
+        "attaching an actor ({}, {}) to slot {slot} of run {}",
+        args.planner, args.mode, args.run
+    );
+    let status = std::process::Command::new(&exe)
+        .args([
+            "--run",
+            &args.run,
+            "--scenario",
+            &scenario,
+            "--slot",
+            &slot.to_string(),
+            "--actor",
+            &actor.to_string(),
+            "--planner",
+            &args.planner,
+            "--mode",
+            &args.mode,
+        ])
+        .status()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    anyhow::ensure!(status.success(), "the actor exited with {status}");
+    Ok(())
+}

@@ -1,0 +1,75 @@
+//! `launch status`: the graphs running on this machine: their processes
+//! (from iceoryx2's node registry) and the learner's latest figures.
+//!
+//! ```text
+//! launch status              # every run
+//! launch status --run td3
+//! ```
+
+use common::graph::{GRAPH_VERSION, Graph, live_nodes};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Only this run.
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let nodes: Vec<_> = live_nodes()
+        .into_iter()
+        .filter(|n| args.run.as_ref().is_none_or(|r| *r == n.run))
+        .filter(|n| n.role != "status")
+        .collect();
+    if nodes.is_empty() {
+        println!(
+            "no graph running{}",
+            args.run
+                .as_ref()
+                .map_or(String::new(), |r| format!(" under the name `{r}`"))
+        );
+        return Ok(());
+    }
+    let mut runs: Vec<&str> = nodes.iter().map(|n| n.run.as_str()).collect();
+    runs.dedup();
+    for run in runs {
+        println!("run {run}");
+        for n in nodes.iter().filter(|n| n.run == run) {
+            println!("  {:<12} pid {}", n.role, n.pid);
+        }
+        let graph = Graph::new(run, "status")?;
+        let stats = graph.stats()?;
+        let sub = stats
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
+        // The learner's latest figures arrive within a second (history 1,
+        // delivered when it next publishes).
+        let mut latest = None;
+        for _ in 0..60 {
+            while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("stats: {e:?}"))? {
+                if s.version == GRAPH_VERSION {
+                    latest = Some(*s);
+                }
+            }
+            if latest.is_some() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(25));
+        }
+        match latest {
+            Some(s) => println!(
+                "  learner: {} updates ({:.0}/s), replay {}, {} transitions ({:.0}/s), {} dropped, weights v{}",
+                s.updates,
+                s.updates_per_s,
+                s.replay,
+                s.transitions,
+                s.transitions_per_s,
+                s.dropped,
+                s.weights_version
+            ),
+            None => println!("  learner: no figures yet"),
+        }
+    }
+    Ok(())
+}
