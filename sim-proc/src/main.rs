@@ -32,6 +32,9 @@ struct Args {
     mode: String,
 }
 
+/// A driven slot without commands this long is freed.
+const SILENT: Duration = Duration::from_secs(10);
+
 fn main() {
     if let Err(e) = run(Args::parse()) {
         eprintln!("sim-proc: error: {e:#}");
@@ -70,7 +73,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         publisher
             .send_copy(*slot.observation())
             .map_err(|e| anyhow::anyhow!("slot {i}: {e:?}"))?;
-        slots.push((slot, publisher, subscriber, obs, cmd));
+        slots.push((slot, publisher, subscriber, obs, cmd, None::<Instant>));
     }
     eprintln!(
         "sim-proc: run {} serving {} slot(s) of {}",
@@ -81,7 +84,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut idle = 0u32;
     loop {
         let mut progressed = false;
-        for (i, (slot, publisher, subscriber, _, _)) in slots.iter_mut().enumerate() {
+        for (i, (slot, publisher, subscriber, _, _, last)) in slots.iter_mut().enumerate() {
             // Delivers the current observation (history 1) to an actor that
             // has just attached.
             let _ = publisher.update_connections();
@@ -93,6 +96,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     Ok(applied) => {
                         steps += 1;
                         progressed = true;
+                        *last = Some(Instant::now());
                         if applied.ended {
                             episodes += 1;
                             if let Some(end) = slot.take_terminal() {
@@ -105,6 +109,19 @@ fn run(args: Args) -> anyhow::Result<()> {
                     }
                     Err(_) => dropped += 1,
                 }
+            }
+        }
+        // A slot whose actor died or went silent: logged, and its episode
+        // restarted for whoever attaches next.
+        for (i, (slot, publisher, _, _, _, last)) in slots.iter_mut().enumerate() {
+            if last.is_some_and(|t| t.elapsed() >= SILENT) {
+                *last = None;
+                slot.restart()?;
+                let _ = publisher.send_copy(*slot.observation());
+                eprintln!(
+                    "sim-proc: slot {i}: no command for {} s; freed, episode restarted",
+                    SILENT.as_secs()
+                );
             }
         }
         if report.elapsed() >= Duration::from_secs(10) {

@@ -63,6 +63,15 @@ impl Slot {
         self.last_terminal.take()
     }
 
+    /// Abandons the current episode (its actor went away) and starts the
+    /// next.
+    pub fn restart(&mut self) -> Result<(), ScenarioError> {
+        self.env.reset()?;
+        self.obs = self.env.observation();
+        self.last_terminal = None;
+        Ok(())
+    }
+
     /// Applies `cmd` if it answers the current observation; on the end of
     /// an episode starts the next.
     pub fn apply(&mut self, cmd: &Command) -> Result<Result<Applied, Rejected>, ScenarioError> {
