@@ -256,11 +256,20 @@ fn two_runs_side_by_side_do_not_see_each_other() {
     assert!(oa.status.success(), "{}", text(&oa.stderr));
     assert!(ob.status.success(), "{}", text(&ob.stderr));
     // Each launcher counted its own actors' episodes only.
-    assert!(text(&oa.stderr).contains("episodes 40/40"));
-    assert!(text(&ob.stderr).contains("episodes 60/60"));
+    assert!(
+        text(&oa.stderr).contains("episodes 40/40"),
+        "{}",
+        text(&oa.stderr)
+    );
+    assert!(
+        text(&ob.stderr).contains("episodes 60/60"),
+        "{}",
+        text(&ob.stderr)
+    );
     let slots =
         |run: &str| std::fs::read_to_string(dir.join("runs").join(run).join("sim.log")).unwrap();
-    assert!(slots(&a).contains("serving 1 slot(s)") && slots(&b).contains("serving 2 slot(s)"));
+    // One and two actors, each with the 2 spare slots.
+    assert!(slots(&a).contains("serving 3 slot(s)") && slots(&b).contains("serving 4 slot(s)"));
     assert!(left_running(&a).is_empty() && left_running(&b).is_empty());
 }
 

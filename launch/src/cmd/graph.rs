@@ -278,6 +278,9 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
             if recent.len() > g.window {
                 recent.pop_front();
             }
+            if done >= g.episodes {
+                break;
+            }
         }
         while let Some(s) = stats
             .receive()
