@@ -112,7 +112,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         agent
             .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)
             .with_context(|| format!("{}", path.display()))?;
-        weights_version = h.weights_version;
+        // Versions published after the checkpoint (at most one per
+        // `publish_every` updates until the next checkpoint) may already be
+        // in the actors' hands: continue above them, so the next
+        // publication is newer than anything an actor holds.
+        weights_version = h.weights_version + args.checkpoint_every.div_ceil(args.publish_every) + 1;
         transitions = h.transitions;
         eprintln!(
             "learner-proc: resumed {} at {} updates, weights version {}",
