@@ -33,6 +33,9 @@ pub const MAX_ACTORS: usize = 64;
 /// actors attached later.
 pub const SPARE_SLOTS: usize = 2;
 
+/// Most slots of one simulator: the actors and the spare slots.
+pub const MAX_SLOTS: usize = MAX_ACTORS + SPARE_SLOTS;
+
 /// Most transitions in one batch.
 pub const MAX_BATCH: usize = 64;
 
@@ -92,7 +95,7 @@ pub struct EpisodeReport {
 }
 
 /// The learner's figures, published about once a second.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct LearnerStats {
     pub version: u32,
@@ -104,6 +107,25 @@ pub struct LearnerStats {
     /// Messages dropped as malformed.
     pub dropped: u64,
     pub weights_version: u64,
+    /// Transitions per second from each actor, by its index (an actor's
+    /// index is its slot).
+    pub per_actor: [f32; MAX_SLOTS],
+}
+
+impl Default for LearnerStats {
+    fn default() -> Self {
+        Self {
+            version: GRAPH_VERSION,
+            updates: 0,
+            updates_per_s: 0.0,
+            replay: 0,
+            transitions: 0,
+            transitions_per_s: 0.0,
+            dropped: 0,
+            weights_version: 0,
+            per_actor: [0.0; MAX_SLOTS],
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -322,7 +344,7 @@ impl Graph {
 
     /// The first slot the simulator serves that no actor drives.
     pub fn free_slot(&self) -> Result<Option<usize>, GraphError> {
-        for slot in 0..MAX_ACTORS + SPARE_SLOTS {
+        for slot in 0..MAX_SLOTS {
             if !self.slot_exists(slot) {
                 return Ok(None);
             }

@@ -116,7 +116,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         // `publish_every` updates until the next checkpoint) may already be
         // in the actors' hands: continue above them, so the next
         // publication is newer than anything an actor holds.
-        weights_version = h.weights_version + args.checkpoint_every.div_ceil(args.publish_every) + 1;
+        weights_version =
+            h.weights_version + args.checkpoint_every.div_ceil(args.publish_every) + 1;
         transitions = h.transitions;
         eprintln!(
             "learner-proc: resumed {} at {} updates, weights version {}",
@@ -175,6 +176,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let (mut dropped, mut last_updates, mut last_transitions) =
         (0u64, agent.updates(), transitions);
     let mut tick = Instant::now();
+    let mut per_actor = [0u64; common::graph::MAX_SLOTS];
     let header = |agent: &Agent, weights_version, transitions| Header {
         updates: agent.updates(),
         weights_version,
@@ -214,6 +216,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 transitions += 1;
                 received += 1;
             }
+            if let Some(n) = per_actor.get_mut(h.actor as usize) {
+                *n += h.count as u64;
+            }
         }
         let ready = memory.len() >= cfg.warmup.max(cfg.batch);
         if ready {
@@ -235,7 +240,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         if tick.elapsed() >= Duration::from_secs(1) {
             let secs = tick.elapsed().as_secs_f32();
-            let stats = LearnerStats {
+            let mut stats = LearnerStats {
                 version: GRAPH_VERSION,
                 updates: agent.updates(),
                 updates_per_s: (agent.updates() - last_updates) as f32 / secs,
@@ -244,7 +249,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                 transitions_per_s: (transitions - last_transitions) as f32 / secs,
                 dropped,
                 weights_version,
+                ..LearnerStats::default()
             };
+            for (rate, n) in stats.per_actor.iter_mut().zip(per_actor.iter_mut()) {
+                *rate = *n as f32 / secs;
+                *n = 0;
+            }
             let _ = stats_pub.send_copy(stats);
             (last_updates, last_transitions) = (agent.updates(), transitions);
             tick = Instant::now();

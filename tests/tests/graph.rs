@@ -187,6 +187,14 @@ fn ctrl_c_stops_the_graph_cleanly() {
         assert!(out.contains(&format!("  {role} ")), "{role} missing: {out}");
     }
     assert!(out.contains("weights v"), "{out}");
+    let per_actor = out
+        .lines()
+        .find(|l| l.contains("transitions/s per actor: "))
+        .unwrap_or_else(|| panic!("no per-actor rates: {out}"));
+    assert!(
+        per_actor.contains("actor0 ") && per_actor.contains("actor1 "),
+        "{out}"
+    );
     // ... and `launch attach` adds an eval actor on a spare slot, which
     // reports the episodes it drives.
     let attached = std::process::Command::new(e2e_tests::binary("launch"))

@@ -58,7 +58,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("every slot of run `{}` has an actor", args.run))?;
     drop(graph);
     let exe = std::env::current_exe()?.with_file_name("planner-proc");
-    let actor = 1000 + slot;
+    // An actor's index is its slot: unique within the graph.
+    let actor = slot;
     eprintln!(
         "attaching an actor ({}, {}) to slot {slot} of run {}",
         args.planner, args.mode, args.run

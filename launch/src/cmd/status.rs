@@ -70,6 +70,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ),
             None => println!("  learner: no figures yet"),
         }
+        if let Some(s) = latest {
+            let rates: Vec<String> = s
+                .per_actor
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| **r > 0.0)
+                .map(|(i, r)| format!("actor{i} {r:.0}"))
+                .collect();
+            if !rates.is_empty() {
+                println!("  transitions/s per actor: {}", rates.join(", "));
+            }
+        }
     }
     Ok(())
 }
