@@ -20,7 +20,7 @@
 //! hundreds of MB): a resumed run refills it through `warmup` first.
 
 use common::config::ScenarioConfig;
-use common::encoding::{EncodingConfig, action_to_twist, encode};
+use common::encoding::{EncodingConfig, action_to_twist};
 use common::kinematics::Twist;
 use common::msg::{Observation, Outcome};
 use common::planner_config::PathConfig;
@@ -35,7 +35,7 @@ use common::encoding::ActionGrid;
 use common::nets::{PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_to_bytes};
 
 pub use planner_proc::actor::Transition;
-use planner_proc::actor::{Explorer, NStep, episode_rng, epsilon_schedule};
+use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::replay::{PrioritizedReplay, beta_at};
@@ -495,19 +495,12 @@ impl Trainer {
 
     /// The encoded state of `obs`.
     pub fn state(&self, obs: &Observation, route: &Route) -> Vec<f32> {
-        let mut out = vec![0.0; self.cfg.encoding.dims()];
-        let carrot = obs.pose.to_local(route.carrot(obs.pose.position()));
-        let limits = self.env.config().robot.limits();
-        encode(
+        encode_observation(
             &self.cfg.encoding,
-            &limits,
-            obs.scan.points(),
-            obs.scan.range_max,
-            obs.velocity,
-            carrot,
-            &mut out,
-        );
-        out
+            &self.env.config().robot.limits(),
+            obs,
+            route,
+        )
     }
 
     /// The action for `state`: random with probability epsilon, else the

@@ -8,8 +8,13 @@
 //! - [`epsilon_schedule`] (the paper's: a start, a decay per episode, a
 //!   floor) and [`apex_epsilon`] (Ape-X's constant epsilon per actor).
 //! - [`NStep`]: single steps in, n-step [`Transition`]s out.
+//! - [`encode_observation`]: the observation as the policy sees it.
 
-use common::encoding::ActionGrid;
+use common::encoding::{ActionGrid, EncodingConfig, encode};
+use common::kinematics::VelocityLimits;
+use common::msg::Observation;
+
+use crate::global::Route;
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
@@ -77,6 +82,29 @@ impl NStep {
             None => {}
         }
     }
+}
+
+/// The encoded state of `obs` steering for the carrot on `route`: what a
+/// training policy sees, in the one-process trainer and in the graph's
+/// actors alike.
+pub fn encode_observation(
+    enc: &EncodingConfig,
+    limits: &VelocityLimits,
+    obs: &Observation,
+    route: &Route,
+) -> Vec<f32> {
+    let mut out = vec![0.0; enc.dims()];
+    let carrot = obs.pose.to_local(route.carrot(obs.pose.position()));
+    encode(
+        enc,
+        limits,
+        obs.scan.points(),
+        obs.scan.range_max,
+        obs.velocity,
+        carrot,
+        &mut out,
+    );
+    out
 }
 
 /// How an exploring actor chooses its action.

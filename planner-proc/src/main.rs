@@ -14,13 +14,13 @@
 use anyhow::{Context, bail};
 use clap::Parser;
 use common::config::ScenarioConfig;
-use common::encoding::{action_to_twist, encode};
+use common::encoding::action_to_twist;
 use common::graph::{EpisodeReport, GRAPH_VERSION, Graph, MAX_BATCH, TransitionHeader};
 use common::msg::{Command, Observation, Outcome};
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use planner_proc::actor::{
-    Explorer, NStep, Transition, apex_epsilon, episode_rng, epsilon_schedule,
+    Explorer, NStep, Transition, apex_epsilon, encode_observation, episode_rng, epsilon_schedule,
 };
 use planner_proc::dwa::Dwa;
 use planner_proc::gap::GapFollower;
@@ -246,10 +246,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         if current.is_some_and(|(e, _)| e == obs.episode) {
             ret += obs.reward;
         }
-        let state = route
-            .as_ref()
-            .map(|r| encode_state(&obs, r, &policy, &limits));
-        if let (true, Some((s, a)), Some(next)) = (train, pending.take(), state.clone())
+        // The encoded observation: the end of the pending transition and,
+        // within the same episode, the start of the next one.
+        let mut state = if train {
+            route
+                .as_ref()
+                .map(|r| encode_state(&obs, r, &policy, &limits))
+        } else {
+            None
+        };
+        if let (Some((s, a)), Some(next)) = (pending.take(), state.as_ref())
             && current.is_some_and(|(e, _)| e == obs.episode)
         {
             let end = outcome
@@ -298,6 +304,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 goal: scenario.goal,
             };
             route = Route::for_episode(&start, cfg.robot.radius, &pcfg.path).ok();
+            state = None; // encoded with the last episode's route
             if !train {
                 planner = Some(make(&args.planner, &cfg, policy.clone())?);
             }
@@ -317,7 +324,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             let (Some(p), Some(r)) = (policy.as_ref(), route.as_ref()) else {
                 continue;
             };
-            let s = encode_state(&obs, r, &policy, &limits);
+            let s = match state.take() {
+                Some(s) => s,
+                None => encode_state(&obs, r, &policy, &limits),
+            };
             let explorer = Explorer {
                 epsilon,
                 action_noise: args.action_noise,
@@ -343,7 +353,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let publisher = match &transitions_pub {
                 Some(p) => p,
                 None => {
-                    let len = args.batch * (2 * state.as_ref().map_or(0, Vec::len) + 4);
+                    let len = args.batch * (2 * outgoing[0].state.len() + 4);
                     transitions_pub = Some(
                         transitions_service
                             .publisher_builder()
@@ -394,20 +404,8 @@ fn encode_state(
     policy: &Option<Policy>,
     limits: &common::kinematics::VelocityLimits,
 ) -> Vec<f32> {
-    let enc = policy
-        .as_ref()
-        .map(|p| p.header.encoding.clone())
-        .unwrap_or_default();
-    let mut out = vec![0.0; enc.dims()];
-    let carrot = obs.pose.to_local(route.carrot(obs.pose.position()));
-    encode(
-        &enc,
-        limits,
-        obs.scan.points(),
-        obs.scan.range_max,
-        obs.velocity,
-        carrot,
-        &mut out,
-    );
-    out
+    match policy {
+        Some(p) => encode_observation(&p.header.encoding, limits, obs, route),
+        None => encode_observation(&Default::default(), limits, obs, route),
+    }
 }
