@@ -133,6 +133,20 @@ impl QNet {
     }
 }
 
+/// The index of the largest of each row of `q` (`[rows, n]`).
+pub fn argmax_rows(q: &[f32], n: usize) -> Vec<usize> {
+    q.chunks(n.max(1))
+        .map(|row| {
+            row.iter()
+                .enumerate()
+                .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
+                    if v > bv { (i, v) } else { (bi, bv) }
+                })
+                .0
+        })
+        .collect()
+}
+
 /// Module -> burnpack byte blob (parameter paths, ids and data).
 pub fn module_to_bytes<M: Module>(m: &M) -> Result<Vec<u8>, WeightsError> {
     let bytes: Bytes = m

@@ -15,6 +15,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use common::encoding::ActionGrid;
+pub use common::nets::argmax_rows;
 use common::nets::{
     QNet, WeightsError, materialize, module_from_bytes, module_to_bytes, seeded_init, tensor2,
     to_vec,
@@ -80,20 +81,6 @@ impl std::fmt::Debug for Dqn {
             .field("updates", &self.updates)
             .finish()
     }
-}
-
-/// The index of the largest of each row of `q` (`[rows, n]`).
-pub fn argmax_rows(q: &[f32], n: usize) -> Vec<usize> {
-    q.chunks(n.max(1))
-        .map(|row| {
-            row.iter()
-                .enumerate()
-                .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
-                    if v > bv { (i, v) } else { (bi, bv) }
-                })
-                .0
-        })
-        .collect()
 }
 
 impl Dqn {

@@ -23,8 +23,8 @@ use common::config::RobotConfig;
 use common::encoding::{action_to_twist, encode};
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc};
 use common::msg::Observation;
-use common::nets::to_vec;
 use common::nets::{PolicyHeader, PolicyKind, PolicyNet, WeightsError, policy_from_bytes, tensor2};
+use common::nets::{argmax_rows, to_vec};
 use common::planner_config::{PathConfig, PlannerConfig};
 
 use crate::global::Route;
@@ -73,14 +73,7 @@ impl Policy {
             }
             PolicyNet::Dqn(q, grid) => {
                 let q = to_vec(q.forward(x));
-                let best = q
-                    .iter()
-                    .enumerate()
-                    .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
-                        if v > bv { (i, v) } else { (bi, bv) }
-                    })
-                    .0;
-                grid.action(best)
+                grid.action(argmax_rows(&q, q.len())[0])
             }
         }
     }

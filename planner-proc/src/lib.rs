@@ -91,6 +91,55 @@ pub enum PlanError {
     Path(#[from] global::PathError),
 }
 
+/// The planners [`by_name`] builds.
+pub const PLANNERS: [&str; 7] = ["dwa", "teb", "dqn-dwa", "td3-dwa", "td3", "dqn", "gap"];
+
+/// The kind of trained policy planner `name` runs, if it runs one.
+pub fn policy_kind(name: &str) -> Option<common::nets::PolicyKind> {
+    use common::nets::PolicyKind;
+    match name {
+        "td3-dwa" | "td3" => Some(PolicyKind::Td3),
+        "dqn-dwa" | "dqn" => Some(PolicyKind::Dqn),
+        _ => None,
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MakeError {
+    #[error("unknown planner `{name}` (known: {known})", known = PLANNERS.join(", "))]
+    Unknown { name: String },
+    #[error("planner `{name}` needs a trained policy")]
+    NoPolicy { name: String },
+}
+
+/// Planner `name` (one of [`PLANNERS`]) for `robot` at control period
+/// `dt`; the learned ones run `policy`.
+pub fn by_name(
+    name: &str,
+    robot: &common::config::RobotConfig,
+    dt: f32,
+    cfg: &common::planner_config::PlannerConfig,
+    policy: Option<learned::Policy>,
+) -> Result<Box<dyn Planner>, MakeError> {
+    let need = |p: Option<learned::Policy>| {
+        p.ok_or_else(|| MakeError::NoPolicy {
+            name: name.to_string(),
+        })
+    };
+    Ok(match name {
+        "dwa" => Box::new(dwa::Dwa::new(robot, dt, cfg)),
+        "teb" => Box::new(teb::Teb::new(robot, dt, cfg)),
+        "gap" => Box::new(gap::GapFollower::new(robot)),
+        "td3-dwa" | "dqn-dwa" => Box::new(dwa::Dwa::with_policy(robot, dt, cfg, need(policy)?)),
+        "td3" | "dqn" => Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?)),
+        other => {
+            return Err(MakeError::Unknown {
+                name: other.to_string(),
+            });
+        }
+    })
+}
+
 /// A local planner.
 pub trait Planner {
     /// A short name for tables and logs, e.g. `"dwa"`.

@@ -22,11 +22,8 @@ use common::planner_config::PlannerConfig;
 use planner_proc::actor::{
     Explorer, NStep, Transition, apex_epsilon, encode_observation, episode_rng, epsilon_schedule,
 };
-use planner_proc::dwa::Dwa;
-use planner_proc::gap::GapFollower;
 use planner_proc::global::Route;
-use planner_proc::learned::{Policy, PolicyPlanner};
-use planner_proc::teb::Teb;
+use planner_proc::learned::Policy;
 use planner_proc::{EpisodeStart, Planner};
 use sim_proc::env::{Env, Mode};
 use sim_proc::slot::slot_config;
@@ -87,24 +84,6 @@ fn main() {
     }
 }
 
-/// The planner an eval actor runs.
-fn make(
-    name: &str,
-    cfg: &ScenarioConfig,
-    policy: Option<Policy>,
-) -> anyhow::Result<Box<dyn Planner>> {
-    let (robot, dt, pcfg) = (&cfg.robot, cfg.episode.dt, PlannerConfig::default());
-    let need = |p: Option<Policy>| p.context("no weights yet for a learned planner");
-    Ok(match name {
-        "dwa" => Box::new(Dwa::new(robot, dt, &pcfg)),
-        "teb" => Box::new(Teb::new(robot, dt, &pcfg)),
-        "gap" => Box::new(GapFollower::new(robot)),
-        "td3-dwa" | "dqn-dwa" => Box::new(Dwa::with_policy(robot, dt, &pcfg, need(policy)?)),
-        "td3" | "dqn" => Box::new(PolicyPlanner::new(robot, dt, &pcfg, need(policy)?)),
-        other => bail!("--planner {other:?}: expected dwa, teb, td3-dwa, dqn-dwa, td3, dqn or gap"),
-    })
-}
-
 fn run(args: Args) -> anyhow::Result<()> {
     let train = match args.mode.as_str() {
         "train" => true,
@@ -130,12 +109,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     } else {
         Mode::Eval(cfg.seeds.eval_seeds())
     };
-    let learned = args.planner != "dwa" && args.planner != "teb" && args.planner != "gap";
-    let want_kind = if args.planner.starts_with("dqn") {
-        PolicyKind::Dqn
-    } else {
-        PolicyKind::Td3
-    };
+    let learned = planner_proc::policy_kind(&args.planner).is_some();
+    let want_kind = planner_proc::policy_kind(&args.planner).unwrap_or(PolicyKind::Td3);
 
     let graph = Graph::new(&args.run, &format!("actor{}", args.actor))?;
     let obs_service = graph.obs(args.slot)?;
@@ -306,7 +281,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             route = Route::for_episode(&start, cfg.robot.radius, &pcfg.path).ok();
             state = None; // encoded with the last episode's route
             if !train {
-                planner = Some(make(&args.planner, &cfg, policy.clone())?);
+                planner = Some(planner_proc::by_name(
+                    &args.planner,
+                    &cfg.robot,
+                    cfg.episode.dt,
+                    &pcfg,
+                    policy.clone(),
+                )?);
             }
             if let Some(p) = planner.as_mut() {
                 let _ = p.reset(&start);

@@ -7,21 +7,16 @@
 //! launch bench --scenario my-room.toml --seed-start 5000
 //! ```
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use common::config::ScenarioConfig;
+use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use planner_proc::Planner;
-use planner_proc::dwa::Dwa;
 use planner_proc::eval::{EvalOutcome, Summary, evaluate};
-use planner_proc::gap::GapFollower;
-use planner_proc::learned::{Policy, PolicyPlanner};
-use planner_proc::teb::Teb;
+use planner_proc::learned::Policy;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// The planners `--planners` knows.
-pub const PLANNERS: [&str; 7] = ["dwa", "teb", "dqn-dwa", "td3-dwa", "td3", "dqn", "gap"];
 
 /// The shipped weights: `td3.policy` and `dqn.policy` (see README).
 pub fn default_weights() -> PathBuf {
@@ -60,8 +55,8 @@ impl WeightsArgs {
             format!("loading the {algorithm} policy (train one with `launch train --algorithm {algorithm}`)")
         })?;
         let kind = match policy.kind() {
-            common::nets::PolicyKind::Td3 => "td3",
-            common::nets::PolicyKind::Dqn => "dqn",
+            PolicyKind::Td3 => "td3",
+            PolicyKind::Dqn => "dqn",
         };
         anyhow::ensure!(
             kind == algorithm,
@@ -115,17 +110,18 @@ pub fn make(
     pcfg: &PlannerConfig,
     weights: &WeightsArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
-    let (robot, dt) = (&cfg.robot, cfg.episode.dt);
-    Ok(match name {
-        "dwa" => Box::new(Dwa::new(robot, dt, pcfg)),
-        "td3-dwa" => Box::new(Dwa::with_policy(robot, dt, pcfg, weights.load("td3")?)),
-        "dqn-dwa" => Box::new(Dwa::with_policy(robot, dt, pcfg, weights.load("dqn")?)),
-        "td3" => Box::new(PolicyPlanner::new(robot, dt, pcfg, weights.load("td3")?)),
-        "dqn" => Box::new(PolicyPlanner::new(robot, dt, pcfg, weights.load("dqn")?)),
-        "teb" => Box::new(Teb::new(&cfg.robot, cfg.episode.dt, pcfg)),
-        "gap" => Box::new(GapFollower::new(&cfg.robot)),
-        other => bail!("unknown planner `{other}` (known: {})", PLANNERS.join(", ")),
-    })
+    let policy = match planner_proc::policy_kind(name) {
+        Some(PolicyKind::Td3) => Some(weights.load("td3")?),
+        Some(PolicyKind::Dqn) => Some(weights.load("dqn")?),
+        None => None,
+    };
+    Ok(planner_proc::by_name(
+        name,
+        &cfg.robot,
+        cfg.episode.dt,
+        pcfg,
+        policy,
+    )?)
 }
 
 fn fmt(x: f32, digits: usize) -> String {
