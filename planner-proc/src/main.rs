@@ -238,7 +238,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .then_some(matches!(outcome, Outcome::Goal | Outcome::Collision));
             nstep.push(
                 (s, a, obs.reward),
-                &next,
+                next,
                 args.n_step,
                 args.gamma,
                 end,
