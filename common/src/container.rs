@@ -145,6 +145,44 @@ pub fn read<H: DeserializeOwned>(
     Ok((envelope.header, sections))
 }
 
+/// A file that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("{action} {path}: {source}")]
+pub struct FileError {
+    pub action: &'static str,
+    pub path: std::path::PathBuf,
+    pub source: std::io::Error,
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and
+/// a rename, so a reader never sees half a file; creates the folder. Every
+/// checkpoint, policy, log and result file goes through here.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
+    let fail = |action, path: &std::path::Path| {
+        let path = path.to_path_buf();
+        move |source| FileError {
+            action,
+            path,
+            source,
+        }
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(fail("creating", dir))?;
+    }
+    let name = path.file_name().ok_or_else(|| FileError {
+        action: "writing",
+        path: path.to_path_buf(),
+        source: std::io::Error::other("not a file path"),
+    })?;
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    std::fs::write(&tmp, bytes).map_err(fail("writing", &tmp))?;
+    std::fs::rename(&tmp, path).map_err(fail("renaming to", path))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -66,22 +66,9 @@ fn main() {
     }
 }
 
-fn save(path: &PathBuf, agent: &Agent, header: &Header) -> anyhow::Result<()> {
-    let blobs = agent.blobs()?;
-    let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
-    let sections: Vec<(&str, &[u8])> = names
-        .iter()
-        .zip(&blobs)
-        .map(|(n, b)| (n.as_str(), b.as_slice()))
-        .collect();
-    let bytes = common::container::write("learner", header, &sections)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+fn save(path: &std::path::Path, agent: &Agent, header: &Header) -> anyhow::Result<()> {
+    let bytes = agent.to_container("learner", header)?;
+    Ok(common::container::write_atomic(path, &bytes)?)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -283,9 +270,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 agent.updates()
             ),
         )?;
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+        common::container::write_atomic(path, &bytes)?;
     }
     eprintln!(
         "learner-proc: stopped at {} updates, {transitions} transitions, weights version {weights_version}, {dropped} batches dropped",

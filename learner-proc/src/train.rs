@@ -364,6 +364,24 @@ impl Agent {
         Ok(policy_to_bytes(&header, &weights)?)
     }
 
+    /// A container of `kind` (see [`common::container`]) holding `header`
+    /// and every network and optimiser: a checkpoint.
+    pub fn to_container<H: Serialize>(
+        &self,
+        kind: &str,
+        header: &H,
+    ) -> Result<Vec<u8>, TrainError> {
+        let blobs = self.blobs()?;
+        let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
+        let sections: Vec<(&str, &[u8])> = names
+            .iter()
+            .zip(&blobs)
+            .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .collect();
+        common::container::write(kind, header, &sections)
+            .map_err(|e| TrainError::Checkpoint(e.to_string()))
+    }
+
     /// Every network and optimiser as bytes (see [`Agent::restore`]).
     pub fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
         match self {
@@ -460,15 +478,7 @@ impl Trainer {
             train: self.cfg.clone(),
             scenario: self.env.config().clone(),
         };
-        let blobs = self.agent.blobs()?;
-        let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
-        let sections: Vec<(&str, &[u8])> = names
-            .iter()
-            .zip(&blobs)
-            .map(|(n, b)| (n.as_str(), b.as_slice()))
-            .collect();
-        common::container::write("checkpoint", &header, &sections)
-            .map_err(|e| TrainError::Checkpoint(e.to_string()))
+        self.agent.to_container("checkpoint", &header)
     }
 
     /// A trainer that continues the run `bytes` was checkpointed from,
@@ -862,15 +872,15 @@ mod tests {
         assert!(matches!(b.agent, Agent::Dqn(_)));
     }
 
-    /// TD3 learns to drive to a goal in an empty room: from near 0 to
-    /// above 0.9 greedy success within a fixed budget (fixed seeds).
-    #[test]
-    fn learns_to_reach_goals_in_an_empty_room() {
-        let mut t = Trainer::new(empty_room(), small()).unwrap();
+    /// Trains on the empty room for at most `budget` episodes, evaluating
+    /// greedily on 20 seeds every 25; asserts success goes from below 0.3
+    /// to above 0.9.
+    fn learns_the_empty_room(cfg: TrainConfig, budget: usize) {
+        let mut t = Trainer::new(empty_room(), cfg).unwrap();
         let seeds: Vec<u64> = (0..20).collect();
         let before = t.evaluate(&seeds).unwrap();
         let mut best = 0.0f32;
-        for k in 0..300 {
+        for k in 0..budget {
             t.episode().unwrap();
             if k % 25 == 24 {
                 best = best.max(t.evaluate(&seeds).unwrap());
@@ -887,30 +897,19 @@ mod tests {
         );
     }
 
+    /// TD3 learns to drive to a goal in an empty room: from near 0 to
+    /// above 0.9 greedy success within a fixed budget (fixed seeds).
+    #[test]
+    fn learns_to_reach_goals_in_an_empty_room() {
+        learns_the_empty_room(small(), 300);
+    }
+
     /// So does the DQN, acting on the 5 x 7 grid of the window.
     #[test]
     fn dqn_learns_to_reach_goals_in_an_empty_room() {
         let mut cfg = small();
         cfg.algorithm = Algorithm::Dqn;
         cfg.dqn.hidden = 64;
-        let mut t = Trainer::new(empty_room(), cfg).unwrap();
-        let seeds: Vec<u64> = (0..20).collect();
-        let before = t.evaluate(&seeds).unwrap();
-        let mut best = 0.0f32;
-        for k in 0..400 {
-            t.episode().unwrap();
-            if k % 25 == 24 {
-                best = best.max(t.evaluate(&seeds).unwrap());
-                if best > 0.9 {
-                    break;
-                }
-            }
-        }
-        assert!(before < 0.3, "untrained success {before}");
-        assert!(
-            best > 0.9,
-            "success {best} after {} episodes",
-            t.episodes_done()
-        );
+        learns_the_empty_room(cfg, 400);
     }
 }
