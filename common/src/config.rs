@@ -434,6 +434,53 @@ impl RobotConfig {
     }
 }
 
+/// Reads a list of seeds as written on a command line: comma-separated
+/// seeds and half-open ranges, e.g. `0..100` or `3,7,1000..1010`.
+pub fn parse_seeds(spec: &str) -> Result<Vec<u64>, String> {
+    let mut seeds = Vec::new();
+    for item in spec.split(',').map(str::trim) {
+        let num = |t: &str| {
+            t.trim()
+                .parse::<u64>()
+                .map_err(|_| format!("seed list {spec:?}: {t:?} is not a seed"))
+        };
+        match item.split_once("..") {
+            Some((a, b)) => {
+                let (a, b) = (num(a)?, num(b)?);
+                if a >= b {
+                    return Err(format!("seed list {spec:?}: range {item} is empty"));
+                }
+                if b - a > 1_000_000 {
+                    return Err(format!("seed list {spec:?}: range {item} is too long"));
+                }
+                seeds.extend(a..b);
+            }
+            None => seeds.push(num(item)?),
+        }
+    }
+    Ok(seeds)
+}
+
+/// Writes `seeds` so that [`parse_seeds`] reads them back: runs of
+/// consecutive seeds as ranges.
+pub fn format_seeds(seeds: &[u64]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < seeds.len() {
+        let mut j = i;
+        while j + 1 < seeds.len() && seeds[j].checked_add(1) == Some(seeds[j + 1]) {
+            j += 1;
+        }
+        parts.push(if j > i {
+            format!("{}..{}", seeds[i], seeds[j] + 1)
+        } else {
+            seeds[i].to_string()
+        });
+        i = j + 1;
+    }
+    parts.join(",")
+}
+
 impl SeedConfig {
     /// The evaluation seeds, in order.
     pub fn eval_seeds(&self) -> Vec<u64> {
@@ -889,6 +936,29 @@ mod tests {
         assert!(e.contains("lidar.dropout"), "{e}");
         let e = parse("[room]\nwidth = nan\n").unwrap_err().to_string();
         assert!(e.contains("room.width"), "{e}");
+    }
+
+    #[test]
+    fn seed_lists_round_trip() {
+        for seeds in [
+            vec![0, 1, 2, 3],
+            vec![7],
+            vec![3, 7, 1000, 1001, 1002, 5],
+            vec![],
+        ] {
+            let spec = format_seeds(&seeds);
+            if seeds.is_empty() {
+                assert_eq!(spec, "");
+                continue;
+            }
+            assert_eq!(parse_seeds(&spec).unwrap(), seeds, "{spec}");
+        }
+        assert_eq!(format_seeds(&[0, 1, 2, 9]), "0..3,9");
+        assert_eq!(parse_seeds(" 4 , 0..2").unwrap(), vec![4, 0, 1]);
+        for bad in ["", "x", "5..5", "3..1", "1..2..3", "-1", "0..99999999"] {
+            let e = parse_seeds(bad).unwrap_err();
+            assert!(e.contains("seed list"), "{bad}: {e}");
+        }
     }
 
     #[test]

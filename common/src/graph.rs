@@ -10,6 +10,8 @@
 //! td3dwa/<run>/weights          [u8] + WeightsHeader         learner -> actors (history 1: the latest at once)
 //! td3dwa/<run>/episodes         EpisodeReport                actors -> launch
 //! td3dwa/<run>/stats            LearnerStats                 learner -> launch (history 1)
+//! td3dwa/<run>/results          EpisodeSummary               sim -> launch    (every finished episode, its metrics)
+//! td3dwa/<run>/plans            [f32] + PlanHeader           eval actors -> launch (an episode's planning times, ms)
 //! ```
 //!
 //! A transition on the wire is `state (obs_dim), action (2), reward,
@@ -92,6 +94,39 @@ pub struct EpisodeReport {
     pub return_: f32,
     pub epsilon: f32,
     pub weights_version: u64,
+}
+
+/// A finished episode of one slot as the simulator measured it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct EpisodeSummary {
+    pub version: u32,
+    pub slot: u32,
+    pub episode: u64,
+    /// The evaluation seed when `eval` is 1.
+    pub eval_seed: u64,
+    pub eval: u32,
+    /// [`crate::msg::Outcome`] as its code.
+    pub outcome: u32,
+    pub steps: u32,
+    pub time_s: f32,
+    pub path_m: f32,
+    pub min_clearance_m: f32,
+    pub start_clearance_m: f32,
+    pub jerk: f32,
+    pub return_: f32,
+    pub clamped_commands: u32,
+}
+
+/// The planning times of one episode of one slot.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct PlanHeader {
+    pub version: u32,
+    pub slot: u32,
+    pub episode: u64,
+    /// The episode found no global path: nothing was planned.
+    pub no_path: u32,
 }
 
 /// The learner's figures, published about once a second.
@@ -325,6 +360,33 @@ impl Graph {
             .subscriber_max_buffer_size(4)
             .max_publishers(1)
             .max_subscribers(4)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn results(&self) -> Result<PubSub<ipc::Service, EpisodeSummary, ()>, GraphError> {
+        let name = self.name("results")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<EpisodeSummary>()
+            .subscriber_max_buffer_size(1024)
+            .max_publishers(1)
+            .max_subscribers(4)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn plans(&self) -> Result<PubSub<ipc::Service, [f32], PlanHeader>, GraphError> {
+        let name = self.name("plans")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<PlanHeader>()
+            .subscriber_max_buffer_size(256)
+            .max_publishers(MAX_SLOTS)
+            .max_subscribers(2)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))

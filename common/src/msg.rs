@@ -11,7 +11,7 @@ pub use sim_to_planner::{Observation, Outcome, PedestrianObs, Scan};
 
 /// Bumped whenever a message layout changes; a receiver drops messages of
 /// any other version.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Capacity of a scan: the most beams a LiDAR may have.
 pub const MAX_BEAMS: usize = 1024;
@@ -98,6 +98,12 @@ pub mod sim_to_planner {
         pub step: u32,
         /// Reward for the step that led here (0 after a reset).
         pub reward: f32,
+        /// The evaluation seed of the episode when `eval` is 1. With it, or
+        /// with `episode` and the slot's training seeds when `eval` is 0, a
+        /// planner in another process rebuilds the episode's static map.
+        pub eval_seed: u64,
+        /// 1 for an evaluation episode, 0 for a training one.
+        pub eval: u32,
         pub pose: Pose2,
         pub velocity: Twist,
         pub goal: Point2,
@@ -149,6 +155,8 @@ pub mod sim_to_planner {
                 episode: 0,
                 step: 0,
                 reward: 0.0,
+                eval_seed: 0,
+                eval: 0,
                 pose: Pose2::new(0.0, 0.0, 0.0),
                 velocity: Twist::new(0.0, 0.0),
                 goal: Point2::new(0.0, 0.0),

@@ -7,7 +7,7 @@ use serde::Serialize;
 use std::time::Instant;
 
 use crate::{EpisodeStart, PlanError, Planner};
-use sim_proc::env::Env;
+use sim_proc::env::{Env, EpisodeMetrics};
 use sim_proc::scenario::ScenarioError;
 
 /// How an evaluated episode ended.
@@ -87,56 +87,88 @@ pub fn run_episode(
         start: s.start,
         goal: s.goal,
     };
-    let mut result = EpisodeResult {
-        seed,
-        outcome: EvalOutcome::NoPath,
-        steps: 0,
-        time_s: 0.0,
-        path_m: 0.0,
-        min_clearance_m: env.metrics().min_clearance_m,
-        jerk: 0.0,
-        plan_ms: Vec::new(),
-    };
+    let mut result = EpisodeResult::no_path(seed, env.metrics().start_clearance_m);
     match planner.reset(&start) {
         Ok(()) => {}
         Err(PlanError::Path(_)) => return Ok(result),
     }
-    let dt = cfg.episode.dt;
-    let (mut v_prev, mut a_prev) = (0.0f32, 0.0f32);
-    let mut jerk_sum = 0.0f32;
     while !env.outcome().is_terminal() {
         let obs = env.observation();
         let t0 = Instant::now();
         let cmd = planner.plan(&obs);
         result.plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
-        let out = env.step(cmd).map_err(|source| EvalError::Step {
+        env.step(cmd).map_err(|source| EvalError::Step {
             planner: planner.name().to_string(),
             seed,
             step: env.step_count(),
             source,
         })?;
-        let a = (out.applied.v - v_prev) / dt;
-        if env.step_count() > 1 {
-            jerk_sum += ((a - a_prev) / dt).abs();
-        }
-        (v_prev, a_prev) = (out.applied.v, a);
     }
-    let m = env.metrics();
-    result.outcome = match m.outcome {
-        Outcome::Goal => EvalOutcome::Goal,
-        Outcome::Collision => EvalOutcome::Collision,
-        Outcome::Timeout | Outcome::Running => EvalOutcome::Timeout,
-    };
-    result.steps = m.steps;
-    result.time_s = m.time_s;
-    result.path_m = m.path_length_m;
-    result.min_clearance_m = m.min_clearance_m;
-    result.jerk = if m.steps > 1 {
-        jerk_sum / (m.steps - 1) as f32
-    } else {
-        0.0
-    };
-    Ok(result)
+    Ok(EpisodeResult::driven(seed, env.metrics(), result.plan_ms))
+}
+
+impl EpisodeResult {
+    /// The result of a driven episode from the simulator's metrics and
+    /// the planner's times (the graph's `launch bench` joins the two from
+    /// different processes).
+    pub fn driven(seed: u64, m: &EpisodeMetrics, plan_ms: Vec<f32>) -> Self {
+        Self {
+            seed,
+            outcome: match m.outcome {
+                Outcome::Goal => EvalOutcome::Goal,
+                Outcome::Collision => EvalOutcome::Collision,
+                Outcome::Timeout | Outcome::Running => EvalOutcome::Timeout,
+            },
+            steps: m.steps,
+            time_s: m.time_s,
+            path_m: m.path_length_m,
+            min_clearance_m: m.min_clearance_m,
+            jerk: m.jerk,
+            plan_ms,
+        }
+    }
+
+    /// The result of an episode of the process graph: the simulator's
+    /// summary and the actor's planning times. `None` for a summary of no
+    /// known outcome.
+    pub fn from_graph(
+        seed: u64,
+        s: &common::graph::EpisodeSummary,
+        no_path: bool,
+        plan_ms: Vec<f32>,
+    ) -> Option<Self> {
+        if no_path {
+            return Some(Self::no_path(seed, s.start_clearance_m));
+        }
+        let m = EpisodeMetrics {
+            episode: s.episode,
+            outcome: Outcome::from_code(s.outcome)?,
+            steps: s.steps,
+            time_s: s.time_s,
+            path_length_m: s.path_m,
+            min_clearance_m: s.min_clearance_m,
+            clamped_commands: s.clamped_commands,
+            return_: s.return_,
+            start_clearance_m: s.start_clearance_m,
+            eval_seed: Some(seed),
+            jerk: s.jerk,
+        };
+        Some(Self::driven(seed, &m, plan_ms))
+    }
+
+    /// An episode whose planner found no global path: not driven.
+    pub fn no_path(seed: u64, min_clearance_m: f32) -> Self {
+        Self {
+            seed,
+            outcome: EvalOutcome::NoPath,
+            steps: 0,
+            time_s: 0.0,
+            path_m: 0.0,
+            min_clearance_m,
+            jerk: 0.0,
+            plan_ms: Vec::new(),
+        }
+    }
 }
 
 /// Runs every seed; `progress` is called after each episode.

@@ -52,6 +52,9 @@ struct Args {
     /// A policy file instead of the graph's published weights (eval).
     #[arg(long)]
     weights: Option<std::path::PathBuf>,
+    /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
+    #[arg(long)]
+    planner_config: Option<std::path::PathBuf>,
     /// Training exploration: `paper` (1.0 x 0.992 per episode, floor 0.05)
     /// or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i of N).
     #[arg(long, default_value = "paper")]
@@ -104,11 +107,6 @@ fn run(args: Args) -> anyhow::Result<()> {
     let base = ScenarioConfig::resolve(&args.scenario)
         .with_context(|| format!("scenario `{}`", args.scenario))?;
     let cfg = slot_config(&base, args.slot);
-    let mode = if train {
-        Mode::Train
-    } else {
-        Mode::Eval(cfg.seeds.eval_seeds())
-    };
     let learned = planner_proc::policy_kind(&args.planner).is_some();
     let want_kind = planner_proc::policy_kind(&args.planner).unwrap_or(PolicyKind::Td3);
 
@@ -134,15 +132,34 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("episodes publisher: {e:?}"))?;
+    // An eval actor reports each episode's planning times.
+    let plans_service = graph.plans()?;
+    let plans_pub = if train {
+        None
+    } else {
+        Some(
+            plans_service
+                .publisher_builder()
+                .initial_max_slice_len(cfg.episode.max_steps as usize + 1)
+                .create()
+                .map_err(|e| anyhow::anyhow!("plans publisher: {e:?}"))?,
+        )
+    };
+    let mut plan_ms: Vec<f32> = Vec::new();
+    let mut no_path = false;
 
     let mut policy: Option<Policy> = match &args.weights {
         Some(p) => Some(Policy::from_file(p)?),
         None => None,
     };
     let mut weights_version = 0u64;
-    let pcfg = PlannerConfig::default();
+    let pcfg = match &args.planner_config {
+        Some(p) => PlannerConfig::from_file(p)?,
+        None => PlannerConfig::default(),
+    };
     let limits = cfg.robot.limits();
     let mut planner: Option<Box<dyn Planner>> = None;
+    let mut rebuild = false;
     let mut route: Option<Route> = None;
     let mut nstep = NStep::default();
     let mut pending: Option<(Vec<f32>, [f32; 2])> = None;
@@ -181,9 +198,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 Ok(p) if p.kind() == want_kind => {
                     weights_version = h.weights_version;
                     policy = Some(p);
-                    if !train && learned {
-                        planner = None; // rebuilt with the new weights at the next episode
-                    }
+                    // An eval planner takes new weights at its next episode.
+                    rebuild = !train && learned;
                 }
                 _ => dropped += 1,
             }
@@ -212,7 +228,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         {
             continue; // already answered
         }
-        if train && policy.is_none() {
+        if (train || learned) && policy.is_none() {
             waiting = Some(obs); // until the learner's first weights arrive
             continue;
         }
@@ -257,6 +273,22 @@ fn run(args: Args) -> anyhow::Result<()> {
                 weights_version,
             };
             let _ = episodes_pub.send_copy(report);
+            if let Some(publisher) = &plans_pub {
+                let n = plan_ms.len().min(cfg.episode.max_steps as usize + 1);
+                let mut sample = publisher
+                    .loan_slice_uninit(n)
+                    .map_err(|e| anyhow::anyhow!("plans loan: {e:?}"))?;
+                *sample.user_header_mut() = common::graph::PlanHeader {
+                    version: GRAPH_VERSION,
+                    slot: args.slot as u32,
+                    episode: obs.episode,
+                    no_path: no_path as u32,
+                };
+                sample
+                    .write_from_slice(&plan_ms[..n])
+                    .send()
+                    .map_err(|e| anyhow::anyhow!("plans send: {e:?}"))?;
+            }
             if !train {
                 println!(
                     "episode {}: {} after {} steps, return {ret:.2} (weights v{weights_version})",
@@ -272,7 +304,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         // A new episode: its static map, its route, the planner's reset.
         if current.is_none_or(|(e, _)| e != obs.episode) {
-            let scenario = Env::scenario_of(&cfg, &mode, obs.episode)?;
+            // The slot's episode as the simulator drew it: an evaluation
+            // seed, or the slot's training episode.
+            let scenario = if obs.eval == 1 {
+                Env::scenario_of(&cfg, &Mode::Eval(vec![obs.eval_seed]), 0)?
+            } else {
+                Env::scenario_of(&cfg, &Mode::Train, obs.episode)?
+            };
             let start = EpisodeStart {
                 map: scenario.map_grid(pcfg.path.resolution),
                 start: scenario.start,
@@ -280,7 +318,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             route = Route::for_episode(&start, cfg.robot.radius, &pcfg.path).ok();
             state = None; // encoded with the last episode's route
-            if !train {
+            if !train && (planner.is_none() || rebuild) {
+                rebuild = false;
                 planner = Some(planner_proc::by_name(
                     &args.planner,
                     &cfg.robot,
@@ -289,8 +328,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                     policy.clone(),
                 )?);
             }
+            plan_ms.clear();
+            no_path = false;
             if let Some(p) = planner.as_mut() {
-                let _ = p.reset(&start);
+                // Without a path the robot stands until the episode ends;
+                // the episode counts as one without a path.
+                no_path = p.reset(&start).is_err();
             }
             nstep = NStep::default();
             ret = 0.0;
@@ -322,7 +365,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt))
         } else {
             match planner.as_mut() {
-                Some(p) => p.plan(&obs),
+                Some(_) if no_path => common::kinematics::Twist::new(0.0, 0.0),
+                Some(p) => {
+                    let t0 = std::time::Instant::now();
+                    let twist = p.plan(&obs);
+                    plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
+                    twist
+                }
                 None => continue,
             }
         };

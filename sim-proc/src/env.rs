@@ -32,6 +32,18 @@ pub enum Mode {
     Eval(Vec<u64>),
 }
 
+impl Mode {
+    /// The evaluation seed of episode `episode` (the list's entries in
+    /// turn; without a list, the episode number itself).
+    pub fn eval_seed(&self, episode: u64) -> Option<u64> {
+        match self {
+            Mode::Train => None,
+            Mode::Eval(seeds) if seeds.is_empty() => Some(episode),
+            Mode::Eval(seeds) => Some(seeds[(episode % seeds.len() as u64) as usize]),
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum StepError {
     #[error(transparent)]
@@ -52,6 +64,13 @@ pub struct EpisodeMetrics {
     pub min_clearance_m: f32,
     pub clamped_commands: u32,
     pub return_: f32,
+    /// The clearance at the start pose, m.
+    pub start_clearance_m: f32,
+    /// The evaluation seed, for an evaluation episode.
+    pub eval_seed: Option<u64>,
+    /// Mean magnitude of the linear jerk of the applied velocity, m/s^3
+    /// (0 before the second step).
+    pub jerk: f32,
 }
 
 /// The result of one step.
@@ -94,6 +113,9 @@ pub struct Env {
     last_reward: f32,
     goal_distance: f32,
     metrics: EpisodeMetrics,
+    /// The applied linear velocity and acceleration of the last step, and
+    /// the sum of the jerk's magnitude so far.
+    jerk: (f32, f32, f32),
     profile: Option<Profile>,
 }
 
@@ -130,6 +152,7 @@ impl Env {
             last_reward: 0.0,
             goal_distance: 0.0,
             metrics: EpisodeMetrics::empty(episode),
+            jerk: (0.0, 0.0, 0.0),
             profile: None,
         };
         env.begin();
@@ -163,12 +186,8 @@ impl Env {
         layout: Option<&Layout>,
     ) -> Result<(Option<Layout>, Scenario), ScenarioError> {
         match mode {
-            Mode::Eval(seeds) => {
-                let seed = if seeds.is_empty() {
-                    episode
-                } else {
-                    seeds[(episode % seeds.len() as u64) as usize]
-                };
+            Mode::Eval(_) => {
+                let seed = mode.eval_seed(episode).unwrap_or(episode);
                 Ok((None, Scenario::eval(cfg, seed)?))
             }
             Mode::Train => {
@@ -205,6 +224,9 @@ impl Env {
         let clearance = self.clearance();
         self.metrics = EpisodeMetrics::empty(self.episode);
         self.metrics.min_clearance_m = clearance;
+        self.metrics.start_clearance_m = clearance;
+        self.metrics.eval_seed = self.mode.eval_seed(self.episode);
+        self.jerk = (0.0, 0.0, 0.0);
         self.lidar.scan(
             &self.scenario.map,
             &self.crowd.pedestrians,
@@ -287,6 +309,15 @@ impl Env {
         m.clamped_commands = self.robot.clamped;
         m.outcome = self.outcome;
         m.return_ += r;
+        // Jerk by finite differences of the applied linear velocity; the
+        // robot starts at rest.
+        let (v_prev, a_prev, sum) = &mut self.jerk;
+        let a = (applied.v - *v_prev) / dt;
+        if self.step > 1 {
+            *sum += ((a - *a_prev) / dt).abs();
+            m.jerk = *sum / (self.step - 1) as f32;
+        }
+        (*v_prev, *a_prev) = (applied.v, a);
 
         self.lidar.scan(
             &self.scenario.map,
@@ -326,6 +357,8 @@ impl Env {
         obs.episode = self.episode;
         obs.step = self.step;
         obs.reward = self.last_reward;
+        obs.eval_seed = self.metrics.eval_seed.unwrap_or(0);
+        obs.eval = self.metrics.eval_seed.is_some() as u32;
         obs.pose = self.robot.pose;
         obs.velocity = self.robot.twist;
         obs.goal = self.scenario.goal;
@@ -422,6 +455,9 @@ impl EpisodeMetrics {
             min_clearance_m: f32::INFINITY,
             clamped_commands: 0,
             return_: 0.0,
+            start_clearance_m: f32::INFINITY,
+            eval_seed: None,
+            jerk: 0.0,
         }
     }
 }

@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::Graph;
+use common::graph::{EpisodeSummary, GRAPH_VERSION, Graph};
 use iceoryx2::port::update_connections::UpdateConnections;
 use sim_proc::env::Mode;
 use sim_proc::slot::{Slot, slot_config};
@@ -27,9 +27,14 @@ struct Args {
     /// Environment slots to serve (one per actor).
     #[arg(long, default_value_t = 1)]
     slots: usize,
-    /// train (training seeds) or eval (the scenario's evaluation seeds).
+    /// train (training seeds) or eval (evaluation seeds, each run once).
     #[arg(long, default_value = "train")]
     mode: String,
+    /// eval: the seeds, e.g. `0..100` or `3,7,1000..1010`, dealt to the
+    /// slots in turn (slot i of K runs the i-th, (i+K)-th, ...). Default:
+    /// the scenario's evaluation seeds.
+    #[arg(long)]
+    seeds: Option<String>,
 }
 
 /// A driven slot without commands this long is freed.
@@ -42,6 +47,26 @@ fn main() {
     }
 }
 
+/// An ended episode's metrics on the wire.
+fn summary(slot: usize, m: &sim_proc::env::EpisodeMetrics) -> EpisodeSummary {
+    EpisodeSummary {
+        version: GRAPH_VERSION,
+        slot: slot as u32,
+        episode: m.episode,
+        eval_seed: m.eval_seed.unwrap_or(0),
+        eval: m.eval_seed.is_some() as u32,
+        outcome: m.outcome.code(),
+        steps: m.steps,
+        time_s: m.time_s,
+        path_m: m.path_length_m,
+        min_clearance_m: m.min_clearance_m,
+        start_clearance_m: m.start_clearance_m,
+        jerk: m.jerk,
+        return_: m.return_,
+        clamped_commands: m.clamped_commands,
+    }
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&args.slots),
@@ -51,15 +76,36 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     let cfg = common::config::ScenarioConfig::resolve(&args.scenario)
         .with_context(|| format!("scenario `{}`", args.scenario))?;
-    let mode = match args.mode.as_str() {
-        "train" => Mode::Train,
-        "eval" => Mode::Eval(cfg.seeds.eval_seeds()),
-        other => anyhow::bail!("--mode {other:?}: expected train or eval"),
+    let eval_seeds = match (args.mode.as_str(), &args.seeds) {
+        ("train", None) => None,
+        ("train", Some(_)) => anyhow::bail!("--seeds: only with --mode eval"),
+        ("eval", None) => Some(cfg.seeds.eval_seeds()),
+        ("eval", Some(spec)) => {
+            Some(common::config::parse_seeds(spec).map_err(|e| anyhow::anyhow!("--seeds: {e}"))?)
+        }
+        (other, _) => anyhow::bail!("--mode {other:?}: expected train or eval"),
     };
+    if let Some(seeds) = &eval_seeds {
+        anyhow::ensure!(
+            seeds.len() >= args.slots,
+            "--slots {}: more slots than the {} evaluation seeds",
+            args.slots,
+            seeds.len()
+        );
+    }
     let graph = Graph::new(&args.run, "sim")?;
+    let results_service = graph.results()?;
+    let results = results_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("results publisher: {e:?}"))?;
     let mut slots = Vec::with_capacity(args.slots);
     for i in 0..args.slots {
-        let slot = Slot::new(slot_config(&cfg, i), mode.clone())?;
+        let mode = match &eval_seeds {
+            None => Mode::Train,
+            Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
+        };
+        let slot = Slot::new(slot_config(&cfg, i), mode)?;
         let obs = graph.obs(i)?;
         let publisher = obs
             .publisher_builder()
@@ -99,8 +145,15 @@ fn run(args: Args) -> anyhow::Result<()> {
                         *last = Some(Instant::now());
                         if applied.ended {
                             episodes += 1;
+                            if let Some(m) = slot.take_metrics() {
+                                let _ = results.send_copy(summary(i, &m));
+                            }
                             if let Some(end) = slot.take_terminal() {
                                 let _ = publisher.send_copy(end);
+                            }
+                            if slot.finished() {
+                                *last = None;
+                                continue;
                             }
                         }
                         publisher

@@ -5,7 +5,7 @@
 use common::config::ScenarioConfig;
 use common::msg::{Command, Observation, PROTOCOL_VERSION};
 
-use crate::env::{Env, Mode};
+use crate::env::{Env, EpisodeMetrics, Mode};
 use crate::scenario::ScenarioError;
 
 /// Why a command was not applied.
@@ -31,6 +31,10 @@ pub struct Slot {
     obs: Observation,
     /// The observation at the end of the last finished episode.
     last_terminal: Option<Observation>,
+    /// The metrics of the last finished episode.
+    last_metrics: Option<EpisodeMetrics>,
+    /// Evaluation episodes still to run; training slots never finish.
+    left: Option<usize>,
 }
 
 /// The configuration slot `slot` runs: its own training seeds, so slots
@@ -42,14 +46,32 @@ pub fn slot_config(cfg: &ScenarioConfig, slot: usize) -> ScenarioConfig {
 }
 
 impl Slot {
+    /// A slot of `mode`'s episodes. An evaluation slot runs each of its
+    /// seeds once and then is [`finished`](Self::finished).
     pub fn new(cfg: ScenarioConfig, mode: Mode) -> Result<Self, ScenarioError> {
+        let left = match &mode {
+            Mode::Train => None,
+            Mode::Eval(seeds) => Some(seeds.len().max(1)),
+        };
         let env = Env::new(cfg, mode)?;
         let obs = env.observation();
         Ok(Self {
             env,
             obs,
             last_terminal: None,
+            last_metrics: None,
+            left,
         })
+    }
+
+    /// Whether an evaluation slot has run all its seeds.
+    pub fn finished(&self) -> bool {
+        self.left == Some(0)
+    }
+
+    /// The metrics of the episode that just ended, once.
+    pub fn take_metrics(&mut self) -> Option<EpisodeMetrics> {
+        self.last_metrics.take()
     }
 
     /// The observation waiting for a command.
@@ -66,6 +88,9 @@ impl Slot {
     /// Abandons the current episode (its actor went away) and starts the
     /// next.
     pub fn restart(&mut self) -> Result<(), ScenarioError> {
+        if self.finished() {
+            return Ok(());
+        }
         self.env.reset()?;
         self.obs = self.env.observation();
         self.last_terminal = None;
@@ -75,6 +100,9 @@ impl Slot {
     /// Applies `cmd` if it answers the current observation; on the end of
     /// an episode starts the next.
     pub fn apply(&mut self, cmd: &Command) -> Result<Result<Applied, Rejected>, ScenarioError> {
+        if self.finished() {
+            return Ok(Err(Rejected::Stale));
+        }
         if cmd.version != PROTOCOL_VERSION {
             return Ok(Err(Rejected::Version));
         }
@@ -93,7 +121,13 @@ impl Slot {
         let ended = out.outcome.is_terminal();
         if ended {
             self.last_terminal = Some(self.env.observation());
-            self.env.reset()?;
+            self.last_metrics = Some(*self.env.metrics());
+            if let Some(left) = &mut self.left {
+                *left -= 1;
+            }
+            if !self.finished() {
+                self.env.reset()?;
+            }
         }
         self.obs = self.env.observation();
         Ok(Ok(Applied { ended }))
@@ -131,6 +165,29 @@ mod tests {
         assert_eq!(end.outcome(), Some(common::msg::Outcome::Timeout));
         assert_eq!((s.observation().episode, s.observation().step), (1, 0));
         assert!(s.take_terminal().is_none());
+    }
+
+    #[test]
+    fn an_eval_slot_runs_its_seeds_once_and_reports_them() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 2;
+        let mut s = Slot::new(cfg, Mode::Eval(vec![4, 9])).unwrap();
+        let mut seeds = Vec::new();
+        while !s.finished() {
+            let o = *s.observation();
+            assert_eq!(o.eval, 1);
+            let c = Command::reply(&o, Twist::new(0.0, 0.0));
+            if s.apply(&c).unwrap().unwrap().ended {
+                let m = s.take_metrics().unwrap();
+                assert_eq!(m.steps, 2);
+                assert_eq!(Some(o.eval_seed), m.eval_seed);
+                seeds.push(o.eval_seed);
+            }
+        }
+        assert_eq!(seeds, vec![4, 9]);
+        // Nothing more is taken.
+        let c = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+        assert_eq!(s.apply(&c).unwrap(), Err(Rejected::Stale));
     }
 
     #[test]

@@ -317,3 +317,60 @@ fn the_graph_benchmarks_print_their_figures() {
         .unwrap();
     assert!(steps > 0.0, "{line}");
 }
+
+/// `launch bench` through the graph gives what it gives in one process:
+/// every figure but the planning times, for the same seeds.
+#[test]
+fn bench_through_the_graph_matches_the_one_process_bench() {
+    let dir = scratch("bench-graph");
+    let run = |graph: bool| {
+        let json = dir.join(format!("{graph}.json"));
+        let mut args = vec![
+            "bench",
+            "--scenario",
+            "room-10x15",
+            "--episodes",
+            "7",
+            "--seed-start",
+            "40",
+            "--planners",
+            "dwa,teb,td3-dwa",
+            "--json",
+            json.to_str().unwrap(),
+            "--csv",
+            dir.join(format!("{graph}.csv")).to_str().unwrap(),
+        ]
+        .into_iter()
+        .map(String::from)
+        .collect::<Vec<_>>();
+        if graph {
+            // 7 seeds dealt to 3 actors: 3, 2 and 2 each.
+            args.extend(["--graph".into(), "--actors".into(), "3".into()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = launch(&args);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        for row in v.as_array_mut().unwrap() {
+            let row = row.as_object_mut().unwrap();
+            assert!(row["plan_ms_mean"].as_f64().unwrap() > 0.0, "{row:?}");
+            row.remove("plan_ms_mean");
+            row.remove("plan_ms_p99");
+        }
+        v
+    };
+    let one = run(false);
+    let graph = run(true);
+    assert_eq!(one.as_array().unwrap().len(), 3);
+    assert_eq!(one[0]["episodes"], 7);
+    assert_eq!(one, graph);
+    // Nothing of the graphs is left running or on disk.
+    assert!(
+        !dir.join("bench-graph").exists()
+            || std::fs::read_dir(dir.join("bench-graph"))
+                .unwrap()
+                .next()
+                .is_none()
+    );
+}

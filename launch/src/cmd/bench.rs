@@ -12,7 +12,7 @@ use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use planner_proc::Planner;
-use planner_proc::eval::{EvalOutcome, Summary, evaluate};
+use planner_proc::eval::{EpisodeResult, EvalOutcome, Summary, evaluate, summarize};
 use planner_proc::learned::Policy;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -96,6 +96,15 @@ pub struct Args {
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
     #[arg(long)]
     pub planner_config: Option<PathBuf>,
+    /// Run the episodes through the process graph (one `sim-proc`,
+    /// `--actors` eval actors over iceoryx2) instead of in this process.
+    /// The results are the same for the same seeds; only planning times
+    /// differ.
+    #[arg(long)]
+    pub graph: bool,
+    /// Eval actors with `--graph`; the seeds are dealt to them in turn.
+    #[arg(long, default_value_t = 2)]
+    pub actors: usize,
     /// Where the JSON results go.
     #[arg(long, default_value = "out/bench.json")]
     pub json: PathBuf,
@@ -149,7 +158,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let mut summaries: Vec<Summary> = Vec::new();
     let t0 = Instant::now();
-    for cfg in &scenarios {
+    anyhow::ensure!(
+        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
+        "--actors {}: must lie in 1..={}",
+        args.actors,
+        common::graph::MAX_ACTORS
+    );
+    // The graph's logs, beside the results.
+    let logs = args
+        .json
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join("bench-graph");
+    let mut graphs = 0;
+    for (k, cfg) in scenarios.iter().enumerate() {
         let seeds: Vec<u64> = match args.seed_start {
             Some(start) => {
                 let end = start
@@ -176,30 +198,60 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let mut done = 0;
             let (mut goals, mut hits) = (0, 0);
             let live = std::io::stderr().is_terminal();
-            let (summary, _) = evaluate(
-                cfg,
-                &seeds,
-                planner.as_mut(),
-                pcfg.path.resolution,
-                |r| {
-                    done += 1;
-                    goals += (r.outcome == EvalOutcome::Goal) as usize;
-                    hits += (r.outcome == EvalOutcome::Collision) as usize;
-                    // On a terminal, a line that counts up; elsewhere one
-                    // line per run.
-                    if !live && done < seeds.len() {
-                        return;
-                    }
-                    eprint!(
-                        "\r{:<12} {:<8} {done:>4}/{} episodes  goal {goals}  collision {hits}  ({:.0} s)",
-                        cfg.name,
-                        name,
-                        seeds.len(),
-                        t0.elapsed().as_secs_f32()
-                    );
-                    let _ = std::io::stderr().flush();
-                },
-            )?;
+            let progress = |r: &EpisodeResult| {
+                done += 1;
+                goals += (r.outcome == EvalOutcome::Goal) as usize;
+                hits += (r.outcome == EvalOutcome::Collision) as usize;
+                // On a terminal, a line that counts up; elsewhere one
+                // line per run.
+                if !live && done < seeds.len() {
+                    return;
+                }
+                eprint!(
+                    "\r{:<12} {:<8} {done:>4}/{} episodes  goal {goals}  collision {hits}  ({:.0} s)",
+                    cfg.name,
+                    name,
+                    seeds.len(),
+                    t0.elapsed().as_secs_f32()
+                );
+                let _ = std::io::stderr().flush();
+            };
+            let summary = if args.graph {
+                let weights = planner_proc::policy_kind(name).map(|kind| {
+                    args.weights.file(match kind {
+                        PolicyKind::Td3 => "td3",
+                        PolicyKind::Dqn => "dqn",
+                    })
+                });
+                let run = format!("bench-{}-{graphs}", std::process::id());
+                graphs += 1;
+                let dir = logs.join(&run);
+                let results = super::graph::evaluate(
+                    &super::graph::EvalRun {
+                        run: &run,
+                        dir: &dir,
+                        scenario: &names[k],
+                        planner: name,
+                        weights: weights.as_deref(),
+                        planner_config: args.planner_config.as_deref(),
+                        seeds: &seeds,
+                        actors: args.actors,
+                    },
+                    progress,
+                )?;
+                // The children's logs are kept only when something failed.
+                let _ = std::fs::remove_dir_all(&dir);
+                summarize(&cfg.name, planner.name(), &results)
+            } else {
+                evaluate(
+                    cfg,
+                    &seeds,
+                    planner.as_mut(),
+                    pcfg.path.resolution,
+                    progress,
+                )?
+                .0
+            };
             eprintln!();
             summaries.push(summary);
         }

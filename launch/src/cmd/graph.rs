@@ -8,6 +8,7 @@
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph};
 use common::msg::Outcome as EpisodeEnd;
+use planner_proc::eval::EpisodeResult;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -200,12 +201,23 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
         }
         watch(&g, &mut children)
     })();
-    // Stop whatever still runs and wait for it.
-    for p in &children {
+    stop(&mut children);
+    let outcome = result?;
+    eprintln!(
+        "stopped; logs, learner.bin and policy.bin in {}",
+        g.dir.display()
+    );
+    Ok(outcome)
+}
+
+/// Stops whatever still runs (SIGINT, then SIGKILL after 20 s) and waits
+/// for it.
+fn stop(children: &mut [Proc]) {
+    for p in children.iter() {
         interrupt(&p.child);
     }
     let deadline = Instant::now() + Duration::from_secs(20);
-    for p in &mut children {
+    for p in children.iter_mut() {
         loop {
             match p.child.try_wait() {
                 Ok(Some(status)) => {
@@ -225,12 +237,169 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
             }
         }
     }
-    let outcome = result?;
-    eprintln!(
-        "stopped; logs, learner.bin and policy.bin in {}",
-        g.dir.display()
+}
+
+/// What `launch bench --graph` runs: one planner on a list of
+/// evaluation seeds, through a simulator and `actors` eval actors.
+pub struct EvalRun<'a> {
+    pub run: &'a str,
+    /// For the children's logs.
+    pub dir: &'a Path,
+    pub scenario: &'a str,
+    pub planner: &'a str,
+    pub weights: Option<&'a Path>,
+    pub planner_config: Option<&'a Path>,
+    pub seeds: &'a [u64],
+    pub actors: usize,
+}
+
+/// A graph that makes no progress this long has failed.
+const EVAL_STALL: Duration = Duration::from_secs(120);
+
+/// Runs `e.seeds` through the graph: slot i of K runs seeds i, i + K, ...
+/// The results come back in the order of the seeds; `progress` sees each
+/// as it arrives.
+pub fn evaluate(
+    e: &EvalRun,
+    mut progress: impl FnMut(&EpisodeResult),
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    let k = e.actors.clamp(1, e.seeds.len().max(1));
+    anyhow::ensure!(
+        k <= common::graph::MAX_ACTORS,
+        "--actors {k}: at most {}",
+        common::graph::MAX_ACTORS
     );
-    Ok(outcome)
+    std::fs::create_dir_all(e.dir).with_context(|| format!("creating {}", e.dir.display()))?;
+    // The launcher subscribes before anything is published.
+    let graph = Graph::new(e.run, "launch")?;
+    let results_service = graph.results()?;
+    let results = results_service
+        .subscriber_builder()
+        .create()
+        .map_err(|err| anyhow::anyhow!("results subscriber: {err:?}"))?;
+    let plans_service = graph.plans()?;
+    let plans = plans_service
+        .subscriber_builder()
+        .create()
+        .map_err(|err| anyhow::anyhow!("plans subscriber: {err:?}"))?;
+    let s = |x: &str| x.to_string();
+    let mut children: Vec<Proc> = Vec::new();
+    let result = (|| -> anyhow::Result<Vec<EpisodeResult>> {
+        let log = |name: &str| {
+            let p = e.dir.join(name);
+            let _ = std::fs::remove_file(&p);
+            p
+        };
+        children.push(Proc::start(
+            s("sim-proc"),
+            "sim-proc",
+            vec![
+                s("--run"),
+                s(e.run),
+                s("--scenario"),
+                s(e.scenario),
+                s("--slots"),
+                k.to_string(),
+                s("--mode"),
+                s("eval"),
+                s("--seeds"),
+                common::config::format_seeds(e.seeds),
+            ],
+            log("sim.log"),
+        )?);
+        for i in 0..k {
+            let mut args = vec![
+                s("--run"),
+                s(e.run),
+                s("--scenario"),
+                s(e.scenario),
+                s("--slot"),
+                i.to_string(),
+                s("--actor"),
+                i.to_string(),
+                s("--mode"),
+                s("eval"),
+                s("--planner"),
+                s(e.planner),
+            ];
+            if let Some(w) = e.weights {
+                args.extend([s("--weights"), w.display().to_string()]);
+            }
+            if let Some(c) = e.planner_config {
+                args.extend([s("--planner-config"), c.display().to_string()]);
+            }
+            children.push(Proc::start(
+                format!("actor {i}"),
+                "planner-proc",
+                args,
+                log(&format!("actor{i}.log")),
+            )?);
+        }
+        // An episode's two halves, by (slot, episode), until both are in.
+        let mut summaries = std::collections::HashMap::new();
+        let mut times = std::collections::HashMap::new();
+        let mut out: Vec<Option<EpisodeResult>> = vec![None; e.seeds.len()];
+        let mut done = 0;
+        let mut last_progress = Instant::now();
+        while done < e.seeds.len() {
+            anyhow::ensure!(graph.wait(Duration::from_millis(2)), "interrupted");
+            while let Some(r) = results
+                .receive()
+                .map_err(|err| anyhow::anyhow!("results: {err:?}"))?
+            {
+                if r.version == GRAPH_VERSION {
+                    summaries.insert((r.slot, r.episode), *r);
+                }
+            }
+            while let Some(p) = plans
+                .receive()
+                .map_err(|err| anyhow::anyhow!("plans: {err:?}"))?
+            {
+                let h = *p.user_header();
+                if h.version == GRAPH_VERSION {
+                    times.insert((h.slot, h.episode), (h.no_path == 1, p.payload().to_vec()));
+                }
+            }
+            let ready: Vec<(u32, u64)> = summaries
+                .keys()
+                .filter(|key| times.contains_key(key))
+                .copied()
+                .collect();
+            for key in ready {
+                let summary = summaries.remove(&key).unwrap();
+                let (no_path, plan_ms) = times.remove(&key).unwrap();
+                // Slot i's episode n is the (i + n K)-th seed.
+                let index = key.0 as usize + key.1 as usize * k;
+                let Some(slot) = out.get_mut(index) else {
+                    continue;
+                };
+                if slot.is_some() {
+                    continue;
+                }
+                let seed = e.seeds[index];
+                let r = EpisodeResult::from_graph(seed, &summary, no_path, plan_ms)
+                    .with_context(|| format!("seed {seed}: an episode of unknown outcome"))?;
+                progress(&r);
+                *slot = Some(r);
+                done += 1;
+                last_progress = Instant::now();
+            }
+            for p in children.iter_mut() {
+                if let Some(status) = p.child.try_wait()? {
+                    anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
+                }
+            }
+            anyhow::ensure!(
+                last_progress.elapsed() < EVAL_STALL,
+                "no episode finished for {} s; see the logs in {}",
+                EVAL_STALL.as_secs(),
+                e.dir.display()
+            );
+        }
+        Ok(out.into_iter().flatten().collect())
+    })();
+    stop(&mut children);
+    result
 }
 
 /// Shows progress until `--episodes` episodes, Ctrl-C, or a child's death.
