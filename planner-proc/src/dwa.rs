@@ -590,6 +590,7 @@ impl Dwa {
         if let Some(d) = explain {
             d.carrot = Some(carrot);
             d.chosen = best;
+            d.step_s = self.cfg.step_s;
             d.candidates.clear();
             for (i, s) in scored.iter().enumerate() {
                 let mut poses = std::mem::take(&mut self.poses);
@@ -642,6 +643,9 @@ impl Planner for Dwa {
 
     fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
         self.cycle(obs, Some(deliberation))
+    }
+    fn route(&self) -> Option<&Route> {
+        self.route.as_ref()
     }
 }
 

@@ -6,7 +6,10 @@ use common::msg::Outcome;
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::{EpisodeStart, PlanError, Planner};
+use crate::record::{EpisodeInfo, PedestrianRecord, Recording, ResultRecord, StepRecord, q};
+use crate::{Deliberation, EpisodeStart, PlanError, Planner};
+use common::kinematics::Twist;
+use common::msg::Observation;
 use sim_proc::env::{Env, EpisodeMetrics};
 use sim_proc::scenario::ScenarioError;
 
@@ -80,6 +83,19 @@ pub fn run_episode(
     planner: &mut dyn Planner,
     map_resolution: f32,
 ) -> Result<EpisodeResult, EvalError> {
+    run_episode_recorded(cfg, seed, planner, map_resolution, false).map(|(r, _)| r)
+}
+
+/// [`run_episode`], and with `record` its [`Recording`]: every step with
+/// what the planner considered (`plan_explained`, so planning times
+/// include building the candidate list).
+pub fn run_episode_recorded(
+    cfg: &ScenarioConfig,
+    seed: u64,
+    planner: &mut dyn Planner,
+    map_resolution: f32,
+    record: bool,
+) -> Result<(EpisodeResult, Option<Recording>), EvalError> {
     let mut env = Env::eval(cfg.clone(), seed)?;
     let s = env.scenario();
     let start = EpisodeStart {
@@ -88,23 +104,96 @@ pub fn run_episode(
         goal: s.goal,
     };
     let mut result = EpisodeResult::no_path(seed, env.metrics().start_clearance_m);
-    match planner.reset(&start) {
+    let reset = planner.reset(&start);
+    let obs = env.observation();
+    let mut recording = record.then(|| Recording {
+        info: EpisodeInfo::new(
+            cfg,
+            env.scenario(),
+            &*planner,
+            &obs.scan,
+            seed,
+            "eval",
+            "bench",
+        ),
+        steps: Vec::new(),
+        result: ResultRecord::new(&result, 0.0),
+    });
+    match reset {
         Ok(()) => {}
-        Err(PlanError::Path(_)) => return Ok(result),
+        Err(PlanError::Path(_)) => {
+            if let Some(rec) = recording.as_mut() {
+                rec.steps
+                    .push(step_record(&env, &obs, &Deliberation::default(), 0.0));
+            }
+            return Ok((result, recording));
+        }
     }
+    let mut deliberation = Deliberation::default();
     while !env.outcome().is_terminal() {
         let obs = env.observation();
         let t0 = Instant::now();
-        let cmd = planner.plan(&obs);
-        result.plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
-        env.step(cmd).map_err(|source| EvalError::Step {
+        let cmd = if record {
+            planner.plan_explained(&obs, &mut deliberation)
+        } else {
+            planner.plan(&obs)
+        };
+        let ms = t0.elapsed().as_secs_f32() * 1e3;
+        result.plan_ms.push(ms);
+        let step = recording
+            .as_ref()
+            .map(|_| step_record(&env, &obs, &deliberation, ms));
+        let out = env.step(cmd).map_err(|source| EvalError::Step {
             planner: planner.name().to_string(),
             seed,
             step: env.step_count(),
             source,
         })?;
+        if let (Some(rec), Some(mut step)) = (recording.as_mut(), step) {
+            step.cmd = Some(Twist::new(q(cmd.v), q(cmd.w)));
+            step.reward = q(out.reward);
+            if rec.info.rollout_step_s == 0.0 {
+                rec.info.rollout_step_s = deliberation.step_s;
+            }
+            rec.steps.push(step);
+        }
     }
-    Ok(EpisodeResult::driven(seed, env.metrics(), result.plan_ms))
+    let result = EpisodeResult::driven(seed, env.metrics(), result.plan_ms);
+    if let Some(rec) = recording.as_mut() {
+        // The final state, without a command.
+        let obs = env.observation();
+        rec.steps
+            .push(step_record(&env, &obs, &Deliberation::default(), 0.0));
+        rec.result = ResultRecord::new(&result, env.metrics().return_);
+    }
+    Ok((result, recording))
+}
+
+/// A step of the recording: the robot as observed, every pedestrian (and
+/// whether the robot saw it), and what the planner considered.
+fn step_record(env: &Env, obs: &Observation, d: &Deliberation, plan_ms: f32) -> StepRecord {
+    let seen = obs.pedestrians();
+    let pedestrians = env
+        .crowd()
+        .pedestrians
+        .iter()
+        .map(|p| PedestrianRecord {
+            x: p.position.x,
+            y: p.position.y,
+            r: p.radius,
+            seen: seen.iter().any(|s| s.position == p.position),
+        })
+        .collect();
+    StepRecord::new(
+        obs.step,
+        obs.step as f32 * env.config().episode.dt,
+        obs.pose,
+        obs.velocity,
+        pedestrians,
+        obs.scan.ranges(),
+        d,
+        plan_ms,
+    )
 }
 
 impl EpisodeResult {
@@ -177,12 +266,28 @@ pub fn evaluate(
     seeds: &[u64],
     planner: &mut dyn Planner,
     map_resolution: f32,
-    mut progress: impl FnMut(&EpisodeResult),
+    progress: impl FnMut(&EpisodeResult),
+) -> Result<(Summary, Vec<EpisodeResult>), EvalError> {
+    let mut progress = progress;
+    evaluate_recorded(cfg, seeds, planner, map_resolution, false, |r, _| {
+        progress(r)
+    })
+}
+
+/// [`evaluate`], handing each episode's recording (with `record`) to
+/// `episode` along with its result.
+pub fn evaluate_recorded(
+    cfg: &ScenarioConfig,
+    seeds: &[u64],
+    planner: &mut dyn Planner,
+    map_resolution: f32,
+    record: bool,
+    mut episode: impl FnMut(&EpisodeResult, Option<Recording>),
 ) -> Result<(Summary, Vec<EpisodeResult>), EvalError> {
     let mut results = Vec::with_capacity(seeds.len());
     for &seed in seeds {
-        let r = run_episode(cfg, seed, planner, map_resolution)?;
-        progress(&r);
+        let (r, rec) = run_episode_recorded(cfg, seed, planner, map_resolution, record)?;
+        episode(&r, rec);
         results.push(r);
     }
     Ok((summarize(&cfg.name, planner.name(), &results), results))

@@ -215,6 +215,9 @@ impl Planner for PolicyPlanner {
             self.control_dt,
         )
     }
+    fn route(&self) -> Option<&Route> {
+        self.route.as_ref()
+    }
 }
 
 #[cfg(test)]

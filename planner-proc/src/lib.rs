@@ -12,6 +12,7 @@
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
 //! - [`eval`]: the evaluation harness: N episodes in one process.
 //! - [`actor`]: exploration and n-step transitions, for actors that train.
+//! - [`record`]: episode recordings as MCAP, for Foxglove and `launch view`.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
@@ -39,6 +40,7 @@ pub mod field;
 pub mod gap;
 pub mod global;
 pub mod learned;
+pub mod record;
 pub mod teb;
 
 /// What a planner is told when an episode starts: the static map as a map
@@ -83,6 +85,8 @@ pub struct Deliberation {
     pub chosen: Option<usize>,
     /// The carrot the planner steered for.
     pub carrot: Option<Point2>,
+    /// Seconds between the poses of a sampled candidate.
+    pub step_s: f32,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -156,6 +160,11 @@ pub trait Planner {
     fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
         *deliberation = Deliberation::default();
         self.plan(obs)
+    }
+
+    /// The global path of the current episode, if the planner follows one.
+    fn route(&self) -> Option<&global::Route> {
+        None
     }
 }
 

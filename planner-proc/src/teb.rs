@@ -705,6 +705,9 @@ impl Planner for Teb {
     fn plan_explained(&mut self, obs: &Observation, deliberation: &mut Deliberation) -> Twist {
         self.cycle(obs, Some(deliberation))
     }
+    fn route(&self) -> Option<&Route> {
+        self.route.as_ref()
+    }
 }
 
 #[cfg(test)]

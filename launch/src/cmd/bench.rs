@@ -12,8 +12,9 @@ use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use planner_proc::Planner;
-use planner_proc::eval::{EpisodeResult, EvalOutcome, Summary, evaluate, summarize};
+use planner_proc::eval::{EpisodeResult, EvalOutcome, Summary, evaluate_recorded, summarize};
 use planner_proc::learned::Policy;
+use planner_proc::record::Recording;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -105,6 +106,11 @@ pub struct Args {
     /// Eval actors with `--graph`; the seeds are dealt to them in turn.
     #[arg(long, default_value_t = 2)]
     pub actors: usize,
+    /// Record every episode into DIR as MCAP
+    /// (`<scenario>-seed<N>-<planner>.mcap`; see `launch view`). Planning
+    /// times then include listing the candidates. One process only.
+    #[arg(long, value_name = "DIR", conflicts_with = "graph")]
+    pub record: Option<PathBuf>,
     /// Where the JSON results go.
     #[arg(long, default_value = "out/bench.json")]
     pub json: PathBuf,
@@ -243,14 +249,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let _ = std::fs::remove_dir_all(&dir);
                 summarize(&cfg.name, planner.name(), &results)
             } else {
-                evaluate(
+                let mut progress = progress;
+                let mut failed = None;
+                let (summary, _) = evaluate_recorded(
                     cfg,
                     &seeds,
                     planner.as_mut(),
                     pcfg.path.resolution,
-                    progress,
-                )?
-                .0
+                    args.record.is_some(),
+                    |r, rec| {
+                        progress(r);
+                        if let (Some(dir), Some(rec), None) = (&args.record, rec, &failed) {
+                            failed = save_recording(dir, &rec).err();
+                        }
+                    },
+                )?;
+                if let Some(e) = failed {
+                    return Err(e);
+                }
+                summary
             };
             eprintln!();
             summaries.push(summary);
@@ -259,6 +276,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     print_tables(&summaries);
     write_outputs(&args, &summaries)?;
     Ok(())
+}
+
+/// Writes `rec` into `dir` (atomically) under its episode's name.
+pub fn save_recording(dir: &Path, rec: &Recording) -> anyhow::Result<PathBuf> {
+    let i = &rec.info;
+    let path = dir.join(format!("{}-seed{}-{}.mcap", i.scenario, i.seed, i.planner));
+    let bytes = rec
+        .to_mcap()
+        .with_context(|| format!("encoding {}", path.display()))?;
+    super::write_atomic(&path, &bytes)?;
+    Ok(path)
 }
 
 fn print_tables(summaries: &[Summary]) {

@@ -1,0 +1,515 @@
+//! Episode recordings: what the robot, the pedestrians, the LiDAR and the
+//! planner did at every step, as an MCAP file that Foxglove opens and the
+//! replay viewer (`launch view`) draws.
+//!
+//! An MCAP file of format [`FORMAT`] has three JSON topics (schema
+//! encoding `jsonschema`, message encoding `json`):
+//!
+//! | topic | messages | content |
+//! |---|---|---|
+//! | `/episode` | one, first | [`EpisodeInfo`]: the room, obstacles, start, goal, global path, scan geometry |
+//! | `/step` | one per step | [`StepRecord`]: pose, velocity, command, reward, pedestrians, scan, carrot, candidates |
+//! | `/result` | one, last | [`ResultRecord`]: outcome and metrics |
+//!
+//! Messages are stamped with the simulated time in nanoseconds. The file
+//! is unchunked and uncompressed, so a reader needs no decompressor.
+//! Lengths are rounded to the millimetre and costs to 1e-3 before they are
+//! stored; a recording read back equals the one written.
+//!
+//! A sampled DWA candidate is stored as its command and cost: its
+//! poses are the exact arc of that constant (v, w) from the step's pose,
+//! [`EpisodeInfo::rollout_step_s`] apart (the viewer draws them so). A
+//! learned or band candidate keeps its poses.
+//!
+//! This module builds and reads bytes; writing files is the caller's.
+
+use common::kinematics::{Point2, Pose2, Twist};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Cursor;
+
+use crate::eval::EpisodeResult;
+use crate::{CandidateKind, Deliberation, Planner};
+use common::config::ScenarioConfig;
+use sim_proc::scenario::Scenario;
+use sim_proc::world::ObstacleShape;
+
+/// The recording format's version, in [`EpisodeInfo::format`].
+pub const FORMAT: u32 = 1;
+
+/// MCAP's profile field: ours is no registered profile.
+const PROFILE: &str = "td3-dwa";
+
+/// A whole episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Recording {
+    pub info: EpisodeInfo,
+    pub steps: Vec<StepRecord>,
+    pub result: ResultRecord,
+}
+
+/// A static obstacle, world frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum ShapeRecord {
+    /// A rectangle with these half extents rotated by `pose.theta`.
+    Box {
+        pose: Pose2,
+        half_extents: Point2,
+    },
+    Circle {
+        pose: Pose2,
+        radius: f32,
+    },
+    /// A convex polygon, vertices in the obstacle's frame.
+    Polygon {
+        pose: Pose2,
+        vertices: Vec<Point2>,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeInfo {
+    pub format: u32,
+    pub scenario: String,
+    pub planner: String,
+    /// The evaluation seed, or the training episode's number.
+    pub seed: u64,
+    /// "eval" or "train".
+    pub mode: String,
+    /// Who recorded it: "bench", "actor 3", ...
+    pub source: String,
+    pub dt: f32,
+    /// Room size (width, height), m; walls on its border.
+    pub room: [f32; 2],
+    pub obstacles: Vec<ShapeRecord>,
+    pub robot_radius: f32,
+    pub start: Pose2,
+    pub goal: Point2,
+    pub goal_tolerance: f32,
+    /// LiDAR beams: angle of the first, the increment, and the range.
+    pub scan_angle_min: f32,
+    pub scan_angle_increment: f32,
+    pub scan_range_max: f32,
+    /// The global path the planner follows (empty without one).
+    pub route: Vec<Point2>,
+    /// Seconds between the poses of a sampled candidate.
+    pub rollout_step_s: f32,
+    /// Whether every pedestrian is recorded (a simulator's view) or only
+    /// those the robot saw (an actor's view).
+    pub all_pedestrians: bool,
+}
+
+/// A pedestrian at a step: position, radius, and whether the robot saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PedestrianRecord {
+    pub x: f32,
+    pub y: f32,
+    pub r: f32,
+    pub seen: bool,
+}
+
+/// A learned or band candidate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryRecord {
+    /// "learned" or "band".
+    pub kind: String,
+    pub v: f32,
+    pub w: f32,
+    /// `None` when not admissible.
+    pub cost: Option<f32>,
+    /// [x, y] world frame.
+    pub poses: Vec<[f32; 2]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    pub step: u32,
+    pub t: f32,
+    pub pose: Pose2,
+    pub velocity: Twist,
+    /// The command sent at this step; none at the final state.
+    pub cmd: Option<Twist>,
+    /// The reward the command earned (0 at the final state).
+    pub reward: f32,
+    pub pedestrians: Vec<PedestrianRecord>,
+    /// LiDAR ranges, m.
+    pub ranges: Vec<f32>,
+    pub carrot: Option<Point2>,
+    /// The sampled candidates as [v, w, cost] (cost null when not
+    /// admissible), each `sample_poses` poses long.
+    pub samples: Vec<(f32, f32, Option<f32>)>,
+    pub sample_poses: u32,
+    /// The learned and band candidates.
+    pub trajectories: Vec<TrajectoryRecord>,
+    /// The chosen candidate: an index into `samples`, or past them into
+    /// `trajectories`.
+    pub chosen: Option<u32>,
+    /// Planning time of this step, ms.
+    pub plan_ms: f32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResultRecord {
+    /// goal, collision, timeout or no-path.
+    pub outcome: String,
+    pub steps: u32,
+    pub time_s: f32,
+    pub path_m: f32,
+    pub min_clearance_m: f32,
+    pub jerk: f32,
+    pub return_: f32,
+}
+
+/// Rounds to the millimetre (or 1e-3 of whatever unit).
+pub fn q(x: f32) -> f32 {
+    if x.is_finite() {
+        (x * 1000.0).round() / 1000.0
+    } else {
+        x
+    }
+}
+
+fn qp(p: Pose2) -> Pose2 {
+    Pose2::new(q(p.x), q(p.y), q(p.theta))
+}
+
+impl StepRecord {
+    /// A step from what the robot was at and what the planner considered.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        step: u32,
+        t: f32,
+        pose: Pose2,
+        velocity: Twist,
+        pedestrians: Vec<PedestrianRecord>,
+        ranges: &[f32],
+        deliberation: &Deliberation,
+        plan_ms: f32,
+    ) -> Self {
+        let cost = |c: &crate::Candidate| (c.admissible && c.cost.is_finite()).then(|| q(c.cost));
+        let (mut samples, mut trajectories) = (Vec::new(), Vec::new());
+        let mut sample_poses = 0;
+        // Samples first, then the rest: the chosen index follows.
+        let mut order = Vec::with_capacity(deliberation.candidates.len());
+        for (i, c) in deliberation.candidates.iter().enumerate() {
+            if c.kind == CandidateKind::Sampled {
+                order.push(i);
+                sample_poses = c.poses.len() as u32;
+                samples.push((q(c.twist.v), q(c.twist.w), cost(c)));
+            }
+        }
+        for (i, c) in deliberation.candidates.iter().enumerate() {
+            if c.kind != CandidateKind::Sampled {
+                order.push(i);
+                trajectories.push(TrajectoryRecord {
+                    kind: match c.kind {
+                        CandidateKind::Learned => "learned",
+                        _ => "band",
+                    }
+                    .into(),
+                    v: q(c.twist.v),
+                    w: q(c.twist.w),
+                    cost: cost(c),
+                    poses: c.poses.iter().map(|p| [q(p.x), q(p.y)]).collect(),
+                });
+            }
+        }
+        let chosen = deliberation
+            .chosen
+            .and_then(|c| order.iter().position(|&i| i == c))
+            .map(|i| i as u32);
+        Self {
+            step,
+            t: q(t),
+            pose: qp(pose),
+            velocity: Twist::new(q(velocity.v), q(velocity.w)),
+            cmd: None,
+            reward: 0.0,
+            pedestrians: pedestrians
+                .into_iter()
+                .map(|p| PedestrianRecord {
+                    x: q(p.x),
+                    y: q(p.y),
+                    r: q(p.r),
+                    seen: p.seen,
+                })
+                .collect(),
+            ranges: ranges.iter().map(|&r| q(r)).collect(),
+            carrot: deliberation.carrot.map(|c| Point2::new(q(c.x), q(c.y))),
+            samples,
+            sample_poses,
+            trajectories,
+            chosen,
+            plan_ms: q(plan_ms),
+        }
+    }
+}
+
+impl EpisodeInfo {
+    /// The static part of an episode of `scenario` under `cfg`, driven by
+    /// `planner` (its global path, once it has been reset), with the
+    /// geometry of `scan`.
+    pub fn new(
+        cfg: &ScenarioConfig,
+        scenario: &Scenario,
+        planner: &dyn Planner,
+        scan: &common::msg::Scan,
+        seed: u64,
+        mode: &str,
+        source: &str,
+    ) -> Self {
+        let obstacles = scenario
+            .map
+            .obstacles()
+            .iter()
+            .map(|o| {
+                let pose = qp(o.pose);
+                match &o.shape {
+                    ObstacleShape::Box { half_extents } => ShapeRecord::Box {
+                        pose,
+                        half_extents: Point2::new(q(half_extents.x), q(half_extents.y)),
+                    },
+                    ObstacleShape::Circle { radius } => ShapeRecord::Circle {
+                        pose,
+                        radius: q(*radius),
+                    },
+                    ObstacleShape::Polygon { vertices } => ShapeRecord::Polygon {
+                        pose,
+                        vertices: vertices
+                            .iter()
+                            .map(|v| Point2::new(q(v.x), q(v.y)))
+                            .collect(),
+                    },
+                }
+            })
+            .collect();
+        Self {
+            format: FORMAT,
+            scenario: cfg.name.clone(),
+            planner: planner.name().to_string(),
+            seed,
+            mode: mode.to_string(),
+            source: source.to_string(),
+            dt: cfg.episode.dt,
+            room: [scenario.map.width, scenario.map.height],
+            obstacles,
+            robot_radius: cfg.robot.radius,
+            start: qp(scenario.start),
+            goal: Point2::new(q(scenario.goal.x), q(scenario.goal.y)),
+            goal_tolerance: cfg.episode.goal_tolerance,
+            scan_angle_min: scan.angle_min,
+            scan_angle_increment: scan.angle_increment,
+            scan_range_max: scan.range_max,
+            route: planner.route().map_or_else(Vec::new, |r| {
+                r.path
+                    .points
+                    .iter()
+                    .map(|p| Point2::new(q(p.x), q(p.y)))
+                    .collect()
+            }),
+            rollout_step_s: 0.0,
+            all_pedestrians: true,
+        }
+    }
+}
+
+impl ResultRecord {
+    pub fn new(r: &EpisodeResult, return_: f32) -> Self {
+        Self {
+            outcome: serde_json::to_value(r.outcome)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            steps: r.steps,
+            time_s: q(r.time_s),
+            path_m: q(r.path_m),
+            min_clearance_m: q(r.min_clearance_m),
+            jerk: q(r.jerk),
+            return_: q(return_),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("not an MCAP recording: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("topic {topic}: {source}")]
+    Json {
+        topic: String,
+        source: serde_json::Error,
+    },
+    #[error("recording format {found}, this build reads {FORMAT}")]
+    Format { found: u32 },
+    #[error("no {0} message: not a td3-dwa recording")]
+    Missing(&'static str),
+}
+
+/// A JSON schema that names the message type (Foxglove shows the fields
+/// whatever the schema says; the viewer reads this module's types).
+fn schema(title: &str) -> Vec<u8> {
+    format!(r#"{{"title":"td3dwa.{title}","type":"object"}}"#).into_bytes()
+}
+
+impl Recording {
+    /// The recording as MCAP bytes.
+    pub fn to_mcap(&self) -> Result<Vec<u8>, RecordError> {
+        let mut w = mcap::WriteOptions::new()
+            .compression(None)
+            .use_chunks(false)
+            .profile(PROFILE)
+            .library(concat!("td3-dwa ", env!("CARGO_PKG_VERSION")))
+            .create(Cursor::new(Vec::new()))?;
+        let none = BTreeMap::new();
+        let channel = |w: &mut mcap::Writer<_>, topic: &str, title: &str| {
+            let s = w.add_schema(&format!("td3dwa.{title}"), "jsonschema", &schema(title))?;
+            w.add_channel(s, topic, "json", &none)
+        };
+        let episode = channel(&mut w, "/episode", "Episode")?;
+        let step = channel(&mut w, "/step", "Step")?;
+        let result = channel(&mut w, "/result", "Result")?;
+        let ns = |t: f32| (t.max(0.0) as f64 * 1e9) as u64;
+        let mut seq = 0u32;
+        let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: Vec<u8>| {
+            seq += 1;
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: seq,
+                    log_time: t,
+                    publish_time: t,
+                },
+                &data,
+            )
+        };
+        put(&mut w, episode, 0, json("/episode", &self.info)?)?;
+        for s in &self.steps {
+            put(&mut w, step, ns(s.t), json("/step", s)?)?;
+        }
+        let end = self.steps.last().map_or(0, |s| ns(s.t));
+        put(&mut w, result, end, json("/result", &self.result)?)?;
+        w.finish()?;
+        Ok(w.into_inner().into_inner())
+    }
+
+    /// Reads a recording written by [`Recording::to_mcap`].
+    pub fn from_mcap(bytes: &[u8]) -> Result<Self, RecordError> {
+        let (mut info, mut result, mut steps) = (None, None, Vec::new());
+        for m in mcap::MessageStream::new(bytes)? {
+            let m = m?;
+            let topic = m.channel.topic.as_str();
+            let err = |source| RecordError::Json {
+                topic: topic.to_string(),
+                source,
+            };
+            match topic {
+                "/episode" => {
+                    let i: EpisodeInfo = serde_json::from_slice(&m.data).map_err(err)?;
+                    if i.format != FORMAT {
+                        return Err(RecordError::Format { found: i.format });
+                    }
+                    info = Some(i);
+                }
+                "/step" => steps.push(serde_json::from_slice(&m.data).map_err(err)?),
+                "/result" => result = Some(serde_json::from_slice(&m.data).map_err(err)?),
+                _ => {}
+            }
+        }
+        Ok(Self {
+            info: info.ok_or(RecordError::Missing("/episode"))?,
+            steps,
+            result: result.ok_or(RecordError::Missing("/result"))?,
+        })
+    }
+}
+
+fn json<T: Serialize>(topic: &str, v: &T) -> Result<Vec<u8>, RecordError> {
+    serde_json::to_vec(v).map_err(|source| RecordError::Json {
+        topic: topic.to_string(),
+        source,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dwa::Dwa;
+    use crate::eval::run_episode_recorded;
+    use common::planner_config::PlannerConfig;
+
+    fn recorded(max_steps: u32) -> (EpisodeResult, Recording) {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = max_steps;
+        let mut dwa = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
+        let (r, rec) = run_episode_recorded(&cfg, 3, &mut dwa, 0.1, true).unwrap();
+        (r, rec.unwrap())
+    }
+
+    #[test]
+    fn an_episode_reads_back_identical() {
+        let (r, rec) = recorded(40);
+        // Every step, and the final state.
+        assert_eq!(rec.steps.len() as u32, r.steps + 1);
+        assert!(rec.steps.last().unwrap().cmd.is_none());
+        assert_eq!(rec.result.steps, r.steps);
+        assert_eq!(rec.info.planner, "dwa");
+        assert!(!rec.info.route.is_empty() && !rec.info.obstacles.is_empty());
+        assert!(rec.info.rollout_step_s > 0.0);
+        let s = &rec.steps[0];
+        assert_eq!(s.ranges.len(), 360);
+        assert!(
+            s.pedestrians.len() as u32 == ScenarioConfig::room_10x15().pedestrians.count as u32
+        );
+        let chosen = s.chosen.unwrap() as usize;
+        assert!(s.samples.len() > 100 && s.sample_poses > 0);
+        assert!(s.samples[chosen].2.is_some());
+        assert_eq!(
+            s.cmd.map(|c| (c.v, c.w)),
+            Some((s.samples[chosen].0, s.samples[chosen].1))
+        );
+        let bytes = rec.to_mcap().unwrap();
+        assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
+        assert_eq!(Recording::from_mcap(&bytes).unwrap(), rec);
+        // Compact: well under 20 KB a step for 360 beams and the samples.
+        assert!(
+            bytes.len() / rec.steps.len() < 20_000,
+            "{} bytes",
+            bytes.len()
+        );
+    }
+
+    #[test]
+    fn the_learned_trajectory_is_recorded_and_marked() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 10;
+        let policy = crate::learned::tests::constant_policy([0.5, 0.0]);
+        let mut p = Dwa::with_policy(
+            &cfg.robot,
+            cfg.episode.dt,
+            &PlannerConfig::default(),
+            policy,
+        );
+        let (_, rec) = run_episode_recorded(&cfg, 3, &mut p, 0.1, true).unwrap();
+        let rec = rec.unwrap();
+        assert_eq!(rec.info.planner, "td3-dwa");
+        let s = &rec.steps[1];
+        assert_eq!(s.trajectories.len(), 1);
+        assert_eq!(s.trajectories[0].kind, "learned");
+        assert!(s.trajectories[0].poses.len() > 5);
+        let back = Recording::from_mcap(&rec.to_mcap().unwrap()).unwrap();
+        assert_eq!(back.steps[1].trajectories, s.trajectories);
+    }
+
+    #[test]
+    fn a_damaged_recording_is_an_error() {
+        let (_, rec) = recorded(5);
+        let bytes = rec.to_mcap().unwrap();
+        assert!(Recording::from_mcap(&bytes[..bytes.len() / 2]).is_err());
+        assert!(Recording::from_mcap(b"not mcap at all").is_err());
+        let mut other = rec.clone();
+        other.info.format = 99;
+        let e = Recording::from_mcap(&other.to_mcap().unwrap()).unwrap_err();
+        assert!(e.to_string().contains("format 99"), "{e}");
+    }
+}
