@@ -23,6 +23,7 @@ pub enum Command {
     SimBench(cmd::sim_bench::Args),
     Status(cmd::status::Args),
     Train(cmd::train::Args),
+    View(cmd::view::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -36,5 +37,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::SimBench(a) => cmd::sim_bench::run(a),
         Command::Status(a) => cmd::status::run(a),
         Command::Train(a) => cmd::train::run(a),
+        Command::View(a) => cmd::view::run(a),
     }
 }

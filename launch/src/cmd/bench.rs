@@ -275,6 +275,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     print_tables(&summaries);
     write_outputs(&args, &summaries)?;
+    if let Some(dir) = &args.record {
+        // Beside the recordings, for the viewer's plots.
+        let json = serde_json::to_string_pretty(&summaries)?;
+        super::write_atomic(&dir.join("bench.json"), json.as_bytes())?;
+        eprintln!("recordings in {} (launch view {0})", dir.display());
+    }
     Ok(())
 }
 

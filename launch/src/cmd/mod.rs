@@ -8,6 +8,7 @@ pub mod render;
 pub mod sim_bench;
 pub mod status;
 pub mod train;
+pub mod view;
 
 use anyhow::Context;
 use common::config::ScenarioConfig;

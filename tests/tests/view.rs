@@ -1,0 +1,269 @@
+//! Recordings and the replay viewer, as a user meets them: `launch bench
+//! --record`, then `launch view --html`, opened in real headless Chromium.
+
+use e2e_tests::{launch, scratch, text};
+use headless_chrome::{Browser, LaunchOptions, Tab};
+use planner_proc::record::Recording;
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Debian's Chromium (`.ci/run` installs it). Without it the browser test
+/// is skipped with a message, except under CI, where it must run.
+fn chromium() -> Option<PathBuf> {
+    let found = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .iter()
+        .map(PathBuf::from)
+        .find(|p| p.exists());
+    if found.is_none() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "Chromium is not installed (.ci/run installs it with apt-get)"
+        );
+        eprintln!(
+            "SKIPPED: no Chromium at /usr/bin/chromium; apt-get install chromium to run this test"
+        );
+    }
+    found
+}
+
+/// Records DWA and TD3-DWA on one test seed of the small room.
+fn record(dir: &Path) -> PathBuf {
+    let rec = dir.join("rec");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        "room-10x15",
+        "--episodes",
+        "1",
+        "--seed-start",
+        "7",
+        "--planners",
+        "dwa,td3-dwa",
+        "--record",
+        rec.to_str().unwrap(),
+        "--json",
+        dir.join("b.json").to_str().unwrap(),
+        "--csv",
+        dir.join("b.csv").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    rec
+}
+
+#[test]
+fn bench_records_every_episode_and_they_read_back() {
+    let dir = scratch("record");
+    let rec = record(&dir);
+    let mut names: Vec<String> = std::fs::read_dir(&rec)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "bench.json",
+            "room-10x15-seed7-dwa.mcap",
+            "room-10x15-seed7-td3-dwa.mcap"
+        ]
+    );
+    let bench: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("b.json")).unwrap()).unwrap();
+    for (i, planner) in ["dwa", "td3-dwa"].iter().enumerate() {
+        let bytes = std::fs::read(rec.join(format!("room-10x15-seed7-{planner}.mcap"))).unwrap();
+        let r = Recording::from_mcap(&bytes).unwrap();
+        // Written again, the same bytes.
+        assert_eq!(r.to_mcap().unwrap(), bytes);
+        assert_eq!(r.info.planner, *planner);
+        assert_eq!((r.info.seed, r.info.mode.as_str()), (7, "eval"));
+        // The recording's outcome is the benchmark's.
+        let s = &bench[i];
+        let count = |k: &str| s[k].as_u64().unwrap();
+        let outcome = match r.result.outcome.as_str() {
+            "goal" => "successes",
+            "collision" => "collisions",
+            "timeout" => "timeouts",
+            other => panic!("outcome {other}"),
+        };
+        assert_eq!(count(outcome), 1, "{s}");
+        assert_eq!(r.steps.len() as u32, r.result.steps + 1);
+        let learned = r
+            .steps
+            .iter()
+            .filter(|s| s.trajectories.iter().any(|t| t.kind == "learned"))
+            .count();
+        if *planner == "td3-dwa" {
+            assert!(learned > r.steps.len() / 2, "{learned} steps");
+        } else {
+            assert_eq!(learned, 0);
+        }
+    }
+}
+
+/// The canvas as a data URL: its pixels, compared as a string.
+fn pixels(tab: &Tab) -> String {
+    js(tab, "document.getElementById('canvas').toDataURL()")
+}
+
+/// Evaluates `expr` in the page; a string as it is, anything else as
+/// JSON.
+fn js(tab: &Tab, expr: &str) -> String {
+    let r = tab
+        .evaluate(&format!("JSON.stringify({expr})"), false)
+        .unwrap();
+    let json = r
+        .value
+        .and_then(|v| v.as_str().map(String::from))
+        .unwrap_or_else(|| panic!("{expr}: no value ({:?})", r.description));
+    match serde_json::from_str(&json).unwrap() {
+        serde_json::Value::String(s) => s,
+        other => other.to_string(),
+    }
+}
+
+#[test]
+fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
+    let Some(chrome) = chromium() else { return };
+    let dir = scratch("viewer");
+    let rec = record(&dir);
+    let page = dir.join("view.html");
+    let o = launch(&[
+        "view",
+        rec.to_str().unwrap(),
+        "--html",
+        page.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let dwa = Recording::from_mcap(&std::fs::read(rec.join("room-10x15-seed7-dwa.mcap")).unwrap())
+        .unwrap();
+
+    let flags = [
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ];
+    let browser = Browser::new(LaunchOptions {
+        path: Some(chrome),
+        headless: true,
+        sandbox: false,
+        window_size: Some((1400, 900)),
+        args: flags.iter().map(OsStr::new).collect(),
+        idle_browser_timeout: Duration::from_secs(120),
+        ..Default::default()
+    })
+    .expect("starting Chromium");
+    let tab = browser.new_tab().unwrap();
+    tab.navigate_to(&format!("file://{}", page.display()))
+        .unwrap()
+        .wait_until_navigated()
+        .unwrap();
+    tab.wait_for_element("#canvas").unwrap();
+    let errors = js(&tab, "window.__errors.join('; ')");
+    assert_eq!(errors, "");
+
+    // The episode list: both planners of seed 7; the first is selected.
+    let listed = js(
+        &tab,
+        "[...document.querySelectorAll('#episodes .ep')].map(b => b.dataset.name).join(',')",
+    );
+    assert_eq!(
+        listed,
+        "room-10x15-seed7-dwa.mcap,room-10x15-seed7-td3-dwa.mcap"
+    );
+    // The metadata shown is the recording's.
+    let meta = |k: &str| {
+        js(
+            &tab,
+            &format!("document.querySelector('#meta td[data-k={k}]').textContent"),
+        )
+    };
+    assert_eq!(meta("planner"), "dwa");
+    assert_eq!(meta("seed"), "7");
+    assert_eq!(meta("outcome"), dwa.result.outcome);
+    assert_eq!(meta("steps"), dwa.result.steps.to_string());
+    assert_eq!(meta("path_m"), format!("{:.2} m", dwa.result.path_m));
+    assert_eq!(
+        js(&tab, "document.getElementById('timeline').max"),
+        dwa.result.steps.to_string()
+    );
+
+    // Moving the timeline moves the drawing: a click in the slider's
+    // middle jumps there.
+    let at_start = pixels(&tab);
+    tab.find_element("#timeline").unwrap().click().unwrap();
+    let k: usize = js(&tab, "document.getElementById('timeline').value")
+        .parse()
+        .unwrap();
+    let last = dwa.result.steps as usize;
+    assert!(k > last / 4 && k < 3 * last / 4, "slider at {k} of {last}");
+    let moved = pixels(&tab);
+    assert_ne!(moved, at_start, "the drawing did not change");
+    let pose = &dwa.steps[k].pose;
+    let shown = js(
+        &tab,
+        "document.querySelector('#stepInfo td:nth-child(2)').textContent",
+    );
+    assert_eq!(
+        shown,
+        format!("{:.2}, {:.2}, {:.2}", pose.x, pose.y, pose.theta)
+    );
+    assert!(
+        js(&tab, "document.getElementById('clock').textContent").starts_with(&format!("step {k} "))
+    );
+
+    // Step forward and back with the buttons.
+    tab.find_element("#stepFwd").unwrap().click().unwrap();
+    assert_eq!(
+        js(&tab, "document.getElementById('timeline').value"),
+        (k + 1).to_string()
+    );
+    assert_ne!(pixels(&tab), moved);
+    tab.find_element("#stepBack").unwrap().click().unwrap();
+    assert_eq!(
+        js(&tab, "document.getElementById('timeline').value"),
+        k.to_string()
+    );
+    assert_eq!(pixels(&tab), moved, "the same step draws the same picture");
+
+    // A layer off changes the picture; on again restores it.
+    tab.find_element("#layer-lidar").unwrap().click().unwrap();
+    assert_ne!(pixels(&tab), moved);
+    tab.find_element("#layer-lidar").unwrap().click().unwrap();
+    assert_eq!(pixels(&tab), moved);
+
+    // TD3-DWA overlaid on the same seed, then side by side.
+    tab.find_element("#compare input[data-name='room-10x15-seed7-td3-dwa.mcap']")
+        .unwrap()
+        .click()
+        .unwrap();
+    assert_ne!(pixels(&tab), moved);
+    js(
+        &tab,
+        "(() => { const s = document.getElementById('layout'); s.value = 'side'; s.dispatchEvent(new Event('change')); return s.value; })()",
+    );
+    assert_eq!(
+        js(&tab, "document.querySelectorAll('#views canvas').length"),
+        "2"
+    );
+
+    // Play advances the timeline by itself.
+    tab.find_element("#play").unwrap().click().unwrap();
+    std::thread::sleep(Duration::from_millis(600));
+    let later: usize = js(&tab, "document.getElementById('timeline').value")
+        .parse()
+        .unwrap();
+    assert!(later > k, "playing from {k} reached {later}");
+
+    // The plots tab draws the benchmark beside the recordings.
+    tab.find_element("#tab-plots").unwrap().click().unwrap();
+    assert!(
+        js(&tab, "document.querySelectorAll('#plots canvas').length")
+            .parse::<usize>()
+            .unwrap()
+            >= 2
+    );
+}
