@@ -26,7 +26,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use crate::msg::{Command, Observation};
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 1;
+pub const GRAPH_VERSION: u32 = 2;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -142,6 +142,10 @@ pub struct LearnerStats {
     /// Messages dropped as malformed.
     pub dropped: u64,
     pub weights_version: u64,
+    /// Mean losses over the updates since the last figures (NaN without
+    /// updates; the actor loss also without a delayed policy update).
+    pub critic_loss: f32,
+    pub actor_loss: f32,
     /// Transitions per second from each actor, by its index (an actor's
     /// index is its slot).
     pub per_actor: [f32; MAX_SLOTS],
@@ -158,6 +162,8 @@ impl Default for LearnerStats {
             transitions_per_s: 0.0,
             dropped: 0,
             weights_version: 0,
+            critic_loss: f32::NAN,
+            actor_loss: f32::NAN,
             per_actor: [0.0; MAX_SLOTS],
         }
     }
@@ -370,9 +376,9 @@ impl Graph {
         self.node
             .service_builder(&name)
             .publish_subscribe::<EpisodeSummary>()
-            .subscriber_max_buffer_size(1024)
+            .subscriber_max_buffer_size(256)
             .max_publishers(1)
-            .max_subscribers(4)
+            .max_subscribers(MAX_SLOTS + 4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))

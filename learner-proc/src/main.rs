@@ -71,6 +71,14 @@ fn save(path: &std::path::Path, agent: &Agent, header: &Header) -> anyhow::Resul
     Ok(common::container::write_atomic(path, &bytes)?)
 }
 
+fn mean(sum: f64, n: u64) -> f32 {
+    if n == 0 {
+        f32::NAN
+    } else {
+        (sum / n as f64) as f32
+    }
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     let mut cfg = match &args.config {
         Some(p) => common::config::read_toml::<TrainConfig>(p).context("training config")?,
@@ -164,6 +172,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         (0u64, agent.updates(), transitions);
     let mut tick = Instant::now();
     let mut per_actor = [0u64; common::graph::MAX_SLOTS];
+    // Sums and counts of the critic's and the actor's losses.
+    let mut losses = (0.0f64, 0u64, 0.0f64, 0u64);
     let header = |agent: &Agent, weights_version, transitions| Header {
         updates: agent.updates(),
         weights_version,
@@ -209,7 +219,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         let ready = memory.len() >= cfg.warmup.max(cfg.batch);
         if ready {
-            learn(&cfg, &mut agent, &mut memory, &mut rng);
+            let (critic, actor) = learn(&cfg, &mut agent, &mut memory, &mut rng);
+            losses.0 += critic as f64;
+            losses.1 += 1;
+            if let Some(a) = actor {
+                losses.2 += a as f64;
+                losses.3 += 1;
+            }
             let u = agent.updates();
             if u.is_multiple_of(args.publish_every) {
                 weights_version += 1;
@@ -236,8 +252,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                 transitions_per_s: (transitions - last_transitions) as f32 / secs,
                 dropped,
                 weights_version,
+                critic_loss: mean(losses.0, losses.1),
+                actor_loss: mean(losses.2, losses.3),
                 ..LearnerStats::default()
             };
+            losses = (0.0, 0, 0.0, 0);
             for (rate, n) in stats.per_actor.iter_mut().zip(per_actor.iter_mut()) {
                 *rate = *n as f32 / secs;
                 *n = 0;

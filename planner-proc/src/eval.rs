@@ -110,7 +110,8 @@ pub fn run_episode_recorded(
         info: EpisodeInfo::new(
             cfg,
             env.scenario(),
-            &*planner,
+            planner.name(),
+            planner.route(),
             &obs.scan,
             seed,
             "eval",

@@ -24,7 +24,8 @@ use planner_proc::actor::{
 };
 use planner_proc::global::Route;
 use planner_proc::learned::Policy;
-use planner_proc::{EpisodeStart, Planner};
+use planner_proc::record::{EpisodeInfo, Recorder, ResultRecord};
+use planner_proc::{Deliberation, EpisodeStart, Planner};
 use sim_proc::env::{Env, Mode};
 use sim_proc::slot::slot_config;
 use std::time::Duration;
@@ -78,6 +79,14 @@ struct Args {
     /// Seeds exploration.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Record episodes into DIR as MCAP (`launch view DIR` shows them,
+    /// live while the graph runs).
+    #[arg(long, value_name = "DIR")]
+    record: Option<std::path::PathBuf>,
+    /// With --record: every Nth episode of this actor (the first, the
+    /// (N+1)-th, ...).
+    #[arg(long, default_value_t = 1)]
+    record_every: u64,
 }
 
 fn main() {
@@ -147,6 +156,20 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut plan_ms: Vec<f32> = Vec::new();
     let mut no_path = false;
+    // Recording: the simulator's metrics of each episode, for its result.
+    anyhow::ensure!(args.record_every >= 1, "--record-every must be at least 1");
+    let results_service = graph.results()?;
+    let results_sub = match &args.record {
+        Some(_) => Some(
+            results_service
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("results subscriber: {e:?}"))?,
+        ),
+        None => None,
+    };
+    let mut recorder: Option<Recorder> = None;
+    let mut deliberation = Deliberation::default();
 
     let mut policy: Option<Policy> = match &args.weights {
         Some(p) => Some(Policy::from_file(p)?),
@@ -273,6 +296,36 @@ fn run(args: Args) -> anyhow::Result<()> {
                 weights_version,
             };
             let _ = episodes_pub.send_copy(report);
+            if let (Some(rec), Some(dir), Some(sub)) = (recorder.take(), &args.record, &results_sub)
+            {
+                let mut summary = None;
+                while let Some(r) = sub
+                    .receive()
+                    .map_err(|e| anyhow::anyhow!("results: {e:?}"))?
+                {
+                    if r.version == GRAPH_VERSION
+                        && r.slot == args.slot as u32
+                        && r.episode == obs.episode
+                    {
+                        summary = Some(*r);
+                    }
+                }
+                match summary {
+                    Some(m) => {
+                        let rec = rec.finish(&obs, ResultRecord::from_summary(&m));
+                        let path = dir.join(format!(
+                            "actor{}-episode{:06}-{}.mcap",
+                            args.actor, obs.episode, rec.info.planner
+                        ));
+                        let bytes = rec.to_mcap()?;
+                        common::container::write_atomic(&path, &bytes)?;
+                    }
+                    None => eprintln!(
+                        "planner-proc: episode {}: the simulator sent no metrics; not recorded",
+                        obs.episode
+                    ),
+                }
+            }
             if let Some(publisher) = &plans_pub {
                 let n = plan_ms.len().min(cfg.episode.max_steps as usize + 1);
                 let mut sample = publisher
@@ -335,6 +388,30 @@ fn run(args: Args) -> anyhow::Result<()> {
                 // the episode counts as one without a path.
                 no_path = p.reset(&start).is_err();
             }
+            recorder = match &args.record {
+                Some(_) if episodes_done % args.record_every == 0 => {
+                    let (name, route) = match planner.as_ref() {
+                        Some(p) => (p.name().to_string(), p.route()),
+                        None => (args.planner.clone(), route.as_ref()),
+                    };
+                    let seed = if obs.eval == 1 {
+                        obs.eval_seed
+                    } else {
+                        obs.episode
+                    };
+                    Some(Recorder::new(EpisodeInfo::new(
+                        &cfg,
+                        &scenario,
+                        &name,
+                        route,
+                        &obs.scan,
+                        seed,
+                        if obs.eval == 1 { "eval" } else { "train" },
+                        &format!("actor {}", args.actor),
+                    )))
+                }
+                _ => None,
+            };
             nstep = NStep::default();
             ret = 0.0;
             rng = episode_rng(args.seed ^ ((args.actor as u64) << 32), episodes_done);
@@ -360,16 +437,29 @@ fn run(args: Args) -> anyhow::Result<()> {
                     PolicyKind::Dqn => p.header.actions,
                 },
             };
+            let t0 = std::time::Instant::now();
             let a = explorer.act(&mut rng, || p.act(&s));
             pending = Some((s, a));
-            action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt))
+            let twist = action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt));
+            if let Some(r) = recorder.as_mut() {
+                let ms = t0.elapsed().as_secs_f32() * 1e3;
+                r.step(&obs, &Deliberation::default(), twist, ms);
+            }
+            twist
         } else {
             match planner.as_mut() {
                 Some(_) if no_path => common::kinematics::Twist::new(0.0, 0.0),
                 Some(p) => {
                     let t0 = std::time::Instant::now();
-                    let twist = p.plan(&obs);
-                    plan_ms.push(t0.elapsed().as_secs_f32() * 1e3);
+                    let twist = match recorder.as_mut() {
+                        Some(_) => p.plan_explained(&obs, &mut deliberation),
+                        None => p.plan(&obs),
+                    };
+                    let ms = t0.elapsed().as_secs_f32() * 1e3;
+                    plan_ms.push(ms);
+                    if let Some(r) = recorder.as_mut() {
+                        r.step(&obs, &deliberation, twist, ms);
+                    }
                     twist
                 }
                 None => continue,

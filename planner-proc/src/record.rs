@@ -29,8 +29,9 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 
 use crate::eval::EpisodeResult;
-use crate::{CandidateKind, Deliberation, Planner};
+use crate::{CandidateKind, Deliberation};
 use common::config::ScenarioConfig;
+use common::msg::Observation;
 use sim_proc::scenario::Scenario;
 use sim_proc::world::ObstacleShape;
 
@@ -248,12 +249,12 @@ impl StepRecord {
 
 impl EpisodeInfo {
     /// The static part of an episode of `scenario` under `cfg`, driven by
-    /// `planner` (its global path, once it has been reset), with the
-    /// geometry of `scan`.
+    /// `planner` along `route`, with the geometry of `scan`.
     pub fn new(
         cfg: &ScenarioConfig,
         scenario: &Scenario,
-        planner: &dyn Planner,
+        planner: &str,
+        route: Option<&crate::global::Route>,
         scan: &common::msg::Scan,
         seed: u64,
         mode: &str,
@@ -287,7 +288,7 @@ impl EpisodeInfo {
         Self {
             format: FORMAT,
             scenario: cfg.name.clone(),
-            planner: planner.name().to_string(),
+            planner: planner.to_string(),
             seed,
             mode: mode.to_string(),
             source: source.to_string(),
@@ -301,7 +302,7 @@ impl EpisodeInfo {
             scan_angle_min: scan.angle_min,
             scan_angle_increment: scan.angle_increment,
             scan_range_max: scan.range_max,
-            route: planner.route().map_or_else(Vec::new, |r| {
+            route: route.map_or_else(Vec::new, |r| {
                 r.path
                     .points
                     .iter()
@@ -315,6 +316,21 @@ impl EpisodeInfo {
 }
 
 impl ResultRecord {
+    /// The result the simulator of a process graph reported.
+    pub fn from_summary(s: &common::graph::EpisodeSummary) -> Self {
+        Self {
+            outcome: common::msg::Outcome::from_code(s.outcome)
+                .map_or("unknown", |o| o.as_str())
+                .to_string(),
+            steps: s.steps,
+            time_s: q(s.time_s),
+            path_m: q(s.path_m),
+            min_clearance_m: q(s.min_clearance_m),
+            jerk: q(s.jerk),
+            return_: q(s.return_),
+        }
+    }
+
     pub fn new(r: &EpisodeResult, return_: f32) -> Self {
         Self {
             outcome: serde_json::to_value(r.outcome)
@@ -328,6 +344,87 @@ impl ResultRecord {
             jerk: q(r.jerk),
             return_: q(return_),
         }
+    }
+}
+
+/// Builds the recording of an episode seen through observations only (an
+/// actor of the process graph): the pedestrians are those the robot saw,
+/// and each command's reward arrives with the next observation.
+#[derive(Debug, Clone)]
+pub struct Recorder {
+    rec: Recording,
+    pending: Option<StepRecord>,
+    dt: f32,
+}
+
+impl Recorder {
+    pub fn new(mut info: EpisodeInfo) -> Self {
+        info.all_pedestrians = false;
+        let dt = info.dt;
+        Self {
+            rec: Recording {
+                info,
+                steps: Vec::new(),
+                result: ResultRecord {
+                    outcome: "running".into(),
+                    steps: 0,
+                    time_s: 0.0,
+                    path_m: 0.0,
+                    min_clearance_m: 0.0,
+                    jerk: 0.0,
+                    return_: 0.0,
+                },
+            },
+            pending: None,
+            dt,
+        }
+    }
+
+    fn at(&mut self, obs: &Observation, d: &Deliberation, plan_ms: f32) -> StepRecord {
+        if let Some(mut p) = self.pending.take() {
+            p.reward = q(obs.reward);
+            self.rec.steps.push(p);
+        }
+        let pedestrians = obs
+            .pedestrians()
+            .iter()
+            .map(|p| PedestrianRecord {
+                x: p.position.x,
+                y: p.position.y,
+                r: p.radius,
+                seen: true,
+            })
+            .collect();
+        StepRecord::new(
+            obs.step,
+            obs.step as f32 * self.dt,
+            obs.pose,
+            obs.velocity,
+            pedestrians,
+            obs.scan.ranges(),
+            d,
+            plan_ms,
+        )
+    }
+
+    /// The robot at `obs`, what the planner considered, and the command
+    /// it sent.
+    pub fn step(&mut self, obs: &Observation, d: &Deliberation, cmd: Twist, plan_ms: f32) {
+        if self.rec.info.rollout_step_s == 0.0 {
+            self.rec.info.rollout_step_s = d.step_s;
+        }
+        let mut s = self.at(obs, d, plan_ms);
+        s.cmd = Some(Twist::new(q(cmd.v), q(cmd.w)));
+        self.pending = Some(s);
+    }
+
+    /// The recording, ended by the terminal observation `last`, with the
+    /// simulator's `result`.
+    pub fn finish(mut self, last: &Observation, result: ResultRecord) -> Recording {
+        let end = self.at(last, &Deliberation::default(), 0.0);
+        self.rec.steps.push(end);
+        self.rec.result = result;
+        self.rec
     }
 }
 

@@ -42,10 +42,39 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         runs.to_str().unwrap(),
         "--run",
         &run,
+        "--record-every",
+        "10",
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert!(err.contains("episodes 60/60"), "{err}");
+    // The graph's log: one row per episode, as the one-process trainer's.
+    let log = std::fs::read_to_string(runs.join(&run).join("log.csv")).unwrap();
+    assert!(log.starts_with(
+        "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s\n"
+    ));
+    assert!(log.lines().count() > 60, "{log}");
+    // Each actor recorded its 1st, 11th, ... episode.
+    let recs: Vec<_> = std::fs::read_dir(runs.join(&run).join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    for actor in 0..2 {
+        let first = runs
+            .join(&run)
+            .join(format!("recordings/actor{actor}-episode000000-td3.mcap"));
+        assert!(recs.contains(&first), "{recs:?}");
+    }
+    for p in &recs {
+        let r = planner_proc::record::Recording::from_mcap(&std::fs::read(p).unwrap()).unwrap();
+        assert_eq!(
+            (r.info.mode.as_str(), r.info.planner.as_str()),
+            ("train", "td3")
+        );
+        assert!(!r.info.all_pedestrians);
+        assert_eq!(r.steps.len() as u32, r.result.steps + 1, "{}", p.display());
+        assert!(["goal", "collision", "timeout"].contains(&r.result.outcome.as_str()));
+    }
     let d = runs.join(&run);
     let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
     assert!(learner.contains("stopped at"), "{learner}");

@@ -27,6 +27,17 @@ fn chromium() -> Option<PathBuf> {
     found
 }
 
+/// Chromium without its background connections (the machine has no
+/// network beyond localhost) and without a GPU.
+const FLAGS: [&str; 6] = [
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+];
+
 /// Records DWA and TD3-DWA on one test seed of the small room.
 fn record(dir: &Path) -> PathBuf {
     let rec = dir.join("rec");
@@ -138,20 +149,12 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let dwa = Recording::from_mcap(&std::fs::read(rec.join("room-10x15-seed7-dwa.mcap")).unwrap())
         .unwrap();
 
-    let flags = [
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ];
     let browser = Browser::new(LaunchOptions {
         path: Some(chrome),
         headless: true,
         sandbox: false,
         window_size: Some((1400, 900)),
-        args: flags.iter().map(OsStr::new).collect(),
+        args: FLAGS.iter().map(OsStr::new).collect(),
         idle_browser_timeout: Duration::from_secs(120),
         ..Default::default()
     })
@@ -266,4 +269,77 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
             .unwrap()
             >= 2
     );
+}
+
+/// Served, the viewer follows a folder that a running graph records into:
+/// a recording that appears is listed without reloading the page.
+#[test]
+fn the_served_viewer_shows_new_recordings_as_they_appear() {
+    let Some(chrome) = chromium() else { return };
+    let dir = scratch("viewer-live");
+    let rec = record(&dir);
+    let live = dir.join("live");
+    std::fs::create_dir_all(&live).unwrap();
+    std::fs::copy(
+        rec.join("room-10x15-seed7-dwa.mcap"),
+        live.join("room-10x15-seed7-dwa.mcap"),
+    )
+    .unwrap();
+    let mut server = std::process::Command::new(e2e_tests::binary("launch"))
+        .args(["view", live.to_str().unwrap(), "--port", "0"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(server.stderr.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+    let browser = Browser::new(LaunchOptions {
+        path: Some(chrome),
+        headless: true,
+        sandbox: false,
+        window_size: Some((1200, 800)),
+        args: FLAGS.iter().map(OsStr::new).collect(),
+        ..Default::default()
+    })
+    .expect("starting Chromium");
+    let tab = browser.new_tab().unwrap();
+    tab.navigate_to(&url)
+        .unwrap()
+        .wait_until_navigated()
+        .unwrap();
+    tab.wait_for_element("#canvas").unwrap();
+    let count = || js(&tab, "document.querySelectorAll('#episodes .ep').length");
+    assert_eq!(count(), "1");
+    // A recording appears, written as the actors write theirs.
+    let bytes = std::fs::read(rec.join("room-10x15-seed7-td3-dwa.mcap")).unwrap();
+    let tmp = live.join(".new.mcap.tmp");
+    std::fs::write(&tmp, &bytes).unwrap();
+    std::fs::rename(&tmp, live.join("room-10x15-seed7-td3-dwa.mcap")).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while count() != "2" {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the new recording never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // Following, the page switched to it.
+    assert_eq!(
+        js(
+            &tab,
+            "document.querySelector('#meta td[data-k=planner]').textContent"
+        ),
+        "td3-dwa"
+    );
+    assert_eq!(js(&tab, "window.__errors.join('; ')"), "");
+    let _ = server.kill();
+    let _ = server.wait();
 }

@@ -30,6 +30,8 @@ pub struct GraphRun<'a> {
     pub duration: Option<Duration>,
     /// Print progress lines.
     pub quiet: bool,
+    /// Each actor records every Nth episode into `dir/recordings/`.
+    pub record_every: Option<u64>,
 }
 
 /// What a graph run did: the learner's figures as it published them.
@@ -175,10 +177,20 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
             log("learner.log"),
         )?);
         for i in 0..g.actors {
+            let mut record = Vec::new();
+            if let Some(n) = g.record_every {
+                anyhow::ensure!(n >= 1, "--record-every must be at least 1");
+                record = vec![
+                    s("--record"),
+                    g.dir.join("recordings").display().to_string(),
+                    s("--record-every"),
+                    n.to_string(),
+                ];
+            }
             children.push(Proc::start(
                 format!("actor {i}"),
                 "planner-proc",
-                vec![
+                [
                     s("--run"),
                     run.clone(),
                     s("--scenario"),
@@ -195,7 +207,10 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
                     s(g.epsilon),
                     s("--seed"),
                     i.to_string(),
-                ],
+                ]
+                .into_iter()
+                .chain(record)
+                .collect(),
                 log(&format!("actor{i}.log")),
             )?);
         }
@@ -415,6 +430,11 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
+    // log.csv, as the one-process trainer writes it (episodes in the
+    // order they ended, with the learner's latest figures).
+    let mut rows: Vec<super::train::Row> = Vec::new();
+    let log = g.dir.join("log.csv");
+    let (mut written, mut last_write) = (0, Instant::now());
     let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
     let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
@@ -439,6 +459,25 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
             let Some(o) = EpisodeEnd::from_code(r.outcome) else {
                 continue;
             };
+            let (updates, ups, critic, actor) = latest.map_or(
+                (0, 0.0, f32::NAN, f32::NAN),
+                |s: common::graph::LearnerStats| {
+                    (s.updates, s.updates_per_s, s.critic_loss, s.actor_loss)
+                },
+            );
+            rows.push(super::train::Row {
+                log: learner_proc::train::EpisodeLog {
+                    episode: done,
+                    steps: r.steps,
+                    return_: r.return_,
+                    outcome: o,
+                    epsilon: r.epsilon,
+                    critic_loss: critic,
+                    actor_loss: actor,
+                    updates,
+                },
+                updates_per_s: ups as f64,
+            });
             done += 1;
             if let Some(n) = per_actor.get_mut(r.actor as usize) {
                 *n += 1;
@@ -495,9 +534,18 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
             );
             shown = Instant::now();
         }
-        if done >= g.episodes || g.duration.is_some_and(|d| started.elapsed() >= d) {
+        let end = done >= g.episodes || g.duration.is_some_and(|d| started.elapsed() >= d);
+        if rows.len() > written && (end || last_write.elapsed() >= Duration::from_secs(2)) {
+            super::write_atomic(&log, super::train::csv(&rows).as_bytes())?;
+            written = rows.len();
+            last_write = Instant::now();
+        }
+        if end {
             break;
         }
+    }
+    if rows.len() > written {
+        super::write_atomic(&log, super::train::csv(&rows).as_bytes())?;
     }
     Ok(Outcome {
         episodes: done,

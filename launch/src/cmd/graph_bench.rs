@@ -56,6 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             window: 100,
             duration: Some(Duration::from_secs(args.seconds)),
             quiet: true,
+            record_every: None,
         })?;
         let half = &out.stats[out.stats.len() / 2..];
         let steps = median(half.iter().map(|s| s.transitions_per_s).collect());

@@ -75,6 +75,10 @@ pub struct Args {
     /// schedule) or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i).
     #[arg(long, default_value = "paper")]
     pub epsilon: String,
+    /// With --actors: each actor records every Nth of its episodes into
+    /// `runs/NAME/recordings/` (`launch view runs/NAME` follows them).
+    #[arg(long, value_name = "N", requires = "actors")]
+    pub record_every: Option<u64>,
 }
 
 /// The files of a run.
@@ -154,6 +158,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             window: args.window,
             duration: None,
             quiet: false,
+            record_every: args.record_every,
         })
         .map(|_| ());
     }
@@ -267,15 +272,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-struct Row {
-    log: EpisodeLog,
-    updates_per_s: f64,
+/// A row of `log.csv`.
+pub(crate) struct Row {
+    pub log: EpisodeLog,
+    pub updates_per_s: f64,
 }
 
 const HEADER: &str =
     "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s";
 
-fn csv(rows: &[Row]) -> String {
+pub(crate) fn csv(rows: &[Row]) -> String {
     let mut s = format!("{HEADER}\n");
     for r in rows {
         let l = &r.log;
