@@ -107,16 +107,18 @@ pub fn run_episode_recorded(
     let reset = planner.reset(&start);
     let obs = env.observation();
     let mut recording = record.then(|| Recording {
-        info: EpisodeInfo::new(
-            cfg,
-            env.scenario(),
-            planner.name(),
-            planner.route(),
-            &obs.scan,
-            seed,
-            "eval",
-            "bench",
-        ),
+        info: EpisodeInfo {
+            source: "bench".into(),
+            ..EpisodeInfo::new(
+                cfg,
+                env.scenario(),
+                planner.name(),
+                planner.route(),
+                &obs.scan,
+                seed,
+                "eval",
+            )
+        },
         steps: Vec::new(),
         result: ResultRecord::new(&result, 0.0),
     });

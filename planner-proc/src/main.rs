@@ -399,16 +399,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                     } else {
                         obs.episode
                     };
-                    Some(Recorder::new(EpisodeInfo::new(
-                        &cfg,
-                        &scenario,
-                        &name,
-                        route,
-                        &obs.scan,
-                        seed,
-                        if obs.eval == 1 { "eval" } else { "train" },
-                        &format!("actor {}", args.actor),
-                    )))
+                    let mode = if obs.eval == 1 { "eval" } else { "train" };
+                    Some(Recorder::new(EpisodeInfo {
+                        source: format!("actor {}", args.actor),
+                        ..EpisodeInfo::new(&cfg, &scenario, &name, route, &obs.scan, seed, mode)
+                    }))
                 }
                 _ => None,
             };

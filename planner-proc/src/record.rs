@@ -250,6 +250,7 @@ impl StepRecord {
 impl EpisodeInfo {
     /// The static part of an episode of `scenario` under `cfg`, driven by
     /// `planner` along `route`, with the geometry of `scan`.
+    /// [`EpisodeInfo::source`] is left for the caller to name.
     pub fn new(
         cfg: &ScenarioConfig,
         scenario: &Scenario,
@@ -258,7 +259,6 @@ impl EpisodeInfo {
         scan: &common::msg::Scan,
         seed: u64,
         mode: &str,
-        source: &str,
     ) -> Self {
         let obstacles = scenario
             .map
@@ -291,7 +291,7 @@ impl EpisodeInfo {
             planner: planner.to_string(),
             seed,
             mode: mode.to_string(),
-            source: source.to_string(),
+            source: String::new(),
             dt: cfg.episode.dt,
             room: [scenario.map.width, scenario.map.height],
             obstacles,
