@@ -15,7 +15,9 @@
 //! ```
 //!
 //! A transition on the wire is `state (obs_dim), action (2), reward,
-//! discount, next (obs_dim)`: [`TransitionHeader::stride`] floats.
+//! discount, priority, next (obs_dim)`: [`TransitionHeader::stride`]
+//! floats ([`WireTransition`] writes and reads them). The priority is the
+//! actor's |TD error|, or negative when it computed none.
 //! Every header carries [`GRAPH_VERSION`]; a receiver drops (and counts) a
 //! message of another version or with impossible values.
 
@@ -59,7 +61,7 @@ pub struct TransitionHeader {
 impl TransitionHeader {
     /// Floats per transition.
     pub fn stride(&self) -> usize {
-        2 * self.obs_dim as usize + 4
+        stride(self.obs_dim as usize)
     }
 
     /// Whether a payload of `len` floats matches this header.
@@ -68,6 +70,55 @@ impl TransitionHeader {
             && (1..=MAX_BATCH as u32).contains(&self.count)
             && (1..=MAX_OBS_DIM as u32).contains(&self.obs_dim)
             && len == self.count as usize * self.stride()
+    }
+}
+
+/// Floats per transition on the wire for observations of `obs_dim`.
+pub fn stride(obs_dim: usize) -> usize {
+    2 * obs_dim + 5
+}
+
+/// One transition as it travels from an actor to the learner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WireTransition<'a> {
+    pub state: &'a [f32],
+    pub action: [f32; 2],
+    pub reward: f32,
+    /// gamma^n, or 0 at a terminal state.
+    pub discount: f32,
+    /// The actor's |TD error|, if it computed one.
+    pub priority: Option<f32>,
+    pub next: &'a [f32],
+}
+
+impl<'a> WireTransition<'a> {
+    /// Appends the transition's floats to `out`.
+    pub fn write(&self, out: &mut Vec<f32>) {
+        out.extend_from_slice(self.state);
+        out.extend_from_slice(&self.action);
+        out.push(self.reward);
+        out.push(self.discount);
+        out.push(self.priority.unwrap_or(-1.0));
+        out.extend_from_slice(self.next);
+    }
+
+    /// The transitions of a payload `h` describes (check it with
+    /// [`TransitionHeader::valid`] first). Actions are clamped to the
+    /// window, discounts to [0, 1]; a negative or non-finite priority is
+    /// none.
+    pub fn read(h: &TransitionHeader, data: &'a [f32]) -> impl Iterator<Item = Self> + 'a {
+        let obs_dim = h.obs_dim as usize;
+        data.chunks_exact(h.stride()).map(move |t| {
+            let (state, rest) = t.split_at(obs_dim);
+            Self {
+                state,
+                action: [rest[0].clamp(-1.0, 1.0), rest[1].clamp(-1.0, 1.0)],
+                reward: rest[2],
+                discount: rest[3].clamp(0.0, 1.0),
+                priority: (rest[4].is_finite() && rest[4] >= 0.0).then_some(rest[4]),
+                next: &rest[5..],
+            }
+        })
     }
 }
 
@@ -442,18 +493,48 @@ mod tests {
             count: 2,
             obs_dim: 41,
         };
-        assert_eq!(h.stride(), 86);
-        assert!(h.valid(172));
-        assert!(!h.valid(171));
-        assert!(!TransitionHeader { version: 9, ..h }.valid(172));
+        assert_eq!(h.stride(), 87);
+        assert!(h.valid(174));
+        assert!(!h.valid(173));
+        assert!(!TransitionHeader { version: 9, ..h }.valid(174));
         assert!(!TransitionHeader { count: 0, ..h }.valid(0));
         assert!(
             !TransitionHeader {
                 obs_dim: 100_000,
                 ..h
             }
-            .valid(2 * 200_004)
+            .valid(2 * 200_005)
         );
+    }
+
+    #[test]
+    fn transitions_round_trip_on_the_wire() {
+        let (s, n) = ([1.0, 2.0, 3.0], [4.0, 5.0, 6.0]);
+        let t = |priority| WireTransition {
+            state: &s,
+            action: [0.5, -0.25],
+            reward: 1.5,
+            discount: 0.97,
+            priority,
+            next: &n,
+        };
+        let mut wire = Vec::new();
+        t(Some(0.3)).write(&mut wire);
+        t(None).write(&mut wire);
+        let h = TransitionHeader {
+            version: GRAPH_VERSION,
+            actor: 0,
+            count: 2,
+            obs_dim: 3,
+        };
+        assert!(h.valid(wire.len()));
+        let back: Vec<_> = WireTransition::read(&h, &wire).collect();
+        assert_eq!(back, vec![t(Some(0.3)), t(None)]);
+        // Out-of-range values are clamped or dropped, never trusted.
+        wire[3] = 7.0;
+        wire[6] = f32::NAN;
+        let odd = WireTransition::read(&h, &wire).next().unwrap();
+        assert_eq!((odd.action[0], odd.priority), (1.0, None));
     }
 
     #[test]

@@ -202,26 +202,44 @@ pub enum PolicyNet {
 
 /// A policy file's bytes: the header and the network's burnpack blob.
 pub fn policy_to_bytes(header: &PolicyHeader, weights: &[u8]) -> Result<Vec<u8>, WeightsError> {
-    crate::container::write("policy", header, &[("weights", weights)])
-        .map_err(|e| WeightsError(e.to_string()))
+    policy_with_critic_to_bytes(header, weights, None)
+}
+
+/// A policy's bytes with, for TD3, a critic beside the actor (section
+/// `critic`): what the process graph sends its actors, so that they can
+/// compute their transitions' priorities.
+pub fn policy_with_critic_to_bytes(
+    header: &PolicyHeader,
+    weights: &[u8],
+    critic: Option<&[u8]>,
+) -> Result<Vec<u8>, WeightsError> {
+    let mut sections = vec![("weights", weights)];
+    sections.extend(critic.map(|c| ("critic", c)));
+    crate::container::write("policy", header, &sections).map_err(|e| WeightsError(e.to_string()))
 }
 
 /// Reads a policy file's bytes into its header and a network on the plain
 /// CPU device.
 pub fn policy_from_bytes(bytes: &[u8]) -> Result<(PolicyHeader, PolicyNet), WeightsError> {
+    policy_with_critic_from_bytes(bytes).map(|(h, n, _)| (h, n))
+}
+
+/// [`policy_from_bytes`], and the critic a TD3 policy may carry.
+pub fn policy_with_critic_from_bytes(
+    bytes: &[u8],
+) -> Result<(PolicyHeader, PolicyNet, Option<Critic>), WeightsError> {
     let (header, sections): (PolicyHeader, _) =
         crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
-    let [(name, blob)] = sections.as_slice() else {
-        return Err(WeightsError(format!(
-            "a policy file has one section, this one {}",
-            sections.len()
-        )));
+    let names: Vec<&str> = sections.iter().map(|(n, _)| n.as_str()).collect();
+    let (blob, critic) = match (names.as_slice(), header.kind) {
+        (["weights"], _) => (&sections[0].1, None),
+        (["weights", "critic"], PolicyKind::Td3) => (&sections[0].1, Some(&sections[1].1)),
+        _ => {
+            return Err(WeightsError(format!(
+                "sections {names:?}: a policy has `weights`, and a TD3 one may add `critic`"
+            )));
+        }
     };
-    if name != "weights" {
-        return Err(WeightsError(format!(
-            "section `{name}`, expected `weights`"
-        )));
-    }
     if header.obs_dim != header.encoding.dims() {
         return Err(WeightsError(format!(
             "obs_dim {} does not match the encoding's {} values",
@@ -258,7 +276,16 @@ pub fn policy_from_bytes(bytes: &[u8]) -> Result<(PolicyHeader, PolicyNet), Weig
             )));
         }
     };
-    Ok((header, net))
+    let critic = match critic {
+        Some(blob) => Some(module_from_bytes(
+            seeded_init(&dev, None, || {
+                materialize(Critic::new(header.obs_dim, header.hidden, &dev))
+            }),
+            blob,
+        )?),
+        None => None,
+    };
+    Ok((header, net, critic))
 }
 
 #[cfg(test)]
@@ -351,6 +378,56 @@ mod tests {
         let bytes = policy_to_bytes(&no_grid, &module_to_bytes(&q).unwrap()).unwrap();
         let e = policy_from_bytes(&bytes).unwrap_err().to_string();
         assert!(e.contains("actions"), "{e}");
+    }
+
+    #[test]
+    fn a_td3_policy_may_carry_its_critic_and_only_a_td3_one() {
+        let dev = Device::flex();
+        let enc = EncodingConfig::default();
+        let d = enc.dims();
+        let actor = seeded_init(&dev, Some(4), || materialize(Actor::new(d, 8, &dev)));
+        let critic = seeded_init(&dev, Some(5), || materialize(Critic::new(d, 8, &dev)));
+        let header = PolicyHeader {
+            kind: PolicyKind::Td3,
+            obs_dim: d,
+            hidden: 8,
+            actions: None,
+            encoding: enc.clone(),
+            provenance: "a test".into(),
+        };
+        let (a, c) = (
+            module_to_bytes(&actor).unwrap(),
+            module_to_bytes(&critic).unwrap(),
+        );
+        let bytes = policy_with_critic_to_bytes(&header, &a, Some(&c)).unwrap();
+        let (_, _, loaded) = policy_with_critic_from_bytes(&bytes).unwrap();
+        let (s, act) = (
+            tensor2(&vec![0.3; d], 1, d, &dev),
+            tensor2(&[0.1, -0.2], 1, 2, &dev),
+        );
+        assert_eq!(
+            bits(&to_vec(loaded.unwrap().forward(s.clone(), act.clone()))),
+            bits(&to_vec(critic.forward(s, act)))
+        );
+        // A planner reading the file ignores the critic.
+        assert!(policy_from_bytes(&bytes).is_ok());
+        let (_, _, none) =
+            policy_with_critic_from_bytes(&policy_to_bytes(&header, &a).unwrap()).unwrap();
+        assert!(none.is_none());
+        // A DQN has no critic; a section of another name is refused.
+        let q = seeded_init(&dev, Some(6), || materialize(QNet::new(d, 8, 35, &dev)));
+        let dqn = PolicyHeader {
+            kind: PolicyKind::Dqn,
+            actions: Some(ActionGrid::default()),
+            ..header.clone()
+        };
+        let bytes =
+            policy_with_critic_to_bytes(&dqn, &module_to_bytes(&q).unwrap(), Some(&c)).unwrap();
+        let e = policy_from_bytes(&bytes).unwrap_err().to_string();
+        assert!(e.contains("critic"), "{e}");
+        let odd =
+            crate::container::write("policy", &header, &[("weights", &a), ("extra", &c)]).unwrap();
+        assert!(policy_from_bytes(&odd).is_err());
     }
 
     #[test]

@@ -9,7 +9,7 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::{GRAPH_VERSION, Graph, LearnerStats, WeightsHeader};
+use common::graph::{GRAPH_VERSION, Graph, LearnerStats, WeightsHeader, WireTransition};
 use iceoryx2::port::update_connections::UpdateConnections;
 use learner_proc::replay::PrioritizedReplay;
 use learner_proc::train::{Agent, TrainConfig, Transition, learn};
@@ -134,7 +134,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let weights_service = graph.weights()?;
     // One provenance for every publication keeps the blob's size fixed.
     let provenance = format!("learner-proc, run {}", args.run);
-    let first = agent.policy_bytes(&cfg, provenance.clone())?;
+    let first = agent.policy_bytes_with(&cfg, provenance.clone(), true)?;
     let publisher = weights_service
         .publisher_builder()
         .initial_max_slice_len(first.len())
@@ -174,6 +174,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut per_actor = [0u64; common::graph::MAX_SLOTS];
     // Sums and counts of the critic's and the actor's losses.
     let mut losses = (0.0f64, 0u64, 0.0f64, 0u64);
+    // Transitions that came with the actor's priority.
+    let mut prioritized = 0u64;
     let header = |agent: &Agent, weights_version, transitions| Header {
         updates: agent.updates(),
         weights_version,
@@ -198,18 +200,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 dropped += 1;
                 continue;
             }
-            for t in data.chunks(h.stride()) {
-                let (state, rest) = t.split_at(obs_dim);
-                memory.push(
-                    Transition {
-                        state: state.to_vec(),
-                        action: [rest[0].clamp(-1.0, 1.0), rest[1].clamp(-1.0, 1.0)],
-                        reward: rest[2],
-                        discount: rest[3].clamp(0.0, 1.0),
-                        next: rest[4..].to_vec(),
-                    },
-                    None,
-                );
+            for t in WireTransition::read(&h, data) {
+                prioritized += t.priority.is_some() as u64;
+                memory.push(Transition::from_wire(&t), t.priority.map(f64::from));
                 transitions += 1;
                 received += 1;
             }
@@ -232,7 +225,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 publish(
                     weights_version,
                     u,
-                    &agent.policy_bytes(&cfg, provenance.clone())?,
+                    &agent.policy_bytes_with(&cfg, provenance.clone(), true)?,
                 )?;
             }
             if let Some(path) = &args.checkpoint
@@ -292,7 +285,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         common::container::write_atomic(path, &bytes)?;
     }
     eprintln!(
-        "learner-proc: stopped at {} updates, {transitions} transitions, weights version {weights_version}, {dropped} batches dropped",
+        "learner-proc: stopped at {} updates, {transitions} transitions ({prioritized} with the actor's priority), weights version {weights_version}, {dropped} batches dropped",
         agent.updates()
     );
     Ok(())

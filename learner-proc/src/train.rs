@@ -32,7 +32,9 @@ use sim_proc::env::{Env, Mode};
 use sim_proc::scenario::ScenarioError;
 
 use common::encoding::ActionGrid;
-use common::nets::{PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_to_bytes};
+use common::nets::{
+    PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_with_critic_to_bytes,
+};
 
 pub use planner_proc::actor::Transition;
 use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
@@ -339,6 +341,18 @@ impl Agent {
         cfg: &TrainConfig,
         provenance: String,
     ) -> Result<Vec<u8>, TrainError> {
+        self.policy_bytes_with(cfg, provenance, false)
+    }
+
+    /// [`Agent::policy_bytes`], with `critic` also TD3's first critic: the
+    /// graph's actors compute their transitions' priorities with it. (A
+    /// DQN's policy is its Q network, enough for that.)
+    pub fn policy_bytes_with(
+        &self,
+        cfg: &TrainConfig,
+        provenance: String,
+        critic: bool,
+    ) -> Result<Vec<u8>, TrainError> {
         let (kind, hidden, actions, weights) = match self {
             Agent::Td3(a) => (
                 PolicyKind::Td3,
@@ -361,7 +375,15 @@ impl Agent {
             encoding: cfg.encoding.clone(),
             provenance,
         };
-        Ok(policy_to_bytes(&header, &weights)?)
+        let critic = match self {
+            Agent::Td3(a) if critic => Some(module_to_bytes(&a.critic1)?),
+            _ => None,
+        };
+        Ok(policy_with_critic_to_bytes(
+            &header,
+            &weights,
+            critic.as_deref(),
+        )?)
     }
 
     /// A container of `kind` (see [`common::container`]) holding `header`

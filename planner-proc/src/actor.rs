@@ -33,6 +33,30 @@ pub struct Transition {
     pub discount: f32,
 }
 
+impl Transition {
+    /// The transition as it goes to the learner, with its priority.
+    pub fn wire(&self, priority: Option<f32>) -> common::graph::WireTransition<'_> {
+        common::graph::WireTransition {
+            state: &self.state,
+            action: self.action,
+            reward: self.reward,
+            discount: self.discount,
+            priority,
+            next: &self.next,
+        }
+    }
+
+    pub fn from_wire(t: &common::graph::WireTransition) -> Self {
+        Self {
+            state: t.state.to_vec(),
+            action: t.action,
+            reward: t.reward,
+            discount: t.discount,
+            next: t.next.to_vec(),
+        }
+    }
+}
+
 /// Turns single steps into n-step transitions.
 #[derive(Debug, Default)]
 pub struct NStep {

@@ -23,10 +23,14 @@ use common::config::RobotConfig;
 use common::encoding::{action_to_twist, encode};
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc};
 use common::msg::Observation;
-use common::nets::{PolicyHeader, PolicyKind, PolicyNet, WeightsError, policy_from_bytes, tensor2};
+use common::nets::{
+    Critic, PolicyHeader, PolicyKind, PolicyNet, WeightsError, policy_with_critic_from_bytes,
+    tensor2,
+};
 use common::nets::{argmax_rows, to_vec};
 use common::planner_config::{PathConfig, PlannerConfig};
 
+use crate::actor::Transition;
 use crate::global::Route;
 use crate::{EpisodeStart, PlanError, Planner};
 
@@ -35,6 +39,9 @@ use crate::{EpisodeStart, PlanError, Planner};
 pub struct Policy {
     pub header: PolicyHeader,
     net: PolicyNet,
+    /// A TD3 critic sent along with the actor (the graph's weights), for
+    /// the priorities of the actor's transitions.
+    critic: Option<Critic>,
     device: burn::tensor::Device,
     state: Vec<f32>,
     points: Vec<Point2>,
@@ -42,11 +49,12 @@ pub struct Policy {
 
 impl Policy {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
-        let (header, net) = policy_from_bytes(bytes)?;
+        let (header, net, critic) = policy_with_critic_from_bytes(bytes)?;
         Ok(Self {
             state: vec![0.0; header.encoding.dims()],
             header,
             net,
+            critic,
             device: burn::tensor::Device::flex(),
             points: Vec::new(),
         })
@@ -61,6 +69,59 @@ impl Policy {
 
     pub fn kind(&self) -> PolicyKind {
         self.header.kind
+    }
+
+    /// The TD errors of `batch` under this policy, `r + discount Q(s',
+    /// pi(s')) - Q(s, a)`, with the TD3 critic it carries (none without
+    /// one) or the DQN's own Q values (as Ape-X's actors do: their online
+    /// copy, no target networks). Their magnitudes are the transitions'
+    /// initial priorities.
+    pub fn td_errors(&self, batch: &[Transition]) -> Option<Vec<f32>> {
+        let n = batch.len();
+        let d = self.header.obs_dim;
+        if n == 0
+            || batch
+                .iter()
+                .any(|t| t.state.len() != d || t.next.len() != d)
+        {
+            return None;
+        }
+        let flat = |f: fn(&Transition) -> &[f32]| {
+            let v: Vec<f32> = batch.iter().flat_map(|t| f(t).iter().copied()).collect();
+            tensor2(&v, n, d, &self.device)
+        };
+        let (s, next) = (flat(|t| &t.state), flat(|t| &t.next));
+        let (q, q_next) = match (&self.net, &self.critic) {
+            (PolicyNet::Td3(actor), Some(critic)) => {
+                let a: Vec<f32> = batch.iter().flat_map(|t| t.action).collect();
+                let q = to_vec(critic.forward(s, tensor2(&a, n, 2, &self.device)));
+                let a_next = actor.forward(next.clone());
+                (q, to_vec(critic.forward(next, a_next)))
+            }
+            (PolicyNet::Td3(_), None) => return None,
+            (PolicyNet::Dqn(net, grid), _) => {
+                let k = grid.len();
+                let qs = to_vec(net.forward(s));
+                let qn = to_vec(net.forward(next));
+                let q = batch
+                    .iter()
+                    .enumerate()
+                    .map(|(i, t)| qs[i * k + grid.index(t.action)])
+                    .collect();
+                let best = qn
+                    .chunks(k)
+                    .map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max))
+                    .collect();
+                (q, best)
+            }
+        };
+        Some(
+            batch
+                .iter()
+                .zip(q.iter().zip(&q_next))
+                .map(|(t, (q, qn))| t.reward + t.discount * qn - q)
+                .collect(),
+        )
     }
 
     /// The action for an encoded observation, in window coordinates.
@@ -229,7 +290,7 @@ pub(crate) mod tests {
     use burn::module::Param;
     use burn::tensor::{Tensor, TensorData};
     use common::encoding::EncodingConfig;
-    use common::nets::{Actor, materialize, module_to_bytes, policy_to_bytes, seeded_init};
+    use common::nets::{Actor, Critic, materialize, module_to_bytes, policy_to_bytes, seeded_init};
 
     /// A TD3 policy that always answers `action` (zero last layer, the
     /// action's atanh as its bias).
@@ -259,6 +320,91 @@ pub(crate) mod tests {
 
     fn robot() -> RobotConfig {
         RobotConfig::default()
+    }
+
+    fn transitions(d: usize) -> Vec<Transition> {
+        (0..5)
+            .map(|i| {
+                let x = |k: usize| ((i * 31 + k * 7) % 13) as f32 / 13.0;
+                Transition {
+                    state: (0..d).map(x).collect(),
+                    action: [x(d) * 2.0 - 1.0, x(d + 1) * 2.0 - 1.0],
+                    reward: i as f32 * 0.5 - 1.0,
+                    next: (0..d).map(|k| x(k + 3)).collect(),
+                    discount: if i == 4 { 0.0 } else { 0.97 },
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn td_errors_use_the_critic_sent_along_with_the_actor() {
+        let dev = burn::tensor::Device::flex();
+        let enc = EncodingConfig::default();
+        let d = enc.dims();
+        let actor = seeded_init(&dev, Some(1), || materialize(Actor::new(d, 8, &dev)));
+        let critic = seeded_init(&dev, Some(2), || materialize(Critic::new(d, 8, &dev)));
+        let header = PolicyHeader {
+            kind: PolicyKind::Td3,
+            obs_dim: d,
+            hidden: 8,
+            actions: None,
+            encoding: enc,
+            provenance: "test".into(),
+        };
+        let a = module_to_bytes(&actor).unwrap();
+        let c = module_to_bytes(&critic).unwrap();
+        let batch = transitions(d);
+        // Without a critic there is nothing to compute them with.
+        let plain = Policy::from_bytes(&policy_to_bytes(&header, &a).unwrap()).unwrap();
+        assert!(plain.td_errors(&batch).is_none());
+        let p = Policy::from_bytes(
+            &common::nets::policy_with_critic_to_bytes(&header, &a, Some(&c)).unwrap(),
+        )
+        .unwrap();
+        let td = p.td_errors(&batch).unwrap();
+        for (t, e) in batch.iter().zip(&td) {
+            let row = |v: &[f32], k| tensor2(v, 1, k, &dev);
+            let q = to_vec(critic.forward(row(&t.state, d), row(&t.action, 2)))[0];
+            let a_next = actor.forward(row(&t.next, d));
+            let q_next = to_vec(critic.forward(row(&t.next, d), a_next))[0];
+            let want = t.reward + t.discount * q_next - q;
+            assert!((e - want).abs() < 1e-5, "{e} against {want}");
+        }
+    }
+
+    #[test]
+    fn td_errors_of_a_dqn_take_the_best_next_action() {
+        let dev = burn::tensor::Device::flex();
+        let enc = EncodingConfig::default();
+        let d = enc.dims();
+        let grid = common::encoding::ActionGrid { n_v: 3, n_w: 3 };
+        let net = seeded_init(&dev, Some(3), || {
+            materialize(common::nets::QNet::new(d, 8, grid.len(), &dev))
+        });
+        let header = PolicyHeader {
+            kind: PolicyKind::Dqn,
+            obs_dim: d,
+            hidden: 8,
+            actions: Some(grid),
+            encoding: enc,
+            provenance: "test".into(),
+        };
+        let p =
+            Policy::from_bytes(&policy_to_bytes(&header, &module_to_bytes(&net).unwrap()).unwrap())
+                .unwrap();
+        let mut batch = transitions(d);
+        for t in &mut batch {
+            t.action = grid.action(grid.index(t.action));
+        }
+        let td = p.td_errors(&batch).unwrap();
+        for (t, e) in batch.iter().zip(&td) {
+            let q = to_vec(net.forward(tensor2(&t.state, 1, d, &dev)));
+            let qn = to_vec(net.forward(tensor2(&t.next, 1, d, &dev)));
+            let best = qn.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let want = t.reward + t.discount * best - q[grid.index(t.action)];
+            assert!((e - want).abs() < 1e-5, "{e} against {want}");
+        }
     }
 
     #[test]

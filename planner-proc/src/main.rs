@@ -468,7 +468,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let publisher = match &transitions_pub {
                 Some(p) => p,
                 None => {
-                    let len = args.batch * (2 * outgoing[0].state.len() + 4);
+                    let len = args.batch * common::graph::stride(outgoing[0].state.len());
                     transitions_pub = Some(
                         transitions_service
                             .publisher_builder()
@@ -481,13 +481,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             let batch: Vec<Transition> = outgoing.drain(..args.batch).collect();
             let obs_dim = batch[0].state.len();
-            let mut flat = Vec::with_capacity(batch.len() * (2 * obs_dim + 4));
-            for t in &batch {
-                flat.extend_from_slice(&t.state);
-                flat.extend_from_slice(&t.action);
-                flat.push(t.reward);
-                flat.push(t.discount);
-                flat.extend_from_slice(&t.next);
+            // Initial priorities: |TD error| under the current weights.
+            let td = policy.as_ref().and_then(|p| p.td_errors(&batch));
+            let mut flat = Vec::with_capacity(batch.len() * common::graph::stride(obs_dim));
+            for (i, t) in batch.iter().enumerate() {
+                let priority = td.as_ref().map(|e| e[i].abs()).filter(|p| p.is_finite());
+                t.wire(priority).write(&mut flat);
             }
             let mut sample = publisher
                 .loan_slice_uninit(flat.len())

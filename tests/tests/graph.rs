@@ -80,6 +80,23 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     assert!(learner.contains("stopped at"), "{learner}");
     let published = final_weights_version(&learner);
     assert!(published > 1, "{learner}");
+    // The actors computed every transition's priority with the critic
+    // sent along with the weights (they act only once weights came).
+    let line = learner.lines().find(|l| l.contains("stopped at")).unwrap();
+    let number_before = |marker: &str| -> u64 {
+        let head = &line[..line.find(marker).unwrap_or_else(|| panic!("{line}"))];
+        head.split_whitespace()
+            .last()
+            .unwrap()
+            .trim_start_matches('(')
+            .parse()
+            .unwrap()
+    };
+    let (all, with) = (
+        number_before(" transitions"),
+        number_before(" with the actor's priority"),
+    );
+    assert!(all > 0 && with == all, "{line}");
     for i in 0..2 {
         let log = std::fs::read_to_string(d.join(format!("actor{i}.log"))).unwrap();
         let loaded = final_weights_version(&log);

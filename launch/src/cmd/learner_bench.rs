@@ -104,26 +104,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // Ingest: decoding transitions from the wire layout into the
     // prioritized replay, as the learner process does with each batch.
-    let stride = 2 * obs_dim + 4;
+    let stride = common::graph::stride(obs_dim);
     let n = 100_000;
     let wire: Vec<f32> = (0..64 * stride).map(|i| (i % 97) as f32 * 0.01).collect();
+    let header = common::graph::TransitionHeader {
+        version: common::graph::GRAPH_VERSION,
+        actor: 0,
+        count: 64,
+        obs_dim: obs_dim as u32,
+    };
     let mut rates: Vec<f64> = (0..args.runs)
         .map(|_| {
             let mut memory = learner_proc::replay::PrioritizedReplay::new(n, defaults.alpha);
             let t0 = Instant::now();
-            for k in 0..n {
-                let t = &wire[(k % 64) * stride..][..stride];
-                let (state, rest) = t.split_at(obs_dim);
-                memory.push(
-                    learner_proc::train::Transition {
-                        state: state.to_vec(),
-                        action: [rest[0], rest[1]],
-                        reward: rest[2],
-                        discount: rest[3],
-                        next: rest[4..].to_vec(),
-                    },
-                    None,
-                );
+            for _ in 0..n / 64 {
+                for t in common::graph::WireTransition::read(&header, &wire) {
+                    memory.push(
+                        learner_proc::train::Transition::from_wire(&t),
+                        t.priority.map(f64::from),
+                    );
+                }
             }
             n as f64 / t0.elapsed().as_secs_f64()
         })
