@@ -36,8 +36,11 @@ use common::nets::{
     PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_with_critic_to_bytes,
 };
 
+use planner_proc::Deliberation;
 pub use planner_proc::actor::Transition;
 use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
+use planner_proc::eval::{EpisodeResult, step_record};
+use planner_proc::record::{EpisodeInfo, Recording, ResultRecord, q};
 
 use crate::dqn::{Dqn, DqnConfig};
 use crate::replay::{PrioritizedReplay, beta_at};
@@ -552,6 +555,15 @@ impl Trainer {
 
     /// Runs one training episode and starts the next.
     pub fn episode(&mut self) -> Result<EpisodeLog, TrainError> {
+        self.episode_recorded(false).map(|(log, _)| log)
+    }
+
+    /// [`Trainer::episode`], and with `record` the episode's recording
+    /// (every pedestrian; no candidates: the policy acts alone).
+    pub fn episode_recorded(
+        &mut self,
+        record: bool,
+    ) -> Result<(EpisodeLog, Option<Recording>), TrainError> {
         let episode = self.env.episode();
         self.rng = episode_rng(self.cfg.seed, episode);
         let limits = self.env.config().robot.limits();
@@ -563,14 +575,39 @@ impl Trainer {
         let updates_before = self.agent.updates();
         let (n, gamma) = (self.cfg.n_step as usize, self.cfg.gamma());
         let mut nstep = NStep::default();
+        let none = Deliberation::default();
+        let mut recording = record.then(|| Recording {
+            info: EpisodeInfo {
+                source: "launch train".into(),
+                ..EpisodeInfo::new(
+                    self.env.config(),
+                    self.env.scenario(),
+                    self.cfg.algorithm.as_str(),
+                    Some(&self.route),
+                    &obs.scan,
+                    episode,
+                    "train",
+                )
+            },
+            steps: Vec::new(),
+            result: ResultRecord::new(&EpisodeResult::no_path(episode, 0.0), 0.0),
+        });
         loop {
             let action = self.explore(&state);
             let window = limits.window(obs.velocity, dt);
             let twist: Twist = action_to_twist(action, &window);
+            let mut step = recording
+                .as_ref()
+                .map(|_| step_record(&self.env, &obs, &none, 0.0));
             let out = self
                 .env
                 .step(twist)
                 .map_err(|source| TrainError::Step { episode, source })?;
+            if let (Some(rec), Some(mut s)) = (recording.as_mut(), step.take()) {
+                s.cmd = Some(Twist::new(q(twist.v), q(twist.w)));
+                s.reward = q(out.reward);
+                rec.steps.push(s);
+            }
             obs = self.env.observation();
             let next = self.state(&obs, &self.route);
             ret += out.reward;
@@ -608,6 +645,12 @@ impl Trainer {
             }
         }
         let m = *self.env.metrics();
+        if let Some(rec) = recording.as_mut() {
+            let obs = self.env.observation();
+            rec.steps.push(step_record(&self.env, &obs, &none, 0.0));
+            let result = EpisodeResult::driven(episode, &m, Vec::new());
+            rec.result = ResultRecord::new(&result, m.return_);
+        }
         let log = EpisodeLog {
             episode,
             steps: m.steps,
@@ -630,7 +673,7 @@ impl Trainer {
         self.episodes_done += 1;
         self.env.reset()?;
         self.route = episode_route(&self.env, &self.cfg.path, self.env.episode())?;
-        Ok(log)
+        Ok((log, recording))
     }
 
     /// One update on a prioritized batch.

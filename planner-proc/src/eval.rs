@@ -174,7 +174,7 @@ pub fn run_episode_recorded(
 
 /// A step of the recording: the robot as observed, every pedestrian (and
 /// whether the robot saw it), and what the planner considered.
-fn step_record(env: &Env, obs: &Observation, d: &Deliberation, plan_ms: f32) -> StepRecord {
+pub fn step_record(env: &Env, obs: &Observation, d: &Deliberation, plan_ms: f32) -> StepRecord {
     let seen = obs.pedestrians();
     let pedestrians = env
         .crowd()

@@ -50,13 +50,31 @@ fn train_writes_its_files_resumes_and_feeds_bench() {
         let a = args(extra);
         launch(&a.iter().map(String::as_str).collect::<Vec<_>>())
     };
-    let o = run(&["--episodes", "4"]);
+    let o = run(&["--episodes", "4", "--record-every", "3"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let t = runs.join("t");
     for f in ["checkpoint.bin", "policy.bin", "log.csv", "plot.svg"] {
         assert!(t.join(f).is_file(), "{f} missing");
     }
     assert_eq!(log_episodes(&t), vec![0, 1, 2, 3]);
+    // Episodes 0 and 3 were recorded, as they went.
+    let mut recs: Vec<String> = std::fs::read_dir(t.join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    recs.sort();
+    assert_eq!(recs, ["episode000000-td3.mcap", "episode000003-td3.mcap"]);
+    let log = std::fs::read_to_string(t.join("log.csv")).unwrap();
+    let row3: Vec<&str> = log.lines().nth(4).unwrap().split(',').collect();
+    let r = planner_proc::record::Recording::from_mcap(
+        &std::fs::read(t.join("recordings/episode000003-td3.mcap")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!((r.info.seed, r.info.mode.as_str()), (3, "train"));
+    assert_eq!(r.result.steps.to_string(), row3[1]);
+    assert_eq!(r.result.outcome, row3[3]);
+    assert_eq!(r.steps.len() as u32, r.result.steps + 1);
+    assert!(r.info.all_pedestrians);
     assert!(
         std::fs::read_to_string(t.join("plot.svg"))
             .unwrap()

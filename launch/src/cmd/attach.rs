@@ -7,6 +7,7 @@
 //! launch attach --run td3                       # a greedy TD3-DWA actor on the latest weights
 //! launch attach --run td3 --planner dwa
 //! launch attach --run td3 --mode train          # one more exploring actor
+//! launch attach --run td3 --record-every 1      # ... recording each episode for launch view
 //! ```
 
 use anyhow::Context;
@@ -27,6 +28,10 @@ pub struct Args {
     /// transitions).
     #[arg(long, default_value = "eval")]
     pub mode: String,
+    /// Record every Nth episode of this actor into the run's
+    /// `recordings/` folder (`launch view runs/NAME` follows them).
+    #[arg(long, value_name = "N")]
+    pub record_every: Option<u64>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -64,7 +69,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "attaching an actor ({}, {}) to slot {slot} of run {}",
         args.planner, args.mode, args.run
     );
+    let mut record = Vec::new();
+    if let Some(n) = args.record_every {
+        let dir = args.runs.join(&args.run).join("recordings");
+        record = vec![
+            "--record".to_string(),
+            dir.display().to_string(),
+            "--record-every".to_string(),
+            n.to_string(),
+        ];
+    }
     let status = std::process::Command::new(&exe)
+        .args(record)
         .args([
             "--run",
             &args.run,

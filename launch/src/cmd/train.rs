@@ -75,9 +75,10 @@ pub struct Args {
     /// schedule) or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i).
     #[arg(long, default_value = "paper")]
     pub epsilon: String,
-    /// With --actors: each actor records every Nth of its episodes into
-    /// `runs/NAME/recordings/` (`launch view runs/NAME` follows them).
-    #[arg(long, value_name = "N", requires = "actors")]
+    /// Record every Nth episode (the first, the (N+1)-th, ...; with
+    /// --actors, of each actor) into `runs/NAME/recordings/`; `launch view
+    /// runs/NAME` shows them, following a running graph.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: Option<u64>,
 }
 
@@ -222,9 +223,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut since = Instant::now();
     while trainer.episodes_done() < total && !stop.load(Ordering::SeqCst) {
         let t0 = Instant::now();
-        let log = trainer
-            .episode()
+        let record = args
+            .record_every
+            .is_some_and(|n| trainer.episodes_done().is_multiple_of(n));
+        let (log, rec) = trainer
+            .episode_recorded(record)
             .with_context(|| format!("run {}", files.dir.display()))?;
+        if let Some(rec) = rec {
+            let path = files.dir.join("recordings").join(format!(
+                "episode{:06}-{}.mcap",
+                log.episode, rec.info.planner
+            ));
+            let bytes = rec
+                .to_mcap()
+                .with_context(|| format!("encoding {}", path.display()))?;
+            super::write_atomic(&path, &bytes)?;
+        }
         let secs = t0.elapsed().as_secs_f64();
         steps_since += log.steps as u64;
         rows.push(Row {
