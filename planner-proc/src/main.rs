@@ -312,11 +312,23 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 match summary {
                     Some(m) => {
-                        let rec = rec.finish(&obs, ResultRecord::from_summary(&m));
-                        let path = dir.join(format!(
-                            "actor{}-episode{:06}-{}.mcap",
+                        let mut result = ResultRecord::from_summary(&m);
+                        if no_path {
+                            result.outcome = "no-path".into();
+                        }
+                        let rec = rec.finish(&obs, result);
+                        // A graph started again (--resume) numbers its
+                        // episodes from 0 again: never overwrite.
+                        let stem = format!(
+                            "actor{}-episode{:06}-{}",
                             args.actor, obs.episode, rec.info.planner
-                        ));
+                        );
+                        let mut path = dir.join(format!("{stem}.mcap"));
+                        let mut k = 1;
+                        while path.exists() {
+                            k += 1;
+                            path = dir.join(format!("{stem}-{k}.mcap"));
+                        }
                         let bytes = rec.to_mcap()?;
                         common::container::write_atomic(&path, &bytes)?;
                     }
@@ -327,6 +339,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
             if let Some(publisher) = &plans_pub {
+                // At least one value (nothing was planned without a path;
+                // the launcher ignores the times then).
+                if plan_ms.is_empty() {
+                    plan_ms.push(0.0);
+                }
                 let n = plan_ms.len().min(cfg.episode.max_steps as usize + 1);
                 let mut sample = publisher
                     .loan_slice_uninit(n)
@@ -443,7 +460,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             twist
         } else {
             match planner.as_mut() {
-                Some(_) if no_path => common::kinematics::Twist::new(0.0, 0.0),
+                Some(_) if no_path => {
+                    let stand = common::kinematics::Twist::new(0.0, 0.0);
+                    if let Some(r) = recorder.as_mut() {
+                        r.step(&obs, &Deliberation::default(), stand, 0.0);
+                    }
+                    stand
+                }
                 Some(p) => {
                     let t0 = std::time::Instant::now();
                     let twist = match recorder.as_mut() {

@@ -169,6 +169,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         for (i, (slot, publisher, _, _, _, last)) in slots.iter_mut().enumerate() {
             if last.is_some_and(|t| t.elapsed() >= SILENT) {
                 *last = None;
+                if eval_seeds.is_some() {
+                    // An evaluation episode belongs to its seed: it waits
+                    // for its actor (or the next one) to go on.
+                    eprintln!(
+                        "sim-proc: slot {i}: no command for {} s; the episode waits",
+                        SILENT.as_secs()
+                    );
+                    continue;
+                }
                 slot.restart()?;
                 let _ = publisher.send_copy(*slot.observation());
                 eprintln!(

@@ -48,6 +48,24 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert!(err.contains("episodes 60/60"), "{err}");
+    // The same run again is refused without --resume.
+    let again = launch(&[
+        "train",
+        "--actors",
+        "2",
+        "--episodes",
+        "2",
+        "--runs",
+        runs.to_str().unwrap(),
+        "--run",
+        &run,
+    ]);
+    assert!(!again.status.success());
+    assert!(
+        text(&again.stderr).contains("--resume"),
+        "{}",
+        text(&again.stderr)
+    );
     // The graph's log: one row per episode, as the one-process trainer's.
     let log = std::fs::read_to_string(runs.join(&run).join("log.csv")).unwrap();
     assert!(log.starts_with(

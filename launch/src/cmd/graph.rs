@@ -32,6 +32,8 @@ pub struct GraphRun<'a> {
     pub quiet: bool,
     /// Each actor records every Nth episode into `dir/recordings/`.
     pub record_every: Option<u64>,
+    /// The rows of `log.csv` so far (a resumed run continues after them).
+    pub log: Vec<super::train::Row>,
 }
 
 /// What a graph run did: the learner's figures as it published them.
@@ -114,7 +116,7 @@ fn interrupt(child: &Child) {
     }
 }
 
-pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
+pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&g.actors),
         "--actors {}: must lie in 1..={}",
@@ -214,7 +216,8 @@ pub fn run(g: GraphRun) -> anyhow::Result<Outcome> {
                 log(&format!("actor{i}.log")),
             )?);
         }
-        watch(&g, &mut children)
+        let rows = std::mem::take(&mut g.log);
+        watch(&g, &mut children, rows)
     })();
     stop(&mut children);
     let outcome = result?;
@@ -392,6 +395,13 @@ pub fn evaluate(
                     continue;
                 }
                 let seed = e.seeds[index];
+                anyhow::ensure!(
+                    summary.eval == 1 && summary.eval_seed == seed,
+                    "slot {} episode {} ran seed {}, expected seed {seed}",
+                    key.0,
+                    key.1,
+                    summary.eval_seed
+                );
                 let r = EpisodeResult::from_graph(seed, &summary, no_path, plan_ms)
                     .with_context(|| format!("seed {seed}: an episode of unknown outcome"))?;
                 progress(&r);
@@ -418,7 +428,11 @@ pub fn evaluate(
 }
 
 /// Shows progress until `--episodes` episodes, Ctrl-C, or a child's death.
-fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
+fn watch(
+    g: &GraphRun,
+    children: &mut [Proc],
+    mut rows: Vec<super::train::Row>,
+) -> anyhow::Result<Outcome> {
     let graph = Graph::new(g.run, "launch")?;
     let episodes_service = graph.episodes()?;
     let episodes = episodes_service
@@ -432,9 +446,9 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
         .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
     // log.csv, as the one-process trainer writes it (episodes in the
     // order they ended, with the learner's latest figures).
-    let mut rows: Vec<super::train::Row> = Vec::new();
     let log = g.dir.join("log.csv");
-    let (mut written, mut last_write) = (0, Instant::now());
+    let first = rows.last().map_or(0, |r| r.log.episode + 1);
+    let (mut written, mut last_write) = (rows.len(), Instant::now());
     let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
     let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
@@ -467,7 +481,7 @@ fn watch(g: &GraphRun, children: &mut [Proc]) -> anyhow::Result<Outcome> {
             );
             rows.push(super::train::Row {
                 log: learner_proc::train::EpisodeLog {
-                    episode: done,
+                    episode: first + done,
                     steps: r.steps,
                     return_: r.return_,
                     outcome: o,

@@ -57,6 +57,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             duration: Some(Duration::from_secs(args.seconds)),
             quiet: true,
             record_every: None,
+            log: Vec::new(),
         })?;
         let half = &out.stats[out.stats.len() / 2..];
         let steps = median(half.iter().map(|s| s.transitions_per_s).collect());

@@ -147,6 +147,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.epsilon
         );
         super::scenario(&args.scenario)?;
+        // As in one process: an earlier graph run continues only with
+        // --resume (the learner from learner.bin, the log after its rows).
+        let learner = files.dir.join("learner.bin");
+        let log = if args.resume {
+            read_log(&files.log(), u64::MAX)?
+        } else {
+            if learner.exists() || files.log().exists() {
+                bail!(
+                    "{} holds a run: pass --resume to continue it, or --run NAME to start another",
+                    files.dir.display()
+                );
+            }
+            Vec::new()
+        };
         return super::graph::run(super::graph::GraphRun {
             run: &name,
             dir: &files.dir,
@@ -160,6 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             duration: None,
             quiet: false,
             record_every: args.record_every,
+            log,
         })
         .map(|_| ());
     }
@@ -287,7 +302,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// A row of `log.csv`.
-pub(crate) struct Row {
+pub struct Row {
     pub log: EpisodeLog,
     pub updates_per_s: f64,
 }
@@ -295,7 +310,7 @@ pub(crate) struct Row {
 const HEADER: &str =
     "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s";
 
-pub(crate) fn csv(rows: &[Row]) -> String {
+pub fn csv(rows: &[Row]) -> String {
     let mut s = format!("{HEADER}\n");
     for r in rows {
         let l = &r.log;

@@ -141,9 +141,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// Answers one request: `/` (the page), `/list` (the recordings' names,
 /// JSON) or `/rec/NAME` (one recording's bytes).
 fn serve(mut stream: TcpStream, path: &Path, dir: Option<&Path>) -> anyhow::Result<()> {
+    // One request at a time: a client that sends nothing is dropped soon.
+    stream.set_read_timeout(Some(std::time::Duration::from_secs(2)))?;
     let mut line = String::new();
     BufReader::new(&stream).read_line(&mut line)?;
-    let target = line.split_whitespace().nth(1).unwrap_or("/");
+    let Some(target) = line.split_whitespace().nth(1) else {
+        return Ok(()); // an empty or cut request
+    };
     let (status, kind, body): (&str, &str, Vec<u8>) = match target {
         "/" | "/index.html" => {
             let recs = recordings(path)?;
