@@ -532,7 +532,7 @@ mod tests {
         assert_eq!(back, vec![t(Some(0.3)), t(None)]);
         // Out-of-range values are clamped or dropped, never trusted.
         wire[3] = 7.0;
-        wire[6] = f32::NAN;
+        wire[7] = f32::NAN; // the priority
         let odd = WireTransition::read(&h, &wire).next().unwrap();
         assert_eq!((odd.action[0], odd.priority), (1.0, None));
     }
