@@ -84,6 +84,14 @@ impl Proc {
     }
 }
 
+/// A child's log in `dir`: each start of a graph begins its logs afresh
+/// (restarts of a child then append).
+fn fresh_log(dir: &Path, name: &str) -> PathBuf {
+    let p = dir.join(name);
+    let _ = std::fs::remove_file(&p);
+    p
+}
+
 /// Restarts of one child before the launcher gives up.
 const MAX_RESTARTS: u32 = 5;
 
@@ -137,13 +145,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     )?;
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Outcome> {
-        let log = |name: &str| {
-            let p = g.dir.join(name);
-            // Each start of the graph begins its logs afresh; restarts of a
-            // child append.
-            let _ = std::fs::remove_file(&p);
-            p
-        };
+        let log = |name: &str| fresh_log(g.dir, name);
         children.push(Proc::start(
             s("sim-proc"),
             "sim-proc",
@@ -303,11 +305,7 @@ pub fn evaluate(
     let s = |x: &str| x.to_string();
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Vec<EpisodeResult>> {
-        let log = |name: &str| {
-            let p = e.dir.join(name);
-            let _ = std::fs::remove_file(&p);
-            p
-        };
+        let log = |name: &str| fresh_log(e.dir, name);
         children.push(Proc::start(
             s("sim-proc"),
             "sim-proc",
