@@ -12,8 +12,10 @@
 //! - [`train`]: one-process training (TD3 or DQN) over the simulator with
 //!   the paper's exploration schedule; checkpoints as bytes that resume.
 //!
-//! Still to come: the binary that consumes transitions from actors and
-//! publishes weights over iceoryx2.
+//! - [`checkpoint`]: when to checkpoint, by count and by time.
+//!
+//! The binary, `learner-proc`, takes transitions from the graph's actors
+//! over iceoryx2 into the replay, trains, and publishes weights.
 //!
 //! ```
 //! use learner_proc::replay::PrioritizedReplay;
@@ -25,6 +27,7 @@
 //! assert_eq!(batch.indices, vec![0; 4]);
 //! ```
 
+pub mod checkpoint;
 pub mod dqn;
 pub mod replay;
 pub mod td3;

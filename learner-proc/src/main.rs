@@ -3,9 +3,12 @@
 //! into the prioritized replay, trains TD3 (or the DQN) continuously, and
 //! publishes the policy every `--publish-every` updates as one blob with a
 //! version header (a late actor gets the latest at once). It checkpoints
-//! every `--checkpoint-every` updates and on SIGINT/SIGTERM, resumes from
-//! its checkpoint, and publishes its figures about once a second.
-//! Malformed batches are dropped and counted.
+//! every `--checkpoint-every` updates, every `--checkpoint-secs` seconds
+//! and on SIGINT/SIGTERM, resumes from its checkpoint, and publishes its
+//! figures about once a second. Its weights versions only grow within a
+//! run, across restarts too (`--version-file`), since actors take only a
+//! version newer than the one they hold. Malformed batches are dropped and
+//! counted.
 
 use anyhow::Context;
 use clap::Parser;
@@ -36,11 +39,20 @@ struct Args {
     #[arg(long, default_value_t = 100)]
     publish_every: u64,
     /// The checkpoint file: resumed from when it exists, written every
-    /// `--checkpoint-every` updates and on stop.
+    /// `--checkpoint-every` updates, every `--checkpoint-secs` seconds and
+    /// on stop.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     #[arg(long, default_value_t = 5000)]
     checkpoint_every: u64,
+    /// Seconds between checkpoints, whatever the count (0: by count only).
+    #[arg(long, default_value_t = 30)]
+    checkpoint_secs: u64,
+    /// A file that holds the latest published weights version, written
+    /// before each publication. A restarted learner, with a checkpoint or
+    /// without one, continues above it.
+    #[arg(long)]
+    version_file: Option<PathBuf>,
     /// Where the final policy goes on stop (as `launch train`'s
     /// `policy.bin`).
     #[arg(long)]
@@ -69,6 +81,22 @@ fn main() {
 fn save(path: &std::path::Path, agent: &Agent, header: &Header) -> anyhow::Result<()> {
     let bytes = agent.to_container("learner", header)?;
     Ok(common::container::write_atomic(path, &bytes)?)
+}
+
+/// The version in `--version-file`, or 0 where there is none yet.
+fn published_version(path: Option<&std::path::Path>) -> anyhow::Result<u64> {
+    let Some(path) = path.filter(|p| p.exists()) else {
+        return Ok(0);
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.trim().parse().map_err(|_| {
+        anyhow::anyhow!(
+            "{}: expected a weights version (an integer), found {:?}",
+            path.display(),
+            text.trim()
+        )
+    })
 }
 
 fn mean(sum: f64, n: u64) -> f32 {
@@ -121,6 +149,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             weights_version
         );
     }
+    let published = published_version(args.version_file.as_deref())?;
+    if published > weights_version {
+        eprintln!(
+            "learner-proc: weights versions continue above {published}, the run's latest (from {})",
+            args.version_file.as_ref().unwrap().display()
+        );
+        weights_version = published;
+    }
     let obs_dim = cfg.encoding.dims();
     let mut memory: PrioritizedReplay<Transition> = PrioritizedReplay::new(cfg.capacity, cfg.alpha);
     let mut rng = episode_rng(cfg.seed, 1 << 40);
@@ -146,6 +182,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         .create()
         .map_err(|e| anyhow::anyhow!("stats publisher: {e:?}"))?;
     let publish = |version: u64, updates: u64, bytes: &[u8]| -> anyhow::Result<()> {
+        // On disk first: whatever an actor may hold, a restart goes above.
+        if let Some(path) = &args.version_file {
+            common::container::write_atomic(path, format!("{version}\n").as_bytes())?;
+        }
         let mut sample = publisher
             .loan_slice_uninit(bytes.len())
             .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
@@ -176,6 +216,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut losses = (0.0f64, 0u64, 0.0f64, 0u64);
     // Transitions that came with the actor's priority.
     let mut prioritized = 0u64;
+    let mut schedule = learner_proc::checkpoint::Schedule::new(
+        args.checkpoint_every,
+        (args.checkpoint_secs > 0).then(|| Duration::from_secs(args.checkpoint_secs)),
+        agent.updates(),
+        Instant::now(),
+    );
     let header = |agent: &Agent, weights_version, transitions| Header {
         updates: agent.updates(),
         weights_version,
@@ -229,9 +275,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                 )?;
             }
             if let Some(path) = &args.checkpoint
-                && u.is_multiple_of(args.checkpoint_every)
+                && schedule.due(u, Instant::now())
             {
                 save(path, &agent, &header(&agent, weights_version, transitions))?;
+                schedule.saved(u, Instant::now());
             }
         }
         if tick.elapsed() >= Duration::from_secs(1) {

@@ -1,9 +1,17 @@
 //! Helpers for the end-to-end tests in `tests/tests/`: they run the real
 //! binaries as processes.
+//!
+//! A test that needs another process to have done something waits for
+//! that condition (a file, a line in a log, a figure in `launch status`)
+//! with [`wait_for`], never for a fixed time: the suite must hold on a
+//! machine several times slower than a developer's, and loaded. The
+//! deadline is generous ([`deadline`]) and a miss names what was awaited.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
-use std::sync::OnceLock;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 /// The path of a workspace binary, built once per test run with the same
 /// profile as the tests themselves.
@@ -55,4 +63,159 @@ pub fn scratch(test: &str) -> PathBuf {
 
 pub fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// A file's text, or empty while it does not exist yet.
+pub fn read(path: &Path) -> String {
+    std::fs::read(path).map(|b| text(&b)).unwrap_or_default()
+}
+
+/// How long a test waits for a condition before it fails: 300 s, or
+/// `TD3DWA_TEST_DEADLINE_S` seconds. Each condition that the tests wait
+/// for takes well under 10 s on a quiet developer's machine.
+pub fn deadline() -> Duration {
+    let secs = std::env::var("TD3DWA_TEST_DEADLINE_S")
+        .ok()
+        .and_then(|s| s.parse::<u64>().ok())
+        .unwrap_or(300);
+    Duration::from_secs(secs)
+}
+
+/// Polls `probe` until it gives a value, and returns it. Past
+/// [`deadline`] the test fails, naming `what` it waited for and, through
+/// `context`, what it saw meanwhile (a log, say).
+pub fn wait_for<T>(
+    what: &str,
+    mut probe: impl FnMut() -> Option<T>,
+    context: impl Fn() -> String,
+) -> T {
+    let limit = deadline();
+    let start = Instant::now();
+    loop {
+        if let Some(v) = probe() {
+            return v;
+        }
+        assert!(
+            start.elapsed() < limit,
+            "waited {} s for {what}; saw:\n{}",
+            limit.as_secs(),
+            context()
+        );
+        // A poll interval, not a synchronisation.
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A child process whose stdout and stderr are read as they come, so
+/// that a test can wait for a line while it runs.
+pub struct Spawned {
+    child: Child,
+    stdout: Arc<Mutex<Vec<u8>>>,
+    stderr: Arc<Mutex<Vec<u8>>>,
+    readers: Vec<std::thread::JoinHandle<()>>,
+}
+
+fn drain(
+    mut from: impl Read + Send + 'static,
+    into: Arc<Mutex<Vec<u8>>>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = from.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+            into.lock().unwrap().extend_from_slice(&buf[..n]);
+        }
+    })
+}
+
+impl Spawned {
+    /// Starts a workspace binary with `args`.
+    pub fn start(bin: &str, args: &[&str]) -> Self {
+        let mut child = Command::new(binary(bin))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
+        let (stdout, stderr) = (Arc::default(), Arc::default());
+        let readers = vec![
+            drain(child.stdout.take().unwrap(), Arc::clone(&stdout)),
+            drain(child.stderr.take().unwrap(), Arc::clone(&stderr)),
+        ];
+        Self {
+            child,
+            stdout,
+            stderr,
+            readers,
+        }
+    }
+
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// What it printed on stdout so far.
+    pub fn stdout(&self) -> String {
+        text(&self.stdout.lock().unwrap())
+    }
+
+    /// What it printed on stderr so far.
+    pub fn stderr(&self) -> String {
+        text(&self.stderr.lock().unwrap())
+    }
+
+    /// Waits until its stderr contains `needle`.
+    pub fn wait_for_stderr(&self, needle: &str) {
+        wait_for(
+            &format!("{needle:?} on stderr"),
+            || self.stderr().contains(needle).then_some(()),
+            || self.stderr(),
+        );
+    }
+
+    /// Waits until its stdout contains `needle`.
+    pub fn wait_for_stdout(&self, needle: &str) {
+        wait_for(
+            &format!("{needle:?} on stdout"),
+            || self.stdout().contains(needle).then_some(()),
+            || format!("stdout:\n{}\nstderr:\n{}", self.stdout(), self.stderr()),
+        );
+    }
+
+    /// Sends `signal` (as `kill` takes it: `-INT`, `-KILL`) to it.
+    pub fn signal(&self, signal: &str) {
+        let ok = Command::new("kill")
+            .args([signal, &self.child.id().to_string()])
+            .status()
+            .expect("running kill")
+            .success();
+        assert!(ok, "kill {signal} {}", self.child.id());
+    }
+
+    /// Waits for it to exit (within [`deadline`]) and returns its status
+    /// and everything it printed: (status, stdout, stderr).
+    pub fn finish(mut self) -> (ExitStatus, String, String) {
+        let (child, stderr) = (&mut self.child, &self.stderr);
+        let status = wait_for(
+            "the process to exit",
+            || child.try_wait().expect("waiting for the child"),
+            || text(&stderr.lock().unwrap()),
+        );
+        for r in self.readers.drain(..) {
+            let _ = r.join();
+        }
+        (status, self.stdout(), self.stderr())
+    }
+}
+
+impl Drop for Spawned {
+    /// A test that fails midway leaves nothing running.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
 }

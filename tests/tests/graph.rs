@@ -2,7 +2,9 @@
 //! starts `sim-proc`, `learner-proc` and N `planner-proc` actors over
 //! iceoryx2.
 
-use e2e_tests::{launch, scratch, text};
+use e2e_tests::{Spawned, launch, read, scratch, text, wait_for};
+use std::cell::RefCell;
+use std::path::Path;
 
 /// The weights versions an actor's log reports on stopping.
 fn final_weights_version(log: &str) -> u64 {
@@ -156,20 +158,16 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
 }
 
 /// Starts `launch train --actors N` in the background.
-fn start_graph(
-    dir: &std::path::Path,
-    run: &str,
-    actors: &str,
-    episodes: &str,
-) -> std::process::Child {
+fn start_graph(dir: &Path, run: &str, actors: &str, episodes: &str) -> Spawned {
     let cfg = dir.join("small.toml");
     std::fs::write(
         &cfg,
         "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
     )
     .unwrap();
-    std::process::Command::new(e2e_tests::binary("launch"))
-        .args([
+    Spawned::start(
+        "launch",
+        &[
             "train",
             "--actors",
             actors,
@@ -181,10 +179,8 @@ fn start_graph(
             dir.join("runs").to_str().unwrap(),
             "--run",
             run,
-        ])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap()
+        ],
+    )
 }
 
 fn signal(sig: &str, pattern: &str) {
@@ -204,65 +200,179 @@ fn left_running(run: &str) -> String {
     text(&ps.stdout).trim().to_string()
 }
 
+/// Waits until `file` holds `needle` `times` times.
+fn wait_for_log(file: &Path, needle: &str, times: usize) {
+    wait_for(
+        &format!("{times} x {needle:?} in {}", file.display()),
+        || (read(file).matches(needle).count() >= times).then_some(()),
+        || read(file),
+    );
+}
+
+/// The weights version in the `n`-th (from 1) start line of a learner log.
+fn published_at_start(log: &str, n: usize) -> Option<u64> {
+    let line = log
+        .lines()
+        .filter(|l| l.contains("(published weights version "))
+        .nth(n - 1)?;
+    let at = line.find("(published weights version ")? + "(published weights version ".len();
+    line[at..].trim_end_matches(')').parse().ok()
+}
+
+/// Waits until `launch status --run` shows what `ok` wants, and returns
+/// that output.
+fn wait_for_status(run: &str, what: &str, ok: impl Fn(&str) -> bool) -> String {
+    let last = RefCell::new(String::new());
+    wait_for(
+        what,
+        || {
+            let o = launch(&["status", "--run", run]);
+            assert!(o.status.success(), "{}", text(&o.stderr));
+            let out = text(&o.stdout);
+            *last.borrow_mut() = out.clone();
+            ok(&out).then_some(out)
+        },
+        || last.borrow().clone(),
+    )
+}
+
+/// The learner's weights version in `launch status` output.
+fn status_weights_version(out: &str) -> Option<u64> {
+    let at = out.find("weights v")? + "weights v".len();
+    out[at..]
+        .split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// Whether `launch status` output shows transitions coming from each of
+/// `actors`.
+fn feeding(out: &str, actors: &[&str]) -> bool {
+    out.lines()
+        .find(|l| l.contains("transitions/s per actor: "))
+        .is_some_and(|l| actors.iter().all(|a| l.contains(&format!("{a} "))))
+}
+
 #[test]
 fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
     let dir = scratch("graph-kill");
     let run = format!("e2e-kill-{}", std::process::id());
-    let child = start_graph(&dir, &run, "2", "1500");
-    std::thread::sleep(std::time::Duration::from_secs(3));
-    signal("-KILL", &format!("planner-proc --run {run} .*--slot 0 "));
-    std::thread::sleep(std::time::Duration::from_secs(2));
-    signal("-KILL", &format!("learner-proc --run {run} "));
-    let o = child.wait_with_output().unwrap();
-    let err = text(&o.stderr);
-    assert!(o.status.success(), "{err}");
-    assert!(
-        err.contains("actor 0 stopped") && err.contains("learner-proc stopped"),
-        "{err}"
-    );
-    assert!(err.contains("episodes 1500/1500"), "{err}");
+    let graph = start_graph(&dir, &run, "2", "100000000");
     let d = dir.join("runs").join(&run);
-    let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
-    assert!(
-        learner.contains("resumed"),
-        "the learner resumes from its checkpoint: {learner}"
+
+    // Actor 0, once it drives its slot, is killed and started again.
+    wait_for_log(&d.join("actor0.log"), "planner-proc: actor 0 on slot 0", 1);
+    signal("-KILL", &format!("planner-proc --run {run} .*--slot 0 "));
+    graph.wait_for_stderr("actor 0 stopped");
+    wait_for_log(&d.join("actor0.log"), "planner-proc: actor 0 on slot 0", 2);
+
+    // The learner, once it has a checkpoint, is killed and resumes from
+    // it, publishing above every version it published before.
+    wait_for(
+        "the learner's first checkpoint",
+        || d.join("learner.bin").is_file().then_some(()),
+        || read(&d.join("learner.log")),
     );
-    let actor1 = std::fs::read_to_string(d.join("actor1.log")).unwrap();
+    // Paused first, so that the version it last published can be read
+    // (it writes the file before each publication).
+    let learner = format!("learner-proc --run {run} ");
+    signal("-STOP", &learner);
+    let before: u64 = read(&d.join("weights.version")).trim().parse().unwrap();
+    signal("-KILL", &learner);
+    graph.wait_for_stderr("learner-proc stopped");
+    wait_for_log(&d.join("learner.log"), "resumed", 1);
+    let learner_log = || read(&d.join("learner.log"));
+    let after = wait_for(
+        "the restarted learner's first publication",
+        || published_at_start(&learner_log(), 2),
+        learner_log,
+    );
+    assert!(
+        after > before,
+        "v{after} after v{before}: {}",
+        learner_log()
+    );
+
+    // Both actors feed the resumed learner, which trains and publishes.
+    wait_for_status(
+        &run,
+        "both actors feeding the resumed learner, its weights past the restart",
+        |out| {
+            status_weights_version(out).is_some_and(|v| v > after)
+                && feeding(out, &["actor0", "actor1"])
+        },
+    );
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+    assert_eq!(err.matches("starting it again").count(), 2, "{err}");
+    let actor1 = read(&d.join("actor1.log"));
     assert_eq!(
         actor1.matches("planner-proc: actor 1 on slot 1").count(),
         1,
         "actor 1 ran on: {actor1}"
     );
+    // Actor 1 went on, and took the restarted learner's weights.
+    assert!(final_weights_version(&actor1) >= after, "{actor1}");
     assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+}
+
+/// A learner started without a checkpoint but with the run's version file
+/// (as `launch train --actors` starts it) publishes above the run's
+/// latest version: actors take only versions newer than theirs.
+#[test]
+fn a_learner_without_a_checkpoint_publishes_above_the_runs_latest_version() {
+    let dir = scratch("learner-version");
+    let run = format!("e2e-version-{}", std::process::id());
+    let file = dir.join("weights.version");
+    std::fs::write(&file, "41\n").unwrap();
+    let args = ["--run", &run, "--version-file", file.to_str().unwrap()];
+    let learner = Spawned::start("learner-proc", &args);
+    learner.wait_for_stderr("(published weights version 42)");
+    assert_eq!(read(&file), "42\n");
+    learner.signal("-INT");
+    let (status, _, err) = learner.finish();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("continue above 41"), "{err}");
+
+    // A damaged version file is an error that names it and what it holds.
+    std::fs::write(&file, "forty-two\n").unwrap();
+    let o = std::process::Command::new(e2e_tests::binary("learner-proc"))
+        .args(args)
+        .output()
+        .unwrap();
+    let err = text(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("weights.version") && err.contains("forty-two") && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 #[test]
 fn ctrl_c_stops_the_graph_cleanly() {
     let dir = scratch("graph-ctrlc");
     let run = format!("e2e-ctrlc-{}", std::process::id());
-    let child = start_graph(&dir, &run, "2", "1000000");
-    std::thread::sleep(std::time::Duration::from_secs(3));
+    let graph = start_graph(&dir, &run, "2", "100000000");
 
     // While it runs: `launch status` lists its processes and figures...
-    let o = launch(&["status", "--run", &run]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let out = text(&o.stdout);
-    for role in ["sim", "learner", "actor0", "actor1", "launch"] {
-        assert!(out.contains(&format!("  {role} ")), "{role} missing: {out}");
-    }
-    assert!(out.contains("weights v"), "{out}");
-    let per_actor = out
-        .lines()
-        .find(|l| l.contains("transitions/s per actor: "))
-        .unwrap_or_else(|| panic!("no per-actor rates: {out}"));
-    assert!(
-        per_actor.contains("actor0 ") && per_actor.contains("actor1 "),
-        "{out}"
+    wait_for_status(
+        &run,
+        "launch status to list the run's processes, its weights and both actors' rates",
+        |out| {
+            ["sim", "learner", "actor0", "actor1", "launch"]
+                .iter()
+                .all(|role| out.contains(&format!("  {role} ")))
+                && out.contains("weights v")
+                && feeding(out, &["actor0", "actor1"])
+        },
     );
     // ... and `launch attach` adds an eval actor on a spare slot, which
     // reports the episodes it drives.
-    let attached = std::process::Command::new(e2e_tests::binary("launch"))
-        .args([
+    let attached = Spawned::start(
+        "launch",
+        &[
             "attach",
             "--run",
             &run,
@@ -270,40 +380,26 @@ fn ctrl_c_stops_the_graph_cleanly() {
             dir.join("runs").to_str().unwrap(),
             "--planner",
             "dwa",
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_secs(4));
+        ],
+    );
+    attached.wait_for_stderr("to slot 2");
+    attached.wait_for_stdout("episode 0: ");
     signal(
         "-INT",
         &format!("planner-proc --run {run} --scenario room-10x15 --slot 2 "),
     );
-    let a = attached.wait_with_output().unwrap();
-    assert!(a.status.success(), "{}", text(&a.stderr));
-    assert!(text(&a.stderr).contains("to slot 2"), "{}", text(&a.stderr));
-    assert!(
-        text(&a.stdout).contains("episode 0: "),
-        "{}",
-        text(&a.stdout)
-    );
+    let (status, _, err) = attached.finish();
+    assert!(status.success(), "{err}");
 
     // SIGINT to the launcher alone (a terminal's Ctrl-C reaches the whole
     // group; the launcher must manage on its own as well).
-    let ok = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
-    let o = child.wait_with_output().unwrap();
-    let err = text(&o.stderr);
-    assert!(o.status.success(), "{err}");
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
     assert!(err.contains("stopped;"), "{err}");
     let d = dir.join("runs").join(&run);
     assert!(d.join("learner.bin").is_file() && d.join("policy.bin").is_file());
-    let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
+    let learner = read(&d.join("learner.log"));
     assert!(learner.contains("stopped at"), "{learner}");
     assert!(left_running(&run).is_empty(), "{}", left_running(&run));
     for e in std::fs::read_dir(&d).unwrap() {
@@ -321,23 +417,12 @@ fn two_runs_side_by_side_do_not_see_each_other() {
     );
     let ca = start_graph(&dir, &a, "1", "40");
     let cb = start_graph(&dir, &b, "2", "60");
-    let (oa, ob) = (
-        ca.wait_with_output().unwrap(),
-        cb.wait_with_output().unwrap(),
-    );
-    assert!(oa.status.success(), "{}", text(&oa.stderr));
-    assert!(ob.status.success(), "{}", text(&ob.stderr));
+    let ((sa, _, ea), (sb, _, eb)) = (ca.finish(), cb.finish());
+    assert!(sa.success(), "{ea}");
+    assert!(sb.success(), "{eb}");
     // Each launcher counted its own actors' episodes only.
-    assert!(
-        text(&oa.stderr).contains("episodes 40/40"),
-        "{}",
-        text(&oa.stderr)
-    );
-    assert!(
-        text(&ob.stderr).contains("episodes 60/60"),
-        "{}",
-        text(&ob.stderr)
-    );
+    assert!(ea.contains("episodes 40/40"), "{ea}");
+    assert!(eb.contains("episodes 60/60"), "{eb}");
     let slots =
         |run: &str| std::fs::read_to_string(dir.join("runs").join(run).join("sim.log")).unwrap();
     // One and two actors, each with the 2 spare slots.

@@ -1,7 +1,7 @@
 //! `launch train`, run as a user runs it: files, resumption, Ctrl-C, bad
 //! input, and the trained policy in `launch bench`.
 
-use e2e_tests::{binary, launch, scratch, text};
+use e2e_tests::{Spawned, launch, scratch, text, wait_for};
 use std::path::Path;
 
 /// A training config small enough for a test.
@@ -140,8 +140,9 @@ fn ctrl_c_stops_training_after_a_final_checkpoint() {
     let dir = scratch("train-ctrlc");
     let cfg = small_config(&dir);
     let runs = dir.join("runs");
-    let child = std::process::Command::new(binary("launch"))
-        .args([
+    let child = Spawned::start(
+        "launch",
+        &[
             "train",
             "--algorithm",
             "dqn",
@@ -153,20 +154,22 @@ fn ctrl_c_stops_training_after_a_final_checkpoint() {
             "c",
             "--checkpoint-every",
             "100000",
-        ])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Let it train a little (its log line appears at once), then interrupt.
-    std::thread::sleep(std::time::Duration::from_secs(3));
-    let status = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let o = child.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let err = text(&o.stderr);
+            "--checkpoint-secs",
+            "0",
+            "--record-every",
+            "1",
+        ],
+    );
+    // Once an episode has ended (its recording is written), interrupt.
+    let first = runs.join("c").join("recordings/episode000000-dqn.mcap");
+    wait_for(
+        "the first episode's recording",
+        || first.is_file().then_some(()),
+        || child.stderr(),
+    );
+    child.signal("-INT");
+    let (status, _, err) = child.finish();
+    assert!(status.success(), "{err}");
     assert!(err.contains("stopped at episode"), "{err}");
     let episodes = log_episodes(&runs.join("c"));
     assert!(!episodes.is_empty());

@@ -1,29 +1,35 @@
 //! Recordings and the replay viewer, as a user meets them: `launch bench
 //! --record`, then `launch view --html`, opened in real headless Chromium.
 
-use e2e_tests::{launch, scratch, text};
+use e2e_tests::{deadline, launch, scratch, text, wait_for};
 use headless_chrome::{Browser, LaunchOptions, Tab};
 use planner_proc::record::Recording;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::Arc;
 
-/// Debian's Chromium (`.ci/run` installs it). Without it the browser test
-/// is skipped with a message, except under CI, where it must run.
+/// Set to 1 to skip the browser tests on a machine without Chromium.
+const SKIP: &str = "TD3DWA_SKIP_BROWSER_TESTS";
+
+/// Debian's Chromium (`.ci/run` installs it). Without it a browser test
+/// fails with how to install it, unless the user asked to skip the
+/// browser tests (`TD3DWA_SKIP_BROWSER_TESTS=1`): then it says so and
+/// passes.
 fn chromium() -> Option<PathBuf> {
+    if std::env::var(SKIP).is_ok_and(|v| v == "1") {
+        eprintln!("SKIPPED: {SKIP}=1 skips the browser tests");
+        return None;
+    }
     let found = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
         .iter()
         .map(PathBuf::from)
         .find(|p| p.exists());
-    if found.is_none() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "Chromium is not installed (.ci/run installs it with apt-get)"
-        );
-        eprintln!(
-            "SKIPPED: no Chromium at /usr/bin/chromium; apt-get install chromium to run this test"
-        );
-    }
+    assert!(
+        found.is_some(),
+        "the viewer's browser tests need Chromium at /usr/bin/chromium: \
+         install it with `apt-get install chromium` (as .ci/run does), \
+         or skip these tests with {SKIP}=1"
+    );
     found
 }
 
@@ -37,6 +43,25 @@ const FLAGS: [&str; 6] = [
     "--disable-component-update",
     "--disable-sync",
 ];
+
+/// Headless Chromium and a tab, both waiting as long as the tests wait
+/// for anything (a loaded machine is slow to render a page).
+fn open(chrome: PathBuf, window: (u32, u32)) -> (Browser, Arc<Tab>) {
+    let browser = Browser::new(LaunchOptions {
+        path: Some(chrome),
+        headless: true,
+        sandbox: false,
+        window_size: Some(window),
+        args: FLAGS.iter().map(OsStr::new).collect(),
+        idle_browser_timeout: deadline(),
+        ..Default::default()
+    })
+    .expect("starting Chromium");
+    browser.set_default_timeout(deadline());
+    let tab = browser.new_tab().unwrap();
+    tab.set_default_timeout(deadline());
+    (browser, tab)
+}
 
 /// Records DWA and TD3-DWA on one test seed of the small room.
 fn record(dir: &Path) -> PathBuf {
@@ -149,17 +174,7 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let dwa = Recording::from_mcap(&std::fs::read(rec.join("room-10x15-seed7-dwa.mcap")).unwrap())
         .unwrap();
 
-    let browser = Browser::new(LaunchOptions {
-        path: Some(chrome),
-        headless: true,
-        sandbox: false,
-        window_size: Some((1400, 900)),
-        args: FLAGS.iter().map(OsStr::new).collect(),
-        idle_browser_timeout: Duration::from_secs(120),
-        ..Default::default()
-    })
-    .expect("starting Chromium");
-    let tab = browser.new_tab().unwrap();
+    let (_browser, tab) = open(chrome, (1400, 900));
     tab.navigate_to(&format!("file://{}", page.display()))
         .unwrap()
         .wait_until_navigated()
@@ -255,11 +270,16 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
 
     // Play advances the timeline by itself.
     tab.find_element("#play").unwrap().click().unwrap();
-    std::thread::sleep(Duration::from_millis(600));
-    let later: usize = js(&tab, "document.getElementById('timeline').value")
-        .parse()
-        .unwrap();
-    assert!(later > k, "playing from {k} reached {later}");
+    let at = || -> usize {
+        js(&tab, "document.getElementById('timeline').value")
+            .parse()
+            .unwrap()
+    };
+    wait_for(
+        &format!("playing to move the timeline past step {k}"),
+        || (at() > k).then_some(()),
+        || format!("at step {}", at()),
+    );
 
     // The plots tab draws the benchmark beside the recordings.
     tab.find_element("#tab-plots").unwrap().click().unwrap();
@@ -301,16 +321,7 @@ fn the_served_viewer_shows_new_recordings_as_they_appear() {
         .find(|w| w.starts_with("http://127.0.0.1:"))
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
-    let browser = Browser::new(LaunchOptions {
-        path: Some(chrome),
-        headless: true,
-        sandbox: false,
-        window_size: Some((1200, 800)),
-        args: FLAGS.iter().map(OsStr::new).collect(),
-        ..Default::default()
-    })
-    .expect("starting Chromium");
-    let tab = browser.new_tab().unwrap();
+    let (_browser, tab) = open(chrome, (1200, 800));
     tab.navigate_to(&url)
         .unwrap()
         .wait_until_navigated()
@@ -323,14 +334,11 @@ fn the_served_viewer_shows_new_recordings_as_they_appear() {
     let tmp = live.join(".new.mcap.tmp");
     std::fs::write(&tmp, &bytes).unwrap();
     std::fs::rename(&tmp, live.join("room-10x15-seed7-td3-dwa.mcap")).unwrap();
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    while count() != "2" {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the new recording never appeared"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    wait_for(
+        "the new recording to be listed",
+        || (count() == "2").then_some(()),
+        || format!("{} listed", count()),
+    );
     // Following, the page switched to it.
     assert_eq!(
         js(

@@ -24,9 +24,14 @@ pub struct GraphRun<'a> {
     pub algorithm: &'a str,
     pub config: Option<&'a Path>,
     pub episodes: u64,
+    /// Seconds between the learner's checkpoints (as well as every 1,000
+    /// updates; 0: by count only).
+    pub checkpoint_secs: u64,
     pub epsilon: &'a str,
     pub window: usize,
-    /// Stop after this long (benchmarks), if not after `episodes`.
+    /// Stop this long after the first transitions reached the learner
+    /// (benchmarks: a slow start is not measured), if not after
+    /// `episodes`.
     pub duration: Option<Duration>,
     /// Print progress lines.
     pub quiet: bool,
@@ -36,7 +41,8 @@ pub struct GraphRun<'a> {
     pub log: Vec<super::train::Row>,
 }
 
-/// What a graph run did: the learner's figures as it published them.
+/// What a graph run did: the learner's figures as it published them (with
+/// a `duration`, from the first transitions on).
 #[derive(Debug, Default)]
 pub struct Outcome {
     pub episodes: u64,
@@ -168,6 +174,12 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             g.dir.join("learner.bin").display().to_string(),
             s("--checkpoint-every"),
             s("1000"),
+            s("--checkpoint-secs"),
+            g.checkpoint_secs.to_string(),
+            // A learner started again without a checkpoint still
+            // publishes versions above the ones its actors hold.
+            s("--version-file"),
+            g.dir.join("weights.version").display().to_string(),
             s("--policy"),
             g.dir.join("policy.bin").display().to_string(),
         ];
@@ -453,6 +465,7 @@ fn watch(
     let mut per_actor = vec![0u64; g.actors];
     let mut shown = Instant::now();
     let started = Instant::now();
+    let mut measuring: Option<Instant> = None;
     eprintln!(
         "graph `{}`: sim-proc, learner-proc ({}), {} actor(s); logs in {}",
         g.run,
@@ -507,7 +520,12 @@ fn watch(
             .map_err(|e| anyhow::anyhow!("stats: {e:?}"))?
         {
             latest = Some(*s);
-            all.push(*s);
+            if measuring.is_none() && s.transitions > 0 {
+                measuring = Some(Instant::now());
+            }
+            if measuring.is_some() {
+                all.push(*s);
+            }
         }
         // A dead actor or learner is started again (the learner from its
         // checkpoint); the others go on meanwhile. Without the simulator
@@ -546,7 +564,9 @@ fn watch(
             );
             shown = Instant::now();
         }
-        let end = done >= g.episodes || g.duration.is_some_and(|d| started.elapsed() >= d);
+        let end = done >= g.episodes
+            || g.duration
+                .is_some_and(|d| measuring.is_some_and(|t| t.elapsed() >= d));
         if rows.len() > written && (end || last_write.elapsed() >= Duration::from_secs(2)) {
             super::write_atomic(&log, super::train::csv(&rows).as_bytes())?;
             written = rows.len();

@@ -8,7 +8,9 @@
 //! ```
 //!
 //! Prints `actors=N env_steps_per_s=F updates_per_s=F` per count: medians of
-//! the learner's once-a-second figures over the run's second half.
+//! the learner's once-a-second figures over the run's second half. A run's
+//! seconds count from the first transitions that reach the learner, so a
+//! slow start is not measured.
 
 use std::time::Duration;
 
@@ -52,6 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             algorithm: "td3",
             config: None,
             episodes: u64::MAX,
+            checkpoint_secs: 30,
             epsilon: "paper",
             window: 100,
             duration: Some(Duration::from_secs(args.seconds)),

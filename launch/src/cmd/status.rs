@@ -44,9 +44,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .create()
             .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
         // The learner's latest figures arrive within a second (history 1,
-        // delivered when it next publishes).
+        // delivered when it next publishes); a loaded machine gets 3.
         let mut latest = None;
-        for _ in 0..60 {
+        for _ in 0..120 {
             while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("stats: {e:?}"))? {
                 if s.version == GRAPH_VERSION {
                     latest = Some(*s);

@@ -59,9 +59,14 @@ pub struct Args {
     /// configuration; `--episodes` may raise the total).
     #[arg(long)]
     pub resume: bool,
-    /// Episodes between checkpoints.
+    /// Episodes between checkpoints (in one process; the graph's learner
+    /// checkpoints every 1,000 updates).
     #[arg(long, default_value_t = 50)]
     pub checkpoint_every: u64,
+    /// Seconds between checkpoints as well, whatever the count, so that a
+    /// slow machine loses at most this much (0: by count only).
+    #[arg(long, default_value_t = 30)]
+    pub checkpoint_secs: u64,
     /// Episodes the success and collision rates are averaged over, in the
     /// progress line and the plot.
     #[arg(long, default_value_t = 100)]
@@ -169,6 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             algorithm: cfg.algorithm.as_str(),
             config: args.config.as_deref(),
             episodes: args.episodes.unwrap_or(cfg.episodes),
+            checkpoint_secs: args.checkpoint_secs,
             epsilon: &args.epsilon,
             window: args.window,
             duration: None,
@@ -234,6 +240,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         files.dir.display()
     );
     let started = Instant::now();
+    let mut schedule = learner_proc::checkpoint::Schedule::new(
+        args.checkpoint_every,
+        (args.checkpoint_secs > 0).then(|| std::time::Duration::from_secs(args.checkpoint_secs)),
+        trainer.episodes_done(),
+        started,
+    );
     let mut steps_since = 0u64;
     let mut since = Instant::now();
     while trainer.episodes_done() < total && !stop.load(Ordering::SeqCst) {
@@ -265,8 +277,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             log,
         });
         let done = trainer.episodes_done();
-        if done.is_multiple_of(args.checkpoint_every) || done == total {
+        if schedule.due(done, Instant::now()) || done == total {
             save(&trainer, &files, &rows, args.window)?;
+            schedule.saved(done, Instant::now());
         }
         if since.elapsed().as_secs_f64() >= 5.0 || done == total {
             let (success, collision) = rates(&rows, args.window);
