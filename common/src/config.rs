@@ -11,7 +11,7 @@
 //! name = "crowded"
 //! [pedestrians]
 //! count = 20
-//! yield_to_robot = false
+//! robot_visible = false
 //! [lidar]
 //! noise_std = 0.02
 //! ```
@@ -49,8 +49,17 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Confi
     })
 }
 
-/// The preset names, in the order the benchmark runs them.
-pub const PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
+/// The preset names.
+pub const PRESETS: [&str; 4] = [
+    "room-10x15",
+    "room-25x25",
+    "room-10x15-blind",
+    "room-25x25-blind",
+];
+
+/// The rooms of the paper's Tables I and II, in the order the benchmark
+/// runs them by default.
+pub const PAPER_PRESETS: [&str; 2] = ["room-10x15", "room-25x25"];
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -131,11 +140,65 @@ pub struct ObstacleConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PedestrianModel {
-    /// Helbing & Molnar's social force model, walking between waypoints.
-    SocialForce,
+    /// Karamouzas, Skinner & Guy (2014): an anticipatory force from the
+    /// time to collision of discs, with the bodies' contact forces of
+    /// Helbing, Farkas & Vicsek (2000). The default.
+    PowerLaw,
+    /// Helbing, Farkas & Vicsek (2000): the social force on surface gaps,
+    /// with body and sliding-friction forces on contact.
+    #[serde(rename = "social-force-2000")]
+    SocialForce2000,
+    /// Helbing & Molnar (1995): the elliptic social force of point agents
+    /// (the radii enter only the collision check). The crowd of the
+    /// earlier tables.
+    #[serde(rename = "social-force-1995")]
+    SocialForce1995,
     /// Straight lines at constant velocity, bouncing off the walls and
     /// passing through obstacles: for simple tests.
     ConstantVelocity,
+}
+
+impl PedestrianModel {
+    /// Every model, by its configuration name.
+    pub const ALL: [PedestrianModel; 4] = [
+        PedestrianModel::PowerLaw,
+        PedestrianModel::SocialForce2000,
+        PedestrianModel::SocialForce1995,
+        PedestrianModel::ConstantVelocity,
+    ];
+
+    /// The name in a scenario file.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PedestrianModel::PowerLaw => "power-law",
+            PedestrianModel::SocialForce2000 => "social-force-2000",
+            PedestrianModel::SocialForce1995 => "social-force-1995",
+            PedestrianModel::ConstantVelocity => "constant-velocity",
+        }
+    }
+
+    /// The model of a configuration name; the error lists the known ones.
+    pub fn parse(name: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.as_str() == name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Self::ALL.iter().map(|m| m.as_str()).collect();
+                format!(
+                    "unknown pedestrian model `{name}` (known: {})",
+                    known.join(", ")
+                )
+            })
+    }
+
+    /// Whether pedestrians have bodies that touch (radii in the forces,
+    /// contact forces, moved in sub-steps).
+    pub fn has_bodies(&self) -> bool {
+        matches!(
+            self,
+            PedestrianModel::PowerLaw | PedestrianModel::SocialForce2000
+        )
+    }
 }
 
 /// Pedestrians: moving discs.
@@ -144,7 +207,8 @@ pub enum PedestrianModel {
 pub struct PedestrianConfig {
     /// How many. Default 10.
     pub count: usize,
-    /// `"social-force"` (default) or `"constant-velocity"`.
+    /// `"power-law"` (default), `"social-force-2000"`,
+    /// `"social-force-1995"` or `"constant-velocity"`.
     pub model: PedestrianModel,
     /// Body radius, metres. Default 0.25.
     pub radius: f32,
@@ -156,20 +220,92 @@ pub struct PedestrianConfig {
     /// A pedestrian's speed is capped at this times its desired speed.
     /// Default 1.3.
     pub max_speed_factor: f32,
-    /// Whether pedestrians treat the robot as another agent and give way.
-    /// `false` makes them ignore it. Default true.
-    pub yield_to_robot: bool,
+    /// Whether pedestrians see the robot: a body of its own radius and
+    /// velocity in their forces. `false` is CrowdNav's invisible robot
+    /// (they walk into it); during the warm-up they always see it, so no
+    /// episode starts in contact. Default true.
+    #[serde(alias = "yield_to_robot")]
+    pub robot_visible: bool,
     /// A waypoint counts as reached within this distance, metres; the next
     /// one is drawn at random from the free space. Default 0.5.
     pub waypoint_tolerance: f32,
     /// A pedestrian that has not reached its waypoint in this many seconds
     /// picks another (it may be stuck behind an obstacle). Default 20.
     pub waypoint_timeout_s: f32,
-    /// Pedestrians start at least this far from the robot's start, metres.
-    /// Default 1.5.
+    /// Pedestrians start at least this far from the robot's start (centre
+    /// to surface), metres. Default 3.
     pub start_clearance: f32,
-    /// Social force model parameters.
+    /// Seconds the crowd walks, the robot standing at its start, before
+    /// the episode's first step, so that it is mid-stride. Default 5.
+    pub warmup_s: f32,
+    /// The models with bodies move in sub-steps of at most this many
+    /// seconds (the contact forces are stiff). Default 0.02, the time
+    /// step of Karamouzas, Skinner & Guy (2014).
+    pub substep_s: f32,
+    /// Random perturbation of the models with bodies: a uniform
+    /// acceleration in [-noise, noise] m/s^2 per axis, drawn each sub-step
+    /// (Karamouzas, Skinner & Guy 2014 use 1). It breaks the symmetric
+    /// stand-offs of two agents walking exactly at each other. Default 1.
+    pub noise: f32,
+    /// Helbing & Molnar (1995) parameters (`social-force-1995`).
     pub social: SocialForceConfig,
+    /// Bodies and walls (`social-force-2000`; the contact, wall and
+    /// obstacle forces of `power-law`).
+    pub body: BodyForceConfig,
+    /// The anticipatory force of `power-law`.
+    pub power_law: PowerLawConfig,
+}
+
+/// Helbing, Farkas & Vicsek (2000), "Simulating dynamical features of
+/// escape panic", Nature 407, 487-490: for agents i, j with radii summing
+/// to r_ij, centres d_ij apart, unit normal n_ij from j to i and tangent
+/// t_ij, and g(x) = max(x, 0):
+///
+/// ```text
+/// f_ij = (A exp((r_ij - d_ij) / B) + k g(r_ij - d_ij)) n_ij + kappa g(r_ij - d_ij) (v_j - v_i).t_ij t_ij
+/// f_iW = (A exp((r_i - d_iW) / B) + k g(r_i - d_iW)) n_iW - kappa g(r_i - d_iW) (v_i.t_iW) t_iW
+/// ```
+///
+/// Defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BodyForceConfig {
+    /// Mass, kg. Default 80.
+    pub mass: f32,
+    /// Relaxation time towards the desired velocity, s. Default 0.5.
+    pub relaxation_time: f32,
+    /// Repulsion strength A, N. Default 2000.
+    pub a: f32,
+    /// Repulsion range B, m. Default 0.08.
+    pub b: f32,
+    /// Body force k, kg/s^2. Default 1.2e5.
+    pub k: f32,
+    /// Sliding friction kappa, kg/(m s). Default 2.4e5.
+    pub kappa: f32,
+    /// Agents and obstacles whose surface is farther than this are
+    /// ignored by the repulsion, m (A exp(-1/B) is negligible). Default 1.
+    pub cutoff: f32,
+}
+
+/// Karamouzas, Skinner & Guy (2014), "Universal power law governing
+/// pedestrian interactions", Phys. Rev. Lett. 113, 238701: the energy of
+/// a pair is `E(tau) = k / tau^2 exp(-tau / tau0)`, with tau the time to
+/// collision of the two discs at their current velocities; the force is
+/// minus its gradient in the relative position, capped. Defaults are the
+/// paper's (and its reference simulation's cap and sight range).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PowerLawConfig {
+    /// Scale k, m^2/s^2. Default 1.5.
+    pub k: f32,
+    /// Interaction time horizon tau0, s. Default 3.
+    pub tau0: f32,
+    /// The largest avoidance acceleration from one other agent, m/s^2.
+    /// Default 5.
+    pub max_force: f32,
+    /// Agents farther than this (centre to centre) are ignored, m.
+    /// Default 7.
+    pub sight: f32,
 }
 
 /// Helbing & Molnar (1995), "Social force model for pedestrian dynamics".
@@ -330,16 +466,46 @@ impl Default for PedestrianConfig {
     fn default() -> Self {
         Self {
             count: 10,
-            model: PedestrianModel::SocialForce,
+            model: PedestrianModel::PowerLaw,
             radius: 0.25,
             speed_min: 1.0,
             speed_max: 1.3,
             max_speed_factor: 1.3,
-            yield_to_robot: true,
+            robot_visible: true,
             waypoint_tolerance: 0.5,
             waypoint_timeout_s: 20.0,
-            start_clearance: 1.5,
+            start_clearance: 3.0,
+            warmup_s: 5.0,
+            substep_s: 0.02,
+            noise: 1.0,
             social: SocialForceConfig::default(),
+            body: BodyForceConfig::default(),
+            power_law: PowerLawConfig::default(),
+        }
+    }
+}
+
+impl Default for BodyForceConfig {
+    fn default() -> Self {
+        Self {
+            mass: 80.0,
+            relaxation_time: 0.5,
+            a: 2000.0,
+            b: 0.08,
+            k: 1.2e5,
+            kappa: 2.4e5,
+            cutoff: 1.0,
+        }
+    }
+}
+
+impl Default for PowerLawConfig {
+    fn default() -> Self {
+        Self {
+            k: 1.5,
+            tau0: 3.0,
+            max_force: 5.0,
+            sight: 7.0,
         }
     }
 }
@@ -522,11 +688,19 @@ impl ScenarioConfig {
         c
     }
 
-    /// A preset by name.
+    /// A preset by name. The `-blind` rooms are CrowdNav's stress test:
+    /// the pedestrians do not see the robot.
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        let blind = |mut c: Self| {
+            c.name = format!("{}-blind", c.name);
+            c.pedestrians.robot_visible = false;
+            c
+        };
         match name {
             "room-10x15" => Ok(Self::room_10x15()),
             "room-25x25" => Ok(Self::room_25x25()),
+            "room-10x15-blind" => Ok(blind(Self::room_10x15())),
+            "room-25x25-blind" => Ok(blind(Self::room_25x25())),
             other => Err(ConfigError::UnknownPreset(other.to_string())),
         }
     }
@@ -661,6 +835,20 @@ impl ScenarioConfig {
         positive!(pedestrians.waypoint_tolerance);
         positive!(pedestrians.waypoint_timeout_s);
         non_negative!(pedestrians.start_clearance);
+        non_negative!(pedestrians.warmup_s);
+        positive!(pedestrians.substep_s);
+        non_negative!(pedestrians.noise);
+        positive!(pedestrians.body.mass);
+        positive!(pedestrians.body.relaxation_time);
+        non_negative!(pedestrians.body.a);
+        positive!(pedestrians.body.b);
+        non_negative!(pedestrians.body.k);
+        non_negative!(pedestrians.body.kappa);
+        positive!(pedestrians.body.cutoff);
+        non_negative!(pedestrians.power_law.k);
+        positive!(pedestrians.power_law.tau0);
+        positive!(pedestrians.power_law.max_force);
+        positive!(pedestrians.power_law.sight);
         positive!(pedestrians.social.relaxation_time);
         non_negative!(pedestrians.social.v0);
         positive!(pedestrians.social.sigma);
@@ -865,6 +1053,39 @@ mod tests {
             ScenarioConfig::resolve("room-1x1"),
             Err(ConfigError::UnknownPreset(_))
         ));
+    }
+
+    #[test]
+    fn blind_presets_hide_the_robot_and_nothing_else() {
+        for room in ["room-10x15", "room-25x25"] {
+            let seen = ScenarioConfig::resolve(room).unwrap();
+            let mut blind = ScenarioConfig::resolve(&format!("{room}-blind")).unwrap();
+            assert!(seen.pedestrians.robot_visible && !blind.pedestrians.robot_visible);
+            assert_eq!(blind.name, format!("{room}-blind"));
+            blind.name = seen.name.clone();
+            blind.pedestrians.robot_visible = true;
+            assert_eq!(blind, seen);
+        }
+        // A file may start from a blind preset.
+        let c = parse("preset = \"room-25x25-blind\"\n").unwrap();
+        assert!(!c.pedestrians.robot_visible && c.room.width == 25.0);
+        // The older name of the setting still reads.
+        let c = parse("[pedestrians]\nyield_to_robot = false\n").unwrap();
+        assert!(!c.pedestrians.robot_visible);
+    }
+
+    #[test]
+    fn pedestrian_models_by_name() {
+        for m in PedestrianModel::ALL {
+            assert_eq!(PedestrianModel::parse(m.as_str()), Ok(m));
+            let c = parse(&format!("[pedestrians]\nmodel = \"{}\"\n", m.as_str())).unwrap();
+            assert_eq!(c.pedestrians.model, m);
+        }
+        let e = PedestrianModel::parse("social-force").unwrap_err();
+        assert!(
+            e.contains("social-force-1995") && e.contains("power-law"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -28,7 +28,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use crate::msg::{Command, Observation};
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 2;
+pub const GRAPH_VERSION: u32 = 3;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -167,6 +167,13 @@ pub struct EpisodeSummary {
     pub jerk: f32,
     pub return_: f32,
     pub clamped_commands: u32,
+    /// 1: the collision was with a pedestrian.
+    pub pedestrian_collision: u32,
+    /// 1: the collision came with the robot at rest.
+    pub passive_collision: u32,
+    pub min_pedestrian_gap_m: f32,
+    /// Steps within the intimate space of a pedestrian.
+    pub intimate_steps: u32,
 }
 
 /// The planning times of one episode of one slot.

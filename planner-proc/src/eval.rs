@@ -244,6 +244,10 @@ impl EpisodeResult {
             start_clearance_m: s.start_clearance_m,
             eval_seed: Some(seed),
             jerk: s.jerk,
+            pedestrian_collision: s.pedestrian_collision == 1,
+            passive_collision: s.passive_collision == 1,
+            min_pedestrian_gap_m: s.min_pedestrian_gap_m,
+            intimate_steps: s.intimate_steps,
         };
         Some(Self::driven(seed, &m, plan_ms))
     }

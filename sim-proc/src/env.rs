@@ -1,5 +1,12 @@
 //! Episodes: the world stepped one command at a time, with outcomes,
 //! rewards, observations and per-episode metrics.
+//!
+//! A step moves the robot along its arc, then the crowd (in its own
+//! sub-steps, seeing the robot where it is at each), then looks for the
+//! closest approach within the step: the robot's arc, cut into chords
+//! that turn by at most [`MAX_CHORD_TURN`], against each pedestrian's
+//! straight sub-step segments and against the static shapes. A grazing
+//! contact between two step ends is a collision.
 
 use common::config::ScenarioConfig;
 use common::kinematics::{Point2, Twist};
@@ -8,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
 
-use crate::crowd::{Agent, Crowd};
+use crate::crowd::{Crowd, RobotMotion};
 use crate::lidar::Lidar;
 use crate::reward::reward;
 use crate::robot::{CommandError, Robot};
@@ -52,6 +59,23 @@ pub enum StepError {
     EpisodeOver { episode: u64, outcome: &'static str },
 }
 
+/// A robot slower than this, m/s, is at rest: a collision then is a
+/// pedestrian walking into it (passive).
+pub const AT_REST: f32 = 0.05;
+
+/// The surface gap to a pedestrian within which the robot is in its
+/// intimate space, m (HuNavSim, after Hall's proxemics).
+pub const INTIMATE_GAP: f32 = 0.45;
+
+/// The collision check cuts the robot's arc into chords that turn by at
+/// most this, rad: a chord then strays from the arc by at most
+/// `v/w (1 - cos(0.02))`, 0.15 mm at the robot's limits.
+pub const MAX_CHORD_TURN: f32 = 0.04;
+
+/// Closer to anything than this, m, the static part of the collision check
+/// measures along the chords; farther, the ends of the step suffice.
+const NEAR: f32 = 0.25;
+
 /// What one episode did.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct EpisodeMetrics {
@@ -71,6 +95,28 @@ pub struct EpisodeMetrics {
     /// Mean magnitude of the linear jerk of the applied velocity, m/s^3
     /// (0 before the second step).
     pub jerk: f32,
+    /// A collision, with a pedestrian (not a wall or an obstacle).
+    pub pedestrian_collision: bool,
+    /// A collision with the robot at rest (slower than [`AT_REST`]).
+    pub passive_collision: bool,
+    /// Smallest surface gap between the robot and a pedestrian, m
+    /// (infinite without pedestrians).
+    pub min_pedestrian_gap_m: f32,
+    /// Steps on which the robot came within [`INTIMATE_GAP`] of a
+    /// pedestrian.
+    pub intimate_steps: u32,
+}
+
+/// The closest approaches of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Sweep {
+    /// To anything, m: the step's clearance.
+    clearance: f32,
+    /// Surface gap to the nearest pedestrian, m.
+    pedestrian_gap: f32,
+    /// Distance from the robot's centre to walls and obstacles at the
+    /// step's end.
+    static_end: f32,
 }
 
 /// The result of one step.
@@ -116,6 +162,8 @@ pub struct Env {
     /// The applied linear velocity and acceleration of the last step, and
     /// the sum of the jerk's magnitude so far.
     jerk: (f32, f32, f32),
+    /// Distance from the robot's centre to walls and obstacles now.
+    static_distance: f32,
     profile: Option<Profile>,
 }
 
@@ -153,8 +201,10 @@ impl Env {
             goal_distance: 0.0,
             metrics: EpisodeMetrics::empty(episode),
             jerk: (0.0, 0.0, 0.0),
+            static_distance: f32::INFINITY,
             profile: None,
         };
+        env.warm_up();
         env.begin();
         Ok(env)
     }
@@ -208,12 +258,26 @@ impl Env {
         self.robot = Robot::new(&self.cfg.robot, self.scenario.start);
         self.crowd = Crowd::new(&self.cfg.pedestrians, &self.scenario.pedestrians);
         self.rng = ChaCha8Rng::seed_from_u64(stream_seed(self.scenario.episode_seed));
+        self.warm_up();
         self.begin();
         if let (Some(p), Some(t0)) = (&mut self.profile, t0) {
             p.resets += 1;
             p.reset += t0.elapsed();
         }
         Ok(())
+    }
+
+    /// The crowd walks for `pedestrians.warmup_s` before the first step,
+    /// the robot standing at its start and always seen (so that no
+    /// episode starts in contact, even with an invisible robot).
+    fn warm_up(&mut self) {
+        let dt = self.cfg.episode.dt;
+        let steps = (self.cfg.pedestrians.warmup_s / dt).round() as u32;
+        let robot = RobotMotion::standing(self.robot.pose, self.robot.radius);
+        for _ in 0..steps {
+            self.crowd
+                .step(&self.scenario.map, Some(robot), dt, &mut self.rng);
+        }
     }
 
     fn begin(&mut self) {
@@ -226,7 +290,9 @@ impl Env {
         self.metrics.min_clearance_m = clearance;
         self.metrics.start_clearance_m = clearance;
         self.metrics.eval_seed = self.mode.eval_seed(self.episode);
+        self.metrics.min_pedestrian_gap_m = self.pedestrian_gap();
         self.jerk = (0.0, 0.0, 0.0);
+        self.static_distance = self.scenario.map.distance(self.robot.pose.position());
         self.lidar.scan(
             &self.scenario.map,
             &self.crowd.pedestrians,
@@ -265,21 +331,25 @@ impl Env {
             }
         };
 
-        let before = self.robot.pose.position();
+        let start = self.robot.pose;
+        let before = start.position();
         let applied = self.robot.apply(cmd, dt)?;
         self.step += 1;
         lap(|p| &mut p.robot, &mut self.profile);
 
         let pose = self.robot.pose;
-        let agent = Agent {
-            position: pose.position(),
-            velocity: Point2::new(applied.v * pose.theta.cos(), applied.v * pose.theta.sin()),
+        let motion = RobotMotion {
+            start,
+            twist: applied,
+            radius: self.robot.radius,
         };
-        self.crowd
-            .step(&self.scenario.map, Some(agent), dt, &mut self.rng);
+        let seen = self.cfg.pedestrians.robot_visible.then_some(motion);
+        self.crowd.step(&self.scenario.map, seen, dt, &mut self.rng);
         lap(|p| &mut p.pedestrians, &mut self.profile);
 
-        let clearance = self.clearance();
+        let sweep = self.sweep(&motion, dt);
+        self.static_distance = sweep.static_end;
+        let clearance = sweep.clearance;
         let d = pose.position().distance(self.scenario.goal);
         self.outcome = if clearance <= 0.0 {
             Outcome::Collision
@@ -306,6 +376,12 @@ impl Env {
         m.time_s = self.step as f32 * dt;
         m.path_length_m += before.distance(pose.position());
         m.min_clearance_m = m.min_clearance_m.min(clearance);
+        m.min_pedestrian_gap_m = m.min_pedestrian_gap_m.min(sweep.pedestrian_gap);
+        m.intimate_steps += (sweep.pedestrian_gap < INTIMATE_GAP) as u32;
+        if self.outcome == Outcome::Collision {
+            m.pedestrian_collision = sweep.pedestrian_gap <= 0.0;
+            m.passive_collision = applied.v < AT_REST;
+        }
         m.clamped_commands = self.robot.clamped;
         m.outcome = self.outcome;
         m.return_ += r;
@@ -338,15 +414,83 @@ impl Env {
     }
 
     /// Gap between the robot's disc and the nearest wall, obstacle or
-    /// pedestrian; zero or less means they touch.
+    /// pedestrian now; zero or less means they touch.
     pub fn clearance(&self) -> f32 {
         let p = self.robot.pose.position();
+        (self.scenario.map.distance(p) - self.robot.radius).min(self.pedestrian_gap())
+    }
+
+    /// Surface gap between the robot and the nearest pedestrian now.
+    fn pedestrian_gap(&self) -> f32 {
+        let p = self.robot.pose.position();
         let r = self.robot.radius;
-        let mut c = self.scenario.map.distance(p) - r;
-        for q in &self.crowd.pedestrians {
-            c = c.min(q.position.distance(p) - r - q.radius);
+        self.crowd
+            .pedestrians
+            .iter()
+            .map(|q| q.position.distance(p) - r - q.radius)
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// The closest approaches during the step the robot just made along
+    /// `motion`, the crowd along its trail.
+    fn sweep(&self, motion: &RobotMotion, dt: f32) -> Sweep {
+        let r = self.robot.radius;
+        let map = &self.scenario.map;
+        let per_substep = ((motion.twist.w * dt).abs() / MAX_CHORD_TURN)
+            .ceil()
+            .max(1.0) as usize;
+        let substeps = self.crowd.substeps().max(1);
+        let pieces = substeps * per_substep;
+        let at = |k: usize| motion.pose(dt * k as f32 / pieces as f32).position();
+        let end = self.robot.pose.position();
+        let travel = motion.twist.v.abs() * dt;
+
+        // Walls and obstacles: along the chords only when near.
+        let static_end = map.distance(end);
+        let mut static_gap = self.static_distance.min(static_end) - r;
+        if static_gap < travel + NEAR {
+            let max = r + travel + NEAR;
+            let mut a = at(0);
+            for k in 1..=pieces {
+                let b = at(k);
+                static_gap = static_gap.min(map.segment_distance(a, b, max) - r);
+                a = b;
+            }
         }
-        c
+
+        // Pedestrians: the robot's chords against each one's sub-step
+        // segments, both moving linearly over a piece.
+        let mut pedestrian_gap = f32::INFINITY;
+        for (i, q) in self.crowd.pedestrians.iter().enumerate() {
+            let contact = r + q.radius;
+            let ped_at = |k: usize| {
+                let (s, f) = (
+                    k / per_substep,
+                    (k % per_substep) as f32 / per_substep as f32,
+                );
+                let p0 = self.crowd.trail(s, i);
+                if f == 0.0 {
+                    return p0;
+                }
+                let p1 = self.crowd.trail(s + 1, i);
+                Point2::new(p0.x + f * (p1.x - p0.x), p0.y + f * (p1.y - p0.y))
+            };
+            let mut rel0 = {
+                let (a, p) = (at(0), ped_at(0));
+                Point2::new(a.x - p.x, a.y - p.y)
+            };
+            for k in 1..=pieces {
+                let (a, p) = (at(k), ped_at(k));
+                let rel1 = Point2::new(a.x - p.x, a.y - p.y);
+                pedestrian_gap = pedestrian_gap.min(closest_approach(rel0, rel1) - contact);
+                rel0 = rel1;
+            }
+        }
+        Sweep {
+            clearance: static_gap.min(pedestrian_gap),
+            pedestrian_gap,
+            static_end,
+        }
     }
 
     /// Writes the current observation into `obs` (in place: the simulator
@@ -444,6 +588,19 @@ impl Env {
     }
 }
 
+/// The smallest norm of `a + s (b - a)` for s in [0, 1]: how near two
+/// points come whose difference moves linearly from `a` to `b`.
+fn closest_approach(a: Point2, b: Point2) -> f32 {
+    let d = Point2::new(b.x - a.x, b.y - a.y);
+    let len2 = d.x * d.x + d.y * d.y;
+    let s = if len2 > 0.0 {
+        (-(a.x * d.x + a.y * d.y) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a.x + s * d.x).hypot(a.y + s * d.y)
+}
+
 impl EpisodeMetrics {
     fn empty(episode: u64) -> Self {
         Self {
@@ -458,6 +615,10 @@ impl EpisodeMetrics {
             start_clearance_m: f32::INFINITY,
             eval_seed: None,
             jerk: 0.0,
+            pedestrian_collision: false,
+            passive_collision: false,
+            min_pedestrian_gap_m: f32::INFINITY,
+            intimate_steps: 0,
         }
     }
 }
@@ -467,7 +628,7 @@ mod tests {
     use super::*;
     use crate::world::{Obstacle, ObstacleShape, StaticMap};
     use common::config::PedestrianModel;
-    use common::kinematics::Pose2;
+    use common::kinematics::{Pose2, integrate_arc};
 
     /// A controller that needs nothing but the observation: turn to the
     /// goal, drive when roughly facing it.
@@ -589,6 +750,183 @@ mod tests {
         assert!(env.clearance() > 0.0);
         let out = env.step(Twist::default()).unwrap();
         assert_eq!(out.outcome, Outcome::Collision);
+    }
+
+    /// An environment with one pedestrian of `model` and the robot at
+    /// `pose`, driving at `v` already; no obstacles.
+    fn one_pedestrian(model: PedestrianModel, visible: bool, pose: Pose2, v: f32) -> Env {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.obstacles.count = 0;
+        cfg.pedestrians.count = 1;
+        cfg.pedestrians.model = model;
+        cfg.pedestrians.robot_visible = visible;
+        let mut env = Env::eval(cfg, 1).unwrap();
+        place(&mut env, vec![], pose);
+        env.robot.twist = Twist::new(v, 0.0);
+        env
+    }
+
+    #[test]
+    fn a_pedestrian_grazed_between_two_steps_is_a_collision() {
+        // The robot at 1.2 m/s and a pedestrian at 1.3 m/s pass 0.44 m
+        // apart, centre to centre, against 0.45 m of radii: they touch
+        // for 0.19 m of the 0.25 m they close in one step, midway.
+        let mut env = one_pedestrian(
+            PedestrianModel::ConstantVelocity,
+            true,
+            Pose2::new(3.0, 7.5, 0.0),
+            1.2,
+        );
+        env.crowd.pedestrians[0].position = Point2::new(3.125, 7.94);
+        env.crowd.pedestrians[0].velocity = Point2::new(-1.3, 0.0);
+        assert!(env.clearance() > 0.0);
+        let out = env.step(Twist::new(1.2, 0.0)).unwrap();
+        // Both ends of the step are clear: checked only there, it would
+        // have been missed.
+        assert!(env.clearance() > 0.005, "{}", env.clearance());
+        assert_eq!(out.outcome, Outcome::Collision);
+        let m = env.metrics();
+        assert!(m.pedestrian_collision && !m.passive_collision, "{m:?}");
+        assert!((m.min_clearance_m + 0.01).abs() < 1e-3, "{m:?}");
+    }
+
+    #[test]
+    fn a_corner_grazed_between_two_steps_is_a_collision() {
+        // A box turned 45 degrees, its lowest corner 0.198 m above the
+        // line the robot (radius 0.2) drives along; the robot passes
+        // under it in one step.
+        let d = 0.3 * std::f32::consts::SQRT_2;
+        let corner = Obstacle::new(
+            ObstacleShape::Box {
+                half_extents: Point2::new(0.3, 0.3),
+            },
+            Pose2::new(5.0, 7.698 + d, std::f32::consts::FRAC_PI_4),
+        )
+        .unwrap();
+        let mut env = empty_room_env();
+        place(&mut env, vec![corner], Pose2::new(4.94, 7.5, 0.0));
+        env.robot.twist = Twist::new(1.2, 0.0);
+        assert!(env.clearance() > 0.0);
+        let out = env.step(Twist::new(1.2, 0.0)).unwrap();
+        assert!(env.clearance() > 0.005, "{}", env.clearance());
+        assert_eq!(out.outcome, Outcome::Collision);
+        assert!(!env.metrics().pedestrian_collision);
+        assert!((env.metrics().min_clearance_m + 0.002).abs() < 1e-3);
+    }
+
+    #[test]
+    fn collisions_on_a_turn_follow_the_arc() {
+        // Turning hard past a pedestrian standing where the chord between
+        // the step's ends would pass, but the arc bulges into it.
+        let mut env = one_pedestrian(
+            PedestrianModel::ConstantVelocity,
+            true,
+            Pose2::new(5.0, 7.5, 0.0),
+            1.2,
+        );
+        env.robot.twist = Twist::new(1.2, 1.57);
+        let arc_mid = integrate_arc(env.robot.pose, env.robot.twist, 0.05);
+        let end = integrate_arc(env.robot.pose, env.robot.twist, 0.1);
+        let chord_mid = Point2::new(0.5 * (5.0 + end.x), 0.5 * (7.5 + end.y));
+        // Outward from the turn's centre, just beyond contact with the
+        // chord's midpoint but within it of the arc's.
+        let out = Point2::new(arc_mid.x - chord_mid.x, arc_mid.y - chord_mid.y);
+        let bulge = out.x.hypot(out.y);
+        assert!(bulge > 1e-3, "{bulge}");
+        let u = Point2::new(out.x / bulge, out.y / bulge);
+        let at = 0.45 + 0.5 * bulge;
+        env.crowd.pedestrians[0].position =
+            Point2::new(chord_mid.x + at * u.x, chord_mid.y + at * u.y);
+        env.crowd.pedestrians[0].velocity = Point2::default();
+        env.begin();
+        let out = env.step(Twist::new(1.2, 1.57)).unwrap();
+        assert_eq!(out.outcome, Outcome::Collision, "{:?}", env.metrics());
+    }
+
+    #[test]
+    fn a_pedestrian_walking_into_a_robot_at_rest_is_a_passive_collision() {
+        // The robot unseen (CrowdNav's invisible robot).
+        let mut env = one_pedestrian(
+            PedestrianModel::PowerLaw,
+            false,
+            Pose2::new(5.0, 7.5, 0.0),
+            0.0,
+        );
+        let p = &mut env.crowd.pedestrians[0];
+        p.position = Point2::new(6.5, 7.5);
+        p.velocity = Point2::new(-1.3, 0.0);
+        p.desired_speed = 1.3;
+        p.waypoint = Point2::new(2.0, 7.5);
+        p.via = p.waypoint;
+        env.begin();
+        while !env.outcome().is_terminal() {
+            env.step(Twist::default()).unwrap();
+        }
+        let m = env.metrics();
+        assert_eq!(m.outcome, Outcome::Collision, "{m:?}");
+        assert!(m.pedestrian_collision && m.passive_collision, "{m:?}");
+        assert!(m.steps < 20, "{m:?}");
+    }
+
+    #[test]
+    fn time_near_pedestrians_is_counted() {
+        // A pedestrian walks past the standing, visible robot.
+        let mut env = one_pedestrian(
+            PedestrianModel::PowerLaw,
+            true,
+            Pose2::new(5.0, 7.5, 0.0),
+            0.0,
+        );
+        let p = &mut env.crowd.pedestrians[0];
+        p.position = Point2::new(8.0, 7.9);
+        p.velocity = Point2::new(-1.2, 0.0);
+        p.desired_speed = 1.2;
+        p.waypoint = Point2::new(1.0, 7.9);
+        p.via = p.waypoint;
+        env.begin();
+        for _ in 0..60 {
+            env.step(Twist::default()).unwrap();
+        }
+        let m = env.metrics();
+        assert_eq!(m.outcome, Outcome::Running);
+        assert!(
+            m.min_pedestrian_gap_m > 0.0 && m.min_pedestrian_gap_m < INTIMATE_GAP,
+            "{m:?}"
+        );
+        assert!(m.intimate_steps > 0 && m.intimate_steps < 30, "{m:?}");
+    }
+
+    #[test]
+    fn the_crowd_is_mid_stride_when_the_episode_starts() {
+        let cfg = ScenarioConfig::room_10x15();
+        let env = Env::eval(cfg.clone(), 4).unwrap();
+        let spawned = &env.scenario().pedestrians;
+        let walking = env
+            .crowd()
+            .pedestrians
+            .iter()
+            .zip(spawned)
+            .filter(|(p, s)| {
+                p.position.distance(s.position) > 1.0 && p.velocity.x.hypot(p.velocity.y) > 0.5
+            })
+            .count();
+        assert!(
+            walking >= spawned.len() / 2,
+            "{walking} of {} walking",
+            spawned.len()
+        );
+        // Without the warm-up they start where they were drawn.
+        let mut still = cfg;
+        still.pedestrians.warmup_s = 0.0;
+        let env = Env::eval(still, 4).unwrap();
+        for (p, s) in env
+            .crowd()
+            .pedestrians
+            .iter()
+            .zip(&env.scenario().pedestrians)
+        {
+            assert_eq!(p.position, s.position);
+        }
     }
 
     #[test]

@@ -241,6 +241,7 @@ mod tests {
             radius: 0.25,
             desired_speed: 1.0,
             waypoint: Point2::default(),
+            via: Point2::default(),
             waypoint_age: 0.0,
         }
     }

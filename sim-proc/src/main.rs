@@ -64,6 +64,10 @@ fn summary(slot: usize, m: &sim_proc::env::EpisodeMetrics) -> EpisodeSummary {
         jerk: m.jerk,
         return_: m.return_,
         clamped_commands: m.clamped_commands,
+        pedestrian_collision: m.pedestrian_collision as u32,
+        passive_collision: m.passive_collision as u32,
+        min_pedestrian_gap_m: m.min_pedestrian_gap_m,
+        intimate_steps: m.intimate_steps,
     }
 }
 

@@ -7,7 +7,7 @@ use parry2d::bounding_volume::Aabb;
 use parry2d::math::{Pose, Vector};
 use parry2d::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d::query::Ray;
-use parry2d::shape::SharedShape;
+use parry2d::shape::{Segment, SharedShape};
 
 /// An obstacle's geometry in its own frame (centred on the origin).
 #[derive(Debug, Clone, PartialEq)]
@@ -115,6 +115,20 @@ impl Obstacle {
         }
     }
 
+    /// Distance from the segment `a`-`b` to the obstacle, 0 if they meet.
+    pub fn segment_distance(&self, a: Point2, b: Point2) -> f32 {
+        match self.shape {
+            ObstacleShape::Circle { radius } => {
+                (point_segment_distance(self.center(), a, b) - radius).max(0.0)
+            }
+            _ => {
+                let seg = Segment::new(vec2(a), vec2(b));
+                parry2d::query::distance(&Pose::IDENTITY, &seg, &self.iso, self.collider.as_ref())
+                    .map_or_else(|_| self.distance(a).min(self.distance(b)), |d| d.distance)
+            }
+        }
+    }
+
     /// The outline as world points (a circle as a 32-gon), for drawing.
     pub fn outline(&self) -> Vec<Point2> {
         let local: Vec<Point2> = match &self.shape {
@@ -160,6 +174,18 @@ pub fn ray_circle(
     }
     let t = -b - disc.sqrt();
     (t <= max).then_some(t.max(0.0))
+}
+
+/// Distance from `p` to the segment `a`-`b`.
+pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f32 {
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len2 = dx * dx + dy * dy;
+    let s = if len2 > 0.0 {
+        (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a.x + s * dx - p.x).hypot(a.y + s * dy - p.y)
 }
 
 /// The room and its static obstacles.
@@ -223,6 +249,21 @@ impl StaticMap {
         self.obstacle_distance(p, wall)
     }
 
+    /// Distance from the segment `a`-`b` (inside the room) to the nearest
+    /// wall or obstacle; obstacles farther than `max` are not looked at,
+    /// so the answer is exact when it is below `max`.
+    pub fn segment_distance(&self, a: Point2, b: Point2, max: f32) -> f32 {
+        // The room is convex: the wall distance is least at an end.
+        let mut best = self.wall_distance(a).min(self.wall_distance(b));
+        let reach = max.min(best);
+        self.for_each_obstacle_in(
+            Point2::new(a.x.min(b.x) - reach, a.y.min(b.y) - reach),
+            Point2::new(a.x.max(b.x) + reach, a.y.max(b.y) + reach),
+            |o| best = best.min(o.segment_distance(a, b)),
+        );
+        best
+    }
+
     /// Whether a disc of radius `r` at `p` is clear of walls and obstacles.
     /// Touching counts as not free.
     pub fn disc_is_free(&self, p: Point2, r: f32) -> bool {
@@ -231,9 +272,15 @@ impl StaticMap {
 
     /// Calls `f` for every obstacle whose bounding box meets `[lo, hi]`.
     pub fn for_each_obstacle_in(&self, lo: Point2, hi: Point2, mut f: impl FnMut(&Obstacle)) {
+        self.for_each_obstacle_index_in(lo, hi, |i| f(&self.obstacles[i as usize]));
+    }
+
+    /// [`Self::for_each_obstacle_in`] with the obstacles' indices in
+    /// [`Self::obstacles`].
+    pub fn for_each_obstacle_index_in(&self, lo: Point2, hi: Point2, mut f: impl FnMut(u32)) {
         let aabb = Aabb::new(vec2(lo), vec2(hi));
         for i in self.bvh.intersect_aabb(&aabb) {
-            f(&self.obstacles[i as usize]);
+            f(i);
         }
     }
 

@@ -16,7 +16,7 @@ use common::config::ScenarioConfig;
 /// The scenarios a command was given, or both presets when none.
 pub fn scenario_names(given: &[String]) -> Vec<String> {
     if given.is_empty() {
-        common::config::PRESETS
+        common::config::PAPER_PRESETS
             .iter()
             .map(|s| s.to_string())
             .collect()
