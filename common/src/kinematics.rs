@@ -68,8 +68,12 @@ impl Point2 {
         Self { x, y }
     }
 
+    /// Euclidean distance (a plain square root: coordinates here are
+    /// metres in a room, far from overflow, and `hypot` is several times
+    /// slower).
     pub fn distance(&self, other: Point2) -> f32 {
-        (self.x - other.x).hypot(self.y - other.y)
+        let (dx, dy) = (self.x - other.x, self.y - other.y);
+        (dx * dx + dy * dy).sqrt()
     }
 }
 

@@ -164,6 +164,8 @@ pub struct Env {
     jerk: (f32, f32, f32),
     /// Distance from the robot's centre to walls and obstacles now.
     static_distance: f32,
+    /// The robot's positions along the last step's chords.
+    chords: Vec<Point2>,
     profile: Option<Profile>,
 }
 
@@ -202,6 +204,7 @@ impl Env {
             metrics: EpisodeMetrics::empty(episode),
             jerk: (0.0, 0.0, 0.0),
             static_distance: f32::INFINITY,
+            chords: Vec::new(),
             profile: None,
         };
         env.warm_up();
@@ -433,7 +436,7 @@ impl Env {
 
     /// The closest approaches during the step the robot just made along
     /// `motion`, the crowd along its trail.
-    fn sweep(&self, motion: &RobotMotion, dt: f32) -> Sweep {
+    fn sweep(&mut self, motion: &RobotMotion, dt: f32) -> Sweep {
         let r = self.robot.radius;
         let map = &self.scenario.map;
         let per_substep = ((motion.twist.w * dt).abs() / MAX_CHORD_TURN)
@@ -441,28 +444,34 @@ impl Env {
             .max(1.0) as usize;
         let substeps = self.crowd.substeps().max(1);
         let pieces = substeps * per_substep;
-        let at = |k: usize| motion.pose(dt * k as f32 / pieces as f32).position();
-        let end = self.robot.pose.position();
+        let chords = &mut self.chords;
+        chords.clear();
+        chords.extend((0..=pieces).map(|k| motion.pose(dt * k as f32 / pieces as f32).position()));
         let travel = motion.twist.v.abs() * dt;
 
         // Walls and obstacles: along the chords only when near.
-        let static_end = map.distance(end);
+        let static_end = map.distance(chords[pieces]);
         let mut static_gap = self.static_distance.min(static_end) - r;
         if static_gap < travel + NEAR {
             let max = r + travel + NEAR;
-            let mut a = at(0);
-            for k in 1..=pieces {
-                let b = at(k);
-                static_gap = static_gap.min(map.segment_distance(a, b, max) - r);
-                a = b;
+            for w in chords.windows(2) {
+                static_gap = static_gap.min(map.segment_distance(w[0], w[1], max) - r);
             }
         }
 
         // Pedestrians: the robot's chords against each one's sub-step
-        // segments, both moving linearly over a piece.
+        // segments, both moving linearly over a piece; the ends suffice
+        // for one too far to be reached within the step.
         let mut pedestrian_gap = f32::INFINITY;
         for (i, q) in self.crowd.pedestrians.iter().enumerate() {
             let contact = r + q.radius;
+            let (p0, p1) = (self.crowd.trail(0, i), self.crowd.trail(substeps, i));
+            let ends = (chords[0].distance(p0)).min(chords[pieces].distance(p1)) - contact;
+            let reach = travel + p0.distance(p1) * 1.5 + NEAR;
+            if ends > reach {
+                pedestrian_gap = pedestrian_gap.min(ends);
+                continue;
+            }
             let ped_at = |k: usize| {
                 let (s, f) = (
                     k / per_substep,
@@ -475,13 +484,13 @@ impl Env {
                 let p1 = self.crowd.trail(s + 1, i);
                 Point2::new(p0.x + f * (p1.x - p0.x), p0.y + f * (p1.y - p0.y))
             };
-            let mut rel0 = {
-                let (a, p) = (at(0), ped_at(0));
+            let rel = |k: usize| {
+                let (a, p) = (chords[k], ped_at(k));
                 Point2::new(a.x - p.x, a.y - p.y)
             };
+            let mut rel0 = rel(0);
             for k in 1..=pieces {
-                let (a, p) = (at(k), ped_at(k));
-                let rel1 = Point2::new(a.x - p.x, a.y - p.y);
+                let rel1 = rel(k);
                 pedestrian_gap = pedestrian_gap.min(closest_approach(rel0, rel1) - contact);
                 rel0 = rel1;
             }
@@ -598,7 +607,8 @@ fn closest_approach(a: Point2, b: Point2) -> f32 {
     } else {
         0.0
     };
-    (a.x + s * d.x).hypot(a.y + s * d.y)
+    let (x, y) = (a.x + s * d.x, a.y + s * d.y);
+    (x * x + y * y).sqrt()
 }
 
 impl EpisodeMetrics {

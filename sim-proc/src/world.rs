@@ -185,7 +185,8 @@ pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f32 {
     } else {
         0.0
     };
-    (a.x + s * dx - p.x).hypot(a.y + s * dy - p.y)
+    let (x, y) = (a.x + s * dx - p.x, a.y + s * dy - p.y);
+    (x * x + y * y).sqrt()
 }
 
 /// The room and its static obstacles.

@@ -113,18 +113,31 @@ fn a_scenario_file_makes_a_new_test_set() {
 }
 
 #[test]
-fn sim_bench_prints_one_line_per_scenario() {
+fn sim_bench_prints_each_crowd_and_their_ratio() {
     let o = launch(&["sim-bench", "--steps", "300", "--runs", "1"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let stdout = text(&o.stdout);
     let lines: Vec<&str> = stdout.lines().collect();
-    assert_eq!(lines.len(), 2, "{stdout}");
-    for (line, name) in lines.iter().zip(["room-10x15", "room-25x25"]) {
-        let rate = line
-            .strip_prefix(&format!("{name} env_steps_per_s="))
-            .unwrap_or_else(|| panic!("unexpected line {line:?}"));
-        let rate: f64 = rate.parse().unwrap();
-        assert!(rate > 0.0);
+    assert_eq!(lines.len(), 6, "{stdout}");
+    for (k, name) in ["room-10x15", "room-25x25"].iter().enumerate() {
+        let rate = |model: &str, line: &str| -> f64 {
+            line.strip_prefix(&format!("{name} model={model} env_steps_per_s="))
+                .unwrap_or_else(|| panic!("unexpected line {line:?}"))
+                .parse()
+                .unwrap()
+        };
+        let new = rate("power-law", lines[3 * k]);
+        let old = rate("social-force-1995", lines[3 * k + 1]);
+        assert!(new > 0.0 && old > 0.0);
+        let ratio: f64 = lines[3 * k + 2]
+            .strip_prefix(&format!("{name} power-law/social-force-1995="))
+            .unwrap_or_else(|| panic!("unexpected line {:?}", lines[3 * k + 2]))
+            .parse()
+            .unwrap();
+        assert!((ratio - new / old).abs() < 2e-3, "{ratio} vs {new}/{old}");
     }
     assert!(text(&o.stderr).contains("lidar"));
+    let o = launch(&["sim-bench", "--models", "teleport", "--steps", "10"]);
+    assert!(!o.status.success());
+    assert!(text(&o.stderr).contains("power-law"), "{}", text(&o.stderr));
 }

@@ -30,7 +30,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
 use crate::scenario::{PedestrianSpawn, free_point};
-use crate::world::StaticMap;
+use crate::world::{ObstacleShape, StaticMap};
 use bodies::Disc;
 use sf1995::PointAgent;
 
@@ -113,8 +113,13 @@ pub struct Crowd {
     /// step: `substeps + 1` rows of one position per pedestrian.
     trail: Vec<Point2>,
     substeps: usize,
-    /// Per pedestrian, the obstacles near enough to push it this step.
-    near: Vec<Vec<u32>>,
+    /// Per pedestrian, the surfaces of the obstacles near enough to push
+    /// it this step.
+    near: Vec<Vec<Surface>>,
+    /// Per pedestrian, its surface gap to walls and obstacles at the last
+    /// force evaluation of a model with bodies (those beyond the
+    /// repulsion's cutoff not measured).
+    static_gaps: Vec<f32>,
     /// Per pedestrian, the rest of its route (the waypoint last); empty
     /// until it is planned.
     routes: Vec<Vec<Point2>>,
@@ -137,7 +142,7 @@ pub(crate) fn dot(a: Point2, b: Point2) -> f32 {
 }
 
 pub(crate) fn norm(a: Point2) -> f32 {
-    a.x.hypot(a.y)
+    (a.x * a.x + a.y * a.y).sqrt()
 }
 
 impl Crowd {
@@ -158,6 +163,7 @@ impl Crowd {
         Self {
             near: vec![Vec::new(); pedestrians.len()],
             routes: vec![Vec::new(); pedestrians.len()],
+            static_gaps: Vec::with_capacity(pedestrians.len()),
             pedestrians,
             cfg: cfg.clone(),
             forces: Vec::with_capacity(spawns.len()),
@@ -194,7 +200,7 @@ impl Crowd {
                     }
                 });
                 self.forces_1995(map, point);
-                self.integrate(map, dt);
+                self.integrate(map, dt, false);
                 self.substeps = 1;
             }
             PedestrianModel::PowerLaw | PedestrianModel::SocialForce2000 => {
@@ -205,7 +211,7 @@ impl Crowd {
                 for k in 0..n {
                     let robot = robot.map(|r| r.disc(k as f32 * h));
                     self.forces_bodies(map, robot, h, rng);
-                    self.integrate(map, h);
+                    self.integrate(map, h, true);
                 }
                 self.substeps = n;
             }
@@ -252,6 +258,11 @@ impl Crowd {
     }
 
     /// The obstacles that can push each pedestrian during a step of `dt`.
+    /// A circle is measured exactly at every sub-step; another shape by
+    /// the tangent line at its point nearest the pedestrian at the step's
+    /// start (exact on a face, and within a few millimetres past a corner
+    /// over the 0.13 m a pedestrian walks in a step), which spares an exact
+    /// projection per sub-step.
     fn find_near_obstacles(&mut self, map: &StaticMap, dt: f32) {
         let b = &self.cfg.body;
         self.near.resize(self.pedestrians.len(), Vec::new());
@@ -259,10 +270,33 @@ impl Crowd {
             near.clear();
             let reach = p.radius + b.cutoff + self.cfg.max_speed_factor * p.desired_speed * dt;
             let c = p.position;
-            map.for_each_obstacle_index_in(
+            map.for_each_obstacle_in(
                 Point2::new(c.x - reach, c.y - reach),
                 Point2::new(c.x + reach, c.y + reach),
-                |i| near.push(i),
+                |o| {
+                    if c.distance(o.center()) - o.bound_radius() >= reach {
+                        return;
+                    }
+                    near.push(match o.shape {
+                        ObstacleShape::Circle { radius } => Surface::Circle {
+                            centre: o.center(),
+                            radius,
+                        },
+                        _ => {
+                            let q = o.closest_point(c);
+                            let away = sub(c, q);
+                            let d = norm(away);
+                            let normal = if d > 1e-6 {
+                                scale(away, 1.0 / d)
+                            } else {
+                                // Inside: out from the centre.
+                                let out = sub(c, o.center());
+                                scale(out, 1.0 / norm(out).max(1e-6))
+                            };
+                            Surface::Plane { point: q, normal }
+                        }
+                    });
+                },
             );
         }
     }
@@ -284,6 +318,7 @@ impl Crowd {
             false => b.cutoff + 2.0 * cfg.radius,
         };
         self.forces.clear();
+        self.static_gaps.clear();
         // Driving, noise, walls and obstacles.
         for (p, near) in self.pedestrians.iter().zip(&self.near) {
             let e = p.heading();
@@ -306,21 +341,13 @@ impl Crowd {
             for (d, n) in walls {
                 f = add(f, bodies::hfv_static(&me, n, d, b, h));
             }
-            for &i in near {
-                let o = &map.obstacles()[i as usize];
-                let q = o.closest_point(c);
-                let away = sub(c, q);
-                let d = norm(away);
-                let (n, d) = if d > 1e-6 {
-                    (scale(away, 1.0 / d), d)
-                } else {
-                    // Inside: out from the obstacle's centre, at depth 0.
-                    let out = sub(c, o.center());
-                    let len = norm(out).max(1e-6);
-                    (scale(out, 1.0 / len), 0.0)
-                };
+            let mut gap = walls.iter().map(|w| w.0).fold(f32::INFINITY, f32::min) - p.radius;
+            for s in near {
+                let (n, d) = s.normal_and_distance(c);
+                gap = gap.min(d - p.radius);
                 f = add(f, bodies::hfv_static(&me, n, d, b, h));
             }
+            self.static_gaps.push(gap);
             if let Some(r) = &robot {
                 f = add(f, pair(power_law, &me, r, cfg, h));
             }
@@ -344,10 +371,12 @@ impl Crowd {
     }
 
     /// Semi-implicit Euler over `h` with the forces in `self.forces`, the
-    /// speed cap, and the static geometry kept out.
-    fn integrate(&mut self, map: &StaticMap, h: f32) {
+    /// speed cap, and the static geometry kept out. With `near`, only the
+    /// obstacles in `self.near` can be touched (the models with bodies
+    /// find them for the whole step).
+    fn integrate(&mut self, map: &StaticMap, h: f32, near: bool) {
         let cfg = &self.cfg;
-        for (p, f) in self.pedestrians.iter_mut().zip(&self.forces) {
+        for (i, (p, f)) in self.pedestrians.iter_mut().zip(&self.forces).enumerate() {
             let mut v = add(p.velocity, scale(*f, h));
             let cap = cfg.max_speed_factor * p.desired_speed;
             let speed = norm(v);
@@ -357,7 +386,11 @@ impl Crowd {
             p.velocity = v;
             let before = p.position;
             p.position = add(p.position, scale(v, h));
-            resolve_penetration(map, p, before);
+            // The static gap shrinks by at most the distance moved.
+            let touching = !near || self.static_gaps[i] < norm(v) * h + 1e-4;
+            if touching {
+                resolve_penetration(map, p, before);
+            }
         }
         self.trail
             .extend(self.pedestrians.iter().map(|p| p.position));
@@ -399,10 +432,45 @@ impl Crowd {
     }
 }
 
+/// An obstacle's surface as the forces of one step see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Surface {
+    Circle {
+        centre: Point2,
+        radius: f32,
+    },
+    /// The tangent line through `point`, `normal` pointing out.
+    Plane {
+        point: Point2,
+        normal: Point2,
+    },
+}
+
+impl Surface {
+    /// The unit normal towards `p` and the distance of `p` from the
+    /// surface (at most 0 inside).
+    fn normal_and_distance(&self, p: Point2) -> (Point2, f32) {
+        match *self {
+            Surface::Circle { centre, radius } => {
+                let away = sub(p, centre);
+                let d = norm(away).max(1e-6);
+                (scale(away, 1.0 / d), d - radius)
+            }
+            Surface::Plane { point, normal } => (normal, dot(sub(p, point), normal)),
+        }
+    }
+}
+
 /// The interaction of two discs in a model with bodies: Helbing, Farkas &
 /// Vicsek's force, with the power law's anticipation added.
 fn pair(power_law: bool, i: &Disc, j: &Disc, cfg: &PedestrianConfig, h: f32) -> Point2 {
-    let f = bodies::hfv_pair(i, j, &cfg.body, h);
+    let dx = sub(i.position, j.position);
+    let near = cfg.body.cutoff + i.radius + j.radius;
+    let f = if dot(dx, dx) < near * near {
+        bodies::hfv_pair(i, j, &cfg.body, h)
+    } else {
+        Point2::default()
+    };
     if power_law {
         add(f, bodies::power_law_pair(i, j, &cfg.power_law))
     } else {
