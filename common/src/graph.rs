@@ -185,6 +185,10 @@ pub struct PlanHeader {
     pub episode: u64,
     /// The episode found no global path: nothing was planned.
     pub no_path: u32,
+    /// Steps on which a fused planner chose its learned candidate, and
+    /// steps on which it had the choice (0 for other planners).
+    pub learned_steps: u32,
+    pub fused_steps: u32,
 }
 
 /// The learner's figures, published about once a second.

@@ -1,7 +1,8 @@
 //! What two or more td3-dwa processes agree on.
 //!
 //! - [`config`]: the scenario configuration (serde/TOML, documented
-//!   defaults, presets `room-10x15` and `room-25x25`).
+//!   defaults, presets `room-10x15`, `room-25x25` and their `-blind`
+//!   variants).
 //! - [`container`]: the byte layout of checkpoints and policy files.
 //! - [`encoding`]: the observation as a learned policy sees it.
 //! - [`graph`]: the process graph's iceoryx2 services, named per run.
@@ -12,6 +13,7 @@
 //!   policy file planners load.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
+//! - [`stats`]: Wilson intervals and the exact McNemar test.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
@@ -32,3 +34,4 @@ pub mod kinematics;
 pub mod msg;
 pub mod nets;
 pub mod planner_config;
+pub mod stats;

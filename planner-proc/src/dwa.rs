@@ -124,6 +124,8 @@ pub struct Dwa {
     pedestrian_now: f32,
     learned_commands: Vec<Twist>,
     learned_poses: Vec<Pose2>,
+    /// The last cycle chose the learned candidate.
+    chose_learned: bool,
 }
 
 /// Spacing of the local path the heading term measures against, m.
@@ -153,6 +155,7 @@ impl Dwa {
             pedestrian_now: f32::INFINITY,
             learned_commands: Vec::new(),
             learned_poses: Vec::new(),
+            chose_learned: false,
         }
     }
 
@@ -586,6 +589,7 @@ impl Dwa {
                 .map(|(i, _)| i)
         });
         let best = best.or(escape.flatten());
+        self.chose_learned = best.is_some() && best == learned;
         self.local_path = path;
         if let Some(d) = explain {
             d.carrot = Some(carrot);
@@ -646,6 +650,10 @@ impl Planner for Dwa {
     }
     fn route(&self) -> Option<&Route> {
         self.route.as_ref()
+    }
+
+    fn learned_chosen(&self) -> Option<bool> {
+        self.policy.as_ref().map(|_| self.chose_learned)
     }
 }
 

@@ -34,6 +34,19 @@ pub struct EpisodeResult {
     pub min_clearance_m: f32,
     /// Mean magnitude of the linear jerk, m/s^3.
     pub jerk: f32,
+    /// The collision was with a pedestrian.
+    pub pedestrian_collision: bool,
+    /// The collision came with the robot at rest (a pedestrian walked
+    /// into it).
+    pub passive_collision: bool,
+    /// Smallest surface gap to a pedestrian, m.
+    pub min_pedestrian_gap_m: f32,
+    /// Steps within [`sim_proc::env::INTIMATE_GAP`] of a pedestrian.
+    pub intimate_steps: u32,
+    /// Steps on which a fused planner chose its learned candidate, and
+    /// steps on which it had the choice (0 for other planners).
+    pub learned_steps: u32,
+    pub fused_steps: u32,
     /// Planning time of every step, ms.
     #[serde(skip)]
     pub plan_ms: Vec<f32>,
@@ -46,7 +59,17 @@ pub struct Summary {
     pub planner: String,
     pub episodes: usize,
     pub collisions: usize,
+    /// 95% Wilson interval of the collision rate.
+    pub collision_ci: [f64; 2],
+    /// Collisions with the robot moving (faster than
+    /// [`sim_proc::env::AT_REST`]) and at rest.
+    pub collisions_active: usize,
+    pub collisions_passive: usize,
+    /// Collisions with a pedestrian (the rest: walls and obstacles).
+    pub collisions_pedestrian: usize,
     pub successes: usize,
+    /// 95% Wilson interval of the success rate.
+    pub success_ci: [f64; 2],
     pub timeouts: usize,
     pub no_path: usize,
     /// Over successful episodes; NaN (null in JSON) with none.
@@ -59,8 +82,66 @@ pub struct Summary {
     pub worst_clearance_m: f32,
     /// Mean over driven episodes of the mean linear jerk, m/s^3.
     pub jerk: f32,
+    /// Share of the driven time spent within
+    /// [`sim_proc::env::INTIMATE_GAP`] of a pedestrian.
+    pub intimate_share: f32,
+    /// Mean over driven episodes with pedestrians of each one's smallest
+    /// surface gap to a pedestrian, m.
+    pub min_pedestrian_gap_m: f32,
+    /// For a fused planner, the share of its steps on which the learned
+    /// candidate was chosen; NaN (null) for the others.
+    pub learned_share: f32,
     pub plan_ms_mean: f32,
     pub plan_ms_p99: f32,
+    /// Against DWA on the same seeds (for the other planners, when DWA
+    /// ran too).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vs_dwa: Option<Paired>,
+}
+
+/// Two planners on the same seeds: the seeds where only one of them had
+/// a collision (a success), and the exact McNemar test's p-value for
+/// them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Paired {
+    pub against: String,
+    pub collisions_only_this: usize,
+    pub collisions_only_other: usize,
+    pub collision_p: f64,
+    pub successes_only_this: usize,
+    pub successes_only_other: usize,
+    pub success_p: f64,
+}
+
+/// `this` against `other` (`against` names it), seed by seed; `None`
+/// unless both ran the same seeds in the same order.
+pub fn paired(this: &[EpisodeResult], other: &[EpisodeResult], against: &str) -> Option<Paired> {
+    if this.len() != other.len() || this.iter().zip(other).any(|(a, b)| a.seed != b.seed) {
+        return None;
+    }
+    let only = |mine: &[EpisodeResult], theirs: &[EpisodeResult], o: EvalOutcome| {
+        mine.iter()
+            .zip(theirs)
+            .filter(|(a, b)| a.outcome == o && b.outcome != o)
+            .count()
+    };
+    let (c1, c2) = (
+        only(this, other, EvalOutcome::Collision),
+        only(other, this, EvalOutcome::Collision),
+    );
+    let (s1, s2) = (
+        only(this, other, EvalOutcome::Goal),
+        only(other, this, EvalOutcome::Goal),
+    );
+    Some(Paired {
+        against: against.to_string(),
+        collisions_only_this: c1,
+        collisions_only_other: c2,
+        collision_p: common::stats::mcnemar_exact(c1, c2),
+        successes_only_this: s1,
+        successes_only_other: s2,
+        success_p: common::stats::mcnemar_exact(s1, s2),
+    })
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -143,6 +224,10 @@ pub fn run_episode_recorded(
         };
         let ms = t0.elapsed().as_secs_f32() * 1e3;
         result.plan_ms.push(ms);
+        if let Some(learned) = planner.learned_chosen() {
+            result.fused_steps += 1;
+            result.learned_steps += learned as u32;
+        }
         let step = recording
             .as_ref()
             .map(|_| step_record(&env, &obs, &deliberation, ms));
@@ -161,7 +246,8 @@ pub fn run_episode_recorded(
             rec.steps.push(step);
         }
     }
-    let result = EpisodeResult::driven(seed, env.metrics(), result.plan_ms);
+    let result = EpisodeResult::driven(seed, env.metrics(), result.plan_ms)
+        .with_choices(result.learned_steps, result.fused_steps);
     if let Some(rec) = recording.as_mut() {
         // The final state, without a command.
         let obs = env.observation();
@@ -216,7 +302,22 @@ impl EpisodeResult {
             path_m: m.path_length_m,
             min_clearance_m: m.min_clearance_m,
             jerk: m.jerk,
+            pedestrian_collision: m.pedestrian_collision,
+            passive_collision: m.passive_collision,
+            min_pedestrian_gap_m: m.min_pedestrian_gap_m,
+            intimate_steps: m.intimate_steps,
+            learned_steps: 0,
+            fused_steps: 0,
             plan_ms,
+        }
+    }
+
+    /// The same, with the counts of a fused planner's choices.
+    pub fn with_choices(self, learned_steps: u32, fused_steps: u32) -> Self {
+        Self {
+            learned_steps,
+            fused_steps,
+            ..self
         }
     }
 
@@ -226,10 +327,10 @@ impl EpisodeResult {
     pub fn from_graph(
         seed: u64,
         s: &common::graph::EpisodeSummary,
-        no_path: bool,
+        plan: &common::graph::PlanHeader,
         plan_ms: Vec<f32>,
     ) -> Option<Self> {
-        if no_path {
+        if plan.no_path == 1 {
             return Some(Self::no_path(seed, s.start_clearance_m));
         }
         let m = EpisodeMetrics {
@@ -249,7 +350,13 @@ impl EpisodeResult {
             min_pedestrian_gap_m: s.min_pedestrian_gap_m,
             intimate_steps: s.intimate_steps,
         };
-        Some(Self::driven(seed, &m, plan_ms))
+        Some(Self::driven(seed, &m, plan_ms).with_choices(plan.learned_steps, plan.fused_steps))
+    }
+
+    /// The same with another outcome (for tests).
+    #[cfg(test)]
+    fn with_outcome(self, outcome: EvalOutcome) -> Self {
+        Self { outcome, ..self }
     }
 
     /// An episode whose planner found no global path: not driven.
@@ -262,6 +369,12 @@ impl EpisodeResult {
             path_m: 0.0,
             min_clearance_m,
             jerk: 0.0,
+            pedestrian_collision: false,
+            passive_collision: false,
+            min_pedestrian_gap_m: f32::INFINITY,
+            intimate_steps: 0,
+            learned_steps: 0,
+            fused_steps: 0,
             plan_ms: Vec::new(),
         }
     }
@@ -325,12 +438,38 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
     } else {
         times[((times.len() as f64 * 0.99).ceil() as usize).clamp(1, times.len()) - 1]
     };
+    let collided = || {
+        results
+            .iter()
+            .filter(|r| r.outcome == EvalOutcome::Collision)
+    };
+    let (collisions, successes) = (count(EvalOutcome::Collision), count(EvalOutcome::Goal));
+    let ci = |k| {
+        let (lo, hi) = common::stats::wilson(k, results.len());
+        [lo, hi]
+    };
+    let steps: u64 = driven().map(|r| r.steps as u64).sum();
+    let intimate: u64 = driven().map(|r| r.intimate_steps as u64).sum();
+    let fused: u64 = results.iter().map(|r| r.fused_steps as u64).sum();
+    let learned: u64 = results.iter().map(|r| r.learned_steps as u64).sum();
+    let share = |a: u64, b: u64| {
+        if b == 0 {
+            f32::NAN
+        } else {
+            (a as f64 / b as f64) as f32
+        }
+    };
     Summary {
         scenario: scenario.to_string(),
         planner: planner.to_string(),
         episodes: results.len(),
-        collisions: count(EvalOutcome::Collision),
-        successes: count(EvalOutcome::Goal),
+        collisions,
+        collision_ci: ci(collisions),
+        collisions_active: collided().filter(|r| !r.passive_collision).count(),
+        collisions_passive: collided().filter(|r| r.passive_collision).count(),
+        collisions_pedestrian: collided().filter(|r| r.pedestrian_collision).count(),
+        successes,
+        success_ci: ci(successes),
         timeouts: count(EvalOutcome::Timeout),
         no_path: count(EvalOutcome::NoPath),
         avg_time_s: mean(&mut goals.iter().map(|r| r.time_s)),
@@ -340,8 +479,16 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
             .map(|r| r.min_clearance_m)
             .fold(f32::INFINITY, f32::min),
         jerk: mean(&mut driven().map(|r| r.jerk)),
+        intimate_share: share(intimate, steps),
+        min_pedestrian_gap_m: mean(
+            &mut driven()
+                .map(|r| r.min_pedestrian_gap_m)
+                .filter(|g| g.is_finite()),
+        ),
+        learned_share: share(learned, fused),
         plan_ms_mean: mean(&mut times.iter().copied()),
         plan_ms_p99: p99,
+        vs_dwa: None,
     }
 }
 
@@ -368,6 +515,29 @@ mod tests {
     }
 
     #[test]
+    fn paired_counts_the_discordant_seeds() {
+        let r = |seed, outcome| {
+            EpisodeResult {
+                seed,
+                ..EpisodeResult::no_path(seed, 1.0)
+            }
+            .with_outcome(outcome)
+        };
+        use EvalOutcome::*;
+        let a = [r(1, Goal), r(2, Collision), r(3, Collision), r(4, Timeout)];
+        let b = [r(1, Collision), r(2, Collision), r(3, Goal), r(4, Goal)];
+        let p = paired(&a, &b, "b").unwrap();
+        assert_eq!((p.collisions_only_this, p.collisions_only_other), (1, 1));
+        assert_eq!((p.successes_only_this, p.successes_only_other), (1, 2));
+        assert_eq!(p.collision_p, 1.0);
+        // Different seeds cannot be paired.
+        assert!(paired(&a[..3], &b, "b").is_none());
+        let mut c = b.clone();
+        c[0].seed = 9;
+        assert!(paired(&a, &c, "b").is_none());
+    }
+
+    #[test]
     fn summary_counts_and_averages_over_successes() {
         let r = |outcome, time_s, path_m, clr| EpisodeResult {
             seed: 0,
@@ -377,6 +547,12 @@ mod tests {
             path_m,
             min_clearance_m: clr,
             jerk: 1.0,
+            pedestrian_collision: outcome == EvalOutcome::Collision,
+            passive_collision: false,
+            min_pedestrian_gap_m: 0.5,
+            intimate_steps: 2,
+            learned_steps: 0,
+            fused_steps: 0,
             // No planning without a path.
             plan_ms: if outcome == EvalOutcome::NoPath {
                 vec![]
@@ -397,6 +573,20 @@ mod tests {
         );
         assert_eq!(s.no_path, 1);
         assert_eq!((s.successes, s.collisions, s.timeouts), (2, 1, 1));
+        assert_eq!(
+            (
+                s.collisions_active,
+                s.collisions_passive,
+                s.collisions_pedestrian
+            ),
+            (1, 0, 1)
+        );
+        let (lo, hi) = common::stats::wilson(1, 5);
+        assert_eq!(s.collision_ci, [lo, hi]);
+        // 2 of 10 steps near a pedestrian in each driven episode.
+        assert!((s.intimate_share - 0.2).abs() < 1e-6);
+        assert!((s.min_pedestrian_gap_m - 0.5).abs() < 1e-6);
+        assert!(s.learned_share.is_nan());
         assert_eq!((s.avg_time_s, s.avg_path_m), (15.0, 13.0));
         assert_eq!(s.worst_clearance_m, -0.1);
         assert!((s.min_clearance_m - 0.25).abs() < 1e-6);

@@ -166,6 +166,13 @@ pub trait Planner {
     fn route(&self) -> Option<&global::Route> {
         None
     }
+
+    /// For a planner that fuses a learned trajectory among others
+    /// (TD3-DWA, DQN-DWA): whether its last cycle chose the learned one.
+    /// `None` for the others.
+    fn learned_chosen(&self) -> Option<bool> {
+        None
+    }
 }
 
 /// Hand-built observations for the planners' tests.

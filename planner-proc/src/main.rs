@@ -156,6 +156,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut plan_ms: Vec<f32> = Vec::new();
     let mut no_path = false;
+    // Steps on which a fused planner chose its learned candidate, and had
+    // the choice.
+    let mut choices = (0u32, 0u32);
     // Recording: the simulator's metrics of each episode, for its result.
     anyhow::ensure!(args.record_every >= 1, "--record-every must be at least 1");
     let results_service = graph.results()?;
@@ -353,6 +356,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                     slot: args.slot as u32,
                     episode: obs.episode,
                     no_path: no_path as u32,
+                    learned_steps: choices.0,
+                    fused_steps: choices.1,
                 };
                 sample
                     .write_from_slice(&plan_ms[..n])
@@ -399,6 +404,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 )?);
             }
             plan_ms.clear();
+            choices = (0, 0);
             no_path = false;
             if let Some(p) = planner.as_mut() {
                 // Without a path the robot stands until the episode ends;
@@ -475,6 +481,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                     };
                     let ms = t0.elapsed().as_secs_f32() * 1e3;
                     plan_ms.push(ms);
+                    if let Some(learned) = p.learned_chosen() {
+                        choices.0 += learned as u32;
+                        choices.1 += 1;
+                    }
                     if let Some(r) = recorder.as_mut() {
                         r.step(&obs, &deliberation, twist, ms);
                     }

@@ -459,6 +459,9 @@ mod tests {
         for p in &s.pedestrians {
             assert!(s.map.contains(p.position) && s.map.contains(p.waypoint));
             assert!(s.map.distance(p.position) > cfg.pedestrians.radius);
+            // Clear of the robot's start by the configured distance.
+            let d = p.position.distance(s.start.position()) - cfg.robot.radius;
+            assert!(d >= cfg.pedestrians.start_clearance, "{d}");
         }
     }
 
@@ -508,13 +511,17 @@ mod tests {
     }
 
     #[test]
-    fn a_thousand_scenarios_of_each_preset_are_valid() {
-        for name in common::config::PRESETS {
+    fn a_thousand_scenarios_of_each_room_are_valid_and_distinct() {
+        // (The -blind presets draw the same scenarios.)
+        for name in common::config::PAPER_PRESETS {
             let cfg = ScenarioConfig::preset(name).unwrap();
+            let mut seen = std::collections::HashSet::new();
             for seed in 0..1000 {
                 let s = Scenario::eval(&cfg, seed).unwrap_or_else(|e| panic!("{e}"));
                 assert_eq!(s.map.obstacles().len(), cfg.obstacles.count);
                 check(&cfg, &s);
+                let key = [s.start.x, s.start.y, s.goal.x, s.goal.y].map(f32::to_bits);
+                assert!(seen.insert(key), "seed {seed} repeats an episode");
             }
         }
     }

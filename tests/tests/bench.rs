@@ -20,7 +20,7 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let stdout = text(&o.stdout);
     assert!(
-        stdout.contains("| Method | Collision | Avg. Time (s) | Avg. Path Length (m) |"),
+        stdout.contains("| Method | Collision | active / passive | Success | Timeout |"),
         "{stdout}"
     );
     assert_eq!(stdout.matches("| DWA | ").count(), 2, "{stdout}");
@@ -43,6 +43,13 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             "min_clearance_m",
             "plan_ms_mean",
             "plan_ms_p99",
+            "collision_ci",
+            "success_ci",
+            "collisions_active",
+            "collisions_passive",
+            "intimate_share",
+            "min_pedestrian_gap_m",
+            "learned_share",
         ] {
             assert!(r.get(field).is_some(), "missing {field} in {r}");
         }
@@ -52,10 +59,91 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             n("collisions") + n("successes") + n("timeouts") + n("no_path"),
             3
         );
+        assert_eq!(
+            n("collisions_active") + n("collisions_passive"),
+            n("collisions")
+        );
+        // The gap follower against DWA on the same seeds; DWA alone not.
+        let paired = r.get("vs_dwa");
+        assert_eq!(paired.is_some(), r["planner"] == "gap", "{r}");
+        if let Some(p) = paired {
+            let p = p["collision_p"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&p), "{r}");
+        }
+        let ci = r["success_ci"].as_array().unwrap();
+        let rate = n("successes") as f64 / 3.0;
+        assert!(ci[0].as_f64().unwrap() <= rate && rate <= ci[1].as_f64().unwrap());
     }
     let csv = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(csv.lines().count(), 5);
-    assert!(csv.starts_with("scenario,planner,episodes,collisions,successes"));
+    assert!(csv.starts_with("scenario,planner,episodes,collisions,collision_ci_lo"));
+}
+
+#[test]
+fn bench_writes_its_report_whole_or_into_a_marked_section() {
+    let dir = scratch("bench-report");
+    let args = |report: &str| {
+        vec![
+            "bench".to_string(),
+            "--scenario".into(),
+            "room-25x25-blind".into(),
+            "--episodes".into(),
+            "2".into(),
+            "--planners".into(),
+            "dwa,gap".into(),
+            "--json".into(),
+            dir.join("b.json").display().to_string(),
+            "--csv".into(),
+            dir.join("b.csv").display().to_string(),
+            "--report".into(),
+            report.to_string(),
+        ]
+    };
+    let run = |report: &str| {
+        let a = args(report);
+        launch(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let whole = dir.join("r.md");
+    let o = run(whole.to_str().unwrap());
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let md = std::fs::read_to_string(&whole).unwrap();
+    assert!(
+        md.starts_with("Produced by `launch bench --scenario room-25x25-blind"),
+        "{md}"
+    );
+    assert!(
+        md.contains("room-25x25-blind") && md.contains("| GAP | "),
+        "{md}"
+    );
+    // The same tables as printed.
+    let printed = text(&o.stdout);
+    assert!(md.ends_with(&printed), "{md}\n---\n{printed}");
+
+    let readme = dir.join("README.md");
+    std::fs::write(
+        &readme,
+        "# x\n<!-- bench-report:blind -->\nold\n<!-- /bench-report:blind -->\nkept\n",
+    )
+    .unwrap();
+    let spec = format!("{}#blind", readme.display());
+    let o = run(&spec);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let text_now = std::fs::read_to_string(&readme).unwrap();
+    assert!(text_now.starts_with("# x\n<!-- bench-report:blind -->\nProduced by"));
+    assert!(
+        text_now.ends_with("<!-- /bench-report:blind -->\nkept\n"),
+        "{text_now}"
+    );
+    assert!(!text_now.contains("old"));
+    // A section the file lacks is an error naming it; the file is kept.
+    let o = run(&format!("{}#crowds", readme.display()));
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("bench-report:crowds"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert_eq!(std::fs::read_to_string(&readme).unwrap(), text_now);
 }
 
 #[test]
@@ -161,5 +249,9 @@ fn bench_takes_its_episodes_from_the_scenarios_seed_list() {
         "4",
     ]);
     assert!(!o.status.success());
-    assert!(text(&o.stderr).contains("has 3 evaluation seeds"));
+    assert!(
+        text(&o.stderr).contains("lists 3 evaluation seeds"),
+        "{}",
+        text(&o.stderr)
+    );
 }

@@ -5,7 +5,14 @@
 //! launch bench --planners dwa,td3-dwa --weights runs/td3   # a freshly trained policy
 //! launch bench --planners dwa --episodes 20 --json out/bench.json
 //! launch bench --scenario my-room.toml --seed-start 5000
+//! launch bench --episodes 1000                    # 1000 distinct test seeds per room
+//! launch bench --report out/bench.md              # the Markdown tables, with this command
+//! launch bench --report README.md#paper           # in place, between README's markers
 //! ```
+//!
+//! Rates come with 95% Wilson intervals; every planner but DWA is
+//! compared with DWA on the same seeds by an exact McNemar test, for
+//! collisions and for successes.
 
 use anyhow::Context;
 use common::config::ScenarioConfig;
@@ -75,8 +82,9 @@ pub struct Args {
     /// Preset name or TOML file; repeat for several. Default: both presets.
     #[arg(long = "scenario")]
     pub scenarios: Vec<String>,
-    /// Test episodes per scenario and planner. Default: all of the
-    /// scenario's evaluation seeds (`[seeds]`: 100 unless it says otherwise).
+    /// Test episodes per scenario and planner, each on its own seed.
+    /// Default: all of the scenario's evaluation seeds (`[seeds]`: 100
+    /// unless it says otherwise); more continue its range of seeds.
     #[arg(long)]
     pub episodes: Option<u64>,
     /// First test seed; the episodes then use consecutive seeds. Default:
@@ -117,6 +125,12 @@ pub struct Args {
     /// Where the CSV results go.
     #[arg(long, default_value = "out/bench.csv")]
     pub csv: PathBuf,
+    /// Also write the tables as Markdown, with the command that produced
+    /// them. `FILE.md#NAME` replaces only what lies between the lines
+    /// `<!-- bench-report:NAME -->` and `<!-- /bench-report:NAME -->` of
+    /// an existing file (how README.md's tables are regenerated).
+    #[arg(long, value_name = "FILE.md[#NAME]")]
+    pub report: Option<String>,
 }
 
 pub fn make(
@@ -178,27 +192,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .join("bench-graph");
     let mut graphs = 0;
     for (k, cfg) in scenarios.iter().enumerate() {
-        let seeds: Vec<u64> = match args.seed_start {
-            Some(start) => {
-                let end = start
-                    .checked_add(args.episodes.unwrap_or(100))
-                    .context("--seed-start + --episodes overflows")?;
-                (start..end).collect()
-            }
-            None => {
-                let mut seeds = cfg.seeds.eval_seeds();
-                if let Some(n) = args.episodes {
-                    anyhow::ensure!(
-                        n as usize <= seeds.len(),
-                        "--episodes {n}: scenario `{}` has {} evaluation seeds; use --seed-start for more",
-                        cfg.name,
-                        seeds.len()
-                    );
-                    seeds.truncate(n as usize);
-                }
-                seeds
-            }
-        };
+        let seeds = test_seeds(cfg, args.seed_start, args.episodes)?;
+        let first = summaries.len();
+        let mut results: Vec<Vec<EpisodeResult>> = Vec::new();
         for name in &args.planners {
             let mut planner = make(name, cfg, &pcfg, &args.weights)?;
             let mut done = 0;
@@ -232,7 +228,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let run = format!("bench-{}-{graphs}", std::process::id());
                 graphs += 1;
                 let dir = logs.join(&run);
-                let results = super::graph::evaluate(
+                let graph_results = super::graph::evaluate(
                     &super::graph::EvalRun {
                         run: &run,
                         dir: &dir,
@@ -247,11 +243,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )?;
                 // The children's logs are kept only when something failed.
                 let _ = std::fs::remove_dir_all(&dir);
-                summarize(&cfg.name, planner.name(), &results)
+                let summary = summarize(&cfg.name, planner.name(), &graph_results);
+                results.push(graph_results);
+                summary
             } else {
                 let mut progress = progress;
                 let mut failed = None;
-                let (summary, _) = evaluate_recorded(
+                let (summary, episodes) = evaluate_recorded(
                     cfg,
                     &seeds,
                     planner.as_mut(),
@@ -267,14 +265,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 if let Some(e) = failed {
                     return Err(e);
                 }
+                results.push(episodes);
                 summary
             };
             eprintln!();
             summaries.push(summary);
         }
+        // Each planner against DWA, seed by seed.
+        let dwa = summaries[first..].iter().position(|s| s.planner == "dwa");
+        if let Some(d) = dwa {
+            for (k, s) in summaries[first..].iter_mut().enumerate() {
+                if k != d {
+                    s.vs_dwa = planner_proc::eval::paired(&results[k], &results[d], "dwa");
+                }
+            }
+        }
     }
-    print_tables(&summaries);
+    let tables = tables(&summaries);
+    print!("{tables}");
     write_outputs(&args, &summaries)?;
+    if let Some(spec) = &args.report {
+        write_report(spec, &tables)?;
+    }
     if let Some(dir) = &args.record {
         // Beside the recordings, for the viewer's plots.
         let json = serde_json::to_string_pretty(&summaries)?;
@@ -295,64 +307,259 @@ pub fn save_recording(dir: &Path, rec: &Recording) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
-fn print_tables(summaries: &[Summary]) {
+/// The test seeds of `cfg`: `episodes` (default 100) from `seed_start`,
+/// or the scenario's own evaluation seeds, as many as `episodes` asks (a
+/// range of seeds goes on as far as asked). Every seed is distinct.
+pub fn test_seeds(
+    cfg: &ScenarioConfig,
+    seed_start: Option<u64>,
+    episodes: Option<u64>,
+) -> anyhow::Result<Vec<u64>> {
+    let range = |start: u64, n: u64| -> anyhow::Result<Vec<u64>> {
+        let end = start
+            .checked_add(n)
+            .context("--seed-start + --episodes overflows")?;
+        Ok((start..end).collect())
+    };
+    match seed_start {
+        Some(start) => range(start, episodes.unwrap_or(100)),
+        None if cfg.seeds.eval.is_empty() => range(
+            cfg.seeds.eval_start,
+            episodes.unwrap_or(cfg.seeds.eval_count),
+        ),
+        None => {
+            let mut seeds = cfg.seeds.eval_seeds();
+            if let Some(n) = episodes {
+                anyhow::ensure!(
+                    n as usize <= seeds.len(),
+                    "--episodes {n}: scenario `{}` lists {} evaluation seeds; use --seed-start for more",
+                    cfg.name,
+                    seeds.len()
+                );
+                seeds.truncate(n as usize);
+            }
+            Ok(seeds)
+        }
+    }
+}
+
+/// A rate with its 95% Wilson interval: `20/100 (13-29%)`.
+fn rate(k: usize, n: usize, ci: [f64; 2]) -> String {
+    format!("{k}/{n} ({:.0}-{:.0}%)", 100.0 * ci[0], 100.0 * ci[1])
+}
+
+fn percent(x: f32) -> String {
+    if x.is_finite() {
+        format!("{:.0}%", 100.0 * x)
+    } else {
+        "-".into()
+    }
+}
+
+/// A McNemar p-value against DWA, with the discordant seeds: `0.021 (9:1)`.
+fn p_value(p: f64, this: usize, other: usize) -> String {
+    let p = if p < 0.001 {
+        "<0.001".to_string()
+    } else {
+        format!("{p:.3}")
+    };
+    format!("{p} ({this}:{other})")
+}
+
+/// The benchmark's tables, one per scenario, in Markdown.
+pub fn tables(summaries: &[Summary]) -> String {
+    let mut out = String::new();
     let mut scenario = "";
     for s in summaries {
         if s.scenario != scenario {
             scenario = &s.scenario;
-            println!("\n{scenario}");
-            println!(
-                "| Method | Collision | Avg. Time (s) | Avg. Path Length (m) | Success | Timeout | No path | Min clearance (m) | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) |"
-            );
-            println!("|---|---|---|---|---|---|---|---|---|---|---|");
+            out += &format!("\n{scenario}\n\n");
+            out += "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) | vs DWA: collisions p | vs DWA: successes p |\n";
+            out += "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
         }
-        println!(
-            "| {} | {}/{} | {} | {} | {}/{} | {} | {} | {} | {} | {} | {} |",
+        let (vc, vs) = match &s.vs_dwa {
+            Some(v) => (
+                p_value(
+                    v.collision_p,
+                    v.collisions_only_this,
+                    v.collisions_only_other,
+                ),
+                p_value(v.success_p, v.successes_only_this, v.successes_only_other),
+            ),
+            None => ("-".into(), "-".into()),
+        };
+        out += &format!(
+            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             s.planner.to_uppercase(),
-            s.collisions,
-            s.episodes,
-            fmt(s.avg_time_s, 1),
-            fmt(s.avg_path_m, 1),
-            s.successes,
-            s.episodes,
+            rate(s.collisions, s.episodes, s.collision_ci),
+            s.collisions_active,
+            s.collisions_passive,
+            rate(s.successes, s.episodes, s.success_ci),
             s.timeouts,
             s.no_path,
+            fmt(s.avg_time_s, 1),
+            fmt(s.avg_path_m, 1),
             fmt(s.min_clearance_m, 3),
+            fmt(s.min_pedestrian_gap_m, 3),
+            percent(s.intimate_share),
+            percent(s.learned_share),
             fmt(s.jerk, 1),
             fmt(s.plan_ms_mean, 3),
             fmt(s.plan_ms_p99, 3),
+            vc,
+            vs,
         );
     }
+    out
+}
+
+/// The report: the command that produced it, then the tables.
+fn report(tables: &str) -> String {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    format!(
+        "Produced by `launch {}`. Collision and success: count, and 95% Wilson interval. \
+         active / passive: collisions with the robot moving, and at rest. \
+         vs DWA: the exact McNemar test's p-value on the same seeds, with the seeds where only \
+         this planner / only DWA collided (succeeded). Planning times depend on the machine.\n{tables}",
+        args.join(" ")
+    )
+}
+
+/// Writes the report to `spec` (`FILE` or `FILE#NAME`, see
+/// [`Args::report`]).
+fn write_report(spec: &str, tables: &str) -> anyhow::Result<()> {
+    let body = report(tables);
+    let (path, name) = match spec.split_once('#') {
+        Some((p, n)) => (Path::new(p), Some(n)),
+        None => (Path::new(spec), None),
+    };
+    let text = match name {
+        None => body,
+        Some(name) => {
+            let old = std::fs::read_to_string(path)
+                .with_context(|| format!("--report {spec}: reading {}", path.display()))?;
+            splice(&old, name, &body)
+                .with_context(|| format!("--report {spec}: {}", path.display()))?
+        }
+    };
+    super::write_atomic(path, text.as_bytes())?;
+    eprintln!("wrote the report to {spec}");
+    Ok(())
+}
+
+/// `text` with what lies between the markers of `name` replaced by
+/// `body`.
+pub fn splice(text: &str, name: &str, body: &str) -> anyhow::Result<String> {
+    let (open, close) = (
+        format!("<!-- bench-report:{name} -->"),
+        format!("<!-- /bench-report:{name} -->"),
+    );
+    let start = text
+        .find(&open)
+        .with_context(|| format!("no line `{open}`"))?
+        + open.len();
+    let end = text[start..]
+        .find(&close)
+        .with_context(|| format!("no line `{close}` after `{open}`"))?
+        + start;
+    Ok(format!(
+        "{}\n{}\n{}",
+        &text[..start],
+        body.trim(),
+        &text[end..]
+    ))
 }
 
 fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(summaries).context("encoding the results as JSON")?;
     super::write_atomic(&args.json, json.as_bytes())?;
     let mut csv = String::from(
-        "scenario,planner,episodes,collisions,successes,timeouts,no_path,avg_time_s,avg_path_m,min_clearance_m,worst_clearance_m,jerk,plan_ms_mean,plan_ms_p99\n",
+        "scenario,planner,episodes,collisions,collision_ci_lo,collision_ci_hi,collisions_active,collisions_passive,collisions_pedestrian,successes,success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,learned_share,jerk,plan_ms_mean,plan_ms_p99,vs_dwa_collision_p,vs_dwa_success_p\n",
     );
     // Names are quoted (a scenario file may be called anything).
     let quote = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
     for s in summaries {
+        let (pc, ps) = s
+            .vs_dwa
+            .as_ref()
+            .map_or((String::new(), String::new()), |v| {
+                (v.collision_p.to_string(), v.success_p.to_string())
+            });
         csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             quote(&s.scenario),
             quote(&s.planner),
             s.episodes,
             s.collisions,
+            s.collision_ci[0],
+            s.collision_ci[1],
+            s.collisions_active,
+            s.collisions_passive,
+            s.collisions_pedestrian,
             s.successes,
+            s.success_ci[0],
+            s.success_ci[1],
             s.timeouts,
             s.no_path,
             s.avg_time_s,
             s.avg_path_m,
             s.min_clearance_m,
             s.worst_clearance_m,
+            s.min_pedestrian_gap_m,
+            s.intimate_share,
+            s.learned_share,
             s.jerk,
             s.plan_ms_mean,
-            s.plan_ms_p99
+            s.plan_ms_p99,
+            pc,
+            ps
         ));
     }
     super::write_atomic(&args.csv, csv.as_bytes())?;
     eprintln!("wrote {} and {}", args.json.display(), args.csv.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thousand_episodes_are_a_thousand_distinct_seeds() {
+        let cfg = ScenarioConfig::room_10x15();
+        let seeds = test_seeds(&cfg, None, Some(1000)).unwrap();
+        assert_eq!(seeds.len(), 1000);
+        let mut unique = seeds.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), 1000);
+        assert_eq!(&seeds[..100], &cfg.seeds.eval_seeds()[..]);
+        assert_eq!(
+            test_seeds(&cfg, None, None).unwrap(),
+            cfg.seeds.eval_seeds()
+        );
+        assert_eq!(test_seeds(&cfg, Some(7), Some(3)).unwrap(), vec![7, 8, 9]);
+        // A scenario that lists its seeds has only those.
+        let mut listed = cfg.clone();
+        listed.seeds.eval = vec![4, 2];
+        assert_eq!(test_seeds(&listed, None, Some(1)).unwrap(), vec![4]);
+        let e = test_seeds(&listed, None, Some(3)).unwrap_err().to_string();
+        assert!(e.contains("lists 2"), "{e}");
+        assert!(test_seeds(&cfg, Some(u64::MAX), Some(2)).is_err());
+    }
+
+    #[test]
+    fn a_report_replaces_only_its_section() {
+        let text =
+            "intro\n<!-- bench-report:paper -->\nold table\n<!-- /bench-report:paper -->\nrest\n";
+        let out = splice(text, "paper", "new table\n").unwrap();
+        assert_eq!(
+            out,
+            "intro\n<!-- bench-report:paper -->\nnew table\n<!-- /bench-report:paper -->\nrest\n"
+        );
+        // Again: the same.
+        assert_eq!(splice(&out, "paper", "new table").unwrap(), out);
+        let e = splice(text, "crowds", "x").unwrap_err().to_string();
+        assert!(e.contains("bench-report:crowds"), "{e}");
+    }
 }

@@ -385,7 +385,7 @@ pub fn evaluate(
             {
                 let h = *p.user_header();
                 if h.version == GRAPH_VERSION {
-                    times.insert((h.slot, h.episode), (h.no_path == 1, p.payload().to_vec()));
+                    times.insert((h.slot, h.episode), (h, p.payload().to_vec()));
                 }
             }
             let ready: Vec<(u32, u64)> = summaries
@@ -395,7 +395,7 @@ pub fn evaluate(
                 .collect();
             for key in ready {
                 let summary = summaries.remove(&key).unwrap();
-                let (no_path, plan_ms) = times.remove(&key).unwrap();
+                let (plan, plan_ms) = times.remove(&key).unwrap();
                 // Slot i's episode n is the (i + n K)-th seed.
                 let index = key.0 as usize + key.1 as usize * k;
                 let Some(slot) = out.get_mut(index) else {
@@ -412,7 +412,7 @@ pub fn evaluate(
                     key.1,
                     summary.eval_seed
                 );
-                let r = EpisodeResult::from_graph(seed, &summary, no_path, plan_ms)
+                let r = EpisodeResult::from_graph(seed, &summary, &plan, plan_ms)
                     .with_context(|| format!("seed {seed}: an episode of unknown outcome"))?;
                 progress(&r);
                 *slot = Some(r);
