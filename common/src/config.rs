@@ -239,8 +239,9 @@ pub struct PedestrianConfig {
     /// the episode's first step, so that it is mid-stride. Default 5.
     pub warmup_s: f32,
     /// The models with bodies move in sub-steps of at most this many
-    /// seconds (the contact forces are stiff). Default 0.02, the time
-    /// step of Karamouzas, Skinner & Guy (2014).
+    /// seconds: the contact forces are stiff (k / mass = 1500 /s^2 is
+    /// stable below about 0.05 s). Default 0.025, near the 0.02 s of
+    /// Karamouzas, Skinner & Guy's (2014) simulations.
     pub substep_s: f32,
     /// Random perturbation of the models with bodies: a uniform
     /// acceleration in [-noise, noise] m/s^2 per axis, drawn each sub-step
@@ -306,6 +307,14 @@ pub struct PowerLawConfig {
     /// Agents farther than this (centre to centre) are ignored, m.
     /// Default 7.
     pub sight: f32,
+    /// Half-angle of the field of view round the walking direction,
+    /// degrees: the anticipation of what lies outside it is weighted by
+    /// `behind_weight` (people do not see what comes from behind; the
+    /// contact forces act all round). Default 100, and `behind_weight`
+    /// 0.5, Helbing & Molnar's (1995) values.
+    pub fov_half_angle_deg: f32,
+    /// Default 0.5.
+    pub behind_weight: f32,
 }
 
 /// Helbing & Molnar (1995), "Social force model for pedestrian dynamics".
@@ -399,8 +408,8 @@ pub struct EpisodeConfig {
 /// `progress * (d_prev - d_now) + time + proximity * max(0, 1 - c / proximity_distance)`,
 /// plus `goal` when the goal is reached and `collision` on a collision;
 /// `d` is the straight-line distance to the goal and `c` the clearance
-/// (distance from the robot's disc to the nearest wall, obstacle or
-/// pedestrian).
+/// (the smallest gap during the step between the robot's disc and any
+/// wall, obstacle or pedestrian).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
@@ -476,7 +485,7 @@ impl Default for PedestrianConfig {
             waypoint_timeout_s: 20.0,
             start_clearance: 3.0,
             warmup_s: 5.0,
-            substep_s: 0.02,
+            substep_s: 0.025,
             noise: 1.0,
             social: SocialForceConfig::default(),
             body: BodyForceConfig::default(),
@@ -506,6 +515,8 @@ impl Default for PowerLawConfig {
             tau0: 3.0,
             max_force: 5.0,
             sight: 7.0,
+            fov_half_angle_deg: 100.0,
+            behind_weight: 0.5,
         }
     }
 }
@@ -849,6 +860,7 @@ impl ScenarioConfig {
         positive!(pedestrians.power_law.tau0);
         positive!(pedestrians.power_law.max_force);
         positive!(pedestrians.power_law.sight);
+        probability!(pedestrians.power_law.behind_weight);
         positive!(pedestrians.social.relaxation_time);
         non_negative!(pedestrians.social.v0);
         positive!(pedestrians.social.sigma);
@@ -955,13 +967,19 @@ impl ScenarioConfig {
                 "must be at most 1 s",
             );
         }
-        let fov = self.pedestrians.social.fov_half_angle_deg;
-        if !(0.0..=180.0).contains(&fov) {
-            return bad(
+        for (field, fov) in [
+            (
                 "pedestrians.social.fov_half_angle_deg",
-                fov.to_string(),
-                "must lie in [0, 180]",
-            );
+                self.pedestrians.social.fov_half_angle_deg,
+            ),
+            (
+                "pedestrians.power_law.fov_half_angle_deg",
+                self.pedestrians.power_law.fov_half_angle_deg,
+            ),
+        ] {
+            if !(0.0..=180.0).contains(&fov) {
+                return bad(field, fov.to_string(), "must lie in [0, 180]");
+            }
         }
         let r = &self.reward;
         for (field, v) in [

@@ -549,6 +549,25 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_crowd_comparisons_differ_from_their_room_in_the_crowd_only() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        for room in ["room-10x15", "room-25x25"] {
+            let file = dir.join(format!("{room}-sf1995.toml"));
+            let mut old = ScenarioConfig::from_file(&file).unwrap();
+            assert_eq!(
+                old.pedestrians.model,
+                common::config::PedestrianModel::SocialForce1995
+            );
+            assert_eq!(old.name, format!("{room}-sf1995"));
+            let new = ScenarioConfig::preset(room).unwrap();
+            old.pedestrians.model = new.pedestrians.model;
+            old.name = new.name.clone();
+            old.preset = None;
+            assert_eq!(old, new);
+        }
+    }
+
+    #[test]
     fn a_report_replaces_only_its_section() {
         let text =
             "intro\n<!-- bench-report:paper -->\nold table\n<!-- /bench-report:paper -->\nrest\n";

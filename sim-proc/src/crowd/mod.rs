@@ -24,7 +24,7 @@ pub mod bodies;
 pub mod route;
 pub mod sf1995;
 
-use common::config::{PedestrianConfig, PedestrianModel};
+use common::config::{PedestrianConfig, PedestrianModel, PowerLawConfig};
 use common::kinematics::{Point2, Pose2, Twist, integrate_arc};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -123,6 +123,8 @@ pub struct Crowd {
     /// Per pedestrian, the rest of its route (the waypoint last); empty
     /// until it is planned.
     routes: Vec<Vec<Point2>>,
+    /// Per pedestrian, where it heads at this sub-step.
+    headings: Vec<Point2>,
 }
 
 pub(crate) fn add(a: Point2, b: Point2) -> Point2 {
@@ -164,6 +166,7 @@ impl Crowd {
             near: vec![Vec::new(); pedestrians.len()],
             routes: vec![Vec::new(); pedestrians.len()],
             static_gaps: Vec::with_capacity(pedestrians.len()),
+            headings: Vec::with_capacity(pedestrians.len()),
             pedestrians,
             cfg: cfg.clone(),
             forces: Vec::with_capacity(spawns.len()),
@@ -349,23 +352,26 @@ impl Crowd {
             }
             self.static_gaps.push(gap);
             if let Some(r) = &robot {
-                f = add(f, pair(power_law, &me, r, cfg, h));
+                f = add(f, pair(power_law, (&me, Some(e)), (r, None), cfg, h).0);
             }
             self.forces.push(f);
         }
-        // Pairs, each once: the forces are equal and opposite.
+        // Pairs, each once.
         let n = self.pedestrians.len();
+        self.headings.clear();
+        self.headings
+            .extend(self.pedestrians.iter().map(Pedestrian::heading));
         for i in 0..n {
-            let a = self.pedestrians[i].disc();
+            let (a, ea) = (self.pedestrians[i].disc(), self.headings[i]);
             for j in i + 1..n {
-                let bj = self.pedestrians[j].disc();
+                let (bj, eb) = (self.pedestrians[j].disc(), self.headings[j]);
                 let dx = sub(a.position, bj.position);
                 if dot(dx, dx) > reach * reach {
                     continue;
                 }
-                let f = pair(power_law, &a, &bj, cfg, h);
-                self.forces[i] = add(self.forces[i], f);
-                self.forces[j] = sub(self.forces[j], f);
+                let (fi, fj) = pair(power_law, (&a, Some(ea)), (&bj, Some(eb)), cfg, h);
+                self.forces[i] = add(self.forces[i], fi);
+                self.forces[j] = add(self.forces[j], fj);
             }
         }
     }
@@ -463,7 +469,18 @@ impl Surface {
 
 /// The interaction of two discs in a model with bodies: Helbing, Farkas &
 /// Vicsek's force, with the power law's anticipation added.
-fn pair(power_law: bool, i: &Disc, j: &Disc, cfg: &PedestrianConfig, h: f32) -> Point2 {
+///
+/// Returns the force on `i` and the force on `j`: Helbing, Farkas &
+/// Vicsek's are equal and opposite; the anticipation of each is weighted
+/// by whether it sees the other ([`seen`], `e_i` and `e_j` the directions
+/// they walk in; `None` for the robot, which sees all round).
+fn pair(
+    power_law: bool,
+    (i, e_i): (&Disc, Option<Point2>),
+    (j, e_j): (&Disc, Option<Point2>),
+    cfg: &PedestrianConfig,
+    h: f32,
+) -> (Point2, Point2) {
     let dx = sub(i.position, j.position);
     let near = cfg.body.cutoff + i.radius + j.radius;
     let f = if dot(dx, dx) < near * near {
@@ -471,10 +488,39 @@ fn pair(power_law: bool, i: &Disc, j: &Disc, cfg: &PedestrianConfig, h: f32) -> 
     } else {
         Point2::default()
     };
+    let (mut fi, mut fj) = (f, scale(f, -1.0));
     if power_law {
-        add(f, bodies::power_law_pair(i, j, &cfg.power_law))
-    } else {
-        f
+        let a = bodies::power_law_pair(i, j, &cfg.power_law);
+        if a != Point2::default() {
+            let p = &cfg.power_law;
+            let w = |e: Option<Point2>, towards: Point2| {
+                e.map_or(1.0, |e| {
+                    if seen(p, e, towards) {
+                        1.0
+                    } else {
+                        p.behind_weight
+                    }
+                })
+            };
+            fi = add(fi, scale(a, w(e_i, scale(dx, -1.0))));
+            fj = sub(fj, scale(a, w(e_j, dx)));
+        }
+    }
+    (fi, fj)
+}
+
+/// Whether a pedestrian walking along `e` sees what lies along `towards`:
+/// within `fov_half_angle_deg` of its way (Helbing & Molnar 1995 give
+/// people a field of view of 200 degrees).
+fn seen(p: &PowerLawConfig, e: Point2, towards: Point2) -> bool {
+    let cos_fov = p.fov_half_angle_deg.to_radians().cos();
+    let d = dot(e, towards);
+    // Within the angle: d >= |towards| cos(fov), compared squared.
+    match (d >= 0.0, cos_fov >= 0.0) {
+        (true, true) => d * d >= dot(towards, towards) * cos_fov * cos_fov,
+        (true, false) => true,
+        (false, true) => false,
+        (false, false) => d * d <= dot(towards, towards) * cos_fov * cos_fov,
     }
 }
 
@@ -827,6 +873,31 @@ mod tests {
     }
 
     #[test]
+    fn what_comes_from_behind_is_anticipated_at_half_strength() {
+        let cfg = config(PedestrianModel::PowerLaw);
+        let d = |x: f32, vx: f32| Disc {
+            position: Point2::new(x, 0.0),
+            velocity: Point2::new(vx, 0.0),
+            radius: 0.25,
+        };
+        // j closes on i from behind (-x) at 1 m/s more than i walks.
+        let (i, j) = (d(0.0, 1.0), d(-2.0, 2.0));
+        let (ahead, back) = (Point2::new(1.0, 0.0), Point2::new(-1.0, 0.0));
+        let unseen = pair(true, (&i, Some(ahead)), (&j, Some(ahead)), &cfg, 0.02);
+        let seen_by_i = pair(true, (&i, Some(back)), (&j, Some(ahead)), &cfg, 0.02);
+        assert!(seen_by_i.0.x > 0.0, "{seen_by_i:?}");
+        assert!(
+            (unseen.0.x / seen_by_i.0.x - 0.5).abs() < 1e-5,
+            "{unseen:?} {seen_by_i:?}"
+        );
+        // j sees i ahead of it: full strength, opposite.
+        assert!((unseen.1.x + seen_by_i.0.x).abs() < 1e-5, "{unseen:?}");
+        // The robot (no direction) sees all round.
+        let robot = pair(true, (&i, Some(back)), (&j, None), &cfg, 0.02);
+        assert_eq!(robot, seen_by_i);
+    }
+
+    #[test]
     fn the_trail_holds_each_sub_step() {
         let map = StaticMap::new(10.0, 15.0, vec![]);
         let mut crowd = Crowd::new(
@@ -836,11 +907,12 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let start = crowd.pedestrians[0].position;
         crowd.step(&map, None, 0.1, &mut rng);
-        assert_eq!(crowd.substeps(), 5);
+        // 0.1 s in sub-steps of at most 0.025 s.
+        assert_eq!(crowd.substeps(), 4);
         assert_eq!(crowd.trail(0, 0), start);
-        assert_eq!(crowd.trail(5, 0), crowd.pedestrians[0].position);
+        assert_eq!(crowd.trail(4, 0), crowd.pedestrians[0].position);
         // Moving on, each sub-step a little farther.
-        let xs: Vec<f32> = (0..=5).map(|k| crowd.trail(k, 0).x).collect();
+        let xs: Vec<f32> = (0..=4).map(|k| crowd.trail(k, 0).x).collect();
         assert!(xs.windows(2).all(|w| w[1] > w[0]), "{xs:?}");
     }
 
