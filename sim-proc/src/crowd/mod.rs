@@ -261,11 +261,13 @@ impl Crowd {
     }
 
     /// The obstacles that can push each pedestrian during a step of `dt`.
-    /// A circle is measured exactly at every sub-step; another shape by
-    /// the tangent line at its point nearest the pedestrian at the step's
-    /// start (exact on a face, and within a few millimetres past a corner
-    /// over the 0.13 m a pedestrian walks in a step), which spares an exact
-    /// projection per sub-step.
+    /// A circle is measured exactly at every sub-step; another (convex)
+    /// shape by its supporting line at the point nearest the pedestrian at
+    /// the step's start, which spares an exact projection per sub-step.
+    /// The shape lies wholly beyond that line, so the distance to it is
+    /// never over-estimated: exact along a face, and past a corner within
+    /// the step a little short (the push a little strong, and the check
+    /// for penetration a little early).
     fn find_near_obstacles(&mut self, map: &StaticMap, dt: f32) {
         let b = &self.cfg.body;
         self.near.resize(self.pedestrians.len(), Vec::new());
@@ -322,9 +324,11 @@ impl Crowd {
         };
         self.forces.clear();
         self.static_gaps.clear();
+        self.headings.clear();
+        self.headings
+            .extend(self.pedestrians.iter().map(Pedestrian::heading));
         // Driving, noise, walls and obstacles.
-        for (p, near) in self.pedestrians.iter().zip(&self.near) {
-            let e = p.heading();
+        for ((p, near), &e) in self.pedestrians.iter().zip(&self.near).zip(&self.headings) {
             let mut f = scale(
                 sub(scale(e, p.desired_speed), p.velocity),
                 1.0 / b.relaxation_time,
@@ -358,9 +362,6 @@ impl Crowd {
         }
         // Pairs, each once.
         let n = self.pedestrians.len();
-        self.headings.clear();
-        self.headings
-            .extend(self.pedestrians.iter().map(Pedestrian::heading));
         for i in 0..n {
             let (a, ea) = (self.pedestrians[i].disc(), self.headings[i]);
             for j in i + 1..n {
