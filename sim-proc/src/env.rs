@@ -776,6 +776,17 @@ mod tests {
         env
     }
 
+    /// Sets the pedestrian walking from `from` at `speed` straight to `to`.
+    fn walk(env: &mut Env, from: Point2, speed: f32, to: Point2) {
+        let p = &mut env.crowd.pedestrians[0];
+        let d = from.distance(to);
+        p.position = from;
+        p.velocity = Point2::new((to.x - from.x) / d * speed, (to.y - from.y) / d * speed);
+        p.desired_speed = speed;
+        p.waypoint = to;
+        p.via = to;
+    }
+
     #[test]
     fn a_pedestrian_grazed_between_two_steps_is_a_collision() {
         // The robot at 1.2 m/s and a pedestrian at 1.3 m/s pass 0.44 m
@@ -862,12 +873,7 @@ mod tests {
             Pose2::new(5.0, 7.5, 0.0),
             0.0,
         );
-        let p = &mut env.crowd.pedestrians[0];
-        p.position = Point2::new(6.5, 7.5);
-        p.velocity = Point2::new(-1.3, 0.0);
-        p.desired_speed = 1.3;
-        p.waypoint = Point2::new(2.0, 7.5);
-        p.via = p.waypoint;
+        walk(&mut env, Point2::new(6.5, 7.5), 1.3, Point2::new(2.0, 7.5));
         env.begin();
         while !env.outcome().is_terminal() {
             env.step(Twist::default()).unwrap();
@@ -887,12 +893,7 @@ mod tests {
             Pose2::new(5.0, 7.5, 0.0),
             0.0,
         );
-        let p = &mut env.crowd.pedestrians[0];
-        p.position = Point2::new(8.0, 7.9);
-        p.velocity = Point2::new(-1.2, 0.0);
-        p.desired_speed = 1.2;
-        p.waypoint = Point2::new(1.0, 7.9);
-        p.via = p.waypoint;
+        walk(&mut env, Point2::new(8.0, 7.9), 1.2, Point2::new(1.0, 7.9));
         env.begin();
         for _ in 0..60 {
             env.step(Twist::default()).unwrap();

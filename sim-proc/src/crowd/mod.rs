@@ -339,12 +339,7 @@ impl Crowd {
             }
             let me = p.disc();
             let c = p.position;
-            let walls = [
-                (c.x, Point2::new(1.0, 0.0)),
-                (map.width - c.x, Point2::new(-1.0, 0.0)),
-                (c.y, Point2::new(0.0, 1.0)),
-                (map.height - c.y, Point2::new(0.0, -1.0)),
-            ];
+            let walls = walls(map, c);
             for (d, n) in walls {
                 f = add(f, bodies::hfv_static(&me, n, d, b, h));
             }
@@ -513,6 +508,17 @@ fn pair(
 /// Whether a pedestrian walking along `e` sees what lies along `towards`:
 /// within `fov_half_angle_deg` of its way (Helbing & Molnar 1995 give
 /// people a field of view of 200 degrees).
+/// The room's four walls as seen from `c`: the distance to each and its
+/// inward normal.
+fn walls(map: &StaticMap, c: Point2) -> [(f32, Point2); 4] {
+    [
+        (c.x, Point2::new(1.0, 0.0)),
+        (map.width - c.x, Point2::new(-1.0, 0.0)),
+        (c.y, Point2::new(0.0, 1.0)),
+        (map.height - c.y, Point2::new(0.0, -1.0)),
+    ]
+}
+
 fn seen(p: &PowerLawConfig, e: Point2, towards: Point2) -> bool {
     let cos_fov = p.fov_half_angle_deg.to_radians().cos();
     let d = dot(e, towards);

@@ -65,13 +65,7 @@ impl Crowd {
             }
             // Walls.
             let p = pa.position;
-            let walls = [
-                (p.x, Point2::new(1.0, 0.0)),
-                (map.width - p.x, Point2::new(-1.0, 0.0)),
-                (p.y, Point2::new(0.0, 1.0)),
-                (map.height - p.y, Point2::new(0.0, -1.0)),
-            ];
-            for (d, n) in walls {
+            for (d, n) in super::walls(map, p) {
                 if d < obstacle_range {
                     f = add(f, scale(n, s.u0 / s.r * (-d.max(0.0) / s.r).exp()));
                 }
