@@ -965,8 +965,8 @@ mod tests {
     /// TD3 learns to drive to a goal in an empty room: from near 0 to
     /// above 0.9 greedy success within a fixed budget (fixed seeds). Here
     /// it passed 0.9 after 325 episodes; the budget is about twice that,
-    /// because matrix kernels chosen for another CPU round differently and
-    /// the run takes another path.
+    /// because any change to the floats (a reordered sum in the simulator,
+    /// a matrix kernel chosen for another CPU) sends the run another way.
     #[test]
     fn learns_to_reach_goals_in_an_empty_room() {
         learns_the_empty_room(small(), 600);
