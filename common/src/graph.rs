@@ -5,6 +5,7 @@
 //!
 //! ```text
 //! td3dwa/<run>/slot/<i>/obs     Observation                  sim -> actor i   (history 1: a late actor gets the current one)
+//! td3dwa/<run>/slot/<i>/map     [WireObstacle] + MapHeader   sim -> actor i   (each episode's static map, before its first observation; history 1)
 //! td3dwa/<run>/slot/<i>/cmd     Command                      actor i -> sim
 //! td3dwa/<run>/transitions      [f32] + TransitionHeader     actors -> learner
 //! td3dwa/<run>/weights          [u8] + WeightsHeader         learner -> actors (history 1: the latest at once)
@@ -25,10 +26,31 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 
-use crate::msg::{Command, Observation};
+use crate::msg::{Command, MapHeader, Observation, WireObstacle};
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 3;
+/// What a slot's episodes are for: `sim-proc --mode` and `planner-proc
+/// --mode` name the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SlotMode {
+    /// Training episodes from the slot's training seeds; the actor's
+    /// policy explores and its transitions go to the learner.
+    Train,
+    /// Evaluation episodes, each seed once; the actor's planner drives
+    /// greedily.
+    Eval,
+}
+
+impl SlotMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Train => "train",
+            Self::Eval => "eval",
+        }
+    }
+}
+
+pub const GRAPH_VERSION: u32 = 4;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -362,6 +384,26 @@ impl Graph {
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
     }
 
+    /// The static map of the slot's current episode, sent before its first
+    /// observation (history 1: a late actor gets the current one).
+    pub fn map(
+        &self,
+        slot: usize,
+    ) -> Result<PubSub<ipc::Service, [WireObstacle], MapHeader>, GraphError> {
+        let name = self.name(&format!("slot/{slot}/map"))?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<[WireObstacle]>()
+            .user_header::<MapHeader>()
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .max_publishers(1)
+            .max_subscribers(4)
+            .max_nodes(8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
     pub fn cmd(&self, slot: usize) -> Result<PubSub<ipc::Service, Command, ()>, GraphError> {
         let name = self.name(&format!("slot/{slot}/cmd"))?;
         self.node
@@ -489,6 +531,45 @@ impl Graph {
     /// or SIGTERM).
     pub fn wait(&self, d: std::time::Duration) -> bool {
         self.node.wait(d).is_ok()
+    }
+}
+
+/// One stored transition: an n-step return from `state` and `action`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    pub state: Vec<f32>,
+    pub action: [f32; 2],
+    /// The discounted sum of the next m <= n rewards.
+    pub reward: f32,
+    /// The state m steps on.
+    pub next: Vec<f32>,
+    /// The bootstrap factor: gamma^m, or 0 when the episode ended at a
+    /// terminal state (goal, collision) within those steps (a timeout
+    /// bootstraps).
+    pub discount: f32,
+}
+
+impl Transition {
+    /// The transition as it goes to the learner, with its priority.
+    pub fn wire(&self, priority: Option<f32>) -> WireTransition<'_> {
+        WireTransition {
+            state: &self.state,
+            action: self.action,
+            reward: self.reward,
+            discount: self.discount,
+            priority,
+            next: &self.next,
+        }
+    }
+
+    pub fn from_wire(t: &WireTransition) -> Self {
+        Self {
+            state: t.state.to_vec(),
+            action: t.action,
+            reward: t.reward,
+            discount: t.discount,
+            next: t.next.to_vec(),
+        }
     }
 }
 

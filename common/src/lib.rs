@@ -9,8 +9,10 @@
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
-//! - [`nets`]: the policy networks (burn), their byte encoding and the
-//!   policy file planners load.
+//! - `nets` (feature `nets`): the policy networks (burn), their byte
+//!   encoding and the policy file planners load.
+//! - [`map`]: an episode's static map as the simulator sends it, its
+//!   distances and the planners' occupancy grid of it.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //! - [`stats`]: Wilson intervals and the exact McNemar test.
@@ -31,7 +33,9 @@ pub mod encoding;
 pub mod graph;
 pub mod grid;
 pub mod kinematics;
+pub mod map;
 pub mod msg;
+#[cfg(feature = "nets")]
 pub mod nets;
 pub mod planner_config;
 pub mod stats;

@@ -7,11 +7,11 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 pub use planner_to_sim::Command;
-pub use sim_to_planner::{Observation, Outcome, PedestrianObs, Scan};
+pub use sim_to_planner::{MapHeader, Observation, Outcome, PedestrianObs, Scan, WireObstacle};
 
 /// Bumped whenever a message layout changes; a receiver drops messages of
 /// any other version.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Capacity of a scan: the most beams a LiDAR may have.
 pub const MAX_BEAMS: usize = 1024;
@@ -111,6 +111,52 @@ pub mod sim_to_planner {
         /// Number of valid entries in `pedestrians`.
         pub pedestrian_count: u32,
         pub pedestrians: [PedestrianObs; MAX_PEDESTRIANS],
+    }
+
+    /// An episode's static map, sent once per episode before its first
+    /// observation, as this header and one [`WireObstacle`] per obstacle
+    /// (`crate::map::EpisodeMap` writes and reads them).
+    #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+    #[repr(C)]
+    pub struct MapHeader {
+        pub version: u32,
+        /// 1 for an evaluation episode, 0 for a training one.
+        pub eval: u32,
+        /// The episode and evaluation seed, as in [`Observation`].
+        pub episode: u64,
+        pub eval_seed: u64,
+        pub width: f32,
+        pub height: f32,
+        pub start: Pose2,
+        pub goal: Point2,
+        pub obstacle_count: u32,
+    }
+
+    impl MapHeader {
+        /// Whether this is the map of the episode `obs` belongs to.
+        pub fn is_for(&self, obs: &Observation) -> bool {
+            (self.episode, self.eval, self.eval_seed) == (obs.episode, obs.eval, obs.eval_seed)
+        }
+    }
+
+    /// One obstacle of a [`MapHeader`]'s map: a box (`half_extents`), a
+    /// circle (`radius`) or a convex polygon (`vertex_count` vertices,
+    /// counter-clockwise, in its own frame), placed at `pose`.
+    #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+    #[repr(C)]
+    pub struct WireObstacle {
+        pub kind: u32,
+        pub vertex_count: u32,
+        pub pose: Pose2,
+        pub half_extents: Point2,
+        pub radius: f32,
+        pub vertices: [Point2; crate::map::MAX_POLYGON_VERTICES],
+    }
+
+    impl WireObstacle {
+        pub const BOX: u32 = 0;
+        pub const CIRCLE: u32 = 1;
+        pub const POLYGON: u32 = 2;
     }
 
     impl Scan {

@@ -1,8 +1,17 @@
-//! The td3-dwa command line. One module per subcommand under [`cmd`].
+//! The td3-dwa command line, and what wires the simulator, the planners
+//! and the learner together in one process.
+//!
+//! - [`cmd`]: one module per subcommand.
+//! - [`eval`]: the evaluation harness: a planner drives the simulator for
+//!   N episodes, with recordings on request.
+//! - [`trainer`]: the one-process trainer: the simulator, an actor's
+//!   exploration and the learner in one loop.
 
 use clap::{Parser, Subcommand};
 
 pub mod cmd;
+pub mod eval;
+pub mod trainer;
 
 /// td3-dwa: collision-free robot navigation with DWA, TEB and learned planners.
 #[derive(Debug, Parser)]

@@ -9,8 +9,10 @@
 //!
 //! - [`dqn`]: double DQN over the DWA's velocity samples in the window.
 //!
-//! - [`train`]: one-process training (TD3 or DQN) over the simulator with
-//!   the paper's exploration schedule; checkpoints as bytes that resume.
+//! - [`train`]: the training settings, the agent (TD3 or DQN), its
+//!   checkpoint as bytes, and one update on a prioritized batch. The
+//!   one-process trainer that runs it over the simulator lives in
+//!   `launch::trainer`.
 //!
 //! - [`checkpoint`]: when to checkpoint, by count and by time.
 //!

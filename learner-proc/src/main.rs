@@ -16,7 +16,8 @@ use common::graph::{GRAPH_VERSION, Graph, LearnerStats, WeightsHeader, WireTrans
 use iceoryx2::port::update_connections::UpdateConnections;
 use learner_proc::replay::PrioritizedReplay;
 use learner_proc::train::{Agent, TrainConfig, Transition, learn};
-use planner_proc::actor::episode_rng;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -32,9 +33,9 @@ struct Args {
     /// Training settings (TOML, as `launch train --config`).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// td3 or dqn (overrides the config).
-    #[arg(long)]
-    algorithm: Option<String>,
+    /// Overrides the config's `algorithm`.
+    #[arg(long, value_enum)]
+    algorithm: Option<learner_proc::train::Algorithm>,
     /// Updates between weight publications.
     #[arg(long, default_value_t = 100)]
     publish_every: u64,
@@ -112,11 +113,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => common::config::read_toml::<TrainConfig>(p).context("training config")?,
         None => TrainConfig::default(),
     };
-    match args.algorithm.as_deref() {
-        Some("td3") => cfg.algorithm = learner_proc::train::Algorithm::Td3,
-        Some("dqn") => cfg.algorithm = learner_proc::train::Algorithm::Dqn,
-        Some(other) => anyhow::bail!("--algorithm {other:?}: expected td3 or dqn"),
-        None => {}
+    if let Some(a) = args.algorithm {
+        cfg.algorithm = a;
     }
     cfg.validate()?;
     anyhow::ensure!(
@@ -159,7 +157,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     let obs_dim = cfg.encoding.dims();
     let mut memory: PrioritizedReplay<Transition> = PrioritizedReplay::new(cfg.capacity, cfg.alpha);
-    let mut rng = episode_rng(cfg.seed, 1 << 40);
+    // Its own stream, apart from every actor's exploration.
+    let mut rng = StdRng::seed_from_u64(
+        cfg.seed
+            ^ (1u64 << 40)
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .rotate_left(17),
+    );
 
     let graph = Graph::new(&args.run, "learner")?;
     let transitions_service = graph.transitions()?;

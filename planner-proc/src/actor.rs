@@ -18,44 +18,7 @@ use crate::global::Route;
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
-/// One stored transition: an n-step return from `state` and `action`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Transition {
-    pub state: Vec<f32>,
-    pub action: [f32; 2],
-    /// The discounted sum of the next m <= n rewards.
-    pub reward: f32,
-    /// The state m steps on.
-    pub next: Vec<f32>,
-    /// The bootstrap factor: gamma^m, or 0 when the episode ended at a
-    /// terminal state (goal, collision) within those steps (a timeout
-    /// bootstraps).
-    pub discount: f32,
-}
-
-impl Transition {
-    /// The transition as it goes to the learner, with its priority.
-    pub fn wire(&self, priority: Option<f32>) -> common::graph::WireTransition<'_> {
-        common::graph::WireTransition {
-            state: &self.state,
-            action: self.action,
-            reward: self.reward,
-            discount: self.discount,
-            priority,
-            next: &self.next,
-        }
-    }
-
-    pub fn from_wire(t: &common::graph::WireTransition) -> Self {
-        Self {
-            state: t.state.to_vec(),
-            action: t.action,
-            reward: t.reward,
-            discount: t.discount,
-            next: t.next.to_vec(),
-        }
-    }
-}
+pub use common::graph::Transition;
 
 /// Turns single steps into n-step transitions.
 #[derive(Debug, Default)]

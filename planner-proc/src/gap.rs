@@ -81,36 +81,3 @@ impl Planner for GapFollower {
         }
     }
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use common::config::ScenarioConfig;
-    use common::msg::Outcome;
-    use sim_proc::env::Env;
-
-    #[test]
-    fn reaches_most_goals_among_static_obstacles() {
-        // Not a good planner, but a working one: among static obstacles it
-        // reaches most goals.
-        let mut cfg = ScenarioConfig::room_10x15();
-        cfg.pedestrians.count = 0;
-        let mut planner = GapFollower::new(&cfg.robot);
-        let mut goals = 0;
-        for seed in 0..20 {
-            let mut env = Env::eval(cfg.clone(), seed).unwrap();
-            while !env.outcome().is_terminal() {
-                let cmd = planner.plan(&env.observation());
-                env.step(cmd).unwrap();
-            }
-            assert_ne!(
-                env.outcome(),
-                Outcome::Collision,
-                "seed {seed}: {:?}",
-                env.metrics()
-            );
-            goals += (env.outcome() == Outcome::Goal) as u32;
-        }
-        assert!(goals >= 12, "{goals}/20");
-    }
-}

@@ -48,6 +48,41 @@ pub struct Policy {
 }
 
 impl Policy {
+    /// A TD3 policy that always answers `action` (zero last layer, the
+    /// action's atanh as its bias): a fixed baseline, and a policy whose
+    /// choices tests can predict.
+    pub fn constant_bytes(action: [f32; 2]) -> Vec<u8> {
+        let dev = burn::tensor::Device::flex();
+        let enc = common::encoding::EncodingConfig::default();
+        let mut actor = common::nets::seeded_init(&dev, Some(0), || {
+            common::nets::materialize(common::nets::Actor::new(enc.dims(), 8, &dev))
+        });
+        actor.l3.weight =
+            burn::module::Param::from_tensor(burn::tensor::Tensor::zeros([8, 2], &dev));
+        let bias = action.map(|a| a.clamp(-0.999, 0.999).atanh());
+        actor.l3.bias = Some(burn::module::Param::from_tensor(
+            burn::tensor::Tensor::from_data(
+                burn::tensor::TensorData::new(bias.to_vec(), [2]),
+                &dev,
+            ),
+        ));
+        let header = PolicyHeader {
+            kind: PolicyKind::Td3,
+            obs_dim: enc.dims(),
+            hidden: 8,
+            actions: None,
+            encoding: enc,
+            provenance: "test".into(),
+        };
+        let actor = common::nets::module_to_bytes(&actor).expect("a fresh network encodes");
+        common::nets::policy_to_bytes(&header, &actor).expect("its header encodes")
+    }
+
+    /// [`Policy::constant_bytes`], loaded.
+    pub fn constant(action: [f32; 2]) -> Policy {
+        Self::from_bytes(&Self::constant_bytes(action)).expect("its own bytes load")
+    }
+
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
         let (header, net, critic) = policy_with_critic_from_bytes(bytes)?;
         Ok(Self {
@@ -287,35 +322,11 @@ pub(crate) mod tests {
     use crate::dwa::Dwa;
     use crate::testing::{corridor, obs};
     use crate::{CandidateKind, Deliberation};
-    use burn::module::Param;
-    use burn::tensor::{Tensor, TensorData};
     use common::encoding::EncodingConfig;
     use common::nets::{Actor, Critic, materialize, module_to_bytes, policy_to_bytes, seeded_init};
 
-    /// A TD3 policy that always answers `action` (zero last layer, the
-    /// action's atanh as its bias).
     pub fn constant_policy(action: [f32; 2]) -> Policy {
-        let dev = burn::tensor::Device::flex();
-        let enc = EncodingConfig::default();
-        let mut actor = seeded_init(&dev, Some(0), || {
-            materialize(Actor::new(enc.dims(), 8, &dev))
-        });
-        actor.l3.weight = Param::from_tensor(Tensor::zeros([8, 2], &dev));
-        let bias = action.map(|a| a.clamp(-0.999, 0.999).atanh());
-        actor.l3.bias = Some(Param::from_tensor(Tensor::from_data(
-            TensorData::new(bias.to_vec(), [2]),
-            &dev,
-        )));
-        let header = PolicyHeader {
-            kind: PolicyKind::Td3,
-            obs_dim: enc.dims(),
-            hidden: 8,
-            actions: None,
-            encoding: enc,
-            provenance: "test".into(),
-        };
-        Policy::from_bytes(&policy_to_bytes(&header, &module_to_bytes(&actor).unwrap()).unwrap())
-            .unwrap()
+        Policy::constant(action)
     }
 
     fn robot() -> RobotConfig {

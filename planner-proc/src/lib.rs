@@ -10,32 +10,46 @@
 //! - [`learned`]: trained policies: their trajectory for TD3-DWA and
 //!   DQN-DWA (scored by [`dwa::Dwa::with_policy`]), and pure TD3.
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
-//! - [`eval`]: the evaluation harness: N episodes in one process.
 //! - [`actor`]: exploration and n-step transitions, for actors that train.
+//! - [`actor_loop`]: a graph actor as one handler per message (the
+//!   `planner-proc` binary's logic, without its IPC).
 //! - [`record`]: episode recordings as MCAP, for Foxglove and `launch view`.
 //!
 //! ```
 //! use common::config::ScenarioConfig;
+//! use common::kinematics::{Point2, Pose2};
+//! use common::map::EpisodeMap;
+//! use common::msg::Observation;
 //! use common::planner_config::PlannerConfig;
 //! use planner_proc::{dwa::Dwa, EpisodeStart, Planner};
-//! use sim_proc::env::Env;
 //!
 //! let cfg = ScenarioConfig::room_10x15();
-//! let mut env = Env::eval(cfg.clone(), 0).unwrap();
+//! // The static map as the simulator sends it: an empty room here.
+//! let map = EpisodeMap {
+//!     width: 10.0,
+//!     height: 15.0,
+//!     obstacles: vec![],
+//!     start: Pose2::new(1.0, 1.0, 0.0),
+//!     goal: Point2::new(8.0, 13.0),
+//! };
 //! let mut planner = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
-//! let s = env.scenario();
-//! planner.reset(&EpisodeStart { map: s.map_grid(0.1), start: s.start, goal: s.goal }).unwrap();
-//! let cmd = planner.plan(&env.observation());
-//! env.step(cmd).unwrap();
+//! planner.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+//! // An observation with nothing in sight.
+//! let mut obs = Observation::empty();
+//! obs.pose = map.start;
+//! obs.goal = map.goal;
+//! let cmd = planner.plan(&obs);
+//! assert!(cmd.v > 0.0);
 //! ```
 
 use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2, Twist};
+use common::map::EpisodeMap;
 use common::msg::Observation;
 
 pub mod actor;
+pub mod actor_loop;
 pub mod dwa;
-pub mod eval;
 pub mod field;
 pub mod gap;
 pub mod global;
@@ -50,6 +64,18 @@ pub struct EpisodeStart {
     pub map: OccupancyGrid,
     pub start: Pose2,
     pub goal: Point2,
+}
+
+impl EpisodeStart {
+    /// The start of the episode `map` describes, its grid at `resolution`
+    /// metres a cell.
+    pub fn new(map: &EpisodeMap, resolution: f32) -> Self {
+        Self {
+            map: map.occupancy(resolution),
+            start: map.start,
+            goal: map.goal,
+        }
+    }
 }
 
 /// Which process produced a candidate trajectory.
@@ -95,51 +121,116 @@ pub enum PlanError {
     Path(#[from] global::PathError),
 }
 
-/// The planners [`by_name`] builds.
-pub const PLANNERS: [&str; 7] = ["dwa", "teb", "dqn-dwa", "td3-dwa", "td3", "dqn", "gap"];
+/// The planners [`by_name`] builds: the one list of their names (a new
+/// planner is a variant here and an arm in [`by_name`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+pub enum PlannerName {
+    /// The Dynamic Window Approach (paper, Section II.A).
+    Dwa,
+    /// The Timed Elastic Band.
+    Teb,
+    /// The DWA with a double DQN's trajectory among its samples.
+    DqnDwa,
+    /// The DWA with the TD3 policy's trajectory among its samples (the
+    /// paper's method).
+    Td3Dwa,
+    /// The TD3 policy's action, executed.
+    Td3,
+    /// The DQN's action, executed.
+    Dqn,
+    /// A reactive gap follower.
+    Gap,
+}
 
-/// The kind of trained policy planner `name` runs, if it runs one.
-pub fn policy_kind(name: &str) -> Option<common::nets::PolicyKind> {
-    use common::nets::PolicyKind;
-    match name {
-        "td3-dwa" | "td3" => Some(PolicyKind::Td3),
-        "dqn-dwa" | "dqn" => Some(PolicyKind::Dqn),
-        _ => None,
+impl PlannerName {
+    pub const ALL: [Self; 7] = [
+        Self::Dwa,
+        Self::Teb,
+        Self::DqnDwa,
+        Self::Td3Dwa,
+        Self::Td3,
+        Self::Dqn,
+        Self::Gap,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Dwa => "dwa",
+            Self::Teb => "teb",
+            Self::DqnDwa => "dqn-dwa",
+            Self::Td3Dwa => "td3-dwa",
+            Self::Td3 => "td3",
+            Self::Dqn => "dqn",
+            Self::Gap => "gap",
+        }
     }
+
+    /// The planner called `name`; an error lists the known names.
+    pub fn parse(name: &str) -> Result<Self, MakeError> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.as_str() == name)
+            .ok_or_else(|| MakeError::Unknown {
+                name: name.to_string(),
+            })
+    }
+
+    /// The kind of trained policy the planner runs, if it runs one.
+    pub fn policy_kind(self) -> Option<common::nets::PolicyKind> {
+        use common::nets::PolicyKind;
+        match self {
+            Self::Td3Dwa | Self::Td3 => Some(PolicyKind::Td3),
+            Self::DqnDwa | Self::Dqn => Some(PolicyKind::Dqn),
+            Self::Dwa | Self::Teb | Self::Gap => None,
+        }
+    }
+}
+
+impl std::fmt::Display for PlannerName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for PlannerName {
+    type Err = MakeError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
+fn known_planners() -> String {
+    PlannerName::ALL.map(PlannerName::as_str).join(", ")
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MakeError {
-    #[error("unknown planner `{name}` (known: {known})", known = PLANNERS.join(", "))]
+    #[error("unknown planner `{name}` (known: {known})", known = known_planners())]
     Unknown { name: String },
     #[error("planner `{name}` needs a trained policy")]
-    NoPolicy { name: String },
+    NoPolicy { name: PlannerName },
 }
 
-/// Planner `name` (one of [`PLANNERS`]) for `robot` at control period
-/// `dt`; the learned ones run `policy`.
+/// Planner `name` for `robot` at control period `dt`; the learned ones run
+/// `policy`.
 pub fn by_name(
-    name: &str,
+    name: PlannerName,
     robot: &common::config::RobotConfig,
     dt: f32,
     cfg: &common::planner_config::PlannerConfig,
     policy: Option<learned::Policy>,
 ) -> Result<Box<dyn Planner>, MakeError> {
-    let need = |p: Option<learned::Policy>| {
-        p.ok_or_else(|| MakeError::NoPolicy {
-            name: name.to_string(),
-        })
-    };
+    let need = |p: Option<learned::Policy>| p.ok_or(MakeError::NoPolicy { name });
     Ok(match name {
-        "dwa" => Box::new(dwa::Dwa::new(robot, dt, cfg)),
-        "teb" => Box::new(teb::Teb::new(robot, dt, cfg)),
-        "gap" => Box::new(gap::GapFollower::new(robot)),
-        "td3-dwa" | "dqn-dwa" => Box::new(dwa::Dwa::with_policy(robot, dt, cfg, need(policy)?)),
-        "td3" | "dqn" => Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?)),
-        other => {
-            return Err(MakeError::Unknown {
-                name: other.to_string(),
-            });
+        PlannerName::Dwa => Box::new(dwa::Dwa::new(robot, dt, cfg)),
+        PlannerName::Teb => Box::new(teb::Teb::new(robot, dt, cfg)),
+        PlannerName::Gap => Box::new(gap::GapFollower::new(robot)),
+        PlannerName::Td3Dwa | PlannerName::DqnDwa => {
+            Box::new(dwa::Dwa::with_policy(robot, dt, cfg, need(policy)?))
+        }
+        PlannerName::Td3 | PlannerName::Dqn => {
+            Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?))
         }
     })
 }

@@ -28,12 +28,10 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
-use crate::eval::EpisodeResult;
 use crate::{CandidateKind, Deliberation};
 use common::config::ScenarioConfig;
+use common::map::{EpisodeMap, ObstacleShape};
 use common::msg::Observation;
-use sim_proc::scenario::Scenario;
-use sim_proc::world::ObstacleShape;
 
 /// The recording format's version, in [`EpisodeInfo::format`].
 pub const FORMAT: u32 = 1;
@@ -248,21 +246,20 @@ impl StepRecord {
 }
 
 impl EpisodeInfo {
-    /// The static part of an episode of `scenario` under `cfg`, driven by
+    /// The static part of an episode of `map` under `cfg`, driven by
     /// `planner` along `route`, with the geometry of `scan`.
     /// [`EpisodeInfo::source`] is left for the caller to name.
     pub fn new(
         cfg: &ScenarioConfig,
-        scenario: &Scenario,
+        map: &EpisodeMap,
         planner: &str,
         route: Option<&crate::global::Route>,
         scan: &common::msg::Scan,
         seed: u64,
         mode: &str,
     ) -> Self {
-        let obstacles = scenario
-            .map
-            .obstacles()
+        let obstacles = map
+            .obstacles
             .iter()
             .map(|o| {
                 let pose = qp(o.pose);
@@ -293,11 +290,11 @@ impl EpisodeInfo {
             mode: mode.to_string(),
             source: String::new(),
             dt: cfg.episode.dt,
-            room: [scenario.map.width, scenario.map.height],
+            room: [map.width, map.height],
             obstacles,
             robot_radius: cfg.robot.radius,
-            start: qp(scenario.start),
-            goal: Point2::new(q(scenario.goal.x), q(scenario.goal.y)),
+            start: qp(map.start),
+            goal: Point2::new(q(map.goal.x), q(map.goal.y)),
             goal_tolerance: cfg.episode.goal_tolerance,
             scan_angle_min: scan.angle_min,
             scan_angle_increment: scan.angle_increment,
@@ -328,21 +325,6 @@ impl ResultRecord {
             min_clearance_m: q(s.min_clearance_m),
             jerk: q(s.jerk),
             return_: q(s.return_),
-        }
-    }
-
-    pub fn new(r: &EpisodeResult, return_: f32) -> Self {
-        Self {
-            outcome: serde_json::to_value(r.outcome)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default(),
-            steps: r.steps,
-            time_s: q(r.time_s),
-            path_m: q(r.path_m),
-            min_clearance_m: q(r.min_clearance_m),
-            jerk: q(r.jerk),
-            return_: q(return_),
         }
     }
 }
@@ -526,96 +508,4 @@ fn json<T: Serialize>(topic: &str, v: &T) -> Result<Vec<u8>, RecordError> {
         topic: topic.to_string(),
         source,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::dwa::Dwa;
-    use crate::eval::run_episode_recorded;
-    use common::planner_config::PlannerConfig;
-
-    fn recorded(max_steps: u32) -> (EpisodeResult, Recording) {
-        let mut cfg = ScenarioConfig::room_10x15();
-        cfg.episode.max_steps = max_steps;
-        let mut dwa = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
-        let (r, rec) = run_episode_recorded(&cfg, 3, &mut dwa, 0.1, true).unwrap();
-        (r, rec.unwrap())
-    }
-
-    #[test]
-    fn an_episode_reads_back_identical() {
-        let (r, rec) = recorded(40);
-        // Every step, and the final state.
-        assert_eq!(rec.steps.len() as u32, r.steps + 1);
-        assert!(rec.steps.last().unwrap().cmd.is_none());
-        assert_eq!(rec.result.steps, r.steps);
-        assert_eq!(rec.info.planner, "dwa");
-        assert!(!rec.info.route.is_empty() && !rec.info.obstacles.is_empty());
-        assert!(rec.info.rollout_step_s > 0.0);
-        let s = &rec.steps[0];
-        assert_eq!(s.ranges.len(), 360);
-        assert!(
-            s.pedestrians.len() as u32 == ScenarioConfig::room_10x15().pedestrians.count as u32
-        );
-        let chosen = s.chosen.unwrap() as usize;
-        assert!(s.samples.len() > 100 && s.sample_poses > 0);
-        // Mostly an admissible sample is chosen (with a cost); with
-        // nothing admissible, the escape.
-        assert!(
-            rec.steps
-                .iter()
-                .filter_map(|s| Some(s.samples[s.chosen? as usize].2))
-                .filter(Option::is_some)
-                .count()
-                > rec.steps.len() / 2
-        );
-        assert_eq!(
-            s.cmd.map(|c| (c.v, c.w)),
-            Some((s.samples[chosen].0, s.samples[chosen].1))
-        );
-        let bytes = rec.to_mcap().unwrap();
-        assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
-        assert_eq!(Recording::from_mcap(&bytes).unwrap(), rec);
-        // Compact: well under 20 KB a step for 360 beams and the samples.
-        assert!(
-            bytes.len() / rec.steps.len() < 20_000,
-            "{} bytes",
-            bytes.len()
-        );
-    }
-
-    #[test]
-    fn the_learned_trajectory_is_recorded_and_marked() {
-        let mut cfg = ScenarioConfig::room_10x15();
-        cfg.episode.max_steps = 10;
-        let policy = crate::learned::tests::constant_policy([0.5, 0.0]);
-        let mut p = Dwa::with_policy(
-            &cfg.robot,
-            cfg.episode.dt,
-            &PlannerConfig::default(),
-            policy,
-        );
-        let (_, rec) = run_episode_recorded(&cfg, 3, &mut p, 0.1, true).unwrap();
-        let rec = rec.unwrap();
-        assert_eq!(rec.info.planner, "td3-dwa");
-        let s = &rec.steps[1];
-        assert_eq!(s.trajectories.len(), 1);
-        assert_eq!(s.trajectories[0].kind, "learned");
-        assert!(s.trajectories[0].poses.len() > 5);
-        let back = Recording::from_mcap(&rec.to_mcap().unwrap()).unwrap();
-        assert_eq!(back.steps[1].trajectories, s.trajectories);
-    }
-
-    #[test]
-    fn a_damaged_recording_is_an_error() {
-        let (_, rec) = recorded(5);
-        let bytes = rec.to_mcap().unwrap();
-        assert!(Recording::from_mcap(&bytes[..bytes.len() / 2]).is_err());
-        assert!(Recording::from_mcap(b"not mcap at all").is_err());
-        let mut other = rec.clone();
-        other.info.format = 99;
-        let e = Recording::from_mcap(&other.to_mcap().unwrap()).unwrap_err();
-        assert!(e.to_string().contains("format 99"), "{e}");
-    }
 }

@@ -736,7 +736,7 @@ mod tests {
             let mut r = 10.0f32;
             if let Some(q) = post
                 && let Some(t) =
-                    sim_proc::world::ray_circle(o.pose.position(), Point2::new(c, s), q, 0.2, 10.0)
+                    common::map::ray_circle(o.pose.position(), Point2::new(c, s), q, 0.2, 10.0)
             {
                 r = t;
             }

@@ -6,8 +6,13 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::{EpisodeSummary, GRAPH_VERSION, Graph};
+use common::graph::{EpisodeSummary, GRAPH_VERSION, Graph, SlotMode};
+use common::msg::{Command, MapHeader, Observation, WireObstacle};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_proc::env::Mode;
 use sim_proc::slot::{Slot, slot_config};
 use std::time::{Duration, Instant};
@@ -28,8 +33,8 @@ struct Args {
     #[arg(long, default_value_t = 1)]
     slots: usize,
     /// train (training seeds) or eval (evaluation seeds, each run once).
-    #[arg(long, default_value = "train")]
-    mode: String,
+    #[arg(long, value_enum, default_value_t = SlotMode::Train)]
+    mode: SlotMode,
     /// eval: the seeds, e.g. `0..100` or `3,7,1000..1010`, dealt to the
     /// slots in turn (slot i of K runs the i-th, (i+K)-th, ...). Default:
     /// the scenario's evaluation seeds.
@@ -71,6 +76,38 @@ fn summary(slot: usize, m: &sim_proc::env::EpisodeMetrics) -> EpisodeSummary {
     }
 }
 
+type Factory<T, H> = PortFactory<ipc::Service, T, H>;
+type MapPublisher = Publisher<ipc::Service, [WireObstacle], MapHeader>;
+
+/// A slot's ports, and the services they belong to.
+struct Ports {
+    obs: Publisher<ipc::Service, Observation, ()>,
+    map: MapPublisher,
+    cmd: Subscriber<ipc::Service, Command, ()>,
+    /// Kept so the services live as long as their ports.
+    _services: Services,
+}
+
+type Services = (
+    Factory<Observation, ()>,
+    Factory<[WireObstacle], MapHeader>,
+    Factory<Command, ()>,
+);
+
+/// Sends the slot's current map, before its episode's first observation.
+fn send_map(slot: &Slot, publisher: &MapPublisher) -> anyhow::Result<()> {
+    let (header, obstacles) = slot.map_message()?;
+    let mut sample = publisher
+        .loan_slice_uninit(obstacles.len())
+        .map_err(|e| anyhow::anyhow!("map loan: {e:?}"))?;
+    *sample.user_header_mut() = header;
+    sample
+        .write_from_slice(&obstacles)
+        .send()
+        .map_err(|e| anyhow::anyhow!("map send: {e:?}"))?;
+    Ok(())
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&args.slots),
@@ -80,14 +117,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     let cfg = common::config::ScenarioConfig::resolve(&args.scenario)
         .with_context(|| format!("scenario `{}`", args.scenario))?;
-    let eval_seeds = match (args.mode.as_str(), &args.seeds) {
-        ("train", None) => None,
-        ("train", Some(_)) => anyhow::bail!("--seeds: only with --mode eval"),
-        ("eval", None) => Some(cfg.seeds.eval_seeds()),
-        ("eval", Some(spec)) => {
+    let eval_seeds = match (args.mode, &args.seeds) {
+        (SlotMode::Train, None) => None,
+        (SlotMode::Train, Some(_)) => anyhow::bail!("--seeds: only with --mode eval"),
+        (SlotMode::Eval, None) => Some(cfg.seeds.eval_seeds()),
+        (SlotMode::Eval, Some(spec)) => {
             Some(common::config::parse_seeds(spec).map_err(|e| anyhow::anyhow!("--seeds: {e}"))?)
         }
-        (other, _) => anyhow::bail!("--mode {other:?}: expected train or eval"),
     };
     if let Some(seeds) = &eval_seeds {
         anyhow::ensure!(
@@ -120,10 +156,23 @@ fn run(args: Args) -> anyhow::Result<()> {
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
+        let map = graph.map(i)?;
+        let map_publisher = map
+            .publisher_builder()
+            .initial_max_slice_len(cfg.obstacles.count.max(1))
+            .create()
+            .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
+        send_map(&slot, &map_publisher)?;
         publisher
             .send_copy(*slot.observation())
             .map_err(|e| anyhow::anyhow!("slot {i}: {e:?}"))?;
-        slots.push((slot, publisher, subscriber, obs, cmd, None::<Instant>));
+        let ports = Ports {
+            obs: publisher,
+            map: map_publisher,
+            cmd: subscriber,
+            _services: (obs, map, cmd),
+        };
+        slots.push((slot, ports, None::<Instant>));
     }
     eprintln!(
         "sim-proc: run {} serving {} slot(s) of {}",
@@ -134,11 +183,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut idle = 0u32;
     loop {
         let mut progressed = false;
-        for (i, (slot, publisher, subscriber, _, _, last)) in slots.iter_mut().enumerate() {
-            // Delivers the current observation (history 1) to an actor that
-            // has just attached.
-            let _ = publisher.update_connections();
-            while let Some(sample) = subscriber
+        for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
+            // Delivers the current map and observation (history 1) to an
+            // actor that has just attached.
+            let _ = ports.map.update_connections();
+            let _ = ports.obs.update_connections();
+            while let Some(sample) = ports
+                .cmd
                 .receive()
                 .map_err(|e| anyhow::anyhow!("slot {i} receive: {e:?}"))?
             {
@@ -153,14 +204,16 @@ fn run(args: Args) -> anyhow::Result<()> {
                                 let _ = results.send_copy(summary(i, &m));
                             }
                             if let Some(end) = slot.take_terminal() {
-                                let _ = publisher.send_copy(end);
+                                let _ = ports.obs.send_copy(end);
                             }
                             if slot.finished() {
                                 *last = None;
                                 continue;
                             }
+                            send_map(slot, &ports.map)?;
                         }
-                        publisher
+                        ports
+                            .obs
                             .send_copy(*slot.observation())
                             .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
                     }
@@ -170,7 +223,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         // A slot whose actor died or went silent: logged, and its episode
         // restarted for whoever attaches next.
-        for (i, (slot, publisher, _, _, _, last)) in slots.iter_mut().enumerate() {
+        for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
             if last.is_some_and(|t| t.elapsed() >= SILENT) {
                 *last = None;
                 if eval_seeds.is_some() {
@@ -183,7 +236,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                     continue;
                 }
                 slot.restart()?;
-                let _ = publisher.send_copy(*slot.observation());
+                send_map(slot, &ports.map)?;
+                let _ = ports.obs.send_copy(*slot.observation());
                 eprintln!(
                     "sim-proc: slot {i}: no command for {} s; freed, episode restarted",
                     SILENT.as_secs()

@@ -4,6 +4,7 @@
 use common::config::ScenarioConfig;
 use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2};
+use common::map::EpisodeMap;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f32::consts::{PI, TAU};
@@ -102,17 +103,10 @@ impl ScenarioError {
 }
 
 impl Scenario {
-    /// The static map as a map server would give it to a planner: cells
-    /// the walls or an obstacle may touch (centre within half a cell
-    /// diagonal) are occupied. Pedestrians are not in it.
-    pub fn map_grid(&self, resolution: f32) -> OccupancyGrid {
-        occupancy(
-            &self.map,
-            resolution,
-            resolution * std::f32::consts::FRAC_1_SQRT_2,
-        )
+    /// The episode's static map as a planner is given it.
+    pub fn episode_map(&self) -> EpisodeMap {
+        self.map.episode_map(self.start, self.goal)
     }
-
     /// The evaluation scenario for `seed`.
     pub fn eval(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
         let layout_seed = derive_seed(SeedDomain::Eval, seed, 0);
@@ -239,30 +233,8 @@ impl Layout {
 /// The static map rasterised: a cell is occupied when its centre is closer
 /// than `inflate` to a wall or an obstacle.
 pub fn occupancy(map: &StaticMap, resolution: f32, inflate: f32) -> OccupancyGrid {
-    let mut grid = OccupancyGrid::new(map.width, map.height, resolution);
-    for row in 0..grid.rows {
-        for col in 0..grid.cols {
-            if map.wall_distance(grid.center(col, row)) < inflate {
-                let i = grid.index(col, row);
-                grid.occupied[i] = true;
-            }
-        }
-    }
-    for o in map.obstacles() {
-        let (c, r) = (o.center(), o.bound_radius() + inflate);
-        let cell = |v: f32, n: usize| ((v / resolution).floor().max(0.0) as usize).min(n - 1);
-        let lo = (cell(c.x - r, grid.cols), cell(c.y - r, grid.rows));
-        let hi = (cell(c.x + r, grid.cols), cell(c.y + r, grid.rows));
-        for row in lo.1..=hi.1 {
-            for col in lo.0..=hi.0 {
-                let i = grid.index(col, row);
-                if !grid.occupied[i] && o.distance(grid.center(col, row)) < inflate {
-                    grid.occupied[i] = true;
-                }
-            }
-        }
-    }
-    grid
+    map.episode_map(Pose2::default(), Point2::default())
+        .occupancy_inflated(resolution, inflate)
 }
 
 /// Cell centres reachable from `start` that make valid goals.

@@ -3,7 +3,8 @@
 //! `sim-proc`'s binary moves these over iceoryx2.
 
 use common::config::ScenarioConfig;
-use common::msg::{Command, Observation, PROTOCOL_VERSION};
+use common::map::MapError;
+use common::msg::{Command, MapHeader, Observation, PROTOCOL_VERSION, WireObstacle};
 
 use crate::env::{Env, EpisodeMetrics, Mode};
 use crate::scenario::ScenarioError;
@@ -77,6 +78,16 @@ impl Slot {
     /// The observation waiting for a command.
     pub fn observation(&self) -> &Observation {
         &self.obs
+    }
+
+    /// The current episode's static map as the slot sends it, before the
+    /// episode's first observation.
+    pub fn map_message(&self) -> Result<(MapHeader, Vec<WireObstacle>), MapError> {
+        let (mut header, obstacles) = self.env.scenario().episode_map().to_wire()?;
+        header.episode = self.obs.episode;
+        header.eval = self.obs.eval;
+        header.eval_seed = self.obs.eval_seed;
+        Ok((header, obstacles))
     }
 
     /// The final observation of the episode that just ended (its outcome
@@ -165,6 +176,26 @@ mod tests {
         assert_eq!(end.outcome(), Some(common::msg::Outcome::Timeout));
         assert_eq!((s.observation().episode, s.observation().step), (1, 0));
         assert!(s.take_terminal().is_none());
+    }
+
+    #[test]
+    fn the_map_message_is_the_current_episodes_map() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 2;
+        let mut s = Slot::new(cfg, Mode::Eval(vec![4, 9])).unwrap();
+        for seed in [4, 9] {
+            let (h, o) = s.map_message().unwrap();
+            assert!(h.is_for(s.observation()));
+            assert_eq!((h.eval, h.eval_seed), (1, seed));
+            let map = common::map::EpisodeMap::from_wire(&h, &o).unwrap();
+            assert_eq!(map, s.env.scenario().episode_map());
+            assert_eq!(map.obstacles.len(), 20);
+            // Two steps end the episode; the next one has its own map.
+            for _ in 0..2 {
+                let cmd = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+                s.apply(&cmd).unwrap().unwrap();
+            }
+        }
     }
 
     #[test]

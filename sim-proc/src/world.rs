@@ -3,27 +3,14 @@
 //! only the obstacles near the query.
 
 use common::kinematics::{Point2, Pose2};
+use common::map::{EpisodeMap, MapObstacle};
 use parry2d::bounding_volume::Aabb;
 use parry2d::math::{Pose, Vector};
 use parry2d::partitioning::{Bvh, BvhBuildStrategy};
 use parry2d::query::Ray;
 use parry2d::shape::{Segment, SharedShape};
 
-/// An obstacle's geometry in its own frame (centred on the origin).
-#[derive(Debug, Clone, PartialEq)]
-pub enum ObstacleShape {
-    /// A rectangle with these half extents, rotated by the pose's angle.
-    Box {
-        half_extents: Point2,
-    },
-    Circle {
-        radius: f32,
-    },
-    /// A convex polygon, vertices counter-clockwise.
-    Polygon {
-        vertices: Vec<Point2>,
-    },
-}
+pub use common::map::{ObstacleShape, point_segment_distance, ray_circle};
 
 /// A static obstacle placed in the room.
 #[derive(Clone)]
@@ -150,45 +137,6 @@ impl Obstacle {
     }
 }
 
-/// Ray against a disc: the entry distance along the unit `dir`, 0 if
-/// `origin` is inside, `None` if missed or beyond `max`.
-pub fn ray_circle(
-    origin: Point2,
-    dir: Point2,
-    center: Point2,
-    radius: f32,
-    max: f32,
-) -> Option<f32> {
-    let (ox, oy) = (origin.x - center.x, origin.y - center.y);
-    let c = ox * ox + oy * oy - radius * radius;
-    if c <= 0.0 {
-        return Some(0.0);
-    }
-    let b = ox * dir.x + oy * dir.y;
-    if b >= 0.0 {
-        return None; // moving away and outside
-    }
-    let disc = b * b - c;
-    if disc < 0.0 {
-        return None;
-    }
-    let t = -b - disc.sqrt();
-    (t <= max).then_some(t.max(0.0))
-}
-
-/// Distance from `p` to the segment `a`-`b`.
-pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f32 {
-    let (dx, dy) = (b.x - a.x, b.y - a.y);
-    let len2 = dx * dx + dy * dy;
-    let s = if len2 > 0.0 {
-        (((p.x - a.x) * dx + (p.y - a.y) * dy) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let (x, y) = (a.x + s * dx - p.x, a.y + s * dy - p.y);
-    (x * x + y * y).sqrt()
-}
-
 /// The room and its static obstacles.
 #[derive(Debug, Clone)]
 pub struct StaticMap {
@@ -199,6 +147,25 @@ pub struct StaticMap {
 }
 
 impl StaticMap {
+    /// The map as the processes exchange it, with an episode's start and
+    /// goal.
+    pub fn episode_map(&self, start: Pose2, goal: Point2) -> EpisodeMap {
+        EpisodeMap {
+            width: self.width,
+            height: self.height,
+            obstacles: self
+                .obstacles
+                .iter()
+                .map(|o| MapObstacle {
+                    shape: o.shape.clone(),
+                    pose: o.pose,
+                })
+                .collect(),
+            start,
+            goal,
+        }
+    }
+
     pub fn new(width: f32, height: f32, obstacles: Vec<Obstacle>) -> Self {
         let aabbs: Vec<Aabb> = obstacles.iter().map(|o| o.aabb).collect();
         let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);

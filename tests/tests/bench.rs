@@ -209,7 +209,12 @@ fn bench_is_deterministic_by_seed() {
 fn bench_rejects_unknown_planners_and_bad_configs() {
     let o = launch(&["bench", "--planners", "dwa,magic"]);
     assert!(!o.status.success());
-    assert!(text(&o.stderr).contains("unknown planner `magic`"));
+    let e = text(&o.stderr);
+    assert!(
+        e.contains("invalid value 'magic'")
+            && e.contains("dwa, teb, dqn-dwa, td3-dwa, td3, dqn, gap"),
+        "{e}"
+    );
     let dir = scratch("bench-bad");
     let f = dir.join("p.toml");
     std::fs::write(&f, "[dwa]\nn_v = 0\n").unwrap();

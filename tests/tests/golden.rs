@@ -10,7 +10,8 @@
 
 use common::config::ScenarioConfig;
 use common::planner_config::PlannerConfig;
-use planner_proc::eval::evaluate;
+use launch::eval::evaluate;
+use planner_proc::PlannerName;
 use planner_proc::learned::Policy;
 use serde_json::{Value, json};
 use std::path::Path;
@@ -26,8 +27,10 @@ fn measure() -> Value {
         let cfg = ScenarioConfig::preset(room).unwrap();
         let seeds: Vec<u64> = cfg.seeds.eval_seeds().into_iter().take(10).collect();
         let mut planners = serde_json::Map::new();
-        for name in ["dwa", "td3-dwa"] {
-            let policy = (name == "td3-dwa").then(|| Policy::from_file(&weights).unwrap());
+        for name in [PlannerName::Dwa, PlannerName::Td3Dwa] {
+            let policy = name
+                .policy_kind()
+                .map(|_| Policy::from_file(&weights).unwrap());
             let mut planner =
                 planner_proc::by_name(name, &cfg.robot, cfg.episode.dt, &pcfg, policy).unwrap();
             let (_, results) =
@@ -36,7 +39,7 @@ fn measure() -> Value {
                 .iter()
                 .map(|r| json!([serde_json::to_value(r.outcome).unwrap(), r.steps]))
                 .collect();
-            planners.insert(name.into(), Value::Array(rows));
+            planners.insert(name.to_string(), Value::Array(rows));
         }
         out.insert(room.into(), Value::Object(planners));
     }

@@ -11,6 +11,8 @@
 //! ```
 
 use anyhow::Context;
+use common::graph::SlotMode;
+use planner_proc::PlannerName;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -21,13 +23,13 @@ pub struct Args {
     /// Where runs live (the graph's `graph.toml` names its scenario).
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
-    /// dwa, teb, td3-dwa, dqn-dwa, td3, dqn or gap (eval); td3 or dqn (train).
-    #[arg(long, default_value = "td3-dwa")]
-    pub planner: String,
-    /// eval (greedy, reports episodes) or train (explores, sends
-    /// transitions).
-    #[arg(long, default_value = "eval")]
-    pub mode: String,
+    /// Any planner with `--mode eval`; td3 or dqn with `--mode train`.
+    #[arg(long, value_enum, default_value_t = PlannerName::Td3Dwa)]
+    pub planner: PlannerName,
+    /// eval: greedy, reports its episodes; train: explores and sends
+    /// transitions.
+    #[arg(long, value_enum, default_value_t = SlotMode::Eval)]
+    pub mode: SlotMode,
     /// Record every Nth episode of this actor into the run's
     /// `recordings/` folder (`launch view runs/NAME` follows them).
     #[arg(long, value_name = "N")]
@@ -66,7 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // An actor's index is its slot: unique within the graph.
     let actor = slot;
     eprintln!(
-        "attaching an actor ({}, {}) to slot {slot} of run {}",
+        "attaching an actor ({}, {:?}) to slot {slot} of run {}",
         args.planner, args.mode, args.run
     );
     let mut record = Vec::new();
@@ -91,9 +93,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "--actor",
             &actor.to_string(),
             "--planner",
-            &args.planner,
+            args.planner.as_str(),
             "--mode",
-            &args.mode,
+            args.mode.as_str(),
         ])
         .status()
         .with_context(|| format!("starting {}", exe.display()))?;

@@ -14,14 +14,14 @@
 //! compared with DWA on the same seeds by an exact McNemar test, for
 //! collisions and for successes.
 
+use crate::eval::{EpisodeResult, EvalOutcome, Summary, evaluate_recorded, summarize};
 use anyhow::Context;
 use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
-use planner_proc::Planner;
-use planner_proc::eval::{EpisodeResult, EvalOutcome, Summary, evaluate_recorded, summarize};
 use planner_proc::learned::Policy;
 use planner_proc::record::Recording;
+use planner_proc::{Planner, PlannerName};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -92,14 +92,21 @@ pub struct Args {
     /// own domain: no training episode ever uses one.)
     #[arg(long)]
     pub seed_start: Option<u64>,
-    /// Comma-separated planners: dwa, teb, dqn-dwa, td3-dwa, td3 (pure
-    /// TD3: the actor's command executed), dqn (likewise), gap.
+    /// Comma-separated planners (td3 and dqn: the policy's command
+    /// executed; gap: a reactive gap follower).
     #[arg(
         long,
-        default_value = "dwa,teb,dqn-dwa,td3-dwa,td3",
-        value_delimiter = ','
+        value_enum,
+        value_delimiter = ',',
+        default_values_t = [
+            PlannerName::Dwa,
+            PlannerName::Teb,
+            PlannerName::DqnDwa,
+            PlannerName::Td3Dwa,
+            PlannerName::Td3,
+        ]
     )]
-    pub planners: Vec<String>,
+    pub planners: Vec<PlannerName>,
     #[command(flatten)]
     pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
@@ -134,12 +141,12 @@ pub struct Args {
 }
 
 pub fn make(
-    name: &str,
+    name: PlannerName,
     cfg: &ScenarioConfig,
     pcfg: &PlannerConfig,
     weights: &WeightsArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
-    let policy = match planner_proc::policy_kind(name) {
+    let policy = match name.policy_kind() {
         Some(PolicyKind::Td3) => Some(weights.load("td3")?),
         Some(PolicyKind::Dqn) => Some(weights.load("dqn")?),
         None => None,
@@ -173,7 +180,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|n| super::scenario(n))
         .collect::<Result<_, _>>()?;
     // Check every planner name before any work.
-    for p in &args.planners {
+    for &p in &args.planners {
         make(p, &scenarios[0], &pcfg, &args.weights)?;
     }
     let mut summaries: Vec<Summary> = Vec::new();
@@ -195,7 +202,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let seeds = test_seeds(cfg, args.seed_start, args.episodes)?;
         let first = summaries.len();
         let mut results: Vec<Vec<EpisodeResult>> = Vec::new();
-        for name in &args.planners {
+        for &name in &args.planners {
             let mut planner = make(name, cfg, &pcfg, &args.weights)?;
             let mut done = 0;
             let (mut goals, mut hits) = (0, 0);
@@ -219,7 +226,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let _ = std::io::stderr().flush();
             };
             let summary = if args.graph {
-                let weights = planner_proc::policy_kind(name).map(|kind| {
+                let weights = name.policy_kind().map(|kind| {
                     args.weights.file(match kind {
                         PolicyKind::Td3 => "td3",
                         PolicyKind::Dqn => "dqn",
@@ -276,7 +283,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if let Some(d) = dwa {
             for (k, s) in summaries[first..].iter_mut().enumerate() {
                 if k != d {
-                    s.vs_dwa = planner_proc::eval::paired(&results[k], &results[d], "dwa");
+                    s.vs_dwa = crate::eval::paired(&results[k], &results[d], "dwa");
                 }
             }
         }

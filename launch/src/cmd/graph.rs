@@ -5,10 +5,13 @@
 //! Ctrl-C or after `--episodes` episodes the launcher stops them (SIGINT:
 //! the learner writes its final checkpoint and policy) and waits for them.
 
+use crate::eval::EpisodeResult;
 use anyhow::Context;
-use common::graph::{GRAPH_VERSION, Graph};
+use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
-use planner_proc::eval::EpisodeResult;
+use learner_proc::train::Algorithm;
+use planner_proc::PlannerName;
+use planner_proc::actor_loop::EpsilonSchedule;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -21,13 +24,13 @@ pub struct GraphRun<'a> {
     pub dir: &'a Path,
     pub scenario: &'a str,
     pub actors: usize,
-    pub algorithm: &'a str,
+    pub algorithm: Algorithm,
     pub config: Option<&'a Path>,
     pub episodes: u64,
     /// Seconds between the learner's checkpoints (as well as every 1,000
     /// updates; 0: by count only).
     pub checkpoint_secs: u64,
-    pub epsilon: &'a str,
+    pub epsilon: EpsilonSchedule,
     pub window: usize,
     /// Stop this long after the first transitions reached the learner
     /// (benchmarks: a slow start is not measured), if not after
@@ -145,7 +148,9 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         &g.dir.join("graph.toml"),
         format!(
             "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\n",
-            g.scenario, g.algorithm, g.actors
+            g.scenario,
+            g.algorithm.as_str(),
+            g.actors
         )
         .as_bytes(),
     )?;
@@ -169,7 +174,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             s("--run"),
             run.clone(),
             s("--algorithm"),
-            s(g.algorithm),
+            s(g.algorithm.as_str()),
             s("--checkpoint"),
             g.dir.join("learner.bin").display().to_string(),
             s("--checkpoint-every"),
@@ -218,9 +223,9 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                     s("--actors"),
                     g.actors.to_string(),
                     s("--planner"),
-                    s(g.algorithm),
+                    s(g.algorithm.as_str()),
                     s("--epsilon"),
-                    s(g.epsilon),
+                    s(g.epsilon.as_str()),
                     s("--seed"),
                     i.to_string(),
                 ]
@@ -278,7 +283,7 @@ pub struct EvalRun<'a> {
     /// For the children's logs.
     pub dir: &'a Path,
     pub scenario: &'a str,
-    pub planner: &'a str,
+    pub planner: PlannerName,
     pub weights: Option<&'a Path>,
     pub planner_config: Option<&'a Path>,
     pub seeds: &'a [u64],
@@ -329,7 +334,7 @@ pub fn evaluate(
                 s("--slots"),
                 k.to_string(),
                 s("--mode"),
-                s("eval"),
+                s(SlotMode::Eval.as_str()),
                 s("--seeds"),
                 common::config::format_seeds(e.seeds),
             ],
@@ -346,9 +351,9 @@ pub fn evaluate(
                 s("--actor"),
                 i.to_string(),
                 s("--mode"),
-                s("eval"),
+                s(SlotMode::Eval.as_str()),
                 s("--planner"),
-                s(e.planner),
+                s(e.planner.as_str()),
             ];
             if let Some(w) = e.weights {
                 args.extend([s("--weights"), w.display().to_string()]);
@@ -469,7 +474,7 @@ fn watch(
     eprintln!(
         "graph `{}`: sim-proc, learner-proc ({}), {} actor(s); logs in {}",
         g.run,
-        g.algorithm,
+        g.algorithm.as_str(),
         g.actors,
         g.dir.display()
     );
@@ -491,7 +496,7 @@ fn watch(
                 },
             );
             rows.push(super::train::Row {
-                log: learner_proc::train::EpisodeLog {
+                log: crate::trainer::EpisodeLog {
                     episode: first + done,
                     steps: r.steps,
                     return_: r.return_,

@@ -9,7 +9,7 @@
 
 use anyhow::bail;
 use common::planner_config::PlannerConfig;
-use planner_proc::EpisodeStart;
+use planner_proc::{EpisodeStart, PlannerName};
 use sim_proc::env::Env;
 use sim_proc::render::{Trace, draw};
 use std::path::PathBuf;
@@ -37,8 +37,8 @@ pub struct Args {
     #[arg(long, default_value_t = 40.0)]
     pub scale: f32,
     /// The planner that drives the episode (see `launch bench --help`).
-    #[arg(long, default_value = "gap")]
-    pub planner: String,
+    #[arg(long, value_enum, default_value_t = PlannerName::Gap)]
+    pub planner: PlannerName,
     #[command(flatten)]
     pub weights: super::bench::WeightsArgs,
 }
@@ -59,18 +59,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut env = Env::eval(cfg.clone(), args.seed)?;
     let mut trace = Trace::start(&env);
     if !args.no_episode {
-        let mut planner = super::bench::make(
-            &args.planner,
-            &cfg,
-            &PlannerConfig::default(),
-            &args.weights,
-        )?;
-        let s = env.scenario();
-        planner.reset(&EpisodeStart {
-            map: s.map_grid(PlannerConfig::default().path.resolution),
-            start: s.start,
-            goal: s.goal,
-        })?;
+        let mut planner =
+            super::bench::make(args.planner, &cfg, &PlannerConfig::default(), &args.weights)?;
+        planner.reset(&EpisodeStart::new(
+            &env.scenario().episode_map(),
+            PlannerConfig::default().path.resolution,
+        ))?;
         while !env.outcome().is_terminal() {
             let cmd = planner.plan(&env.observation());
             env.step(cmd)?;

@@ -19,8 +19,10 @@
 //!
 //! Every file is written to a temporary file and renamed.
 
+use crate::trainer::{EpisodeLog, Trainer};
 use anyhow::{Context, bail};
-use learner_proc::train::{Algorithm, EpisodeLog, TrainConfig, Trainer};
+use learner_proc::train::{Algorithm, TrainConfig};
+use planner_proc::actor_loop::EpsilonSchedule;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -35,8 +37,8 @@ use super::{scenario, write_atomic};
 pub struct Args {
     /// td3 (for TD3-DWA and TD3) or dqn (for DQN-DWA). Overrides the
     /// config file's `algorithm`.
-    #[arg(long)]
-    pub algorithm: Option<String>,
+    #[arg(long, value_enum)]
+    pub algorithm: Option<Algorithm>,
     /// The training scenario: a preset name or a TOML file. Training draws
     /// from its training seeds only.
     #[arg(long, default_value = "room-10x15")]
@@ -76,10 +78,10 @@ pub struct Args {
     /// (`--episodes` then counts the actors' episodes together).
     #[arg(long)]
     pub actors: Option<usize>,
-    /// The graph's exploration: `paper` (each actor runs the paper's
-    /// schedule) or `apex` (constant 0.4^(1 + 7 i / (N - 1)) for actor i).
-    #[arg(long, default_value = "paper")]
-    pub epsilon: String,
+    /// The graph's exploration: each actor runs the paper's schedule, or
+    /// Ape-X's constant epsilon for actor i.
+    #[arg(long, value_enum, default_value_t = EpsilonSchedule::Paper)]
+    pub epsilon: EpsilonSchedule,
     /// Record every Nth episode (the first, the (N+1)-th, ...; with
     /// --actors, of each actor) into `runs/NAME/recordings/`; `launch view
     /// runs/NAME` shows them, following a running graph.
@@ -107,14 +109,6 @@ impl RunFiles {
     }
 }
 
-fn parse_algorithm(s: &str) -> anyhow::Result<Algorithm> {
-    match s {
-        "td3" => Ok(Algorithm::Td3),
-        "dqn" => Ok(Algorithm::Dqn),
-        other => bail!("--algorithm {other:?}: expected td3 or dqn"),
-    }
-}
-
 fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
     let cfg: TrainConfig = common::config::read_toml(path).context("training config")?;
     cfg.validate()
@@ -128,7 +122,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--checkpoint-every must be at least 1"
     );
     anyhow::ensure!(args.window > 0, "--window must be at least 1");
-    let algorithm = args.algorithm.as_deref().map(parse_algorithm).transpose()?;
+    let algorithm = args.algorithm;
     let mut cfg = match &args.config {
         Some(p) => load_config(p)?,
         None => TrainConfig::default(),
@@ -146,11 +140,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         dir: args.runs.join(&name),
     };
     if let Some(actors) = args.actors {
-        anyhow::ensure!(
-            matches!(args.epsilon.as_str(), "paper" | "apex"),
-            "--epsilon {:?}: expected paper or apex",
-            args.epsilon
-        );
         super::scenario(&args.scenario)?;
         // As in one process: an earlier graph run continues only with
         // --resume (the learner from learner.bin, the log after its rows).
@@ -171,11 +160,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir: &files.dir,
             scenario: &args.scenario,
             actors,
-            algorithm: cfg.algorithm.as_str(),
+            algorithm: cfg.algorithm,
             config: args.config.as_deref(),
             episodes: args.episodes.unwrap_or(cfg.episodes),
             checkpoint_secs: args.checkpoint_secs,
-            epsilon: &args.epsilon,
+            epsilon: args.epsilon,
             window: args.window,
             duration: None,
             quiet: false,

@@ -6,10 +6,10 @@ use common::msg::Outcome;
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::record::{EpisodeInfo, PedestrianRecord, Recording, ResultRecord, StepRecord, q};
-use crate::{Deliberation, EpisodeStart, PlanError, Planner};
 use common::kinematics::Twist;
 use common::msg::Observation;
+use planner_proc::record::{EpisodeInfo, PedestrianRecord, Recording, ResultRecord, StepRecord, q};
+use planner_proc::{Deliberation, EpisodeStart, PlanError, Planner};
 use sim_proc::env::{Env, EpisodeMetrics};
 use sim_proc::scenario::ScenarioError;
 
@@ -178,12 +178,8 @@ pub fn run_episode_recorded(
     record: bool,
 ) -> Result<(EpisodeResult, Option<Recording>), EvalError> {
     let mut env = Env::eval(cfg.clone(), seed)?;
-    let s = env.scenario();
-    let start = EpisodeStart {
-        map: s.map_grid(map_resolution),
-        start: s.start,
-        goal: s.goal,
-    };
+    let map = env.scenario().episode_map();
+    let start = EpisodeStart::new(&map, map_resolution);
     let mut result = EpisodeResult::no_path(seed, env.metrics().start_clearance_m);
     let reset = planner.reset(&start);
     let obs = env.observation();
@@ -192,7 +188,7 @@ pub fn run_episode_recorded(
             source: "bench".into(),
             ..EpisodeInfo::new(
                 cfg,
-                env.scenario(),
+                &map,
                 planner.name(),
                 planner.route(),
                 &obs.scan,
@@ -201,7 +197,7 @@ pub fn run_episode_recorded(
             )
         },
         steps: Vec::new(),
-        result: ResultRecord::new(&result, 0.0),
+        result: result_record(&result, 0.0),
     });
     match reset {
         Ok(()) => {}
@@ -253,9 +249,26 @@ pub fn run_episode_recorded(
         let obs = env.observation();
         rec.steps
             .push(step_record(&env, &obs, &Deliberation::default(), 0.0));
-        rec.result = ResultRecord::new(&result, env.metrics().return_);
+        rec.result = result_record(&result, env.metrics().return_);
     }
     Ok((result, recording))
+}
+
+/// The result a recording carries, from the harness's result and the
+/// episode's return.
+pub fn result_record(r: &EpisodeResult, return_: f32) -> ResultRecord {
+    ResultRecord {
+        outcome: serde_json::to_value(r.outcome)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        steps: r.steps,
+        time_s: q(r.time_s),
+        path_m: q(r.path_m),
+        min_clearance_m: q(r.min_clearance_m),
+        jerk: q(r.jerk),
+        return_: q(return_),
+    }
 }
 
 /// A step of the recording: the robot as observed, every pedestrian (and
@@ -495,7 +508,11 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gap::GapFollower;
+    use common::planner_config::PlannerConfig;
+    use planner_proc::dwa::Dwa;
+    use planner_proc::gap::GapFollower;
+    use planner_proc::record::Recording;
+    use sim_proc::env::Env;
 
     #[test]
     fn same_seeds_same_results() {
@@ -593,5 +610,117 @@ mod tests {
         // 400 samples, 4 of them 5 ms: the 99th percentile is the 396th.
         assert_eq!(s.plan_ms_p99, 1.0);
         assert!((s.plan_ms_mean - 1.04).abs() < 1e-4);
+    }
+
+    // Recordings: written and read back.
+
+    fn recorded(max_steps: u32) -> (EpisodeResult, Recording) {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = max_steps;
+        let mut dwa = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
+        let (r, rec) = run_episode_recorded(&cfg, 3, &mut dwa, 0.1, true).unwrap();
+        (r, rec.unwrap())
+    }
+
+    #[test]
+    fn an_episode_reads_back_identical() {
+        let (r, rec) = recorded(40);
+        // Every step, and the final state.
+        assert_eq!(rec.steps.len() as u32, r.steps + 1);
+        assert!(rec.steps.last().unwrap().cmd.is_none());
+        assert_eq!(rec.result.steps, r.steps);
+        assert_eq!(rec.info.planner, "dwa");
+        assert!(!rec.info.route.is_empty() && !rec.info.obstacles.is_empty());
+        assert!(rec.info.rollout_step_s > 0.0);
+        let s = &rec.steps[0];
+        assert_eq!(s.ranges.len(), 360);
+        assert!(
+            s.pedestrians.len() as u32 == ScenarioConfig::room_10x15().pedestrians.count as u32
+        );
+        let chosen = s.chosen.unwrap() as usize;
+        assert!(s.samples.len() > 100 && s.sample_poses > 0);
+        // Mostly an admissible sample is chosen (with a cost); with
+        // nothing admissible, the escape.
+        assert!(
+            rec.steps
+                .iter()
+                .filter_map(|s| Some(s.samples[s.chosen? as usize].2))
+                .filter(Option::is_some)
+                .count()
+                > rec.steps.len() / 2
+        );
+        assert_eq!(
+            s.cmd.map(|c| (c.v, c.w)),
+            Some((s.samples[chosen].0, s.samples[chosen].1))
+        );
+        let bytes = rec.to_mcap().unwrap();
+        assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
+        assert_eq!(Recording::from_mcap(&bytes).unwrap(), rec);
+        // Compact: well under 20 KB a step for 360 beams and the samples.
+        assert!(
+            bytes.len() / rec.steps.len() < 20_000,
+            "{} bytes",
+            bytes.len()
+        );
+    }
+
+    #[test]
+    fn the_learned_trajectory_is_recorded_and_marked() {
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = 10;
+        let policy = planner_proc::learned::Policy::constant([0.5, 0.0]);
+        let mut p = Dwa::with_policy(
+            &cfg.robot,
+            cfg.episode.dt,
+            &PlannerConfig::default(),
+            policy,
+        );
+        let (_, rec) = run_episode_recorded(&cfg, 3, &mut p, 0.1, true).unwrap();
+        let rec = rec.unwrap();
+        assert_eq!(rec.info.planner, "td3-dwa");
+        let s = &rec.steps[1];
+        assert_eq!(s.trajectories.len(), 1);
+        assert_eq!(s.trajectories[0].kind, "learned");
+        assert!(s.trajectories[0].poses.len() > 5);
+        let back = Recording::from_mcap(&rec.to_mcap().unwrap()).unwrap();
+        assert_eq!(back.steps[1].trajectories, s.trajectories);
+    }
+
+    #[test]
+    fn a_damaged_recording_is_an_error() {
+        let (_, rec) = recorded(5);
+        let bytes = rec.to_mcap().unwrap();
+        assert!(Recording::from_mcap(&bytes[..bytes.len() / 2]).is_err());
+        assert!(Recording::from_mcap(b"not mcap at all").is_err());
+        let mut other = rec.clone();
+        other.info.format = 99;
+        let e = Recording::from_mcap(&other.to_mcap().unwrap()).unwrap_err();
+        assert!(e.to_string().contains("format 99"), "{e}");
+    }
+
+    // The gap follower among static obstacles.
+    #[test]
+    fn reaches_most_goals_among_static_obstacles() {
+        // Not a good planner, but a working one: among static obstacles it
+        // reaches most goals.
+        let mut cfg = ScenarioConfig::room_10x15();
+        cfg.pedestrians.count = 0;
+        let mut planner = GapFollower::new(&cfg.robot);
+        let mut goals = 0;
+        for seed in 0..20 {
+            let mut env = Env::eval(cfg.clone(), seed).unwrap();
+            while !env.outcome().is_terminal() {
+                let cmd = planner.plan(&env.observation());
+                env.step(cmd).unwrap();
+            }
+            assert_ne!(
+                env.outcome(),
+                Outcome::Collision,
+                "seed {seed}: {:?}",
+                env.metrics()
+            );
+            goals += (env.outcome() == Outcome::Goal) as u32;
+        }
+        assert!(goals >= 12, "{goals}/20");
     }
 }

@@ -1,0 +1,580 @@
+//! Training in one process, TD3 or DQN: the simulator, the global path,
+//! the encoding, exploration, the replay memory and the updates, episode
+//! after episode. The process graph runs the same pieces split across
+//! processes (`sim-proc`, `planner-proc`, `learner-proc`).
+//!
+//! Per step: encode the observation (the scan's points, the carrot on the
+//! global path, the velocity); act (with probability epsilon a uniform
+//! random action, else the policy's: TD3's actor plus Gaussian noise, the
+//! DQN's greedy grid point), map the action onto the dynamic window, step;
+//! store the transition (a timeout is not a terminal state for the
+//! bootstrap); once the memory holds `warmup` transitions, one update every
+//! `update_every` steps on a prioritized batch. Per episode epsilon decays
+//! by `epsilon_decay` down to `epsilon_min` (the paper's schedule: 1.0,
+//! 0.992, 0.05).
+//!
+//! Exploration draws from a generator seeded by (seed, episode), so a run
+//! resumed from a [`Trainer::checkpoint`] explores as the uninterrupted run
+//! would have. The checkpoint holds the networks, the optimiser state, the
+//! counters and the resolved configuration, not the replay memory (up to
+//! hundreds of MB): a resumed run refills it through `warmup` first.
+
+use common::config::ScenarioConfig;
+use common::encoding::action_to_twist;
+use common::kinematics::Twist;
+use common::msg::{Observation, Outcome};
+use common::nets::WeightsError;
+use common::planner_config::PathConfig;
+use learner_proc::replay::PrioritizedReplay;
+use learner_proc::train::{Agent, Algorithm, TrainConfig, TrainError, Transition, learn};
+use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
+use planner_proc::global::Route;
+use planner_proc::record::{EpisodeInfo, Recording, q};
+use planner_proc::{Deliberation, EpisodeStart};
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+use sim_proc::env::{Env, Mode};
+use sim_proc::scenario::ScenarioError;
+
+use crate::eval::{EpisodeResult, result_record, step_record};
+
+/// A line of the training log.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeLog {
+    pub episode: u64,
+    pub steps: u32,
+    pub return_: f32,
+    pub outcome: Outcome,
+    pub epsilon: f32,
+    /// Mean losses over the episode's updates (NaN without updates).
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+    pub updates: u64,
+}
+
+/// What stops the one-process trainer.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    #[error(transparent)]
+    Learner(#[from] TrainError),
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("training episode {episode}: no global path ({source})")]
+    NoPath {
+        episode: u64,
+        source: planner_proc::global::PathError,
+    },
+    #[error("training episode {episode}: {source}")]
+    Step {
+        episode: u64,
+        source: sim_proc::env::StepError,
+    },
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+}
+
+/// The header of a checkpoint file (see [`common::container`]): the
+/// counters and the resolved configuration.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointHeader {
+    algorithm: Algorithm,
+    episodes_done: u64,
+    epsilon: f32,
+    updates: u64,
+    train: TrainConfig,
+    scenario: ScenarioConfig,
+}
+
+/// The trainer: an environment in training mode, the agent and its memory.
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub env: Env,
+    pub agent: Agent,
+    pub memory: PrioritizedReplay<Transition>,
+    pub epsilon: f32,
+    rng: StdRng,
+    route: Route,
+    episodes_done: u64,
+    steps: u64,
+}
+
+impl Trainer {
+    pub fn new(scenario: ScenarioConfig, cfg: TrainConfig) -> Result<Self, TrainerError> {
+        Self::starting_at(scenario, cfg, 0)
+    }
+
+    fn starting_at(
+        scenario: ScenarioConfig,
+        cfg: TrainConfig,
+        episode: u64,
+    ) -> Result<Self, TrainerError> {
+        cfg.validate()?;
+        let env = Env::starting_at(scenario, Mode::Train, episode)?;
+        let route = episode_route(&env, &cfg.path, episode)?;
+        let epsilon = epsilon_schedule(
+            cfg.epsilon_start,
+            cfg.epsilon_decay,
+            cfg.epsilon_min,
+            episode,
+        );
+        Ok(Self {
+            agent: Agent::new(&cfg),
+            memory: PrioritizedReplay::new(cfg.capacity, cfg.alpha),
+            epsilon,
+            rng: episode_rng(cfg.seed, episode),
+            route,
+            episodes_done: episode,
+            steps: 0,
+            env,
+            cfg,
+        })
+    }
+
+    /// Training episodes finished so far.
+    pub fn episodes_done(&self) -> u64 {
+        self.episodes_done
+    }
+
+    /// Everything needed to resume: a checkpoint file's bytes.
+    pub fn checkpoint(&self) -> Result<Vec<u8>, TrainerError> {
+        let header = CheckpointHeader {
+            algorithm: self.cfg.algorithm,
+            episodes_done: self.episodes_done,
+            epsilon: self.epsilon,
+            updates: self.agent.updates(),
+            train: self.cfg.clone(),
+            scenario: self.env.config().clone(),
+        };
+        Ok(self.agent.to_container("checkpoint", &header)?)
+    }
+
+    /// A trainer that continues the run `bytes` was checkpointed from,
+    /// with its configuration, at its next episode.
+    pub fn resume(bytes: &[u8]) -> Result<Self, TrainerError> {
+        let (h, sections): (CheckpointHeader, _) = common::container::read("checkpoint", bytes)
+            .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        if h.algorithm != h.train.algorithm {
+            return Err(TrainError::Checkpoint(format!(
+                "header says {} but its config says {}",
+                h.algorithm.as_str(),
+                h.train.algorithm.as_str()
+            ))
+            .into());
+        }
+        h.scenario
+            .validate()
+            .map_err(|e| TrainError::Checkpoint(format!("scenario: {e}")))?;
+        let mut t = Self::starting_at(h.scenario, h.train, h.episodes_done)?;
+        t.agent
+            .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
+        t.epsilon = h.epsilon;
+        Ok(t)
+    }
+
+    /// The encoded state of `obs`.
+    pub fn state(&self, obs: &Observation, route: &Route) -> Vec<f32> {
+        encode_observation(
+            &self.cfg.encoding,
+            &self.env.config().robot.limits(),
+            obs,
+            route,
+        )
+    }
+
+    /// The action for `state`: random with probability epsilon, else the
+    /// policy's with its exploration.
+    fn explore(&mut self, state: &[f32]) -> [f32; 2] {
+        let explorer = Explorer {
+            epsilon: self.epsilon,
+            action_noise: self.cfg.action_noise,
+            discrete: match &self.agent {
+                Agent::Td3(_) => None,
+                Agent::Dqn(d) => Some(d.cfg.actions),
+            },
+        };
+        let agent = &self.agent;
+        explorer.act(&mut self.rng, || agent.greedy(state))
+    }
+
+    /// Runs one training episode and starts the next.
+    pub fn episode(&mut self) -> Result<EpisodeLog, TrainerError> {
+        self.episode_recorded(false).map(|(log, _)| log)
+    }
+
+    /// [`Trainer::episode`], and with `record` the episode's recording
+    /// (every pedestrian; no candidates: the policy acts alone).
+    pub fn episode_recorded(
+        &mut self,
+        record: bool,
+    ) -> Result<(EpisodeLog, Option<Recording>), TrainerError> {
+        let episode = self.env.episode();
+        self.rng = episode_rng(self.cfg.seed, episode);
+        let limits = self.env.config().robot.limits();
+        let dt = self.env.config().episode.dt;
+        let mut obs = self.env.observation();
+        let mut state = self.state(&obs, &self.route);
+        let (mut ret, mut closs, mut aloss, mut n_c, mut n_a) =
+            (0.0f32, 0.0f32, 0.0f32, 0u32, 0u32);
+        let updates_before = self.agent.updates();
+        let (n, gamma) = (self.cfg.n_step as usize, self.cfg.gamma());
+        let mut nstep = NStep::default();
+        let none = Deliberation::default();
+        let mut recording = record.then(|| Recording {
+            info: EpisodeInfo {
+                source: "launch train".into(),
+                ..EpisodeInfo::new(
+                    self.env.config(),
+                    &self.env.scenario().episode_map(),
+                    self.cfg.algorithm.as_str(),
+                    Some(&self.route),
+                    &obs.scan,
+                    episode,
+                    "train",
+                )
+            },
+            steps: Vec::new(),
+            result: result_record(&EpisodeResult::no_path(episode, 0.0), 0.0),
+        });
+        loop {
+            let action = self.explore(&state);
+            let window = limits.window(obs.velocity, dt);
+            let twist: Twist = action_to_twist(action, &window);
+            let mut step = recording
+                .as_ref()
+                .map(|_| step_record(&self.env, &obs, &none, 0.0));
+            let out = self
+                .env
+                .step(twist)
+                .map_err(|source| TrainerError::Step { episode, source })?;
+            if let (Some(rec), Some(mut s)) = (recording.as_mut(), step.take()) {
+                s.cmd = Some(Twist::new(q(twist.v), q(twist.w)));
+                s.reward = q(out.reward);
+                rec.steps.push(s);
+            }
+            obs = self.env.observation();
+            let next = self.state(&obs, &self.route);
+            ret += out.reward;
+            let end = out
+                .outcome
+                .is_terminal()
+                .then_some(matches!(out.outcome, Outcome::Goal | Outcome::Collision));
+            let memory = &mut self.memory;
+            nstep.push(
+                (
+                    std::mem::replace(&mut state, next.clone()),
+                    action,
+                    out.reward,
+                ),
+                &next,
+                n,
+                gamma,
+                end,
+                |t| memory.push(t, None),
+            );
+            self.steps += 1;
+            if self.memory.len() >= self.cfg.warmup.max(self.cfg.batch)
+                && self.steps.is_multiple_of(self.cfg.update_every as u64)
+            {
+                let (c, a) = self.update();
+                closs += c;
+                n_c += 1;
+                if let Some(a) = a {
+                    aloss += a;
+                    n_a += 1;
+                }
+            }
+            if out.outcome.is_terminal() {
+                break;
+            }
+        }
+        let m = *self.env.metrics();
+        if let Some(rec) = recording.as_mut() {
+            let obs = self.env.observation();
+            rec.steps.push(step_record(&self.env, &obs, &none, 0.0));
+            let result = EpisodeResult::driven(episode, &m, Vec::new());
+            rec.result = result_record(&result, m.return_);
+        }
+        let log = EpisodeLog {
+            episode,
+            steps: m.steps,
+            return_: ret,
+            outcome: m.outcome,
+            epsilon: self.epsilon,
+            critic_loss: if n_c > 0 {
+                closs / n_c as f32
+            } else {
+                f32::NAN
+            },
+            actor_loss: if n_a > 0 {
+                aloss / n_a as f32
+            } else {
+                f32::NAN
+            },
+            updates: self.agent.updates() - updates_before,
+        };
+        self.epsilon = (self.epsilon * self.cfg.epsilon_decay).max(self.cfg.epsilon_min);
+        self.episodes_done += 1;
+        self.env.reset()?;
+        self.route = episode_route(&self.env, &self.cfg.path, self.env.episode())?;
+        Ok((log, recording))
+    }
+
+    /// One update on a prioritized batch.
+    fn update(&mut self) -> (f32, Option<f32>) {
+        learn(&self.cfg, &mut self.agent, &mut self.memory, &mut self.rng)
+    }
+
+    /// Greedy (no exploration) success rate of the current policy, acting
+    /// directly, on `seeds` of the scenario's evaluation domain.
+    pub fn evaluate(&self, seeds: &[u64]) -> Result<f32, TrainerError> {
+        let cfg = self.env.config().clone();
+        let limits = cfg.robot.limits();
+        let mut goals = 0;
+        for &seed in seeds {
+            let mut env = Env::eval(cfg.clone(), seed)?;
+            let route = episode_route(&env, &self.cfg.path, seed)?;
+            while !env.outcome().is_terminal() {
+                let obs = env.observation();
+                let a = self.agent.greedy(&self.state(&obs, &route));
+                let twist = action_to_twist(a, &limits.window(obs.velocity, cfg.episode.dt));
+                env.step(twist).map_err(|source| TrainerError::Step {
+                    episode: seed,
+                    source,
+                })?;
+            }
+            goals += (env.outcome() == Outcome::Goal) as usize;
+        }
+        Ok(goals as f32 / seeds.len().max(1) as f32)
+    }
+}
+
+fn episode_route(env: &Env, cfg: &PathConfig, episode: u64) -> Result<Route, TrainerError> {
+    let start = EpisodeStart::new(&env.scenario().episode_map(), cfg.resolution);
+    Route::for_episode(&start, env.config().robot.radius, cfg)
+        .map_err(|source| TrainerError::NoPath { episode, source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An empty 6 x 6 m room, goals 2-4 m away.
+    fn empty_room() -> ScenarioConfig {
+        let mut c = ScenarioConfig::room_10x15();
+        c.name = "empty".into();
+        c.room.width = 6.0;
+        c.room.height = 6.0;
+        c.obstacles.count = 0;
+        c.obstacles.size_max = 1.0;
+        c.pedestrians.count = 0;
+        c.episode.min_start_goal_distance = 2.0;
+        c.episode.max_steps = 100;
+        c
+    }
+
+    fn small() -> TrainConfig {
+        let mut t = TrainConfig {
+            epsilon_decay: 0.95,
+            warmup: 500,
+            batch: 64,
+            capacity: 50_000,
+            beta_steps: 20_000,
+            ..TrainConfig::default()
+        };
+        t.td3.hidden = 64;
+        t.td3.actor_lr = 1e-3;
+        t.td3.critic_lr = 1e-3;
+        // The whole 6 m room in view: with the default 3 m the far walls
+        // read as nothing, and seed 0 needed 400 episodes instead of 75.
+        t.encoding.scan_range = 10.0;
+        t
+    }
+
+    #[test]
+    fn episodes_log_and_fill_the_memory() {
+        let mut t = Trainer::new(
+            empty_room(),
+            TrainConfig {
+                warmup: 50,
+                batch: 16,
+                ..small()
+            },
+        )
+        .unwrap();
+        let a = t.episode().unwrap();
+        let b = t.episode().unwrap();
+        assert_eq!((a.episode, b.episode), (0, 1));
+        assert!(a.steps > 0 && a.steps <= 100);
+        assert_eq!(t.memory.len() as u32, a.steps + b.steps);
+        assert!((b.epsilon - 0.95).abs() < 1e-6);
+        assert!(b.updates > 0 && b.critic_loss.is_finite());
+    }
+
+    #[test]
+    fn bad_settings_are_errors_naming_the_field() {
+        for (cfg, field) in [
+            (
+                TrainConfig {
+                    batch: 0,
+                    ..small()
+                },
+                "batch",
+            ),
+            (
+                TrainConfig {
+                    alpha: f64::NAN,
+                    ..small()
+                },
+                "alpha",
+            ),
+            (
+                TrainConfig {
+                    capacity: 1 << 40,
+                    ..small()
+                },
+                "capacity",
+            ),
+            (
+                TrainConfig {
+                    action_noise: f32::NAN,
+                    ..small()
+                },
+                "action_noise",
+            ),
+        ] {
+            let e = Trainer::new(empty_room(), cfg)
+                .err()
+                .expect("an error")
+                .to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let mut c = small();
+        c.td3.noise_clip = -1.0;
+        assert!(
+            Trainer::new(empty_room(), c)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("td3.noise_clip")
+        );
+        let mut c = small();
+        c.encoding.sectors = 0;
+        assert!(
+            Trainer::new(empty_room(), c)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("encoding.sectors")
+        );
+    }
+
+    #[test]
+    fn a_resumed_run_continues_where_the_checkpoint_was_taken() {
+        let mut a = Trainer::new(
+            empty_room(),
+            TrainConfig {
+                warmup: 60,
+                batch: 16,
+                ..small()
+            },
+        )
+        .unwrap();
+        for _ in 0..3 {
+            a.episode().unwrap();
+        }
+        assert!(a.agent.updates() > 0);
+        let bytes = a.checkpoint().unwrap();
+        let mut b = Trainer::resume(&bytes).unwrap();
+        assert_eq!(b.episodes_done(), 3);
+        assert_eq!(b.env.episode(), 3);
+        assert_eq!(b.epsilon.to_bits(), a.epsilon.to_bits());
+        assert_eq!(b.agent.updates(), a.agent.updates());
+        assert_eq!(b.cfg, a.cfg);
+        let obs = a.env.observation();
+        let s = a.state(&obs, &a.route);
+        assert_eq!(a.agent.greedy(&s), b.agent.greedy(&s));
+        assert_eq!(b.env.scenario().start, a.env.scenario().start);
+        // Without updates in between (the resumed memory is empty and
+        // refills first), the next episode is the same step for step.
+        b.cfg.warmup = usize::MAX;
+        a.cfg.warmup = usize::MAX;
+        let (la, lb) = (a.episode().unwrap(), b.episode().unwrap());
+        assert_eq!(
+            (la.steps, la.return_.to_bits(), la.outcome, la.updates),
+            (lb.steps, lb.return_.to_bits(), lb.outcome, lb.updates)
+        );
+        assert_eq!(a.env.robot().pose, b.env.robot().pose);
+        // Damage is an error, not a panic.
+        for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
+            assert!(Trainer::resume(&bytes[..cut]).is_err());
+        }
+    }
+
+    #[test]
+    fn a_dqn_run_checkpoints_and_resumes() {
+        let cfg = TrainConfig {
+            algorithm: Algorithm::Dqn,
+            warmup: 60,
+            batch: 16,
+            ..small()
+        };
+        let mut a = Trainer::new(empty_room(), cfg).unwrap();
+        for _ in 0..2 {
+            a.episode().unwrap();
+        }
+        let b = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
+        let obs = a.env.observation();
+        let s = a.state(&obs, &a.route);
+        let act = b.agent.greedy(&s);
+        assert_eq!(a.agent.greedy(&s), act);
+        // A DQN acts on its grid.
+        let grid = common::encoding::ActionGrid::default();
+        assert_eq!(grid.action(grid.index(act)), act);
+        assert!(matches!(b.agent, Agent::Dqn(_)));
+    }
+
+    /// Trains on the empty room for at most `budget` episodes, evaluating
+    /// greedily on 20 seeds every 25; asserts success goes from below 0.3
+    /// to above 0.9.
+    fn learns_the_empty_room(cfg: TrainConfig, budget: usize) {
+        let mut t = Trainer::new(empty_room(), cfg).unwrap();
+        let seeds: Vec<u64> = (0..20).collect();
+        let before = t.evaluate(&seeds).unwrap();
+        let mut best = 0.0f32;
+        for k in 0..budget {
+            t.episode().unwrap();
+            if k % 25 == 24 {
+                best = best.max(t.evaluate(&seeds).unwrap());
+                if best > 0.9 {
+                    break;
+                }
+            }
+        }
+        assert!(before < 0.3, "untrained success {before}");
+        assert!(
+            best > 0.9,
+            "success {best} after {} episodes",
+            t.episodes_done()
+        );
+    }
+
+    /// TD3 learns to drive to a goal in an empty room: from near 0 to
+    /// above 0.9 greedy success within a fixed budget (fixed seeds). Here
+    /// it passed 0.9 after 325 episodes; the budget is about twice that,
+    /// because any change to the floats (a reordered sum in the simulator,
+    /// a matrix kernel chosen for another CPU) sends the run another way.
+    #[test]
+    fn learns_to_reach_goals_in_an_empty_room() {
+        learns_the_empty_room(small(), 600);
+    }
+
+    /// So does the DQN, acting on the 5 x 7 grid of the window.
+    #[test]
+    fn dqn_learns_to_reach_goals_in_an_empty_room() {
+        let mut cfg = small();
+        cfg.algorithm = Algorithm::Dqn;
+        cfg.dqn.hidden = 64;
+        learns_the_empty_room(cfg, 400);
+    }
+}

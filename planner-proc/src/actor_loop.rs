@@ -1,0 +1,661 @@
+//! One actor of the process graph as a handler per message, free of IPC:
+//! the `planner-proc` binary receives the messages and sends what the
+//! handlers return, and a test drives the same code with hand-made ones.
+//!
+//! - [`Actor::on_weights`]: the learner's latest policy.
+//! - [`Actor::on_map`]: the static map of the slot's next episode, which
+//!   the simulator sends before the episode's first observation.
+//! - [`Actor::on_observation`]: the next command ([`Step::Command`]); at an
+//!   episode's end its report, planning times and recording
+//!   ([`Step::Ended`]); [`Step::Wait`] until the first weights or the
+//!   episode's map arrive.
+//! - [`Actor::take_batch`]: n-step transitions for the learner, a full
+//!   batch at a time, with their priorities.
+//!
+//! Train and eval mode share it: in train mode the policy acts with
+//! exploration and its transitions are kept; in eval mode any planner acts
+//! greedily and its planning times are kept.
+
+use common::config::ScenarioConfig;
+use common::encoding::action_to_twist;
+use common::graph::{
+    EpisodeReport, GRAPH_VERSION, PlanHeader, SlotMode, Transition, TransitionHeader,
+};
+use common::kinematics::{Twist, VelocityLimits};
+use common::map::{EpisodeMap, MapError};
+use common::msg::{Command, MapHeader, Observation, Outcome, PROTOCOL_VERSION, WireObstacle};
+use common::nets::PolicyKind;
+use common::planner_config::PlannerConfig;
+use rand::rngs::StdRng;
+use std::time::Instant;
+
+use crate::actor::{
+    Explorer, NStep, apex_epsilon, encode_observation, episode_rng, epsilon_schedule,
+};
+use crate::global::Route;
+use crate::learned::Policy;
+use crate::record::{EpisodeInfo, Recorder};
+use crate::{Deliberation, EpisodeStart, MakeError, Planner, PlannerName};
+
+/// Training exploration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EpsilonSchedule {
+    /// The paper's: 1.0 x 0.992 per episode of this actor, floor 0.05.
+    Paper,
+    /// Ape-X's constant 0.4^(1 + 7 i / (N - 1)) for actor i of N.
+    Apex,
+}
+
+impl EpsilonSchedule {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Apex => "apex",
+        }
+    }
+}
+
+/// An actor's settings (the binary's command line).
+#[derive(Debug, Clone)]
+pub struct ActorSettings {
+    /// This actor's index and the number of actors.
+    pub actor: usize,
+    pub actors: usize,
+    pub slot: usize,
+    pub mode: SlotMode,
+    pub planner: PlannerName,
+    /// The scenario the simulator serves: the robot, the control period
+    /// and the episode length (the maps come from the simulator).
+    pub scenario: ScenarioConfig,
+    pub planner_config: PlannerConfig,
+    pub epsilon: EpsilonSchedule,
+    /// Transitions per batch to the learner.
+    pub batch: usize,
+    pub n_step: usize,
+    pub gamma: f32,
+    /// Gaussian noise on a continuous policy's action (window coordinates).
+    pub action_noise: f32,
+    pub seed: u64,
+    /// Record every Nth episode of this actor (the first, the (N+1)-th...).
+    pub record_every: Option<u64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error("--mode train drives the policy itself: --planner td3 or dqn, not {0}")]
+    TrainsNoPolicy(PlannerName),
+    #[error("{what} {value}: must lie in {range}")]
+    Setting {
+        what: &'static str,
+        value: String,
+        range: String,
+    },
+    #[error(transparent)]
+    Make(#[from] MakeError),
+}
+
+/// What an observation asks of the actor's process.
+#[derive(Debug)]
+pub enum Step {
+    /// Nothing yet: keep the observation and offer it again after the next
+    /// weights or map arrive.
+    Wait,
+    /// Nothing to send: a stale, repeated or foreign observation.
+    Skip,
+    Command(Command),
+    Ended(Box<EpisodeEnd>),
+}
+
+/// An ended episode, for the launcher and the recordings.
+#[derive(Debug)]
+pub struct EpisodeEnd {
+    pub report: EpisodeReport,
+    /// Eval mode: the planning time of each step (ms), at least one value.
+    pub plans: Option<(PlanHeader, Vec<f32>)>,
+    /// The recording so far, to finish with the simulator's result.
+    pub recorder: Option<Recorder>,
+    /// The planner found no global path: the robot stood.
+    pub no_path: bool,
+}
+
+/// The current episode.
+struct Episode {
+    id: u64,
+    route: Option<Route>,
+    no_path: bool,
+    return_: f32,
+    nstep: NStep,
+    /// The state and action of the step whose reward comes next.
+    pending: Option<(Vec<f32>, [f32; 2])>,
+    rng: StdRng,
+    epsilon: f32,
+    plan_ms: Vec<f32>,
+    /// Steps on which a fused planner chose its learned candidate, and had
+    /// the choice.
+    choices: (u32, u32),
+    recorder: Option<Recorder>,
+}
+
+pub struct Actor {
+    s: ActorSettings,
+    limits: VelocityLimits,
+    policy: Option<Policy>,
+    weights_version: u64,
+    /// An eval planner takes new weights at its next episode.
+    rebuild: bool,
+    planner: Option<Box<dyn Planner>>,
+    map: Option<(MapHeader, EpisodeMap)>,
+    episode: Option<Episode>,
+    /// The (episode, step) last answered.
+    last: Option<(u64, u32)>,
+    episodes_done: u64,
+    dropped: u64,
+    outgoing: Vec<Transition>,
+    deliberation: Deliberation,
+}
+
+impl Actor {
+    /// An actor with `settings`, acting with `policy` (a `--weights` file)
+    /// until the learner publishes one.
+    pub fn new(settings: ActorSettings, policy: Option<Policy>) -> Result<Self, ActorError> {
+        let s = settings;
+        if s.mode == SlotMode::Train && !matches!(s.planner, PlannerName::Td3 | PlannerName::Dqn) {
+            return Err(ActorError::TrainsNoPolicy(s.planner));
+        }
+        let check = |what, value: usize, max: usize| {
+            if (1..=max).contains(&value) {
+                Ok(())
+            } else {
+                Err(ActorError::Setting {
+                    what,
+                    value: value.to_string(),
+                    range: format!("1..={max}"),
+                })
+            }
+        };
+        check("--batch", s.batch, common::graph::MAX_BATCH)?;
+        check("--n-step", s.n_step, 100)?;
+        if let Some(k) = s.record_every {
+            check("--record-every", k as usize, usize::MAX)?;
+        }
+        Ok(Self {
+            limits: s.scenario.robot.limits(),
+            s,
+            policy,
+            weights_version: 0,
+            rebuild: false,
+            planner: None,
+            map: None,
+            episode: None,
+            last: None,
+            episodes_done: 0,
+            dropped: 0,
+            outgoing: Vec::new(),
+            deliberation: Deliberation::default(),
+        })
+    }
+
+    fn train(&self) -> bool {
+        self.s.mode == SlotMode::Train
+    }
+
+    pub fn weights_version(&self) -> u64 {
+        self.weights_version
+    }
+
+    pub fn episodes_done(&self) -> u64 {
+        self.episodes_done
+    }
+
+    /// Messages dropped: foreign versions, impossible values, weights of
+    /// another kind of policy.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// The learner published weights `version`; an older or equal version
+    /// is ignored. Returns whether they were taken.
+    pub fn on_weights(&mut self, version: u64, bytes: &[u8]) -> bool {
+        if version <= self.weights_version {
+            return false;
+        }
+        let want = self.s.planner.policy_kind().unwrap_or(PolicyKind::Td3);
+        match Policy::from_bytes(bytes) {
+            Ok(p) if p.kind() == want => {
+                self.weights_version = version;
+                self.policy = Some(p);
+                self.rebuild = !self.train() && self.s.planner.policy_kind().is_some();
+                true
+            }
+            _ => {
+                self.dropped += 1;
+                false
+            }
+        }
+    }
+
+    /// The simulator's map of the slot's next (or current) episode.
+    pub fn on_map(
+        &mut self,
+        header: &MapHeader,
+        obstacles: &[WireObstacle],
+    ) -> Result<(), MapError> {
+        match EpisodeMap::from_wire(header, obstacles) {
+            Ok(map) => {
+                self.map = Some((*header, map));
+                Ok(())
+            }
+            Err(e) => {
+                self.dropped += 1;
+                Err(e)
+            }
+        }
+    }
+
+    pub fn on_observation(&mut self, obs: &Observation) -> Result<Step, ActorError> {
+        let Some(outcome) = obs.outcome().filter(|_| obs.version == PROTOCOL_VERSION) else {
+            self.dropped += 1;
+            return Ok(Step::Skip);
+        };
+        let answered = self
+            .last
+            .is_some_and(|last| (obs.episode, obs.step) <= last);
+        if answered && outcome == Outcome::Running {
+            return Ok(Step::Skip);
+        }
+        let needs_policy = self.train() || self.s.planner.policy_kind().is_some();
+        if needs_policy && self.policy.is_none() {
+            return Ok(Step::Wait); // until the learner's first weights
+        }
+        let current = self.episode.as_ref().is_some_and(|e| e.id == obs.episode);
+        if outcome.is_terminal() {
+            return Ok(match self.episode.take() {
+                Some(ep) if current => Step::Ended(Box::new(self.end(ep, obs, outcome))),
+                other => {
+                    self.episode = other;
+                    Step::Skip
+                }
+            });
+        }
+        if current {
+            self.close_transition(obs, None);
+        } else {
+            let map = match &self.map {
+                Some((h, m)) if h.is_for(obs) => m.clone(),
+                _ => return Ok(Step::Wait), // its map is on the way
+            };
+            self.begin(obs, &map)?;
+        }
+        self.last = Some((obs.episode, obs.step));
+        Ok(match self.act(obs) {
+            Some(twist) => Step::Command(Command::reply(obs, twist)),
+            None => Step::Skip,
+        })
+    }
+
+    /// A full batch of transitions for the learner, as the wire's header and
+    /// floats, each with its |TD error| under the current weights as its
+    /// priority.
+    pub fn take_batch(&mut self) -> Option<(TransitionHeader, Vec<f32>)> {
+        if self.outgoing.len() < self.s.batch {
+            return None;
+        }
+        let batch: Vec<Transition> = self.outgoing.drain(..self.s.batch).collect();
+        let obs_dim = batch[0].state.len();
+        let td = self.policy.as_ref().and_then(|p| p.td_errors(&batch));
+        let mut flat = Vec::with_capacity(batch.len() * common::graph::stride(obs_dim));
+        for (i, t) in batch.iter().enumerate() {
+            let priority = td.as_ref().map(|e| e[i].abs()).filter(|p| p.is_finite());
+            t.wire(priority).write(&mut flat);
+        }
+        let header = TransitionHeader {
+            version: GRAPH_VERSION,
+            actor: self.s.actor as u32,
+            count: batch.len() as u32,
+            obs_dim: obs_dim as u32,
+        };
+        Some((header, flat))
+    }
+
+    /// The encoded state of `obs` with the policy's encoding.
+    fn state(&self, obs: &Observation, route: &Route) -> Vec<f32> {
+        let enc = self
+            .policy
+            .as_ref()
+            .map(|p| p.header.encoding.clone())
+            .unwrap_or_default();
+        encode_observation(&enc, &self.limits, obs, route)
+    }
+
+    /// Adds the reward `obs` brings and, in train mode, turns the pending
+    /// step into a transition that ends at `obs` (`end`: terminal or not).
+    fn close_transition(&mut self, obs: &Observation, end: Option<bool>) {
+        let Some(mut ep) = self.episode.take() else {
+            return;
+        };
+        ep.return_ += obs.reward;
+        if let (true, Some((s, a)), Some(route)) = (self.train(), ep.pending.take(), &ep.route) {
+            let next = self.state(obs, route);
+            let out = &mut self.outgoing;
+            ep.nstep.push(
+                (s, a, obs.reward),
+                &next,
+                self.s.n_step,
+                self.s.gamma,
+                end,
+                |t| out.push(t),
+            );
+        }
+        self.episode = Some(ep);
+    }
+
+    /// A new episode: its route, the planner's reset, its recording.
+    fn begin(&mut self, obs: &Observation, map: &EpisodeMap) -> Result<(), ActorError> {
+        let pcfg = &self.s.planner_config;
+        let start = EpisodeStart::new(map, pcfg.path.resolution);
+        let route = Route::for_episode(&start, self.s.scenario.robot.radius, &pcfg.path).ok();
+        if !self.train() && (self.planner.is_none() || self.rebuild) {
+            self.rebuild = false;
+            self.planner = Some(crate::by_name(
+                self.s.planner,
+                &self.s.scenario.robot,
+                self.s.scenario.episode.dt,
+                pcfg,
+                self.policy.clone(),
+            )?);
+        }
+        // Without a path the robot stands until the episode ends; the
+        // episode counts as one without a path.
+        let no_path = match self.planner.as_mut() {
+            Some(p) => p.reset(&start).is_err(),
+            None => false,
+        };
+        let recorder = match self.s.record_every {
+            Some(k) if self.episodes_done.is_multiple_of(k) => {
+                let (name, route) = match self.planner.as_ref() {
+                    Some(p) => (p.name().to_string(), p.route()),
+                    None => (self.s.planner.to_string(), route.as_ref()),
+                };
+                let (seed, mode) = match obs.eval {
+                    1 => (obs.eval_seed, "eval"),
+                    _ => (obs.episode, "train"),
+                };
+                Some(Recorder::new(EpisodeInfo {
+                    source: format!("actor {}", self.s.actor),
+                    ..EpisodeInfo::new(&self.s.scenario, map, &name, route, &obs.scan, seed, mode)
+                }))
+            }
+            _ => None,
+        };
+        let n = self.episodes_done;
+        self.episode = Some(Episode {
+            id: obs.episode,
+            route,
+            no_path,
+            return_: 0.0,
+            nstep: NStep::default(),
+            pending: None,
+            rng: episode_rng(self.s.seed ^ ((self.s.actor as u64) << 32), n),
+            epsilon: match self.s.epsilon {
+                EpsilonSchedule::Apex => apex_epsilon(self.s.actor, self.s.actors, 0.4, 7.0),
+                EpsilonSchedule::Paper => epsilon_schedule(1.0, 0.992, 0.05, n),
+            },
+            plan_ms: Vec::new(),
+            choices: (0, 0),
+            recorder,
+        });
+        Ok(())
+    }
+
+    /// The command for `obs`; `None` when there is none to give (training
+    /// without a path).
+    fn act(&mut self, obs: &Observation) -> Option<Twist> {
+        let dt = self.s.scenario.episode.dt;
+        let mut ep = self.episode.take()?;
+        let twist = if self.train() {
+            let policy = self.policy.as_ref()?;
+            match &ep.route {
+                None => None,
+                Some(route) => {
+                    let s = self.state(obs, route);
+                    let explorer = Explorer {
+                        epsilon: ep.epsilon,
+                        action_noise: self.s.action_noise,
+                        discrete: match policy.kind() {
+                            PolicyKind::Td3 => None,
+                            PolicyKind::Dqn => policy.header.actions,
+                        },
+                    };
+                    let t0 = Instant::now();
+                    let a = explorer.act(&mut ep.rng, || policy.act(&s));
+                    ep.pending = Some((s, a));
+                    let twist = action_to_twist(a, &self.limits.window(obs.velocity, dt));
+                    if let Some(r) = ep.recorder.as_mut() {
+                        let ms = t0.elapsed().as_secs_f32() * 1e3;
+                        r.step(obs, &Deliberation::default(), twist, ms);
+                    }
+                    Some(twist)
+                }
+            }
+        } else {
+            self.planner.as_mut().map(|p| {
+                if ep.no_path {
+                    let stand = Twist::new(0.0, 0.0);
+                    if let Some(r) = ep.recorder.as_mut() {
+                        r.step(obs, &Deliberation::default(), stand, 0.0);
+                    }
+                    return stand;
+                }
+                let t0 = Instant::now();
+                let twist = match ep.recorder {
+                    Some(_) => p.plan_explained(obs, &mut self.deliberation),
+                    None => p.plan(obs),
+                };
+                let ms = t0.elapsed().as_secs_f32() * 1e3;
+                ep.plan_ms.push(ms);
+                if let Some(learned) = p.learned_chosen() {
+                    ep.choices.0 += learned as u32;
+                    ep.choices.1 += 1;
+                }
+                if let Some(r) = ep.recorder.as_mut() {
+                    r.step(obs, &self.deliberation, twist, ms);
+                }
+                twist
+            })
+        };
+        self.episode = Some(ep);
+        twist
+    }
+
+    /// The episode `ep` ended at `obs`.
+    fn end(&mut self, ep: Episode, obs: &Observation, outcome: Outcome) -> EpisodeEnd {
+        self.episode = Some(ep);
+        let terminal = matches!(outcome, Outcome::Goal | Outcome::Collision);
+        self.close_transition(obs, Some(terminal));
+        let mut ep = self.episode.take().expect("the episode just put back");
+        let train = self.train();
+        let report = EpisodeReport {
+            version: GRAPH_VERSION,
+            actor: self.s.actor as u32,
+            episode: obs.episode,
+            outcome: outcome.code(),
+            steps: obs.step,
+            return_: ep.return_,
+            epsilon: if train { ep.epsilon } else { 0.0 },
+            weights_version: self.weights_version,
+        };
+        let plans = (!train).then(|| {
+            // At least one value (nothing was planned without a path; the
+            // launcher ignores the times then).
+            if ep.plan_ms.is_empty() {
+                ep.plan_ms.push(0.0);
+            }
+            ep.plan_ms
+                .truncate(self.s.scenario.episode.max_steps as usize + 1);
+            let header = PlanHeader {
+                version: GRAPH_VERSION,
+                slot: self.s.slot as u32,
+                episode: obs.episode,
+                no_path: ep.no_path as u32,
+                learned_steps: ep.choices.0,
+                fused_steps: ep.choices.1,
+            };
+            (header, std::mem::take(&mut ep.plan_ms))
+        });
+        self.episodes_done += 1;
+        self.last = Some((obs.episode, obs.step));
+        EpisodeEnd {
+            report,
+            plans,
+            recorder: ep.recorder.take(),
+            no_path: ep.no_path,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::kinematics::{Point2, Pose2};
+    use common::map::{MapObstacle, ObstacleShape};
+
+    fn settings(mode: SlotMode, planner: PlannerName) -> ActorSettings {
+        let mut scenario = ScenarioConfig::room_10x15();
+        scenario.episode.max_steps = 50;
+        ActorSettings {
+            actor: 0,
+            actors: 1,
+            slot: 0,
+            mode,
+            planner,
+            scenario,
+            planner_config: PlannerConfig::default(),
+            epsilon: EpsilonSchedule::Paper,
+            batch: 4,
+            n_step: 3,
+            gamma: 0.99,
+            action_noise: 0.1,
+            seed: 0,
+            record_every: Some(1),
+        }
+    }
+
+    fn map(episode: u64) -> (MapHeader, Vec<WireObstacle>) {
+        let m = EpisodeMap {
+            width: 10.0,
+            height: 15.0,
+            obstacles: vec![MapObstacle {
+                shape: ObstacleShape::Circle { radius: 0.5 },
+                pose: Pose2::new(5.0, 7.0, 0.0),
+            }],
+            start: Pose2::new(2.0, 2.0, 0.0),
+            goal: Point2::new(8.0, 13.0),
+        };
+        let (mut h, o) = m.to_wire().unwrap();
+        h.episode = episode;
+        (h, o)
+    }
+
+    fn obs(episode: u64, step: u32, outcome: Outcome) -> Observation {
+        let mut o = Observation::empty();
+        o.episode = episode;
+        o.step = step;
+        o.outcome = outcome.code();
+        o.reward = 0.5;
+        o.pose = Pose2::new(2.0, 2.0, 0.0);
+        o.goal = Point2::new(8.0, 13.0);
+        o
+    }
+
+    #[test]
+    fn an_eval_actor_waits_for_the_map_answers_each_step_once_and_reports_the_end() {
+        let mut a = Actor::new(settings(SlotMode::Eval, PlannerName::Dwa), None).unwrap();
+        assert!(matches!(
+            a.on_observation(&obs(0, 0, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        for step in 0..3 {
+            let s = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
+            let Step::Command(c) = s else { panic!("{s:?}") };
+            assert_eq!((c.episode, c.step), (0, step));
+        }
+        // The same step again, and an older one: nothing to send.
+        assert!(matches!(
+            a.on_observation(&obs(0, 2, Outcome::Running)).unwrap(),
+            Step::Skip
+        ));
+        assert!(matches!(
+            a.on_observation(&obs(0, 1, Outcome::Running)).unwrap(),
+            Step::Skip
+        ));
+        let Step::Ended(end) = a.on_observation(&obs(0, 3, Outcome::Goal)).unwrap() else {
+            panic!("no end");
+        };
+        assert_eq!(
+            (end.report.steps, end.report.outcome),
+            (3, Outcome::Goal.code())
+        );
+        // Rewards of steps 1, 2 and the last.
+        assert!((end.report.return_ - 1.5).abs() < 1e-6);
+        let (ph, ms) = end.plans.unwrap();
+        assert_eq!((ph.episode, ms.len()), (0, 3));
+        assert!(end.recorder.is_some() && !end.no_path);
+        // The end again (a late copy): reported once.
+        assert!(matches!(
+            a.on_observation(&obs(0, 3, Outcome::Goal)).unwrap(),
+            Step::Skip
+        ));
+        assert_eq!(a.episodes_done(), 1);
+        // The next episode waits for its own map.
+        assert!(matches!(
+            a.on_observation(&obs(1, 0, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+    }
+
+    #[test]
+    fn a_training_actor_waits_for_weights_and_sends_full_batches() {
+        let mut a = Actor::new(settings(SlotMode::Train, PlannerName::Td3), None).unwrap();
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        assert!(matches!(
+            a.on_observation(&obs(0, 0, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+        let bytes = Policy::constant_bytes([0.5, 0.0]);
+        assert!(a.on_weights(1, &bytes));
+        assert!(!a.on_weights(1, &bytes), "the same version twice");
+        for step in 0..6 {
+            assert!(matches!(
+                a.on_observation(&obs(0, step, Outcome::Running)).unwrap(),
+                Step::Command(_)
+            ));
+        }
+        // Six steps: three 3-step transitions complete, not yet a batch of 4.
+        assert!(a.take_batch().is_none());
+        let Step::Ended(end) = a.on_observation(&obs(0, 6, Outcome::Collision)).unwrap() else {
+            panic!("no end");
+        };
+        assert_eq!(end.report.weights_version, 1);
+        assert!(end.plans.is_none());
+        // The terminal step flushes the rest: 6 transitions, one batch of 4.
+        let (th, flat) = a.take_batch().unwrap();
+        assert_eq!(th.count, 4);
+        assert_eq!(flat.len(), 4 * common::graph::stride(th.obs_dim as usize));
+        assert!(a.take_batch().is_none());
+    }
+
+    #[test]
+    fn bad_settings_are_errors() {
+        let e = Actor::new(settings(SlotMode::Train, PlannerName::Dwa), None)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("td3 or dqn"), "{e}");
+        let mut s = settings(SlotMode::Eval, PlannerName::Dwa);
+        s.batch = 0;
+        let e = Actor::new(s, None).err().unwrap();
+        assert!(e.to_string().contains("--batch 0"), "{e}");
+    }
+}
