@@ -7,11 +7,15 @@
 //!   distance queries.
 //! - [`scenario`]: layouts, starts, goals and pedestrians drawn from a seed,
 //!   with a path check on an inflated occupancy grid.
-//! - [`crowd`]: pedestrians (social force or constant velocity).
+//! - [`crowd`]: pedestrians with bodies (the power law over the social
+//!   force of 2000, that force alone, the point agents of 1995) or at
+//!   constant velocity.
 //! - [`robot`]: the unicycle with its limits.
 //! - [`lidar`]: the scan.
 //! - [`reward`]: the reward, term by term.
 //! - [`env`]: episodes, observations, metrics, the step profile.
+//! - [`slot`]: a slot of the process graph: an episode stream that steps
+//!   on fresh commands and sends each episode's map.
 //! - [`bench`]: the env-steps-per-second benchmark behind `launch sim-bench`.
 //! - [`render`]: a scenario and an episode drawn to SVG or PNG.
 //!

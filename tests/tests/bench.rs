@@ -260,3 +260,43 @@ fn bench_takes_its_episodes_from_the_scenarios_seed_list() {
         text(&o.stderr)
     );
 }
+
+#[test]
+fn a_copied_binary_finds_the_shipped_weights() {
+    // Away from the repository, run from another folder: the learned
+    // planners still have their policies, built into the binary.
+    let dir = scratch("bench-copied");
+    let exe = dir.join("launch");
+    std::fs::copy(e2e_tests::binary("launch"), &exe).unwrap();
+    let o = std::process::Command::new(&exe)
+        .current_dir(&dir)
+        .args([
+            "bench",
+            "--scenario",
+            "room-10x15",
+            "--episodes",
+            "2",
+            "--planners",
+            "td3-dwa,dqn-dwa",
+            "--json",
+            "b.json",
+            "--csv",
+            "b.csv",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("b.json")).unwrap()).unwrap();
+    assert_eq!(rows.as_array().unwrap().len(), 2);
+    // --weights still overrides: a folder without policies is an error
+    // that names the file.
+    let o = std::process::Command::new(&exe)
+        .current_dir(&dir)
+        .args(["bench", "--planners", "td3-dwa", "--weights", "nowhere"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = text(&o.stderr);
+    assert!(e.contains("td3 policy") && e.contains("nowhere"), "{e}");
+}

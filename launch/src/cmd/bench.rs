@@ -26,9 +26,20 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// The shipped weights: `td3.policy` and `dqn.policy` (see README).
-pub fn default_weights() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights")
+/// The policies shipped in `weights/`, built into the binary, so that a
+/// copied `launch` finds them wherever it runs.
+pub fn shipped(kind: PolicyKind) -> &'static [u8] {
+    match kind {
+        PolicyKind::Td3 => include_bytes!("../../../weights/td3.policy"),
+        PolicyKind::Dqn => include_bytes!("../../../weights/dqn.policy"),
+    }
+}
+
+fn kind_name(kind: PolicyKind) -> &'static str {
+    match kind {
+        PolicyKind::Td3 => "td3",
+        PolicyKind::Dqn => "dqn",
+    }
 }
 
 /// Where the planners that need a trained policy find it.
@@ -36,40 +47,60 @@ pub fn default_weights() -> PathBuf {
 pub struct WeightsArgs {
     /// Folder with `td3.policy` (TD3-DWA, TD3) and `dqn.policy` (DQN-DWA),
     /// or a `launch train` run folder (its `policy.bin`). Default: the
-    /// weights shipped in the repository.
+    /// weights shipped in the repository's `weights/`, built into this
+    /// binary.
     #[arg(long)]
     pub weights: Option<PathBuf>,
 }
 
 impl WeightsArgs {
-    /// The policy file for `algorithm` ("td3" or "dqn").
-    fn file(&self, algorithm: &str) -> PathBuf {
-        match &self.weights {
-            None => default_weights().join(format!("{algorithm}.policy")),
-            Some(dir) => {
-                let run = dir.join("policy.bin");
-                if run.exists() {
-                    run
-                } else {
-                    dir.join(format!("{algorithm}.policy"))
-                }
+    /// The policy file for `kind` under `--weights`; `None` for the
+    /// shipped one.
+    fn file(&self, kind: PolicyKind) -> Option<PathBuf> {
+        let algorithm = kind_name(kind);
+        let dir = self.weights.as_ref()?;
+        let run = dir.join("policy.bin");
+        Some(if run.exists() {
+            run
+        } else {
+            dir.join(format!("{algorithm}.policy"))
+        })
+    }
+
+    /// The policy file for `kind`: under `--weights`, or the shipped one
+    /// written into `dir` (for processes that read a file).
+    pub fn file_in(&self, kind: PolicyKind, dir: &Path) -> anyhow::Result<PathBuf> {
+        match self.file(kind) {
+            Some(path) => Ok(path),
+            None => {
+                let path = dir.join(format!("shipped-{}.policy", kind_name(kind)));
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+                common::container::write_atomic(&path, shipped(kind))?;
+                Ok(path)
             }
         }
     }
 
-    fn load(&self, algorithm: &str) -> anyhow::Result<Policy> {
-        let path = self.file(algorithm);
-        let policy = Policy::from_file(&path).with_context(|| {
-            format!("loading the {algorithm} policy (train one with `launch train --algorithm {algorithm}`)")
-        })?;
-        let kind = match policy.kind() {
-            PolicyKind::Td3 => "td3",
-            PolicyKind::Dqn => "dqn",
+    fn load(&self, kind: PolicyKind) -> anyhow::Result<Policy> {
+        let algorithm = kind_name(kind);
+        let (policy, from) = match self.file(kind) {
+            Some(path) => {
+                let policy = Policy::from_file(&path).with_context(|| {
+                    format!("loading the {algorithm} policy (train one with `launch train --algorithm {algorithm}`)")
+                })?;
+                (policy, path.display().to_string())
+            }
+            None => (
+                Policy::from_bytes(shipped(kind))
+                    .with_context(|| format!("the shipped {algorithm} policy"))?,
+                format!("the shipped {algorithm} policy"),
+            ),
         };
         anyhow::ensure!(
-            kind == algorithm,
-            "{} holds a {kind} policy, a {algorithm} one is needed here",
-            path.display()
+            policy.kind() == kind,
+            "{from} holds a {} policy, a {algorithm} one is needed here",
+            kind_name(policy.kind())
         );
         Ok(policy)
     }
@@ -147,8 +178,7 @@ pub fn make(
     weights: &WeightsArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
     let policy = match name.policy_kind() {
-        Some(PolicyKind::Td3) => Some(weights.load("td3")?),
-        Some(PolicyKind::Dqn) => Some(weights.load("dqn")?),
+        Some(kind) => Some(weights.load(kind)?),
         None => None,
     };
     Ok(planner_proc::by_name(
@@ -226,15 +256,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let _ = std::io::stderr().flush();
             };
             let summary = if args.graph {
-                let weights = name.policy_kind().map(|kind| {
-                    args.weights.file(match kind {
-                        PolicyKind::Td3 => "td3",
-                        PolicyKind::Dqn => "dqn",
-                    })
-                });
                 let run = format!("bench-{}-{graphs}", std::process::id());
                 graphs += 1;
                 let dir = logs.join(&run);
+                let weights = name
+                    .policy_kind()
+                    .map(|kind| args.weights.file_in(kind, &dir))
+                    .transpose()?;
                 let graph_results = super::graph::evaluate(
                     &super::graph::EvalRun {
                         run: &run,
