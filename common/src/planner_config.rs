@@ -9,6 +9,10 @@
 //! [teb]
 //! max_iterations = 8
 //! ```
+//!
+//! `pedestrians = "tracked"` (top level) makes the planners estimate the
+//! pedestrians from the scans (`[tracker]`) instead of taking the
+//! simulator's list.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -18,9 +22,35 @@ use crate::config::ConfigError;
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlannerConfig {
+    /// Where the planners' pedestrian states come from. Default `oracle`.
+    pub pedestrians: PedestrianSource,
     pub path: PathConfig,
     pub dwa: DwaConfig,
     pub teb: TebConfig,
+    pub tracker: TrackerConfig,
+}
+
+impl PedestrianSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Oracle => "oracle",
+            Self::Tracked => "tracked",
+        }
+    }
+}
+
+/// Where a planner's pedestrian states come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PedestrianSource {
+    /// The simulator's ground truth for the pedestrians in sight (the
+    /// observation's list).
+    #[default]
+    Oracle,
+    /// Estimated from the scans alone by `planner_proc::tracker`, as a
+    /// robot with a 2D LiDAR must; their points leave the static
+    /// distance field.
+    Tracked,
 }
 
 /// The global path that local planners follow.
@@ -73,6 +103,48 @@ pub struct DwaConfig {
     /// A rollout pose closer than the robot's radius plus this to a
     /// predicted pedestrian is a collision, m. Default 0.1.
     pub pedestrian_margin: f32,
+}
+
+/// The tracker's settings (`[tracker]` of the planner configuration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    /// A point closer than this to the static map is static, m. Default 0.2.
+    pub static_margin: f32,
+    /// Consecutive points farther apart start a new cluster, m. Default 0.3.
+    pub cluster_gap: f32,
+    /// A wider cluster is not a pedestrian, m. Default 1.0.
+    pub max_width: f32,
+    /// The radius assumed for a pedestrian, m. Default 0.25.
+    pub radius: f32,
+    /// A measurement farther than this from a track's prediction starts a
+    /// new track, m. Default 0.8.
+    pub gate: f32,
+    /// Hits before a track is reported. Default 2.
+    pub confirm: u32,
+    /// Steps without a hit before a track is dropped. Default 5.
+    pub max_misses: u32,
+    /// Spectral density of the white-noise acceleration, m^2/s^3.
+    /// Default 4 (about 2 m/s^2 of unmodelled acceleration over a second).
+    pub accel_noise: f32,
+    /// Standard deviation of a measured centre, m. Default 0.08.
+    pub measurement_sd: f32,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            static_margin: 0.2,
+            cluster_gap: 0.3,
+            max_width: 1.0,
+            radius: 0.25,
+            gate: 0.8,
+            confirm: 2,
+            max_misses: 5,
+            accel_noise: 4.0,
+            measurement_sd: 0.08,
+        }
+    }
 }
 
 /// The Timed Elastic Band (after teb_local_planner).
@@ -187,6 +259,12 @@ impl PlannerConfig {
             ("teb.dt_ref", self.teb.dt_ref),
             ("teb.obstacle_influence", self.teb.obstacle_influence),
             ("teb.goal_lookahead", self.teb.goal_lookahead),
+            ("tracker.cluster_gap", self.tracker.cluster_gap),
+            ("tracker.max_width", self.tracker.max_width),
+            ("tracker.radius", self.tracker.radius),
+            ("tracker.gate", self.tracker.gate),
+            ("tracker.accel_noise", self.tracker.accel_noise),
+            ("tracker.measurement_sd", self.tracker.measurement_sd),
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -201,6 +279,7 @@ impl PlannerConfig {
             ("dwa.safety_margin", self.dwa.safety_margin),
             ("teb.dt_hysteresis", self.teb.dt_hysteresis),
             ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
+            ("tracker.static_margin", self.tracker.static_margin),
         ];
         for (field, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {

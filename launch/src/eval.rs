@@ -698,6 +698,61 @@ mod tests {
         assert!(e.to_string().contains("format 99"), "{e}");
     }
 
+    /// The tracker against the simulator's truth: DWA drives 10 test
+    /// episodes of `room-10x15`; at every step after the first second,
+    /// each pedestrian the LiDAR sees (the observation's list) is matched
+    /// to the nearest confirmed track.
+    #[test]
+    fn tracked_pedestrians_match_the_ones_in_sight() {
+        use planner_proc::tracker::{Tracker, TrackerConfig};
+        let cfg = ScenarioConfig::room_10x15();
+        let pcfg = PlannerConfig::default();
+        let (mut seen, mut found) = (0usize, 0usize);
+        let (mut pos_err, mut vel_err) = (Vec::new(), Vec::new());
+        for seed in 0..10 {
+            let mut env = Env::eval(cfg.clone(), seed).unwrap();
+            let start = EpisodeStart::new(&env.scenario().episode_map(), pcfg.path.resolution);
+            let mut dwa = Dwa::new(&cfg.robot, cfg.episode.dt, &pcfg);
+            dwa.reset(&start).unwrap();
+            let mut tracker = Tracker::new(TrackerConfig::default(), cfg.episode.dt);
+            tracker.reset(&start.map);
+            while !env.outcome().is_terminal() {
+                let obs = env.observation();
+                let tracks = tracker.update(&obs);
+                if obs.step >= 10 {
+                    for p in obs.pedestrians() {
+                        seen += 1;
+                        let near = tracks.iter().min_by(|a, b| {
+                            a.position
+                                .distance(p.position)
+                                .total_cmp(&b.position.distance(p.position))
+                        });
+                        if let Some(t) = near.filter(|t| t.position.distance(p.position) < 0.3) {
+                            found += 1;
+                            pos_err.push(t.position.distance(p.position));
+                            vel_err.push(t.velocity.distance(p.velocity));
+                        }
+                    }
+                }
+                env.step(dwa.plan(&obs)).unwrap();
+            }
+        }
+        let median = |v: &mut Vec<f32>| {
+            v.sort_by(f32::total_cmp);
+            v[v.len() / 2]
+        };
+        let share = found as f32 / seen.max(1) as f32;
+        let (p, v) = (median(&mut pos_err), median(&mut vel_err));
+        eprintln!(
+            "tracker: {found} of {seen} pedestrians in sight tracked ({share:.2}); median errors {p:.3} m, {v:.3} m/s"
+        );
+        assert!(seen > 1000, "{seen}");
+        // In sight includes a single beam's hit, and pedestrians beside a
+        // wall or an obstacle, which read as static.
+        assert!(share > 0.8, "{share}");
+        assert!(p < 0.05 && v < 0.2, "{p} m, {v} m/s");
+    }
+
     // The gap follower among static obstacles.
     #[test]
     fn reaches_most_goals_among_static_obstacles() {

@@ -30,7 +30,7 @@ use crate::td3::{optim_from_bytes, optim_to_bytes, polyak};
 pub struct DqnConfig {
     /// Length of an encoded observation.
     pub obs_dim: usize,
-    /// Width of both hidden layers. Default 256.
+    /// Width of both hidden layers. Default 128, as TD3's.
     pub hidden: usize,
     /// The action set. Default 5 x 7.
     pub actions: ActionGrid,
@@ -46,7 +46,7 @@ pub struct DqnConfig {
 
 impl Default for DqnConfig {
     fn default() -> Self {
-        Self::new(common::encoding::EncodingConfig::default().dims(), 256)
+        Self::new(common::encoding::EncodingConfig::default().dims(), 128)
     }
 }
 

@@ -118,13 +118,17 @@ pub fn optim_from_bytes(
         .map_err(|e| WeightsError::new(format!("optimiser state: {e}")))
 }
 
-/// TD3 settings; the defaults are the TD3 paper's.
+/// TD3 settings; the defaults are the TD3 paper's but for the hidden
+/// width (see `hidden`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Td3Config {
     /// Length of an encoded observation.
     pub obs_dim: usize,
-    /// Width of both hidden layers of every network. Default 256.
+    /// Width of both hidden layers of every network. Default 128, where
+    /// the TD3 paper has 256: an update at 128 costs about a third of one
+    /// at 256 on a CPU. The same default wherever a `Td3Config` comes
+    /// from, so a `[td3]` section that sets other fields keeps it.
     pub hidden: usize,
     /// Adam learning rates. Defaults 3e-4.
     pub actor_lr: f64,
@@ -144,7 +148,7 @@ pub struct Td3Config {
 
 impl Default for Td3Config {
     fn default() -> Self {
-        Self::new(common::encoding::EncodingConfig::default().dims(), 256)
+        Self::new(common::encoding::EncodingConfig::default().dims(), 128)
     }
 }
 

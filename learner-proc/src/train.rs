@@ -219,8 +219,8 @@ impl Default for TrainConfig {
             beta_start: 0.4,
             beta_steps: 1_000_000,
             seed: 0,
-            td3: Td3Config::new(EncodingConfig::default().dims(), 128),
-            dqn: DqnConfig::new(EncodingConfig::default().dims(), 128),
+            td3: Td3Config::default(),
+            dqn: DqnConfig::default(),
             encoding: EncodingConfig::default(),
             path: PathConfig::default(),
         }
@@ -414,4 +414,33 @@ pub fn learn(
     };
     memory.update(&batch.indices, &td);
     (loss, aux)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str, name: &str) -> TrainConfig {
+        let dir = std::env::temp_dir().join(format!("td3dwa-train-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join(name);
+        std::fs::write(&f, text).unwrap();
+        common::config::read_toml(&f).unwrap()
+    }
+
+    #[test]
+    fn a_partial_section_keeps_the_default_widths() {
+        // Once a `[td3]` or `[dqn]` section that set only a learning rate
+        // trained 256-wide networks, the sections' own default, instead of
+        // the 128 of the whole configuration.
+        let whole = TrainConfig::default();
+        let cfg = parse("[td3]\nactor_lr = 1e-3\n[dqn]\nlr = 1e-3\n", "partial.toml");
+        assert_eq!(cfg.td3.hidden, whole.td3.hidden);
+        assert_eq!(cfg.dqn.hidden, whole.dqn.hidden);
+        assert_eq!((cfg.td3.actor_lr, cfg.dqn.lr), (1e-3, 1e-3));
+        assert_eq!(whole.td3.hidden, 128);
+        assert_eq!(Td3Config::default().hidden, DqnConfig::default().hidden);
+        // An empty file is the defaults, field for field.
+        assert_eq!(parse("", "empty.toml"), whole);
+    }
 }

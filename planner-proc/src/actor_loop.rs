@@ -40,7 +40,8 @@ use crate::{Deliberation, EpisodeStart, MakeError, Planner, PlannerName};
 /// Training exploration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum EpsilonSchedule {
-    /// The paper's: 1.0 x 0.992 per episode of this actor, floor 0.05.
+    /// The paper's: a start, a decay per episode of this actor, a floor
+    /// (1.0, 0.992, 0.05 in the paper; [`ActorSettings::epsilon_start`]...).
     Paper,
     /// Ape-X's constant 0.4^(1 + 7 i / (N - 1)) for actor i of N.
     Apex,
@@ -69,6 +70,14 @@ pub struct ActorSettings {
     pub scenario: ScenarioConfig,
     pub planner_config: PlannerConfig,
     pub epsilon: EpsilonSchedule,
+    /// The paper's schedule: epsilon at this actor's first episode, its
+    /// decay per episode and its floor.
+    pub epsilon_start: f32,
+    pub epsilon_decay: f32,
+    pub epsilon_min: f32,
+    /// Episodes this actor ran before it was started (again): a restarted
+    /// actor goes on with its schedule where it left it.
+    pub first_episode: u64,
     /// Transitions per batch to the learner.
     pub batch: usize,
     pub n_step: usize,
@@ -178,8 +187,30 @@ impl Actor {
         if let Some(k) = s.record_every {
             check("--record-every", k as usize, usize::MAX)?;
         }
+        for (what, v) in [
+            ("--epsilon-start", s.epsilon_start),
+            ("--epsilon-decay", s.epsilon_decay),
+            ("--epsilon-min", s.epsilon_min),
+            ("--gamma", s.gamma),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(ActorError::Setting {
+                    what,
+                    value: v.to_string(),
+                    range: "[0, 1]".into(),
+                });
+            }
+        }
+        if !(s.action_noise.is_finite() && s.action_noise >= 0.0) {
+            return Err(ActorError::Setting {
+                what: "--action-noise",
+                value: s.action_noise.to_string(),
+                range: "[0, inf)".into(),
+            });
+        }
         Ok(Self {
             limits: s.scenario.robot.limits(),
+            episodes_done: s.first_episode,
             s,
             policy,
             weights_version: 0,
@@ -188,7 +219,6 @@ impl Actor {
             map: None,
             episode: None,
             last: None,
-            episodes_done: 0,
             dropped: 0,
             outgoing: Vec::new(),
             deliberation: Deliberation::default(),
@@ -398,7 +428,12 @@ impl Actor {
             rng: episode_rng(self.s.seed ^ ((self.s.actor as u64) << 32), n),
             epsilon: match self.s.epsilon {
                 EpsilonSchedule::Apex => apex_epsilon(self.s.actor, self.s.actors, 0.4, 7.0),
-                EpsilonSchedule::Paper => epsilon_schedule(1.0, 0.992, 0.05, n),
+                EpsilonSchedule::Paper => epsilon_schedule(
+                    self.s.epsilon_start,
+                    self.s.epsilon_decay,
+                    self.s.epsilon_min,
+                    n,
+                ),
             },
             plan_ms: Vec::new(),
             choices: (0, 0),
@@ -531,6 +566,10 @@ mod tests {
             scenario,
             planner_config: PlannerConfig::default(),
             epsilon: EpsilonSchedule::Paper,
+            epsilon_start: 1.0,
+            epsilon_decay: 0.992,
+            epsilon_min: 0.05,
+            first_episode: 0,
             batch: 4,
             n_step: 3,
             gamma: 0.99,
@@ -648,6 +687,23 @@ mod tests {
     }
 
     #[test]
+    fn a_restarted_actor_goes_on_with_its_schedule() {
+        // Once an actor started again began at epsilon 1.0.
+        let mut s = settings(SlotMode::Train, PlannerName::Td3);
+        (s.first_episode, s.epsilon_decay) = (100, 0.99);
+        let mut a = Actor::new(s, None).unwrap();
+        a.on_weights(1, &Policy::constant_bytes([0.5, 0.0]));
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        a.on_observation(&obs(0, 0, Outcome::Running)).unwrap();
+        let Step::Ended(end) = a.on_observation(&obs(0, 1, Outcome::Goal)).unwrap() else {
+            panic!("no end");
+        };
+        assert!((end.report.epsilon - 0.99f32.powi(100)).abs() < 1e-4);
+        assert_eq!(a.episodes_done(), 101);
+    }
+
+    #[test]
     fn bad_settings_are_errors() {
         let e = Actor::new(settings(SlotMode::Train, PlannerName::Dwa), None)
             .err()
@@ -657,5 +713,9 @@ mod tests {
         s.batch = 0;
         let e = Actor::new(s, None).err().unwrap();
         assert!(e.to_string().contains("--batch 0"), "{e}");
+        let mut s = settings(SlotMode::Train, PlannerName::Td3);
+        s.epsilon_decay = 1.5;
+        let e = Actor::new(s, None).err().unwrap();
+        assert!(e.to_string().contains("--epsilon-decay 1.5"), "{e}");
     }
 }

@@ -43,7 +43,7 @@
 use common::config::RobotConfig;
 use common::kinematics::{DynamicWindow, Point2, Pose2, Twist, VelocityLimits, wrap_angle};
 use common::msg::Observation;
-use common::planner_config::{DwaConfig, PathConfig, PlannerConfig};
+use common::planner_config::{DwaConfig, PathConfig, PedestrianSource, PlannerConfig};
 
 use crate::field::DistanceField;
 use crate::global::Route;
@@ -103,6 +103,9 @@ pub fn arc_steps(length: f32, turn: f32, steps: usize) -> impl Iterator<Item = P
 pub struct Dwa {
     pub cfg: DwaConfig,
     pub path_cfg: PathConfig,
+    /// Where the pedestrians come from: with tracked ones, their points
+    /// leave the distance field.
+    pub pedestrian_source: PedestrianSource,
     pub radius: f32,
     pub limits: VelocityLimits,
     /// The control period the window is computed for, s.
@@ -141,6 +144,7 @@ impl Dwa {
         Self {
             cfg: cfg.dwa.clone(),
             path_cfg: cfg.path.clone(),
+            pedestrian_source: cfg.pedestrians,
             radius: robot.radius,
             limits: robot.limits(),
             control_dt,
@@ -219,7 +223,8 @@ impl Dwa {
     /// Rebuilds the distance field from `obs`'s scan and takes in its
     /// pedestrians; returns the robot's current clearance.
     pub fn sense(&mut self, obs: &Observation) -> f32 {
-        self.field.build(obs.scan.points());
+        self.field
+            .build(crate::static_points(obs, self.pedestrian_source));
         self.pedestrians.clear();
         if self.cfg.pedestrian_horizon_s > 0.0 {
             let (s, c) = obs.pose.theta.sin_cos();

@@ -10,6 +10,8 @@
 //! - [`learned`]: trained policies: their trajectory for TD3-DWA and
 //!   DQN-DWA (scored by [`dwa::Dwa::with_policy`]), and pure TD3.
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
+//! - [`tracker`]: pedestrians estimated from the scans alone (clusters of
+//!   what the map does not explain, a constant-velocity Kalman filter).
 //! - [`actor`]: exploration and n-step transitions, for actors that train.
 //! - [`actor_loop`]: a graph actor as one handler per message (the
 //!   `planner-proc` binary's logic, without its IPC).
@@ -46,6 +48,7 @@ use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2, Twist};
 use common::map::EpisodeMap;
 use common::msg::Observation;
+use common::planner_config::PedestrianSource;
 
 pub mod actor;
 pub mod actor_loop;
@@ -56,6 +59,7 @@ pub mod global;
 pub mod learned;
 pub mod record;
 pub mod teb;
+pub mod tracker;
 
 /// What a planner is told when an episode starts: the static map as a map
 /// server gives it (walls and obstacles, no pedestrians), and the task.
@@ -76,6 +80,26 @@ impl EpisodeStart {
             goal: map.goal,
         }
     }
+}
+
+/// The scan's points that a planner takes as static, robot frame: all of
+/// them with the simulator's pedestrians (`oracle`, the paper's DWA sees
+/// people as obstacles in the scan), all but those within a radius and
+/// 0.1 m of a listed pedestrian with `tracked` ones, which the planner
+/// predicts instead.
+pub fn static_points(
+    obs: &Observation,
+    source: PedestrianSource,
+) -> impl Iterator<Item = Point2> + '_ {
+    let peds = match source {
+        PedestrianSource::Oracle => &[][..],
+        PedestrianSource::Tracked => obs.pedestrians(),
+    };
+    obs.scan.points().filter(move |p| {
+        let w = obs.pose.to_world(*p);
+        peds.iter()
+            .all(|q| q.position.distance(w) >= q.radius + 0.1)
+    })
 }
 
 /// Which process produced a candidate trajectory.
@@ -222,7 +246,7 @@ pub fn by_name(
     policy: Option<learned::Policy>,
 ) -> Result<Box<dyn Planner>, MakeError> {
     let need = |p: Option<learned::Policy>| p.ok_or(MakeError::NoPolicy { name });
-    Ok(match name {
+    let planner: Box<dyn Planner> = match name {
         PlannerName::Dwa => Box::new(dwa::Dwa::new(robot, dt, cfg)),
         PlannerName::Teb => Box::new(teb::Teb::new(robot, dt, cfg)),
         PlannerName::Gap => Box::new(gap::GapFollower::new(robot)),
@@ -231,6 +255,12 @@ pub fn by_name(
         }
         PlannerName::Td3 | PlannerName::Dqn => {
             Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?))
+        }
+    };
+    Ok(match cfg.pedestrians {
+        PedestrianSource::Oracle => planner,
+        PedestrianSource::Tracked => {
+            Box::new(tracker::Tracked::new(planner, cfg.tracker.clone(), dt))
         }
     })
 }

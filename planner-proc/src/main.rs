@@ -56,6 +56,18 @@ struct Args {
     /// Training exploration.
     #[arg(long, value_enum, default_value_t = EpsilonSchedule::Paper)]
     epsilon: EpsilonSchedule,
+    /// The paper's schedule: epsilon at the first episode, its decay per
+    /// episode, its floor.
+    #[arg(long, default_value_t = 1.0)]
+    epsilon_start: f32,
+    #[arg(long, default_value_t = 0.992)]
+    epsilon_decay: f32,
+    #[arg(long, default_value_t = 0.05)]
+    epsilon_min: f32,
+    /// Episodes this actor already ran (a restart goes on with its
+    /// schedule).
+    #[arg(long, default_value_t = 0)]
+    first_episode: u64,
     /// This actor's index and the number of actors (for `--epsilon apex`).
     #[arg(long, default_value_t = 0)]
     actor: usize,
@@ -118,6 +130,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             scenario,
             planner_config,
             epsilon: args.epsilon,
+            epsilon_start: args.epsilon_start,
+            epsilon_decay: args.epsilon_decay,
+            epsilon_min: args.epsilon_min,
+            first_episode: args.first_episode,
             batch: args.batch,
             n_step: args.n_step,
             gamma: args.gamma,

@@ -32,7 +32,7 @@
 use common::config::RobotConfig;
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, wrap_angle};
 use common::msg::Observation;
-use common::planner_config::{PathConfig, PlannerConfig, TebConfig};
+use common::planner_config::{PathConfig, PedestrianSource, PlannerConfig, TebConfig};
 use nalgebra::{DMatrix, DVector};
 
 use crate::global::Route;
@@ -47,6 +47,7 @@ const MIN_DT: f64 = 0.01;
 pub struct Teb {
     pub cfg: TebConfig,
     pub path_cfg: PathConfig,
+    pub pedestrian_source: PedestrianSource,
     pub radius: f32,
     pub limits: VelocityLimits,
     pub control_dt: f32,
@@ -279,6 +280,7 @@ impl Teb {
         Self {
             cfg: cfg.teb.clone(),
             path_cfg: cfg.path.clone(),
+            pedestrian_source: cfg.pedestrians,
             radius: robot.radius,
             limits: robot.limits(),
             control_dt,
@@ -496,9 +498,7 @@ impl Teb {
             .map(|p| p.position().distance(frame.position()))
             .fold(0.0f32, f32::max)
             + self.cfg.obstacle_influence;
-        let points: Vec<Point2> = obs
-            .scan
-            .points()
+        let points: Vec<Point2> = crate::static_points(obs, self.pedestrian_source)
             .filter(|p| p.x.hypot(p.y) <= reach)
             .collect();
         let peds: Vec<(Point2, Point2, f32)> = obs

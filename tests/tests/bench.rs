@@ -300,3 +300,47 @@ fn a_copied_binary_finds_the_shipped_weights() {
     let e = text(&o.stderr);
     assert!(e.contains("td3 policy") && e.contains("nowhere"), "{e}");
 }
+
+#[test]
+fn bench_runs_each_planner_with_each_pedestrian_source() {
+    let dir = scratch("bench-sources");
+    let json = dir.join("b.json");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        "room-10x15",
+        "--episodes",
+        "2",
+        "--planners",
+        "dwa,td3-dwa",
+        "--pedestrians",
+        "oracle,tracked",
+        "--json",
+        json.to_str().unwrap(),
+        "--csv",
+        dir.join("b.csv").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let names: Vec<&str> = rows
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["planner"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "dwa (oracle)",
+            "dwa (tracked)",
+            "td3-dwa (oracle)",
+            "td3-dwa (tracked)"
+        ]
+    );
+    let stdout = text(&o.stdout);
+    assert!(stdout.contains("| TD3-DWA (tracked) |"), "{stdout}");
+    let o = launch(&["bench", "--pedestrians", "psychic"]);
+    assert!(!o.status.success());
+    assert!(text(&o.stderr).contains("possible values: oracle, tracked"));
+}

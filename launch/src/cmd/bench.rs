@@ -18,7 +18,7 @@ use crate::eval::{EpisodeResult, EvalOutcome, Summary, evaluate_recorded, summar
 use anyhow::Context;
 use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
-use common::planner_config::PlannerConfig;
+use common::planner_config::{PedestrianSource, PlannerConfig};
 use planner_proc::learned::Policy;
 use planner_proc::record::Recording;
 use planner_proc::{Planner, PlannerName};
@@ -138,6 +138,12 @@ pub struct Args {
         ]
     )]
     pub planners: Vec<PlannerName>,
+    /// Where the planners' pedestrians come from: the simulator's list of
+    /// those in sight (oracle), or the planners' tracker on the scans
+    /// (tracked). Several: each planner runs with each, its rows labelled
+    /// by source. Default: the planner settings' `pedestrians`.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub pedestrians: Vec<PedestrianSource>,
     #[command(flatten)]
     pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
@@ -232,7 +238,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let seeds = test_seeds(cfg, args.seed_start, args.episodes)?;
         let first = summaries.len();
         let mut results: Vec<Vec<EpisodeResult>> = Vec::new();
-        for &name in &args.planners {
+        let sources = match args.pedestrians.as_slice() {
+            [] => vec![pcfg.pedestrians],
+            s => s.to_vec(),
+        };
+        let runs = args
+            .planners
+            .iter()
+            .flat_map(|&n| sources.iter().map(move |&s| (n, s)));
+        for (name, source) in runs {
+            let pcfg = PlannerConfig {
+                pedestrians: source,
+                ..pcfg.clone()
+            };
+            // Rows say their source when it is not the simulator's list.
+            let label = match source {
+                PedestrianSource::Oracle if sources.len() == 1 => name.to_string(),
+                s => format!("{name} ({})", s.as_str()),
+            };
             let mut planner = make(name, cfg, &pcfg, &args.weights)?;
             let mut done = 0;
             let (mut goals, mut hits) = (0, 0);
@@ -249,13 +272,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 eprint!(
                     "\r{:<12} {:<8} {done:>4}/{} episodes  goal {goals}  collision {hits}  ({:.0} s)",
                     cfg.name,
-                    name,
+                    label,
                     seeds.len(),
                     t0.elapsed().as_secs_f32()
                 );
                 let _ = std::io::stderr().flush();
             };
-            let summary = if args.graph {
+            let mut summary = if args.graph {
                 let run = format!("bench-{}-{graphs}", std::process::id());
                 graphs += 1;
                 let dir = logs.join(&run);
@@ -263,6 +286,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .policy_kind()
                     .map(|kind| args.weights.file_in(kind, &dir))
                     .transpose()?;
+                // The actors read the planner settings, with this source.
+                let planner_config = dir.join("planner.toml");
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+                super::write_atomic(&planner_config, toml::to_string(&pcfg)?.as_bytes())?;
                 let graph_results = super::graph::evaluate(
                     &super::graph::EvalRun {
                         run: &run,
@@ -270,7 +298,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         scenario: &names[k],
                         planner: name,
                         weights: weights.as_deref(),
-                        planner_config: args.planner_config.as_deref(),
+                        planner_config: Some(&planner_config),
                         seeds: &seeds,
                         actors: args.actors,
                     },
@@ -278,7 +306,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )?;
                 // The children's logs are kept only when something failed.
                 let _ = std::fs::remove_dir_all(&dir);
-                let summary = summarize(&cfg.name, planner.name(), &graph_results);
+                let summary = summarize(&cfg.name, &label, &graph_results);
                 results.push(graph_results);
                 summary
             } else {
@@ -304,10 +332,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 summary
             };
             eprintln!();
+            summary.planner = label;
             summaries.push(summary);
         }
-        // Each planner against DWA, seed by seed.
-        let dwa = summaries[first..].iter().position(|s| s.planner == "dwa");
+        // Each planner against DWA (the first DWA row), seed by seed.
+        let dwa = summaries[first..]
+            .iter()
+            .position(|s| s.planner.split(' ').next() == Some("dwa"));
         if let Some(d) = dwa {
             for (k, s) in summaries[first..].iter_mut().enumerate() {
                 if k != d {
@@ -425,7 +456,10 @@ pub fn tables(summaries: &[Summary]) -> String {
         };
         out += &format!(
             "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            s.planner.to_uppercase(),
+            match s.planner.split_once(' ') {
+                Some((name, source)) => format!("{} {source}", name.to_uppercase()),
+                None => s.planner.to_uppercase(),
+            },
             rate(s.collisions, s.episodes, s.collision_ci),
             s.collisions_active,
             s.collisions_passive,

@@ -9,7 +9,7 @@ use crate::eval::EpisodeResult;
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
-use learner_proc::train::Algorithm;
+use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
 use planner_proc::actor_loop::EpsilonSchedule;
 use std::collections::VecDeque;
@@ -24,7 +24,10 @@ pub struct GraphRun<'a> {
     pub dir: &'a Path,
     pub scenario: &'a str,
     pub actors: usize,
-    pub algorithm: Algorithm,
+    /// The training settings, resolved: the actors explore and build their
+    /// transitions with them (n-step, discount, noise, epsilon, `[path]`).
+    pub train: TrainConfig,
+    /// The file they came from, for the learner.
     pub config: Option<&'a Path>,
     pub episodes: u64,
     /// Seconds between the learner's checkpoints (as well as every 1,000
@@ -67,6 +70,8 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
 /// One child of the graph and how to start it again.
 struct Proc {
     name: String,
+    /// The actor's index, for an actor.
+    actor: Option<usize>,
     bin: &'static str,
     args: Vec<String>,
     log: PathBuf,
@@ -84,12 +89,65 @@ impl Proc {
         let child = spawn(bin, &args, &log)?;
         Ok(Self {
             name,
+            actor: None,
             bin,
             args,
             log,
             child,
             restarts: 0,
         })
+    }
+}
+
+/// The command line of training actor `i` of `g`, `first_episode`
+/// episodes into its schedule.
+fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64) -> Vec<String> {
+    let t = &g.train;
+    let mut args: Vec<String> = [
+        "--run",
+        g.run,
+        "--scenario",
+        g.scenario,
+        "--planner",
+        t.algorithm.as_str(),
+        "--epsilon",
+        g.epsilon.as_str(),
+        "--planner-config",
+    ]
+    .map(String::from)
+    .into();
+    args.push(planner_config.display().to_string());
+    for (flag, value) in [
+        ("--slot", i.to_string()),
+        ("--actor", i.to_string()),
+        ("--actors", g.actors.to_string()),
+        ("--seed", (t.seed ^ i as u64).to_string()),
+        ("--n-step", t.n_step.to_string()),
+        ("--gamma", t.gamma().to_string()),
+        ("--action-noise", t.action_noise.to_string()),
+        ("--epsilon-start", t.epsilon_start.to_string()),
+        ("--epsilon-decay", t.epsilon_decay.to_string()),
+        ("--epsilon-min", t.epsilon_min.to_string()),
+        ("--first-episode", first_episode.to_string()),
+    ] {
+        args.extend([flag.to_string(), value]);
+    }
+    if let Some(n) = g.record_every {
+        args.extend([
+            "--record".to_string(),
+            g.dir.join("recordings").display().to_string(),
+            "--record-every".to_string(),
+            n.to_string(),
+        ]);
+    }
+    args
+}
+
+/// Sets `flag`'s value in `args`, adding the flag if it is not there.
+fn set_arg(args: &mut Vec<String>, flag: &str, value: String) {
+    match args.iter().position(|a| a == flag) {
+        Some(k) if k + 1 < args.len() => args[k + 1] = value,
+        _ => args.extend([flag.to_string(), value]),
     }
 }
 
@@ -149,7 +207,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         format!(
             "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\n",
             g.scenario,
-            g.algorithm.as_str(),
+            g.train.algorithm.as_str(),
             g.actors
         )
         .as_bytes(),
@@ -174,7 +232,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             s("--run"),
             run.clone(),
             s("--algorithm"),
-            s(g.algorithm.as_str()),
+            s(g.train.algorithm.as_str()),
             s("--checkpoint"),
             g.dir.join("learner.bin").display().to_string(),
             s("--checkpoint-every"),
@@ -197,43 +255,30 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             learner,
             log("learner.log"),
         )?);
+        // The actors' `[path]`, from the training settings.
+        let planner_config = g.dir.join("planner.toml");
+        let pcfg = common::planner_config::PlannerConfig {
+            path: g.train.path.clone(),
+            ..Default::default()
+        };
+        super::write_atomic(
+            &planner_config,
+            toml::to_string(&pcfg)
+                .context("the actors' planner settings")?
+                .as_bytes(),
+        )?;
+        if let Some(n) = g.record_every {
+            anyhow::ensure!(n >= 1, "--record-every must be at least 1");
+        }
         for i in 0..g.actors {
-            let mut record = Vec::new();
-            if let Some(n) = g.record_every {
-                anyhow::ensure!(n >= 1, "--record-every must be at least 1");
-                record = vec![
-                    s("--record"),
-                    g.dir.join("recordings").display().to_string(),
-                    s("--record-every"),
-                    n.to_string(),
-                ];
-            }
-            children.push(Proc::start(
+            let mut actor = Proc::start(
                 format!("actor {i}"),
                 "planner-proc",
-                [
-                    s("--run"),
-                    run.clone(),
-                    s("--scenario"),
-                    s(g.scenario),
-                    s("--slot"),
-                    i.to_string(),
-                    s("--actor"),
-                    i.to_string(),
-                    s("--actors"),
-                    g.actors.to_string(),
-                    s("--planner"),
-                    s(g.algorithm.as_str()),
-                    s("--epsilon"),
-                    s(g.epsilon.as_str()),
-                    s("--seed"),
-                    i.to_string(),
-                ]
-                .into_iter()
-                .chain(record)
-                .collect(),
+                actor_args(&g, i, &planner_config, 0),
                 log(&format!("actor{i}.log")),
-            )?);
+            )?;
+            actor.actor = Some(i);
+            children.push(actor);
         }
         let rows = std::mem::take(&mut g.log);
         watch(&g, &mut children, rows)
@@ -474,7 +519,7 @@ fn watch(
     eprintln!(
         "graph `{}`: sim-proc, learner-proc ({}), {} actor(s); logs in {}",
         g.run,
-        g.algorithm.as_str(),
+        g.train.algorithm.as_str(),
         g.actors,
         g.dir.display()
     );
@@ -543,6 +588,10 @@ fn watch(
                 anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
             }
             p.restarts += 1;
+            // An actor goes on with its exploration schedule.
+            if let Some(i) = p.actor {
+                set_arg(&mut p.args, "--first-episode", per_actor[i].to_string());
+            }
             eprintln!(
                 "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
                 p.name, p.restarts
@@ -588,4 +637,91 @@ fn watch(
         episodes: done,
         stats: all,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run<'a>(dir: &'a Path, train: TrainConfig) -> GraphRun<'a> {
+        GraphRun {
+            run: "t",
+            dir,
+            scenario: "room-10x15",
+            actors: 3,
+            train,
+            config: None,
+            episodes: 10,
+            checkpoint_secs: 30,
+            epsilon: EpsilonSchedule::Paper,
+            window: 100,
+            duration: None,
+            quiet: true,
+            record_every: None,
+            log: Vec::new(),
+        }
+    }
+
+    fn value<'a>(args: &'a [String], flag: &str) -> &'a str {
+        let k = args
+            .iter()
+            .position(|a| a == flag)
+            .unwrap_or_else(|| panic!("no {flag}"));
+        &args[k + 1]
+    }
+
+    #[test]
+    fn actors_get_the_training_settings() {
+        // Once the graph's actors ran their own defaults whatever the
+        // training configuration said.
+        let mut t = TrainConfig {
+            n_step: 5,
+            action_noise: 0.3,
+            epsilon_start: 0.8,
+            epsilon_decay: 0.99,
+            epsilon_min: 0.1,
+            seed: 7,
+            ..TrainConfig::default()
+        };
+        t.td3.gamma = 0.95;
+        let dir = Path::new("/tmp/x");
+        let g = run(dir, t);
+        let args = actor_args(&g, 2, Path::new("/tmp/x/planner.toml"), 40);
+        for (flag, want) in [
+            ("--n-step", "5"),
+            ("--gamma", "0.95"),
+            ("--action-noise", "0.3"),
+            ("--epsilon-start", "0.8"),
+            ("--epsilon-decay", "0.99"),
+            ("--epsilon-min", "0.1"),
+            ("--first-episode", "40"),
+            ("--slot", "2"),
+            ("--seed", "5"),
+            ("--planner", "td3"),
+            ("--planner-config", "/tmp/x/planner.toml"),
+        ] {
+            assert_eq!(value(&args, flag), want, "{flag}");
+        }
+        let mut args = args;
+        set_arg(&mut args, "--first-episode", "41".into());
+        assert_eq!(value(&args, "--first-episode"), "41");
+        assert_eq!(args.iter().filter(|a| *a == "--first-episode").count(), 1);
+    }
+
+    #[test]
+    fn the_actors_path_settings_read_back() {
+        let mut t = TrainConfig::default();
+        t.path.resolution = 0.2;
+        let pcfg = common::planner_config::PlannerConfig {
+            path: t.path.clone(),
+            ..Default::default()
+        };
+        let dir = std::env::temp_dir().join(format!("td3dwa-graph-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("planner.toml");
+        std::fs::write(&f, toml::to_string(&pcfg).unwrap()).unwrap();
+        let back = common::planner_config::PlannerConfig::from_file(&f).unwrap();
+        assert_eq!(back, pcfg);
+        assert_eq!(back.path.resolution, 0.2);
+    }
 }

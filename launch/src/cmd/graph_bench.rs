@@ -51,7 +51,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir: &dir.join(&run),
             scenario: &args.scenario,
             actors: n,
-            algorithm: learner_proc::train::Algorithm::Td3,
+            train: learner_proc::train::TrainConfig::default(),
             config: None,
             episodes: u64::MAX,
             checkpoint_secs: 30,

@@ -160,7 +160,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir: &files.dir,
             scenario: &args.scenario,
             actors,
-            algorithm: cfg.algorithm,
+            train: cfg.clone(),
             config: args.config.as_deref(),
             episodes: args.episodes.unwrap_or(cfg.episodes),
             checkpoint_secs: args.checkpoint_secs,
