@@ -98,9 +98,8 @@ pub mod sim_to_planner {
         pub step: u32,
         /// Reward for the step that led here (0 after a reset).
         pub reward: f32,
-        /// The evaluation seed of the episode when `eval` is 1. With it, or
-        /// with `episode` and the slot's training seeds when `eval` is 0, a
-        /// planner in another process rebuilds the episode's static map.
+        /// The evaluation seed of the episode when `eval` is 1 (the
+        /// episode's map comes on its own service, see [`MapHeader`]).
         pub eval_seed: u64,
         /// 1 for an evaluation episode, 0 for a training one.
         pub eval: u32,

@@ -218,8 +218,9 @@ impl Env {
     }
 
     /// The scenario of episode `episode` of `mode`'s sequence, as an
-    /// environment would draw it: how a planner in another process gets
-    /// the static map of the episode it is handed.
+    /// environment would draw it, without stepping one there (the graph's
+    /// actors get each episode's map from the simulator instead; see
+    /// `Slot::map_message`).
     pub fn scenario_of(
         cfg: &ScenarioConfig,
         mode: &Mode,
