@@ -103,6 +103,21 @@ pub struct DwaConfig {
     /// A rollout pose closer than the robot's radius plus this to a
     /// predicted pedestrian is a collision, m. Default 0.1.
     pub pedestrian_margin: f32,
+    /// Admissibility by braking (Fiorini & Shiller's velocity obstacles
+    /// read with a stopping manoeuvre): a candidate is admissible towards
+    /// pedestrians when one control period of it followed by the hardest
+    /// braking along its arc keeps clear of each predicted pedestrian,
+    /// whose disc grows by `pedestrian_growth` per second of prediction;
+    /// stop, brake-and-turn and accelerate-away candidates join the
+    /// samples. Off by default (the check over the whole horizon).
+    pub braking: bool,
+    /// Growth of a predicted pedestrian's disc, m per second ahead (the
+    /// prediction's uncertainty). Default 0.3.
+    pub pedestrian_growth: f32,
+    /// Weight of the pedestrian term of G: 1 - min(the smallest predicted
+    /// gap along the rollout, dist_cap) / dist_cap. Default 0 (the
+    /// paper's G).
+    pub delta: f32,
 }
 
 /// The tracker's settings (`[tracker]` of the planner configuration).
@@ -206,6 +221,9 @@ impl Default for DwaConfig {
             field_resolution: 0.05,
             pedestrian_horizon_s: 2.0,
             pedestrian_margin: 0.1,
+            braking: false,
+            pedestrian_growth: 0.3,
+            delta: 0.0,
         }
     }
 }
@@ -277,6 +295,8 @@ impl PlannerConfig {
             ("dwa.beta", self.dwa.beta),
             ("dwa.gamma", self.dwa.gamma),
             ("dwa.safety_margin", self.dwa.safety_margin),
+            ("dwa.pedestrian_growth", self.dwa.pedestrian_growth),
+            ("dwa.delta", self.dwa.delta),
             ("teb.dt_hysteresis", self.teb.dt_hysteresis),
             ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
             ("tracker.static_margin", self.tracker.static_margin),

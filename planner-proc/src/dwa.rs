@@ -32,6 +32,17 @@
 //! benchmark, 34 of DWA's 40 collisions in `room-10x15` were pedestrians
 //! walking into a robot standing still.
 //!
+//! With `braking` (off by default), the check towards pedestrians is
+//! instead the stopping manoeuvre's: one control period of the candidate,
+//! then the hardest braking along its arc, then standing where it stops,
+//! must keep clear of each predicted pedestrian until the prediction ends,
+//! its disc grown by `pedestrian_growth` per second ahead (the
+//! prediction's uncertainty). A robot that can still stop in time may
+//! drive on; one standing in a walking pedestrian's way may not stand.
+//! Stop, brake-and-turn and full-speed-away candidates join the samples,
+//! and `delta` weighs a pedestrian term in G (the smallest predicted gap
+//! along the rollout, as `dist` is normalised).
+//!
 //! With no admissible candidate, the one that keeps clear of the scan and
 //! stays farthest from the predicted pedestrians is taken; with none clear
 //! of the scan either, the robot stops as fast as the window allows and
@@ -269,6 +280,78 @@ impl Dwa {
             .max(0.0)
     }
 
+    /// Whether holding `t` for one control period and then braking as hard
+    /// as the limits allow, along its arc, and then standing, keeps clear
+    /// of every predicted pedestrian over the prediction horizon, each disc
+    /// grown by `pedestrian_growth` per second ahead (the `braking`
+    /// admissibility).
+    pub fn stops_clear(&self, t: Twist) -> bool {
+        let dt = self.cfg.step_s;
+        let hold = (self.control_dt / dt).round().max(1.0) as usize;
+        let limit = self.pedestrian_limit();
+        let (mut v, mut w) = (t.v.max(0.0), t.w);
+        let mut pose = Pose2::default();
+        // Until the prediction ends: moving, then at rest where it stopped
+        // (turning in place moves no point of the disc).
+        let steps = (self.cfg.pedestrian_horizon_s / dt).ceil() as usize;
+        for k in 1..=steps.max(hold) {
+            if k > hold {
+                v = (v - self.limits.acc_v * dt).max(0.0);
+                w = w.signum() * (w.abs() - self.limits.acc_w * dt).max(0.0);
+            }
+            if v > 0.0
+                && let Some(step) = arc_steps(v * dt, w * dt, 1).next()
+            {
+                pose = pose.compose(step);
+            }
+            let time = k as f32 * dt;
+            let grown = self.pedestrian_clearance(pose.position(), time)
+                - self.cfg.pedestrian_growth * time;
+            if grown <= limit {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Whether `first` (a candidate's first command) may be taken towards
+    /// the pedestrians, whose smallest predicted gap along the candidate is
+    /// `pedestrian_clearance`.
+    fn pedestrians_allow(&self, first: Twist, pedestrian_clearance: f32) -> bool {
+        if self.cfg.braking {
+            self.stops_clear(first)
+        } else {
+            pedestrian_clearance > self.pedestrian_limit()
+        }
+    }
+
+    /// The `braking` mode's extra candidates: stop, brake and turn either
+    /// way, and full speed turning away from the nearest pedestrian.
+    fn extra_candidates(&self, window: &DynamicWindow) -> Vec<Twist> {
+        if !self.cfg.braking {
+            return Vec::new();
+        }
+        let straight = 0.0f32.clamp(window.w_min, window.w_max);
+        let mut out = vec![
+            Twist::new(window.v_min, straight),
+            Twist::new(window.v_min, window.w_min),
+            Twist::new(window.v_min, window.w_max),
+        ];
+        let nearest = self
+            .pedestrians
+            .iter()
+            .min_by(|a, b| (a.0.x.hypot(a.0.y) - a.2).total_cmp(&(b.0.x.hypot(b.0.y) - b.2)));
+        if let Some((q, _, _)) = nearest {
+            let away = if q.y > 0.0 {
+                window.w_min
+            } else {
+                window.w_max
+            };
+            out.push(Twist::new(window.v_max, away));
+        }
+        out
+    }
+
     /// The velocity samples of the window, v-major.
     pub fn samples(&self, window: &DynamicWindow) -> impl Iterator<Item = Twist> + use<> {
         let window = *window;
@@ -363,7 +446,7 @@ impl Dwa {
                 0.0
             },
             last,
-            admissible: min_clearance > limit && pedestrian_clearance > self.pedestrian_limit(),
+            admissible: min_clearance > limit && self.pedestrians_allow(t, pedestrian_clearance),
             cost: f32::INFINITY,
         }
     }
@@ -463,7 +546,7 @@ impl Dwa {
             last: last_p,
             admissible: n > 0
                 && min_clearance > limit
-                && pedestrian_clearance > self.pedestrian_limit(),
+                && self.pedestrians_allow(commands[0], pedestrian_clearance),
             cost: f32::INFINITY,
         }
     }
@@ -476,16 +559,17 @@ impl Dwa {
             let dist = 1.0 - c.free_length.min(cap) / cap;
             let heading = c.heading;
             let vel = (self.limits.v_max - c.speed).max(0.0) / self.limits.v_max;
-            (dist, heading, vel)
+            let people = 1.0 - c.pedestrian_clearance.clamp(0.0, cap) / cap;
+            (dist, heading, vel, people)
         };
         // Min-max normalisation over the admissible candidates puts the
-        // three terms on the same [0, 1] scale, so the weights mean what
-        // they say.
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
+        // terms on the same [0, 1] scale, so the weights mean what they
+        // say.
+        let mut lo = [f32::INFINITY; 4];
+        let mut hi = [f32::NEG_INFINITY; 4];
         for c in candidates.iter().filter(|c| c.admissible) {
-            let (d, h, v) = raw(c);
-            for (k, x) in [d, h, v].into_iter().enumerate() {
+            let (d, h, v, p) = raw(c);
+            for (k, x) in [d, h, v, p].into_iter().enumerate() {
                 lo[k] = lo[k].min(x);
                 hi[k] = hi[k].max(x);
             }
@@ -503,10 +587,13 @@ impl Dwa {
                 c.cost = f32::INFINITY;
                 continue;
             }
-            let (d, h, v) = raw(c);
+            let (d, h, v, p) = raw(c);
             c.cost = self.cfg.alpha * norm(0, d)
                 + self.cfg.beta * norm(1, h)
                 + self.cfg.gamma * norm(2, v);
+            if self.cfg.delta > 0.0 {
+                c.cost += self.cfg.delta * norm(3, p);
+            }
             if best.is_none_or(|(_, b)| c.cost < b) {
                 best = Some((i, c.cost));
             }
@@ -573,6 +660,7 @@ impl Dwa {
         scored.clear();
         scored.extend(
             self.samples(&window)
+                .chain(self.extra_candidates(&window))
                 .map(|t| self.evaluate_sample(t, now, &path)),
         );
         let learned = self.propose(obs, now, &path).map(|s| {
@@ -863,6 +951,51 @@ mod tests {
         let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
         p.plan_explained(&o, &mut d);
         assert_eq!(still(&d), Some(true));
+    }
+
+    #[test]
+    fn braking_admits_driving_on_where_the_robot_could_still_stop() {
+        // Driving at 1 m/s along +x; a pedestrian 2.4 m ahead and 2 m to
+        // the right crosses the robot's line in 2 s. Held at 1.2 m/s for
+        // the whole horizon, going straight on meets it there; one period
+        // and then the hardest braking stops 0.4 m on, far from it.
+        let mut o = obs(Twist::new(1.0, 0.0), Point2::new(8.0, 0.0), &corridor(3.0));
+        o.pedestrian_count = 1;
+        o.pedestrians[0] = common::msg::PedestrianObs {
+            position: Point2::new(2.4, -2.0),
+            velocity: Point2::new(0.0, 1.0),
+            radius: 0.25,
+        };
+        let fast = |d: &Deliberation| {
+            d.candidates
+                .iter()
+                .filter(|c| c.twist.w.abs() < 0.1)
+                .max_by(|a, b| a.twist.v.total_cmp(&b.twist.v))
+                .map(|c| (c.twist.v, c.admissible))
+                .unwrap()
+        };
+        let mut d = Deliberation::default();
+        dwa().plan_explained(&o, &mut d);
+        let (v, admissible) = fast(&d);
+        assert!(v > 1.0 && !admissible, "the horizon check drops it");
+        let mut cfg = PlannerConfig::default();
+        cfg.dwa.braking = true;
+        let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
+        p.plan_explained(&o, &mut d);
+        assert!(fast(&d).1, "braking admits it");
+        // The stop and brake-and-turn candidates are among them.
+        let window = RobotConfig::default().limits().window(o.velocity, 0.1);
+        assert!(
+            d.candidates
+                .iter()
+                .any(|c| c.twist == Twist::new(window.v_min, 0.0))
+        );
+        // Driving at a pedestrian close ahead, walking at the robot, it
+        // cannot stop in time.
+        o.pedestrians[0].position = Point2::new(0.9, 0.0);
+        o.pedestrians[0].velocity = Point2::new(-0.5, 0.0);
+        p.plan_explained(&o, &mut d);
+        assert!(!p.stops_clear(Twist::new(1.2, 0.0)));
     }
 
     #[test]

@@ -637,6 +637,15 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_braking_settings_differ_from_the_defaults_in_the_dwa_only() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("planners/dwa-braking.toml");
+        let mut cfg = PlannerConfig::from_file(&file).unwrap();
+        assert!(cfg.dwa.braking && cfg.dwa.delta > 0.0);
+        cfg.dwa = Default::default();
+        assert_eq!(cfg, PlannerConfig::default());
+    }
+
+    #[test]
     fn a_report_replaces_only_its_section() {
         let text =
             "intro\n<!-- bench-report:paper -->\nold table\n<!-- /bench-report:paper -->\nrest\n";
