@@ -1,6 +1,25 @@
 //! `launch bench`, run as a user runs it.
 
 use e2e_tests::{launch, scratch, text};
+use std::path::Path;
+
+/// `launch bench ARGS` writing its JSON into `dir`; its stdout and the
+/// JSON, read back.
+fn bench_json(dir: &Path, args: &[&str]) -> (String, serde_json::Value) {
+    let (json, csv) = (dir.join("b.json"), dir.join("b.csv"));
+    let mut all = vec!["bench"];
+    all.extend_from_slice(args);
+    all.extend([
+        "--json",
+        json.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    let o = launch(&all);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (text(&o.stdout), v)
+}
 
 #[test]
 fn bench_prints_the_table_and_writes_json_and_csv() {
@@ -229,21 +248,10 @@ fn bench_takes_its_episodes_from_the_scenarios_seed_list() {
     let dir = scratch("bench-seeds");
     let f = dir.join("three.toml");
     std::fs::write(&f, "preset = \"room-25x25\"\n[seeds]\neval = [3, 14, 15]\n").unwrap();
-    let json = dir.join("o.json");
-    let o = launch(&[
-        "bench",
-        "--scenario",
-        f.to_str().unwrap(),
-        "--planners",
-        "dwa",
-        "--json",
-        json.to_str().unwrap(),
-        "--csv",
-        dir.join("o.csv").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (_, v) = bench_json(
+        &dir,
+        &["--scenario", f.to_str().unwrap(), "--planners", "dwa"],
+    );
     assert_eq!(v[0]["episodes"], 3);
     assert_eq!(v[0]["scenario"], "three");
     let o = launch(&[
@@ -304,25 +312,19 @@ fn a_copied_binary_finds_the_shipped_weights() {
 #[test]
 fn bench_runs_each_planner_with_each_pedestrian_source() {
     let dir = scratch("bench-sources");
-    let json = dir.join("b.json");
-    let o = launch(&[
-        "bench",
-        "--scenario",
-        "room-10x15",
-        "--episodes",
-        "2",
-        "--planners",
-        "dwa,td3-dwa",
-        "--pedestrians",
-        "oracle,tracked",
-        "--json",
-        json.to_str().unwrap(),
-        "--csv",
-        dir.join("b.csv").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let rows: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (stdout, rows) = bench_json(
+        &dir,
+        &[
+            "--scenario",
+            "room-10x15",
+            "--episodes",
+            "2",
+            "--planners",
+            "dwa,td3-dwa",
+            "--pedestrians",
+            "oracle,tracked",
+        ],
+    );
     let names: Vec<&str> = rows
         .as_array()
         .unwrap()
@@ -338,7 +340,6 @@ fn bench_runs_each_planner_with_each_pedestrian_source() {
             "td3-dwa (tracked)"
         ]
     );
-    let stdout = text(&o.stdout);
     assert!(stdout.contains("| TD3-DWA (tracked) |"), "{stdout}");
     let o = launch(&["bench", "--pedestrians", "psychic"]);
     assert!(!o.status.success());
