@@ -13,6 +13,12 @@
 //! encodes the current pose and any pose predicted along a horizon (the
 //! scan's points moved into it).
 //!
+//! With `pedestrians = k > 0`, the `k` nearest pedestrians follow, nearest
+//! first: position (x, y) over `distance_scale` clipped to [-1, 1],
+//! velocity over `v_max`, and 1 for a pedestrian present (0, with zeros,
+//! for a missing one), all in the frame of the pose being encoded. The
+//! default, 0, is the paper's observation.
+//!
 //! Action: `a` in `[-1, 1]^2` spans the dynamic window, `-1` its lower
 //! edge and `1` its upper, so every action is feasible.
 
@@ -30,6 +36,9 @@ pub struct EncodingConfig {
     pub scan_range: f32,
     /// Carrot distances are divided by this and clipped to 1, m. Default 5.
     pub distance_scale: f32,
+    /// The nearest pedestrians in the observation (five numbers each).
+    /// Default 0 (none: the paper's observation).
+    pub pedestrians: usize,
 }
 
 impl Default for EncodingConfig {
@@ -38,6 +47,7 @@ impl Default for EncodingConfig {
             sectors: 36,
             scan_range: 3.0,
             distance_scale: 5.0,
+            pedestrians: 0,
         }
     }
 }
@@ -45,13 +55,14 @@ impl Default for EncodingConfig {
 impl EncodingConfig {
     /// Length of an encoded observation.
     pub fn dims(&self) -> usize {
-        self.sectors.max(1) + 5
+        self.sectors.max(1) + 5 + 5 * self.pedestrians
     }
 }
 
 /// Writes the encoding into `out` (of length [`EncodingConfig::dims`]).
-/// `points` and `carrot` are in the frame of the pose being encoded;
-/// `range_max` is the sensor's range.
+/// `points`, `carrot` and `pedestrians` (position, velocity) are in the
+/// frame of the pose being encoded; `range_max` is the sensor's range.
+#[allow(clippy::too_many_arguments)]
 pub fn encode(
     cfg: &EncodingConfig,
     limits: &VelocityLimits,
@@ -59,6 +70,7 @@ pub fn encode(
     range_max: f32,
     velocity: Twist,
     carrot: Point2,
+    pedestrians: &[(Point2, Point2)],
     out: &mut [f32],
 ) {
     assert_eq!(out.len(), cfg.dims(), "encoding length");
@@ -87,6 +99,25 @@ pub fn encode(
     out[k + 2] = b.cos();
     out[k + 3] = velocity.v / limits.v_max;
     out[k + 4] = velocity.w / limits.w_max;
+    if cfg.pedestrians > 0 {
+        let mut near: Vec<&(Point2, Point2)> = pedestrians
+            .iter()
+            .filter(|(p, v)| p.is_finite() && v.is_finite())
+            .collect();
+        near.sort_by(|a, b| a.0.x.hypot(a.0.y).total_cmp(&b.0.x.hypot(b.0.y)));
+        let tail = &mut out[k + 5..];
+        tail.iter_mut().for_each(|x| *x = 0.0);
+        let unit = |x: f32| (x / cfg.distance_scale).clamp(-1.0, 1.0);
+        for (slot, (p, v)) in tail.chunks_mut(5).zip(near) {
+            slot.copy_from_slice(&[
+                unit(p.x),
+                unit(p.y),
+                v.x / limits.v_max,
+                v.y / limits.v_max,
+                1.0,
+            ]);
+        }
+    }
 }
 
 /// The velocity an action in `[-1, 1]^2` stands for in `window`
@@ -186,11 +217,56 @@ mod tests {
     }
 
     #[test]
+    fn the_nearest_pedestrians_follow_nearest_first_and_missing_ones_are_zeros() {
+        let cfg = EncodingConfig {
+            pedestrians: 3,
+            ..EncodingConfig::default()
+        };
+        assert_eq!(cfg.dims(), 36 + 5 + 15);
+        let peds = [
+            (Point2::new(4.0, -3.0), Point2::new(0.0, 1.2)), // 5 m
+            (Point2::new(1.0, 0.5), Point2::new(-0.6, 0.0)), // 1.1 m
+            (Point2::new(f32::NAN, 0.0), Point2::new(0.0, 0.0)),
+        ];
+        let mut out = vec![9.0; cfg.dims()];
+        encode(
+            &cfg,
+            &limits(),
+            std::iter::empty(),
+            10.0,
+            Twist::new(0.0, 0.0),
+            Point2::new(1.0, 0.0),
+            &peds,
+            &mut out,
+        );
+        let tail = &out[41..];
+        assert_eq!(&tail[..5], &[0.2, 0.1, -0.5, 0.0, 1.0]);
+        assert_eq!(&tail[5..10], &[0.8, -0.6, 0.0, 1.0, 1.0]);
+        // The third is not a number: left out, its slot zeros.
+        assert_eq!(&tail[10..], &[0.0; 5]);
+        // Without the setting, the paper's observation.
+        let plain = EncodingConfig::default();
+        let mut short = vec![0.0; plain.dims()];
+        encode(
+            &plain,
+            &limits(),
+            std::iter::empty(),
+            10.0,
+            Twist::new(0.0, 0.0),
+            Point2::new(1.0, 0.0),
+            &peds,
+            &mut short,
+        );
+        assert_eq!(&short[..], &out[..41]);
+    }
+
+    #[test]
     fn pools_sectors_and_places_the_carrot() {
         let cfg = EncodingConfig {
             sectors: 4,
             scan_range: 20.0,
             distance_scale: 5.0,
+            pedestrians: 0,
         };
         // Sectors: [-pi, -pi/2) behind-right, [-pi/2, 0) front-right,
         // [0, pi/2) front-left, [pi/2, pi) behind-left.
@@ -208,6 +284,7 @@ mod tests {
             10.0,
             Twist::new(0.6, -1.57),
             Point2::new(0.0, 2.0),
+            &[],
             &mut out,
         );
         assert!((out[0] - 0.50009996).abs() < 1e-5, "{out:?}");
@@ -231,6 +308,7 @@ mod tests {
             10.0,
             Twist::new(0.6, -1.57),
             Point2::new(0.0, 2.0),
+            &[],
             &mut out,
         );
         assert_eq!(out[0], 1.0);

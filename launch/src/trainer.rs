@@ -412,6 +412,29 @@ mod tests {
     }
 
     #[test]
+    fn a_policy_that_sees_pedestrians_trains_on_them() {
+        let mut room = ScenarioConfig::room_10x15();
+        room.episode.max_steps = 30;
+        let mut cfg = TrainConfig {
+            warmup: 20,
+            batch: 8,
+            ..small()
+        };
+        cfg.encoding.pedestrians = 2;
+        let mut t = Trainer::new(room, cfg).unwrap();
+        let log = t.episode().unwrap();
+        assert!(log.steps > 0 && log.updates > 0, "{log:?}");
+        let stored = t.memory.get(0);
+        assert_eq!(stored.state.len(), 36 + 5 + 10);
+        // Somewhere in the episode a pedestrian was in sight, and encoded.
+        let seen = (0..t.memory.len()).any(|i| {
+            let s = &t.memory.get(i).state;
+            s[41 + 4] == 1.0
+        });
+        assert!(seen);
+    }
+
+    #[test]
     fn bad_settings_are_errors_naming_the_field() {
         for (cfg, field) in [
             (

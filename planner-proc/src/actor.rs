@@ -11,7 +11,7 @@
 //! - [`encode_observation`]: the observation as the policy sees it.
 
 use common::encoding::{ActionGrid, EncodingConfig, encode};
-use common::kinematics::VelocityLimits;
+use common::kinematics::{Point2, VelocityLimits};
 use common::msg::Observation;
 
 use crate::global::Route;
@@ -82,6 +82,21 @@ pub fn encode_observation(
 ) -> Vec<f32> {
     let mut out = vec![0.0; enc.dims()];
     let carrot = obs.pose.to_local(route.carrot(obs.pose.position()));
+    let pedestrians: Vec<(Point2, Point2)> = if enc.pedestrians > 0 {
+        let (s, c) = obs.pose.theta.sin_cos();
+        obs.pedestrians()
+            .iter()
+            .map(|p| {
+                let v = p.velocity;
+                (
+                    obs.pose.to_local(p.position),
+                    Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y),
+                )
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     encode(
         enc,
         limits,
@@ -89,6 +104,7 @@ pub fn encode_observation(
         obs.scan.range_max,
         obs.velocity,
         carrot,
+        &pedestrians,
         &mut out,
     );
     out

@@ -45,6 +45,11 @@ pub struct Policy {
     device: burn::tensor::Device,
     state: Vec<f32>,
     points: Vec<Point2>,
+    /// The observed pedestrians, world frame: position and velocity (for
+    /// an encoding that holds them).
+    pedestrians: Vec<(Point2, Point2)>,
+    /// Them as the pose being encoded sees them.
+    seen: Vec<(Point2, Point2)>,
 }
 
 impl Policy {
@@ -52,8 +57,12 @@ impl Policy {
     /// action's atanh as its bias): a fixed baseline, and a policy whose
     /// choices tests can predict.
     pub fn constant_bytes(action: [f32; 2]) -> Vec<u8> {
+        Self::constant_bytes_for(action, common::encoding::EncodingConfig::default())
+    }
+
+    /// [`Policy::constant_bytes`] for the observation encoding `enc`.
+    pub fn constant_bytes_for(action: [f32; 2], enc: common::encoding::EncodingConfig) -> Vec<u8> {
         let dev = burn::tensor::Device::flex();
-        let enc = common::encoding::EncodingConfig::default();
         let mut actor = common::nets::seeded_init(&dev, Some(0), || {
             common::nets::materialize(common::nets::Actor::new(enc.dims(), 8, &dev))
         });
@@ -92,6 +101,8 @@ impl Policy {
             critic,
             device: burn::tensor::Device::flex(),
             points: Vec::new(),
+            pedestrians: Vec::new(),
+            seen: Vec::new(),
         })
     }
 
@@ -174,9 +185,24 @@ impl Policy {
         }
     }
 
+    /// Takes in `obs`'s scan points and pedestrians (world frame).
+    fn observe(&mut self, obs: &Observation) {
+        self.points.clear();
+        self.points
+            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        self.pedestrians.clear();
+        if self.header.encoding.pedestrians > 0 {
+            self.pedestrians
+                .extend(obs.pedestrians().iter().map(|p| (p.position, p.velocity)));
+        }
+    }
+
     /// The command the policy gives at `pose` (world frame) moving at
-    /// `velocity`, seeing `points` (world frame), steering for `carrot`
-    /// (world frame), with the window of `control_dt`.
+    /// `velocity`, `ahead` seconds after the observation: seeing its
+    /// points (world frame) where they were and its pedestrians moved on
+    /// at their velocities, steering for `carrot` (world frame), with the
+    /// window of `control_dt`.
+    #[allow(clippy::too_many_arguments)]
     fn command_at(
         &mut self,
         limits: &VelocityLimits,
@@ -185,8 +211,18 @@ impl Policy {
         velocity: Twist,
         carrot: Point2,
         control_dt: f32,
+        ahead: f32,
     ) -> Twist {
         let mut state = std::mem::take(&mut self.state);
+        let (s, c) = pose.theta.sin_cos();
+        self.seen.clear();
+        self.seen.extend(self.pedestrians.iter().map(|(p, v)| {
+            let at = Point2::new(p.x + v.x * ahead, p.y + v.y * ahead);
+            (
+                pose.to_local(at),
+                Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y),
+            )
+        }));
         encode(
             &self.header.encoding,
             limits,
@@ -194,6 +230,7 @@ impl Policy {
             range_max,
             velocity,
             pose.to_local(carrot),
+            &self.seen,
             &mut state,
         );
         let a = self.act(&state);
@@ -219,16 +256,14 @@ impl Policy {
     ) {
         commands.clear();
         poses.clear();
-        self.points.clear();
-        self.points
-            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        self.observe(obs);
         let mut world = obs.pose;
         let mut velocity = if obs.velocity.is_finite() {
             obs.velocity
         } else {
             Twist::default()
         };
-        for _ in 0..steps {
+        for k in 0..steps {
             let t = self.command_at(
                 limits,
                 obs.scan.range_max,
@@ -236,6 +271,7 @@ impl Policy {
                 velocity,
                 carrot(world.position()),
                 control_dt,
+                k as f32 * step_s,
             );
             world = integrate_arc(world, t, step_s);
             velocity = t;
@@ -293,10 +329,7 @@ impl Planner for PolicyPlanner {
             .route
             .as_ref()
             .map_or(obs.goal, |r| r.carrot(obs.pose.position()));
-        self.policy.points.clear();
-        self.policy
-            .points
-            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        self.policy.observe(obs);
         let velocity = if obs.velocity.is_finite() {
             obs.velocity
         } else {
@@ -309,6 +342,7 @@ impl Planner for PolicyPlanner {
             velocity,
             carrot,
             self.control_dt,
+            0.0,
         )
     }
     fn route(&self) -> Option<&Route> {
@@ -327,6 +361,43 @@ pub(crate) mod tests {
 
     pub fn constant_policy(action: [f32; 2]) -> Policy {
         Policy::constant(action)
+    }
+
+    #[test]
+    fn the_rollout_moves_the_pedestrians_it_encodes() {
+        let enc = EncodingConfig {
+            pedestrians: 1,
+            ..EncodingConfig::default()
+        };
+        let mut policy = Policy::from_bytes(&Policy::constant_bytes_for([0.5, 0.0], enc)).unwrap();
+        let mut o = obs(Twist::new(0.5, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
+        o.pedestrian_count = 1;
+        o.pedestrians[0].position = Point2::new(3.0, -1.0);
+        o.pedestrians[0].velocity = Point2::new(0.0, 0.5);
+        o.pedestrians[0].radius = 0.25;
+        let (mut commands, mut poses) = (Vec::new(), Vec::new());
+        let steps = 10;
+        policy.rollout(
+            &o,
+            &robot().limits(),
+            |_| Point2::new(6.0, 0.0),
+            0.1,
+            0.1,
+            steps,
+            &mut commands,
+            &mut poses,
+        );
+        // The last command was asked at the pose after 9 steps, the
+        // pedestrian 0.9 s on: 0.45 m further along +y, in that pose's frame.
+        let at = poses[steps - 2];
+        let expected = at.to_local(Point2::new(3.0, -1.0 + 0.5 * 0.9));
+        let (p, v) = policy.seen[0];
+        assert!(p.distance(expected) < 1e-4, "{p:?} vs {expected:?}");
+        assert!(v.distance(Point2::new(0.0, 0.5)) < 0.05, "{v:?}");
+        // The state it saw carries them: present, at that place.
+        let tail = &policy.state[41..];
+        assert_eq!(tail[4], 1.0);
+        assert!((tail[0] - expected.x / 5.0).abs() < 1e-4);
     }
 
     fn robot() -> RobotConfig {
