@@ -308,7 +308,10 @@ impl Actor {
             });
         }
         if current {
-            self.close_transition(obs, None);
+            if let Some(mut ep) = self.episode.take() {
+                self.close_transition(&mut ep, obs, None);
+                self.episode = Some(ep);
+            }
         } else {
             let map = match &self.map {
                 Some((h, m)) if h.is_for(obs) => m.clone(),
@@ -359,10 +362,7 @@ impl Actor {
 
     /// Adds the reward `obs` brings and, in train mode, turns the pending
     /// step into a transition that ends at `obs` (`end`: terminal or not).
-    fn close_transition(&mut self, obs: &Observation, end: Option<bool>) {
-        let Some(mut ep) = self.episode.take() else {
-            return;
-        };
+    fn close_transition(&mut self, ep: &mut Episode, obs: &Observation, end: Option<bool>) {
         ep.return_ += obs.reward;
         if let (true, Some((s, a)), Some(route)) = (self.train(), ep.pending.take(), &ep.route) {
             let next = self.state(obs, route);
@@ -376,7 +376,6 @@ impl Actor {
                 |t| out.push(t),
             );
         }
-        self.episode = Some(ep);
     }
 
     /// A new episode: its route, the planner's reset, its recording.
@@ -503,11 +502,9 @@ impl Actor {
     }
 
     /// The episode `ep` ended at `obs`.
-    fn end(&mut self, ep: Episode, obs: &Observation, outcome: Outcome) -> EpisodeEnd {
-        self.episode = Some(ep);
+    fn end(&mut self, mut ep: Episode, obs: &Observation, outcome: Outcome) -> EpisodeEnd {
         let terminal = matches!(outcome, Outcome::Goal | Outcome::Collision);
-        self.close_transition(obs, Some(terminal));
-        let mut ep = self.episode.take().expect("the episode just put back");
+        self.close_transition(&mut ep, obs, Some(terminal));
         let train = self.train();
         let report = EpisodeReport {
             version: GRAPH_VERSION,

@@ -286,6 +286,9 @@ impl Dwa {
     /// grown by `pedestrian_growth` per second ahead (the `braking`
     /// admissibility).
     pub fn stops_clear(&self, t: Twist) -> bool {
+        if self.pedestrians.is_empty() {
+            return true;
+        }
         let dt = self.cfg.step_s;
         let hold = (self.control_dt / dt).round().max(1.0) as usize;
         let limit = self.pedestrian_limit();

@@ -146,7 +146,8 @@ pub enum PlanError {
 }
 
 /// The planners [`by_name`] builds: the one list of their names (a new
-/// planner is a variant here and an arm in [`by_name`]).
+/// planner is a variant here and an arm in [`by_name`]). Command lines
+/// take them as clap values, which reject an unknown name with the list.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
 pub enum PlannerName {
     /// The Dynamic Window Approach (paper, Section II.A).
@@ -167,16 +168,6 @@ pub enum PlannerName {
 }
 
 impl PlannerName {
-    pub const ALL: [Self; 7] = [
-        Self::Dwa,
-        Self::Teb,
-        Self::DqnDwa,
-        Self::Td3Dwa,
-        Self::Td3,
-        Self::Dqn,
-        Self::Gap,
-    ];
-
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Dwa => "dwa",
@@ -187,16 +178,6 @@ impl PlannerName {
             Self::Dqn => "dqn",
             Self::Gap => "gap",
         }
-    }
-
-    /// The planner called `name`; an error lists the known names.
-    pub fn parse(name: &str) -> Result<Self, MakeError> {
-        Self::ALL
-            .into_iter()
-            .find(|p| p.as_str() == name)
-            .ok_or_else(|| MakeError::Unknown {
-                name: name.to_string(),
-            })
     }
 
     /// The kind of trained policy the planner runs, if it runs one.
@@ -216,22 +197,8 @@ impl std::fmt::Display for PlannerName {
     }
 }
 
-impl std::str::FromStr for PlannerName {
-    type Err = MakeError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::parse(s)
-    }
-}
-
-fn known_planners() -> String {
-    PlannerName::ALL.map(PlannerName::as_str).join(", ")
-}
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MakeError {
-    #[error("unknown planner `{name}` (known: {known})", known = known_planners())]
-    Unknown { name: String },
     #[error("planner `{name}` needs a trained policy")]
     NoPolicy { name: PlannerName },
 }
@@ -328,6 +295,21 @@ pub(crate) mod testing {
             } else {
                 half / a.sin().abs()
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PlannerName;
+    use clap::ValueEnum;
+
+    #[test]
+    fn planner_names_are_the_command_lines_names() {
+        // Child processes are started with `as_str`; clap parses them.
+        for p in PlannerName::value_variants() {
+            let v = p.to_possible_value().unwrap();
+            assert_eq!(v.get_name(), p.as_str());
         }
     }
 }
