@@ -405,11 +405,13 @@ pub struct EpisodeConfig {
 }
 
 /// Reward weights. Per step:
-/// `progress * (d_prev - d_now) + time + proximity * max(0, 1 - c / proximity_distance)`,
+/// `progress * (d_prev - d_now) + time + proximity * max(0, 1 - c / proximity_distance)
+///  + discomfort * max(0, 1 - g / discomfort_distance)`,
 /// plus `goal` when the goal is reached and `collision` on a collision;
-/// `d` is the straight-line distance to the goal and `c` the clearance
+/// `d` is the straight-line distance to the goal, `c` the clearance
 /// (the smallest gap during the step between the robot's disc and any
-/// wall, obstacle or pedestrian).
+/// wall, obstacle or pedestrian) and `g` the smallest surface gap to a
+/// pedestrian during the step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
@@ -425,6 +427,14 @@ pub struct RewardConfig {
     pub proximity_distance: f32,
     /// Every step (negative). Default -0.01.
     pub time: f32,
+    /// Scale of the discomfort penalty for a pedestrian inside
+    /// `discomfort_distance` (negative). Default -0.2: standing in a
+    /// pedestrian's intimate space costs as much per step as 20 cm lost.
+    pub discomfort: f32,
+    /// Surface gap to a pedestrian below which the discomfort penalty
+    /// applies, m. Default 0.45, the intimate space of Hall's proxemics
+    /// as HuNavSim measures it (the benchmark's "time in intimate space").
+    pub discomfort_distance: f32,
 }
 
 /// Seeds. Training and evaluation draw from separate seed domains, so no
@@ -585,6 +595,8 @@ impl Default for RewardConfig {
             proximity: -0.1,
             proximity_distance: 0.5,
             time: -0.01,
+            discomfort: -0.2,
+            discomfort_distance: 0.45,
         }
     }
 }

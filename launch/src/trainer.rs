@@ -20,17 +20,18 @@
 //! hundreds of MB): a resumed run refills it through `warmup` first.
 
 use common::config::ScenarioConfig;
-use common::encoding::action_to_twist;
+use common::encoding::{action_to_twist, twist_to_action};
 use common::kinematics::Twist;
 use common::msg::{Observation, Outcome};
 use common::nets::WeightsError;
-use common::planner_config::PathConfig;
+use common::planner_config::{PathConfig, PlannerConfig};
 use learner_proc::replay::PrioritizedReplay;
-use learner_proc::train::{Agent, Algorithm, TrainConfig, TrainError, Transition, learn};
+use learner_proc::train::{Agent, Algorithm, Execute, TrainConfig, TrainError, Transition, learn};
 use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
 use planner_proc::global::Route;
+use planner_proc::learned::Policy;
 use planner_proc::record::{EpisodeInfo, Recording, q};
-use planner_proc::{Deliberation, EpisodeStart};
+use planner_proc::{Deliberation, EpisodeStart, Planner, PlannerName};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use sim_proc::env::{Env, Mode};
@@ -71,6 +72,8 @@ pub enum TrainerError {
     },
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    #[error("training episode {episode}: the fused planner: {reason}")]
+    Fusion { episode: u64, reason: String },
 }
 
 /// The header of a checkpoint file (see [`common::container`]): the
@@ -95,6 +98,9 @@ pub struct Trainer {
     pub epsilon: f32,
     rng: StdRng,
     route: Route,
+    /// The fused planner that `execute = "fusion"` runs, on the policy as
+    /// it was at the episode's start.
+    fusion: Option<Box<dyn Planner>>,
     episodes_done: u64,
     steps: u64,
 }
@@ -124,6 +130,7 @@ impl Trainer {
             epsilon,
             rng: episode_rng(cfg.seed, episode),
             route,
+            fusion: None,
             episodes_done: episode,
             steps: 0,
             env,
@@ -183,18 +190,67 @@ impl Trainer {
     }
 
     /// The action for `state`: random with probability epsilon, else the
-    /// policy's with its exploration.
-    fn explore(&mut self, state: &[f32]) -> [f32; 2] {
+    /// policy's (or with `execute = "fusion"` the fused planner's command
+    /// for `obs`, in window coordinates) with its exploration.
+    fn explore(&mut self, state: &[f32], obs: &Observation) -> [f32; 2] {
+        let discrete = match &self.agent {
+            Agent::Td3(_) => None,
+            Agent::Dqn(d) => Some(d.cfg.actions),
+        };
         let explorer = Explorer {
             epsilon: self.epsilon,
             action_noise: self.cfg.action_noise,
-            discrete: match &self.agent {
-                Agent::Td3(_) => None,
-                Agent::Dqn(d) => Some(d.cfg.actions),
-            },
+            discrete,
         };
         let agent = &self.agent;
-        explorer.act(&mut self.rng, || agent.greedy(state))
+        let window = self
+            .env
+            .config()
+            .robot
+            .limits()
+            .window(obs.velocity, self.env.config().episode.dt);
+        match self.fusion.as_mut() {
+            None => explorer.act(&mut self.rng, || agent.greedy(state)),
+            Some(fused) => explorer.act(&mut self.rng, || {
+                let a = twist_to_action(fused.plan(obs), &window).map(|x| x.clamp(-1.0, 1.0));
+                // The DQN learns on its grid's actions: the nearest one.
+                discrete.map_or(a, |grid| grid.action(grid.index(a)))
+            }),
+        }
+    }
+
+    /// With `execute = "fusion"`: the fused planner on the current policy,
+    /// reset for the current episode.
+    fn refresh_fusion(&mut self, episode: u64) -> Result<(), TrainerError> {
+        if self.cfg.execute != Execute::Fusion {
+            return Ok(());
+        }
+        let fail = |reason: String| TrainerError::Fusion { episode, reason };
+        let bytes = self
+            .agent
+            .policy_bytes(&self.cfg, format!("fusion of episode {episode}"))?;
+        let policy = Policy::from_bytes(&bytes)?;
+        let name = match self.cfg.algorithm {
+            Algorithm::Td3 => PlannerName::Td3Dwa,
+            Algorithm::Dqn => PlannerName::DqnDwa,
+        };
+        let planner_cfg = PlannerConfig {
+            path: self.cfg.path.clone(),
+            ..PlannerConfig::default()
+        };
+        let scenario = self.env.config();
+        let mut fused = planner_proc::by_name(
+            name,
+            &scenario.robot,
+            scenario.episode.dt,
+            &planner_cfg,
+            Some(policy),
+        )
+        .map_err(|e| fail(e.to_string()))?;
+        let start = EpisodeStart::new(&self.env.scenario().episode_map(), self.cfg.path.resolution);
+        fused.reset(&start).map_err(|e| fail(e.to_string()))?;
+        self.fusion = Some(fused);
+        Ok(())
     }
 
     /// Runs one training episode and starts the next.
@@ -210,6 +266,7 @@ impl Trainer {
     ) -> Result<(EpisodeLog, Option<Recording>), TrainerError> {
         let episode = self.env.episode();
         self.rng = episode_rng(self.cfg.seed, episode);
+        self.refresh_fusion(episode)?;
         let limits = self.env.config().robot.limits();
         let dt = self.env.config().episode.dt;
         let mut obs = self.env.observation();
@@ -237,7 +294,7 @@ impl Trainer {
             result: result_record(&EpisodeResult::no_path(episode, 0.0), 0.0),
         });
         loop {
-            let action = self.explore(&state);
+            let action = self.explore(&state, &obs);
             let window = limits.window(obs.velocity, dt);
             let twist: Twist = action_to_twist(action, &window);
             let mut step = recording
@@ -389,6 +446,68 @@ mod tests {
         // read as nothing, and seed 0 needed 400 episodes instead of 75.
         t.encoding.scan_range = 10.0;
         t
+    }
+
+    /// With `execute = "fusion"` the stored actions are the fused
+    /// planner's commands in window coordinates: replaying the episode
+    /// with TD3-DWA on the same (not yet updated) policy gives them back,
+    /// and they are not what the bare policy would have done.
+    #[test]
+    fn training_inside_the_fusion_stores_the_fused_command() {
+        let mut room = ScenarioConfig::room_10x15();
+        room.episode.max_steps = 40;
+        let cfg = TrainConfig {
+            execute: Execute::Fusion,
+            epsilon_start: 0.0,
+            epsilon_min: 0.0,
+            action_noise: 0.0,
+            n_step: 1,
+            // No update inside the episode: the policy stays the one the
+            // fusion was built with.
+            warmup: 10_000,
+            ..small()
+        };
+        let mut t = Trainer::new(room.clone(), cfg.clone()).unwrap();
+        let policy = Policy::from_bytes(&t.agent.policy_bytes(&cfg, "test".into()).unwrap()).unwrap();
+        let log = t.episode().unwrap();
+        assert_eq!(t.memory.len() as u32, log.steps);
+
+        let mut env = Env::starting_at(room.clone(), Mode::Train, 0).unwrap();
+        let planner_cfg = PlannerConfig {
+            path: cfg.path.clone(),
+            ..PlannerConfig::default()
+        };
+        let mut fused = planner_proc::by_name(
+            PlannerName::Td3Dwa,
+            &room.robot,
+            room.episode.dt,
+            &planner_cfg,
+            Some(policy.clone()),
+        )
+        .unwrap();
+        fused
+            .reset(&EpisodeStart::new(&env.scenario().episode_map(), cfg.path.resolution))
+            .unwrap();
+        let limits = room.robot.limits();
+        let (mut same, mut differs_from_policy) = (0, 0);
+        for i in 0..log.steps as usize {
+            let obs = env.observation();
+            let window = limits.window(obs.velocity, room.episode.dt);
+            let cmd = fused.plan(&obs);
+            let stored = t.memory.get(i).action;
+            let want = twist_to_action(cmd, &window).map(|x| x.clamp(-1.0, 1.0));
+            same += ((stored[0] - want[0]).abs() < 1e-4 && (stored[1] - want[1]).abs() < 1e-4) as u32;
+            let bare = t.agent.greedy(&t.memory.get(i).state);
+            differs_from_policy +=
+                ((bare[0] - stored[0]).abs() > 0.05 || (bare[1] - stored[1]).abs() > 0.05) as u32;
+            env.step(action_to_twist(stored, &window)).unwrap();
+        }
+        assert_eq!(same, log.steps, "every stored action is the fusion's command");
+        assert!(
+            differs_from_policy > log.steps / 2,
+            "the fusion's commands are mostly not the bare policy's: {differs_from_policy} of {}",
+            log.steps
+        );
     }
 
     #[test]

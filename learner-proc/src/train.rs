@@ -36,6 +36,21 @@ impl Algorithm {
     }
 }
 
+/// What a training episode executes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Execute {
+    /// The policy's action, with its exploration: the paper's training.
+    #[default]
+    Policy,
+    /// The fused planner's command (TD3-DWA for TD3, DQN-DWA for the
+    /// DQN), with the same exploration, stored in window coordinates as
+    /// the action. Both learners are off-policy, so this is valid data;
+    /// it shows them the states the fused planner will meet. The fusion's
+    /// copy of the policy is refreshed at the start of every episode.
+    Fusion,
+}
+
 /// Training settings; defaults are the paper's protocol where it has one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -79,6 +94,8 @@ pub struct TrainConfig {
     pub beta_steps: u64,
     /// Seeds exploration. Default 0.
     pub seed: u64,
+    /// What the episodes execute: `policy` (default) or `fusion`.
+    pub execute: Execute,
     pub td3: Td3Config,
     pub dqn: DqnConfig,
     pub encoding: EncodingConfig,
@@ -219,6 +236,7 @@ impl Default for TrainConfig {
             beta_start: 0.4,
             beta_steps: 1_000_000,
             seed: 0,
+            execute: Execute::Policy,
             td3: Td3Config::default(),
             dqn: DqnConfig::default(),
             encoding: EncodingConfig::default(),

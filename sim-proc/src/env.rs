@@ -371,6 +371,7 @@ impl Env {
             self.goal_distance,
             d,
             clearance,
+            sweep.pedestrian_gap,
             self.outcome,
         );
         self.goal_distance = d;
