@@ -404,11 +404,10 @@ pub struct EpisodeConfig {
     pub max_attempts: u32,
 }
 
-/// Reward weights. Per step:
-/// `progress * (d_prev - d_now) + time + proximity * max(0, 1 - c / proximity_distance)
-///  + discomfort * max(0, 1 - g / discomfort_distance)`,
-/// plus `goal` when the goal is reached and `collision` on a collision;
-/// `d` is the straight-line distance to the goal, `c` the clearance
+/// Reward weights. Per step: `progress * (d_prev - d_now) + time +
+/// proximity * max(0, 1 - c / proximity_distance) +
+/// discomfort * max(0, 1 - g / discomfort_distance)`, plus `goal` when the
+/// goal is reached and `collision` on a collision; `d` is the straight-line distance to the goal, `c` the clearance
 /// (the smallest gap during the step between the robot's disc and any
 /// wall, obstacle or pedestrian) and `g` the smallest surface gap to a
 /// pedestrian during the step.

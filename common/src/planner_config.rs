@@ -194,6 +194,18 @@ pub struct TebConfig {
     pub weight_obstacle: f32,
     pub weight_dynamic_obstacle: f32,
     pub weight_viapoint: f32,
+    /// Bands optimised each cycle, each in its own homotopy class
+    /// (teb_local_planner's `max_number_classes`). Default 4; 1 is the
+    /// single band along the global path.
+    pub max_bands: usize,
+    /// Another band replaces the one executed last only when its cost is
+    /// below this share of it (teb's `selection_hysteresis`). Default 0.9.
+    pub selection_hysteresis: f32,
+    /// Poses of the chosen band checked for contact with the static points
+    /// and the predicted pedestrians before its command is sent (teb's
+    /// `feasibility_check_no_poses`); with none feasible the robot brakes.
+    /// Default 5.
+    pub feasibility_poses: usize,
 }
 
 impl Default for PathConfig {
@@ -247,6 +259,9 @@ impl Default for TebConfig {
             weight_obstacle: 50.0,
             weight_dynamic_obstacle: 50.0,
             weight_viapoint: 1.0,
+            max_bands: 4,
+            selection_hysteresis: 0.9,
+            feasibility_poses: 5,
         }
     }
 }
@@ -361,6 +376,27 @@ impl PlannerConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(field, v.to_string(), "must be a finite number >= 0");
             }
+        }
+        if !(1..=16).contains(&t.max_bands) {
+            return bad(
+                "teb.max_bands",
+                t.max_bands.to_string(),
+                "must lie in 1..=16",
+            );
+        }
+        if !(1..=100).contains(&t.feasibility_poses) {
+            return bad(
+                "teb.feasibility_poses",
+                t.feasibility_poses.to_string(),
+                "must lie in 1..=100",
+            );
+        }
+        if !(t.selection_hysteresis > 0.0 && t.selection_hysteresis <= 1.0) {
+            return bad(
+                "teb.selection_hysteresis",
+                t.selection_hysteresis.to_string(),
+                "must lie in (0, 1]",
+            );
         }
         if !(1..=100).contains(&t.max_iterations) {
             return bad(

@@ -468,7 +468,8 @@ mod tests {
             ..small()
         };
         let mut t = Trainer::new(room.clone(), cfg.clone()).unwrap();
-        let policy = Policy::from_bytes(&t.agent.policy_bytes(&cfg, "test".into()).unwrap()).unwrap();
+        let policy =
+            Policy::from_bytes(&t.agent.policy_bytes(&cfg, "test".into()).unwrap()).unwrap();
         let log = t.episode().unwrap();
         assert_eq!(t.memory.len() as u32, log.steps);
 
@@ -486,7 +487,10 @@ mod tests {
         )
         .unwrap();
         fused
-            .reset(&EpisodeStart::new(&env.scenario().episode_map(), cfg.path.resolution))
+            .reset(&EpisodeStart::new(
+                &env.scenario().episode_map(),
+                cfg.path.resolution,
+            ))
             .unwrap();
         let limits = room.robot.limits();
         let (mut same, mut differs_from_policy) = (0, 0);
@@ -496,13 +500,17 @@ mod tests {
             let cmd = fused.plan(&obs);
             let stored = t.memory.get(i).action;
             let want = twist_to_action(cmd, &window).map(|x| x.clamp(-1.0, 1.0));
-            same += ((stored[0] - want[0]).abs() < 1e-4 && (stored[1] - want[1]).abs() < 1e-4) as u32;
+            same +=
+                ((stored[0] - want[0]).abs() < 1e-4 && (stored[1] - want[1]).abs() < 1e-4) as u32;
             let bare = t.agent.greedy(&t.memory.get(i).state);
             differs_from_policy +=
                 ((bare[0] - stored[0]).abs() > 0.05 || (bare[1] - stored[1]).abs() > 0.05) as u32;
             env.step(action_to_twist(stored, &window)).unwrap();
         }
-        assert_eq!(same, log.steps, "every stored action is the fusion's command");
+        assert_eq!(
+            same, log.steps,
+            "every stored action is the fusion's command"
+        );
         assert!(
             differs_from_policy > log.steps / 2,
             "the fusion's commands are mostly not the bare policy's: {differs_from_policy} of {}",

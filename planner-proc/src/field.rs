@@ -2,6 +2,12 @@
 //! the exact Euclidean distance transform of Felzenszwalb & Huttenlocher
 //! (2012) on a grid centred on the robot, so a rollout pose's clearance is
 //! one lookup instead of a pass over every scan point.
+//!
+//! [`PointIndex`] answers the exact question a penalty needs, "the nearest
+//! point within r": points bucketed in a uniform grid of cell r, so a query
+//! reads the 3 x 3 cells around it (TEB's obstacle residuals, evaluated
+//! many times per cycle by finite differences, need exact distances with
+//! a gradient, which a grid lookup does not have).
 
 use common::kinematics::Point2;
 
@@ -102,6 +108,81 @@ impl DistanceField {
     }
 }
 
+/// Points bucketed by a grid of cell `reach`: exact nearest distances
+/// within `reach`.
+#[derive(Debug, Clone, Default)]
+pub struct PointIndex {
+    reach: f64,
+    /// Cell of each bucket, sorted, and the start of its points in `points`.
+    cells: Vec<((i32, i32), usize)>,
+    points: Vec<(f64, f64)>,
+}
+
+impl PointIndex {
+    /// An index of `points` for queries up to `reach` (> 0) away.
+    pub fn new(points: impl Iterator<Item = Point2>, reach: f64) -> Self {
+        let reach = reach.max(1e-3);
+        let key = |x: f64, y: f64| ((x / reach).floor() as i32, (y / reach).floor() as i32);
+        let mut keyed: Vec<((i32, i32), (f64, f64))> = points
+            .filter(|p| p.x.is_finite() && p.y.is_finite())
+            .map(|p| {
+                let (x, y) = (p.x as f64, p.y as f64);
+                (key(x, y), (x, y))
+            })
+            .collect();
+        keyed.sort_by_key(|k| k.0);
+        let mut cells: Vec<((i32, i32), usize)> = Vec::new();
+        for (i, (c, _)) in keyed.iter().enumerate() {
+            if cells.last().is_none_or(|l| l.0 != *c) {
+                cells.push((*c, i));
+            }
+        }
+        Self {
+            reach,
+            cells,
+            points: keyed.into_iter().map(|k| k.1).collect(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Distance from (x, y) to the nearest point if it is within the
+    /// index's reach, else infinite.
+    pub fn nearest_within(&self, x: f64, y: f64) -> f64 {
+        if !(x.is_finite() && y.is_finite()) {
+            return f64::INFINITY;
+        }
+        let (cx, cy) = (
+            (x / self.reach).floor() as i32,
+            (y / self.reach).floor() as i32,
+        );
+        let mut best = f64::INFINITY;
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let c = (cx + dx, cy + dy);
+                let Ok(k) = self.cells.binary_search_by_key(&c, |e| e.0) else {
+                    continue;
+                };
+                let end = self.cells.get(k + 1).map_or(self.points.len(), |e| e.1);
+                for &(px, py) in &self.points[self.cells[k].1..end] {
+                    best = best.min((x - px).hypot(y - py));
+                }
+            }
+        }
+        if best <= self.reach {
+            best
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
 /// The 1D squared distance transform of `f` into `d` (lower envelope of
 /// parabolas rooted at each cell).
 fn edt_1d(f: &[f32], d: &mut [f32], v: &mut [usize], z: &mut [f32]) {
@@ -168,6 +249,42 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_index_is_exact_within_its_reach() {
+        let mut state = 7u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state % 10_000) as f64 / 10_000.0
+        };
+        let pts: Vec<Point2> = (0..200)
+            .map(|_| Point2::new((8.0 * next() - 4.0) as f32, (8.0 * next() - 4.0) as f32))
+            .collect();
+        let index = PointIndex::new(pts.iter().copied(), 0.4);
+        assert_eq!(index.len(), 200);
+        let (mut near, mut far) = (0, 0);
+        for _ in 0..2000 {
+            let (x, y) = (9.0 * next() - 4.5, 9.0 * next() - 4.5);
+            let want = pts
+                .iter()
+                .map(|p| (x - p.x as f64).hypot(y - p.y as f64))
+                .fold(f64::INFINITY, f64::min);
+            let got = index.nearest_within(x, y);
+            if want <= 0.4 {
+                assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+                near += 1;
+            } else {
+                assert!(got.is_infinite(), "{got} vs {want}");
+                far += 1;
+            }
+        }
+        assert!(near > 100 && far > 100, "{near} {far}");
+        let empty = PointIndex::new(std::iter::empty(), 0.4);
+        assert!(empty.is_empty() && empty.nearest_within(0.0, 0.0).is_infinite());
+        assert!(index.nearest_within(f64::NAN, 0.0).is_infinite());
     }
 
     #[test]

@@ -35,6 +35,7 @@ use common::msg::Observation;
 use common::planner_config::{PathConfig, PedestrianSource, PlannerConfig, TebConfig};
 use nalgebra::{DMatrix, DVector};
 
+use crate::field::PointIndex;
 use crate::global::Route;
 use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
 
@@ -52,11 +53,24 @@ pub struct Teb {
     pub limits: VelocityLimits,
     pub control_dt: f32,
     route: Option<Route>,
-    /// The band in the world frame, kept between cycles.
+    /// The bands in the world frame, kept between cycles, the one
+    /// executed last first.
+    bands: Vec<Band>,
+    /// Cost after each accepted iteration of the last cycle, of the band
+    /// executed.
+    pub cost_history: Vec<f64>,
+}
+
+/// One timed elastic band, world frame.
+#[derive(Debug, Clone, Default)]
+struct Band {
     poses: Vec<Pose2>,
     dts: Vec<f32>,
-    /// Cost after each accepted iteration of the last cycle.
-    pub cost_history: Vec<f64>,
+    /// Its cost after this cycle's optimisation.
+    cost: f64,
+    history: Vec<f64>,
+    /// Whether its first poses passed the feasibility check.
+    feasible: bool,
 }
 
 /// Everything the residuals need that does not change within a cycle.
@@ -67,8 +81,9 @@ struct Problem<'a> {
     v_now: f64,
     w_now: f64,
     n: usize,
-    /// Scan points near the band, robot frame.
-    points: &'a [Point2],
+    /// Scan points near the band, robot frame, indexed for the nearest
+    /// within the clearance the penalty asks for.
+    points: &'a PointIndex,
     /// Pedestrians: position, velocity (robot frame), radius.
     peds: &'a [(Point2, Point2, f32)],
     /// The global path ahead, robot frame.
@@ -212,11 +227,7 @@ impl Problem<'_> {
                     ),
                     _ => unreachable!("matched above"),
                 };
-                let d = self
-                    .points
-                    .iter()
-                    .map(|q| (px - q.x as f64).hypot(py - q.y as f64))
-                    .fold(f64::INFINITY, f64::min);
+                let d = self.points.nearest_within(px, py);
                 let need = self.radius + c.min_obstacle_dist as f64;
                 out.push(w(c.weight_obstacle) * (need - d).max(0.0));
             }
@@ -285,15 +296,22 @@ impl Teb {
             limits: robot.limits(),
             control_dt,
             route: None,
-            poses: Vec::new(),
-            dts: Vec::new(),
+            bands: Vec::new(),
             cost_history: Vec::new(),
         }
     }
 
-    /// The band in the world frame.
+    /// The band executed last, world frame (empty before the first cycle
+    /// and after a fallback).
     pub fn band(&self) -> (&[Pose2], &[f32]) {
-        (&self.poses, &self.dts)
+        self.bands
+            .first()
+            .map_or((&[][..], &[][..]), |b| (&b.poses[..], &b.dts[..]))
+    }
+
+    /// How many bands, in distinct homotopy classes, the last cycle kept.
+    pub fn bands(&self) -> usize {
+        self.bands.len()
     }
 
     /// Where the band ends: on the global path (or towards the goal), with
@@ -320,7 +338,7 @@ impl Teb {
 
     /// A fresh band along the global path to `goal` (the straight line
     /// without a path), poses `0.6 v_max dt_ref` apart.
-    fn init_band(&mut self, start: Pose2, goal: Pose2) {
+    fn init_band(&self, start: Pose2, goal: Pose2) -> Band {
         let mut along = Vec::new();
         if let Some(r) = &self.route {
             let length = self.cfg.goal_lookahead;
@@ -332,74 +350,92 @@ impl Teb {
             );
         }
         if along.len() >= 3 && along.len() <= self.cfg.max_samples {
-            self.poses.clear();
-            self.poses.push(start);
             // Interior poses at the path points, each facing the next.
-            for k in 1..along.len() - 1 {
-                let (a, b) = (along[k], along[k + 1]);
-                self.poses
-                    .push(Pose2::new(a.x, a.y, (b.y - a.y).atan2(b.x - a.x)));
-            }
-            self.poses.push(goal);
-            self.dts = self
-                .poses
-                .windows(2)
-                .map(|w| {
-                    (w[0].position().distance(w[1].position()) / (0.6 * self.limits.v_max))
-                        .max(MIN_DT as f32)
-                })
-                .collect();
-            return;
+            let interior: Vec<Point2> = along[1..along.len() - 1].to_vec();
+            return self.band_through(start, &interior, goal);
         }
-        let dist = start.position().distance(goal.position());
-        let step = 0.6 * self.limits.v_max * self.cfg.dt_ref;
-        let segments = ((dist / step).ceil() as usize)
-            .clamp(self.cfg.min_samples - 1, self.cfg.max_samples - 1);
-        let heading = if dist > 1e-3 {
-            (goal.y - start.y).atan2(goal.x - start.x)
-        } else {
-            start.theta
-        };
-        self.poses.clear();
-        self.dts.clear();
-        for k in 0..=segments {
-            let t = k as f32 / segments as f32;
-            let theta = if k == 0 {
-                start.theta
-            } else if k == segments {
-                goal.theta
-            } else {
-                heading
-            };
-            self.poses.push(Pose2::new(
-                start.x + t * (goal.x - start.x),
-                start.y + t * (goal.y - start.y),
-                theta,
-            ));
-        }
-        let dt = (dist / segments as f32) / (0.6 * self.limits.v_max);
-        self.dts = vec![dt.max(MIN_DT as f32); segments];
+        self.band_through(start, &[], goal)
     }
 
-    /// Moves the previous band onto the robot's new pose and goal: drops
-    /// the poses already passed, pins both ends, and starts over when the
-    /// goal has jumped.
-    fn warm_start(&mut self, start: Pose2, goal: Pose2) {
-        let broken = self
+    /// A band from `start` through `via` (in order) to `goal` along straight
+    /// segments, poses about `0.6 v_max dt_ref` apart, each interior one
+    /// facing the next.
+    fn band_through(&self, start: Pose2, via: &[Point2], goal: Pose2) -> Band {
+        let step = 0.6 * self.limits.v_max * self.cfg.dt_ref;
+        let mut corners = vec![start.position()];
+        corners.extend_from_slice(via);
+        corners.push(goal.position());
+        let mut points = vec![start.position()];
+        for w in corners.windows(2) {
+            let d = w[0].distance(w[1]);
+            let k = ((d / step).ceil() as usize).max(1);
+            for j in 1..=k {
+                let t = j as f32 / k as f32;
+                points.push(Point2::new(
+                    w[0].x + t * (w[1].x - w[0].x),
+                    w[0].y + t * (w[1].y - w[0].y),
+                ));
+            }
+        }
+        points.dedup_by(|a, b| a.distance(*b) < 1e-4);
+        // Within the sample limits: thin out evenly, or split the longest
+        // segment until there are enough.
+        while points.len() > self.cfg.max_samples.max(2) {
+            let i = (1..points.len() - 1)
+                .step_by(2)
+                .next()
+                .expect("more than two points");
+            points.remove(i);
+        }
+        while points.len() < self.cfg.min_samples.max(2) {
+            let (i, _) = points
+                .windows(2)
+                .enumerate()
+                .max_by(|a, b| a.1[0].distance(a.1[1]).total_cmp(&b.1[0].distance(b.1[1])))
+                .expect("two points");
+            let (a, b) = (points[i], points[i + 1]);
+            points.insert(i + 1, Point2::new(0.5 * (a.x + b.x), 0.5 * (a.y + b.y)));
+        }
+        let n = points.len();
+        let mut poses = Vec::with_capacity(n);
+        poses.push(start);
+        for k in 1..n - 1 {
+            let (a, b) = (points[k], points[k + 1]);
+            poses.push(Pose2::new(a.x, a.y, (b.y - a.y).atan2(b.x - a.x)));
+        }
+        poses.push(goal);
+        let dts = poses
+            .windows(2)
+            .map(|w| {
+                (w[0].position().distance(w[1].position()) / (0.6 * self.limits.v_max))
+                    .max(MIN_DT as f32)
+            })
+            .collect();
+        Band {
+            poses,
+            dts,
+            ..Band::default()
+        }
+    }
+
+    /// Moves a previous band onto the robot's new pose and goal: drops the
+    /// poses already passed and pins both ends. `false` when the band is
+    /// broken or the goal has jumped, and it is to be dropped.
+    fn warm_start(band: &mut Band, start: Pose2, goal: Pose2) -> bool {
+        let broken = band
             .poses
             .iter()
             .any(|p| !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()))
-            || self.dts.iter().any(|d| !d.is_finite());
-        let jumped = self
+            || band.dts.iter().any(|d| !d.is_finite());
+        let jumped = band
             .poses
             .last()
             .is_none_or(|g| g.position().distance(goal.position()) > 1.0);
-        if self.poses.len() < 2 || broken || jumped {
-            self.init_band(start, goal);
-            return;
+        if band.poses.len() < 2 || broken || jumped {
+            return false;
         }
         let here = start.position();
-        let nearest = self
+        let nearest = band
             .poses
             .iter()
             .enumerate()
@@ -409,45 +445,44 @@ impl Teb {
                     .total_cmp(&b.1.position().distance(here))
             })
             .map_or(0, |(i, _)| i);
-        let drop = nearest.min(self.poses.len() - 2);
-        self.poses.drain(..drop);
-        self.dts.drain(..drop);
-        self.poses[0] = start;
-        *self.poses.last_mut().expect("two poses") = goal;
+        let drop = nearest.min(band.poses.len() - 2);
+        band.poses.drain(..drop);
+        band.dts.drain(..drop);
+        band.poses[0] = start;
+        *band.poses.last_mut().expect("two poses") = goal;
+        true
     }
 
     /// Inserts poses where intervals are long and removes them where short.
-    fn resize(&mut self) {
+    fn resize(&self, band: &mut Band) {
         let (hi, lo) = (
             self.cfg.dt_ref + self.cfg.dt_hysteresis,
             self.cfg.dt_ref - self.cfg.dt_hysteresis,
         );
+        let (poses, dts) = (&mut band.poses, &mut band.dts);
         for _ in 0..100 {
             let mut changed = false;
             let mut i = 0;
-            while i < self.dts.len() {
-                if self.dts[i] > hi && self.poses.len() < self.cfg.max_samples {
-                    let (a, b) = (self.poses[i], self.poses[i + 1]);
+            while i < dts.len() {
+                if dts[i] > hi && poses.len() < self.cfg.max_samples {
+                    let (a, b) = (poses[i], poses[i + 1]);
                     let mid = Pose2::new(
                         0.5 * (a.x + b.x),
                         0.5 * (a.y + b.y),
                         a.theta + 0.5 * wrap_angle(b.theta - a.theta),
                     );
-                    let half = 0.5 * self.dts[i];
-                    self.poses.insert(i + 1, mid);
-                    self.dts[i] = half;
-                    self.dts.insert(i + 1, half);
+                    let half = 0.5 * dts[i];
+                    poses.insert(i + 1, mid);
+                    dts[i] = half;
+                    dts.insert(i + 1, half);
                     changed = true;
                     i += 2;
-                } else if self.dts[i] < lo
-                    && self.poses.len() > self.cfg.min_samples
-                    && i + 2 < self.poses.len()
-                {
+                } else if dts[i] < lo && poses.len() > self.cfg.min_samples && i + 2 < poses.len() {
                     // Remove pose i + 1, merging its two intervals.
-                    let merged = self.dts[i] + self.dts[i + 1];
-                    self.poses.remove(i + 1);
-                    self.dts.remove(i + 1);
-                    self.dts[i] = merged;
+                    let merged = dts[i] + dts[i + 1];
+                    poses.remove(i + 1);
+                    dts.remove(i + 1);
+                    dts[i] = merged;
                     changed = true;
                     i += 1;
                 } else {
@@ -460,13 +495,108 @@ impl Teb {
         }
     }
 
-    /// One planning cycle: warm start, resize, optimise, command.
+    /// The bands to optimise this cycle: last cycle's, warm-started, then
+    /// a fresh one along the global path and one on either side of each
+    /// obstacle near the way, each kept only if its homotopy class is new,
+    /// at most `max_bands` (teb_local_planner's exploration of homotopy
+    /// classes, with our simpler generator: a detour via-point beside each
+    /// obstacle instead of a roadmap).
+    fn candidate_bands(&mut self, frame: Pose2, goal: Pose2, obstacles: &[(Point2, f32)]) {
+        let mut bands = std::mem::take(&mut self.bands);
+        bands.retain_mut(|b| Self::warm_start(b, frame, goal));
+        let max = self.cfg.max_bands.max(1);
+        let mut fresh = vec![self.init_band(frame, goal)];
+        if max > 1 {
+            let (s, g) = (frame.position(), goal.position());
+            let length = s.distance(g);
+            if length > 1e-3 {
+                let dir = Point2::new((g.x - s.x) / length, (g.y - s.y) / length);
+                let normal = Point2::new(-dir.y, dir.x);
+                let mut near: Vec<(f32, Point2, f32)> = obstacles
+                    .iter()
+                    .filter_map(|&(c, r)| {
+                        let rel = Point2::new(c.x - s.x, c.y - s.y);
+                        let along = rel.x * dir.x + rel.y * dir.y;
+                        let side = rel.x * normal.x + rel.y * normal.y;
+                        let reach = r + self.radius + self.cfg.min_obstacle_dist + 0.5;
+                        (along > 0.0 && along < length && side.abs() < reach)
+                            .then_some((along, c, r))
+                    })
+                    .collect();
+                near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                for (_, c, r) in near {
+                    let off = r + self.radius + self.cfg.min_obstacle_dist + 0.2;
+                    for sign in [1.0f32, -1.0] {
+                        let via =
+                            Point2::new(c.x + sign * off * normal.x, c.y + sign * off * normal.y);
+                        fresh.push(self.band_through(frame, &[via], goal));
+                    }
+                }
+            }
+        }
+        for b in fresh {
+            if bands.len() >= max {
+                break;
+            }
+            if !bands.iter().any(|o| same_class(o, &b, obstacles)) {
+                bands.push(b);
+            }
+        }
+        if bands.is_empty() {
+            bands.push(self.init_band(frame, goal));
+        }
+        self.bands = bands;
+    }
+
+    /// Whether the band's first `feasibility_poses` poses (and the points
+    /// between them, every 5 cm) keep the robot's disc off every static
+    /// point and off every pedestrian predicted to the pose's time, and
+    /// its first segment within the velocity limits (teb_local_planner's
+    /// `isTrajectoryFeasible`). Robot frame.
+    fn feasible(&self, x: &[f64], p: &Problem) -> bool {
+        let n = p.n;
+        let last = self.cfg.feasibility_poses.clamp(1, n - 1);
+        let (v, w) = p.segment_velocity(x, 0);
+        let l = &self.limits;
+        if !(v.is_finite() && w.is_finite())
+            || v > l.v_max as f64 * 1.2 + 0.05
+            || w.abs() > l.w_max as f64 * 1.2 + 0.05
+        {
+            return false;
+        }
+        let r = self.radius as f64;
+        let mut t = 0.0;
+        for i in 0..last {
+            let (x0, y0, _) = p.pose(x, i);
+            let (x1, y1, _) = p.pose(x, i + 1);
+            let dt = p.dt(x, i);
+            let k = (((x1 - x0).hypot(y1 - y0) / 0.05).ceil() as usize).max(1);
+            for j in 0..=k {
+                let f = j as f64 / k as f64;
+                let (px, py) = (x0 + f * (x1 - x0), y0 + f * (y1 - y0));
+                if p.points.nearest_within(px, py) <= r {
+                    return false;
+                }
+                let ti = t + f * dt;
+                for &(q, vq, rq) in p.peds {
+                    let (qx, qy) = (q.x as f64 + vq.x as f64 * ti, q.y as f64 + vq.y as f64 * ti);
+                    if (px - qx).hypot(py - qy) <= r + rq as f64 {
+                        return false;
+                    }
+                }
+            }
+            t += dt;
+        }
+        true
+    }
+
+    /// One planning cycle: warm start and generate bands, resize and
+    /// optimise each, check the cheapest for feasibility, command.
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
         let finite = obs.pose.x.is_finite() && obs.pose.y.is_finite() && obs.pose.theta.is_finite();
         if !finite {
-            // Nothing to plan from: stop, and start a fresh band next time.
-            self.poses.clear();
-            self.dts.clear();
+            // Nothing to plan from: stop, and start fresh bands next time.
+            self.bands.clear();
             return Twist::default();
         }
         let velocity = if obs.velocity.is_finite() {
@@ -475,38 +605,13 @@ impl Teb {
             Twist::default()
         };
         let goal = self.band_goal(obs);
-        self.warm_start(obs.pose, goal);
-        self.resize();
-
-        // Into the robot frame for the optimisation.
         let frame = obs.pose;
-        let n = self.poses.len();
-        let mut x: Vec<f64> = Vec::with_capacity(4 * n);
-        for p in &self.poses {
-            let q = frame.to_local(p.position());
-            // Unwrap headings along the band so differences stay small.
-            x.extend([
-                q.x as f64,
-                q.y as f64,
-                wrap_angle(p.theta - frame.theta) as f64,
-            ]);
-        }
-        x.extend(self.dts.iter().map(|&d| d as f64));
-        let reach = self
-            .poses
-            .iter()
-            .map(|p| p.position().distance(frame.position()))
-            .fold(0.0f32, f32::max)
-            + self.cfg.obstacle_influence;
-        let points: Vec<Point2> = crate::static_points(obs, self.pedestrian_source)
-            .filter(|p| p.x.hypot(p.y) <= reach)
-            .collect();
+        let (s, c) = frame.theta.sin_cos();
         let peds: Vec<(Point2, Point2, f32)> = obs
             .pedestrians()
             .iter()
             .map(|p| {
                 let v = p.velocity;
-                let (s, c) = frame.theta.sin_cos();
                 (
                     frame.to_local(p.position),
                     Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y),
@@ -514,6 +619,28 @@ impl Teb {
                 )
             })
             .collect();
+        let reach = self.cfg.goal_lookahead + 1.0 + self.cfg.obstacle_influence;
+        let points: Vec<Point2> = crate::static_points(obs, self.pedestrian_source)
+            .filter(|p| p.x.hypot(p.y) <= reach)
+            .collect();
+        // What the homotopy classes are told apart by, world frame: each
+        // pedestrian and each compact cluster of static points.
+        let mut obstacles: Vec<(Point2, f32)> = obs
+            .pedestrians()
+            .iter()
+            .map(|p| (p.position, p.radius))
+            .collect();
+        obstacles.extend(
+            clusters(&points, 0.3, 1.5)
+                .into_iter()
+                .map(|(c, r)| (frame.to_world(c), r)),
+        );
+        self.candidate_bands(frame, goal, &obstacles);
+
+        let index = PointIndex::new(
+            points.iter().copied(),
+            (self.radius + self.cfg.min_obstacle_dist) as f64,
+        );
         let mut path = Vec::new();
         if let Some(r) = &self.route {
             r.path.resample(
@@ -526,53 +653,147 @@ impl Teb {
                 *p = frame.to_local(*p);
             }
         }
-        let mut problem = Problem {
-            cfg: &self.cfg,
-            radius: self.radius as f64,
-            limits: self.limits,
-            v_now: velocity.v as f64,
-            w_now: velocity.w as f64,
-            n,
-            points: &points,
-            peds: &peds,
-            path: &path,
-            times: Vec::new(),
-        };
-        self.cost_history = optimise(&mut problem, &mut x, self.cfg.max_iterations);
-
-        // Back to the world frame.
-        for (i, p) in self.poses.iter_mut().enumerate() {
-            let w = frame.to_world(Point2::new(x[3 * i] as f32, x[3 * i + 1] as f32));
-            *p = Pose2::new(w.x, w.y, wrap_angle(frame.theta + x[3 * i + 2] as f32));
+        let mut bands = std::mem::take(&mut self.bands);
+        let mut first = Vec::with_capacity(bands.len());
+        for band in bands.iter_mut() {
+            self.resize(band);
+            let n = band.poses.len();
+            let mut x: Vec<f64> = Vec::with_capacity(4 * n);
+            for p in &band.poses {
+                let q = frame.to_local(p.position());
+                x.extend([
+                    q.x as f64,
+                    q.y as f64,
+                    wrap_angle(p.theta - frame.theta) as f64,
+                ]);
+            }
+            x.extend(band.dts.iter().map(|&d| d as f64));
+            let mut problem = Problem {
+                cfg: &self.cfg,
+                radius: self.radius as f64,
+                limits: self.limits,
+                v_now: velocity.v as f64,
+                w_now: velocity.w as f64,
+                n,
+                points: &index,
+                peds: &peds,
+                path: &path,
+                times: Vec::new(),
+            };
+            band.history = optimise(&mut problem, &mut x, self.cfg.max_iterations);
+            band.cost = band.history.last().copied().unwrap_or(f64::INFINITY);
+            band.feasible = band.cost.is_finite() && self.feasible(&x, &problem);
+            first.push(problem.segment_velocity(&x, 0));
+            // Back to the world frame.
+            for (i, p) in band.poses.iter_mut().enumerate() {
+                let w = frame.to_world(Point2::new(x[3 * i] as f32, x[3 * i + 1] as f32));
+                *p = Pose2::new(w.x, w.y, wrap_angle(frame.theta + x[3 * i + 2] as f32));
+            }
+            for (i, d) in band.dts.iter_mut().enumerate() {
+                *d = x[3 * n + i].max(MIN_DT) as f32;
+            }
         }
-        for (i, d) in self.dts.iter_mut().enumerate() {
-            *d = x[3 * n + i].max(MIN_DT) as f32;
+        // The cheapest feasible band, the one executed last (first in the
+        // list) unless another is cheaper by the hysteresis.
+        let mut chosen: Option<usize> = None;
+        for (i, b) in bands.iter().enumerate() {
+            if !b.feasible {
+                continue;
+            }
+            chosen = match chosen {
+                None => Some(i),
+                Some(j) => {
+                    let keep = if j == 0 {
+                        bands[0].cost * self.cfg.selection_hysteresis as f64
+                    } else {
+                        bands[j].cost
+                    };
+                    Some(if b.cost < keep { i } else { j })
+                }
+            };
         }
-
-        let (v, w) = problem.segment_velocity(&x, 0);
         let window = self.limits.window(velocity, self.control_dt);
-        let cmd = if v.is_finite() && w.is_finite() {
-            window.clamp(Twist::new(v as f32, w as f32))
-        } else {
-            // A band that went wrong: brake, and rebuild it next cycle.
-            self.poses.clear();
-            self.dts.clear();
-            window.clamp(Twist::default())
+        let cmd = match chosen.map(|i| (i, first[i])) {
+            Some((i, (v, w))) if v.is_finite() && w.is_finite() => {
+                bands.swap(0, i);
+                first.swap(0, i);
+                window.clamp(Twist::new(v as f32, w as f32))
+            }
+            // No feasible band: brake as hard as the window allows, and
+            // start from fresh bands next cycle.
+            _ => window.clamp(Twist::default()),
         };
+        self.cost_history = bands.first().map(|b| b.history.clone()).unwrap_or_default();
         if let Some(d) = explain {
             d.candidates.clear();
-            d.candidates.push(Candidate {
+            d.candidates.extend(bands.iter().map(|b| Candidate {
                 kind: CandidateKind::Band,
                 twist: cmd,
-                poses: self.poses.clone(),
-                cost: self.cost_history.last().copied().unwrap_or(0.0) as f32,
-                admissible: true,
-            });
-            d.chosen = Some(0);
+                poses: b.poses.clone(),
+                cost: b.cost as f32,
+                admissible: b.feasible,
+            }));
+            d.chosen = chosen.map(|_| 0);
             d.carrot = Some(goal.position());
+        }
+        if chosen.is_some() {
+            bands.truncate(self.cfg.max_bands.max(1));
+            self.bands = bands;
+        } else {
+            self.bands.clear();
         }
         cmd
     }
+}
+
+/// Whether two bands with the same ends lie in one homotopy class with
+/// respect to `obstacles` (world frame): the angle each sweeps around an
+/// obstacle's centre differs by about 2 pi between classes and not at all
+/// within one (the winding-number form of teb_local_planner's
+/// H-signature).
+fn same_class(a: &Band, b: &Band, obstacles: &[(Point2, f32)]) -> bool {
+    obstacles
+        .iter()
+        .all(|&(c, _)| (swept(&a.poses, c) - swept(&b.poses, c)).abs() < std::f32::consts::PI)
+}
+
+/// The angle `poses` sweep around `c`.
+fn swept(poses: &[Pose2], c: Point2) -> f32 {
+    poses
+        .windows(2)
+        .map(|w| {
+            let a = (w[0].y - c.y).atan2(w[0].x - c.x);
+            let b = (w[1].y - c.y).atan2(w[1].x - c.x);
+            wrap_angle(b - a)
+        })
+        .sum()
+}
+
+/// Compact clusters of `points` (in scan order): runs of points less than
+/// `gap` apart, kept if no wider than `max_extent`; centre and radius.
+fn clusters(points: &[Point2], gap: f32, max_extent: f32) -> Vec<(Point2, f32)> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=points.len() {
+        if i < points.len() && points[i].distance(points[i - 1]) < gap {
+            continue;
+        }
+        let run = &points[start..i];
+        start = i;
+        if run.len() < 2 {
+            continue;
+        }
+        let k = run.len() as f32;
+        let c = Point2::new(
+            run.iter().map(|p| p.x).sum::<f32>() / k,
+            run.iter().map(|p| p.y).sum::<f32>() / k,
+        );
+        let r = run.iter().map(|p| p.distance(c)).fold(0.0f32, f32::max);
+        if 2.0 * r <= max_extent {
+            out.push((c, r));
+        }
+    }
+    out
 }
 
 /// Levenberg-Marquardt on the free variables (all but the first and last
@@ -691,8 +912,7 @@ impl Planner for Teb {
     }
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
-        self.poses.clear();
-        self.dts.clear();
+        self.bands.clear();
         self.route = None;
         self.route = Some(Route::for_episode(episode, self.radius, &self.path_cfg)?);
         Ok(())
@@ -835,23 +1055,23 @@ mod tests {
 
     #[test]
     fn resizes_towards_dt_ref() {
-        let mut t = teb();
-        t.init_band(Pose2::default(), Pose2::new(1.0, 0.0, 0.0));
-        t.dts.iter_mut().for_each(|d| *d = 1.0);
-        t.resize();
+        let t = teb();
+        let mut b = t.init_band(Pose2::default(), Pose2::new(1.0, 0.0, 0.0));
+        b.dts.iter_mut().for_each(|d| *d = 1.0);
+        t.resize(&mut b);
         let (lo, hi) = (
             t.cfg.dt_ref - t.cfg.dt_hysteresis,
             t.cfg.dt_ref + t.cfg.dt_hysteresis,
         );
-        assert!(t.dts.iter().all(|&d| d <= hi + 1e-6), "{:?}", t.dts);
-        t.dts.iter_mut().for_each(|d| *d = 0.05);
-        t.resize();
+        assert!(b.dts.iter().all(|&d| d <= hi + 1e-6), "{:?}", b.dts);
+        b.dts.iter_mut().for_each(|d| *d = 0.05);
+        t.resize(&mut b);
         assert!(
-            t.dts.iter().all(|&d| d >= lo - 1e-6) || t.poses.len() == t.cfg.min_samples,
+            b.dts.iter().all(|&d| d >= lo - 1e-6) || b.poses.len() == t.cfg.min_samples,
             "{:?}",
-            t.dts
+            b.dts
         );
-        assert_eq!(t.poses.len(), t.dts.len() + 1);
+        assert_eq!(b.poses.len(), b.dts.len() + 1);
     }
 
     #[test]
@@ -876,10 +1096,71 @@ mod tests {
         let mut t = teb();
         t.reset(&map(None)).unwrap();
         t.plan(&obs(None));
-        t.poses[2].x = f32::NAN;
+        t.bands[0].poses[2].x = f32::NAN;
         let cmd = t.plan(&obs(None));
         assert!(cmd.is_finite() && cmd.v > 0.5, "{cmd:?}");
         assert!(t.band().0.iter().all(|p| p.x.is_finite()));
+    }
+
+    /// A post straight ahead: bands pass it on both sides, in two
+    /// homotopy classes, and the one executed is feasible.
+    #[test]
+    fn bands_in_distinct_homotopy_classes() {
+        let mut t = teb();
+        let post = Point2::new(2.5, 2.0);
+        t.reset(&map(Some(post))).unwrap();
+        let o = obs(Some(post));
+        let mut d = Deliberation::default();
+        for _ in 0..5 {
+            t.plan_explained(&o, &mut d);
+        }
+        assert!(t.bands() >= 2, "{} bands", t.bands());
+        let sides: Vec<f32> = t.bands.iter().map(|b| swept(&b.poses, post)).collect();
+        assert!(
+            sides.iter().any(|&a| a > 0.5) && sides.iter().any(|&a| a < -0.5),
+            "one band left and one right of the post: {sides:?}"
+        );
+        assert_eq!(d.candidates.len(), t.bands());
+        assert_eq!(d.chosen, Some(0));
+        assert!(d.candidates[0].admissible);
+        // With a single band allowed, only one is kept.
+        let mut one = Teb::new(
+            &RobotConfig::default(),
+            0.1,
+            &PlannerConfig {
+                teb: TebConfig {
+                    max_bands: 1,
+                    ..TebConfig::default()
+                },
+                ..PlannerConfig::default()
+            },
+        );
+        one.reset(&map(Some(post))).unwrap();
+        one.plan(&o);
+        assert_eq!(one.bands(), 1);
+    }
+
+    /// A pedestrian standing against the robot's front: no band can be
+    /// feasible, and the robot brakes instead of following one.
+    #[test]
+    fn no_feasible_band_brakes() {
+        let mut t = teb();
+        t.reset(&map(None)).unwrap();
+        let mut o = obs(None);
+        o.pedestrians[0] = common::msg::PedestrianObs {
+            position: Point2::new(1.45, 2.0),
+            velocity: Point2::new(-0.5, 0.0),
+            radius: 0.3,
+        };
+        o.pedestrian_count = 1;
+        let mut d = Deliberation::default();
+        let cmd = t.plan_explained(&o, &mut d);
+        let window = RobotConfig::default().limits().window(o.velocity, 0.1);
+        assert_eq!(cmd, window.clamp(Twist::default()), "{cmd:?}");
+        assert!(cmd.v < o.velocity.v);
+        assert!(d.candidates.iter().all(|c| !c.admissible));
+        assert_eq!(d.chosen, None);
+        assert_eq!(t.bands(), 0);
     }
 
     #[test]
