@@ -20,14 +20,16 @@
 //! hundreds of MB): a resumed run refills it through `warmup` first.
 
 use common::config::ScenarioConfig;
-use common::encoding::{action_to_twist, twist_to_action};
+use common::encoding::action_to_twist;
 use common::kinematics::Twist;
 use common::msg::{Observation, Outcome};
 use common::nets::WeightsError;
 use common::planner_config::{PathConfig, PlannerConfig};
 use learner_proc::replay::PrioritizedReplay;
 use learner_proc::train::{Agent, Algorithm, Execute, TrainConfig, TrainError, Transition, learn};
-use planner_proc::actor::{Explorer, NStep, encode_observation, episode_rng, epsilon_schedule};
+use planner_proc::actor::{
+    Explorer, NStep, encode_observation, episode_rng, epsilon_schedule, fused_action,
+};
 use planner_proc::global::Route;
 use planner_proc::learned::Policy;
 use planner_proc::record::{EpisodeInfo, Recording, q};
@@ -212,9 +214,7 @@ impl Trainer {
         match self.fusion.as_mut() {
             None => explorer.act(&mut self.rng, || agent.greedy(state)),
             Some(fused) => explorer.act(&mut self.rng, || {
-                let a = twist_to_action(fused.plan(obs), &window).map(|x| x.clamp(-1.0, 1.0));
-                // The DQN learns on its grid's actions: the nearest one.
-                discrete.map_or(a, |grid| grid.action(grid.index(a)))
+                fused_action(fused.plan(obs), &window, discrete)
             }),
         }
     }
@@ -499,7 +499,7 @@ mod tests {
             let window = limits.window(obs.velocity, room.episode.dt);
             let cmd = fused.plan(&obs);
             let stored = t.memory.get(i).action;
-            let want = twist_to_action(cmd, &window).map(|x| x.clamp(-1.0, 1.0));
+            let want = common::encoding::twist_to_action(cmd, &window).map(|x| x.clamp(-1.0, 1.0));
             same +=
                 ((stored[0] - want[0]).abs() < 1e-4 && (stored[1] - want[1]).abs() < 1e-4) as u32;
             let bare = t.agent.greedy(&t.memory.get(i).state);

@@ -10,8 +10,8 @@
 //! - [`NStep`]: single steps in, n-step [`Transition`]s out.
 //! - [`encode_observation`]: the observation as the policy sees it.
 
-use common::encoding::{ActionGrid, EncodingConfig, encode};
-use common::kinematics::{Point2, VelocityLimits};
+use common::encoding::{ActionGrid, EncodingConfig, encode, twist_to_action};
+use common::kinematics::{DynamicWindow, Point2, Twist, VelocityLimits};
 use common::msg::Observation;
 
 use crate::global::Route;
@@ -139,6 +139,14 @@ impl Explorer {
             Some(_) => a,
         }
     }
+}
+
+/// A fused planner's command as a training action: window coordinates,
+/// clamped to [-1, 1], and for a discrete policy the nearest point of its
+/// grid (what a DQN learns on). Training inside the fusion stores these.
+pub fn fused_action(cmd: Twist, window: &DynamicWindow, grid: Option<ActionGrid>) -> [f32; 2] {
+    let a = twist_to_action(cmd, window).map(|x| x.clamp(-1.0, 1.0));
+    grid.map_or(a, |g| g.action(g.index(a)))
 }
 
 /// The paper's schedule: `start * decay^episode`, never below `min`.

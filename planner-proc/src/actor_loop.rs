@@ -30,7 +30,7 @@ use rand::rngs::StdRng;
 use std::time::Instant;
 
 use crate::actor::{
-    Explorer, NStep, apex_epsilon, encode_observation, episode_rng, epsilon_schedule,
+    Explorer, NStep, apex_epsilon, encode_observation, episode_rng, epsilon_schedule, fused_action,
 };
 use crate::global::Route;
 use crate::learned::Policy;
@@ -91,7 +91,9 @@ pub struct ActorSettings {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
-    #[error("--mode train drives the policy itself: --planner td3 or dqn, not {0}")]
+    #[error(
+        "--mode train trains a policy: --planner td3 or dqn (the policy acts), td3-dwa or dqn-dwa (the fusion acts), not {0}"
+    )]
     TrainsNoPolicy(PlannerName),
     #[error("{what} {value}: must lie in {range}")]
     Setting {
@@ -168,7 +170,7 @@ impl Actor {
     /// until the learner publishes one.
     pub fn new(settings: ActorSettings, policy: Option<Policy>) -> Result<Self, ActorError> {
         let s = settings;
-        if s.mode == SlotMode::Train && !matches!(s.planner, PlannerName::Td3 | PlannerName::Dqn) {
+        if s.mode == SlotMode::Train && s.planner.policy_kind().is_none() {
             return Err(ActorError::TrainsNoPolicy(s.planner));
         }
         let check = |what, value: usize, max: usize| {
@@ -229,6 +231,14 @@ impl Actor {
         self.s.mode == SlotMode::Train
     }
 
+    /// Whether a planner runs the episodes: always in eval mode; in train
+    /// mode when training inside the fusion (`--planner td3-dwa` or
+    /// `dqn-dwa`), where the fused planner's command is executed and
+    /// stored as the action.
+    fn plans(&self) -> bool {
+        !self.train() || matches!(self.s.planner, PlannerName::Td3Dwa | PlannerName::DqnDwa)
+    }
+
     pub fn weights_version(&self) -> u64 {
         self.weights_version
     }
@@ -254,7 +264,7 @@ impl Actor {
             Ok(p) if p.kind() == want => {
                 self.weights_version = version;
                 self.policy = Some(p);
-                self.rebuild = !self.train() && self.s.planner.policy_kind().is_some();
+                self.rebuild = self.plans() && self.s.planner.policy_kind().is_some();
                 true
             }
             _ => {
@@ -383,7 +393,7 @@ impl Actor {
         let pcfg = &self.s.planner_config;
         let start = EpisodeStart::new(map, pcfg.path.resolution);
         let route = Route::for_episode(&start, self.s.scenario.robot.radius, &pcfg.path).ok();
-        if !self.train() && (self.planner.is_none() || self.rebuild) {
+        if self.plans() && (self.planner.is_none() || self.rebuild) {
             self.rebuild = false;
             self.planner = Some(crate::by_name(
                 self.s.planner,
@@ -461,7 +471,13 @@ impl Actor {
                         },
                     };
                     let t0 = Instant::now();
-                    let a = explorer.act(&mut ep.rng, || policy.act(&s));
+                    let window = self.limits.window(obs.velocity, dt);
+                    let grid = explorer.discrete;
+                    let fused = self.planner.as_mut();
+                    let a = explorer.act(&mut ep.rng, || match fused {
+                        Some(p) => fused_action(p.plan(obs), &window, grid),
+                        None => policy.act(&s),
+                    });
                     ep.pending = Some((s, a));
                     let twist = action_to_twist(a, &self.limits.window(obs.velocity, dt));
                     if let Some(r) = ep.recorder.as_mut() {
@@ -681,6 +697,60 @@ mod tests {
         assert_eq!(th.count, 4);
         assert_eq!(flat.len(), 4 * common::graph::stride(th.obs_dim as usize));
         assert!(a.take_batch().is_none());
+    }
+
+    /// `--mode train --planner td3-dwa`: the fused planner acts, and its
+    /// commands, in window coordinates, are the stored actions.
+    #[test]
+    fn a_training_actor_inside_the_fusion_stores_the_fused_commands() {
+        let mut s = settings(SlotMode::Train, PlannerName::Td3Dwa);
+        (s.epsilon_start, s.epsilon_min, s.action_noise) = (0.0, 0.0, 0.0);
+        let mut a = Actor::new(s.clone(), None).unwrap();
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        let bytes = Policy::constant_bytes([0.5, 0.0]);
+        a.on_weights(1, &bytes);
+        let mut fused = crate::by_name(
+            PlannerName::Td3Dwa,
+            &s.scenario.robot,
+            s.scenario.episode.dt,
+            &s.planner_config,
+            Some(Policy::from_bytes(&bytes).unwrap()),
+        )
+        .unwrap();
+        let m = EpisodeMap::from_wire(&h, &o).unwrap();
+        fused
+            .reset(&EpisodeStart::new(&m, s.planner_config.path.resolution))
+            .unwrap();
+        let mut want = Vec::new();
+        for step in 0..6 {
+            let mut ob = obs(0, step, Outcome::Running);
+            ob.velocity = Twist::new(0.1 * step as f32, 0.0);
+            let window = a.limits.window(ob.velocity, s.scenario.episode.dt);
+            want.push(fused_action(fused.plan(&ob), &window, None));
+            let Step::Command(c) = a.on_observation(&ob).unwrap() else {
+                panic!("no command");
+            };
+            let executed = common::encoding::twist_to_action(c.twist, &window);
+            assert!(
+                (executed[0] - want[step as usize][0]).abs() < 1e-4,
+                "{executed:?}"
+            );
+        }
+        a.on_observation(&obs(0, 6, Outcome::Goal)).unwrap();
+        let stored: Vec<[f32; 2]> = a.outgoing.iter().map(|t| t.action).collect();
+        assert_eq!(stored.len(), 6);
+        for (s, w) in stored.iter().zip(&want) {
+            assert!(
+                (s[0] - w[0]).abs() < 1e-4 && (s[1] - w[1]).abs() < 1e-4,
+                "{stored:?} {want:?}"
+            );
+        }
+        // An eval-only planner still cannot train.
+        let e = Actor::new(settings(SlotMode::Train, PlannerName::Teb), None)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("td3-dwa or dqn-dwa"), "{e}");
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //!   (the paper's epsilon schedule over this actor's episodes, or Ape-X's
 //!   constant epsilon for actor i of N); n-step transitions go to the
 //!   learner in batches; new weights are loaded when their version changes.
+//!   With `--planner td3-dwa` (or `dqn-dwa`) the fused planner on that
+//!   policy acts instead, and its commands are stored as the actions.
 //! - `--mode eval`: any planner drives the slot greedily (the learned ones
 //!   on the latest published weights, or `--weights FILE`).
 //!
@@ -44,7 +46,8 @@ struct Args {
     /// Must match `sim-proc --mode`.
     #[arg(long, value_enum, default_value_t = SlotMode::Train)]
     mode: SlotMode,
-    /// Eval: any planner. Train: td3 or dqn.
+    /// Eval: any planner. Train: td3 or dqn (the policy acts), td3-dwa or
+    /// dqn-dwa (the fused planner acts, its commands are the actions).
     #[arg(long, value_enum, default_value_t = PlannerName::Td3)]
     planner: PlannerName,
     /// A policy file instead of the graph's published weights (eval).

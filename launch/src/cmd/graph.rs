@@ -9,7 +9,7 @@ use crate::eval::EpisodeResult;
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
-use learner_proc::train::TrainConfig;
+use learner_proc::train::{Algorithm, Execute, TrainConfig};
 use planner_proc::PlannerName;
 use planner_proc::actor_loop::EpsilonSchedule;
 use std::collections::VecDeque;
@@ -99,6 +99,17 @@ impl Proc {
     }
 }
 
+/// What a training actor runs: the bare policy, or with `execute =
+/// "fusion"` the fused planner on it.
+fn trained_planner(t: &TrainConfig) -> PlannerName {
+    match (t.execute, t.algorithm) {
+        (Execute::Policy, Algorithm::Td3) => PlannerName::Td3,
+        (Execute::Policy, Algorithm::Dqn) => PlannerName::Dqn,
+        (Execute::Fusion, Algorithm::Td3) => PlannerName::Td3Dwa,
+        (Execute::Fusion, Algorithm::Dqn) => PlannerName::DqnDwa,
+    }
+}
+
 /// The command line of training actor `i` of `g`, `first_episode`
 /// episodes into its schedule.
 fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64) -> Vec<String> {
@@ -109,7 +120,7 @@ fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64)
         "--scenario",
         g.scenario,
         "--planner",
-        t.algorithm.as_str(),
+        trained_planner(t).as_str(),
         "--epsilon",
         g.epsilon.as_str(),
         "--planner-config",
@@ -702,6 +713,17 @@ mod tests {
         ] {
             assert_eq!(value(&args, flag), want, "{flag}");
         }
+        let fused = run(
+            dir,
+            TrainConfig {
+                execute: Execute::Fusion,
+                ..TrainConfig::default()
+            },
+        );
+        assert_eq!(
+            value(&actor_args(&fused, 0, dir, 0), "--planner"),
+            "td3-dwa"
+        );
         let mut args = args;
         set_arg(&mut args, "--first-episode", "41".into());
         assert_eq!(value(&args, "--first-episode"), "41");
