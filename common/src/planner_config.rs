@@ -118,6 +118,12 @@ pub struct DwaConfig {
     /// gap along the rollout, dist_cap) / dist_cap. Default 0 (the
     /// paper's G).
     pub delta: f32,
+    /// Subtracted from the learned trajectory's G (TD3-DWA, DQN-DWA), so
+    /// that it is executed whenever it is admissible and no sample beats
+    /// it by more than this; G's terms each lie in [0, 1] after
+    /// normalisation. Default 0 (the paper's fusion: one candidate among
+    /// the samples).
+    pub learned_bonus: f32,
 }
 
 /// The tracker's settings (`[tracker]` of the planner configuration).
@@ -236,6 +242,7 @@ impl Default for DwaConfig {
             braking: false,
             pedestrian_growth: 0.3,
             delta: 0.0,
+            learned_bonus: 0.0,
         }
     }
 }
@@ -312,6 +319,7 @@ impl PlannerConfig {
             ("dwa.safety_margin", self.dwa.safety_margin),
             ("dwa.pedestrian_growth", self.dwa.pedestrian_growth),
             ("dwa.delta", self.dwa.delta),
+            ("dwa.learned_bonus", self.dwa.learned_bonus),
             ("teb.dt_hysteresis", self.teb.dt_hysteresis),
             ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
             ("tracker.static_margin", self.tracker.static_margin),

@@ -670,7 +670,16 @@ impl Dwa {
             scored.push(s);
             scored.len() - 1
         });
-        let best = self.score(&mut scored);
+        let mut best = self.score(&mut scored);
+        if let Some(l) = learned
+            && self.cfg.learned_bonus > 0.0
+            && scored[l].admissible
+        {
+            scored[l].cost -= self.cfg.learned_bonus;
+            if best.is_none_or(|b| scored[l].cost < scored[b].cost) {
+                best = Some(l);
+            }
+        }
         // Nothing admissible: the candidate clear of the scan that stays
         // farthest from the predicted pedestrians, if any.
         let escape = best.is_none().then(|| {

@@ -548,6 +548,45 @@ pub(crate) mod tests {
         assert_eq!(cmd, c.twist);
     }
 
+    /// A slow policy loses to the samples under plain G; with
+    /// `learned_bonus` above G's whole range it is executed while it is
+    /// admissible, and still not when it is not.
+    #[test]
+    fn the_learned_bonus_prefers_an_admissible_learned_trajectory() {
+        let o = obs(Twist::new(0.6, 0.0), Point2::new(9.0, 0.0), &corridor(1.5));
+        let with = |bonus: f32| {
+            let mut cfg = PlannerConfig::default();
+            cfg.dwa.learned_bonus = bonus;
+            Dwa::with_policy(&robot(), 0.1, &cfg, constant_policy([-0.8, 0.6]))
+        };
+        let mut plain = with(0.0);
+        let mut d = Deliberation::default();
+        plain.plan_explained(&o, &mut d);
+        assert_eq!(d.candidates[d.chosen.unwrap()].kind, CandidateKind::Sampled);
+        assert_eq!(plain.learned_chosen(), Some(false));
+
+        let mut biased = with(3.0);
+        let cmd = biased.plan_explained(&o, &mut d);
+        let chosen = &d.candidates[d.chosen.unwrap()];
+        assert_eq!(chosen.kind, CandidateKind::Learned);
+        assert_eq!(cmd, chosen.twist);
+        assert_eq!(biased.learned_chosen(), Some(true));
+
+        // Into a wall 1 m ahead at full speed: not admissible, bonus or not.
+        let wall = |a: f32| {
+            let c = a.cos();
+            if c > 1e-3 { (1.0 / c).min(10.0) } else { 10.0 }
+        };
+        let mut cfg = PlannerConfig::default();
+        cfg.dwa.learned_bonus = 3.0;
+        let mut p = Dwa::with_policy(&robot(), 0.1, &cfg, constant_policy([1.0, 0.0]));
+        p.plan_explained(
+            &obs(Twist::new(0.3, 0.0), Point2::new(5.0, 0.0), &wall),
+            &mut d,
+        );
+        assert_eq!(d.candidates[d.chosen.unwrap()].kind, CandidateKind::Sampled);
+    }
+
     #[test]
     fn a_learned_trajectory_into_a_wall_is_not_admissible() {
         // A wall 1 m ahead; the policy insists on full speed straight on.
