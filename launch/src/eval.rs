@@ -93,10 +93,11 @@ pub struct Summary {
     pub learned_share: f32,
     pub plan_ms_mean: f32,
     pub plan_ms_p99: f32,
-    /// Against DWA on the same seeds (for the other planners, when DWA
-    /// ran too).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub vs_dwa: Option<Paired>,
+    /// Against each baseline planner (`launch bench --against`, DWA by
+    /// default) on the same seeds, for the other planners, when the
+    /// baseline ran too.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub vs: Vec<Paired>,
 }
 
 /// Two planners on the same seeds: the seeds where only one of them had
@@ -501,7 +502,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         learned_share: share(learned, fused),
         plan_ms_mean: mean(&mut times.iter().copied()),
         plan_ms_p99: p99,
-        vs_dwa: None,
+        vs: Vec::new(),
     }
 }
 

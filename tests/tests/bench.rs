@@ -83,9 +83,13 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             n("collisions")
         );
         // The gap follower against DWA on the same seeds; DWA alone not.
-        let paired = r.get("vs_dwa");
+        let paired = r
+            .get("vs")
+            .and_then(|v| v.as_array())
+            .and_then(|v| v.first());
         assert_eq!(paired.is_some(), r["planner"] == "gap", "{r}");
         if let Some(p) = paired {
+            assert_eq!(p["against"], "dwa", "{r}");
             let p = p["collision_p"].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&p), "{r}");
         }

@@ -144,6 +144,11 @@ pub struct Args {
     /// by source. Default: the planner settings' `pedestrians`.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub pedestrians: Vec<PedestrianSource>,
+    /// The planners every other one is compared with, seed by seed (the
+    /// exact McNemar test on collisions and on successes): each baseline's
+    /// first row in a scenario. Several give a column pair each.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "dwa")]
+    pub against: Vec<PlannerName>,
     #[command(flatten)]
     pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
@@ -335,19 +340,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.planner = label;
             summaries.push(summary);
         }
-        // Each planner against DWA (the first DWA row), seed by seed.
-        let dwa = summaries[first..]
-            .iter()
-            .position(|s| s.planner.split(' ').next() == Some("dwa"));
-        if let Some(d) = dwa {
-            for (k, s) in summaries[first..].iter_mut().enumerate() {
-                if k != d {
-                    s.vs_dwa = crate::eval::paired(&results[k], &results[d], "dwa");
+        // Each planner against each baseline (its first row), seed by seed.
+        for base in &args.against {
+            let b = summaries[first..]
+                .iter()
+                .position(|s| s.planner.split(' ').next() == Some(base.as_str()));
+            if let Some(b) = b {
+                for (k, s) in summaries[first..].iter_mut().enumerate() {
+                    if k != b {
+                        s.vs.extend(crate::eval::paired(&results[k], &results[b], base.as_str()));
+                    }
                 }
             }
         }
     }
-    let tables = tables(&summaries);
+    let tables = tables(&summaries, &args.against);
     print!("{tables}");
     write_outputs(&args, &summaries)?;
     if let Some(spec) = &args.report {
@@ -432,30 +439,43 @@ fn p_value(p: f64, this: usize, other: usize) -> String {
     format!("{p} ({this}:{other})")
 }
 
-/// The benchmark's tables, one per scenario, in Markdown.
-pub fn tables(summaries: &[Summary]) -> String {
+/// The benchmark's tables, one per scenario, in Markdown, with a column
+/// pair for each baseline in `against`.
+pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
     let mut out = String::new();
     let mut scenario = "";
     for s in summaries {
         if s.scenario != scenario {
             scenario = &s.scenario;
             out += &format!("\n{scenario}\n\n");
-            out += "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) | vs DWA: collisions p | vs DWA: successes p |\n";
-            out += "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+            out += "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) |";
+            for b in against {
+                let b = b.as_str().to_uppercase();
+                out += &format!(" vs {b}: collisions p | vs {b}: successes p |");
+            }
+            out += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+            out += &"---|---|".repeat(against.len());
+            out += "\n";
         }
-        let (vc, vs) = match &s.vs_dwa {
-            Some(v) => (
-                p_value(
-                    v.collision_p,
-                    v.collisions_only_this,
-                    v.collisions_only_other,
-                ),
-                p_value(v.success_p, v.successes_only_this, v.successes_only_other),
-            ),
-            None => ("-".into(), "-".into()),
-        };
+        let mut paired = String::new();
+        for b in against {
+            match s.vs.iter().find(|v| v.against == b.as_str()) {
+                Some(v) => {
+                    paired += &format!(
+                        " {} | {} |",
+                        p_value(
+                            v.collision_p,
+                            v.collisions_only_this,
+                            v.collisions_only_other,
+                        ),
+                        p_value(v.success_p, v.successes_only_this, v.successes_only_other)
+                    );
+                }
+                None => paired += " - | - |",
+            }
+        }
         out += &format!(
-            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |{}\n",
             match s.planner.split_once(' ') {
                 Some((name, source)) => format!("{} {source}", name.to_uppercase()),
                 None => s.planner.to_uppercase(),
@@ -475,8 +495,7 @@ pub fn tables(summaries: &[Summary]) -> String {
             fmt(s.jerk, 1),
             fmt(s.plan_ms_mean, 3),
             fmt(s.plan_ms_p99, 3),
-            vc,
-            vs,
+            paired,
         );
     }
     out
@@ -488,8 +507,9 @@ fn report(tables: &str) -> String {
     format!(
         "Produced by `launch {}`. Collision and success: count, and 95% Wilson interval. \
          active / passive: collisions with the robot moving, and at rest. \
-         vs DWA: the exact McNemar test's p-value on the same seeds, with the seeds where only \
-         this planner / only DWA collided (succeeded). Planning times depend on the machine.\n{tables}",
+         vs X: the exact McNemar test's p-value against planner X on the same seeds, with the \
+         seeds where only this planner / only X collided (succeeded). Planning times depend on \
+         the machine.\n{tables}",
         args.join(" ")
     )
 }
@@ -548,12 +568,12 @@ fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
     // Names are quoted (a scenario file may be called anything).
     let quote = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
     for s in summaries {
-        let (pc, ps) = s
-            .vs_dwa
-            .as_ref()
-            .map_or((String::new(), String::new()), |v| {
-                (v.collision_p.to_string(), v.success_p.to_string())
-            });
+        let (pc, ps) =
+            s.vs.iter()
+                .find(|v| v.against == "dwa")
+                .map_or((String::new(), String::new()), |v| {
+                    (v.collision_p.to_string(), v.success_p.to_string())
+                });
         csv.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             quote(&s.scenario),
