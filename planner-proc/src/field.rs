@@ -162,6 +162,7 @@ impl PointIndex {
             (x / self.reach).floor() as i32,
             (y / self.reach).floor() as i32,
         );
+        // Squared distances inside, one root at the end (hypot is slow).
         let mut best = f64::INFINITY;
         for dy in -1..=1 {
             for dx in -1..=1 {
@@ -171,10 +172,12 @@ impl PointIndex {
                 };
                 let end = self.cells.get(k + 1).map_or(self.points.len(), |e| e.1);
                 for &(px, py) in &self.points[self.cells[k].1..end] {
-                    best = best.min((x - px).hypot(y - py));
+                    let (ex, ey) = (x - px, y - py);
+                    best = best.min(ex * ex + ey * ey);
                 }
             }
         }
+        let best = best.sqrt();
         if best <= self.reach {
             best
         } else {

@@ -246,8 +246,12 @@ impl Problem<'_> {
                 let d = self
                     .path
                     .iter()
-                    .map(|q| (px - q.x as f64).hypot(py - q.y as f64))
-                    .fold(f64::INFINITY, f64::min);
+                    .map(|q| {
+                        let (ex, ey) = (px - q.x as f64, py - q.y as f64);
+                        ex * ex + ey * ey
+                    })
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt();
                 out.push(w(c.weight_viapoint) * if d.is_finite() { d } else { 0.0 });
             }
         }
