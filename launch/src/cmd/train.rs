@@ -463,3 +463,46 @@ fn plot(rows: &[Row], window: usize) -> String {
     }
     svg + "</svg>\n"
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every configuration file the repository ships reads and validates:
+    /// the training settings of the shipped weights, the scenarios off the
+    /// benchmark and the planner settings the README's tables use.
+    #[test]
+    fn the_shipped_configuration_files_read() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let files = |dir: &str| -> Vec<PathBuf> {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(root.join(dir))
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+                .collect();
+            v.sort();
+            v
+        };
+        let train = files("train");
+        assert!(train.len() >= 2, "{train:?}");
+        for f in &train {
+            let cfg = load_config(f).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+            assert_eq!(cfg.encoding.pedestrians, 4, "{}", f.display());
+        }
+        let scenarios = files("scenarios");
+        assert!(scenarios.len() >= 6, "{scenarios:?}");
+        for f in &scenarios {
+            let s = common::config::ScenarioConfig::from_file(f)
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            assert_eq!(
+                Some(s.name.as_str()),
+                f.file_stem().and_then(|n| n.to_str()),
+                "a scenario file is named after its scenario"
+            );
+        }
+        for f in files("planners") {
+            common::planner_config::PlannerConfig::from_file(&f)
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        }
+    }
+}
