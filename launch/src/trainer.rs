@@ -230,10 +230,7 @@ impl Trainer {
             .agent
             .policy_bytes(&self.cfg, format!("fusion of episode {episode}"))?;
         let policy = Policy::from_bytes(&bytes)?;
-        let name = match self.cfg.algorithm {
-            Algorithm::Td3 => PlannerName::Td3Dwa,
-            Algorithm::Dqn => PlannerName::DqnDwa,
-        };
+        let name = trained_planner(&self.cfg);
         let planner_cfg = PlannerConfig {
             path: self.cfg.path.clone(),
             ..PlannerConfig::default()
@@ -403,6 +400,18 @@ impl Trainer {
             goals += (env.outcome() == Outcome::Goal) as usize;
         }
         Ok(goals as f32 / seeds.len().max(1) as f32)
+    }
+}
+
+/// What training episodes run: the bare policy, or with `execute =
+/// "fusion"` the fused planner on it (the one-process trainer and the
+/// graph's actors alike).
+pub fn trained_planner(t: &TrainConfig) -> PlannerName {
+    match (t.execute, t.algorithm) {
+        (Execute::Policy, Algorithm::Td3) => PlannerName::Td3,
+        (Execute::Policy, Algorithm::Dqn) => PlannerName::Dqn,
+        (Execute::Fusion, Algorithm::Td3) => PlannerName::Td3Dwa,
+        (Execute::Fusion, Algorithm::Dqn) => PlannerName::DqnDwa,
     }
 }
 

@@ -510,7 +510,8 @@ impl Teb {
         bands.retain_mut(|b| Self::warm_start(b, frame, goal));
         let max = self.cfg.max_bands.max(1);
         let mut fresh = vec![self.init_band(frame, goal)];
-        if max > 1 {
+        // With every slot taken by a kept band no fresh one could join.
+        if max > 1 && bands.len() < max {
             let (s, g) = (frame.position(), goal.position());
             let length = s.distance(g);
             if length > 1e-3 {

@@ -6,10 +6,11 @@
 //! the learner writes its final checkpoint and policy) and waits for them.
 
 use crate::eval::EpisodeResult;
+use crate::trainer::trained_planner;
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
-use learner_proc::train::{Algorithm, Execute, TrainConfig};
+use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
 use planner_proc::actor_loop::EpsilonSchedule;
 use std::collections::VecDeque;
@@ -96,17 +97,6 @@ impl Proc {
             child,
             restarts: 0,
         })
-    }
-}
-
-/// What a training actor runs: the bare policy, or with `execute =
-/// "fusion"` the fused planner on it.
-fn trained_planner(t: &TrainConfig) -> PlannerName {
-    match (t.execute, t.algorithm) {
-        (Execute::Policy, Algorithm::Td3) => PlannerName::Td3,
-        (Execute::Policy, Algorithm::Dqn) => PlannerName::Dqn,
-        (Execute::Fusion, Algorithm::Td3) => PlannerName::Td3Dwa,
-        (Execute::Fusion, Algorithm::Dqn) => PlannerName::DqnDwa,
     }
 }
 
@@ -716,7 +706,7 @@ mod tests {
         let fused = run(
             dir,
             TrainConfig {
-                execute: Execute::Fusion,
+                execute: learner_proc::train::Execute::Fusion,
                 ..TrainConfig::default()
             },
         );
