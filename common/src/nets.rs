@@ -108,6 +108,129 @@ impl Critic {
     }
 }
 
+/// One fully connected layer in plain arrays, in burn's `Linear` layout:
+/// `y = x W + b`, `W` row-major `[inputs][outputs]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    pub inputs: usize,
+    pub outputs: usize,
+    pub w: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+impl Dense {
+    pub fn from_linear(l: &Linear) -> Self {
+        let [inputs, outputs] = l.weight.val().dims();
+        Self {
+            inputs,
+            outputs,
+            w: to_vec(l.weight.val()),
+            b: l
+                .bias
+                .as_ref()
+                .map_or_else(|| vec![0.0; outputs], |b| to_vec(b.val())),
+        }
+    }
+
+    /// `out = x W + b` for the `rows` rows of `x` (row-major), then ReLU
+    /// where `relu`. The product is the `gemm` call burn-flex makes for a
+    /// `Linear` (same shapes, strides and single thread), and the bias and
+    /// ReLU are elementwise, so the result is burn's bit for bit.
+    pub fn forward(&self, x: &[f32], rows: usize, out: &mut Vec<f32>, relu: bool) {
+        assert_eq!(x.len(), rows * self.inputs, "layer input length");
+        let (m, n, k) = (rows, self.outputs, self.inputs);
+        out.clear();
+        out.resize(m * n, 0.0);
+        // SAFETY: `x` is m x k, `w` k x n and `out` m x n, all row-major
+        // and of those lengths (asserted above and by construction).
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                out.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                x.as_ptr(),
+                1,
+                k as isize,
+                self.w.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+        for row in out.chunks_exact_mut(n) {
+            for (o, b) in row.iter_mut().zip(&self.b) {
+                *o += b;
+                if relu {
+                    *o = o.max(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// A three-layer network (ReLU between the layers, tanh on the output for
+/// the TD3 actor) copied out of burn into plain arrays, for the actors' and
+/// planners' small batches: at batch 1 burn's per-operation overhead
+/// (tensor allocation, dispatch) is most of the cost of a 41-128-128-2
+/// network, and the fusion's rollout asks the policy 20 times per planning
+/// cycle. It gives burn's outputs exactly (a test compares them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlainMlp {
+    pub layers: [Dense; 3],
+    /// tanh on the output (the TD3 actor).
+    pub tanh: bool,
+}
+
+impl PlainMlp {
+    pub fn from_actor(a: &Actor) -> Self {
+        Self::new([&a.l1, &a.l2, &a.l3], true)
+    }
+
+    pub fn from_critic(c: &Critic) -> Self {
+        Self::new([&c.l1, &c.l2, &c.l3], false)
+    }
+
+    pub fn from_qnet(q: &QNet) -> Self {
+        Self::new([&q.l1, &q.l2, &q.l3], false)
+    }
+
+    fn new(l: [&Linear; 3], tanh: bool) -> Self {
+        Self {
+            layers: l.map(Dense::from_linear),
+            tanh,
+        }
+    }
+
+    pub fn inputs(&self) -> usize {
+        self.layers[0].inputs
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.layers[2].outputs
+    }
+
+    /// The outputs for the `rows` rows of `x` (row-major, [`Self::inputs`]
+    /// numbers each) into `out`, [`Self::outputs`] numbers per row.
+    pub fn forward(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
+        let (mut h1, mut h2) = (Vec::new(), Vec::new());
+        self.layers[0].forward(x, rows, &mut h1, true);
+        self.layers[1].forward(&h1, rows, &mut h2, true);
+        self.layers[2].forward(&h2, rows, out, false);
+        if self.tanh {
+            out.iter_mut().for_each(|o| *o = o.tanh());
+        }
+    }
+}
+
 /// The DQN's network: observation to one Q value per discrete action.
 #[derive(Module, Debug)]
 pub struct QNet {

@@ -24,8 +24,8 @@ use common::encoding::{action_to_twist, encode};
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc};
 use common::msg::Observation;
 use common::nets::{
-    Critic, PolicyHeader, PolicyKind, PolicyNet, WeightsError, policy_with_critic_from_bytes,
-    tensor2,
+    Critic, PlainMlp, PolicyHeader, PolicyKind, PolicyNet, WeightsError,
+    policy_with_critic_from_bytes, tensor2,
 };
 use common::nets::{argmax_rows, to_vec};
 use common::planner_config::{PathConfig, PlannerConfig};
@@ -42,6 +42,10 @@ pub struct Policy {
     /// A TD3 critic sent along with the actor (the graph's weights), for
     /// the priorities of the actor's transitions.
     critic: Option<Critic>,
+    /// The network and the critic in plain arrays: what runs
+    /// ([`Policy::burn_outputs`] runs burn, for comparison).
+    plain: PlainMlp,
+    plain_critic: Option<PlainMlp>,
     device: burn::tensor::Device,
     state: Vec<f32>,
     points: Vec<Point2>,
@@ -94,7 +98,28 @@ impl Policy {
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
         let (header, net, critic) = policy_with_critic_from_bytes(bytes)?;
+        let plain = match &net {
+            PolicyNet::Td3(actor) => PlainMlp::from_actor(actor),
+            PolicyNet::Dqn(q, _) => PlainMlp::from_qnet(q),
+        };
+        if plain.inputs() != header.encoding.dims() || plain.inputs() != header.obs_dim {
+            return Err(WeightsError::new(format!(
+                "the network takes {} inputs, but its header says obs_dim {} and its encoding gives {}",
+                plain.inputs(),
+                header.obs_dim,
+                header.encoding.dims()
+            )));
+        }
+        if let Some(c) = &critic
+            && c.l1.weight.val().dims()[0] != plain.inputs() + common::nets::ACT_DIM
+        {
+            return Err(WeightsError::new(
+                "the critic does not take the actor's observation and action",
+            ));
+        }
         Ok(Self {
+            plain,
+            plain_critic: critic.as_ref().map(PlainMlp::from_critic),
             state: vec![0.0; header.encoding.dims()],
             header,
             net,
@@ -132,35 +157,43 @@ impl Policy {
         {
             return None;
         }
-        let flat = |f: fn(&Transition) -> &[f32]| {
-            let v: Vec<f32> = batch.iter().flat_map(|t| f(t).iter().copied()).collect();
-            tensor2(&v, n, d, &self.device)
+        let flat = |f: fn(&Transition) -> &[f32]| -> Vec<f32> {
+            batch.iter().flat_map(|t| f(t).iter().copied()).collect()
         };
         let (s, next) = (flat(|t| &t.state), flat(|t| &t.next));
-        let (q, q_next) = match (&self.net, &self.critic) {
-            (PolicyNet::Td3(actor), Some(critic)) => {
+        let (mut q, mut q_next) = (Vec::new(), Vec::new());
+        match (&self.net, &self.plain_critic) {
+            (PolicyNet::Td3(_), Some(critic)) => {
+                let mut a_next = Vec::new();
+                self.plain.forward(&next, n, &mut a_next);
+                let with_actions = |states: &[f32], actions: &[f32]| -> Vec<f32> {
+                    states
+                        .chunks_exact(d)
+                        .zip(actions.chunks_exact(2))
+                        .flat_map(|(s, a)| s.iter().chain(a).copied())
+                        .collect()
+                };
                 let a: Vec<f32> = batch.iter().flat_map(|t| t.action).collect();
-                let q = to_vec(critic.forward(s, tensor2(&a, n, 2, &self.device)));
-                let a_next = actor.forward(next.clone());
-                (q, to_vec(critic.forward(next, a_next)))
+                critic.forward(&with_actions(&s, &a), n, &mut q);
+                critic.forward(&with_actions(&next, &a_next), n, &mut q_next);
             }
             (PolicyNet::Td3(_), None) => return None,
-            (PolicyNet::Dqn(net, grid), _) => {
+            (PolicyNet::Dqn(_, grid), _) => {
                 let k = grid.len();
-                let qs = to_vec(net.forward(s));
-                let qn = to_vec(net.forward(next));
-                let q = batch
+                let (mut qs, mut qn) = (Vec::new(), Vec::new());
+                self.plain.forward(&s, n, &mut qs);
+                self.plain.forward(&next, n, &mut qn);
+                q = batch
                     .iter()
                     .enumerate()
                     .map(|(i, t)| qs[i * k + grid.index(t.action)])
                     .collect();
-                let best = qn
+                q_next = qn
                     .chunks(k)
                     .map(|row| row.iter().copied().fold(f32::NEG_INFINITY, f32::max))
                     .collect();
-                (q, best)
             }
-        };
+        }
         Some(
             batch
                 .iter()
@@ -172,17 +205,47 @@ impl Policy {
 
     /// The action for an encoded observation, in window coordinates.
     pub fn act(&self, state: &[f32]) -> [f32; 2] {
-        let x = tensor2(state, 1, state.len(), &self.device);
+        let mut out = Vec::with_capacity(self.plain.outputs());
+        self.plain.forward(state, 1, &mut out);
         match &self.net {
-            PolicyNet::Td3(actor) => {
-                let a = to_vec(actor.forward(x));
-                [a[0], a[1]]
-            }
-            PolicyNet::Dqn(q, grid) => {
-                let q = to_vec(q.forward(x));
-                grid.action(argmax_rows(&q, q.len())[0])
-            }
+            PolicyNet::Td3(_) => [out[0], out[1]],
+            PolicyNet::Dqn(_, grid) => grid.action(argmax_rows(&out, out.len())[0]),
         }
+    }
+
+    /// The network's raw outputs for the `rows` encoded states in `states`
+    /// through burn, which trains it, and through the plain arrays
+    /// [`Policy::act`] runs; with the TD3 critic's, on the states with
+    /// `actions`, where the policy carries one. For tests and benchmarks.
+    pub fn burn_and_plain(
+        &self,
+        states: &[f32],
+        actions: &[f32],
+        rows: usize,
+    ) -> [(Vec<f32>, Vec<f32>); 2] {
+        let d = self.header.obs_dim;
+        let x = tensor2(states, rows, d, &self.device);
+        let burn = match &self.net {
+            PolicyNet::Td3(actor) => to_vec(actor.forward(x.clone())),
+            PolicyNet::Dqn(q, _) => to_vec(q.forward(x.clone())),
+        };
+        let mut plain = Vec::new();
+        self.plain.forward(states, rows, &mut plain);
+        let critic = match (&self.critic, &self.plain_critic) {
+            (Some(c), Some(p)) => {
+                let a = tensor2(actions, rows, 2, &self.device);
+                let joined: Vec<f32> = states
+                    .chunks_exact(d)
+                    .zip(actions.chunks_exact(2))
+                    .flat_map(|(s, a)| s.iter().chain(a).copied())
+                    .collect();
+                let mut out = Vec::new();
+                p.forward(&joined, rows, &mut out);
+                (to_vec(c.forward(x, a)), out)
+            }
+            _ => (Vec::new(), Vec::new()),
+        };
+        [(burn, plain), critic]
     }
 
     /// Takes in `obs`'s scan points and pedestrians (world frame).
@@ -670,6 +733,65 @@ pub(crate) mod tests {
             &corridor(2.0),
         ));
         assert!(cmd.is_finite() && cmd.v <= 0.25 + 1e-6);
+    }
+
+    /// The plain arrays the planners and actors run give burn's outputs
+    /// bit for bit (the same `gemm` call, then elementwise bias, ReLU and
+    /// tanh), so switching them changed no planner's choice: for both
+    /// shipped policies and a graph's 128-wide actor with its critic, at
+    /// one observation and at an actor's batch of 32.
+    #[test]
+    fn the_plain_forward_pass_is_burns_bit_for_bit() {
+        let dev = burn::tensor::Device::flex();
+        let enc = EncodingConfig::default();
+        let d = enc.dims();
+        let actor = seeded_init(&dev, Some(4), || materialize(Actor::new(d, 128, &dev)));
+        let critic = seeded_init(&dev, Some(5), || materialize(Critic::new(d, 128, &dev)));
+        let header = PolicyHeader {
+            kind: PolicyKind::Td3,
+            obs_dim: d,
+            hidden: 128,
+            actions: None,
+            encoding: enc,
+            provenance: "test".into(),
+        };
+        let graph = common::nets::policy_with_critic_to_bytes(
+            &header,
+            &module_to_bytes(&actor).unwrap(),
+            Some(&module_to_bytes(&critic).unwrap()),
+        )
+        .unwrap();
+        let policies = [
+            Policy::from_bytes(include_bytes!("../../weights/td3.policy")).unwrap(),
+            Policy::from_bytes(include_bytes!("../../weights/dqn.policy")).unwrap(),
+            Policy::from_bytes(&graph).unwrap(),
+        ];
+        let mut seed = 12345u64;
+        let mut uniform = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % 20_001) as f32 / 10_000.0 - 1.0
+        };
+        let mut compared = 0;
+        for p in &policies {
+            let d = p.header.obs_dim;
+            for rows in [1, 32] {
+                for _ in 0..20 {
+                    let states: Vec<f32> = (0..rows * d).map(|_| uniform()).collect();
+                    let actions: Vec<f32> = (0..rows * 2).map(|_| uniform()).collect();
+                    for (burn, plain) in p.burn_and_plain(&states, &actions, rows) {
+                        assert_eq!(burn.len(), plain.len());
+                        for (b, q) in burn.iter().zip(&plain) {
+                            assert_eq!(b.to_bits(), q.to_bits(), "{b} against {q}");
+                        }
+                        compared += burn.len();
+                    }
+                }
+            }
+        }
+        // The actors', the DQN's and the critic's outputs were all there.
+        assert!(compared > 20 * 33 * (2 + 2 + 25 + 1), "{compared}");
     }
 
     #[test]
