@@ -125,8 +125,7 @@ impl Dense {
             inputs,
             outputs,
             w: to_vec(l.weight.val()),
-            b: l
-                .bias
+            b: l.bias
                 .as_ref()
                 .map_or_else(|| vec![0.0; outputs], |b| to_vec(b.val())),
         }
