@@ -15,6 +15,21 @@
 //! td3dwa/<run>/plans            [f32] + PlanHeader           eval actors -> launch (an episode's planning times, ms)
 //! ```
 //!
+//! Every data service has an event service of the same name beside it, its
+//! doorbell ([`Bell`], [`Inbox`]): a sender rings it after each message and
+//! the receiver blocks on its inboxes in a [`Waiter`] (an iceoryx2
+//! `WaitSet`), so a waiting process uses no CPU and wakes when a message
+//! arrives. A new sender's notifier announces itself ([`Rang::attached`]),
+//! so a publisher with history can deliver it to a newcomer at once. Every
+//! wait also ends after a second, so a missed ring costs at most that.
+//!
+//! ```text
+//! slot/<i>/obs       rung by sim        heard by actor i  (after each observation or map)
+//! slot/<i>/cmd       rung by actor i    heard by sim      (after each command; attached: an actor came)
+//! transitions        rung by actors     heard by learner  (after each batch; attached: an actor came)
+//! weights            rung by learner    heard by actors   (after each publication)
+//! ```
+//!
 //! A transition on the wire is `state (obs_dim), action (2), reward,
 //! discount, priority, next (obs_dim)`: [`TransitionHeader::stride`]
 //! floats ([`WireTransition`] writes and reads them). The priority is the
@@ -23,12 +38,25 @@
 //! message of another version or with impossible values.
 
 use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventService;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
+use std::time::Duration;
 
 use crate::msg::{Command, MapHeader, Observation, WireObstacle};
 
-/// The version of the graph's messages.
+/// A data service with a doorbell (see [`Graph::bell`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    Obs(usize),
+    Cmd(usize),
+    Transitions,
+    Weights,
+}
+
 /// What a slot's episodes are for: `sim-proc --mode` and `planner-proc
 /// --mode` name the same.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -50,6 +78,7 @@ impl SlotMode {
     }
 }
 
+/// The version of the graph's messages.
 pub const GRAPH_VERSION: u32 = 4;
 
 /// Most actors (and slots) one graph serves.
@@ -114,6 +143,27 @@ pub struct WireTransition<'a> {
 }
 
 impl<'a> WireTransition<'a> {
+    /// Writes the transition's floats into `out`, exactly [`stride`] of
+    /// them (a loaned shared-memory slice, say).
+    pub fn write_into(&self, out: &mut [std::mem::MaybeUninit<f32>]) {
+        assert_eq!(
+            out.len(),
+            stride(self.state.len()),
+            "a transition's place on the wire"
+        );
+        let tail = [
+            self.action[0],
+            self.action[1],
+            self.reward,
+            self.discount,
+            self.priority.unwrap_or(-1.0),
+        ];
+        let floats = self.state.iter().chain(&tail).chain(self.next);
+        for (o, v) in out.iter_mut().zip(floats) {
+            o.write(*v);
+        }
+    }
+
     /// Appends the transition's floats to `out`.
     pub fn write(&self, out: &mut Vec<f32>) {
         out.extend_from_slice(self.state);
@@ -502,6 +552,63 @@ impl Graph {
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
     }
 
+    /// The doorbell beside data service `suffix`.
+    fn doorbell(
+        &self,
+        suffix: &str,
+        notifiers: usize,
+        listeners: usize,
+    ) -> Result<EventService<ipc::Service>, GraphError> {
+        let name = self.name(suffix)?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(notifiers)
+            .max_listeners(listeners)
+            .max_nodes(MAX_ACTORS + 8)
+            .notifier_created_event(ATTACHED)
+            .notifier_dropped_event(DETACHED)
+            .notifier_dead_event(DETACHED)
+            .open_or_create()
+            .map_err(|e| err(format!("event service {name}"))(format!("{e:?}")))
+    }
+
+    /// Who rings and who hears each doorbell (see the module's table).
+    fn doorbell_of(&self, topic: Topic) -> Result<EventService<ipc::Service>, GraphError> {
+        match topic {
+            Topic::Obs(slot) => self.doorbell(&format!("slot/{slot}/obs"), 2, 4),
+            Topic::Cmd(slot) => self.doorbell(&format!("slot/{slot}/cmd"), 4, 2),
+            Topic::Transitions => self.doorbell("transitions", MAX_ACTORS + 2, 2),
+            Topic::Weights => self.doorbell("weights", 2, MAX_ACTORS + 2),
+        }
+    }
+
+    /// A doorbell to ring after each message on `topic`.
+    pub fn bell(&self, topic: Topic) -> Result<Bell, GraphError> {
+        let service = self.doorbell_of(topic)?;
+        let notifier = service
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(format!("{topic:?} notifier"))(format!("{e:?}")))?;
+        Ok(Bell {
+            notifier,
+            _service: service,
+        })
+    }
+
+    /// An inbox that hears `topic`'s doorbell.
+    pub fn inbox(&self, topic: Topic) -> Result<Inbox, GraphError> {
+        let service = self.doorbell_of(topic)?;
+        let listener = service
+            .listener_builder()
+            .create()
+            .map_err(|e| err(format!("{topic:?} listener"))(format!("{e:?}")))?;
+        Ok(Inbox {
+            listener,
+            _service: service,
+        })
+    }
+
     /// Whether the run's simulator serves slot `slot`.
     pub fn slot_exists(&self, slot: usize) -> bool {
         let Ok(name) = self.name(&format!("slot/{slot}/obs")) else {
@@ -531,6 +638,122 @@ impl Graph {
     /// or SIGTERM).
     pub fn wait(&self, d: std::time::Duration) -> bool {
         self.node.wait(d).is_ok()
+    }
+}
+
+/// The event ids the graph's doorbells carry.
+const SENT: EventId = EventId::new(0);
+const ATTACHED: EventId = EventId::new(1);
+const DETACHED: EventId = EventId::new(2);
+
+/// The longest a [`Waiter`] blocks without a ring.
+pub const TICK: Duration = Duration::from_secs(1);
+
+/// What an [`Inbox`] heard since it was last drained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Rang {
+    /// A message was sent.
+    pub sent: bool,
+    /// A sender attached (its notifier was created).
+    pub attached: bool,
+    /// A sender went away (dropped, or its process died).
+    pub detached: bool,
+}
+
+/// The sending side of a doorbell: rung after each message.
+pub struct Bell {
+    notifier: Notifier<ipc::Service>,
+    _service: EventService<ipc::Service>,
+}
+
+impl std::fmt::Debug for Bell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bell").finish_non_exhaustive()
+    }
+}
+
+impl Bell {
+    /// Wakes every receiver waiting on this doorbell. A receiver that
+    /// has not drained its inbox for long is already awake to come, so a
+    /// full buffer is no loss, and a receiver gone is none either.
+    pub fn ring(&self) {
+        let _ = self.notifier.notify_with_custom_event_id(SENT);
+    }
+}
+
+/// The receiving side of a doorbell.
+pub struct Inbox {
+    listener: Listener<ipc::Service>,
+    _service: EventService<ipc::Service>,
+}
+
+impl std::fmt::Debug for Inbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Inbox").finish_non_exhaustive()
+    }
+}
+
+impl Inbox {
+    /// What was heard since the last drain; does not block. Drain an inbox
+    /// before the messages it announces, so a message sent after the drain
+    /// rings again.
+    pub fn drain(&self) -> Rang {
+        let mut rang = Rang::default();
+        let _ = self.listener.try_wait(|e| {
+            if e.id == SENT {
+                rang.sent = true;
+            } else if e.id == ATTACHED {
+                rang.attached = true;
+            } else if e.id == DETACHED {
+                rang.detached = true;
+            }
+        });
+        rang
+    }
+}
+
+/// Blocks a process on its inboxes (an iceoryx2 `WaitSet`).
+pub struct Waiter {
+    waitset: WaitSet<ipc::Service>,
+}
+
+impl std::fmt::Debug for Waiter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Waiter").finish_non_exhaustive()
+    }
+}
+
+/// An inbox attached to a [`Waiter`]; detached when dropped.
+pub type Attached<'w, 'i> = WaitSetGuard<'w, 'i, ipc::Service>;
+
+impl Waiter {
+    pub fn new() -> Result<Self, GraphError> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| err("waitset")(format!("{e:?}")))?;
+        Ok(Self { waitset })
+    }
+
+    /// Wakes [`Waiter::wait`] when `inbox` is rung, while the guard lives.
+    pub fn attach<'w, 'i>(&'w self, inbox: &'i Inbox) -> Result<Attached<'w, 'i>, GraphError> {
+        self.waitset
+            .attach_notification(&inbox.listener)
+            .map_err(|e| err("waitset attach")(format!("{e:?}")))
+    }
+
+    /// Blocks until an attached inbox is rung or `timeout` passes (drain
+    /// the inboxes afterwards); false when the process was asked to stop
+    /// (SIGINT or SIGTERM).
+    pub fn wait(&self, timeout: Duration) -> Result<bool, GraphError> {
+        match self
+            .waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+        {
+            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => Ok(false),
+            Ok(_) => Ok(true),
+            Err(e) => Err(err("waitset wait")(format!("{e:?}"))),
+        }
     }
 }
 
@@ -613,6 +836,14 @@ mod tests {
         let mut wire = Vec::new();
         t(Some(0.3)).write(&mut wire);
         t(None).write(&mut wire);
+        // Written in place, the same floats.
+        let mut place = vec![std::mem::MaybeUninit::new(f32::NAN); 2 * stride(3)];
+        let (a, b) = place.split_at_mut(stride(3));
+        t(Some(0.3)).write_into(a);
+        t(None).write_into(b);
+        // SAFETY: every element was initialised.
+        let place: Vec<f32> = place.iter().map(|x| unsafe { x.assume_init() }).collect();
+        assert_eq!(place, wire);
         let h = TransitionHeader {
             version: GRAPH_VERSION,
             actor: 0,

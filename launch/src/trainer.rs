@@ -25,8 +25,8 @@ use common::kinematics::Twist;
 use common::msg::{Observation, Outcome};
 use common::nets::WeightsError;
 use common::planner_config::{PathConfig, PlannerConfig};
-use learner_proc::replay::PrioritizedReplay;
-use learner_proc::train::{Agent, Algorithm, Execute, TrainConfig, TrainError, Transition, learn};
+use learner_proc::replay::TransitionReplay;
+use learner_proc::train::{Agent, Algorithm, Execute, TrainConfig, TrainError, learn};
 use planner_proc::actor::{
     Explorer, NStep, encode_observation, episode_rng, epsilon_schedule, fused_action,
 };
@@ -96,7 +96,7 @@ pub struct Trainer {
     pub cfg: TrainConfig,
     pub env: Env,
     pub agent: Agent,
-    pub memory: PrioritizedReplay<Transition>,
+    pub memory: TransitionReplay,
     pub epsilon: f32,
     rng: StdRng,
     route: Route,
@@ -128,7 +128,7 @@ impl Trainer {
         );
         Ok(Self {
             agent: Agent::new(&cfg),
-            memory: PrioritizedReplay::new(cfg.capacity, cfg.alpha),
+            memory: TransitionReplay::new(cfg.capacity, cfg.alpha, cfg.encoding.dims()),
             epsilon,
             rng: episode_rng(cfg.seed, episode),
             route,
@@ -324,7 +324,9 @@ impl Trainer {
                 n,
                 gamma,
                 end,
-                |t| memory.push(t, None),
+                |t| {
+                    memory.push(&t.wire(None), None);
+                },
             );
             self.steps += 1;
             if self.memory.len() >= self.cfg.warmup.max(self.cfg.batch)

@@ -12,10 +12,12 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::{GRAPH_VERSION, Graph, LearnerStats, WeightsHeader, WireTransition};
+use common::graph::{
+    GRAPH_VERSION, Graph, LearnerStats, TICK, Topic, Waiter, WeightsHeader, WireTransition,
+};
 use iceoryx2::port::update_connections::UpdateConnections;
-use learner_proc::replay::PrioritizedReplay;
-use learner_proc::train::{Agent, TrainConfig, Transition, learn};
+use learner_proc::replay::TransitionReplay;
+use learner_proc::train::{Agent, TrainConfig, learn};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
@@ -156,7 +158,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         weights_version = published;
     }
     let obs_dim = cfg.encoding.dims();
-    let mut memory: PrioritizedReplay<Transition> = PrioritizedReplay::new(cfg.capacity, cfg.alpha);
+    let mut memory = TransitionReplay::new(cfg.capacity, cfg.alpha, obs_dim);
     // Its own stream, apart from every actor's exploration.
     let mut rng = StdRng::seed_from_u64(
         cfg.seed
@@ -180,6 +182,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         .initial_max_slice_len(first.len())
         .create()
         .map_err(|e| anyhow::anyhow!("weights publisher: {e:?}"))?;
+    let weights_bell = graph.bell(Topic::Weights)?;
+    let transitions_inbox = graph.inbox(Topic::Transitions)?;
+    let waiter = Waiter::new()?;
+    let _attached = waiter.attach(&transitions_inbox)?;
     let stats_service = graph.stats()?;
     let stats_pub = stats_service
         .publisher_builder()
@@ -202,6 +208,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             .write_from_slice(bytes)
             .send()
             .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
+        weights_bell.ring();
         Ok(())
     };
     weights_version += 1;
@@ -234,9 +241,14 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     loop {
         // Delivers the latest weights (history 1) to actors that have just
-        // attached.
+        // attached, and wakes them.
+        let rang = transitions_inbox.drain();
         let _ = publisher.update_connections();
-        let mut received = 0;
+        if rang.attached {
+            weights_bell.ring();
+        }
+        // Each batch is read in place in shared memory into the replay's
+        // flat arrays.
         while let Some(sample) = subscriber
             .receive()
             .map_err(|e| anyhow::anyhow!("transitions: {e:?}"))?
@@ -252,9 +264,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             for t in WireTransition::read(&h, data) {
                 prioritized += t.priority.is_some() as u64;
-                memory.push(Transition::from_wire(&t), t.priority.map(f64::from));
+                memory.push(&t, t.priority.map(f64::from));
                 transitions += 1;
-                received += 1;
             }
             if let Some(n) = per_actor.get_mut(h.actor as usize) {
                 *n += h.count as u64;
@@ -312,12 +323,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         if args.max_updates > 0 && agent.updates() >= args.max_updates {
             break;
         }
-        let nap = if ready || received > 0 {
-            Duration::ZERO
+        // Training goes on while there is enough to learn from (checking
+        // for a stop request only); before that the learner sleeps until a
+        // batch rings, or a tick for its figures.
+        let go_on = if ready {
+            graph.wait(Duration::ZERO)
         } else {
-            Duration::from_millis(1)
+            waiter.wait(TICK)?
         };
-        if !graph.wait(nap) {
+        if !go_on {
             break;
         }
     }

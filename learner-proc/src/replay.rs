@@ -147,9 +147,10 @@ impl<T> PrioritizedReplay<T> {
         &self.ring.items[i]
     }
 
-    /// Stores `item`, overwriting the oldest once full. `priority` is the
-    /// sender's (e.g. its |TD error|); `None` takes the largest so far.
-    pub fn push(&mut self, item: T, priority: Option<f64>) {
+    /// Stores `item`, overwriting the oldest once full, and returns its
+    /// slot. `priority` is the sender's (e.g. its |TD error|); `None` takes
+    /// the largest so far.
+    pub fn push(&mut self, item: T, priority: Option<f64>) -> usize {
         let p = match priority {
             Some(p) if p.is_finite() && p >= 0.0 => p + self.epsilon,
             _ => self.max_priority,
@@ -157,6 +158,7 @@ impl<T> PrioritizedReplay<T> {
         self.max_priority = self.max_priority.max(p);
         let slot = self.ring.push(item);
         self.tree.set(slot, p.powf(self.alpha));
+        slot
     }
 
     /// `n` items drawn by priority, one from each equal slice of the mass,
@@ -237,6 +239,145 @@ impl<T> UniformReplay<T> {
             indices: (0..n).map(|_| rng.random_range(0..self.len())).collect(),
             weights: vec![1.0; n],
         }
+    }
+}
+
+/// Prioritized replay of transitions in flat storage: one contiguous array
+/// per field (states, actions, rewards, discounts, next states), indexed by
+/// the slot the priorities give, so storing a transition copies its floats
+/// and allocates nothing once the arrays have grown (they grow with the
+/// memory up to its capacity, never past it).
+#[derive(Debug, Clone)]
+pub struct TransitionReplay {
+    /// The priorities and the ring's slots (the items themselves are
+    /// empty: the floats live in the arrays below).
+    index: PrioritizedReplay<()>,
+    obs_dim: usize,
+    state: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    discount: Vec<f32>,
+    next: Vec<f32>,
+}
+
+/// One stored transition, in place.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TransitionRef<'a> {
+    pub state: &'a [f32],
+    pub action: [f32; 2],
+    pub reward: f32,
+    pub discount: f32,
+    pub next: &'a [f32],
+}
+
+/// A sampled batch gathered into contiguous rows, as the learners take it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Gathered {
+    pub state: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub discount: Vec<f32>,
+    pub next: Vec<f32>,
+}
+
+impl TransitionReplay {
+    pub fn new(capacity: usize, alpha: f64, obs_dim: usize) -> Self {
+        Self {
+            index: PrioritizedReplay::new(capacity, alpha),
+            obs_dim,
+            state: Vec::new(),
+            action: Vec::new(),
+            reward: Vec::new(),
+            discount: Vec::new(),
+            next: Vec::new(),
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    /// Stores a transition (its states of [`Self::obs_dim`] numbers) over
+    /// the oldest once full, with the sender's priority or, without one,
+    /// the largest so far.
+    pub fn push(
+        &mut self,
+        t: &common::graph::WireTransition,
+        priority: Option<f64>,
+    ) -> usize {
+        let d = self.obs_dim;
+        assert!(
+            t.state.len() == d && t.next.len() == d,
+            "transition of {} and {} numbers in a replay of {d}",
+            t.state.len(),
+            t.next.len()
+        );
+        let slot = self.index.push((), priority);
+        if slot * d == self.state.len() {
+            self.state.extend_from_slice(t.state);
+            self.next.extend_from_slice(t.next);
+            self.action.extend_from_slice(&t.action);
+            self.reward.push(t.reward);
+            self.discount.push(t.discount);
+        } else {
+            self.state[slot * d..(slot + 1) * d].copy_from_slice(t.state);
+            self.next[slot * d..(slot + 1) * d].copy_from_slice(t.next);
+            self.action[2 * slot..2 * slot + 2].copy_from_slice(&t.action);
+            self.reward[slot] = t.reward;
+            self.discount[slot] = t.discount;
+        }
+        slot
+    }
+
+    pub fn get(&self, i: usize) -> TransitionRef<'_> {
+        let d = self.obs_dim;
+        TransitionRef {
+            state: &self.state[i * d..(i + 1) * d],
+            action: [self.action[2 * i], self.action[2 * i + 1]],
+            reward: self.reward[i],
+            discount: self.discount[i],
+            next: &self.next[i * d..(i + 1) * d],
+        }
+    }
+
+    /// `n` transitions by priority (see [`PrioritizedReplay::sample`]).
+    pub fn sample(&self, n: usize, beta: f64, rng: &mut impl Rng) -> Batch {
+        self.index.sample(n, beta, rng)
+    }
+
+    /// The transitions at `indices`, row after row, into `out` (its
+    /// vectors reused).
+    pub fn gather(&self, indices: &[usize], out: &mut Gathered) {
+        let d = self.obs_dim;
+        for v in [
+            &mut out.state,
+            &mut out.action,
+            &mut out.reward,
+            &mut out.discount,
+            &mut out.next,
+        ] {
+            v.clear();
+        }
+        for &i in indices {
+            out.state.extend_from_slice(&self.state[i * d..(i + 1) * d]);
+            out.next.extend_from_slice(&self.next[i * d..(i + 1) * d]);
+            out.action.extend_from_slice(&self.action[2 * i..2 * i + 2]);
+            out.reward.push(self.reward[i]);
+            out.discount.push(self.discount[i]);
+        }
+    }
+
+    /// New priorities (|TD error|) for sampled transitions.
+    pub fn update(&mut self, indices: &[usize], td_errors: &[f32]) {
+        self.index.update(indices, td_errors);
     }
 }
 
@@ -353,6 +494,49 @@ mod tests {
         assert_eq!((u.len(), *u.get(0)), (3, 3));
         let b = u.sample(10, &mut ChaCha8Rng::seed_from_u64(0));
         assert!(b.indices.iter().all(|&i| i < 3) && b.weights.iter().all(|&w| w == 1.0));
+    }
+
+    #[test]
+    fn flat_transition_storage_keeps_each_transition_in_its_slot() {
+        let wire = |k: usize| {
+            let f = k as f32;
+            (vec![f, f + 0.5, f + 0.25], [0.1 * f, -0.1 * f], vec![-f, -f, -f])
+        };
+        let mut r = TransitionReplay::new(3, 0.6, 3);
+        for k in 0..5 {
+            let (s, a, n) = wire(k);
+            let t = common::graph::WireTransition {
+                state: &s,
+                action: a,
+                reward: k as f32,
+                discount: 0.9,
+                priority: Some(k as f32),
+                next: &n,
+            };
+            assert_eq!(r.push(&t, Some(k as f64)), k % 3);
+        }
+        // 3 and 4 overwrote 0 and 1; 2 stayed.
+        assert_eq!(r.len(), 3);
+        for (slot, k) in [(0, 3), (1, 4), (2, 2)] {
+            let (s, a, n) = wire(k);
+            let t = r.get(slot);
+            assert_eq!((t.state, t.action, t.next), (&s[..], a, &n[..]));
+            assert_eq!((t.reward, t.discount), (k as f32, 0.9));
+        }
+        let mut g = Gathered::default();
+        r.gather(&[2, 0, 2], &mut g);
+        assert_eq!(g.state, [2.0, 2.5, 2.25, 3.0, 3.5, 3.25, 2.0, 2.5, 2.25]);
+        assert_eq!(g.reward, [2.0, 3.0, 2.0]);
+        assert_eq!(g.action.len(), 6);
+        // The newest, with the largest priority, is drawn most often.
+        let mut counts = [0; 3];
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..1000 {
+            for &i in &r.sample(3, 0.4, &mut rng).indices {
+                counts[i] += 1;
+            }
+        }
+        assert!(counts[1] > counts[0] && counts[0] > counts[2], "{counts:?}");
     }
 
     #[test]

@@ -13,7 +13,7 @@ use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
 use crate::dqn::{Dqn, DqnConfig};
-use crate::replay::{PrioritizedReplay, beta_at};
+use crate::replay::{Gathered, TransitionReplay, beta_at};
 use crate::td3::{Td3, Td3Checkpoint, Td3Config};
 
 /// Which learner trains the policy.
@@ -399,34 +399,21 @@ impl Agent {
 pub fn learn(
     cfg: &TrainConfig,
     agent: &mut Agent,
-    memory: &mut PrioritizedReplay<Transition>,
+    memory: &mut TransitionReplay,
     rng: &mut StdRng,
 ) -> (f32, Option<f32>) {
     let b = cfg.batch;
     let beta = beta_at(cfg.beta_start, cfg.beta_steps, agent.updates());
     let batch = memory.sample(b, beta, rng);
-    let d = cfg.encoding.dims();
-    let (mut s, mut a, mut r, mut n, mut discount) = (
-        Vec::with_capacity(b * d),
-        Vec::with_capacity(2 * b),
-        Vec::with_capacity(b),
-        Vec::with_capacity(b * d),
-        Vec::with_capacity(b),
-    );
-    for &i in &batch.indices {
-        let t = memory.get(i);
-        s.extend_from_slice(&t.state);
-        a.extend_from_slice(&t.action);
-        r.push(t.reward);
-        n.extend_from_slice(&t.next);
-        discount.push(t.discount);
-    }
+    let mut g = Gathered::default();
+    memory.gather(&batch.indices, &mut g);
+    let (s, a, r, n, discount) = (&g.state, &g.action, &g.reward, &g.next, &g.discount);
     let (loss, aux, td) = match agent {
-        Agent::Td3(agent) => agent.update(&s, &a, &r, &n, &discount, b, &batch.weights),
+        Agent::Td3(agent) => agent.update(s, a, r, n, discount, b, &batch.weights),
         Agent::Dqn(agent) => {
             let grid: ActionGrid = agent.cfg.actions;
             let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
-            let (l, td) = agent.update(&s, &idx, &r, &n, &discount, b, &batch.weights);
+            let (l, td) = agent.update(s, &idx, r, n, discount, b, &batch.weights);
             (l, None, td)
         }
     };

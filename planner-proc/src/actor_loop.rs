@@ -336,27 +336,47 @@ impl Actor {
         })
     }
 
-    /// A full batch of transitions for the learner, as the wire's header and
-    /// floats, each with its |TD error| under the current weights as its
-    /// priority.
-    pub fn take_batch(&mut self) -> Option<(TransitionHeader, Vec<f32>)> {
-        if self.outgoing.len() < self.s.batch {
-            return None;
-        }
+    /// The floats of the next full batch of transitions for the learner,
+    /// when one is ready ([`Actor::write_batch`] writes it).
+    pub fn batch_len(&self) -> Option<usize> {
+        let first = self.outgoing.first()?;
+        (self.outgoing.len() >= self.s.batch)
+            .then(|| self.s.batch * common::graph::stride(first.state.len()))
+    }
+
+    /// Writes the next full batch into `out` (of [`Actor::batch_len`]
+    /// floats: a loaned shared-memory slice), each transition with its
+    /// |TD error| under the current weights as its priority, and returns
+    /// its header. Panics without a full batch.
+    pub fn write_batch(&mut self, out: &mut [std::mem::MaybeUninit<f32>]) -> TransitionHeader {
+        let len = self.batch_len().expect("a full batch");
+        assert_eq!(out.len(), len, "the batch's floats");
         let batch: Vec<Transition> = self.outgoing.drain(..self.s.batch).collect();
         let obs_dim = batch[0].state.len();
         let td = self.policy.as_ref().and_then(|p| p.td_errors(&batch));
-        let mut flat = Vec::with_capacity(batch.len() * common::graph::stride(obs_dim));
-        for (i, t) in batch.iter().enumerate() {
+        for (i, (t, place)) in batch
+            .iter()
+            .zip(out.chunks_exact_mut(common::graph::stride(obs_dim)))
+            .enumerate()
+        {
             let priority = td.as_ref().map(|e| e[i].abs()).filter(|p| p.is_finite());
-            t.wire(priority).write(&mut flat);
+            t.wire(priority).write_into(place);
         }
-        let header = TransitionHeader {
+        TransitionHeader {
             version: GRAPH_VERSION,
             actor: self.s.actor as u32,
             count: batch.len() as u32,
             obs_dim: obs_dim as u32,
-        };
+        }
+    }
+
+    /// [`Actor::write_batch`] into a vector of its own.
+    pub fn take_batch(&mut self) -> Option<(TransitionHeader, Vec<f32>)> {
+        let n = self.batch_len()?;
+        let mut flat = vec![std::mem::MaybeUninit::uninit(); n];
+        let header = self.write_batch(&mut flat);
+        // SAFETY: `write_batch` initialised every element.
+        let flat = flat.into_iter().map(|x| unsafe { x.assume_init() }).collect();
         Some((header, flat))
     }
 

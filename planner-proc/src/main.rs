@@ -17,8 +17,13 @@
 use anyhow::Context;
 use clap::Parser;
 use common::config::ScenarioConfig;
-use common::graph::{EpisodeSummary, GRAPH_VERSION, Graph, SlotMode};
-use common::msg::Observation;
+use common::graph::{
+    Bell, EpisodeReport, EpisodeSummary, GRAPH_VERSION, Graph, PlanHeader, SlotMode, TICK, Topic,
+    Waiter,
+};
+use common::msg::{Command, Observation};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use common::planner_config::PlannerConfig;
 use iceoryx2::prelude::*;
 use planner_proc::PlannerName;
@@ -26,7 +31,6 @@ use planner_proc::actor_loop::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule
 use planner_proc::learned::Policy;
 use planner_proc::record::ResultRecord;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -163,11 +167,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .map_err(ipc("cmd publisher"))?;
+    let obs_inbox = graph.inbox(Topic::Obs(args.slot))?;
     let weights_service = graph.weights()?;
     let weights_sub = weights_service
         .subscriber_builder()
         .create()
         .map_err(ipc("weights subscriber"))?;
+    let weights_inbox = graph.inbox(Topic::Weights)?;
     let transitions_service = graph.transitions()?;
     let mut transitions_pub = None;
     let episodes_service = graph.episodes()?;
@@ -198,21 +204,35 @@ fn run(args: Args) -> anyhow::Result<()> {
         ),
         None => None,
     };
+    // Created last: their arrival wakes the simulator and the learner,
+    // which deliver the current observation and weights (history 1) to the
+    // subscribers above and ring.
+    let cmd_bell = graph.bell(Topic::Cmd(args.slot))?;
+    let transitions_bell = graph.bell(Topic::Transitions)?;
     eprintln!(
         "planner-proc: actor {} on slot {} of run {} ({}, {:?})",
         args.actor, args.slot, args.run, args.planner, args.mode
     );
 
-    // Spin while observations flow, then nap: the simulator answers in
-    // microseconds, and an idle actor must not hold a core.
-    let mut idle = 0u32;
+    // Sleeps until the simulator's observation or the learner's weights
+    // ring, handles what came, sends what it owes, and sleeps again.
+    let waiter = Waiter::new()?;
+    let _attached = [
+        waiter.attach(&obs_inbox)?,
+        waiter.attach(&weights_inbox)?,
+    ];
+    let ports = Out {
+        cmd: cmd_pub,
+        cmd_bell,
+        episodes: episodes_pub,
+        plans: plans_pub,
+        results: results_sub,
+    };
     let mut waiting: Option<Observation> = None;
-    while graph.wait(if idle < 200 {
-        Duration::ZERO
-    } else {
-        Duration::from_micros(200)
-    }) {
-        idle = idle.saturating_add(1);
+    while waiter.wait(TICK)? {
+        // The inboxes before the messages they announce.
+        obs_inbox.drain();
+        weights_inbox.drain();
         while let Some(sample) = weights_sub.receive().map_err(ipc("weights"))? {
             let h = *sample.user_header();
             if h.version == GRAPH_VERSION {
@@ -224,90 +244,38 @@ fn run(args: Args) -> anyhow::Result<()> {
                 eprintln!("planner-proc: slot {}: {e}; map dropped", args.slot);
             }
         }
-        // The next observation, or the one that waited for weights or its
-        // map.
-        let obs: Observation = match obs_sub.receive().map_err(ipc("obs"))? {
-            Some(sample) => {
-                idle = 0;
-                *sample
-            }
-            None => match waiting.take() {
-                Some(o) => o,
-                None => continue,
-            },
-        };
-        match actor.on_observation(&obs)? {
-            Step::Wait => waiting = Some(obs),
-            Step::Skip => {}
-            Step::Command(c) => {
-                cmd_pub.send_copy(c).map_err(ipc("cmd"))?;
-            }
-            Step::Ended(end) => {
-                let EpisodeEnd {
-                    report,
-                    plans,
-                    recorder,
-                    no_path,
-                } = *end;
-                let _ = episodes_pub.send_copy(report);
-                if let (Some(publisher), Some((header, ms))) = (&plans_pub, plans) {
-                    let mut sample = publisher
-                        .loan_slice_uninit(ms.len())
-                        .map_err(ipc("plans loan"))?;
-                    *sample.user_header_mut() = header;
-                    sample
-                        .write_from_slice(&ms)
-                        .send()
-                        .map_err(ipc("plans send"))?;
-                }
-                if let (Some(rec), Some(dir), Some(sub)) = (recorder, &args.record, &results_sub) {
-                    match latest_summary(sub, args.slot, obs.episode)? {
-                        Some(m) => {
-                            let mut result = ResultRecord::from_summary(&m);
-                            if no_path {
-                                result.outcome = "no-path".into();
-                            }
-                            let rec = rec.finish(&obs, result);
-                            save(dir, args.actor, obs.episode, &rec)?;
-                        }
-                        None => eprintln!(
-                            "planner-proc: episode {}: the simulator sent no metrics; not recorded",
-                            obs.episode
-                        ),
-                    }
-                }
-                if args.mode == SlotMode::Eval {
-                    println!(
-                        "episode {}: {} after {} steps, return {:.2} (weights v{})",
-                        obs.episode,
-                        obs.outcome().map_or("unknown", |o| o.as_str()),
-                        obs.step,
-                        report.return_,
-                        report.weights_version
-                    );
-                }
+        // The observation that waited for weights or its map, then the new
+        // ones, read in place in shared memory.
+        if let Some(obs) = waiting.take() {
+            waiting = handle(&mut actor, &ports, &args, &obs)?;
+        }
+        while let Some(sample) = obs_sub.receive().map_err(ipc("obs"))? {
+            if let Some(w) = handle(&mut actor, &ports, &args, &sample)? {
+                waiting = Some(w);
             }
         }
-        // Full batches go to the learner.
-        while let Some((header, flat)) = actor.take_batch() {
+        // Full batches go to the learner, written straight into loaned
+        // shared memory.
+        while let Some(n) = actor.batch_len() {
             if transitions_pub.is_none() {
                 transitions_pub = Some(
                     transitions_service
                         .publisher_builder()
-                        .initial_max_slice_len(flat.len())
+                        .initial_max_slice_len(n)
                         .create()
                         .map_err(ipc("transitions publisher"))?,
                 );
             }
             let publisher = transitions_pub.as_ref().expect("created above");
             let mut sample = publisher
-                .loan_slice_uninit(flat.len())
+                .loan_slice_uninit(n)
                 .map_err(ipc("transitions loan"))?;
+            let header = actor.write_batch(sample.payload_mut());
             *sample.user_header_mut() = header;
-            sample
-                .write_from_slice(&flat)
-                .send()
-                .map_err(ipc("transitions send"))?;
+            // SAFETY: `write_batch` wrote every float of the slice.
+            let sample = unsafe { sample.assume_init() };
+            sample.send().map_err(ipc("transitions send"))?;
+            transitions_bell.ring();
         }
     }
     eprintln!(
@@ -318,6 +286,85 @@ fn run(args: Args) -> anyhow::Result<()> {
         actor.dropped()
     );
     Ok(())
+}
+
+/// Where an actor sends what its observations ask of it.
+struct Out {
+    cmd: Publisher<ipc::Service, Command, ()>,
+    cmd_bell: Bell,
+    episodes: Publisher<ipc::Service, EpisodeReport, ()>,
+    plans: Option<Publisher<ipc::Service, [f32], PlanHeader>>,
+    results: Option<Subscriber<ipc::Service, EpisodeSummary, ()>>,
+}
+
+/// Handles one observation: its command goes out at once (and rings the
+/// simulator), an episode's end is reported (and recorded). Returns the
+/// observation back when it must wait for weights or its map.
+fn handle(
+    actor: &mut Actor,
+    out: &Out,
+    args: &Args,
+    obs: &Observation,
+) -> anyhow::Result<Option<Observation>> {
+    match actor.on_observation(obs)? {
+        Step::Wait => return Ok(Some(*obs)),
+        Step::Skip => {}
+        Step::Command(c) => {
+            out.cmd
+                .loan_uninit()
+                .map_err(ipc("cmd loan"))?
+                .write_payload(c)
+                .send()
+                .map_err(ipc("cmd"))?;
+            out.cmd_bell.ring();
+        }
+        Step::Ended(end) => {
+            let EpisodeEnd {
+                report,
+                plans,
+                recorder,
+                no_path,
+            } = *end;
+            let _ = out.episodes.send_copy(report);
+            if let (Some(publisher), Some((header, ms))) = (&out.plans, plans) {
+                let mut sample = publisher
+                    .loan_slice_uninit(ms.len())
+                    .map_err(ipc("plans loan"))?;
+                *sample.user_header_mut() = header;
+                sample
+                    .write_from_slice(&ms)
+                    .send()
+                    .map_err(ipc("plans send"))?;
+            }
+            if let (Some(rec), Some(dir), Some(sub)) = (recorder, &args.record, &out.results) {
+                match latest_summary(sub, args.slot, obs.episode)? {
+                    Some(m) => {
+                        let mut result = ResultRecord::from_summary(&m);
+                        if no_path {
+                            result.outcome = "no-path".into();
+                        }
+                        let rec = rec.finish(obs, result);
+                        save(dir, args.actor, obs.episode, &rec)?;
+                    }
+                    None => eprintln!(
+                        "planner-proc: episode {}: the simulator sent no metrics; not recorded",
+                        obs.episode
+                    ),
+                }
+            }
+            if args.mode == SlotMode::Eval {
+                println!(
+                    "episode {}: {} after {} steps, return {:.2} (weights v{})",
+                    obs.episode,
+                    obs.outcome().map_or("unknown", |o| o.as_str()),
+                    obs.step,
+                    report.return_,
+                    report.weights_version
+                );
+            }
+        }
+    }
+    Ok(None)
 }
 
 /// The simulator's metrics of `episode` on `slot`, from what it has sent.

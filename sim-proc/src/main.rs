@@ -1,12 +1,14 @@
 //! `sim-proc`: the simulator process. It serves `--slots` environment
 //! slots of one scenario over iceoryx2 (see `common::graph`): each slot
-//! publishes its observation and steps when the command answering it
-//! arrives. Stale, foreign-version and non-finite commands are dropped and
-//! counted. Stops on SIGINT or SIGTERM.
+//! writes its observation straight into a loaned shared-memory sample,
+//! rings the slot's doorbell, and steps when the command answering it
+//! arrives. Between commands it sleeps on the commands' doorbells. Stale,
+//! foreign-version and non-finite commands are dropped and counted. Stops
+//! on SIGINT or SIGTERM.
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::{EpisodeSummary, GRAPH_VERSION, Graph, SlotMode};
+use common::graph::{Bell, EpisodeSummary, GRAPH_VERSION, Graph, Inbox, SlotMode, TICK, Topic, Waiter};
 use common::msg::{Command, MapHeader, Observation, WireObstacle};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -84,8 +86,39 @@ struct Ports {
     obs: Publisher<ipc::Service, Observation, ()>,
     map: MapPublisher,
     cmd: Subscriber<ipc::Service, Command, ()>,
+    /// Rung after each observation (and map).
+    obs_bell: Bell,
     /// Kept so the services live as long as their ports.
     _services: Services,
+}
+
+/// Writes the slot's current observation into a loaned sample (zeroed
+/// first: a plain-data struct, and all-zero bytes are a valid one), sends
+/// it and rings the slot's doorbell.
+fn send_observation(slot: &Slot, ports: &Ports) -> anyhow::Result<()> {
+    send_in_place(&ports.obs, |o| slot.observe(o))?;
+    ports.obs_bell.ring();
+    Ok(())
+}
+
+fn send_in_place(
+    publisher: &Publisher<ipc::Service, Observation, ()>,
+    fill: impl FnOnce(&mut Observation),
+) -> anyhow::Result<()> {
+    let mut sample = publisher
+        .loan_uninit()
+        .map_err(|e| anyhow::anyhow!("observation loan: {e:?}"))?;
+    // SAFETY: `Observation` is `#[repr(C)]` plain data (integers and
+    // floats), for which all-zero bytes are a valid value.
+    let mut sample = unsafe {
+        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        sample.assume_init()
+    };
+    fill(sample.payload_mut());
+    sample
+        .send()
+        .map_err(|e| anyhow::anyhow!("observation send: {e:?}"))?;
+    Ok(())
 }
 
 type Services = (
@@ -163,31 +196,43 @@ fn run(args: Args) -> anyhow::Result<()> {
             .create()
             .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
         send_map(&slot, &map_publisher)?;
-        publisher
-            .send_copy(*slot.observation())
-            .map_err(|e| anyhow::anyhow!("slot {i}: {e:?}"))?;
         let ports = Ports {
             obs: publisher,
             map: map_publisher,
             cmd: subscriber,
+            obs_bell: graph.bell(Topic::Obs(i))?,
             _services: (obs, map, cmd),
         };
+        send_observation(&slot, &ports)?;
         slots.push((slot, ports, None::<Instant>));
     }
+    // Each slot's actor rings its inbox after each command.
+    let inboxes: Vec<Inbox> = (0..args.slots)
+        .map(|i| graph.inbox(Topic::Cmd(i)))
+        .collect::<Result<_, _>>()?;
+    let waiter = Waiter::new()?;
+    let _attached = inboxes
+        .iter()
+        .map(|inbox| waiter.attach(inbox))
+        .collect::<Result<Vec<_>, _>>()?;
     eprintln!(
         "sim-proc: run {} serving {} slot(s) of {}",
         args.run, args.slots, cfg.name
     );
     let (mut steps, mut dropped, mut episodes) = (0u64, 0u64, 0u64);
     let mut report = Instant::now();
-    let mut idle = 0u32;
-    loop {
-        let mut progressed = false;
+    // Sleeps until an actor's command (or its arrival) rings, or a tick
+    // passes for the checks below.
+    while waiter.wait(TICK)? {
         for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
+            let rang = inboxes[i].drain();
             // Delivers the current map and observation (history 1) to an
-            // actor that has just attached.
+            // actor that has just attached, and wakes it.
             let _ = ports.map.update_connections();
             let _ = ports.obs.update_connections();
+            if rang.attached {
+                ports.obs_bell.ring();
+            }
             while let Some(sample) = ports
                 .cmd
                 .receive()
@@ -196,7 +241,6 @@ fn run(args: Args) -> anyhow::Result<()> {
                 match slot.apply(&sample)? {
                     Ok(applied) => {
                         steps += 1;
-                        progressed = true;
                         *last = Some(Instant::now());
                         if applied.ended {
                             episodes += 1;
@@ -204,7 +248,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                                 let _ = results.send_copy(summary(i, &m));
                             }
                             if let Some(end) = slot.take_terminal() {
-                                let _ = ports.obs.send_copy(end);
+                                send_in_place(&ports.obs, |o| *o = end)?;
+                                ports.obs_bell.ring();
                             }
                             if slot.finished() {
                                 *last = None;
@@ -212,10 +257,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                             }
                             send_map(slot, &ports.map)?;
                         }
-                        ports
-                            .obs
-                            .send_copy(*slot.observation())
-                            .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
+                        send_observation(slot, ports)
+                            .map_err(|e| e.context(format!("slot {i}")))?;
                     }
                     Err(_) => dropped += 1,
                 }
@@ -237,7 +280,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 slot.restart()?;
                 send_map(slot, &ports.map)?;
-                let _ = ports.obs.send_copy(*slot.observation());
+                send_observation(slot, ports)?;
                 eprintln!(
                     "sim-proc: slot {i}: no command for {} s; freed, episode restarted",
                     SILENT.as_secs()
@@ -247,16 +290,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         if report.elapsed() >= Duration::from_secs(10) {
             eprintln!("sim-proc: {steps} steps, {episodes} episodes, {dropped} commands dropped");
             report = Instant::now();
-        }
-        // Spin briefly while commands flow, then sleep in short naps.
-        idle = if progressed { 0 } else { idle + 1 };
-        let nap = if idle < 100 {
-            Duration::ZERO
-        } else {
-            Duration::from_micros(200)
-        };
-        if !graph.wait(nap) {
-            break;
         }
     }
     eprintln!(

@@ -1,6 +1,7 @@
 //! One environment slot of the simulator process, without the IPC: the
 //! observation it stands at, and a command checked before it is applied.
-//! `sim-proc`'s binary moves these over iceoryx2.
+//! `sim-proc`'s binary moves these over iceoryx2, writing each observation
+//! straight into shared memory ([`Slot::observe`]).
 
 use common::config::ScenarioConfig;
 use common::map::MapError;
@@ -29,7 +30,6 @@ pub struct Applied {
 
 pub struct Slot {
     pub env: Env,
-    obs: Observation,
     /// The observation at the end of the last finished episode.
     last_terminal: Option<Observation>,
     /// The metrics of the last finished episode.
@@ -55,10 +55,8 @@ impl Slot {
             Mode::Eval(seeds) => Some(seeds.len().max(1)),
         };
         let env = Env::new(cfg, mode)?;
-        let obs = env.observation();
         Ok(Self {
             env,
-            obs,
             last_terminal: None,
             last_metrics: None,
             left,
@@ -75,18 +73,25 @@ impl Slot {
         self.last_metrics.take()
     }
 
+    /// Writes the observation waiting for a command into `out` (every
+    /// field but the unused tails of the scan and the pedestrian list).
+    pub fn observe(&self, out: &mut Observation) {
+        self.env.observe(out);
+    }
+
     /// The observation waiting for a command.
-    pub fn observation(&self) -> &Observation {
-        &self.obs
+    pub fn observation(&self) -> Observation {
+        self.env.observation()
     }
 
     /// The current episode's static map as the slot sends it, before the
     /// episode's first observation.
     pub fn map_message(&self) -> Result<(MapHeader, Vec<WireObstacle>), MapError> {
         let (mut header, obstacles) = self.env.scenario().episode_map().to_wire()?;
-        header.episode = self.obs.episode;
-        header.eval = self.obs.eval;
-        header.eval_seed = self.obs.eval_seed;
+        let obs = self.env.observation();
+        header.episode = obs.episode;
+        header.eval = obs.eval;
+        header.eval_seed = obs.eval_seed;
         Ok((header, obstacles))
     }
 
@@ -103,7 +108,6 @@ impl Slot {
             return Ok(());
         }
         self.env.reset()?;
-        self.obs = self.env.observation();
         self.last_terminal = None;
         Ok(())
     }
@@ -117,7 +121,7 @@ impl Slot {
         if cmd.version != PROTOCOL_VERSION {
             return Ok(Err(Rejected::Version));
         }
-        if cmd.episode != self.obs.episode || cmd.step != self.obs.step {
+        if cmd.episode != self.env.episode() || cmd.step != self.env.step_count() {
             return Ok(Err(Rejected::Stale));
         }
         if !cmd.twist.is_finite() {
@@ -140,7 +144,6 @@ impl Slot {
                 self.env.reset()?;
             }
         }
-        self.obs = self.env.observation();
         Ok(Ok(Applied { ended }))
     }
 }
@@ -155,7 +158,7 @@ mod tests {
         let mut cfg = ScenarioConfig::room_10x15();
         cfg.episode.max_steps = 3;
         let mut s = Slot::new(cfg, Mode::Train).unwrap();
-        let o = *s.observation();
+        let o = s.observation();
         assert_eq!((o.episode, o.step), (0, 0));
         let mut stale = Command::reply(&o, Twist::new(0.1, 0.0));
         stale.step = 7;
@@ -167,7 +170,7 @@ mod tests {
         assert_eq!(s.apply(&nan).unwrap(), Err(Rejected::NotFinite));
         assert_eq!(s.observation().step, 0);
         for k in 1..=3 {
-            let c = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+            let c = Command::reply(&s.observation(), Twist::new(0.0, 0.0));
             let a = s.apply(&c).unwrap().unwrap();
             assert_eq!(a.ended, k == 3);
         }
@@ -185,14 +188,14 @@ mod tests {
         let mut s = Slot::new(cfg, Mode::Eval(vec![4, 9])).unwrap();
         for seed in [4, 9] {
             let (h, o) = s.map_message().unwrap();
-            assert!(h.is_for(s.observation()));
+            assert!(h.is_for(&s.observation()));
             assert_eq!((h.eval, h.eval_seed), (1, seed));
             let map = common::map::EpisodeMap::from_wire(&h, &o).unwrap();
             assert_eq!(map, s.env.scenario().episode_map());
             assert_eq!(map.obstacles.len(), 20);
             // Two steps end the episode; the next one has its own map.
             for _ in 0..2 {
-                let cmd = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+                let cmd = Command::reply(&s.observation(), Twist::new(0.0, 0.0));
                 s.apply(&cmd).unwrap().unwrap();
             }
         }
@@ -205,7 +208,7 @@ mod tests {
         let mut s = Slot::new(cfg, Mode::Eval(vec![4, 9])).unwrap();
         let mut seeds = Vec::new();
         while !s.finished() {
-            let o = *s.observation();
+            let o = s.observation();
             assert_eq!(o.eval, 1);
             let c = Command::reply(&o, Twist::new(0.0, 0.0));
             if s.apply(&c).unwrap().unwrap().ended {
@@ -217,7 +220,7 @@ mod tests {
         }
         assert_eq!(seeds, vec![4, 9]);
         // Nothing more is taken.
-        let c = Command::reply(s.observation(), Twist::new(0.0, 0.0));
+        let c = Command::reply(&s.observation(), Twist::new(0.0, 0.0));
         assert_eq!(s.apply(&c).unwrap(), Err(Rejected::Stale));
     }
 

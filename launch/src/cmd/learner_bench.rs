@@ -115,14 +115,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut rates: Vec<f64> = (0..args.runs)
         .map(|_| {
-            let mut memory = learner_proc::replay::PrioritizedReplay::new(n, defaults.alpha);
+            let mut memory =
+                learner_proc::replay::TransitionReplay::new(n, defaults.alpha, obs_dim);
             let t0 = Instant::now();
             for _ in 0..n / 64 {
                 for t in common::graph::WireTransition::read(&header, &wire) {
-                    memory.push(
-                        learner_proc::train::Transition::from_wire(&t),
-                        t.priority.map(f64::from),
-                    );
+                    memory.push(&t, t.priority.map(f64::from));
                 }
             }
             n as f64 / t0.elapsed().as_secs_f64()
