@@ -308,11 +308,7 @@ impl TransitionReplay {
     /// Stores a transition (its states of [`Self::obs_dim`] numbers) over
     /// the oldest once full, with the sender's priority or, without one,
     /// the largest so far.
-    pub fn push(
-        &mut self,
-        t: &common::graph::WireTransition,
-        priority: Option<f64>,
-    ) -> usize {
+    pub fn push(&mut self, t: &common::graph::WireTransition, priority: Option<f64>) -> usize {
         let d = self.obs_dim;
         assert!(
             t.state.len() == d && t.next.len() == d,
@@ -500,7 +496,11 @@ mod tests {
     fn flat_transition_storage_keeps_each_transition_in_its_slot() {
         let wire = |k: usize| {
             let f = k as f32;
-            (vec![f, f + 0.5, f + 0.25], [0.1 * f, -0.1 * f], vec![-f, -f, -f])
+            (
+                vec![f, f + 0.5, f + 0.25],
+                [0.1 * f, -0.1 * f],
+                vec![-f, -f, -f],
+            )
         };
         let mut r = TransitionReplay::new(3, 0.6, 3);
         for k in 0..5 {

@@ -376,7 +376,10 @@ impl Actor {
         let mut flat = vec![std::mem::MaybeUninit::uninit(); n];
         let header = self.write_batch(&mut flat);
         // SAFETY: `write_batch` initialised every element.
-        let flat = flat.into_iter().map(|x| unsafe { x.assume_init() }).collect();
+        let flat = flat
+            .into_iter()
+            .map(|x| unsafe { x.assume_init() })
+            .collect();
         Some((header, flat))
     }
 

@@ -22,9 +22,9 @@ use common::graph::{
     Waiter,
 };
 use common::msg::{Command, Observation};
+use common::planner_config::PlannerConfig;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use common::planner_config::PlannerConfig;
 use iceoryx2::prelude::*;
 use planner_proc::PlannerName;
 use planner_proc::actor_loop::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Step};
@@ -217,10 +217,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     // Sleeps until the simulator's observation or the learner's weights
     // ring, handles what came, sends what it owes, and sleeps again.
     let waiter = Waiter::new()?;
-    let _attached = [
-        waiter.attach(&obs_inbox)?,
-        waiter.attach(&weights_inbox)?,
-    ];
+    let _attached = [waiter.attach(&obs_inbox)?, waiter.attach(&weights_inbox)?];
     let ports = Out {
         cmd: cmd_pub,
         cmd_bell,

@@ -8,7 +8,9 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::graph::{Bell, EpisodeSummary, GRAPH_VERSION, Graph, Inbox, SlotMode, TICK, Topic, Waiter};
+use common::graph::{
+    Bell, EpisodeSummary, GRAPH_VERSION, Graph, Inbox, SlotMode, TICK, Topic, Waiter,
+};
 use common::msg::{Command, MapHeader, Observation, WireObstacle};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;

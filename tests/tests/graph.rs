@@ -523,3 +523,64 @@ fn bench_through_the_graph_matches_the_one_process_bench() {
                 .is_none()
     );
 }
+
+/// A process's CPU time so far (user and system), from /proc.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // The fields after the command's closing parenthesis; utime and stime
+    // are the 14th and 15th of the whole line.
+    let rest = &stat[stat.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = rest.split(' ').collect();
+    let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// A graph with nothing to do sleeps on its doorbells: a simulator whose
+/// actor waits for weights that no learner sends, that actor, and a
+/// learner without actors each use almost no CPU (they once spun and
+/// napped, a fifth of a core or more each).
+#[test]
+fn an_idle_graph_uses_no_cpu() {
+    let run = format!("e2e-idle-{}", std::process::id());
+    let lonely = format!("e2e-idle-learner-{}", std::process::id());
+    let sim = Spawned::start("sim-proc", &["--run", &run]);
+    sim.wait_for_stderr("serving 1 slot");
+    let actor = Spawned::start("planner-proc", &["--run", &run, "--mode", "train"]);
+    actor.wait_for_stderr("planner-proc: actor 0 on slot 0");
+    let learner = Spawned::start("learner-proc", &["--run", &lonely]);
+    learner.wait_for_stderr("published weights version");
+    let procs = [
+        ("sim-proc", &sim),
+        ("planner-proc", &actor),
+        ("learner-proc", &learner),
+    ];
+    let before: Vec<f64> = procs.iter().map(|(_, p)| cpu_seconds(p.id())).collect();
+    let t0 = std::time::Instant::now();
+    // The window CPU time is measured over (not a synchronisation: a
+    // spinning process fails however long it is).
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let wall = t0.elapsed().as_secs_f64();
+    for ((name, p), b) in procs.iter().zip(&before) {
+        let share = (cpu_seconds(p.id()) - b) / wall;
+        eprintln!("{name}: {:.2}% of a core while idle", 100.0 * share);
+        assert!(
+            share < 0.05,
+            "{name} used {:.1}% of a core idle",
+            100.0 * share
+        );
+    }
+    for (_, p) in procs {
+        p.signal("-INT");
+    }
+    // The idle actor never answered: the simulator counted no steps.
+    let (status, _, err) = sim.finish();
+    assert!(
+        status.success() && err.contains("stopped after 0 steps"),
+        "{err}"
+    );
+    let (status, _, err) = actor.finish();
+    assert!(status.success(), "{err}");
+    let (status, _, err) = learner.finish();
+    assert!(status.success(), "{err}");
+}
