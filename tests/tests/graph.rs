@@ -565,7 +565,7 @@ fn an_idle_graph_uses_no_cpu() {
         let share = (cpu_seconds(p.id()) - b) / wall;
         eprintln!("{name}: {:.2}% of a core while idle", 100.0 * share);
         assert!(
-            share < 0.05,
+            share < 0.01,
             "{name} used {:.1}% of a core idle",
             100.0 * share
         );
