@@ -16,6 +16,9 @@
 //!
 //! - [`checkpoint`]: when to checkpoint, by count and by time.
 //!
+//! - [`flops`]: what an update costs in FLOPs, and a single-core matrix
+//!   product probe to hold it against.
+//!
 //! The binary, `learner-proc`, takes transitions from the graph's actors
 //! over iceoryx2 into the replay, trains, and publishes weights.
 //!
@@ -31,6 +34,7 @@
 
 pub mod checkpoint;
 pub mod dqn;
+pub mod flops;
 pub mod replay;
 pub mod td3;
 pub mod train;

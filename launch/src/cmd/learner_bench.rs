@@ -1,20 +1,28 @@
 //! `launch learner-bench`: TD3 and DQN updates per second, the ceiling of
-//! the training pipeline.
+//! the training pipeline, against what one core does with matrix products.
 //!
 //! ```text
 //! launch learner-bench                       # hidden 128 and 256, batch 128, 200 updates x 3 runs
 //! launch learner-bench --hidden 256 --batch 128 --updates 500
 //! ```
+//!
+//! First a single-core sgemm probe (`gemm`, the kernel burn-flex calls, at
+//! 128, 256 and 512 square; the best of them is the yardstick), then per
+//! size and learner the updates/s, the useful GFLOP/s they amount to
+//! (`learner_proc::flops` counts them) and that as a share of the probe.
 
 use learner_proc::dqn::{Dqn, DqnConfig};
 use learner_proc::td3::{Td3, Td3Config};
 use learner_proc::train::TrainConfig;
 use rand::{RngExt, SeedableRng};
-use std::time::Instant;
+use learner_proc::flops;
+use std::time::{Duration, Instant};
 
 /// Time TD3 updates (twin critics every update, actor and targets every
 /// 2nd) and double-DQN updates on random batches; prints
-/// `td3 hidden=H batch=B updates_per_s=FLOAT` and the same for `dqn`, per
+/// `sgemm n=N gflop_per_s=F` for the probe's sizes and `sgemm
+/// probe_gflop_per_s=F` (their best), then `td3 hidden=H batch=B
+/// updates_per_s=F gflop_per_s=F of_probe=R` and the same for `dqn`, per
 /// size (the median of the runs), then how many transitions per second the
 /// replay memory takes in (`replay ingest transitions_per_s=FLOAT`).
 #[derive(Debug, clap::Args)]
@@ -51,6 +59,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--hidden must lie in 1..=4096"
     );
     let obs_dim = defaults.encoding.dims();
+    let mut probe = 0.0f64;
+    for n in [128, 256, 512] {
+        let g = flops::sgemm(n, Duration::from_millis(300), 3);
+        println!("sgemm n={n} gflop_per_s={g:.1}");
+        probe = probe.max(g);
+    }
+    println!("sgemm probe_gflop_per_s={probe:.1}");
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let mut random =
         |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
@@ -83,8 +98,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         rates.sort_by(f64::total_cmp);
         (rates[rates.len() / 2], rates)
     };
-    let report = |name: &str, hidden: usize, (median, rates): (f64, Vec<f64>)| {
-        println!("{name} hidden={hidden} batch={b} updates_per_s={median:.1}");
+    let report = |name: &str, hidden: usize, flop: f64, (median, rates): (f64, Vec<f64>)| {
+        let gflops = median * flop / 1e9;
+        println!(
+            "{name} hidden={hidden} batch={b} updates_per_s={median:.1} gflop_per_s={gflops:.1} of_probe={:.2}",
+            gflops / probe
+        );
         eprintln!(
             "  runs: {:?} updates/s (obs_dim {obs_dim})",
             rates.iter().map(|r| r.round()).collect::<Vec<_>>()
@@ -95,12 +114,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let r = time(&mut || {
             td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
         });
-        report("td3", hidden, r);
+        let td3_flop = flops::td3_update(obs_dim, hidden, b, td3.cfg.policy_delay);
+        report("td3", hidden, td3_flop, r);
         let mut dqn = Dqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
             dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);
         });
-        report("dqn", hidden, r);
+        let dqn_flop = flops::dqn_update(obs_dim, hidden, b, dqn.cfg.actions.len());
+        report("dqn", hidden, dqn_flop, r);
     }
     // Ingest: decoding transitions from the wire layout into the
     // prioritized replay, as the learner process does with each batch.
