@@ -513,7 +513,7 @@ mod tests {
             let want = common::encoding::twist_to_action(cmd, &window).map(|x| x.clamp(-1.0, 1.0));
             same +=
                 ((stored[0] - want[0]).abs() < 1e-4 && (stored[1] - want[1]).abs() < 1e-4) as u32;
-            let bare = t.agent.greedy(&t.memory.get(i).state);
+            let bare = t.agent.greedy(t.memory.get(i).state);
             differs_from_policy +=
                 ((bare[0] - stored[0]).abs() > 0.05 || (bare[1] - stored[1]).abs() > 0.05) as u32;
             env.step(action_to_twist(stored, &window)).unwrap();

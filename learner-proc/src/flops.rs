@@ -32,12 +32,8 @@ pub fn td3_update(obs_dim: usize, hidden: usize, batch: usize, policy_delay: u64
     let critic = forward(b, d + 2, h, 1);
     let critic_inputs = back_inputs(b, h, 1);
     let critics = actor + 2.0 * critic + 2.0 * (2.0 * critic + critic_inputs);
-    let policy = actor
-        + critic
-        + critic_inputs
-        + 2.0 * (b * h * 2) as f64
-        + actor
-        + back_inputs(b, h, 2);
+    let policy =
+        actor + critic + critic_inputs + 2.0 * (b * h * 2) as f64 + actor + back_inputs(b, h, 2);
     critics + policy / policy_delay.max(1) as f64
 }
 

@@ -111,6 +111,7 @@ fn mean(sum: f64, n: u64) -> f32 {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    learner_proc::train::flush_denormals();
     let mut cfg = match &args.config {
         Some(p) => common::config::read_toml::<TrainConfig>(p).context("training config")?,
         None => TrainConfig::default(),

@@ -392,6 +392,33 @@ impl Agent {
     }
 }
 
+/// Makes this thread's float arithmetic flush subnormal numbers to zero
+/// (results and inputs: the FTZ and DAZ bits of x86's MXCSR; elsewhere
+/// nothing). A process that trains calls it on its training thread first.
+///
+/// Adam's first moment of a weight whose gradient is exactly zero (an
+/// input that is always 0, a unit that never fires) decays by 0.9 per
+/// update and is subnormal within a few hundred updates; arithmetic on
+/// subnormals is many times slower on x86, and in the graph, with real
+/// observations, it took a third of the learner's time (`perf`: burn's
+/// scalar kernels at 19% of it, against 0.6% on random batches). Values
+/// below 1.2e-38 change nothing a network computes. PyTorch offers the
+/// same switch (`torch.set_flush_denormal`).
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut csr: u32 = 0;
+        // SAFETY: stmxcsr and ldmxcsr read and write only the thread's
+        // MXCSR register and the local `csr`; setting FTZ (bit 15) and
+        // DAZ (bit 6) is valid on every x86-64 CPU.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
+            csr |= (1 << 15) | (1 << 6);
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
+        }
+    }
+}
+
 /// One update of `agent` on a prioritized batch from `memory`; the batch's
 /// priorities become its |TD errors|. Returns the (critic or Q) loss and
 /// TD3's actor loss when the actor was updated. The one-process trainer
@@ -424,6 +451,24 @@ pub fn learn(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn subnormals_flush_to_zero_after_the_switch() {
+        // On a thread of its own: the switch is per thread.
+        std::thread::spawn(|| {
+            let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+            assert!((tiny * 0.5).is_subnormal());
+            flush_denormals();
+            let half = std::hint::black_box(tiny) * std::hint::black_box(0.5);
+            if cfg!(target_arch = "x86_64") {
+                assert_eq!(half, 0.0);
+            }
+            // Normal numbers are untouched.
+            assert_eq!(std::hint::black_box(3.0f32) * 0.5, 1.5);
+        })
+        .join()
+        .unwrap();
+    }
 
     fn parse(text: &str, name: &str) -> TrainConfig {
         let dir = std::env::temp_dir().join(format!("td3dwa-train-{}", std::process::id()));

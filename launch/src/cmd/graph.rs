@@ -46,6 +46,9 @@ pub struct GraphRun<'a> {
     pub record_every: Option<u64>,
     /// The rows of `log.csv` so far (a resumed run continues after them).
     pub log: Vec<super::train::Row>,
+    /// The learner on a CPU of its own, the simulator and the actors on
+    /// the others ([`Placement`]).
+    pub pin: bool,
 }
 
 /// What a graph run did: the learner's figures as it published them (with
@@ -76,6 +79,8 @@ struct Proc {
     bin: &'static str,
     args: Vec<String>,
     log: PathBuf,
+    /// The CPUs it may run on (empty: any).
+    cpus: Vec<usize>,
     child: Child,
     restarts: u32,
 }
@@ -86,16 +91,58 @@ impl Proc {
         bin: &'static str,
         args: Vec<String>,
         log: PathBuf,
+        cpus: &[usize],
     ) -> anyhow::Result<Self> {
-        let child = spawn(bin, &args, &log)?;
+        let child = spawn(bin, &args, &log, cpus)?;
         Ok(Self {
             name,
             actor: None,
             bin,
             args,
             log,
+            cpus: cpus.to_vec(),
             child,
             restarts: 0,
+        })
+    }
+}
+
+/// Where a training graph's processes run: the learner alone on the last
+/// CPU this process may use, the simulator and the actors on the others.
+/// Unpinned, the scheduler woke the simulator and the actor (which hand
+/// the robot back and forth 15,000 times a second) on the learner's CPU as
+/// often as on the free one, and the learner lost a third of its updates.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Placement {
+    pub learner: Vec<usize>,
+    pub rest: Vec<usize>,
+}
+
+impl Placement {
+    /// The placement on this machine; none (everything anywhere) with
+    /// fewer than two CPUs.
+    pub fn here() -> Option<Self> {
+        // SAFETY: a zeroed cpu_set_t is an empty set; sched_getaffinity
+        // writes at most its size.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        let got =
+            unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+        if got != 0 {
+            return None;
+        }
+        let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            // SAFETY: c is below CPU_SETSIZE.
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .collect();
+        Self::of(&cpus)
+    }
+
+    /// The placement over `cpus`.
+    pub fn of(cpus: &[usize]) -> Option<Self> {
+        let (last, rest) = cpus.split_last()?;
+        (!rest.is_empty()).then(|| Self {
+            learner: vec![*last],
+            rest: rest.to_vec(),
         })
     }
 }
@@ -163,8 +210,9 @@ fn fresh_log(dir: &Path, name: &str) -> PathBuf {
 /// Restarts of one child before the launcher gives up.
 const MAX_RESTARTS: u32 = 5;
 
-/// Starts `bin` with `args`, its stderr appended to `log`, dying with us.
-fn spawn(bin: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+/// Starts `bin` with `args`, its stderr appended to `log`, dying with us,
+/// on `cpus` (any where empty).
+fn spawn(bin: &str, args: &[String], log: &Path, cpus: &[usize]) -> anyhow::Result<Child> {
     let file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -172,11 +220,23 @@ fn spawn(bin: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
         .with_context(|| format!("opening {}", log.display()))?;
     let mut cmd = Command::new(sibling(bin)?);
     cmd.args(args).stdout(Stdio::null()).stderr(file);
-    // SAFETY: prctl is async-signal-safe; it only sets this child's
-    // parent-death signal before exec.
+    // SAFETY: a zeroed cpu_set_t is an empty set; the CPUs are below
+    // CPU_SETSIZE (they came from sched_getaffinity).
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+        unsafe { libc::CPU_SET(c, &mut set) };
+    }
+    let pin = !cpus.is_empty();
+    // SAFETY: prctl and sched_setaffinity are async-signal-safe system
+    // calls; they set this child's parent-death signal and CPUs before
+    // exec, and touch nothing but the copied set.
     unsafe {
-        cmd.pre_exec(|| {
+        cmd.pre_exec(move || {
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if pin && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0
+            {
                 return Err(std::io::Error::last_os_error());
             }
             Ok(())
@@ -213,6 +273,11 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         )
         .as_bytes(),
     )?;
+    let place = if g.pin {
+        Placement::here().unwrap_or_default()
+    } else {
+        Placement::default()
+    };
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Outcome> {
         let log = |name: &str| fresh_log(g.dir, name);
@@ -228,6 +293,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                 (g.actors + common::graph::SPARE_SLOTS).to_string(),
             ],
             log("sim.log"),
+            &place.rest,
         )?);
         let mut learner = vec![
             s("--run"),
@@ -255,6 +321,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             "learner-proc",
             learner,
             log("learner.log"),
+            &place.learner,
         )?);
         // The actors' `[path]`, from the training settings.
         let planner_config = g.dir.join("planner.toml");
@@ -277,6 +344,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                 "planner-proc",
                 actor_args(&g, i, &planner_config, 0),
                 log(&format!("actor{i}.log")),
+                &place.rest,
             )?;
             actor.actor = Some(i);
             children.push(actor);
@@ -385,6 +453,7 @@ pub fn evaluate(
                 common::config::format_seeds(e.seeds),
             ],
             log("sim.log"),
+            &[],
         )?);
         for i in 0..k {
             let mut args = vec![
@@ -412,6 +481,7 @@ pub fn evaluate(
                 "planner-proc",
                 args,
                 log(&format!("actor{i}.log")),
+                &[],
             )?);
         }
         // An episode's two halves, by (slot, episode), until both are in.
@@ -597,7 +667,7 @@ fn watch(
                 "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
                 p.name, p.restarts
             );
-            p.child = spawn(p.bin, &p.args, &p.log)?;
+            p.child = spawn(p.bin, &p.args, &p.log, &p.cpus)?;
         }
         if !g.quiet && (shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes) {
             let n = recent.len().max(1) as f32;
@@ -660,6 +730,7 @@ mod tests {
             quiet: true,
             record_every: None,
             log: Vec::new(),
+            pin: true,
         }
     }
 

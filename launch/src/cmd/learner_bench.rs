@@ -12,10 +12,10 @@
 //! (`learner_proc::flops` counts them) and that as a share of the probe.
 
 use learner_proc::dqn::{Dqn, DqnConfig};
+use learner_proc::flops;
 use learner_proc::td3::{Td3, Td3Config};
 use learner_proc::train::TrainConfig;
 use rand::{RngExt, SeedableRng};
-use learner_proc::flops;
 use std::time::{Duration, Instant};
 
 /// Time TD3 updates (twin critics every update, actor and targets every
@@ -59,6 +59,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--hidden must lie in 1..=4096"
     );
     let obs_dim = defaults.encoding.dims();
+    // As the learner process does.
+    learner_proc::train::flush_denormals();
     let mut probe = 0.0f64;
     for n in [128, 256, 512] {
         let g = flops::sgemm(n, Duration::from_millis(300), 3);

@@ -87,6 +87,11 @@ pub struct Args {
     /// runs/NAME` shows them, following a running graph.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: Option<u64>,
+    /// With --actors: let the scheduler place the processes (by default
+    /// the learner has a CPU of its own, the simulator and the actors
+    /// share the others).
+    #[arg(long)]
+    pub no_pin: bool,
 }
 
 /// The files of a run.
@@ -170,9 +175,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             quiet: false,
             record_every: args.record_every,
             log,
+            pin: !args.no_pin,
         })
         .map(|_| ());
     }
+    // As the graph's learner does (see `flush_denormals`).
+    learner_proc::train::flush_denormals();
     let ck = files.checkpoint();
     let (mut trainer, mut rows) = if args.resume {
         let bytes =
