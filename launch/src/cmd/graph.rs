@@ -109,9 +109,11 @@ impl Proc {
 
 /// Where a training graph's processes run: the learner alone on the last
 /// CPU this process may use, the simulator and the actors on the others.
-/// Unpinned, the scheduler woke the simulator and the actor (which hand
-/// the robot back and forth 15,000 times a second) on the learner's CPU as
-/// often as on the free one, and the learner lost a third of its updates.
+/// The simulator and the actors hand the robot back and forth thousands of
+/// times a second, and unpinned the scheduler wakes them on the learner's
+/// CPU too: on a 2-CPU machine the learner kept 85% of its solo updates/s
+/// with one actor and 64% with two (`launch graph-bench --no-pin`), and
+/// pinned 98% and 100% in the same sitting.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Placement {
     pub learner: Vec<usize>,
