@@ -649,6 +649,18 @@ const DETACHED: EventId = EventId::new(2);
 /// The longest a [`Waiter`] blocks without a ring.
 pub const TICK: Duration = Duration::from_secs(1);
 
+/// How long [`Waiter::wait_for`] polls, yielding the CPU between polls,
+/// before it sleeps, in a process that may run on more than one CPU: an
+/// answer from another CPU within this time is taken without a wake-up
+/// (the kernel's wake-up of a sleeping process across CPUs is most of an
+/// event-driven round trip on a virtual machine: 72 us against 6.5 us
+/// with the poll, `launch ipc-bench`). A process pinned to one CPU sleeps
+/// at once: the partner it waits for shares that CPU (the graph's
+/// simulator and actors on a 2-CPU machine), and polling only delayed it
+/// (13,000 env steps/s against 14,000). A process without messages for
+/// this long sleeps, so an idle graph still uses no CPU.
+pub const SPIN: Duration = Duration::from_micros(100);
+
 /// What an [`Inbox`] heard since it was last drained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Rang {
@@ -715,6 +727,8 @@ impl Inbox {
 /// Blocks a process on its inboxes (an iceoryx2 `WaitSet`).
 pub struct Waiter {
     waitset: WaitSet<ipc::Service>,
+    /// [`SPIN`], or nothing on a single CPU.
+    spin: Duration,
 }
 
 impl std::fmt::Debug for Waiter {
@@ -732,7 +746,11 @@ impl Waiter {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(|e| err("waitset")(format!("{e:?}")))?;
-        Ok(Self { waitset })
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Ok(Self {
+            waitset,
+            spin: if cpus > 1 { SPIN } else { Duration::ZERO },
+        })
     }
 
     /// Wakes [`Waiter::wait`] when `inbox` is rung, while the guard lives.
@@ -740,6 +758,24 @@ impl Waiter {
         self.waitset
             .attach_notification(&inbox.listener)
             .map_err(|e| err("waitset attach")(format!("{e:?}")))
+    }
+
+    /// [`Waiter::wait`], but first polls `ready` (a subscriber has
+    /// samples, say) for up to [`SPIN`], yielding the CPU between polls,
+    /// where this process may run on more than one CPU.
+    pub fn wait_for(
+        &self,
+        mut ready: impl FnMut() -> bool,
+        timeout: Duration,
+    ) -> Result<bool, GraphError> {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < self.spin {
+            if ready() {
+                return Ok(true);
+            }
+            std::thread::yield_now();
+        }
+        self.wait(timeout)
     }
 
     /// Blocks until an attached inbox is rung or `timeout` passes (drain

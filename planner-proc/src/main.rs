@@ -226,7 +226,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         results: results_sub,
     };
     let mut waiting: Option<Observation> = None;
-    while waiter.wait(TICK)? {
+    let arrived =
+        || obs_sub.has_samples().unwrap_or(true) || weights_sub.has_samples().unwrap_or(true);
+    while waiter.wait_for(arrived, TICK)? {
         // The inboxes before the messages they announce.
         obs_inbox.drain();
         weights_inbox.drain();

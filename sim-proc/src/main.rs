@@ -225,7 +225,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut report = Instant::now();
     // Sleeps until an actor's command (or its arrival) rings, or a tick
     // passes for the checks below.
-    while waiter.wait(TICK)? {
+    let commands_waiting = |slots: &[(Slot, Ports, Option<Instant>)]| {
+        slots
+            .iter()
+            .any(|(_, p, _)| p.cmd.has_samples().unwrap_or(true))
+    };
+    while waiter.wait_for(|| commands_waiting(&slots), TICK)? {
         for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
             let rang = inboxes[i].drain();
             // Delivers the current map and observation (history 1) to an

@@ -435,7 +435,7 @@ fn the_graph_benchmarks_print_their_figures() {
     let o = launch(&["ipc-bench", "--trips", "300", "--warmup", "20"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let out = text(&o.stdout);
-    for name in ["iceoryx2", "uds", "uds-polling"] {
+    for name in ["iceoryx2", "iceoryx2-polling", "uds", "uds-polling"] {
         let line = out
             .lines()
             .find(|l| l.starts_with(&format!("{name} rtt_us median=")))
@@ -451,20 +451,35 @@ fn the_graph_benchmarks_print_their_figures() {
     let o = launch(&["graph-bench", "--actors", "1", "--seconds", "5"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let out = text(&o.stdout);
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("actors=1 env_steps_per_s="))
-        .unwrap_or_else(|| panic!("{out}"));
-    let steps: f64 = line
-        .split("env_steps_per_s=")
-        .nth(1)
-        .unwrap()
-        .split_whitespace()
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
-    assert!(steps > 0.0, "{line}");
+    let figure = |prefix: &str, key: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
+        line.split(&format!("{key}="))
+            .nth(1)
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in {line}"))
+    };
+    let solo = figure("solo learner ", "updates_per_s");
+    let alone = figure("actor loop ", "env_steps_per_s");
+    let steps = figure("actors=1 ", "env_steps_per_s");
+    let updates = figure("actors=1 ", "updates_per_s");
+    assert!(
+        solo > 0.0 && alone > 0.0 && steps > 0.0 && updates > 0.0,
+        "{out}"
+    );
+    // The ratios are the figures' (as printed, to two places).
+    let near = |a: f64, b: f64| (a - b).abs() <= 0.006 + 0.01 * b;
+    assert!(
+        near(figure("actors=1 ", "learner_of_solo"), updates / solo),
+        "{out}"
+    );
+    assert!(
+        near(figure("actors=1 ", "env_of_actor_loop"), steps / alone),
+        "{out}"
+    );
 }
 
 /// `launch bench` through the graph gives what it gives in one process:

@@ -8,14 +8,15 @@
 //! launch ipc-bench                    # 20,000 round trips each, after 2,000 to warm up
 //! ```
 //!
-//! Prints `iceoryx2 rtt_us median=F p99=F`, then the same for `uds`
-//! (blocking reads, the usual way) and `uds-polling` (non-blocking reads
-//! polled as the iceoryx2 sides poll). The iceoryx2 sides poll without
-//! sleeping, so this measures the transport; the graph's processes nap
-//! after a while without messages.
+//! Prints `iceoryx2 rtt_us median=F p99=F`: event-driven, as the graph
+//! runs (each side sleeps in a WaitSet on the other's doorbell, rung after
+//! each message); then `iceoryx2-polling` (both sides spin on their
+//! subscriber: the transport alone, at the price of a core each), `uds`
+//! (blocking reads, the usual way) and `uds-polling` (non-blocking reads,
+//! spinning).
 
 use anyhow::Context;
-use common::graph::Graph;
+use common::graph::{Graph, Topic, Waiter};
 use common::kinematics::Twist;
 use common::msg::{Command, Observation};
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -65,63 +66,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut obs = Observation::empty();
     obs.scan.len = 360;
 
-    // iceoryx2: the graph's slot 0 of a private run.
-    let run = format!("ipcbench{}", std::process::id());
-    let graph = Graph::new(&run, "bench")?;
-    let obs_service = graph.obs(0)?;
-    let obs_pub = obs_service
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("obs publisher: {e:?}"))?;
-    let cmd_service = graph.cmd(0)?;
-    let cmd_sub = cmd_service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cmd subscriber: {e:?}"))?;
-    let mut peer = std::process::Command::new(&exe)
-        .args(["ipc-bench", "--echo", &format!("iceoryx2:{run}")])
-        .stderr(Stdio::inherit())
-        .spawn()
-        .context("starting the echo peer")?;
-    let mut times = Vec::with_capacity(args.trips);
-    let deadline = Instant::now() + Duration::from_secs(30);
-    for k in 0..total {
-        obs.step = k as u32;
-        let t0 = Instant::now();
-        obs_pub
-            .loan_uninit()
-            .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?
-            .write_payload(obs)
-            .send()
-            .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-        loop {
-            // Delivers the observation (history 1) to a peer still
-            // connecting.
-            if k == 0 {
-                let _ = obs_pub.update_connections();
-            }
-            if let Some(c) = cmd_sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
-                && c.step == k as u32
-            {
-                break;
-            }
-            anyhow::ensure!(
-                Instant::now() < deadline,
-                "the iceoryx2 peer does not answer"
-            );
-        }
-        if k >= args.warmup {
-            times.push(t0.elapsed().as_secs_f64() * 1e6);
-        }
+    for events in [true, false] {
+        let (m, p) = iceoryx2_trips(&exe, &mut obs, total, args.warmup, events)?;
+        let name = if events {
+            "iceoryx2"
+        } else {
+            "iceoryx2-polling"
+        };
+        println!("{name} rtt_us median={m:.1} p99={p:.1}");
     }
-    // The peer stops at the step past the end.
-    obs.step = u32::MAX;
-    let _ = obs_pub.send_copy(obs);
-    let _ = peer.wait();
-    let (m, p) = summary(times);
-    println!("iceoryx2 rtt_us median={m:.1} p99={p:.1}");
 
     // The same over a Unix domain socket: blocking reads (the usual way),
     // then non-blocking reads that poll as the iceoryx2 sides do.
@@ -137,6 +90,94 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.trips
     );
     Ok(())
+}
+
+/// Round trips over the graph's slot 0 of a private run; `events`: each
+/// side sleeps on its doorbell, otherwise it spins on its subscriber.
+fn iceoryx2_trips(
+    exe: &std::path::Path,
+    obs: &mut Observation,
+    total: usize,
+    warmup: usize,
+    events: bool,
+) -> anyhow::Result<(f64, f64)> {
+    let mode = if events {
+        "iceoryx2"
+    } else {
+        "iceoryx2-polling"
+    };
+    let run = format!("ipcbench{}{}", std::process::id(), events as u8);
+    let graph = Graph::new(&run, "bench")?;
+    let obs_service = graph.obs(0)?;
+    let obs_pub = obs_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("obs publisher: {e:?}"))?;
+    let cmd_service = graph.cmd(0)?;
+    let cmd_sub = cmd_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cmd subscriber: {e:?}"))?;
+    let bell = graph.bell(Topic::Obs(0))?;
+    let inbox = graph.inbox(Topic::Cmd(0))?;
+    let waiter = Waiter::new()?;
+    let _attached = waiter.attach(&inbox)?;
+    let mut peer = std::process::Command::new(exe)
+        .args(["ipc-bench", "--echo", &format!("{mode}:{run}")])
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("starting the echo peer")?;
+    let mut times = Vec::with_capacity(total - warmup);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for k in 0..total {
+        obs.step = k as u32;
+        let t0 = Instant::now();
+        obs_pub
+            .loan_uninit()
+            .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?
+            .write_payload(*obs)
+            .send()
+            .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+        if events {
+            bell.ring();
+        }
+        loop {
+            // Delivers the observation (history 1) to a peer still
+            // connecting, and rings it again.
+            if k == 0 {
+                let _ = obs_pub.update_connections();
+                bell.ring();
+            }
+            if events {
+                let ready = || cmd_sub.has_samples().unwrap_or(true);
+                anyhow::ensure!(
+                    waiter.wait_for(ready, Duration::from_millis(10))?,
+                    "interrupted"
+                );
+                inbox.drain();
+            }
+            if let Some(c) = cmd_sub
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+                && c.step == k as u32
+            {
+                break;
+            }
+            anyhow::ensure!(
+                Instant::now() < deadline,
+                "the iceoryx2 peer does not answer"
+            );
+        }
+        if k >= warmup {
+            times.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    // The peer stops at the step past the end.
+    obs.step = u32::MAX;
+    let _ = obs_pub.send_copy(*obs);
+    bell.ring();
+    let _ = peer.wait();
+    Ok(summary(times))
 }
 
 fn uds(
@@ -208,7 +249,15 @@ fn write_all(s: &mut UnixStream, buf: &[u8]) -> std::io::Result<()> {
 
 /// The peer: answers every observation with a command at once.
 fn echo(peer: &str) -> anyhow::Result<()> {
-    if let Some(run) = peer.strip_prefix("iceoryx2:") {
+    let iceoryx2 = match (
+        peer.strip_prefix("iceoryx2:"),
+        peer.strip_prefix("iceoryx2-polling:"),
+    ) {
+        (Some(run), _) => Some((run, true)),
+        (_, Some(run)) => Some((run, false)),
+        _ => None,
+    };
+    if let Some((run, events)) = iceoryx2 {
         let graph = Graph::new(run, "echo")?;
         let obs_service = graph.obs(0)?;
         let obs_sub = obs_service
@@ -220,9 +269,21 @@ fn echo(peer: &str) -> anyhow::Result<()> {
             .publisher_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("cmd publisher: {e:?}"))?;
+        let inbox = graph.inbox(Topic::Obs(0))?;
+        let bell = graph.bell(Topic::Cmd(0))?;
+        let waiter = Waiter::new()?;
+        let _attached = waiter.attach(&inbox)?;
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
-            if let Some(o) = obs_sub
+            if events {
+                let ready = || obs_sub.has_samples().unwrap_or(true);
+                anyhow::ensure!(
+                    waiter.wait_for(ready, Duration::from_millis(10))?,
+                    "interrupted"
+                );
+                inbox.drain();
+            }
+            while let Some(o) = obs_sub
                 .receive()
                 .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
             {
@@ -230,8 +291,14 @@ fn echo(peer: &str) -> anyhow::Result<()> {
                     return Ok(());
                 }
                 cmd_pub
-                    .send_copy(Command::reply(&o, Twist::new(0.5, 0.0)))
+                    .loan_uninit()
+                    .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?
+                    .write_payload(Command::reply(&o, Twist::new(0.5, 0.0)))
+                    .send()
                     .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+                if events {
+                    bell.ring();
+                }
             }
             anyhow::ensure!(Instant::now() < deadline, "ipc-bench peer: timed out");
         }
@@ -239,7 +306,9 @@ fn echo(peer: &str) -> anyhow::Result<()> {
     let (polling, path) = match (peer.strip_prefix("uds:"), peer.strip_prefix("uds-polling:")) {
         (Some(p), _) => (false, p),
         (_, Some(p)) => (true, p),
-        _ => anyhow::bail!("--echo {peer:?}: expected iceoryx2:RUN, uds:PATH or uds-polling:PATH"),
+        _ => anyhow::bail!(
+            "--echo {peer:?}: expected iceoryx2:RUN, iceoryx2-polling:RUN, uds:PATH or uds-polling:PATH"
+        ),
     };
     let mut stream = UnixStream::connect(path).with_context(|| format!("connecting {path}"))?;
     stream.set_nonblocking(polling)?;
