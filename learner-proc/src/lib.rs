@@ -35,6 +35,7 @@
 pub mod checkpoint;
 pub mod dqn;
 pub mod flops;
+pub mod fused;
 pub mod replay;
 pub mod td3;
 pub mod train;

@@ -13,8 +13,9 @@ use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
 use crate::dqn::{Dqn, DqnConfig};
+use crate::fused::FusedTd3;
 use crate::replay::{Gathered, TransitionReplay, beta_at};
-use crate::td3::{Td3, Td3Checkpoint, Td3Config};
+use crate::td3::Td3Config;
 
 /// Which learner trains the policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -259,10 +260,12 @@ pub enum TrainError {
     Checkpoint(String),
 }
 
-/// The learning agent: TD3 or DQN. Both act in window coordinates.
+/// The learning agent: TD3 (its update written out by hand,
+/// [`FusedTd3`], the same as burn's `Td3` to float rounding and faster) or
+/// DQN (on burn). Both act in window coordinates.
 #[derive(Debug)]
 pub enum Agent {
-    Td3(Box<Td3>),
+    Td3(Box<FusedTd3>),
     Dqn(Box<Dqn>),
 }
 
@@ -270,7 +273,7 @@ impl Agent {
     pub fn new(cfg: &TrainConfig) -> Self {
         let obs_dim = cfg.encoding.dims();
         match cfg.algorithm {
-            Algorithm::Td3 => Agent::Td3(Box::new(Td3::new(Td3Config {
+            Algorithm::Td3 => Agent::Td3(Box::new(FusedTd3::new(Td3Config {
                 obs_dim,
                 ..cfg.td3.clone()
             }))),
@@ -323,7 +326,7 @@ impl Agent {
                 PolicyKind::Td3,
                 a.cfg.hidden,
                 None,
-                module_to_bytes(&a.actor)?,
+                module_to_bytes(&a.actor_module())?,
             ),
             Agent::Dqn(a) => (
                 PolicyKind::Dqn,
@@ -341,7 +344,7 @@ impl Agent {
             provenance,
         };
         let critic = match self {
-            Agent::Td3(a) if critic => Some(module_to_bytes(&a.critic1)?),
+            Agent::Td3(a) if critic => Some(module_to_bytes(&a.critic1_module())?),
             _ => None,
         };
         Ok(policy_with_critic_to_bytes(
@@ -372,21 +375,14 @@ impl Agent {
     /// Every network and optimiser as bytes (see [`Agent::restore`]).
     pub fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
         match self {
-            Agent::Td3(a) => Ok(a.checkpoint()?.blobs),
+            Agent::Td3(a) => Ok(a.blobs()),
             Agent::Dqn(a) => a.checkpoint(),
         }
     }
 
     pub fn restore(&mut self, blobs: Vec<Vec<u8>>, updates: u64) -> Result<(), WeightsError> {
         match self {
-            Agent::Td3(a) => {
-                let noise_seed = a.noise_seed;
-                a.restore(&Td3Checkpoint {
-                    blobs,
-                    updates,
-                    noise_seed,
-                })
-            }
+            Agent::Td3(a) => a.restore(&blobs, updates),
             Agent::Dqn(a) => a.restore(&blobs, updates),
         }
     }

@@ -117,7 +117,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
         });
         let td3_flop = flops::td3_update(obs_dim, hidden, b, td3.cfg.policy_delay);
-        report("td3", hidden, td3_flop, r);
+        report("td3-burn", hidden, td3_flop, r);
+        let mut fused = learner_proc::fused::FusedTd3::new(Td3Config::new(obs_dim, hidden));
+        let r = time(&mut || {
+            fused.update(&obs, &act, &rew, &next, &discount, b, &weights);
+        });
+        report("td3-fused", hidden, td3_flop, r);
         let mut dqn = Dqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
             dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);

@@ -1,0 +1,835 @@
+//! TD3's update written out by hand over plain arrays: the same algorithm
+//! as [`crate::td3::Td3`] (twin critics, target-policy smoothing, the
+//! delayed actor, Polyak targets, burn's Adam), with every matrix product
+//! a single-threaded `gemm` call (the kernel burn-flex itself calls) and
+//! every elementwise step a loop over the layer's floats, without a
+//! tensor allocation, an autodiff graph or a kernel dispatch per
+//! operation.
+//!
+//! At the training sizes (41-128-128, batch 128) burn spends about half of
+//! an update outside the matrix products; this spends a few percent
+//! (`launch learner-bench` prints both, against a single-core sgemm
+//! probe). It starts from the networks and the noise stream of a burn
+//! `Td3`, and tests hold its gradients to burn's autodiff and its updates
+//! to burn's.
+//!
+//! Layout: a layer is [`Dense`] (`W` row-major `[inputs][outputs]`, as
+//! burn's `Linear`); a batch is row-major `[rows][features]`.
+
+use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+
+use crate::td3::{Td3, Td3Config};
+
+/// `dst (m x n) = lhs (m x k) . rhs (k x n)`, each given by its row and
+/// column strides (so a transpose is a swap of strides); added to `dst`
+/// when `add`.
+#[allow(clippy::too_many_arguments)]
+fn mm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+    add: bool,
+) {
+    assert!(dst.len() >= m * n, "product's destination");
+    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
+    assert!(n == 0 || k == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
+    // SAFETY: the asserts keep every element the strides reach inside its
+    // slice; dst is m x n row-major.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            add,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            if add { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// A three-layer network, ReLU between its layers, tanh on the output for
+/// the actor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Net {
+    pub layers: [Dense; 3],
+    pub tanh: bool,
+}
+
+/// What a forward pass keeps for the backward one.
+#[derive(Debug, Clone, Default)]
+struct Acts {
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+    out: Vec<f32>,
+}
+
+/// One network's gradients, in its layers' order: w1, b1, w2, b2, w3, b3.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Grads(pub [Vec<f32>; 6]);
+
+impl Net {
+    fn from_plain(p: PlainMlp) -> Self {
+        Self {
+            layers: p.layers,
+            tanh: p.tanh,
+        }
+    }
+
+    fn params_mut(&mut self) -> [&mut Vec<f32>; 6] {
+        let [a, b, c] = &mut self.layers;
+        [&mut a.w, &mut a.b, &mut b.w, &mut b.b, &mut c.w, &mut c.b]
+    }
+
+    fn params(&self) -> [&Vec<f32>; 6] {
+        let [a, b, c] = &self.layers;
+        [&a.w, &a.b, &b.w, &b.b, &c.w, &c.b]
+    }
+
+    fn forward(&self, x: &[f32], rows: usize, acts: &mut Acts) {
+        let [l1, l2, l3] = &self.layers;
+        l1.forward(x, rows, &mut acts.h1, true);
+        l2.forward(&acts.h1, rows, &mut acts.h2, true);
+        l3.forward(&acts.h2, rows, &mut acts.out, false);
+        if self.tanh {
+            acts.out.iter_mut().for_each(|o| *o = o.tanh());
+        }
+    }
+
+    /// Gradients of the parameters (into `g`) and, with `dx`, of the input
+    /// `x` from `d_out`, the loss's gradient at the output (before tanh's
+    /// derivative, which this applies); `d_out` is used as scratch.
+    fn backward(
+        &self,
+        x: &[f32],
+        rows: usize,
+        acts: &Acts,
+        d_out: &mut [f32],
+        g: &mut Grads,
+        scratch: &mut (Vec<f32>, Vec<f32>),
+        dx: Option<&mut Vec<f32>>,
+    ) {
+        let [l1, l2, l3] = &self.layers;
+        let (h, o, i) = (l2.inputs, l3.outputs, l1.inputs);
+        if self.tanh {
+            for (d, y) in d_out.iter_mut().zip(&acts.out) {
+                *d *= 1.0 - y * y;
+            }
+        }
+        let [gw1, gb1, gw2, gb2, gw3, gb3] = &mut g.0;
+        let (d2, d1) = scratch;
+        // Layer 3: W3 += h2^T d_out, b3 = column sums, d2 = d_out W3^T (ReLU').
+        resize(gw3, h * o);
+        mm(h, o, rows, gw3, (&acts.h2, 1, h), (d_out, o, 1), false);
+        column_sums(d_out, rows, o, gb3);
+        resize(d2, rows * h);
+        mm(rows, h, o, d2, (d_out, o, 1), (&l3.w, 1, o), false);
+        relu_grad(d2, &acts.h2);
+        // Layer 2.
+        resize(gw2, h * h);
+        mm(h, h, rows, gw2, (&acts.h1, 1, h), (d2, h, 1), false);
+        column_sums(d2, rows, h, gb2);
+        resize(d1, rows * h);
+        mm(rows, h, h, d1, (d2, h, 1), (&l2.w, 1, h), false);
+        relu_grad(d1, &acts.h1);
+        // Layer 1.
+        resize(gw1, i * h);
+        mm(i, h, rows, gw1, (x, 1, i), (d1, h, 1), false);
+        column_sums(d1, rows, h, gb1);
+        if let Some(dx) = dx {
+            resize(dx, rows * i);
+            mm(rows, i, h, dx, (d1, h, 1), (&l1.w, 1, h), false);
+        }
+    }
+}
+
+fn resize(v: &mut Vec<f32>, n: usize) {
+    v.clear();
+    v.resize(n, 0.0);
+}
+
+fn column_sums(m: &[f32], rows: usize, cols: usize, out: &mut Vec<f32>) {
+    resize(out, cols);
+    for r in m[..rows * cols].chunks_exact(cols) {
+        for (o, x) in out.iter_mut().zip(r) {
+            *o += x;
+        }
+    }
+}
+
+fn relu_grad(d: &mut [f32], h: &[f32]) {
+    for (d, h) in d.iter_mut().zip(h) {
+        if *h <= 0.0 {
+            *d = 0.0;
+        }
+    }
+}
+
+/// burn's Adam (betas 0.9 and 0.999, epsilon 1e-5, bias-corrected, a
+/// step count per parameter): the moments of one network.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Adam {
+    pub m: [Vec<f32>; 6],
+    pub v: [Vec<f32>; 6],
+    pub steps: u32,
+}
+
+const BETA1: f32 = 0.9;
+const BETA2: f32 = 0.999;
+const EPSILON: f32 = 1e-5;
+
+impl Adam {
+    fn step(&mut self, net: &mut Net, g: &Grads, lr: f32) {
+        self.steps += 1;
+        let t = self.steps as i32;
+        let bc2 = (1.0 - BETA2.powi(t)).sqrt();
+        let factor = bc2 / (1.0 - BETA1.powi(t));
+        let eps = EPSILON * bc2;
+        for (((p, g), m), v) in net
+            .params_mut()
+            .into_iter()
+            .zip(&g.0)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+        {
+            if m.len() != p.len() {
+                resize(m, p.len());
+                resize(v, p.len());
+            }
+            for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                *m = BETA1 * *m + (1.0 - BETA1) * g;
+                *v = BETA2 * *v + (1.0 - BETA2) * g * g;
+                *p -= lr * (*m * factor / (v.sqrt() + eps));
+            }
+        }
+    }
+}
+
+/// `target <- (1 - tau) target + tau online`.
+fn polyak(target: &mut Net, online: &Net, tau: f32) {
+    for (t, o) in target.params_mut().into_iter().zip(online.params()) {
+        for (t, o) in t.iter_mut().zip(o) {
+            *t = *t * (1.0 - tau) + o * tau;
+        }
+    }
+}
+
+/// Rows of `a` (`da` wide) and `b` (`db` wide) side by side into `out`.
+fn join(a: &[f32], da: usize, b: &[f32], db: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for (ra, rb) in a.chunks_exact(da).zip(b.chunks_exact(db)) {
+        out.extend_from_slice(ra);
+        out.extend_from_slice(rb);
+    }
+}
+
+/// The TD3 learner on plain arrays.
+#[derive(Debug, Clone)]
+pub struct FusedTd3 {
+    pub cfg: Td3Config,
+    pub actor: Net,
+    pub actor_target: Net,
+    pub critic1: Net,
+    pub critic2: Net,
+    pub critic1_target: Net,
+    pub critic2_target: Net,
+    pub actor_adam: Adam,
+    pub critic1_adam: Adam,
+    pub critic2_adam: Adam,
+    pub updates: u64,
+    pub noise_seed: u64,
+    scratch: Scratch,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    x: Vec<f32>,
+    target: Acts,
+    q1t: Acts,
+    q2t: Acts,
+    q1: Acts,
+    q2: Acts,
+    pi: Acts,
+    q_pi: Acts,
+    d: Vec<f32>,
+    dx: Vec<f32>,
+    bw: (Vec<f32>, Vec<f32>),
+    g: Grads,
+    g2: Grads,
+}
+
+impl FusedTd3 {
+    /// A learner starting where `td3` stands: its networks, its step and
+    /// its noise stream (a fresh `Td3` gives the same initial weights as
+    /// `Td3::new` with `cfg`).
+    pub fn from_burn(td3: &Td3) -> Self {
+        let net = |p| Net::from_plain(p);
+        Self {
+            cfg: td3.cfg.clone(),
+            actor: net(PlainMlp::from_actor(&td3.actor)),
+            actor_target: net(PlainMlp::from_actor(&td3.actor_target)),
+            critic1: net(PlainMlp::from_critic(&td3.critic1)),
+            critic2: net(PlainMlp::from_critic(&td3.critic2)),
+            critic1_target: net(PlainMlp::from_critic(&td3.critic1_target)),
+            critic2_target: net(PlainMlp::from_critic(&td3.critic2_target)),
+            actor_adam: Adam::default(),
+            critic1_adam: Adam::default(),
+            critic2_adam: Adam::default(),
+            updates: td3.updates,
+            noise_seed: td3.noise_seed,
+            scratch: Scratch::default(),
+        }
+    }
+
+    pub fn new(cfg: Td3Config) -> Self {
+        Self::from_burn(&Td3::new(cfg))
+    }
+
+    /// The deterministic policy for `batch` observations.
+    pub fn act(&self, obs: &[f32], batch: usize) -> Vec<f32> {
+        let mut acts = Acts::default();
+        self.actor.forward(obs, batch, &mut acts);
+        acts.out
+    }
+
+    /// The target-policy smoothing noise of this update: burn's `Td3`
+    /// draws the same.
+    fn smoothing_noise(&self, batch: usize) -> Vec<f32> {
+        let mut rng = StdRng::seed_from_u64(self.noise_seed.wrapping_add(self.updates));
+        let c = self.cfg.noise_clip;
+        (0..batch * ACT_DIM)
+            .map(|_| {
+                let u1: f32 = rng.random::<f32>().max(1e-12);
+                let u2: f32 = rng.random::<f32>();
+                let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos();
+                (z * self.cfg.policy_noise).clamp(-c, c)
+            })
+            .collect()
+    }
+
+    /// The critics' loss and gradients for a batch (nothing stepped):
+    /// `(loss, |q1 - y|, grads of critic 1, grads of critic 2)` land in
+    /// the scratch (`g`, `g2`).
+    #[allow(clippy::too_many_arguments)]
+    fn critic_pass(
+        &mut self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        discount: &[f32],
+        batch: usize,
+        weights: &[f32],
+    ) -> (f32, Vec<f32>) {
+        let d = self.cfg.obs_dim;
+        let noise = self.smoothing_noise(batch);
+        let s = &mut self.scratch;
+        self.actor_target.forward(next_obs, batch, &mut s.target);
+        for (a, n) in s.target.out.iter_mut().zip(&noise) {
+            *a = (*a + n).clamp(-1.0, 1.0);
+        }
+        join(next_obs, d, &s.target.out, ACT_DIM, &mut s.x);
+        self.critic1_target.forward(&s.x, batch, &mut s.q1t);
+        self.critic2_target.forward(&s.x, batch, &mut s.q2t);
+        let y: Vec<f32> = (0..batch)
+            .map(|i| rew[i] + discount[i] * s.q1t.out[i].min(s.q2t.out[i]))
+            .collect();
+        join(obs, d, act, ACT_DIM, &mut s.x);
+        self.critic1.forward(&s.x, batch, &mut s.q1);
+        self.critic2.forward(&s.x, batch, &mut s.q2);
+        let (mut loss1, mut loss2) = (0.0f32, 0.0f32);
+        let mut td = Vec::with_capacity(batch);
+        let mut d2 = vec![0.0; batch];
+        resize(&mut s.d, batch);
+        for i in 0..batch {
+            let (t1, t2) = (s.q1.out[i] - y[i], s.q2.out[i] - y[i]);
+            loss1 += weights[i] * t1 * t1;
+            loss2 += weights[i] * t2 * t2;
+            td.push(t1.abs());
+            s.d[i] = 2.0 * weights[i] * t1 / batch as f32;
+            d2[i] = 2.0 * weights[i] * t2 / batch as f32;
+        }
+        self.critic1
+            .backward(&s.x, batch, &s.q1, &mut s.d, &mut s.g, &mut s.bw, None);
+        self.critic2
+            .backward(&s.x, batch, &s.q2, &mut d2, &mut s.g2, &mut s.bw, None);
+        ((loss1 + loss2) / batch as f32, td)
+    }
+
+    /// The actor's loss, `-mean Q1(s, pi(s))`, and its gradients (into the
+    /// scratch's `g`).
+    fn actor_pass(&mut self, obs: &[f32], batch: usize) -> f32 {
+        let d = self.cfg.obs_dim;
+        let s = &mut self.scratch;
+        self.actor.forward(obs, batch, &mut s.pi);
+        join(obs, d, &s.pi.out, ACT_DIM, &mut s.x);
+        self.critic1.forward(&s.x, batch, &mut s.q_pi);
+        let loss = -s.q_pi.out.iter().sum::<f32>() / batch as f32;
+        resize(&mut s.d, batch);
+        s.d.iter_mut().for_each(|g| *g = -1.0 / batch as f32);
+        // Down through the critic to its input; its own gradients are
+        // computed on the way (into g2) and dropped.
+        self.critic1.backward(
+            &s.x,
+            batch,
+            &s.q_pi,
+            &mut s.d,
+            &mut s.g2,
+            &mut s.bw,
+            Some(&mut s.dx),
+        );
+        let mut da: Vec<f32> =
+            s.dx.chunks_exact(d + ACT_DIM)
+                .flat_map(|r| [r[d], r[d + 1]])
+                .collect();
+        self.actor
+            .backward(obs, batch, &s.pi, &mut da, &mut s.g, &mut s.bw, None);
+        loss
+    }
+
+    /// One TD3 step, as [`Td3::update`]: `(critic_loss, actor_loss if
+    /// updated, |q1 - y| per sample)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        obs: &[f32],
+        act: &[f32],
+        rew: &[f32],
+        next_obs: &[f32],
+        discount: &[f32],
+        batch: usize,
+        weights: &[f32],
+    ) -> (f32, Option<f32>, Vec<f32>) {
+        let (loss, td) = self.critic_pass(obs, act, rew, next_obs, discount, batch, weights);
+        let lr = self.cfg.critic_lr as f32;
+        self.critic1_adam
+            .step(&mut self.critic1, &self.scratch.g, lr);
+        self.critic2_adam
+            .step(&mut self.critic2, &self.scratch.g2, lr);
+        self.updates += 1;
+        let mut actor_loss = None;
+        if self.updates.is_multiple_of(self.cfg.policy_delay.max(1)) {
+            actor_loss = Some(self.actor_pass(obs, batch));
+            self.actor_adam
+                .step(&mut self.actor, &self.scratch.g, self.cfg.actor_lr as f32);
+            let tau = self.cfg.tau;
+            polyak(&mut self.actor_target, &self.actor, tau);
+            polyak(&mut self.critic1_target, &self.critic1, tau);
+            polyak(&mut self.critic2_target, &self.critic2, tau);
+        }
+        (loss, actor_loss, td)
+    }
+}
+
+/// Floats as bytes: a u32 count (little-endian) and the floats, per array.
+fn encode(arrays: &[&[f32]], out: &mut Vec<u8>) {
+    for a in arrays {
+        out.extend_from_slice(&(a.len() as u32).to_le_bytes());
+        for x in *a {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+}
+
+/// Reads arrays of the lengths `want` back; an error names what differs.
+fn decode(bytes: &[u8], want: &[usize], what: &str) -> Result<Vec<Vec<f32>>, WeightsError> {
+    let mut at = 0;
+    let mut take = |n: usize| -> Result<&[u8], WeightsError> {
+        let s = bytes
+            .get(at..at + n)
+            .ok_or_else(|| WeightsError::new(format!("{what}: cut short at byte {at}")))?;
+        at += n;
+        Ok(s)
+    };
+    let mut out = Vec::with_capacity(want.len());
+    for (k, &n) in want.iter().enumerate() {
+        let len = u32::from_le_bytes(take(4)?.try_into().expect("4 bytes")) as usize;
+        if len != n {
+            return Err(WeightsError::new(format!(
+                "{what}: array {k} holds {len} numbers where this network has {n}"
+            )));
+        }
+        let v = take(4 * n)?
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        out.push(v);
+    }
+    if at != bytes.len() {
+        return Err(WeightsError::new(format!(
+            "{what}: {} bytes past its end",
+            bytes.len() - at
+        )));
+    }
+    Ok(out)
+}
+
+impl Net {
+    fn lens(&self) -> Vec<usize> {
+        self.params().iter().map(|p| p.len()).collect()
+    }
+
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        encode(&self.params().map(|p| p.as_slice()), &mut out);
+        out
+    }
+
+    fn load(&mut self, bytes: &[u8], what: &str) -> Result<(), WeightsError> {
+        let arrays = decode(bytes, &self.lens(), what)?;
+        for (p, a) in self.params_mut().into_iter().zip(arrays) {
+            *p = a;
+        }
+        Ok(())
+    }
+
+    /// Its layers as burn `Linear`s (for policy files).
+    fn linears(&self, device: &burn::tensor::Device) -> [burn::nn::Linear; 3] {
+        use burn::module::Param;
+        use burn::tensor::{Tensor, TensorData};
+        self.layers.clone().map(|d| {
+            let mut l = burn::nn::LinearConfig::new(d.inputs, d.outputs).init(device);
+            l.weight = Param::from_tensor(Tensor::from_data(
+                TensorData::new(d.w, [d.inputs, d.outputs]),
+                device,
+            ));
+            l.bias = Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(d.b, [d.outputs]),
+                device,
+            )));
+            l
+        })
+    }
+}
+
+impl Adam {
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut out = self.steps.to_le_bytes().to_vec();
+        let arrays: Vec<&[f32]> = self.m.iter().chain(&self.v).map(|a| a.as_slice()).collect();
+        encode(&arrays, &mut out);
+        out
+    }
+
+    /// Moments for `net` from `bytes` (none yet: empty moments).
+    fn load(&mut self, bytes: &[u8], net: &Net, what: &str) -> Result<(), WeightsError> {
+        let steps = bytes
+            .get(..4)
+            .ok_or_else(|| WeightsError::new(format!("{what}: no step count")))?;
+        let steps = u32::from_le_bytes(steps.try_into().expect("4 bytes"));
+        let lens: Vec<usize> = if steps == 0 {
+            vec![0; 12]
+        } else {
+            let l = net.lens();
+            l.iter().chain(&l).copied().collect()
+        };
+        let mut arrays = decode(&bytes[4..], &lens, what)?.into_iter();
+        for m in self.m.iter_mut().chain(self.v.iter_mut()) {
+            *m = arrays.next().expect("12 arrays");
+        }
+        self.steps = steps;
+        Ok(())
+    }
+}
+
+impl FusedTd3 {
+    /// The actor as a burn module (what policy files hold).
+    pub fn actor_module(&self) -> common::nets::Actor {
+        let dev = burn::tensor::Device::flex();
+        let [l1, l2, l3] = self.actor.linears(&dev);
+        common::nets::Actor { l1, l2, l3 }
+    }
+
+    /// The first critic as a burn module (sent with the graph's weights).
+    pub fn critic1_module(&self) -> common::nets::Critic {
+        let dev = burn::tensor::Device::flex();
+        let [l1, l2, l3] = self.critic1.linears(&dev);
+        common::nets::Critic { l1, l2, l3 }
+    }
+
+    /// Every network, every optimiser's moments and the noise seed as byte
+    /// blobs (the update count lives in the checkpoint's header):
+    /// [`FusedTd3::restore`] resumes bit for bit.
+    pub fn blobs(&self) -> Vec<Vec<u8>> {
+        let mut b: Vec<Vec<u8>> = [
+            &self.actor,
+            &self.actor_target,
+            &self.critic1,
+            &self.critic2,
+            &self.critic1_target,
+            &self.critic2_target,
+        ]
+        .iter()
+        .map(|n| n.to_bytes())
+        .collect();
+        for a in [&self.actor_adam, &self.critic1_adam, &self.critic2_adam] {
+            b.push(a.to_bytes());
+        }
+        b.push(self.noise_seed.to_le_bytes().to_vec());
+        b
+    }
+
+    /// Loads [`FusedTd3::blobs`] into a learner of the same sizes; on an
+    /// error it is unchanged.
+    pub fn restore(&mut self, blobs: &[Vec<u8>], updates: u64) -> Result<(), WeightsError> {
+        if blobs.len() != 10 {
+            return Err(WeightsError::new(format!(
+                "a TD3 checkpoint has 10 blobs, this one {} (checkpoints of burn's TD3, before the learner was written out by hand, do not load)",
+                blobs.len()
+            )));
+        }
+        let mut next = self.clone();
+        let names = [
+            "actor",
+            "actor target",
+            "critic 1",
+            "critic 2",
+            "critic 1 target",
+            "critic 2 target",
+        ];
+        for ((net, bytes), name) in [
+            &mut next.actor,
+            &mut next.actor_target,
+            &mut next.critic1,
+            &mut next.critic2,
+            &mut next.critic1_target,
+            &mut next.critic2_target,
+        ]
+        .into_iter()
+        .zip(blobs)
+        .zip(names)
+        {
+            net.load(bytes, name)?;
+        }
+        next.actor_adam
+            .load(&blobs[6], &next.actor, "the actor's Adam")?;
+        next.critic1_adam
+            .load(&blobs[7], &next.critic1, "critic 1's Adam")?;
+        next.critic2_adam
+            .load(&blobs[8], &next.critic2, "critic 2's Adam")?;
+        let seed: [u8; 8] = blobs[9]
+            .as_slice()
+            .try_into()
+            .map_err(|_| WeightsError::new("the noise seed: not 8 bytes"))?;
+        next.noise_seed = u64::from_le_bytes(seed);
+        next.updates = updates;
+        *self = next;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Tensor;
+    use common::nets::{tensor2, to_vec};
+
+    fn random(rng: &mut StdRng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    }
+
+    struct Batch {
+        obs: Vec<f32>,
+        act: Vec<f32>,
+        rew: Vec<f32>,
+        next: Vec<f32>,
+        discount: Vec<f32>,
+        w: Vec<f32>,
+    }
+
+    fn batch(rng: &mut StdRng, d: usize, b: usize) -> Batch {
+        Batch {
+            obs: random(rng, b * d),
+            act: random(rng, b * 2),
+            rew: random(rng, b),
+            next: random(rng, b * d),
+            discount: (0..b)
+                .map(|i| if i % 5 == 0 { 0.0 } else { 0.97 })
+                .collect(),
+            w: (0..b).map(|_| rng.random_range(0.2f32..1.0)).collect(),
+        }
+    }
+
+    /// Largest |a - b| relative to the larger magnitude in `a` (and 1e-3).
+    fn rel(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        let scale = a.iter().fold(1e-3f32, |m, x| m.max(x.abs()));
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+            / scale
+    }
+
+    fn grads_of(g: &burn::tensor::Gradients, l: [&burn::nn::Linear; 3]) -> Vec<Vec<f32>> {
+        l.iter()
+            .flat_map(|l| {
+                let w = to_vec(l.weight.val().grad(g).unwrap());
+                let b = to_vec(l.bias.as_ref().unwrap().val().grad(g).unwrap());
+                [w, b]
+            })
+            .collect()
+    }
+
+    /// The hand-written gradients are burn autodiff's, for the critics'
+    /// weighted TD loss and for the actor's loss through the first critic.
+    #[test]
+    fn the_gradients_are_burns() {
+        let cfg = Td3Config::new(41, 32);
+        let burn = Td3::new(cfg.clone());
+        let mut fused = FusedTd3::from_burn(&burn);
+        let mut rng = StdRng::seed_from_u64(3);
+        let (d, b) = (41, 16);
+        let x = batch(&mut rng, d, b);
+        let (loss, td) = fused.critic_pass(&x.obs, &x.act, &x.rew, &x.next, &x.discount, b, &x.w);
+        // burn: the same loss, by autodiff.
+        let (dev, plain) = (&burn.device, &burn.plain);
+        let noise = tensor2(&fused.smoothing_noise(b), b, 2, plain);
+        let next = tensor2(&x.next, b, d, plain);
+        let next_act = (burn.actor_target.forward(next.clone()) + noise).clamp(-1.0, 1.0);
+        let q_next = burn
+            .critic1_target
+            .forward(next.clone(), next_act.clone())
+            .min_pair(burn.critic2_target.forward(next, next_act));
+        let y =
+            (tensor2(&x.rew, b, 1, plain) + tensor2(&x.discount, b, 1, plain) * q_next).autodiff();
+        let (s, a) = (tensor2(&x.obs, b, d, dev), tensor2(&x.act, b, 2, dev));
+        let w = tensor2(&x.w, b, 1, dev);
+        let td1 = burn.critic1.forward(s.clone(), a.clone()) - y.clone();
+        let td2 = burn.critic2.forward(s.clone(), a) - y;
+        let burn_td = to_vec(td1.clone().detach().abs());
+        let l: Tensor<1> = (w.clone() * td1.square()).mean() + (w * td2.square()).mean();
+        let burn_loss: f32 = l.clone().into_scalar();
+        let g = l.backward();
+        assert!(
+            (loss - burn_loss).abs() < 1e-5 * burn_loss.abs().max(1.0),
+            "{loss} {burn_loss}"
+        );
+        assert!(rel(&burn_td, &td) < 1e-5);
+        let c1 = [&burn.critic1.l1, &burn.critic1.l2, &burn.critic1.l3];
+        for (want, got) in grads_of(&g, c1).iter().zip(&fused.scratch.g.0) {
+            assert!(rel(want, got) < 1e-4, "critic 1: {}", rel(want, got));
+        }
+        let c2 = [&burn.critic2.l1, &burn.critic2.l2, &burn.critic2.l3];
+        for (want, got) in grads_of(&g, c2).iter().zip(&fused.scratch.g2.0) {
+            assert!(rel(want, got) < 1e-4, "critic 2: {}", rel(want, got));
+        }
+        // The actor's.
+        let loss = fused.actor_pass(&x.obs, b);
+        let q = burn
+            .critic1
+            .forward(s.clone(), burn.actor.forward(s))
+            .mean()
+            .neg();
+        let burn_loss: f32 = q.clone().into_scalar();
+        assert!((loss - burn_loss).abs() < 1e-5 * burn_loss.abs().max(1.0));
+        let g = q.backward();
+        let a = [&burn.actor.l1, &burn.actor.l2, &burn.actor.l3];
+        for (want, got) in grads_of(&g, a).iter().zip(&fused.scratch.g.0) {
+            assert!(rel(want, got) < 1e-4, "actor: {}", rel(want, got));
+        }
+    }
+
+    /// Updates step for step as burn's: after 6 (3 with the actor's and
+    /// the targets'), every network agrees to float rounding, and so do
+    /// the losses and the TD errors along the way.
+    #[test]
+    fn the_updates_are_burns() {
+        let cfg = Td3Config::new(41, 32);
+        let mut burn = Td3::new(cfg.clone());
+        let mut fused = FusedTd3::from_burn(&burn);
+        let mut rng = StdRng::seed_from_u64(5);
+        for _ in 0..6 {
+            let x = batch(&mut rng, 41, 32);
+            let a = burn.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            let f = fused.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            assert!(
+                (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
+                "{} {}",
+                a.0,
+                f.0
+            );
+            assert_eq!(a.1.is_some(), f.1.is_some());
+            assert!(rel(&a.2, &f.2) < 1e-3, "{}", rel(&a.2, &f.2));
+        }
+        let nets = [
+            (PlainMlp::from_actor(&burn.actor), &fused.actor),
+            (
+                PlainMlp::from_actor(&burn.actor_target),
+                &fused.actor_target,
+            ),
+            (PlainMlp::from_critic(&burn.critic1), &fused.critic1),
+            (PlainMlp::from_critic(&burn.critic2), &fused.critic2),
+            (
+                PlainMlp::from_critic(&burn.critic1_target),
+                &fused.critic1_target,
+            ),
+            (
+                PlainMlp::from_critic(&burn.critic2_target),
+                &fused.critic2_target,
+            ),
+        ];
+        for (k, (want, got)) in nets.iter().enumerate() {
+            for (w, g) in want.layers.iter().zip(&got.layers) {
+                assert!(rel(&w.w, &g.w) < 1e-3, "net {k}: {}", rel(&w.w, &g.w));
+                assert!(rel(&w.b, &g.b) < 1e-3, "net {k}: {}", rel(&w.b, &g.b));
+            }
+        }
+        // And they moved: the first critic is not where it started.
+        let start = FusedTd3::new(cfg);
+        assert!(rel(&start.critic1.layers[0].w, &fused.critic1.layers[0].w) > 1e-4);
+    }
+
+    /// A checkpoint resumes bit for bit, and a damaged one is an error
+    /// that names the part.
+    #[test]
+    fn a_checkpoint_resumes_bit_for_bit() {
+        let cfg = Td3Config::new(41, 16);
+        let mut a = FusedTd3::new(cfg.clone());
+        let mut rng = StdRng::seed_from_u64(9);
+        let batches: Vec<Batch> = (0..6).map(|_| batch(&mut rng, 41, 8)).collect();
+        let step = |t: &mut FusedTd3, x: &Batch| {
+            t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 8, &x.w)
+                .2
+        };
+        for x in &batches[..3] {
+            step(&mut a, x);
+        }
+        let blobs = a.blobs();
+        let mut b = FusedTd3::new(Td3Config { seed: 77, ..cfg });
+        b.restore(&blobs, a.updates).unwrap();
+        for x in &batches[3..] {
+            let (ta, tb) = (step(&mut a, x), step(&mut b, x));
+            assert_eq!(
+                ta.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                tb.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
+        assert_eq!(a.actor, b.actor);
+        assert_eq!(a.critic2_adam, b.critic2_adam);
+        let mut cut = blobs.clone();
+        cut[3].truncate(100);
+        let e = b.restore(&cut, 1).unwrap_err().to_string();
+        assert!(e.contains("critic 2"), "{e}");
+        assert!(b.restore(&blobs[..8], 1).is_err());
+        // The burn modules hold the same weights.
+        let m = PlainMlp::from_actor(&a.actor_module());
+        assert_eq!(m.layers, a.actor.layers);
+    }
+}
