@@ -116,6 +116,7 @@ impl Net {
     /// Gradients of the parameters (into `g`) and, with `dx`, of the input
     /// `x` from `d_out`, the loss's gradient at the output (before tanh's
     /// derivative, which this applies); `d_out` is used as scratch.
+    #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
         x: &[f32],
