@@ -97,6 +97,13 @@ pub struct TrainConfig {
     pub seed: u64,
     /// What the episodes execute: `policy` (default) or `fusion`.
     pub execute: Execute,
+    /// The process graph (`launch train --actors N`): its actors together
+    /// take at most this many steps per learner update beyond `warmup`,
+    /// and wait for the learner otherwise (a rate limiter, as DeepMind's
+    /// Reverb has), so the ratio of data to updates is this and not the
+    /// machine's. Unset (the default): as fast as they can, as in Ape-X.
+    /// The one-process trainer's ratio is `update_every`.
+    pub transitions_per_update: Option<f32>,
     pub td3: Td3Config,
     pub dqn: DqnConfig,
     pub encoding: EncodingConfig,
@@ -147,6 +154,15 @@ impl TrainConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(field, v.to_string(), "must be a finite number > 0");
             }
+        }
+        if let Some(r) = self.transitions_per_update
+            && !(r.is_finite() && r > 0.0)
+        {
+            return bad(
+                "transitions_per_update",
+                r.to_string(),
+                "must be a finite number > 0",
+            );
         }
         if !(1..=65_536).contains(&self.batch) {
             return bad("batch", self.batch.to_string(), "must lie in 1..=65536");
@@ -238,6 +254,7 @@ impl Default for TrainConfig {
             beta_steps: 1_000_000,
             seed: 0,
             execute: Execute::Policy,
+            transitions_per_update: None,
             td3: Td3Config::default(),
             dqn: DqnConfig::default(),
             encoding: EncodingConfig::default(),

@@ -87,6 +87,19 @@ pub struct ActorSettings {
     pub seed: u64,
     /// Record every Nth episode of this actor (the first, the (N+1)-th...).
     pub record_every: Option<u64>,
+    /// Train mode: the actors together take at most this many steps per
+    /// learner update, beyond the learner's `warmup` (this actor its
+    /// 1/`actors` share), and wait for the learner's next weights
+    /// otherwise: a rate limiter, so the ratio of data to updates is the
+    /// configuration's and not the machine's. `None`: as fast as they can.
+    pub pace: Option<Pace>,
+}
+
+/// A training actor's rate limit (see [`ActorSettings::pace`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pace {
+    pub transitions_per_update: f32,
+    pub warmup: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -163,6 +176,10 @@ pub struct Actor {
     dropped: u64,
     outgoing: Vec<Transition>,
     deliberation: Deliberation,
+    /// The learner's updates behind the latest weights.
+    learner_updates: u64,
+    /// Training steps this actor has taken.
+    steps: u64,
 }
 
 impl Actor {
@@ -224,6 +241,8 @@ impl Actor {
             dropped: 0,
             outgoing: Vec::new(),
             deliberation: Deliberation::default(),
+            learner_updates: 0,
+            steps: 0,
         })
     }
 
@@ -274,6 +293,25 @@ impl Actor {
         }
     }
 
+    /// The learner's update count behind the weights it published last
+    /// (their header's): what the rate limit allows.
+    pub fn on_learner_updates(&mut self, updates: u64) {
+        self.learner_updates = self.learner_updates.max(updates);
+    }
+
+    /// Whether the rate limit holds this actor back until the learner
+    /// has done more updates.
+    fn held_back(&self) -> bool {
+        match self.s.pace {
+            Some(p) if self.train() => {
+                let all = p.warmup as f64
+                    + p.transitions_per_update as f64 * self.learner_updates as f64;
+                self.steps as f64 >= all / self.s.actors.max(1) as f64
+            }
+            _ => false,
+        }
+    }
+
     /// The simulator's map of the slot's next (or current) episode.
     pub fn on_map(
         &mut self,
@@ -317,6 +355,9 @@ impl Actor {
                 }
             });
         }
+        if self.held_back() {
+            return Ok(Step::Wait); // until the learner's next weights
+        }
         if current {
             if let Some(mut ep) = self.episode.take() {
                 self.close_transition(&mut ep, obs, None);
@@ -331,7 +372,10 @@ impl Actor {
         }
         self.last = Some((obs.episode, obs.step));
         Ok(match self.act(obs) {
-            Some(twist) => Step::Command(Command::reply(obs, twist)),
+            Some(twist) => {
+                self.steps += self.train() as u64;
+                Step::Command(Command::reply(obs, twist))
+            }
             None => Step::Skip,
         })
     }
@@ -612,6 +656,7 @@ mod tests {
             action_noise: 0.1,
             seed: 0,
             record_every: Some(1),
+            pace: None,
         }
     }
 
@@ -807,5 +852,45 @@ mod tests {
         s.epsilon_decay = 1.5;
         let e = Actor::new(s, None).err().unwrap();
         assert!(e.to_string().contains("--epsilon-decay 1.5"), "{e}");
+    }
+
+    /// A paced actor takes its share of `warmup + ratio x updates` steps
+    /// and then waits for the learner, going on as its updates come.
+    #[test]
+    fn a_paced_actor_waits_for_the_learner() {
+        let mut s = settings(SlotMode::Train, PlannerName::Td3);
+        (s.actors, s.actor) = (2, 1);
+        s.pace = Some(Pace {
+            transitions_per_update: 2.0,
+            warmup: 6,
+        });
+        let mut a = Actor::new(s, None).unwrap();
+        a.on_weights(1, &Policy::constant_bytes([0.5, 0.0]));
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        // Its share of the warmup: 3 steps.
+        for step in 0..3 {
+            let got = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
+            assert!(matches!(got, Step::Command(_)), "{got:?}");
+        }
+        assert!(matches!(
+            a.on_observation(&obs(0, 3, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+        // 4 updates allow 8 more between both actors: 4 for this one.
+        a.on_learner_updates(4);
+        for step in 3..7 {
+            let got = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
+            assert!(matches!(got, Step::Command(_)), "{got:?}");
+        }
+        assert!(matches!(
+            a.on_observation(&obs(0, 7, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+        // An episode's end is never held back.
+        assert!(matches!(
+            a.on_observation(&obs(0, 7, Outcome::Goal)).unwrap(),
+            Step::Ended(_)
+        ));
     }
 }

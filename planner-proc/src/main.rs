@@ -27,7 +27,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use planner_proc::PlannerName;
-use planner_proc::actor_loop::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Step};
+use planner_proc::actor_loop::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Pace, Step};
 use planner_proc::learned::Policy;
 use planner_proc::record::ResultRecord;
 use std::path::{Path, PathBuf};
@@ -102,6 +102,14 @@ struct Args {
     /// (N+1)-th, ...).
     #[arg(long, default_value_t = 1)]
     record_every: u64,
+    /// Train: the actors together take at most this many steps per
+    /// learner update (beyond --warmup), waiting for the learner's next
+    /// weights otherwise; this actor takes its 1/--actors share.
+    #[arg(long, value_name = "RATIO")]
+    pace: Option<f32>,
+    /// With --pace: the transitions the learner stores before it updates.
+    #[arg(long, default_value_t = 2000)]
+    warmup: u64,
 }
 
 fn main() {
@@ -147,6 +155,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             action_noise: args.action_noise,
             seed: args.seed,
             record_every: args.record.as_ref().map(|_| args.record_every),
+            pace: args.pace.map(|transitions_per_update| Pace {
+                transitions_per_update,
+                warmup: args.warmup,
+            }),
         },
         policy,
     )?;
@@ -236,6 +248,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let h = *sample.user_header();
             if h.version == GRAPH_VERSION {
                 actor.on_weights(h.weights_version, sample.payload());
+                actor.on_learner_updates(h.updates);
             }
         }
         while let Some(sample) = map_sub.receive().map_err(ipc("map"))? {

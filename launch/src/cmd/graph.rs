@@ -182,6 +182,14 @@ fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64)
     ] {
         args.extend([flag.to_string(), value]);
     }
+    if let Some(r) = t.transitions_per_update {
+        args.extend([
+            "--pace".to_string(),
+            r.to_string(),
+            "--warmup".to_string(),
+            t.warmup.max(t.batch).to_string(),
+        ]);
+    }
     if let Some(n) = g.record_every {
         args.extend([
             "--record".to_string(),
@@ -787,6 +795,18 @@ mod tests {
             value(&actor_args(&fused, 0, dir, 0), "--planner"),
             "td3-dwa"
         );
+        // Unpaced by default; paced, the rate and the learner's warmup.
+        assert!(!args.contains(&"--pace".to_string()));
+        let paced = run(
+            dir,
+            TrainConfig {
+                transitions_per_update: Some(3.0),
+                warmup: 500,
+                ..TrainConfig::default()
+            },
+        );
+        let p = actor_args(&paced, 0, dir, 0);
+        assert_eq!((value(&p, "--pace"), value(&p, "--warmup")), ("3", "500"));
         let mut args = args;
         set_arg(&mut args, "--first-episode", "41".into());
         assert_eq!(value(&args, "--first-episode"), "41");

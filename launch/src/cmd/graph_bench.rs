@@ -218,6 +218,7 @@ impl ActorLoop {
                 action_noise: cfg.action_noise,
                 seed: cfg.seed,
                 record_every: None,
+                pace: None,
             },
             None,
         )?;
