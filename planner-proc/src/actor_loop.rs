@@ -306,7 +306,11 @@ impl Actor {
             Some(p) if self.train() => {
                 let all = p.warmup as f64
                     + p.transitions_per_update as f64 * self.learner_updates as f64;
-                self.steps as f64 >= all / self.s.actors.max(1) as f64
+                // Beyond its share, a batch and an n-step return: what it
+                // holds back unsent, so the learner always gets its
+                // warmup.
+                let slack = (self.s.batch + self.s.n_step) as f64;
+                self.steps as f64 >= all / self.s.actors.max(1) as f64 + slack
             }
             _ => false,
         }
@@ -868,29 +872,39 @@ mod tests {
         a.on_weights(1, &Policy::constant_bytes([0.5, 0.0]));
         let (h, o) = map(0);
         a.on_map(&h, &o).unwrap();
-        // Its share of the warmup: 3 steps.
-        for step in 0..3 {
+        // Its share of the warmup, 3 steps, and a batch (4) and an n-step
+        // return (3) more: 10 (without that slack the learner never got its
+        // warmup: what a batch and the n-step window hold back was never
+        // sent).
+        for step in 0..10 {
             let got = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
             assert!(matches!(got, Step::Command(_)), "{got:?}");
         }
         assert!(matches!(
-            a.on_observation(&obs(0, 3, Outcome::Running)).unwrap(),
+            a.on_observation(&obs(0, 10, Outcome::Running)).unwrap(),
             Step::Wait
         ));
         // 4 updates allow 8 more between both actors: 4 for this one.
         a.on_learner_updates(4);
-        for step in 3..7 {
+        for step in 10..14 {
             let got = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
             assert!(matches!(got, Step::Command(_)), "{got:?}");
         }
         assert!(matches!(
-            a.on_observation(&obs(0, 7, Outcome::Running)).unwrap(),
+            a.on_observation(&obs(0, 14, Outcome::Running)).unwrap(),
             Step::Wait
         ));
-        // An episode's end is never held back.
+        // An episode's end is never held back, and what it flushes (the
+        // 14 transitions) fills 3 batches of 4: at least the actor's share
+        // of the warmup went out.
         assert!(matches!(
-            a.on_observation(&obs(0, 7, Outcome::Goal)).unwrap(),
+            a.on_observation(&obs(0, 14, Outcome::Goal)).unwrap(),
             Step::Ended(_)
         ));
+        let mut sent = 0;
+        while let Some((h, _)) = a.take_batch() {
+            sent += h.count;
+        }
+        assert!(sent >= 3, "{sent}");
     }
 }
