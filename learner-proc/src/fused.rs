@@ -113,8 +113,9 @@ impl Net {
         }
     }
 
-    /// Gradients of the parameters (into `g`) and, with `dx`, of the input
-    /// `x` from `d_out`, the loss's gradient at the output (before tanh's
+    /// Gradients of the parameters (into `g`, unless `g` is `None`) and,
+    /// with `dx`, of the last `dx.1` inputs of `x` (into `dx.0`) from
+    /// `d_out`, the loss's gradient at the output (before tanh's
     /// derivative, which this applies); `d_out` is used as scratch.
     #[allow(clippy::too_many_arguments)]
     fn backward(
@@ -123,9 +124,9 @@ impl Net {
         rows: usize,
         acts: &Acts,
         d_out: &mut [f32],
-        g: &mut Grads,
+        mut g: Option<&mut Grads>,
         scratch: &mut (Vec<f32>, Vec<f32>),
-        dx: Option<&mut Vec<f32>>,
+        dx: Option<(&mut Vec<f32>, usize)>,
     ) {
         let [l1, l2, l3] = &self.layers;
         let (h, o, i) = (l2.inputs, l3.outputs, l1.inputs);
@@ -134,29 +135,46 @@ impl Net {
                 *d *= 1.0 - y * y;
             }
         }
-        let [gw1, gb1, gw2, gb2, gw3, gb3] = &mut g.0;
         let (d2, d1) = scratch;
-        // Layer 3: W3 += h2^T d_out, b3 = column sums, d2 = d_out W3^T (ReLU').
-        resize(gw3, h * o);
-        mm(h, o, rows, gw3, (&acts.h2, 1, h), (d_out, o, 1), false);
-        column_sums(d_out, rows, o, gb3);
+        // Layer 3: gW3 = h2^T d_out, gb3 = column sums, d2 = d_out W3^T
+        // (times ReLU').
+        if let Some(g) = g.as_deref_mut() {
+            resize(&mut g.0[4], h * o);
+            mm(
+                h,
+                o,
+                rows,
+                &mut g.0[4],
+                (&acts.h2, 1, h),
+                (d_out, o, 1),
+                false,
+            );
+            column_sums(d_out, rows, o, &mut g.0[5]);
+        }
         resize(d2, rows * h);
         mm(rows, h, o, d2, (d_out, o, 1), (&l3.w, 1, o), false);
         relu_grad(d2, &acts.h2);
         // Layer 2.
-        resize(gw2, h * h);
-        mm(h, h, rows, gw2, (&acts.h1, 1, h), (d2, h, 1), false);
-        column_sums(d2, rows, h, gb2);
+        if let Some(g) = g.as_deref_mut() {
+            resize(&mut g.0[2], h * h);
+            mm(h, h, rows, &mut g.0[2], (&acts.h1, 1, h), (d2, h, 1), false);
+            column_sums(d2, rows, h, &mut g.0[3]);
+        }
         resize(d1, rows * h);
         mm(rows, h, h, d1, (d2, h, 1), (&l2.w, 1, h), false);
         relu_grad(d1, &acts.h1);
         // Layer 1.
-        resize(gw1, i * h);
-        mm(i, h, rows, gw1, (x, 1, i), (d1, h, 1), false);
-        column_sums(d1, rows, h, gb1);
-        if let Some(dx) = dx {
-            resize(dx, rows * i);
-            mm(rows, i, h, dx, (d1, h, 1), (&l1.w, 1, h), false);
+        if let Some(g) = g {
+            resize(&mut g.0[0], i * h);
+            mm(i, h, rows, &mut g.0[0], (x, 1, i), (d1, h, 1), false);
+            column_sums(d1, rows, h, &mut g.0[1]);
+        }
+        // The last `last` inputs' gradient: d1 times those rows of W1,
+        // transposed.
+        if let Some((dx, last)) = dx {
+            resize(dx, rows * last);
+            let w = &l1.w[(i - last) * h..];
+            mm(rows, last, h, dx, (d1, h, 1), (w, 1, h), false);
         }
     }
 }
@@ -367,10 +385,24 @@ impl FusedTd3 {
             s.d[i] = 2.0 * weights[i] * t1 / batch as f32;
             d2[i] = 2.0 * weights[i] * t2 / batch as f32;
         }
-        self.critic1
-            .backward(&s.x, batch, &s.q1, &mut s.d, &mut s.g, &mut s.bw, None);
-        self.critic2
-            .backward(&s.x, batch, &s.q2, &mut d2, &mut s.g2, &mut s.bw, None);
+        self.critic1.backward(
+            &s.x,
+            batch,
+            &s.q1,
+            &mut s.d,
+            Some(&mut s.g),
+            &mut s.bw,
+            None,
+        );
+        self.critic2.backward(
+            &s.x,
+            batch,
+            &s.q2,
+            &mut d2,
+            Some(&mut s.g2),
+            &mut s.bw,
+            None,
+        );
         ((loss1 + loss2) / batch as f32, td)
     }
 
@@ -385,23 +417,26 @@ impl FusedTd3 {
         let loss = -s.q_pi.out.iter().sum::<f32>() / batch as f32;
         resize(&mut s.d, batch);
         s.d.iter_mut().for_each(|g| *g = -1.0 / batch as f32);
-        // Down through the critic to its input; its own gradients are
-        // computed on the way (into g2) and dropped.
+        // Down through the critic to its action input (its own weights'
+        // gradients are not needed), then through the actor.
         self.critic1.backward(
             &s.x,
             batch,
             &s.q_pi,
             &mut s.d,
-            &mut s.g2,
+            None,
             &mut s.bw,
-            Some(&mut s.dx),
+            Some((&mut s.dx, ACT_DIM)),
         );
-        let mut da: Vec<f32> =
-            s.dx.chunks_exact(d + ACT_DIM)
-                .flat_map(|r| [r[d], r[d + 1]])
-                .collect();
-        self.actor
-            .backward(obs, batch, &s.pi, &mut da, &mut s.g, &mut s.bw, None);
+        self.actor.backward(
+            obs,
+            batch,
+            &s.pi,
+            &mut s.dx,
+            Some(&mut s.g),
+            &mut s.bw,
+            None,
+        );
         loss
     }
 

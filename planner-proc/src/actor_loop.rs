@@ -304,8 +304,8 @@ impl Actor {
     fn held_back(&self) -> bool {
         match self.s.pace {
             Some(p) if self.train() => {
-                let all = p.warmup as f64
-                    + p.transitions_per_update as f64 * self.learner_updates as f64;
+                let all =
+                    p.warmup as f64 + p.transitions_per_update as f64 * self.learner_updates as f64;
                 // Beyond its share, a batch and an n-step return: what it
                 // holds back unsent, so the learner always gets its
                 // warmup.

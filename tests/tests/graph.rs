@@ -599,3 +599,49 @@ fn an_idle_graph_uses_no_cpu() {
     let (status, _, err) = learner.finish();
     assert!(status.success(), "{err}");
 }
+
+/// A paced graph keeps its actors within `transitions_per_update` of the
+/// learner (beyond the warmup and each actor's unsent batch and n-step
+/// window), and still finishes: once, a paced graph waited forever for a
+/// warmup its actors held back.
+#[test]
+fn a_paced_graph_keeps_the_ratio_and_finishes() {
+    let dir = scratch("graph-paced");
+    let cfg = dir.join("paced.toml");
+    let ratio = 2.0;
+    std::fs::write(
+        &cfg,
+        format!(
+            "warmup = 200\nbatch = 32\ncapacity = 20000\ntransitions_per_update = {ratio}\n[td3]\nhidden = 16\n"
+        ),
+    )
+    .unwrap();
+    let run = format!("e2e-paced-{}", std::process::id());
+    let runs = dir.join("runs");
+    let o = launch(&[
+        "train",
+        "--actors",
+        "2",
+        "--episodes",
+        "40",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--runs",
+        runs.to_str().unwrap(),
+        "--run",
+        &run,
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("episodes 40/40"));
+    let learner = std::fs::read_to_string(runs.join(&run).join("learner.log")).unwrap();
+    let line = learner.lines().find(|l| l.contains("stopped at")).unwrap();
+    let number_before = |marker: &str| -> f64 {
+        let head = &line[..line.find(marker).unwrap_or_else(|| panic!("{line}"))];
+        head.split_whitespace().last().unwrap().parse().unwrap()
+    };
+    let (updates, transitions) = (number_before(" updates"), number_before(" transitions"));
+    // Each actor may hold a batch (32) and an n-step window (3) beyond
+    // its share, and the stop flushes them: 2 x 2 x 35 at most.
+    let most = 200.0 + ratio * updates + 4.0 * 35.0;
+    assert!(updates > 0.0 && transitions <= most, "{line}");
+}
