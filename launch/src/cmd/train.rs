@@ -495,7 +495,14 @@ mod tests {
         assert!(train.len() >= 2, "{train:?}");
         for f in &train {
             let cfg = load_config(f).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
-            assert_eq!(cfg.encoding.pedestrians, 4, "{}", f.display());
+            let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or_default();
+            match name {
+                // The shipped weights' runs see the 4 nearest pedestrians.
+                "td3" | "dqn" => assert_eq!(cfg.encoding.pedestrians, 4, "{name}"),
+                // The paper's protocol through the graph, rate limited.
+                "graph2" => assert_eq!(cfg.transitions_per_update, Some(3.5)),
+                _ => {}
+            }
         }
         let scenarios = files("scenarios");
         assert!(scenarios.len() >= 6, "{scenarios:?}");
