@@ -108,6 +108,49 @@ impl Critic {
     }
 }
 
+/// `dst (m x n, row-major) = lhs (m x k) . rhs (k x n)`, plus `dst` when
+/// `add`, each operand given as (floats, row stride, column stride), so a
+/// transposed operand is a swap of strides: one single-threaded `gemm`
+/// call, the kernel burn-flex calls for its matrix products.
+pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+    add: bool,
+) {
+    assert!(dst.len() >= m * n, "product's destination");
+    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
+    assert!(n == 0 || k == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
+    // SAFETY: the asserts keep every element the strides reach inside its
+    // slice; dst is m x n row-major.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            add,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            if add { 1.0 } else { 0.0 },
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// One fully connected layer in plain arrays, in burn's `Linear` layout:
 /// `y = x W + b`, `W` row-major `[inputs][outputs]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,31 +183,7 @@ impl Dense {
         let (m, n, k) = (rows, self.outputs, self.inputs);
         out.clear();
         out.resize(m * n, 0.0);
-        // SAFETY: `x` is m x k, `w` k x n and `out` m x n, all row-major
-        // and of those lengths (asserted above and by construction).
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                out.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                x.as_ptr(),
-                1,
-                k as isize,
-                self.w.as_ptr(),
-                1,
-                n as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+        matmul(m, n, k, out, (x, k, 1), (&self.w, n, 1), false);
         for row in out.chunks_exact_mut(n) {
             for (o, b) in row.iter_mut().zip(&self.b) {
                 *o += b;

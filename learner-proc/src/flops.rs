@@ -45,38 +45,15 @@ pub fn dqn_update(obs_dim: usize, hidden: usize, batch: usize, actions: usize) -
     4.0 * q + back_inputs(batch, hidden, actions)
 }
 
-/// Single-threaded f32 matrix products `n x n x n` through `gemm` (the
-/// kernel burn-flex calls) for at least `time` per run, best of `runs`:
+/// Single-threaded f32 matrix products `n x n x n` through
+/// [`common::nets::matmul`] (`gemm`, the kernel burn-flex calls) for at least `time` per run, best of `runs`:
 /// GFLOP/s.
 pub fn sgemm(n: usize, time: Duration, runs: usize) -> f64 {
     let a = vec![0.5f32; n * n];
     let b = vec![0.25f32; n * n];
     let mut c = vec![0f32; n * n];
     let mut product = || {
-        // SAFETY: a, b and c are n x n, row-major.
-        unsafe {
-            gemm::gemm(
-                n,
-                n,
-                n,
-                c.as_mut_ptr(),
-                1,
-                n as isize,
-                false,
-                a.as_ptr(),
-                1,
-                n as isize,
-                b.as_ptr(),
-                1,
-                n as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+        common::nets::matmul(n, n, n, &mut c, (&a, n, 1), (&b, n, 1), false);
     };
     product();
     let mut best = 0.0f64;

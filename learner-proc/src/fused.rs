@@ -16,54 +16,11 @@
 //! Layout: a layer is [`Dense`] (`W` row-major `[inputs][outputs]`, as
 //! burn's `Linear`); a batch is row-major `[rows][features]`.
 
-use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError};
+use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, matmul as mm};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
 use crate::td3::{Td3, Td3Config};
-
-/// `dst (m x n) = lhs (m x k) . rhs (k x n)`, each given by its row and
-/// column strides (so a transpose is a swap of strides); added to `dst`
-/// when `add`.
-#[allow(clippy::too_many_arguments)]
-fn mm(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
-    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
-    add: bool,
-) {
-    assert!(dst.len() >= m * n, "product's destination");
-    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
-    assert!(n == 0 || k == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
-    // SAFETY: the asserts keep every element the strides reach inside its
-    // slice; dst is m x n row-major.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            add,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            if add { 1.0 } else { 0.0 },
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
 
 /// A three-layer network, ReLU between its layers, tanh on the output for
 /// the actor.
