@@ -16,11 +16,8 @@
 //! Layout: a layer is [`Dense`] (`W` row-major `[inputs][outputs]`, as
 //! burn's `Linear`); a batch is row-major `[rows][features]`.
 
-use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, matmul as mm};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
-
 use crate::td3::{Td3, Td3Config};
+use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, matmul as mm};
 
 /// A three-layer network, ReLU between its layers, tanh on the output for
 /// the actor.
@@ -288,16 +285,7 @@ impl FusedTd3 {
     /// The target-policy smoothing noise of this update: burn's `Td3`
     /// draws the same.
     fn smoothing_noise(&self, batch: usize) -> Vec<f32> {
-        let mut rng = StdRng::seed_from_u64(self.noise_seed.wrapping_add(self.updates));
-        let c = self.cfg.noise_clip;
-        (0..batch * ACT_DIM)
-            .map(|_| {
-                let u1: f32 = rng.random::<f32>().max(1e-12);
-                let u2: f32 = rng.random::<f32>();
-                let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos();
-                (z * self.cfg.policy_noise).clamp(-c, c)
-            })
-            .collect()
+        crate::td3::smoothing_noise(&self.cfg, self.noise_seed, self.updates, batch)
     }
 
     /// The critics' loss and gradients for a batch (nothing stepped):
@@ -632,6 +620,8 @@ mod tests {
     use super::*;
     use burn::tensor::Tensor;
     use common::nets::{tensor2, to_vec};
+    use rand::rngs::StdRng;
+    use rand::{RngExt, SeedableRng};
 
     fn random(rng: &mut StdRng, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()

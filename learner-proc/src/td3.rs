@@ -169,6 +169,23 @@ impl Td3Config {
     }
 }
 
+/// TD3's target-policy smoothing noise for update `updates`: `batch x 2`
+/// draws of `clamp(N(0, policy_noise), -noise_clip, noise_clip)` (Box-
+/// Muller) from a generator seeded with `noise_seed + updates`, so a
+/// checkpoint needs only the counter.
+pub fn smoothing_noise(cfg: &Td3Config, noise_seed: u64, updates: u64, batch: usize) -> Vec<f32> {
+    let mut rng = StdRng::seed_from_u64(noise_seed.wrapping_add(updates));
+    let c = cfg.noise_clip;
+    (0..batch * ACT_DIM)
+        .map(|_| {
+            let u1: f32 = rng.random::<f32>().max(1e-12);
+            let u2: f32 = rng.random::<f32>();
+            let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos();
+            (z * cfg.policy_noise).clamp(-c, c)
+        })
+        .collect()
+}
+
 pub struct Td3 {
     pub cfg: Td3Config,
     /// Autodiff device (online nets, training graph).
@@ -247,17 +264,7 @@ impl Td3 {
 
     /// Clipped gaussian noise `clamp(N(0, policy_noise), -noise_clip, noise_clip)`, `[B, 2]`.
     fn smoothing_noise(&self, batch: usize) -> Tensor<2> {
-        let mut rng = StdRng::seed_from_u64(self.noise_seed.wrapping_add(self.updates));
-        let c = self.cfg.noise_clip;
-        let v: Vec<f32> = (0..batch * ACT_DIM)
-            .map(|_| {
-                // Box-Muller
-                let u1: f32 = rng.random::<f32>().max(1e-12);
-                let u2: f32 = rng.random::<f32>();
-                let z = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos();
-                (z * self.cfg.policy_noise).clamp(-c, c)
-            })
-            .collect();
+        let v = smoothing_noise(&self.cfg, self.noise_seed, self.updates, batch);
         tensor2(&v, batch, ACT_DIM, &self.plain)
     }
 
