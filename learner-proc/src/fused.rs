@@ -615,9 +615,154 @@ impl FusedTd3 {
     }
 }
 
+/// The double DQN of [`crate::dqn::Dqn`] on plain arrays: the online
+/// network picks the next action, the target values it, a Huber loss
+/// weighted by the importance weights, burn's Adam, a Polyak target every
+/// update.
+#[derive(Debug, Clone)]
+pub struct FusedDqn {
+    pub cfg: crate::dqn::DqnConfig,
+    pub online: Net,
+    pub target: Net,
+    pub adam: Adam,
+    pub updates: u64,
+    scratch: DqnScratch,
+}
+
+#[derive(Debug, Clone, Default)]
+struct DqnScratch {
+    next: Acts,
+    target: Acts,
+    q: Acts,
+    d: Vec<f32>,
+    bw: (Vec<f32>, Vec<f32>),
+    g: Grads,
+}
+
+impl FusedDqn {
+    /// A learner starting where `dqn` stands (a fresh `Dqn` gives the same
+    /// initial weights as `Dqn::new` with `cfg`).
+    pub fn from_burn(dqn: &crate::dqn::Dqn) -> Self {
+        Self {
+            cfg: dqn.cfg.clone(),
+            online: Net::from_plain(PlainMlp::from_qnet(&dqn.online)),
+            target: Net::from_plain(PlainMlp::from_qnet(&dqn.target)),
+            adam: Adam::default(),
+            updates: dqn.updates,
+            scratch: DqnScratch::default(),
+        }
+    }
+
+    pub fn new(cfg: crate::dqn::DqnConfig) -> Self {
+        Self::from_burn(&crate::dqn::Dqn::new(cfg))
+    }
+
+    /// The greedy action index for each of `batch` observations.
+    pub fn act(&self, obs: &[f32], batch: usize) -> Vec<usize> {
+        let mut acts = Acts::default();
+        self.online.forward(obs, batch, &mut acts);
+        common::nets::argmax_rows(&acts.out, self.cfg.actions.len())
+    }
+
+    /// The loss and its gradients (into the scratch's `g`), as
+    /// `(loss, |TD error| per sample)`.
+    #[allow(clippy::too_many_arguments)]
+    fn pass(
+        &mut self,
+        obs: &[f32],
+        act: &[usize],
+        rew: &[f32],
+        next_obs: &[f32],
+        discount: &[f32],
+        batch: usize,
+        weights: &[f32],
+    ) -> (f32, Vec<f32>) {
+        let n = self.cfg.actions.len();
+        let s = &mut self.scratch;
+        self.online.forward(next_obs, batch, &mut s.next);
+        let pick = common::nets::argmax_rows(&s.next.out, n);
+        self.target.forward(next_obs, batch, &mut s.target);
+        self.online.forward(obs, batch, &mut s.q);
+        resize(&mut s.d, batch * n);
+        let (mut loss, mut td_abs) = (0.0f32, Vec::with_capacity(batch));
+        for i in 0..batch {
+            let y = rew[i] + discount[i] * s.target.out[i * n + pick[i]];
+            let a = i * n + act[i].min(n - 1);
+            let td = s.q.out[a] - y;
+            let inner = td.abs().min(1.0);
+            loss += weights[i] * (0.5 * inner * inner + (td.abs() - inner));
+            td_abs.push(td.abs());
+            s.d[a] = weights[i] * td.clamp(-1.0, 1.0) / batch as f32;
+        }
+        self.online
+            .backward(obs, batch, &s.q, &mut s.d, Some(&mut s.g), &mut s.bw, None);
+        (loss / batch as f32, td_abs)
+    }
+
+    /// One double-DQN step, as [`crate::dqn::Dqn::update`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        obs: &[f32],
+        act: &[usize],
+        rew: &[f32],
+        next_obs: &[f32],
+        discount: &[f32],
+        batch: usize,
+        weights: &[f32],
+    ) -> (f32, Vec<f32>) {
+        let out = self.pass(obs, act, rew, next_obs, discount, batch, weights);
+        self.adam
+            .step(&mut self.online, &self.scratch.g, self.cfg.lr as f32);
+        polyak(&mut self.target, &self.online, self.cfg.tau);
+        self.updates += 1;
+        out
+    }
+
+    /// The online network as a burn module (what policy files hold).
+    pub fn qnet_module(&self) -> common::nets::QNet {
+        let [l1, l2, l3] = self.online.linears(&burn::tensor::Device::flex());
+        common::nets::QNet { l1, l2, l3 }
+    }
+
+    /// The online and target networks and the optimiser's moments: what
+    /// [`FusedDqn::restore`] resumes bit for bit.
+    pub fn blobs(&self) -> Vec<Vec<u8>> {
+        vec![
+            self.online.to_bytes(),
+            self.target.to_bytes(),
+            self.adam.to_bytes(),
+        ]
+    }
+
+    /// Loads [`FusedDqn::blobs`] into a learner of the same sizes; on an
+    /// error it is unchanged.
+    pub fn restore(&mut self, blobs: &[Vec<u8>], updates: u64) -> Result<(), WeightsError> {
+        let mut next = self.clone();
+        match blobs {
+            [online, target, adam] if adam.len() >= 4 && !online.is_empty() => {
+                next.online.load(online, "the online network")?;
+                next.target.load(target, "the target network")?;
+                let net = next.online.clone();
+                next.adam.load(adam, &net, "the optimiser")?;
+            }
+            _ => {
+                return Err(WeightsError::new(format!(
+                    "a DQN checkpoint has 3 blobs (the online and target networks and the optimiser's moments), this one {} (checkpoints of burn's DQN, before the learner was written out by hand, do not load)",
+                    blobs.len()
+                )));
+            }
+        }
+        next.updates = updates;
+        *self = next;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::module::Module;
     use burn::tensor::Tensor;
     use common::nets::{tensor2, to_vec};
     use rand::rngs::StdRng;
@@ -814,5 +959,85 @@ mod tests {
         // The burn modules hold the same weights.
         let m = PlainMlp::from_actor(&a.actor_module());
         assert_eq!(m.layers, a.actor.layers);
+    }
+
+    /// The DQN's gradients are burn autodiff's, and its updates burn's.
+    #[test]
+    fn the_dqn_is_burns() {
+        let cfg = crate::dqn::DqnConfig::new(41, 32);
+        let n = cfg.actions.len();
+        let mut burn = crate::dqn::Dqn::new(cfg.clone());
+        let mut fused = FusedDqn::from_burn(&burn);
+        let mut rng = StdRng::seed_from_u64(11);
+        let b = 16;
+        let x = batch(&mut rng, 41, b);
+        // Rewards big enough that some errors pass the Huber loss's knee.
+        let rew: Vec<f32> = x.rew.iter().map(|r| 3.0 * r).collect();
+        let act: Vec<usize> = (0..b).map(|i| (i * 7) % n).collect();
+        let (loss, td) = fused.pass(&x.obs, &act, &rew, &x.next, &x.discount, b, &x.w);
+        assert!(
+            td.iter().any(|t| *t > 1.0) && td.iter().any(|t| *t < 1.0),
+            "{td:?}"
+        );
+        // burn's loss by autodiff, as `Dqn::update` builds it.
+        let (dev, plain) = (&burn.device, &burn.plain);
+        let next = tensor2(&x.next, b, 41, plain);
+        let pick = common::nets::argmax_rows(&to_vec(burn.online.valid().forward(next.clone())), n);
+        let q_next = to_vec(burn.target.forward(next));
+        let y: Vec<f32> = (0..b)
+            .map(|i| rew[i] + x.discount[i] * q_next[i * n + pick[i]])
+            .collect();
+        let mut one_hot = vec![0.0f32; b * n];
+        for (i, &a) in act.iter().enumerate() {
+            one_hot[i * n + a] = 1.0;
+        }
+        let q = (burn.online.forward(tensor2(&x.obs, b, 41, dev)) * tensor2(&one_hot, b, n, dev))
+            .sum_dim(1);
+        let e = q - tensor2(&y, b, 1, dev);
+        let a = e.abs();
+        let inner = a.clone().clamp_max(1.0);
+        let huber = inner.clone().square().mul_scalar(0.5) + (a - inner);
+        let l: Tensor<1> = (tensor2(&x.w, b, 1, dev) * huber).mean();
+        let burn_loss: f32 = l.clone().into_scalar();
+        assert!((loss - burn_loss).abs() < 1e-5 * burn_loss.abs().max(1.0));
+        let g = l.backward();
+        let layers = [&burn.online.l1, &burn.online.l2, &burn.online.l3];
+        for (want, got) in grads_of(&g, layers).iter().zip(&fused.scratch.g.0) {
+            assert!(rel(want, got) < 1e-4, "{}", rel(want, got));
+        }
+        // Six updates on both agree.
+        for _ in 0..6 {
+            let x = batch(&mut rng, 41, 32);
+            let act: Vec<usize> = (0..32).map(|_| rng.random_range(0..n)).collect();
+            let a = burn.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            let f = fused.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            assert!(
+                (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
+                "{} {}",
+                a.0,
+                f.0
+            );
+            assert!(rel(&a.1, &f.1) < 1e-3);
+        }
+        for (want, got) in [
+            (PlainMlp::from_qnet(&burn.online), &fused.online),
+            (PlainMlp::from_qnet(&burn.target), &fused.target),
+        ] {
+            for (w, g) in want.layers.iter().zip(&got.layers) {
+                assert!(rel(&w.w, &g.w) < 1e-3 && rel(&w.b, &g.b) < 1e-3);
+            }
+        }
+        // A checkpoint resumes bit for bit.
+        let mut back = FusedDqn::new(crate::dqn::DqnConfig { seed: 9, ..cfg });
+        back.restore(&fused.blobs(), fused.updates).unwrap();
+        let x = batch(&mut rng, 41, 8);
+        let act = vec![3; 8];
+        let (ta, tb) = (
+            fused.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 8, &x.w),
+            back.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 8, &x.w),
+        );
+        assert_eq!(ta.0.to_bits(), tb.0.to_bits());
+        assert_eq!(fused.online, back.online);
+        assert!(back.restore(&fused.blobs()[..2], 1).is_err());
     }
 }

@@ -12,8 +12,8 @@ use common::planner_config::PathConfig;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
-use crate::dqn::{Dqn, DqnConfig};
-use crate::fused::FusedTd3;
+use crate::dqn::DqnConfig;
+use crate::fused::{FusedDqn, FusedTd3};
 use crate::replay::{Gathered, TransitionReplay, beta_at};
 use crate::td3::Td3Config;
 
@@ -277,13 +277,13 @@ pub enum TrainError {
     Checkpoint(String),
 }
 
-/// The learning agent: TD3 (its update written out by hand,
-/// [`FusedTd3`], the same as burn's `Td3` to float rounding and faster) or
-/// DQN (on burn). Both act in window coordinates.
+/// The learning agent: TD3 or the double DQN, each written out by hand
+/// ([`FusedTd3`], [`FusedDqn`]: the same as burn's `Td3` and `Dqn` to
+/// float rounding, and faster). Both act in window coordinates.
 #[derive(Debug)]
 pub enum Agent {
     Td3(Box<FusedTd3>),
-    Dqn(Box<Dqn>),
+    Dqn(Box<FusedDqn>),
 }
 
 impl Agent {
@@ -294,7 +294,7 @@ impl Agent {
                 obs_dim,
                 ..cfg.td3.clone()
             }))),
-            Algorithm::Dqn => Agent::Dqn(Box::new(Dqn::new(DqnConfig {
+            Algorithm::Dqn => Agent::Dqn(Box::new(FusedDqn::new(DqnConfig {
                 obs_dim,
                 ..cfg.dqn.clone()
             }))),
@@ -349,7 +349,7 @@ impl Agent {
                 PolicyKind::Dqn,
                 a.cfg.hidden,
                 Some(a.cfg.actions),
-                module_to_bytes(&a.online)?,
+                module_to_bytes(&a.qnet_module())?,
             ),
         };
         let header = PolicyHeader {
@@ -393,7 +393,7 @@ impl Agent {
     pub fn blobs(&self) -> Result<Vec<Vec<u8>>, WeightsError> {
         match self {
             Agent::Td3(a) => Ok(a.blobs()),
-            Agent::Dqn(a) => a.checkpoint(),
+            Agent::Dqn(a) => Ok(a.blobs()),
         }
     }
 

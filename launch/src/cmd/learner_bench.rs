@@ -21,9 +21,11 @@ use std::time::{Duration, Instant};
 /// Time TD3 updates (twin critics every update, actor and targets every
 /// 2nd) and double-DQN updates on random batches; prints
 /// `sgemm n=N gflop_per_s=F` for the probe's sizes and `sgemm
-/// probe_gflop_per_s=F` (their best), then `td3 hidden=H batch=B
-/// updates_per_s=F gflop_per_s=F of_probe=R` and the same for `dqn`, per
-/// size (the median of the runs), then how many transitions per second the
+/// probe_gflop_per_s=F` (their best), then `td3-burn hidden=H batch=B
+/// updates_per_s=F gflop_per_s=F of_probe=R` and the same for
+/// `td3-fused`, `dqn-burn` and `dqn-fused` (burn's autodiff, and the
+/// updates written out by hand that training runs), per size (the median
+/// of the runs), then how many transitions per second the
 /// replay memory takes in (`replay ingest transitions_per_s=FLOAT`).
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -128,7 +130,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);
         });
         let dqn_flop = flops::dqn_update(obs_dim, hidden, b, dqn.cfg.actions.len());
-        report("dqn", hidden, dqn_flop, r);
+        report("dqn-burn", hidden, dqn_flop, r);
+        let mut fused = learner_proc::fused::FusedDqn::new(DqnConfig::new(obs_dim, hidden));
+        let r = time(&mut || {
+            fused.update(&obs, &actions, &rew, &next, &discount, b, &weights);
+        });
+        report("dqn-fused", hidden, dqn_flop, r);
     }
     // Ingest: decoding transitions from the wire layout into the
     // prioritized replay, as the learner process does with each batch.
