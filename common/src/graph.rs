@@ -15,8 +15,9 @@
 //! td3dwa/<run>/plans            [f32] + PlanHeader           eval actors -> launch (an episode's planning times, ms)
 //! ```
 //!
-//! Every data service has an event service of the same name beside it, its
-//! doorbell ([`Bell`], [`Inbox`]): a sender rings it after each message and
+//! The services of the robot's loop and of the learner's data each have an
+//! event service of the same name beside it, its doorbell ([`Bell`],
+//! [`Inbox`]): a sender rings it after each message and
 //! the receiver blocks on its inboxes in a [`Waiter`] (an iceoryx2
 //! `WaitSet`), so a waiting process uses no CPU and wakes when a message
 //! arrives. A new sender's notifier announces itself ([`Rang::attached`]),
@@ -567,8 +568,6 @@ impl Graph {
             .max_listeners(listeners)
             .max_nodes(MAX_ACTORS + 8)
             .notifier_created_event(ATTACHED)
-            .notifier_dropped_event(DETACHED)
-            .notifier_dead_event(DETACHED)
             .open_or_create()
             .map_err(|e| err(format!("event service {name}"))(format!("{e:?}")))
     }
@@ -644,7 +643,6 @@ impl Graph {
 /// The event ids the graph's doorbells carry.
 const SENT: EventId = EventId::new(0);
 const ATTACHED: EventId = EventId::new(1);
-const DETACHED: EventId = EventId::new(2);
 
 /// The longest a [`Waiter`] blocks without a ring.
 pub const TICK: Duration = Duration::from_secs(1);
@@ -668,8 +666,6 @@ pub struct Rang {
     pub sent: bool,
     /// A sender attached (its notifier was created).
     pub attached: bool,
-    /// A sender went away (dropped, or its process died).
-    pub detached: bool,
 }
 
 /// The sending side of a doorbell: rung after each message.
@@ -716,8 +712,6 @@ impl Inbox {
                 rang.sent = true;
             } else if e.id == ATTACHED {
                 rang.attached = true;
-            } else if e.id == DETACHED {
-                rang.detached = true;
             }
         });
         rang
@@ -818,16 +812,6 @@ impl Transition {
             discount: self.discount,
             priority,
             next: &self.next,
-        }
-    }
-
-    pub fn from_wire(t: &WireTransition) -> Self {
-        Self {
-            state: t.state.to_vec(),
-            action: t.action,
-            reward: t.reward,
-            discount: t.discount,
-            next: t.next.to_vec(),
         }
     }
 }

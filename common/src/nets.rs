@@ -151,6 +151,16 @@ pub fn matmul(
     }
 }
 
+/// The rows of `a` (`da` wide) and of `b` (`db` wide) side by side into
+/// `out`: a critic's input from observations and actions, say.
+pub fn join_rows(a: &[f32], da: usize, b: &[f32], db: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for (ra, rb) in a.chunks_exact(da).zip(b.chunks_exact(db)) {
+        out.extend_from_slice(ra);
+        out.extend_from_slice(rb);
+    }
+}
+
 /// One fully connected layer in plain arrays, in burn's `Linear` layout:
 /// `y = x W + b`, `W` row-major `[inputs][outputs]`.
 #[derive(Debug, Clone, PartialEq)]

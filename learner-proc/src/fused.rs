@@ -17,7 +17,7 @@
 //! burn's `Linear`); a batch is row-major `[rows][features]`.
 
 use crate::td3::{Td3, Td3Config};
-use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, matmul as mm};
+use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, join_rows as join, matmul as mm};
 
 /// A three-layer network, ReLU between its layers, tanh on the output for
 /// the actor.
@@ -201,15 +201,6 @@ fn polyak(target: &mut Net, online: &Net, tau: f32) {
         for (t, o) in t.iter_mut().zip(o) {
             *t = *t * (1.0 - tau) + o * tau;
         }
-    }
-}
-
-/// Rows of `a` (`da` wide) and `b` (`db` wide) side by side into `out`.
-fn join(a: &[f32], da: usize, b: &[f32], db: usize, out: &mut Vec<f32>) {
-    out.clear();
-    for (ra, rb) in a.chunks_exact(da).zip(b.chunks_exact(db)) {
-        out.extend_from_slice(ra);
-        out.extend_from_slice(rb);
     }
 }
 

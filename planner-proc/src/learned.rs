@@ -27,7 +27,7 @@ use common::nets::{
     Critic, PlainMlp, PolicyHeader, PolicyKind, PolicyNet, WeightsError,
     policy_with_critic_from_bytes, tensor2,
 };
-use common::nets::{argmax_rows, to_vec};
+use common::nets::{argmax_rows, join_rows, to_vec};
 use common::planner_config::{PathConfig, PlannerConfig};
 
 use crate::actor::Transition;
@@ -166,16 +166,12 @@ impl Policy {
             (PolicyNet::Td3(_), Some(critic)) => {
                 let mut a_next = Vec::new();
                 self.plain.forward(&next, n, &mut a_next);
-                let with_actions = |states: &[f32], actions: &[f32]| -> Vec<f32> {
-                    states
-                        .chunks_exact(d)
-                        .zip(actions.chunks_exact(2))
-                        .flat_map(|(s, a)| s.iter().chain(a).copied())
-                        .collect()
-                };
                 let a: Vec<f32> = batch.iter().flat_map(|t| t.action).collect();
-                critic.forward(&with_actions(&s, &a), n, &mut q);
-                critic.forward(&with_actions(&next, &a_next), n, &mut q_next);
+                let mut x = Vec::new();
+                join_rows(&s, d, &a, 2, &mut x);
+                critic.forward(&x, n, &mut q);
+                join_rows(&next, d, &a_next, 2, &mut x);
+                critic.forward(&x, n, &mut q_next);
             }
             (PolicyNet::Td3(_), None) => return None,
             (PolicyNet::Dqn(_, grid), _) => {
@@ -234,11 +230,8 @@ impl Policy {
         let critic = match (&self.critic, &self.plain_critic) {
             (Some(c), Some(p)) => {
                 let a = tensor2(actions, rows, 2, &self.device);
-                let joined: Vec<f32> = states
-                    .chunks_exact(d)
-                    .zip(actions.chunks_exact(2))
-                    .flat_map(|(s, a)| s.iter().chain(a).copied())
-                    .collect();
+                let mut joined = Vec::new();
+                join_rows(states, d, actions, 2, &mut joined);
                 let mut out = Vec::new();
                 p.forward(&joined, rows, &mut out);
                 (to_vec(c.forward(x, a)), out)

@@ -98,16 +98,8 @@ struct Ports {
 /// first: a plain-data struct, and all-zero bytes are a valid one), sends
 /// it and rings the slot's doorbell.
 fn send_observation(slot: &Slot, ports: &Ports) -> anyhow::Result<()> {
-    send_in_place(&ports.obs, |o| slot.observe(o))?;
-    ports.obs_bell.ring();
-    Ok(())
-}
-
-fn send_in_place(
-    publisher: &Publisher<ipc::Service, Observation, ()>,
-    fill: impl FnOnce(&mut Observation),
-) -> anyhow::Result<()> {
-    let mut sample = publisher
+    let mut sample = ports
+        .obs
         .loan_uninit()
         .map_err(|e| anyhow::anyhow!("observation loan: {e:?}"))?;
     // SAFETY: `Observation` is `#[repr(C)]` plain data (integers and
@@ -116,10 +108,11 @@ fn send_in_place(
         sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
         sample.assume_init()
     };
-    fill(sample.payload_mut());
+    slot.observe(sample.payload_mut());
     sample
         .send()
         .map_err(|e| anyhow::anyhow!("observation send: {e:?}"))?;
+    ports.obs_bell.ring();
     Ok(())
 }
 
@@ -255,7 +248,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                                 let _ = results.send_copy(summary(i, &m));
                             }
                             if let Some(end) = slot.take_terminal() {
-                                send_in_place(&ports.obs, |o| *o = end)?;
+                                ports
+                                    .obs
+                                    .send_copy(end)
+                                    .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
                                 ports.obs_bell.ring();
                             }
                             if slot.finished() {
