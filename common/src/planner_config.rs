@@ -472,5 +472,6 @@ mod tests {
         }
         std::fs::write(&f, "[dwa]\nn_v = 5\n").unwrap();
         assert_eq!(PlannerConfig::from_file(&f).unwrap().dwa.n_v, 5);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -488,7 +488,9 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join(name);
         std::fs::write(&f, text).unwrap();
-        common::config::read_toml(&f).unwrap()
+        let cfg = common::config::read_toml(&f).unwrap();
+        let _ = std::fs::remove_file(&f);
+        cfg
     }
 
     #[test]

@@ -53,12 +53,42 @@ pub fn launch(args: &[&str]) -> Output {
         .expect("running launch")
 }
 
-/// A fresh, empty scratch folder for one test.
-pub fn scratch(test: &str) -> PathBuf {
+/// A fresh, empty scratch folder for one test. It is removed when the
+/// test passes and kept when it fails, for the reader of the failure
+/// (its path is in the messages): a suite run leaves nothing behind, so
+/// runs after runs do not fill the disk (the copied-model test alone
+/// writes 150 MB).
+pub fn scratch(test: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("td3dwa-e2e-{}-{test}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch folder");
-    dir
+    Scratch(dir)
+}
+
+/// A test's scratch folder ([`scratch`]); derefs to its path.
+pub struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept the failed test's folder {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 pub fn text(bytes: &[u8]) -> String {

@@ -828,5 +828,6 @@ mod tests {
         let back = common::planner_config::PlannerConfig::from_file(&f).unwrap();
         assert_eq!(back, pcfg);
         assert_eq!(back.path.resolution, 0.2);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
