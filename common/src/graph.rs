@@ -13,7 +13,12 @@
 //! td3dwa/<run>/stats            LearnerStats                 learner -> launch (history 1)
 //! td3dwa/<run>/results          EpisodeSummary               sim -> launch    (every finished episode, its metrics)
 //! td3dwa/<run>/plans            [f32] + PlanHeader           eval actors -> launch (an episode's planning times, ms)
+//! td3dwa/<run>/hosts            HostsReport                  bridge -> launch (the remote hosts; history 1)
 //! ```
+//!
+//! Actors on other hosts reach the learner through `bridge-proc` (zenoh):
+//! it publishes their transitions and episodes here under actor ids
+//! [`remote_actor`]`(host, slot)`, so they never collide with this host's.
 //!
 //! The services of the robot's loop and of the learner's data each have an
 //! event service of the same name beside it, its doorbell ([`Bell`],
@@ -80,7 +85,7 @@ impl SlotMode {
 }
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 4;
+pub const GRAPH_VERSION: u32 = 5;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -100,6 +105,100 @@ pub const MAX_OBS_DIM: usize = 512;
 
 /// Largest weights blob, bytes.
 pub const MAX_WEIGHTS: usize = 16 << 20;
+
+/// Most remote hosts one graph lists.
+pub const MAX_HOSTS: usize = 16;
+
+/// Longest host name, bytes.
+pub const MAX_HOST_NAME: usize = 32;
+
+/// The actor id, in the learner's graph, of slot `slot` of remote host
+/// number `host` (1, 2, ...): the host in the upper 16 bits. This host's
+/// own actors are their slots, below 2^16.
+pub fn remote_actor(host: u32, slot: u32) -> u32 {
+    (host << 16) | (slot & 0xffff)
+}
+
+/// The remote host number and slot of an actor id (host 0: this host).
+pub fn actor_origin(actor: u32) -> (u32, u32) {
+    (actor >> 16, actor & 0xffff)
+}
+
+/// One remote host, as the learner's bridge sees it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct HostEntry {
+    /// UTF-8, zero-padded.
+    pub name: [u8; MAX_HOST_NAME],
+    /// Its number in actor ids ([`remote_actor`]).
+    pub host: u32,
+    /// 1 while its session is up, 0 once gone.
+    pub alive: u32,
+    /// Actors that sent transitions in the last seconds.
+    pub actors: u32,
+    pub transitions_per_s: f32,
+    pub transitions: u64,
+    /// Transitions it could not deliver (no learner reachable), as it
+    /// last reported.
+    pub dropped: u64,
+    pub episodes: u64,
+    /// The newest weights version it holds, as it last reported.
+    pub weights_version: u64,
+    /// Seconds since anything arrived from it.
+    pub silent_s: f32,
+    /// Transitions per second from each of its slots.
+    pub per_actor: [f32; MAX_ACTORS],
+}
+
+impl HostEntry {
+    pub fn name(&self) -> String {
+        let end = self
+            .name
+            .iter()
+            .position(|b| *b == 0)
+            .unwrap_or(MAX_HOST_NAME);
+        String::from_utf8_lossy(&self.name[..end]).into_owned()
+    }
+}
+
+impl Default for HostEntry {
+    fn default() -> Self {
+        Self {
+            name: [0; MAX_HOST_NAME],
+            host: 0,
+            alive: 0,
+            actors: 0,
+            transitions_per_s: 0.0,
+            transitions: 0,
+            dropped: 0,
+            episodes: 0,
+            weights_version: 0,
+            silent_s: 0.0,
+            per_actor: [0.0; MAX_ACTORS],
+        }
+    }
+}
+
+/// The remote hosts of a graph, published by its bridge about once a
+/// second.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct HostsReport {
+    pub version: u32,
+    /// Entries in use.
+    pub count: u32,
+    pub hosts: [HostEntry; MAX_HOSTS],
+}
+
+impl Default for HostsReport {
+    fn default() -> Self {
+        Self {
+            version: GRAPH_VERSION,
+            count: 0,
+            hosts: [HostEntry::default(); MAX_HOSTS],
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -476,7 +575,8 @@ impl Graph {
             .user_header::<TransitionHeader>()
             .subscriber_max_buffer_size(256)
             .subscriber_max_borrowed_samples(2)
-            .max_publishers(MAX_ACTORS)
+            // The actors, and a bridge for the remote ones.
+            .max_publishers(MAX_SLOTS + 1)
             .max_subscribers(1)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
@@ -505,7 +605,7 @@ impl Graph {
             .service_builder(&name)
             .publish_subscribe::<EpisodeReport>()
             .subscriber_max_buffer_size(256)
-            .max_publishers(MAX_ACTORS)
+            .max_publishers(MAX_SLOTS + 1)
             .max_subscribers(4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
@@ -534,6 +634,20 @@ impl Graph {
             .subscriber_max_buffer_size(256)
             .max_publishers(1)
             .max_subscribers(MAX_SLOTS + 4)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    pub fn hosts(&self) -> Result<PubSub<ipc::Service, HostsReport, ()>, GraphError> {
+        let name = self.name("hosts")?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<HostsReport>()
+            .history_size(1)
+            .subscriber_max_buffer_size(2)
+            .max_publishers(1)
+            .max_subscribers(4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
             .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
@@ -577,7 +691,7 @@ impl Graph {
         match topic {
             Topic::Obs(slot) => self.doorbell(&format!("slot/{slot}/obs"), 2, 4),
             Topic::Cmd(slot) => self.doorbell(&format!("slot/{slot}/cmd"), 4, 2),
-            Topic::Transitions => self.doorbell("transitions", MAX_ACTORS + 2, 2),
+            Topic::Transitions => self.doorbell("transitions", MAX_SLOTS + 1, 2),
             Topic::Weights => self.doorbell("weights", 2, MAX_ACTORS + 2),
         }
     }

@@ -249,3 +249,40 @@ impl Drop for Spawned {
         }
     }
 }
+
+/// Sends `sig` (`-KILL`, `-STOP`...) to every process whose command line
+/// matches `pattern`; fails when none does.
+pub fn signal(sig: &str, pattern: &str) {
+    let ok = Command::new("pkill")
+        .args([sig, "-f", pattern])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "nothing matched {pattern}");
+}
+
+/// What still runs with `--run RUN ` on its command line.
+pub fn left_running(run: &str) -> String {
+    let ps = Command::new("pgrep")
+        .args(["-fa", &format!("--run {run} ")])
+        .output()
+        .unwrap();
+    text(&ps.stdout).trim().to_string()
+}
+
+/// Waits until `launch status --run` shows what `ok` wants, and returns
+/// that output.
+pub fn wait_for_status(run: &str, what: &str, ok: impl Fn(&str) -> bool) -> String {
+    let last = std::cell::RefCell::new(String::new());
+    wait_for(
+        what,
+        || {
+            let o = launch(&["status", "--run", run]);
+            assert!(o.status.success(), "{}", text(&o.stderr));
+            let out = text(&o.stdout);
+            *last.borrow_mut() = out.clone();
+            ok(&out).then_some(out)
+        },
+        || last.borrow().clone(),
+    )
+}

@@ -2,8 +2,9 @@
 //! starts `sim-proc`, `learner-proc` and N `planner-proc` actors over
 //! iceoryx2.
 
-use e2e_tests::{Spawned, launch, read, scratch, text, wait_for};
-use std::cell::RefCell;
+use e2e_tests::{
+    Spawned, launch, left_running, read, scratch, signal, text, wait_for, wait_for_status,
+};
 use std::path::Path;
 
 /// The weights versions an actor's log reports on stopping.
@@ -183,23 +184,6 @@ fn start_graph(dir: &Path, run: &str, actors: &str, episodes: &str) -> Spawned {
     )
 }
 
-fn signal(sig: &str, pattern: &str) {
-    let ok = std::process::Command::new("pkill")
-        .args([sig, "-f", pattern])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok, "nothing matched {pattern}");
-}
-
-fn left_running(run: &str) -> String {
-    let ps = std::process::Command::new("pgrep")
-        .args(["-fa", &format!("--run {run} ")])
-        .output()
-        .unwrap();
-    text(&ps.stdout).trim().to_string()
-}
-
 /// Waits until `file` holds `needle` `times` times.
 fn wait_for_log(file: &Path, needle: &str, times: usize) {
     wait_for(
@@ -217,23 +201,6 @@ fn published_at_start(log: &str, n: usize) -> Option<u64> {
         .nth(n - 1)?;
     let at = line.find("(published weights version ")? + "(published weights version ".len();
     line[at..].trim_end_matches(')').parse().ok()
-}
-
-/// Waits until `launch status --run` shows what `ok` wants, and returns
-/// that output.
-fn wait_for_status(run: &str, what: &str, ok: impl Fn(&str) -> bool) -> String {
-    let last = RefCell::new(String::new());
-    wait_for(
-        what,
-        || {
-            let o = launch(&["status", "--run", run]);
-            assert!(o.status.success(), "{}", text(&o.stderr));
-            let out = text(&o.stdout);
-            *last.borrow_mut() = out.clone();
-            ok(&out).then_some(out)
-        },
-        || last.borrow().clone(),
-    )
 }
 
 /// The learner's weights version in `launch status` output.

@@ -49,6 +49,9 @@ pub struct GraphRun<'a> {
     /// The learner on a CPU of its own, the simulator and the actors on
     /// the others ([`Placement`]).
     pub pin: bool,
+    /// Serve the run to other hosts at this zenoh endpoint (`bridge-proc
+    /// serve`).
+    pub listen: Option<String>,
 }
 
 /// What a graph run did: the learner's figures as it published them (with
@@ -60,7 +63,7 @@ pub struct Outcome {
 }
 
 /// A sibling binary of this one (`cargo build` puts them side by side).
-fn sibling(name: &str) -> anyhow::Result<PathBuf> {
+pub(super) fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating launch")?;
     let path = exe.with_file_name(name);
     anyhow::ensure!(
@@ -72,21 +75,21 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
 }
 
 /// One child of the graph and how to start it again.
-struct Proc {
-    name: String,
+pub(super) struct Proc {
+    pub(super) name: String,
     /// The actor's index, for an actor.
-    actor: Option<usize>,
-    bin: &'static str,
-    args: Vec<String>,
-    log: PathBuf,
+    pub(super) actor: Option<usize>,
+    pub(super) bin: &'static str,
+    pub(super) args: Vec<String>,
+    pub(super) log: PathBuf,
     /// The CPUs it may run on (empty: any).
     cpus: Vec<usize>,
-    child: Child,
-    restarts: u32,
+    pub(super) child: Child,
+    pub(super) restarts: u32,
 }
 
 impl Proc {
-    fn start(
+    pub(super) fn start(
         name: String,
         bin: &'static str,
         args: Vec<String>,
@@ -151,7 +154,12 @@ impl Placement {
 
 /// The command line of training actor `i` of `g`, `first_episode`
 /// episodes into its schedule.
-fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64) -> Vec<String> {
+pub(super) fn actor_args(
+    g: &GraphRun,
+    i: usize,
+    planner_config: &Path,
+    first_episode: u64,
+) -> Vec<String> {
     let t = &g.train;
     let mut args: Vec<String> = [
         "--run",
@@ -202,7 +210,7 @@ fn actor_args(g: &GraphRun, i: usize, planner_config: &Path, first_episode: u64)
 }
 
 /// Sets `flag`'s value in `args`, adding the flag if it is not there.
-fn set_arg(args: &mut Vec<String>, flag: &str, value: String) {
+pub(super) fn set_arg(args: &mut Vec<String>, flag: &str, value: String) {
     match args.iter().position(|a| a == flag) {
         Some(k) if k + 1 < args.len() => args[k + 1] = value,
         _ => args.extend([flag.to_string(), value]),
@@ -211,18 +219,23 @@ fn set_arg(args: &mut Vec<String>, flag: &str, value: String) {
 
 /// A child's log in `dir`: each start of a graph begins its logs afresh
 /// (restarts of a child then append).
-fn fresh_log(dir: &Path, name: &str) -> PathBuf {
+pub(super) fn fresh_log(dir: &Path, name: &str) -> PathBuf {
     let p = dir.join(name);
     let _ = std::fs::remove_file(&p);
     p
 }
 
 /// Restarts of one child before the launcher gives up.
-const MAX_RESTARTS: u32 = 5;
+pub(super) const MAX_RESTARTS: u32 = 5;
 
 /// Starts `bin` with `args`, its stderr appended to `log`, dying with us,
 /// on `cpus` (any where empty).
-fn spawn(bin: &str, args: &[String], log: &Path, cpus: &[usize]) -> anyhow::Result<Child> {
+pub(super) fn spawn(
+    bin: &str,
+    args: &[String],
+    log: &Path,
+    cpus: &[usize],
+) -> anyhow::Result<Child> {
     let file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -276,10 +289,11 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     super::write_atomic(
         &g.dir.join("graph.toml"),
         format!(
-            "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\n",
+            "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\nepsilon = {:?}\n",
             g.scenario,
             g.train.algorithm.as_str(),
-            g.actors
+            g.actors,
+            g.epsilon.as_str()
         )
         .as_bytes(),
     )?;
@@ -348,6 +362,34 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         if let Some(n) = g.record_every {
             anyhow::ensure!(n >= 1, "--record-every must be at least 1");
         }
+        if let Some(endpoint) = &g.listen {
+            // What a joining host's simulator and actors run with.
+            super::write_atomic(
+                &g.dir.join("train.toml"),
+                toml::to_string(&g.train)
+                    .context("the training settings")?
+                    .as_bytes(),
+            )?;
+            super::write_atomic(
+                &g.dir.join("scenario.toml"),
+                super::scenario(g.scenario)?.to_toml().as_bytes(),
+            )?;
+            children.push(Proc::start(
+                s("bridge"),
+                "bridge-proc",
+                vec![
+                    s("serve"),
+                    s("--run"),
+                    run.clone(),
+                    s("--listen"),
+                    endpoint.clone(),
+                    s("--dir"),
+                    g.dir.display().to_string(),
+                ],
+                log("bridge.log"),
+                &place.rest,
+            )?);
+        }
         for i in 0..g.actors {
             let mut actor = Proc::start(
                 format!("actor {i}"),
@@ -373,7 +415,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
 
 /// Stops whatever still runs (SIGINT, then SIGKILL after 20 s) and waits
 /// for it.
-fn stop(children: &mut [Proc]) {
+pub(super) fn stop(children: &mut [Proc]) {
     for p in children.iter() {
         interrupt(&p.child);
     }
@@ -593,6 +635,8 @@ fn watch(
     let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
     let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
+    // Episodes of actors on other hosts (`--listen`).
+    let mut remote = 0u64;
     let mut per_actor = vec![0u64; g.actors];
     let mut shown = Instant::now();
     let started = Instant::now();
@@ -637,6 +681,9 @@ fn watch(
             done += 1;
             if let Some(n) = per_actor.get_mut(r.actor as usize) {
                 *n += 1;
+            }
+            if common::graph::actor_origin(r.actor).0 > 0 {
+                remote += 1;
             }
             recent.push_back(o);
             if recent.len() > g.window {
@@ -690,8 +737,13 @@ fn watch(
                     s.transitions_per_s,
                 )
             });
+            let remote = if g.listen.is_some() {
+                format!(" (remote {remote})")
+            } else {
+                String::new()
+            };
             eprintln!(
-                "episodes {done}/{}  success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  transitions {tps:.0}/s  weights v{w}  {:.0} s",
+                "episodes {done}/{}{remote}  success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  transitions {tps:.0}/s  weights v{w}  {:.0} s",
                 g.episodes,
                 rate(EpisodeEnd::Goal),
                 rate(EpisodeEnd::Collision),
@@ -741,6 +793,7 @@ mod tests {
             record_every: None,
             log: Vec::new(),
             pin: true,
+            listen: None,
         }
     }
 

@@ -102,6 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             record_every: None,
             log: Vec::new(),
             pin: !args.no_pin,
+            listen: None,
         })?;
         let half = &out.stats[out.stats.len() / 2..];
         let steps = median(half.iter().map(|s| s.transitions_per_s).collect());

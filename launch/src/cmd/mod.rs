@@ -3,6 +3,7 @@ pub mod bench;
 pub mod graph;
 pub mod graph_bench;
 pub mod ipc_bench;
+pub mod join;
 pub mod learner_bench;
 pub mod render;
 pub mod sim_bench;

@@ -1,5 +1,6 @@
 //! `launch status`: the graphs running on this machine: their processes
-//! (from iceoryx2's node registry) and the learner's latest figures.
+//! (from iceoryx2's node registry), the learner's latest figures, and
+//! the remote hosts where the run serves them.
 //!
 //! ```text
 //! launch status              # every run
@@ -81,6 +82,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if !rates.is_empty() {
                 println!("  transitions/s per actor: {}", rates.join(", "));
             }
+        }
+        if nodes.iter().any(|n| n.run == run && n.role == "bridge") {
+            print_hosts(&graph)?;
+        }
+    }
+    Ok(())
+}
+
+/// The remote hosts, where the run serves them (`launch train --listen`):
+/// the bridge publishes them once a second (history 1).
+fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
+    let service = graph.hosts()?;
+    let sub = service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("hosts subscriber: {e:?}"))?;
+    let mut latest = None;
+    for _ in 0..120 {
+        while let Some(r) = sub.receive().map_err(|e| anyhow::anyhow!("hosts: {e:?}"))? {
+            if r.version == GRAPH_VERSION {
+                latest = Some(*r);
+            }
+        }
+        if latest.is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    let Some(r) = latest else {
+        println!("  remote hosts: no figures yet");
+        return Ok(());
+    };
+    if r.count == 0 {
+        println!("  remote hosts: none yet");
+    }
+    for h in &r.hosts[..(r.count as usize).min(r.hosts.len())] {
+        let state = if h.alive == 1 { "up" } else { "gone" };
+        println!(
+            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s), {} dropped there, {} episodes, weights v{}, heard {:.1} s ago",
+            h.name(),
+            h.host,
+            h.actors,
+            h.transitions,
+            h.transitions_per_s,
+            h.dropped,
+            h.episodes,
+            h.weights_version,
+            h.silent_s
+        );
+        let rates: Vec<String> = h
+            .per_actor
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| **r > 0.0)
+            .map(|(i, r)| format!("actor{i} {r:.0}"))
+            .collect();
+        if !rates.is_empty() {
+            println!("    transitions/s per actor: {}", rates.join(", "));
         }
     }
     Ok(())

@@ -92,6 +92,11 @@ pub struct Args {
     /// share the others).
     #[arg(long)]
     pub no_pin: bool,
+    /// With --actors: also serve the run to other hosts over zenoh at
+    /// this endpoint (e.g. tcp/0.0.0.0:7447); `launch join` there adds
+    /// their actors. The credentials go to `runs/NAME/join.toml`.
+    #[arg(long, value_name = "ENDPOINT", requires = "actors")]
+    pub listen: Option<String>,
 }
 
 /// The files of a run.
@@ -176,6 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             record_every: args.record_every,
             log,
             pin: !args.no_pin,
+            listen: args.listen.clone(),
         })
         .map(|_| ());
     }

@@ -1,0 +1,361 @@
+//! The learner's end (`bridge-proc serve`): a zenoh router on the run's
+//! endpoint. Remote hosts' batches and episodes go into this graph's
+//! `transitions` and `episodes` under remote actor ids; the learner's
+//! weights go out to every host, and again to a host whose token appears;
+//! the hosts' figures go to this graph's `hosts` service for `launch
+//! status`.
+
+use crate::keys;
+use crate::session::{self, Credentials};
+use crate::wire;
+use common::graph::{
+    EpisodeReport, GRAPH_VERSION, Graph, HostEntry, HostsReport, MAX_ACTORS, MAX_HOST_NAME,
+    MAX_HOSTS, TICK, Topic, Waiter, remote_actor,
+};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::{AllocationStrategy, ipc};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::sample::SampleKind;
+
+type TransitionsPublisher = Publisher<ipc::Service, [f32], common::graph::TransitionHeader>;
+
+/// What the learner's end serves.
+#[derive(Debug, Clone)]
+pub struct Serve {
+    pub run: String,
+    /// A zenoh endpoint, e.g. `tcp/0.0.0.0:7447`.
+    pub listen: String,
+    /// The run's folder: credentials, and the settings it answers with
+    /// (`graph.toml`, `train.toml`, `scenario.toml`).
+    pub dir: PathBuf,
+}
+
+/// The run's settings as a joining host gets them: the texts of the run
+/// folder's files.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunSettings {
+    pub graph: String,
+    pub train: String,
+    pub scenario: String,
+}
+
+impl RunSettings {
+    pub const FILES: [&str; 3] = ["graph.toml", "train.toml", "scenario.toml"];
+
+    pub fn read(dir: &std::path::Path) -> anyhow::Result<Self> {
+        let read = |f: &str| {
+            let p = dir.join(f);
+            std::fs::read_to_string(&p).map_err(|e| anyhow::anyhow!("reading {}: {e}", p.display()))
+        };
+        Ok(Self {
+            graph: read(Self::FILES[0])?,
+            train: read(Self::FILES[1])?,
+            scenario: read(Self::FILES[2])?,
+        })
+    }
+
+    /// Writes the three files into `dir`, each atomically.
+    pub fn write(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        for (f, text) in Self::FILES
+            .iter()
+            .zip([&self.graph, &self.train, &self.scenario])
+        {
+            common::container::write_atomic(&dir.join(f), text.as_bytes())?;
+        }
+        Ok(())
+    }
+}
+
+/// One remote host as this end tracks it.
+#[derive(Debug)]
+struct Host {
+    name: String,
+    number: u32,
+    alive: bool,
+    transitions: u64,
+    episodes: u64,
+    /// Per slot, transitions since the last figures.
+    window: [u64; MAX_ACTORS],
+    per_actor: [f32; MAX_ACTORS],
+    rate: f32,
+    report: wire::HostReport,
+    heard: Instant,
+}
+
+impl Host {
+    fn entry(&self) -> HostEntry {
+        let mut name = [0u8; MAX_HOST_NAME];
+        let n = self.name.len().min(MAX_HOST_NAME);
+        name[..n].copy_from_slice(&self.name.as_bytes()[..n]);
+        HostEntry {
+            name,
+            host: self.number,
+            alive: self.alive as u32,
+            actors: self.per_actor.iter().filter(|r| **r > 0.0).count() as u32,
+            transitions_per_s: self.rate,
+            transitions: self.transitions,
+            dropped: self.report.dropped,
+            episodes: self.episodes,
+            weights_version: self.report.weights_version,
+            silent_s: self.heard.elapsed().as_secs_f32(),
+            per_actor: self.per_actor,
+        }
+    }
+}
+
+/// The hosts by name; numbers from 1 in the order they first appeared,
+/// kept when a host goes and comes back.
+#[derive(Debug, Default)]
+struct Hosts(Vec<Host>);
+
+impl Hosts {
+    fn get(&mut self, name: &str) -> Option<&mut Host> {
+        if let Some(i) = self.0.iter().position(|h| h.name == name) {
+            return Some(&mut self.0[i]);
+        }
+        if self.0.len() >= MAX_HOSTS || crate::check_host_name(name).is_err() {
+            return None;
+        }
+        self.0.push(Host {
+            name: name.to_string(),
+            number: self.0.len() as u32 + 1,
+            alive: true,
+            transitions: 0,
+            episodes: 0,
+            window: [0; MAX_ACTORS],
+            per_actor: [0.0; MAX_ACTORS],
+            rate: 0.0,
+            report: wire::HostReport::default(),
+            heard: Instant::now(),
+        });
+        self.0.last_mut()
+    }
+
+    fn report(&mut self, elapsed: f32) -> HostsReport {
+        let mut r = HostsReport {
+            version: GRAPH_VERSION,
+            count: self.0.len() as u32,
+            ..Default::default()
+        };
+        for (h, e) in self.0.iter_mut().zip(r.hosts.iter_mut()) {
+            for (rate, n) in h.per_actor.iter_mut().zip(h.window.iter_mut()) {
+                *rate = *n as f32 / elapsed;
+                *n = 0;
+            }
+            h.rate = h.per_actor.iter().sum();
+            *e = h.entry();
+        }
+        r
+    }
+}
+
+/// Runs until SIGINT or SIGTERM.
+pub fn run(s: Serve) -> anyhow::Result<()> {
+    common::graph::check_run_name(&s.run)?;
+    let credentials = Credentials::in_run_folder(&s.dir, &s.run)?;
+    let settings = RunSettings::read(&s.dir)?;
+    let config = session::serve_config(&s.listen, &s.dir.join(session::USERS_FILE))?;
+    let z = session::open(config, &s.listen)?;
+    let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+    let weights_thread = {
+        let (z, run, latest) = (z.clone(), s.run.clone(), latest.clone());
+        std::thread::Builder::new()
+            .name("weights".into())
+            .spawn(move || forward_weights(&z, &run, &latest))?
+    };
+    let answer = toml::to_string(&settings)?;
+    let _queryable = z
+        .declare_queryable(keys::config(&s.run))
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), answer.clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
+    let data = z
+        .declare_subscriber(keys::from_hosts(&s.run))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+    let tokens = z
+        .liveliness()
+        .declare_subscriber(keys::hosts(&s.run))
+        .history(true)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh liveliness subscriber: {e}"))?;
+    let weights_out = z
+        .declare_publisher(keys::weights(&s.run))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
+
+    let graph = Graph::new(&s.run, "bridge")?;
+    let transitions_service = graph.transitions()?;
+    // Created with the first batch's size, as an actor's is; a larger
+    // batch makes it grow.
+    let mut transitions: Option<TransitionsPublisher> = None;
+    let transitions_bell = graph.bell(Topic::Transitions)?;
+    let episodes_service = graph.episodes()?;
+    let episodes = episodes_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("episodes publisher: {e:?}"))?;
+    let hosts_service = graph.hosts()?;
+    let hosts_out = hosts_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("hosts publisher: {e:?}"))?;
+    eprintln!(
+        "bridge-proc: run {} listening on {} (user {})",
+        s.run, s.listen, credentials.user
+    );
+
+    let mut hosts = Hosts::default();
+    let (mut floats, mut refused) = (Vec::new(), 0u64);
+    let mut figures = Instant::now();
+    let _ = hosts_out.send_copy(hosts.report(1.0));
+    while graph.wait(Duration::ZERO) {
+        // Hosts that come and go.
+        while let Ok(Some(t)) = tokens.try_recv() {
+            let Some(name) = keys::parse_host(&s.run, t.key_expr().as_str()) else {
+                continue;
+            };
+            let Some(h) = hosts.get(name) else {
+                eprintln!(
+                    "bridge-proc: host {name:?} refused (bad name, or {MAX_HOSTS} hosts already)"
+                );
+                continue;
+            };
+            h.heard = Instant::now();
+            match t.kind() {
+                SampleKind::Put => {
+                    h.alive = true;
+                    eprintln!("bridge-proc: host {name} (number {}) joined", h.number);
+                    // It gets the latest weights at once.
+                    if let Some(w) = latest.lock().expect("weights lock").clone() {
+                        let _ = weights_out.put(w).wait();
+                    }
+                }
+                SampleKind::Delete => {
+                    h.alive = false;
+                    eprintln!("bridge-proc: host {name} gone");
+                }
+            }
+        }
+        if let Ok(Some(sample)) = data.recv_timeout(Duration::from_millis(50)) {
+            let key = sample.key_expr().as_str();
+            let bytes = sample.payload().to_bytes();
+            let Some((name, what)) = keys::parse_from_host(&s.run, key) else {
+                continue;
+            };
+            let Some(h) = hosts.get(name) else {
+                refused += 1;
+                continue;
+            };
+            h.heard = Instant::now();
+            let outcome: anyhow::Result<()> = (|| {
+                match what {
+                    "transitions" => {
+                        let mut header = wire::decode_transitions(&bytes, &mut floats)?;
+                        let slot = header.actor as usize;
+                        anyhow::ensure!(slot < MAX_ACTORS, "slot {slot}");
+                        header.actor = remote_actor(h.number, header.actor);
+                        if transitions.is_none() {
+                            transitions = Some(
+                                transitions_service
+                                    .publisher_builder()
+                                    .initial_max_slice_len(floats.len())
+                                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                                    .create()
+                                    .map_err(|e| anyhow::anyhow!("transitions publisher: {e:?}"))?,
+                            );
+                        }
+                        let publisher = transitions.as_ref().expect("created above");
+                        let sample = publisher
+                            .loan_slice_uninit(floats.len())
+                            .map_err(|e| anyhow::anyhow!("transitions loan: {e:?}"))?;
+                        let mut sample = sample.write_from_slice(&floats);
+                        *sample.user_header_mut() = header;
+                        sample
+                            .send()
+                            .map_err(|e| anyhow::anyhow!("transitions send: {e:?}"))?;
+                        transitions_bell.ring();
+                        h.transitions += header.count as u64;
+                        h.window[slot] += header.count as u64;
+                    }
+                    "episodes" => {
+                        let mut e: EpisodeReport = wire::decode_episode(&bytes)?;
+                        e.actor = remote_actor(h.number, e.actor);
+                        episodes
+                            .send_copy(e)
+                            .map_err(|e| anyhow::anyhow!("episodes send: {e:?}"))?;
+                        h.episodes += 1;
+                    }
+                    "report" => h.report = wire::decode_report(&bytes)?,
+                    other => anyhow::bail!("unknown message kind {other:?}"),
+                }
+                Ok(())
+            })();
+            if let Err(e) = outcome {
+                refused += 1;
+                if refused.is_power_of_two() {
+                    eprintln!(
+                        "bridge-proc: refused a message from {name} ({refused} so far): {e:#}"
+                    );
+                }
+            }
+        }
+        let elapsed = figures.elapsed();
+        if elapsed >= TICK {
+            let _ = hosts_out.send_copy(hosts.report(elapsed.as_secs_f32()));
+            figures = Instant::now();
+        }
+    }
+    eprintln!("bridge-proc: stopped");
+    drop(z);
+    let _ = weights_thread.join();
+    Ok(())
+}
+
+/// The learner's weights to every host, as they are published; the
+/// newest kept in `latest` for hosts that join later.
+fn forward_weights(z: &zenoh::Session, run: &str, latest: &Mutex<Option<Vec<u8>>>) {
+    let outcome = (|| -> anyhow::Result<()> {
+        let graph = Graph::new(run, "bridge-weights")?;
+        let service = graph.weights()?;
+        let sub = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?;
+        let inbox = graph.inbox(Topic::Weights)?;
+        let waiter = Waiter::new()?;
+        let _attached = waiter.attach(&inbox)?;
+        let publisher = z
+            .declare_publisher(keys::weights(run))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
+        while waiter.wait_for(|| sub.has_samples().unwrap_or(true), TICK)? {
+            inbox.drain();
+            let mut newest = None;
+            while let Some(sample) = sub
+                .receive()
+                .map_err(|e| anyhow::anyhow!("weights: {e:?}"))?
+            {
+                if sample.user_header().version == GRAPH_VERSION {
+                    newest = Some(wire::encode_weights(sample.user_header(), sample.payload()));
+                }
+            }
+            if let Some(w) = newest {
+                publisher
+                    .put(w.clone())
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("zenoh put: {e}"))?;
+                *latest.lock().expect("weights lock") = Some(w);
+            }
+        }
+        Ok(())
+    })();
+    if let Err(e) = outcome {
+        eprintln!("bridge-proc: weights: {e:#}");
+    }
+}

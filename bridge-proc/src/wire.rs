@@ -1,0 +1,319 @@
+//! The bridge's messages as bytes: the graph's own layouts
+//! (`common::graph`), each field little-endian in declaration order, a
+//! header before its payload. Decoding checks lengths and versions and
+//! names what is wrong; it never trusts a peer's counts.
+
+use common::graph::{EpisodeReport, GRAPH_VERSION, MAX_WEIGHTS, TransitionHeader, WeightsHeader};
+
+/// Why a message from a peer was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WireError {
+    #[error("{what}: {len} bytes, expected {expected}")]
+    Length {
+        what: &'static str,
+        len: usize,
+        expected: String,
+    },
+    #[error("{what}: graph version {found}, this build speaks {GRAPH_VERSION}")]
+    Version { what: &'static str, found: u32 },
+    #[error("transitions: header does not match its {floats} floats ({header:?})")]
+    Header {
+        header: TransitionHeader,
+        floats: usize,
+    },
+}
+
+/// Reads little-endian fields in order.
+struct Reader<'a>(&'a [u8]);
+
+impl Reader<'_> {
+    fn take<const N: usize>(&mut self) -> [u8; N] {
+        let (head, rest) = self.0.split_at(N);
+        self.0 = rest;
+        head.try_into().expect("split_at gives N bytes")
+    }
+    fn u32(&mut self) -> u32 {
+        u32::from_le_bytes(self.take())
+    }
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.take())
+    }
+    fn f32(&mut self) -> f32 {
+        f32::from_le_bytes(self.take())
+    }
+}
+
+fn length(what: &'static str, len: usize, expected: impl ToString) -> WireError {
+    WireError::Length {
+        what,
+        len,
+        expected: expected.to_string(),
+    }
+}
+
+const TRANSITION_HEADER: usize = 16;
+
+/// A transition batch: its header, then its floats.
+pub fn encode_transitions(h: &TransitionHeader, data: &[f32], out: &mut Vec<u8>) {
+    out.clear();
+    out.reserve(TRANSITION_HEADER + 4 * data.len());
+    for x in [h.version, h.actor, h.count, h.obs_dim] {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    for x in data {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// The header and floats of a batch (into `data`, reused), checked as the
+/// learner checks a local batch ([`TransitionHeader::valid`]).
+pub fn decode_transitions(
+    bytes: &[u8],
+    data: &mut Vec<f32>,
+) -> Result<TransitionHeader, WireError> {
+    if bytes.len() < TRANSITION_HEADER || !(bytes.len() - TRANSITION_HEADER).is_multiple_of(4) {
+        return Err(length("transitions", bytes.len(), "16 + 4 per float"));
+    }
+    let mut r = Reader(bytes);
+    let h = TransitionHeader {
+        version: r.u32(),
+        actor: r.u32(),
+        count: r.u32(),
+        obs_dim: r.u32(),
+    };
+    if h.version != GRAPH_VERSION {
+        return Err(WireError::Version {
+            what: "transitions",
+            found: h.version,
+        });
+    }
+    let floats = r.0.len() / 4;
+    if !h.valid(floats) {
+        return Err(WireError::Header { header: h, floats });
+    }
+    data.clear();
+    data.extend(
+        r.0.chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("chunks of 4"))),
+    );
+    Ok(h)
+}
+
+const WEIGHTS_HEADER: usize = 20;
+
+/// A weights publication: its header, then the blob.
+pub fn encode_weights(h: &WeightsHeader, blob: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(WEIGHTS_HEADER + blob.len());
+    out.extend_from_slice(&h.version.to_le_bytes());
+    out.extend_from_slice(&h.weights_version.to_le_bytes());
+    out.extend_from_slice(&h.updates.to_le_bytes());
+    out.extend_from_slice(blob);
+    out
+}
+
+/// The header of a weights publication and its blob.
+pub fn decode_weights(bytes: &[u8]) -> Result<(WeightsHeader, &[u8]), WireError> {
+    if bytes.len() <= WEIGHTS_HEADER || bytes.len() - WEIGHTS_HEADER > MAX_WEIGHTS {
+        return Err(length(
+            "weights",
+            bytes.len(),
+            format!("20 + 1..={MAX_WEIGHTS}"),
+        ));
+    }
+    let mut r = Reader(bytes);
+    let h = WeightsHeader {
+        version: r.u32(),
+        weights_version: r.u64(),
+        updates: r.u64(),
+    };
+    if h.version != GRAPH_VERSION {
+        return Err(WireError::Version {
+            what: "weights",
+            found: h.version,
+        });
+    }
+    Ok((h, r.0))
+}
+
+const EPISODE: usize = 40;
+
+pub fn encode_episode(e: &EpisodeReport) -> Vec<u8> {
+    let mut out = Vec::with_capacity(EPISODE);
+    out.extend_from_slice(&e.version.to_le_bytes());
+    out.extend_from_slice(&e.actor.to_le_bytes());
+    out.extend_from_slice(&e.episode.to_le_bytes());
+    out.extend_from_slice(&e.outcome.to_le_bytes());
+    out.extend_from_slice(&e.steps.to_le_bytes());
+    out.extend_from_slice(&e.return_.to_le_bytes());
+    out.extend_from_slice(&e.epsilon.to_le_bytes());
+    out.extend_from_slice(&e.weights_version.to_le_bytes());
+    out
+}
+
+pub fn decode_episode(bytes: &[u8]) -> Result<EpisodeReport, WireError> {
+    if bytes.len() != EPISODE {
+        return Err(length("episode", bytes.len(), EPISODE));
+    }
+    let mut r = Reader(bytes);
+    let e = EpisodeReport {
+        version: r.u32(),
+        actor: r.u32(),
+        episode: r.u64(),
+        outcome: r.u32(),
+        steps: r.u32(),
+        return_: r.f32(),
+        epsilon: r.f32(),
+        weights_version: r.u64(),
+    };
+    if e.version != GRAPH_VERSION {
+        return Err(WireError::Version {
+            what: "episode",
+            found: e.version,
+        });
+    }
+    Ok(e)
+}
+
+/// What a remote host says of itself about once a second.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct HostReport {
+    pub version: u32,
+    /// Its actors (slots).
+    pub actors: u32,
+    /// Transitions it sent, and those it dropped because no learner was
+    /// reachable, since it started.
+    pub sent: u64,
+    pub dropped: u64,
+    /// The newest weights version it holds.
+    pub weights_version: u64,
+}
+
+const REPORT: usize = 32;
+
+pub fn encode_report(r: &HostReport) -> Vec<u8> {
+    let mut out = Vec::with_capacity(REPORT);
+    out.extend_from_slice(&r.version.to_le_bytes());
+    out.extend_from_slice(&r.actors.to_le_bytes());
+    out.extend_from_slice(&r.sent.to_le_bytes());
+    out.extend_from_slice(&r.dropped.to_le_bytes());
+    out.extend_from_slice(&r.weights_version.to_le_bytes());
+    out
+}
+
+pub fn decode_report(bytes: &[u8]) -> Result<HostReport, WireError> {
+    if bytes.len() != REPORT {
+        return Err(length("report", bytes.len(), REPORT));
+    }
+    let mut r = Reader(bytes);
+    let rep = HostReport {
+        version: r.u32(),
+        actors: r.u32(),
+        sent: r.u64(),
+        dropped: r.u64(),
+        weights_version: r.u64(),
+    };
+    if rep.version != GRAPH_VERSION {
+        return Err(WireError::Version {
+            what: "report",
+            found: rep.version,
+        });
+    }
+    Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(count: u32, obs_dim: u32) -> (TransitionHeader, Vec<f32>) {
+        let h = TransitionHeader {
+            version: GRAPH_VERSION,
+            actor: 3,
+            count,
+            obs_dim,
+        };
+        let data = (0..count as usize * h.stride())
+            .map(|i| i as f32 * 0.25 - 7.0)
+            .collect();
+        (h, data)
+    }
+
+    #[test]
+    fn a_batch_travels_bit_for_bit() {
+        let (h, data) = batch(5, 28);
+        let mut bytes = Vec::new();
+        encode_transitions(&h, &data, &mut bytes);
+        assert_eq!(bytes.len(), 16 + 4 * data.len());
+        let mut back = vec![1.0; 3];
+        assert_eq!(decode_transitions(&bytes, &mut back), Ok(h));
+        assert_eq!(back, data);
+    }
+
+    #[test]
+    fn a_damaged_batch_is_refused_with_its_reason() {
+        let (h, data) = batch(2, 8);
+        let mut bytes = Vec::new();
+        encode_transitions(&h, &data, &mut bytes);
+        let mut out = Vec::new();
+        // A float short.
+        let e = decode_transitions(&bytes[..bytes.len() - 4], &mut out).unwrap_err();
+        assert!(
+            matches!(e, WireError::Header { floats, .. } if floats == data.len() - 1),
+            "{e}"
+        );
+        // Not whole floats, or not even a header.
+        assert!(matches!(
+            decode_transitions(&bytes[..bytes.len() - 1], &mut out),
+            Err(WireError::Length { .. })
+        ));
+        assert!(matches!(
+            decode_transitions(&bytes[..10], &mut out),
+            Err(WireError::Length { .. })
+        ));
+        // A count the payload does not hold.
+        let mut lying = bytes.clone();
+        lying[8..12].copy_from_slice(&3u32.to_le_bytes());
+        assert!(decode_transitions(&lying, &mut out).is_err());
+        // Another graph version.
+        let mut old = bytes.clone();
+        old[0..4].copy_from_slice(&(GRAPH_VERSION - 1).to_le_bytes());
+        let e = decode_transitions(&old, &mut out).unwrap_err();
+        assert!(e.to_string().contains("graph version"), "{e}");
+    }
+
+    #[test]
+    fn weights_episodes_and_reports_round_trip() {
+        let h = WeightsHeader {
+            version: GRAPH_VERSION,
+            weights_version: 41,
+            updates: 4100,
+        };
+        let blob: Vec<u8> = (0..1000).map(|i| (i * 7) as u8).collect();
+        let bytes = encode_weights(&h, &blob);
+        let (back, b) = decode_weights(&bytes).unwrap();
+        assert_eq!((back, b), (h, &blob[..]));
+        assert!(decode_weights(&bytes[..WEIGHTS_HEADER]).is_err());
+
+        let e = EpisodeReport {
+            version: GRAPH_VERSION,
+            actor: common::graph::remote_actor(2, 5),
+            episode: 17,
+            outcome: 1,
+            steps: 300,
+            return_: -3.5,
+            epsilon: 0.25,
+            weights_version: 40,
+        };
+        assert_eq!(decode_episode(&encode_episode(&e)), Ok(e));
+        assert!(decode_episode(&encode_episode(&e)[1..]).is_err());
+
+        let r = HostReport {
+            version: GRAPH_VERSION,
+            actors: 3,
+            sent: 1 << 40,
+            dropped: 12,
+            weights_version: 9,
+        };
+        assert_eq!(decode_report(&encode_report(&r)), Ok(r));
+    }
+}

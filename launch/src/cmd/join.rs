@@ -1,0 +1,259 @@
+//! `launch join ENDPOINT --run NAME --actors M`: adds this host's cores
+//! to a training that runs elsewhere (`launch train --actors N --listen
+//! ENDPOINT` there). It starts `bridge-proc join`, which reaches the
+//! learner over zenoh and fetches the run's settings, then a local
+//! `sim-proc` with M slots and M exploring actors. Observations and
+//! commands stay in this host's shared memory; the bridge sends the
+//! transitions and brings the weights. Runs until Ctrl-C; a dead actor or
+//! bridge is started again.
+//!
+//! ```text
+//! launch join tcp/10.0.0.5:7447 --run td3 --actors 4 --credentials join.toml
+//! ```
+
+use super::graph::{GraphRun, MAX_RESTARTS, Proc, actor_args, fresh_log, set_arg, spawn, stop};
+use anyhow::Context;
+use learner_proc::train::TrainConfig;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The learner's zenoh endpoint, e.g. tcp/10.0.0.5:7447.
+    pub endpoint: String,
+    /// The run to join.
+    #[arg(long)]
+    pub run: String,
+    /// Actors to run here.
+    #[arg(long, default_value_t = 1)]
+    pub actors: usize,
+    /// This host's name in the run (default: the machine's host name).
+    #[arg(long)]
+    pub host: Option<String>,
+    /// The run's join.toml (written by launch train --listen into its run
+    /// folder). Default: runs/NAME/join.toml.
+    #[arg(long)]
+    pub credentials: Option<PathBuf>,
+    /// Where this host's side of the run lives: runs/NAME-HOST/.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Seconds to keep trying to reach the learner.
+    #[arg(long, default_value_t = 60)]
+    pub patience: u64,
+}
+
+/// The machine's host name, made fit for a run name.
+fn host_name() -> String {
+    let raw = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
+    let name: String = raw
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .take(common::graph::MAX_HOST_NAME)
+        .collect();
+    if name.is_empty() { "host".into() } else { name }
+}
+
+/// A number of the host name's, so that this host's episodes and
+/// exploration differ from every other host's (FNV-1a).
+fn salt(host: &str) -> u64 {
+    host.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    common::graph::check_run_name(&args.run)?;
+    anyhow::ensure!(
+        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
+        "--actors {}: must lie in 1..={}",
+        args.actors,
+        common::graph::MAX_ACTORS
+    );
+    let host = args.host.clone().unwrap_or_else(host_name);
+    bridge_check_host(&host)?;
+    let local = format!("{}-{host}", args.run);
+    common::graph::check_run_name(&local)
+        .with_context(|| format!("this host's run name `{local}` (run and host together)"))?;
+    let credentials = args
+        .credentials
+        .clone()
+        .unwrap_or_else(|| args.runs.join(&args.run).join("join.toml"));
+    anyhow::ensure!(
+        credentials.exists(),
+        "{}: no credentials (copy join.toml from the learner's run folder, or pass --credentials)",
+        credentials.display()
+    );
+    let dir = args.runs.join(&local);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    // The bridge writes the run's settings afresh.
+    for f in ["graph.toml", "train.toml", "scenario.toml"] {
+        let _ = std::fs::remove_file(dir.join(f));
+    }
+    let s = |x: &str| x.to_string();
+    let mut children = vec![Proc::start(
+        s("bridge"),
+        "bridge-proc",
+        vec![
+            s("join"),
+            s("--run"),
+            args.run.clone(),
+            s("--local"),
+            local.clone(),
+            s("--host"),
+            host.clone(),
+            s("--connect"),
+            args.endpoint.clone(),
+            s("--credentials"),
+            credentials.display().to_string(),
+            s("--dir"),
+            dir.display().to_string(),
+            s("--actors"),
+            args.actors.to_string(),
+            s("--patience"),
+            args.patience.to_string(),
+        ],
+        fresh_log(&dir, "bridge.log"),
+        &[],
+    )?];
+    let result = (|| -> anyhow::Result<()> {
+        // The bridge has the settings once it reached the learner.
+        let scenario = dir.join("scenario.toml");
+        let deadline = Instant::now() + Duration::from_secs(args.patience + 30);
+        while !scenario.exists() {
+            if let Some(status) = children[0].child.try_wait()? {
+                let log = std::fs::read_to_string(&children[0].log).unwrap_or_default();
+                anyhow::bail!(
+                    "bridge-proc stopped ({status}) before it reached the learner:\n{}",
+                    log.trim_end()
+                );
+            }
+            anyhow::ensure!(
+                Instant::now() < deadline,
+                "no settings from the learner at {} (see {})",
+                args.endpoint,
+                children[0].log.display()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let mut train: TrainConfig = common::config::read_toml(&dir.join("train.toml"))?;
+        let graph: toml::Table = common::config::read_toml(&dir.join("graph.toml"))?;
+        let epsilon = match graph.get("epsilon").and_then(|v| v.as_str()) {
+            Some("apex") => planner_proc::actor_loop::EpsilonSchedule::Apex,
+            _ => planner_proc::actor_loop::EpsilonSchedule::Paper,
+        };
+        // Episodes and exploration of this host's own.
+        let salt = salt(&host);
+        let mut sc = common::config::ScenarioConfig::from_file(&scenario)?;
+        sc.seeds.train = sc.seeds.train.wrapping_add(salt);
+        super::write_atomic(&scenario, sc.to_toml().as_bytes())?;
+        train.seed ^= salt;
+        // The learner's host paces its own actors; these explore freely.
+        train.transitions_per_update = None;
+        let scenario_arg = scenario.display().to_string();
+        children.push(Proc::start(
+            s("sim-proc"),
+            "sim-proc",
+            vec![
+                s("--run"),
+                local.clone(),
+                s("--scenario"),
+                scenario_arg.clone(),
+                s("--slots"),
+                args.actors.to_string(),
+            ],
+            fresh_log(&dir, "sim.log"),
+            &[],
+        )?);
+        let planner_config = dir.join("planner.toml");
+        let pcfg = common::planner_config::PlannerConfig {
+            path: train.path.clone(),
+            ..Default::default()
+        };
+        super::write_atomic(&planner_config, toml::to_string(&pcfg)?.as_bytes())?;
+        let g = GraphRun {
+            run: &local,
+            dir: &dir,
+            scenario: &scenario_arg,
+            actors: args.actors,
+            train,
+            config: None,
+            episodes: u64::MAX,
+            checkpoint_secs: 0,
+            epsilon,
+            window: 100,
+            duration: None,
+            quiet: true,
+            record_every: None,
+            log: Vec::new(),
+            pin: false,
+            listen: None,
+        };
+        for i in 0..args.actors {
+            let mut actor = Proc::start(
+                format!("actor {i}"),
+                "planner-proc",
+                actor_args(&g, i, &planner_config, 0),
+                fresh_log(&dir, &format!("actor{i}.log")),
+                &[],
+            )?;
+            actor.actor = Some(i);
+            children.push(actor);
+        }
+        eprintln!(
+            "host {host} joined run {} at {} with {} actor(s); logs in {} (Ctrl-C leaves)",
+            args.run,
+            args.endpoint,
+            args.actors,
+            dir.display()
+        );
+        supervise(&local, &mut children)
+    })();
+    stop(&mut children);
+    result
+}
+
+fn bridge_check_host(host: &str) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !host.is_empty()
+            && host.len() <= common::graph::MAX_HOST_NAME
+            && host
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'),
+        "--host {host:?}: use 1-{} letters, digits, '-' or '_'",
+        common::graph::MAX_HOST_NAME
+    );
+    Ok(())
+}
+
+/// Until Ctrl-C: a child that died is started again (an actor goes on
+/// from its first episode's schedule: its count is not kept here).
+fn supervise(local: &str, children: &mut [Proc]) -> anyhow::Result<()> {
+    let graph = common::graph::Graph::new(local, "launch")?;
+    while graph.wait(Duration::from_millis(100)) {
+        for p in children.iter_mut() {
+            let Some(status) = p.child.try_wait()? else {
+                continue;
+            };
+            if p.bin == "sim-proc" || p.restarts >= MAX_RESTARTS {
+                anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
+            }
+            p.restarts += 1;
+            if p.actor.is_some() {
+                set_arg(&mut p.args, "--first-episode", "0".into());
+            }
+            eprintln!(
+                "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
+                p.name, p.restarts
+            );
+            p.child = spawn(p.bin, &p.args, &p.log, &[])?;
+        }
+    }
+    Ok(())
+}

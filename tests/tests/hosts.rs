@@ -1,0 +1,202 @@
+//! The graph across hosts: `launch train --actors N --listen ENDPOINT`
+//! and `launch join ENDPOINT`. The two "hosts" here are two graphs on
+//! one machine under different run names (`RUN` and `RUN-h1`), so their
+//! iceoryx2 services never meet: only zenoh over 127.0.0.1 joins them.
+
+use e2e_tests::{Spawned, left_running, read, scratch, signal, wait_for, wait_for_status};
+use std::path::Path;
+
+/// A TCP port that was free a moment ago.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The `launch status` line of remote host `host`.
+fn host_line<'a>(out: &'a str, host: &str) -> Option<&'a str> {
+    out.lines()
+        .find(|l| l.trim_start().starts_with(&format!("host {host} ")))
+}
+
+/// A figure in a status line: the number before `unit` (e.g. " transitions").
+fn figure(line: &str, unit: &str) -> Option<u64> {
+    let end = line.find(unit)?;
+    let start = line[..end].rfind(' ').map_or(0, |i| i + 1);
+    line[start..end].parse().ok()
+}
+
+/// The number after `prefix` (e.g. "weights v").
+fn after(line: &str, prefix: &str) -> Option<u64> {
+    let at = line.find(prefix)? + prefix.len();
+    line[at..]
+        .split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+fn join(endpoint: &str, run: &str, runs: &Path) -> Spawned {
+    Spawned::start(
+        "launch",
+        &[
+            "join",
+            endpoint,
+            "--run",
+            run,
+            "--actors",
+            "1",
+            "--host",
+            "h1",
+            "--runs",
+            runs.to_str().unwrap(),
+        ],
+    )
+}
+
+/// A remote host feeds the learner and gets its weights; it dies, and
+/// the learner's host goes on and shows it gone; it comes back and gets
+/// the latest weights at once; the network drops, and its actors go on
+/// while it counts what it could not deliver, then delivers again.
+#[test]
+fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
+    let dir = scratch("hosts");
+    let run = format!("e2e-hosts-{}", std::process::id());
+    let runs = dir.join("runs");
+    let cfg = dir.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
+    )
+    .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let graph = Spawned::start(
+        "launch",
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--episodes",
+            "100000000",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--runs",
+            runs.to_str().unwrap(),
+            "--run",
+            &run,
+            "--listen",
+            &endpoint,
+        ],
+    );
+    let d = runs.join(&run);
+    wait_for(
+        "the run's credentials",
+        || d.join("join.toml").is_file().then_some(()),
+        || graph.stderr(),
+    );
+    let remote = format!("{run}-h1");
+    let rd = runs.join(&remote);
+
+    // 1. It joins: its actor's transitions and episodes reach the
+    //    learner's host, and the learner's weights reach it.
+    let host = join(&endpoint, &run, &runs);
+    let out = wait_for_status(&run, "host h1 feeding, with weights and episodes", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            l.contains(": up, 1 actor(s)")
+                && figure(l, " transitions").is_some_and(|n| n > 0)
+                && figure(l, " episodes").is_some_and(|n| n > 0)
+                && after(l, "weights v").is_some_and(|v| v > 0)
+        })
+    });
+    assert!(out.contains("bridge"), "{out}");
+    // The remote actor's episodes are in the launcher's count (and
+    // log.csv, which has a row for each episode it counts).
+    wait_for(
+        "the remote actor's episodes in the launcher's progress",
+        || {
+            let err = graph.stderr();
+            let line = err.lines().rev().find(|l| l.starts_with("episodes "))?;
+            (after(line, "(remote ")? > 0).then_some(())
+        },
+        || graph.stderr(),
+    );
+
+    // 2. Every process of the remote host is killed: the learner's host
+    //    goes on, and shows it gone.
+    host.signal("-STOP");
+    signal("-KILL", &remote);
+    host.signal("-KILL");
+    drop(host);
+    let gone = wait_for_status(&run, "host h1 shown gone", |out| {
+        host_line(out, "h1").is_some_and(|l| l.contains(": gone"))
+    });
+    let version_gone = after(&gone, "weights v").expect("the learner's weights version");
+    wait_for_status(&run, "the learner going on without host h1", |out| {
+        after(out, "weights v").is_some_and(|v| v > version_gone + 2)
+            && out
+                .lines()
+                .any(|l| l.starts_with("  transitions/s per actor: actor0 "))
+    });
+    assert!(
+        left_running(&remote).is_empty(),
+        "{}",
+        left_running(&remote)
+    );
+
+    // 3. It comes back and gets the latest weights at once: the first it
+    //    holds is at least the learner's version when it came.
+    let before = after(&wait_for_status(&run, "status", |_| true), "weights v").unwrap();
+    let _ = std::fs::remove_file(rd.join("bridge.log"));
+    let host = join(&endpoint, &run, &runs);
+    let first = wait_for(
+        "host h1's first weights after it came back",
+        || after(&read(&rd.join("bridge.log")), "first weights v"),
+        || read(&rd.join("bridge.log")),
+    );
+    assert!(first >= before, "v{first} when the learner had v{before}");
+    let up = wait_for_status(&run, "host h1 up again", |out| {
+        host_line(out, "h1").is_some_and(|l| l.contains(": up, 1 actor(s)"))
+    });
+    let sent_before = figure(host_line(&up, "h1").unwrap(), " transitions").unwrap();
+
+    // 4. The network drops (the learner's end stops answering): the
+    //    remote actor goes on, its bridge drops and counts what it cannot
+    //    deliver, and delivers again when the network is back.
+    let serve = format!("bridge-proc serve --run {run} ");
+    signal("-STOP", &serve);
+    wait_for(
+        "host h1 seeing no learner",
+        || {
+            read(&rd.join("bridge.log"))
+                .contains("(no learner reachable)")
+                .then_some(())
+        },
+        || read(&rd.join("bridge.log")),
+    );
+    signal("-CONT", &serve);
+    wait_for_status(
+        &run,
+        "host h1 delivering again, with its drops counted",
+        |out| {
+            host_line(out, "h1").is_some_and(|l| {
+                l.contains(": up")
+                    && figure(l, " dropped there").is_some_and(|n| n > 0)
+                    && figure(l, " transitions").is_some_and(|n| n > sent_before)
+            })
+        },
+    );
+    host.signal("-INT");
+    let (status, _, err) = host.finish();
+    assert!(status.success(), "{err}");
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+    assert!(
+        left_running(&remote).is_empty(),
+        "{}",
+        left_running(&remote)
+    );
+}
