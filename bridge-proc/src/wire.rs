@@ -99,7 +99,7 @@ pub fn decode_transitions(
     Ok(h)
 }
 
-const WEIGHTS_HEADER: usize = 20;
+const WEIGHTS_HEADER: usize = 28;
 
 /// A weights publication: its header, then the blob.
 pub fn encode_weights(h: &WeightsHeader, blob: &[u8]) -> Vec<u8> {
@@ -107,6 +107,7 @@ pub fn encode_weights(h: &WeightsHeader, blob: &[u8]) -> Vec<u8> {
     out.extend_from_slice(&h.version.to_le_bytes());
     out.extend_from_slice(&h.weights_version.to_le_bytes());
     out.extend_from_slice(&h.updates.to_le_bytes());
+    out.extend_from_slice(&h.published_ns.to_le_bytes());
     out.extend_from_slice(blob);
     out
 }
@@ -117,7 +118,7 @@ pub fn decode_weights(bytes: &[u8]) -> Result<(WeightsHeader, &[u8]), WireError>
         return Err(length(
             "weights",
             bytes.len(),
-            format!("20 + 1..={MAX_WEIGHTS}"),
+            format!("{WEIGHTS_HEADER} + 1..={MAX_WEIGHTS}"),
         ));
     }
     let mut r = Reader(bytes);
@@ -125,6 +126,7 @@ pub fn decode_weights(bytes: &[u8]) -> Result<(WeightsHeader, &[u8]), WireError>
         version: r.u32(),
         weights_version: r.u64(),
         updates: r.u64(),
+        published_ns: r.u64(),
     };
     if h.version != GRAPH_VERSION {
         return Err(WireError::Version {
@@ -287,6 +289,7 @@ mod tests {
             version: GRAPH_VERSION,
             weights_version: 41,
             updates: 4100,
+            published_ns: 1_797_000_000_123_456_789,
         };
         let blob: Vec<u8> = (0..1000).map(|i| (i * 7) as u8).collect();
         let bytes = encode_weights(&h, &blob);

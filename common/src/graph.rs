@@ -302,6 +302,17 @@ pub struct WeightsHeader {
     pub weights_version: u64,
     /// Learner updates behind these weights.
     pub updates: u64,
+    /// When the learner published them: nanoseconds since the Unix epoch
+    /// on its clock ([`unix_ns`]). An actor on the same clock measures the
+    /// delay to its arrival.
+    pub published_ns: u64,
+}
+
+/// Now, in nanoseconds since the Unix epoch (0 before it).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// An actor's finished episode.

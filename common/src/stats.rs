@@ -11,6 +11,13 @@
 //! assert!(mcnemar_exact(5, 6) > 0.99);
 //! ```
 
+/// The `q`-quantile of `sorted` (ascending) by the nearest-rank method:
+/// the ceil(q n)-th smallest value. None when it is empty.
+pub fn nearest_rank<T: Copy>(sorted: &[T], q: f64) -> Option<T> {
+    let n = sorted.len();
+    (n > 0).then(|| sorted[((n as f64 * q).ceil() as usize).clamp(1, n) - 1])
+}
+
 /// The 97.5% quantile of the standard normal distribution.
 pub const Z95: f64 = 1.959_963_984_540_054;
 
@@ -54,6 +61,16 @@ pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_rank_picks_the_ceiling_rank() {
+        let v: Vec<u32> = (1..=200).collect();
+        assert_eq!(nearest_rank(&v, 0.5), Some(100));
+        assert_eq!(nearest_rank(&v, 0.99), Some(198));
+        assert_eq!(nearest_rank(&v, 0.0), Some(1));
+        assert_eq!(nearest_rank(&v[..1], 0.99), Some(1));
+        assert_eq!(nearest_rank::<u32>(&[], 0.5), None);
+    }
 
     #[test]
     fn wilson_matches_published_values() {

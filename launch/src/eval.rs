@@ -447,11 +447,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         .flat_map(|r| r.plan_ms.iter().copied())
         .collect();
     times.sort_by(f32::total_cmp);
-    let p99 = if times.is_empty() {
-        f32::NAN
-    } else {
-        times[((times.len() as f64 * 0.99).ceil() as usize).clamp(1, times.len()) - 1]
-    };
+    let p99 = common::stats::nearest_rank(&times, 0.99).unwrap_or(f32::NAN);
     let collided = || {
         results
             .iter()

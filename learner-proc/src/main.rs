@@ -204,6 +204,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             version: GRAPH_VERSION,
             weights_version: version,
             updates,
+            published_ns: common::graph::unix_ns(),
         };
         sample
             .write_from_slice(bytes)

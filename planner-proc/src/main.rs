@@ -238,6 +238,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         results: results_sub,
     };
     let mut waiting: Option<Observation> = None;
+    // From each publication to its arrival here, ns, after the first
+    // (same clock as the learner's on one machine; across machines, as
+    // good as their sync).
+    let mut delays = Vec::new();
     let arrived =
         || obs_sub.has_samples().unwrap_or(true) || weights_sub.has_samples().unwrap_or(true);
     while waiter.wait_for(arrived, TICK)? {
@@ -247,6 +251,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         while let Some(sample) = weights_sub.receive().map_err(ipc("weights"))? {
             let h = *sample.user_header();
             if h.version == GRAPH_VERSION {
+                // Not the first: that one may be an old publication kept
+                // for newcomers (history), not one in flight.
+                if h.weights_version > actor.weights_version()
+                    && actor.weights_version() > 0
+                    && h.published_ns > 0
+                {
+                    delays.push(common::graph::unix_ns().saturating_sub(h.published_ns));
+                }
                 actor.on_weights(h.weights_version, sample.payload());
                 actor.on_learner_updates(h.updates);
             }
@@ -297,6 +309,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         actor.weights_version(),
         actor.dropped()
     );
+    delays.sort_unstable();
+    let q = |q| common::stats::nearest_rank(&delays, q).map_or(f64::NAN, |d| d as f64 / 1e6);
+    if !delays.is_empty() {
+        eprintln!(
+            "planner-proc: weights delay ms median {:.3} p99 {:.3} over {} publications",
+            q(0.5),
+            q(0.99),
+            delays.len()
+        );
+    }
     Ok(())
 }
 

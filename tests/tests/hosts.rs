@@ -200,3 +200,44 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
         left_running(&remote)
     );
 }
+
+/// `launch hosts-bench` prints both runs' figures and their ratio, and
+/// leaves nothing running.
+#[test]
+fn the_hosts_benchmark_prints_its_figures() {
+    let o = e2e_tests::launch(&["hosts-bench", "--seconds", "4"]);
+    let out = e2e_tests::text(&o.stdout);
+    assert!(o.status.success(), "{out}{}", e2e_tests::text(&o.stderr));
+    let figure = |prefix: &str, key: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
+        line.split(&format!("{key}="))
+            .nth(1)
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in {line}"))
+    };
+    let (local, bridged) = (
+        figure("local ", "transitions_per_s"),
+        figure("bridge ", "transitions_per_s"),
+    );
+    assert!(local > 0.0 && bridged > 0.0, "{out}");
+    for run in ["local ", "bridge "] {
+        let (median, p99) = (figure(run, "median"), figure(run, "p99"));
+        assert!(0.0 < median && median <= p99, "{out}");
+        assert!(figure(run, "publications") > 0.0, "{out}");
+    }
+    let ratio = figure("bridge_of_local", "bridge_of_local");
+    assert!(
+        (ratio - bridged / local).abs() <= 0.006 + 0.01 * ratio,
+        "{out}"
+    );
+    let ps = std::process::Command::new("pgrep")
+        .args(["-fa", "--", "--run hostsbench"])
+        .output()
+        .unwrap();
+    let left = e2e_tests::text(&ps.stdout);
+    assert!(left.trim().is_empty(), "left running: {left}");
+}

@@ -276,9 +276,11 @@ fn interrupt(child: &Child) {
 }
 
 pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
+    // With --listen the learner's host may run no actors of its own.
+    let least = if g.listen.is_some() { 0 } else { 1 };
     anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&g.actors),
-        "--actors {}: must lie in 1..={}",
+        (least..=common::graph::MAX_ACTORS).contains(&g.actors),
+        "--actors {}: must lie in {least}..={}",
         g.actors,
         common::graph::MAX_ACTORS
     );
@@ -305,20 +307,22 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Outcome> {
         let log = |name: &str| fresh_log(g.dir, name);
-        children.push(Proc::start(
-            s("sim-proc"),
-            "sim-proc",
-            vec![
-                s("--run"),
-                run.clone(),
-                s("--scenario"),
-                s(g.scenario),
-                s("--slots"),
-                (g.actors + common::graph::SPARE_SLOTS).to_string(),
-            ],
-            log("sim.log"),
-            &place.rest,
-        )?);
+        if g.actors > 0 {
+            children.push(Proc::start(
+                s("sim-proc"),
+                "sim-proc",
+                vec![
+                    s("--run"),
+                    run.clone(),
+                    s("--scenario"),
+                    s(g.scenario),
+                    s("--slots"),
+                    (g.actors + common::graph::SPARE_SLOTS).to_string(),
+                ],
+                log("sim.log"),
+                &place.rest,
+            )?);
+        }
         let mut learner = vec![
             s("--run"),
             run.clone(),
@@ -642,10 +646,14 @@ fn watch(
     let started = Instant::now();
     let mut measuring: Option<Instant> = None;
     eprintln!(
-        "graph `{}`: sim-proc, learner-proc ({}), {} actor(s); logs in {}",
+        "graph `{}`: {}learner-proc ({}), {} actor(s){}; logs in {}",
         g.run,
+        if g.actors > 0 { "sim-proc, " } else { "" },
         g.train.algorithm.as_str(),
         g.actors,
+        g.listen
+            .as_ref()
+            .map_or(String::new(), |e| format!(", serving other hosts at {e}")),
         g.dir.display()
     );
     while graph.wait(Duration::from_millis(20)) {

@@ -55,7 +55,7 @@ pub struct Args {
     pub no_pin: bool,
 }
 
-fn median(mut v: Vec<f32>) -> f32 {
+pub(super) fn median(mut v: Vec<f32>) -> f32 {
     if v.is_empty() {
         return f32::NAN;
     }

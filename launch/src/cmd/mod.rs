@@ -2,6 +2,7 @@ pub mod attach;
 pub mod bench;
 pub mod graph;
 pub mod graph_bench;
+pub mod hosts_bench;
 pub mod ipc_bench;
 pub mod join;
 pub mod learner_bench;
