@@ -54,10 +54,10 @@ fn delays(dir: &Path) -> (f64, f64, u64) {
             let at = line.find(after)? + after.len();
             line[at..].split_whitespace().next()?.parse().ok()
         };
-        if let (Some(m), Some(p), Some(n)) = (num("median "), num("p99 "), num("over ")) {
-            if worst.0.is_nan() || p > worst.1 {
-                worst = (m, p, n as u64);
-            }
+        if let (Some(m), Some(p), Some(n)) = (num("median "), num("p99 "), num("over "))
+            && (worst.0.is_nan() || p > worst.1)
+        {
+            worst = (m, p, n as u64);
         }
     }
     worst
