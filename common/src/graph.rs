@@ -7,6 +7,7 @@
 //! td3dwa/<run>/slot/<i>/obs     Observation                  sim -> actor i   (history 1: a late actor gets the current one)
 //! td3dwa/<run>/slot/<i>/map     [WireObstacle] + MapHeader   sim -> actor i   (each episode's static map, before its first observation; history 1)
 //! td3dwa/<run>/slot/<i>/cmd     Command                      actor i -> sim
+//! td3dwa/<run>/slots            SlotRequest -> SlotGrant     request-response: an actor asks the sim for a slot
 //! td3dwa/<run>/transitions      [f32] + TransitionHeader     actors -> learner
 //! td3dwa/<run>/weights          [u8] + WeightsHeader         learner -> actors (history 1: the latest at once)
 //! td3dwa/<run>/episodes         EpisodeReport                actors -> launch
@@ -31,7 +32,8 @@
 //!
 //! ```text
 //! slot/<i>/obs       rung by sim        heard by actor i  (after each observation or map)
-//! slot/<i>/cmd       rung by actor i    heard by sim      (after each command; attached: an actor came)
+//! cmd                rung by actors     heard by sim      (after each command; attached: an actor came)
+//! slots              rung by requesters heard by sim      (after each slot request)
 //! transitions        rung by actors     heard by learner  (after each batch; attached: an actor came)
 //! weights            rung by learner    heard by actors   (after each publication)
 //! ```
@@ -49,18 +51,25 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventService;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+use iceoryx2::service::port_factory::request_response::PortFactory as ReqResp;
 use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
 use std::time::Duration;
 
 use crate::msg::{Command, MapHeader, Observation, WireObstacle};
 
+/// The `slots` request-response service.
+pub type SlotService = ReqResp<ipc::Service, SlotRequest, (), SlotGrant, ()>;
+
 /// A data service with a doorbell (see [`Graph::bell`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Topic {
     Obs(usize),
-    Cmd(usize),
+    /// Every slot's commands: the simulator hears one doorbell for all.
+    Cmd,
     Transitions,
     Weights,
+    /// Requests for a slot ([`Graph::request_slot`]).
+    Slots,
 }
 
 /// What a slot's episodes are for: `sim-proc --mode` and `planner-proc
@@ -90,12 +99,32 @@ pub const GRAPH_VERSION: u32 = 5;
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
 
-/// Slots a training graph's simulator serves beyond its actors, for
-/// actors attached later.
-pub const SPARE_SLOTS: usize = 2;
+/// Most slots of one simulator: one per actor. Those beyond its
+/// `--slots` it creates when an actor asks for one (`launch attach`) and
+/// frees when that actor leaves.
+pub const MAX_SLOTS: usize = MAX_ACTORS;
 
-/// Most slots of one simulator: the actors and the spare slots.
-pub const MAX_SLOTS: usize = MAX_ACTORS + SPARE_SLOTS;
+/// A request for a slot of a training simulator.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct SlotRequest {
+    pub version: u32,
+    /// The requester's process id, for the simulator's log.
+    pub pid: u32,
+}
+
+/// The simulator's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct SlotGrant {
+    pub version: u32,
+    /// 1: `slot` is the requester's; 0: refused (every slot up to the
+    /// simulator's `--max-slots` is taken, or it runs evaluation seeds).
+    pub granted: u32,
+    pub slot: u32,
+    /// The most slots it serves.
+    pub max_slots: u32,
+}
 
 /// Most transitions in one batch.
 pub const MAX_BATCH: usize = 64;
@@ -701,9 +730,10 @@ impl Graph {
     fn doorbell_of(&self, topic: Topic) -> Result<EventService<ipc::Service>, GraphError> {
         match topic {
             Topic::Obs(slot) => self.doorbell(&format!("slot/{slot}/obs"), 2, 4),
-            Topic::Cmd(slot) => self.doorbell(&format!("slot/{slot}/cmd"), 4, 2),
+            Topic::Cmd => self.doorbell("cmd", MAX_SLOTS + 4, 2),
             Topic::Transitions => self.doorbell("transitions", MAX_SLOTS + 1, 2),
             Topic::Weights => self.doorbell("weights", 2, MAX_ACTORS + 2),
+            Topic::Slots => self.doorbell("slots", MAX_SLOTS + 4, 2),
         }
     }
 
@@ -745,17 +775,54 @@ impl Graph {
             .is_ok()
     }
 
-    /// The first slot the simulator serves that no actor drives.
-    pub fn free_slot(&self) -> Result<Option<usize>, GraphError> {
-        for slot in 0..MAX_SLOTS {
-            if !self.slot_exists(slot) {
-                return Ok(None);
+    /// The simulator's slot requests.
+    pub fn slots(&self) -> Result<SlotService, GraphError> {
+        let name = self.name("slots")?;
+        self.node
+            .service_builder(&name)
+            .request_response::<SlotRequest, SlotGrant>()
+            .max_servers(1)
+            .max_clients(MAX_SLOTS + 4)
+            .max_active_requests_per_client(1)
+            .max_nodes(MAX_ACTORS + 8)
+            .open_or_create()
+            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+    }
+
+    /// Asks the run's simulator for a slot of its own and waits up to
+    /// `patience` for its grant (granted, or refused at its
+    /// `max_slots`).
+    pub fn request_slot(&self, patience: Duration) -> Result<SlotGrant, GraphError> {
+        let service = self.slots()?;
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(|e| err("slots client")(format!("{e:?}")))?;
+        let pending = client
+            .send_copy(SlotRequest {
+                version: GRAPH_VERSION,
+                pid: std::process::id(),
+            })
+            .map_err(|e| err("slot request")(format!("{e:?}")))?;
+        self.bell(Topic::Slots)?.ring();
+        let start = std::time::Instant::now();
+        loop {
+            if let Some(r) = pending
+                .receive()
+                .map_err(|e| err("slot grant")(format!("{e:?}")))?
+            {
+                return Ok(*r);
             }
-            if self.cmd(slot)?.dynamic_config().number_of_publishers() == 0 {
-                return Ok(Some(slot));
+            if start.elapsed() >= patience {
+                return Err(err("slot request")(format!(
+                    "no answer from the simulator within {} s",
+                    patience.as_secs()
+                )));
             }
+            // A one-off wait for the simulator's next wake, not a loop
+            // of the graph's.
+            std::thread::sleep(Duration::from_millis(5));
         }
-        Ok(None)
     }
 
     /// Sleeps up to `d`; false when the process was asked to stop (SIGINT

@@ -219,7 +219,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     // Created last: their arrival wakes the simulator and the learner,
     // which deliver the current observation and weights (history 1) to the
     // subscribers above and ring.
-    let cmd_bell = graph.bell(Topic::Cmd(args.slot))?;
+    let cmd_bell = graph.bell(Topic::Cmd)?;
     let transitions_bell = graph.bell(Topic::Transitions)?;
     eprintln!(
         "planner-proc: actor {} on slot {} of run {} ({}, {:?})",

@@ -1,5 +1,9 @@
 //! `sim-proc`: the simulator process. It serves `--slots` environment
-//! slots of one scenario over iceoryx2 (see `common::graph`): each slot
+//! slots of one scenario over iceoryx2 (see `common::graph`), and in
+//! training up to `--max-slots` in all: a slot beyond the first ones is
+//! created when an actor asks for one (`Graph::request_slot`) and freed
+//! when that actor leaves (its command publisher gone, or silent for 10
+//! s), so its number can be given again. Each slot
 //! writes its observation straight into a loaned shared-memory sample,
 //! rings the slot's doorbell, and steps when the command answering it
 //! arrives. Between commands it sleeps on the commands' doorbells. Stale,
@@ -9,13 +13,14 @@
 use anyhow::Context;
 use clap::Parser;
 use common::graph::{
-    Bell, EpisodeSummary, GRAPH_VERSION, Graph, Inbox, SlotMode, TICK, Topic, Waiter,
+    Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, TICK, Topic, Waiter,
 };
 use common::msg::{Command, MapHeader, Observation, WireObstacle};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_proc::env::Mode;
 use sim_proc::slot::{Slot, slot_config};
@@ -36,6 +41,10 @@ struct Args {
     /// Environment slots to serve (one per actor).
     #[arg(long, default_value_t = 1)]
     slots: usize,
+    /// train: the most slots in all, counting those created on request.
+    /// Default: --slots.
+    #[arg(long)]
+    max_slots: Option<usize>,
     /// train (training seeds) or eval (evaluation seeds, each run once).
     #[arg(long, value_enum, default_value_t = SlotMode::Train)]
     mode: SlotMode,
@@ -90,8 +99,9 @@ struct Ports {
     cmd: Subscriber<ipc::Service, Command, ()>,
     /// Rung after each observation (and map).
     obs_bell: Bell,
-    /// Kept so the services live as long as their ports.
-    _services: Services,
+    /// Kept so the services live as long as their ports (and to see
+    /// whether the slot's actor is still there).
+    services: Services,
 }
 
 /// Writes the slot's current observation into a loaned sample (zeroed
@@ -136,6 +146,54 @@ fn send_map(slot: &Slot, publisher: &MapPublisher) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A slot being served: the environment, its ports, and when its actor
+/// last commanded it.
+struct Served {
+    slot: Slot,
+    ports: Ports,
+    last: Option<Instant>,
+    /// Created on request: freed when its actor leaves.
+    requested: bool,
+    /// Its actor has sent a command.
+    driven: bool,
+}
+
+/// Opens slot `i`'s services and sends its first map and observation.
+fn open_slot(
+    graph: &Graph,
+    cfg: &common::config::ScenarioConfig,
+    i: usize,
+    mode: Mode,
+) -> anyhow::Result<(Slot, Ports)> {
+    let slot = Slot::new(slot_config(cfg, i), mode)?;
+    let obs = graph.obs(i)?;
+    let publisher = obs
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("slot {i} obs publisher: {e:?}"))?;
+    let cmd = graph.cmd(i)?;
+    let subscriber = cmd
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
+    let map = graph.map(i)?;
+    let map_publisher = map
+        .publisher_builder()
+        .initial_max_slice_len(cfg.obstacles.count.max(1))
+        .create()
+        .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
+    send_map(&slot, &map_publisher)?;
+    let ports = Ports {
+        obs: publisher,
+        map: map_publisher,
+        cmd: subscriber,
+        obs_bell: graph.bell(Topic::Obs(i))?,
+        services: (obs, map, cmd),
+    };
+    send_observation(&slot, &ports)?;
+    Ok((slot, ports))
+}
+
 fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&args.slots),
@@ -167,65 +225,108 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("results publisher: {e:?}"))?;
-    let mut slots = Vec::with_capacity(args.slots);
+    let max_slots = args.max_slots.unwrap_or(args.slots);
+    anyhow::ensure!(
+        (args.slots..=common::graph::MAX_SLOTS).contains(&max_slots),
+        "--max-slots {max_slots}: must lie in {}..={}",
+        args.slots,
+        common::graph::MAX_SLOTS
+    );
+    anyhow::ensure!(
+        max_slots == args.slots || args.mode == SlotMode::Train,
+        "--max-slots: only with --mode train"
+    );
+    // Indexed by slot number; a freed requested slot leaves a hole.
+    let mut slots: Vec<Option<Served>> = Vec::with_capacity(max_slots);
     for i in 0..args.slots {
         let mode = match &eval_seeds {
             None => Mode::Train,
             Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
         };
-        let slot = Slot::new(slot_config(&cfg, i), mode)?;
-        let obs = graph.obs(i)?;
-        let publisher = obs
-            .publisher_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} obs publisher: {e:?}"))?;
-        let cmd = graph.cmd(i)?;
-        let subscriber = cmd
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
-        let map = graph.map(i)?;
-        let map_publisher = map
-            .publisher_builder()
-            .initial_max_slice_len(cfg.obstacles.count.max(1))
-            .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
-        send_map(&slot, &map_publisher)?;
-        let ports = Ports {
-            obs: publisher,
-            map: map_publisher,
-            cmd: subscriber,
-            obs_bell: graph.bell(Topic::Obs(i))?,
-            _services: (obs, map, cmd),
-        };
-        send_observation(&slot, &ports)?;
-        slots.push((slot, ports, None::<Instant>));
+        let (slot, ports) = open_slot(&graph, &cfg, i, mode)?;
+        slots.push(Some(Served {
+            slot,
+            ports,
+            last: None,
+            requested: false,
+            driven: false,
+        }));
     }
-    // Each slot's actor rings its inbox after each command.
-    let inboxes: Vec<Inbox> = (0..args.slots)
-        .map(|i| graph.inbox(Topic::Cmd(i)))
-        .collect::<Result<_, _>>()?;
+    // Actors ring one doorbell after each command; requesters another.
+    let commands = graph.inbox(Topic::Cmd)?;
+    let requests = graph.inbox(Topic::Slots)?;
+    let slots_service = graph.slots()?;
+    let server = slots_service
+        .server_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("slots server: {e:?}"))?;
     let waiter = Waiter::new()?;
-    let _attached = inboxes
-        .iter()
-        .map(|inbox| waiter.attach(inbox))
-        .collect::<Result<Vec<_>, _>>()?;
+    let _attached = [waiter.attach(&commands)?, waiter.attach(&requests)?];
     eprintln!(
-        "sim-proc: run {} serving {} slot(s) of {}",
+        "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots})",
         args.run, args.slots, cfg.name
     );
     let (mut steps, mut dropped, mut episodes) = (0u64, 0u64, 0u64);
     let mut report = Instant::now();
-    // Sleeps until an actor's command (or its arrival) rings, or a tick
-    // passes for the checks below.
-    let commands_waiting = |slots: &[(Slot, Ports, Option<Instant>)]| {
+    // Sleeps until an actor's command (or its arrival) or a request
+    // rings, or a tick passes for the checks below.
+    let commands_waiting = |slots: &[Option<Served>]| {
         slots
             .iter()
-            .any(|(_, p, _)| p.cmd.has_samples().unwrap_or(true))
+            .flatten()
+            .any(|s| s.ports.cmd.has_samples().unwrap_or(true))
     };
     while waiter.wait_for(|| commands_waiting(&slots), TICK)? {
-        for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
-            let rang = inboxes[i].drain();
+        let rang = commands.drain();
+        requests.drain();
+        // A slot for each requester, while there is room: the lowest
+        // number free.
+        while let Some(request) = server
+            .receive()
+            .map_err(|e| anyhow::anyhow!("slot requests: {e:?}"))?
+        {
+            let free = (0..max_slots).find(|&i| slots.get(i).is_none_or(|s| s.is_none()));
+            let mut grant = SlotGrant {
+                version: GRAPH_VERSION,
+                granted: 0,
+                slot: 0,
+                max_slots: max_slots as u32,
+            };
+            if let (Some(i), true) = (free, request.version == GRAPH_VERSION) {
+                let (slot, ports) = open_slot(&graph, &cfg, i, Mode::Train)?;
+                if slots.len() <= i {
+                    slots.resize_with(i + 1, || None);
+                }
+                // Its actor has until SILENT to send its first command.
+                slots[i] = Some(Served {
+                    slot,
+                    ports,
+                    last: Some(Instant::now()),
+                    requested: true,
+                    driven: false,
+                });
+                grant.granted = 1;
+                grant.slot = i as u32;
+                eprintln!("sim-proc: slot {i} created for process {}", request.pid);
+            } else {
+                eprintln!(
+                    "sim-proc: a slot request from process {} refused: all {max_slots} taken",
+                    request.pid
+                );
+            }
+            let _ = request.send_copy(grant);
+        }
+        for (i, served) in slots.iter_mut().enumerate() {
+            let Some(Served {
+                slot,
+                ports,
+                last,
+                driven,
+                ..
+            }) = served
+            else {
+                continue;
+            };
             // Delivers the current map and observation (history 1) to an
             // actor that has just attached, and wakes it.
             let _ = ports.map.update_connections();
@@ -242,6 +343,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     Ok(applied) => {
                         steps += 1;
                         *last = Some(Instant::now());
+                        *driven = true;
                         if applied.ended {
                             episodes += 1;
                             if let Some(m) = slot.take_metrics() {
@@ -267,9 +369,29 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        // A slot whose actor died or went silent: logged, and its episode
-        // restarted for whoever attaches next.
-        for (i, (slot, ports, last)) in slots.iter_mut().enumerate() {
+        // A requested slot whose actor left (its command publisher is
+        // gone, or it went silent) is freed.
+        for (i, served) in slots.iter_mut().enumerate() {
+            let leave = served.as_ref().is_some_and(|s| {
+                s.requested
+                    && (s.last.is_some_and(|t| t.elapsed() >= SILENT)
+                        || (s.driven
+                            && s.ports.services.2.dynamic_config().number_of_publishers() == 0))
+            });
+            if leave {
+                *served = None;
+                eprintln!("sim-proc: slot {i}: its actor left; freed");
+            }
+        }
+        // A first slot whose actor died or went silent: logged, and its
+        // episode restarted for whoever attaches next.
+        for (i, served) in slots.iter_mut().enumerate() {
+            let Some(Served {
+                slot, ports, last, ..
+            }) = served
+            else {
+                continue;
+            };
             if last.is_some_and(|t| t.elapsed() >= SILENT) {
                 *last = None;
                 if eval_seeds.is_some() {

@@ -392,8 +392,13 @@ fn two_runs_side_by_side_do_not_see_each_other() {
     assert!(eb.contains("episodes 60/60"), "{eb}");
     let slots =
         |run: &str| std::fs::read_to_string(dir.join("runs").join(run).join("sim.log")).unwrap();
-    // One and two actors, each with the 2 spare slots.
-    assert!(slots(&a).contains("serving 3 slot(s)") && slots(&b).contains("serving 4 slot(s)"));
+    // One and two actors' slots, and room for more on request.
+    assert!(
+        slots(&a).contains("serving 1 slot(s)") && slots(&b).contains("serving 2 slot(s)"),
+        "{}{}",
+        slots(&a),
+        slots(&b)
+    );
     assert!(left_running(&a).is_empty() && left_running(&b).is_empty());
 }
 
@@ -611,4 +616,91 @@ fn a_paced_graph_keeps_the_ratio_and_finishes() {
     // its share, and the stop flushes them: 2 x 2 x 35 at most.
     let most = 200.0 + ratio * updates + 4.0 * 35.0;
     assert!(updates > 0.0 && transitions <= most, "{line}");
+}
+
+/// `launch attach --actors K` adds K actors to a running graph, more than
+/// any fixed reserve: the simulator creates a slot for each on request,
+/// up to the graph's `--max-actors`, and frees it when its actor leaves,
+/// so the next actor gets its number again.
+#[test]
+fn attached_actors_get_slots_on_request_and_free_them_on_leaving() {
+    let dir = scratch("graph-attach");
+    let run = format!("e2e-attach-{}", std::process::id());
+    let cfg = dir.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
+    )
+    .unwrap();
+    let runs = dir.join("runs");
+    let graph = Spawned::start(
+        "launch",
+        &[
+            "train",
+            "--actors",
+            "1",
+            "--max-actors",
+            "4",
+            "--episodes",
+            "100000000",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--runs",
+            runs.to_str().unwrap(),
+            "--run",
+            &run,
+        ],
+    );
+    let sim_log = runs.join(&run).join("sim.log");
+    wait_for_log(&sim_log, "serving 1 slot(s)", 1);
+    let attach = |k: &str| {
+        Spawned::start(
+            "launch",
+            &[
+                "attach",
+                "--run",
+                &run,
+                "--runs",
+                runs.to_str().unwrap(),
+                "--mode",
+                "train",
+                "--actors",
+                k,
+            ],
+        )
+    };
+    let three = attach("3");
+    for slot in 1..=3 {
+        three.wait_for_stderr(&format!("to slot {slot} of run"));
+    }
+    wait_for_status(&run, "four actors feeding the learner", |out| {
+        feeding(out, &["actor0", "actor1", "actor2", "actor3"])
+    });
+    // A fifth is refused: the graph serves at most four.
+    let o = launch(&["attach", "--run", &run, "--runs", runs.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("at most 4 actors"),
+        "{}",
+        text(&o.stderr)
+    );
+    // The three leave; their slots are freed, and a newcomer gets slot 1.
+    three.signal("-INT");
+    let (status, _, err) = three.finish();
+    assert!(status.success(), "{err}");
+    for slot in 1..=3 {
+        wait_for_log(&sim_log, &format!("slot {slot}: its actor left; freed"), 1);
+    }
+    let again = attach("1");
+    again.wait_for_stderr("to slot 1 of run");
+    wait_for_status(&run, "the newcomer feeding on slot 1", |out| {
+        feeding(out, &["actor0", "actor1"])
+    });
+    again.signal("-INT");
+    let (status, _, err) = again.finish();
+    assert!(status.success(), "{err}");
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
 }

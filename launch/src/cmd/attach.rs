@@ -1,19 +1,24 @@
-//! `launch attach`: adds an actor to a running graph, on the simulator's
-//! first slot that no actor drives (a training graph keeps spare ones).
-//! It runs in the foreground until Ctrl-C; an eval actor prints each
-//! episode it drives, so it can watch the policy improve.
+//! `launch attach`: adds actors to a running graph. Each asks the
+//! simulator for a slot of its own, which the simulator creates (up to
+//! the graph's `--max-actors`) and frees when the actor leaves. It runs
+//! in the foreground until Ctrl-C; an eval actor prints each episode it
+//! drives, so it can watch the policy improve.
 //!
 //! ```text
 //! launch attach --run td3                       # a greedy TD3-DWA actor on the latest weights
 //! launch attach --run td3 --planner dwa
 //! launch attach --run td3 --mode train          # one more exploring actor
+//! launch attach --run td3 --mode train --actors 8
 //! launch attach --run td3 --record-every 1      # ... recording each episode for launch view
 //! ```
 
 use anyhow::Context;
 use common::graph::SlotMode;
 use planner_proc::PlannerName;
+use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -30,14 +35,24 @@ pub struct Args {
     /// transitions.
     #[arg(long, value_enum, default_value_t = SlotMode::Eval)]
     pub mode: SlotMode,
-    /// Record every Nth episode of this actor into the run's
+    /// Record every Nth episode of each actor into the run's
     /// `recordings/` folder (`launch view runs/NAME` follows them).
     #[arg(long, value_name = "N")]
     pub record_every: Option<u64>,
+    /// Actors to add, each on a slot the simulator creates for it (up to
+    /// the graph's `--max-actors`).
+    #[arg(long, default_value_t = 1)]
+    pub actors: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     common::graph::check_run_name(&args.run)?;
+    anyhow::ensure!(
+        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
+        "--actors {}: must lie in 1..={}",
+        args.actors,
+        common::graph::MAX_ACTORS
+    );
     let meta = args.runs.join(&args.run).join("graph.toml");
     let text = std::fs::read_to_string(&meta).with_context(|| {
         format!(
@@ -60,17 +75,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "no simulator of run `{}` is running",
         args.run
     );
-    let slot = graph
-        .free_slot()?
-        .with_context(|| format!("every slot of run `{}` has an actor", args.run))?;
-    drop(graph);
     let exe = std::env::current_exe()?.with_file_name("planner-proc");
-    // An actor's index is its slot: unique within the graph.
-    let actor = slot;
-    eprintln!(
-        "attaching an actor ({}, {:?}) to slot {slot} of run {}",
-        args.planner, args.mode, args.run
-    );
     let mut record = Vec::new();
     if let Some(n) = args.record_every {
         let dir = args.runs.join(&args.run).join("recordings");
@@ -81,9 +86,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             n.to_string(),
         ];
     }
-    let status = std::process::Command::new(&exe)
-        .args(record)
-        .args([
+    // Each actor asks the simulator for a slot of its own; the simulator
+    // frees it when the actor leaves.
+    let mut children = Vec::new();
+    for _ in 0..args.actors {
+        let grant = graph.request_slot(std::time::Duration::from_secs(30))?;
+        anyhow::ensure!(
+            grant.granted == 1,
+            "run `{}` serves at most {} actors, and has them all (launch train --max-actors sets more)",
+            args.run,
+            grant.max_slots
+        );
+        let slot = grant.slot as usize;
+        // An actor's index is its slot: unique within the graph.
+        let actor = slot;
+        eprintln!(
+            "attaching an actor ({}, {:?}) to slot {slot} of run {}",
+            args.planner, args.mode, args.run
+        );
+        let mut cmd = std::process::Command::new(&exe);
+        cmd.args(&record).args([
             "--run",
             &args.run,
             "--scenario",
@@ -96,9 +118,56 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.planner.as_str(),
             "--mode",
             args.mode.as_str(),
-        ])
-        .status()
-        .with_context(|| format!("starting {}", exe.display()))?;
-    anyhow::ensure!(status.success(), "the actor exited with {status}");
+        ]);
+        // SAFETY: prctl is async-signal-safe; it sets the child's
+        // parent-death signal before exec: the actors leave with us.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGINT) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        children.push(
+            cmd.spawn()
+                .with_context(|| format!("starting {}", exe.display()))?,
+        );
+    }
+    drop(graph);
+    // Ctrl-C (or SIGINT to this process alone) stops the actors, each
+    // cleanly, and then this.
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")?;
+    let (mut failed, mut signalled) = (Vec::new(), false);
+    while !children.is_empty() {
+        if stop.load(Ordering::Relaxed) && !signalled {
+            for c in &children {
+                // SAFETY: a signal to our own child.
+                unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGINT) };
+            }
+            signalled = true;
+        }
+        let mut i = 0;
+        while i < children.len() {
+            match children[i].try_wait()? {
+                Some(status) => {
+                    if !status.success() {
+                        failed.push(status.to_string());
+                    }
+                    children.swap_remove(i);
+                }
+                None => i += 1,
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    anyhow::ensure!(
+        failed.is_empty(),
+        "actors exited with {}",
+        failed.join(", ")
+    );
     Ok(())
 }

@@ -52,6 +52,9 @@ pub struct GraphRun<'a> {
     /// Serve the run to other hosts at this zenoh endpoint (`bridge-proc
     /// serve`).
     pub listen: Option<String>,
+    /// The most actors the simulator serves, counting those `launch
+    /// attach` adds.
+    pub max_actors: usize,
 }
 
 /// What a graph run did: the learner's figures as it published them (with
@@ -284,6 +287,12 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         g.actors,
         common::graph::MAX_ACTORS
     );
+    anyhow::ensure!(
+        g.max_actors <= common::graph::MAX_ACTORS,
+        "--max-actors {}: at most {}",
+        g.max_actors,
+        common::graph::MAX_ACTORS
+    );
     std::fs::create_dir_all(g.dir).with_context(|| format!("creating {}", g.dir.display()))?;
     let s = |x: &str| x.to_string();
     let run = g.run.to_string();
@@ -291,10 +300,11 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     super::write_atomic(
         &g.dir.join("graph.toml"),
         format!(
-            "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\nepsilon = {:?}\n",
+            "# written by launch train --actors\nscenario = {:?}\nalgorithm = {:?}\nactors = {}\nmax_actors = {}\nepsilon = {:?}\n",
             g.scenario,
             g.train.algorithm.as_str(),
             g.actors,
+            g.max_actors,
             g.epsilon.as_str()
         )
         .as_bytes(),
@@ -317,7 +327,9 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                     s("--scenario"),
                     s(g.scenario),
                     s("--slots"),
-                    (g.actors + common::graph::SPARE_SLOTS).to_string(),
+                    g.actors.to_string(),
+                    s("--max-slots"),
+                    g.max_actors.max(g.actors).to_string(),
                 ],
                 log("sim.log"),
                 &place.rest,
@@ -802,6 +814,7 @@ mod tests {
             log: Vec::new(),
             pin: true,
             listen: None,
+            max_actors: common::graph::MAX_ACTORS,
         }
     }
 

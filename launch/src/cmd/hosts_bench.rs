@@ -81,6 +81,7 @@ fn graph_run<'a>(args: &'a Args, run: &'a str, dir: &'a Path, actors: usize) -> 
         log: Vec::new(),
         pin: true,
         listen: None,
+        max_actors: common::graph::MAX_ACTORS,
     }
 }
 

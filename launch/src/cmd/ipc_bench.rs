@@ -119,7 +119,7 @@ fn iceoryx2_trips(
         .create()
         .map_err(|e| anyhow::anyhow!("cmd subscriber: {e:?}"))?;
     let bell = graph.bell(Topic::Obs(0))?;
-    let inbox = graph.inbox(Topic::Cmd(0))?;
+    let inbox = graph.inbox(Topic::Cmd)?;
     let waiter = Waiter::new()?;
     let _attached = waiter.attach(&inbox)?;
     let mut peer = std::process::Command::new(exe)
@@ -270,7 +270,7 @@ fn echo(peer: &str) -> anyhow::Result<()> {
             .create()
             .map_err(|e| anyhow::anyhow!("cmd publisher: {e:?}"))?;
         let inbox = graph.inbox(Topic::Obs(0))?;
-        let bell = graph.bell(Topic::Cmd(0))?;
+        let bell = graph.bell(Topic::Cmd)?;
         let waiter = Waiter::new()?;
         let _attached = waiter.attach(&inbox)?;
         let deadline = Instant::now() + Duration::from_secs(60);

@@ -194,6 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             log: Vec::new(),
             pin: false,
             listen: None,
+            max_actors: args.actors,
         };
         for i in 0..args.actors {
             let mut actor = Proc::start(

@@ -97,6 +97,10 @@ pub struct Args {
     /// their actors. The credentials go to `runs/NAME/join.toml`.
     #[arg(long, value_name = "ENDPOINT", requires = "actors")]
     pub listen: Option<String>,
+    /// With --actors: the most actors the graph serves, counting those
+    /// `launch attach` adds while it runs.
+    #[arg(long, default_value_t = common::graph::MAX_ACTORS)]
+    pub max_actors: usize,
 }
 
 /// The files of a run.
@@ -182,6 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             log,
             pin: !args.no_pin,
             listen: args.listen.clone(),
+            max_actors: args.max_actors,
         })
         .map(|_| ());
     }
