@@ -150,18 +150,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             signalled = true;
         }
-        let mut i = 0;
-        while i < children.len() {
-            match children[i].try_wait()? {
-                Some(status) => {
-                    if !status.success() {
-                        failed.push(status.to_string());
-                    }
-                    children.swap_remove(i);
+        // Those that exited are reaped (try_wait) and dropped.
+        children.retain_mut(|c| match c.try_wait() {
+            Ok(None) => true,
+            Ok(Some(status)) => {
+                if !status.success() {
+                    failed.push(status.to_string());
                 }
-                None => i += 1,
+                false
             }
-        }
+            Err(e) => {
+                failed.push(e.to_string());
+                false
+            }
+        });
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     anyhow::ensure!(
