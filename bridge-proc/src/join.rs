@@ -27,7 +27,8 @@ pub struct Join {
     /// The learner's endpoint, e.g. `tcp/10.0.0.5:7447`.
     pub connect: String,
     pub credentials: PathBuf,
-    /// Where the run's settings are written.
+    /// Where the run's settings are written (as the learner's end sent
+    /// them: `launch join` derives this host's own from them).
     pub dir: PathBuf,
     /// This host's actors, for its reports.
     pub actors: u32,
@@ -60,6 +61,20 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         .map_err(|e| e.context(format!("the settings of run `{}` at {}", j.run, j.connect)))?;
     std::fs::create_dir_all(&j.dir)?;
     settings.write(&j.dir)?;
+    // One name, one host: a second host that takes a name in use would
+    // merge with the first (its actor ids, its exploration, its going).
+    let taken = z
+        .liveliness()
+        .get(keys::host(&j.run, &j.host))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh liveliness query: {e}"))?;
+    anyhow::ensure!(
+        taken.recv().is_err(),
+        "host name `{}` is in use in run `{}`: pass another with --host",
+        j.host,
+        j.run
+    );
     eprintln!(
         "bridge-proc: host {} joined run {} at {}; settings in {}",
         j.host,
@@ -104,7 +119,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
     );
 
     let outcome = (|| -> anyhow::Result<()> {
-        let graph = Graph::new(&j.local, "bridge")?;
+        let graph = Graph::new(&j.local, "join")?;
         let transitions_service = graph.transitions()?;
         let transitions = transitions_service
             .subscriber_builder()
@@ -119,9 +134,13 @@ pub fn run(j: Join) -> anyhow::Result<()> {
             .create()
             .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
         let mut counts = Counts::default();
-        let (mut bytes, mut report, mut shown) = (Vec::new(), Instant::now(), Instant::now());
+        let (mut report, mut shown) = (Instant::now(), Instant::now());
         while waiter.wait_for(|| transitions.has_samples().unwrap_or(true), TICK / 4)? {
             inbox.drain();
+            anyhow::ensure!(
+                !weights_thread.is_finished(),
+                "the weights' forwarding stopped"
+            );
             // No learner subscribed (the network is down, or its end is):
             // batches are dropped and counted, never queued.
             let reachable = transitions_out
@@ -140,8 +159,8 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                     counts.dropped += h.count as u64;
                     continue;
                 }
-                wire::encode_transitions(&h, sample.payload(), &mut bytes);
-                match transitions_out.put(bytes.clone()).wait() {
+                let bytes = wire::encode_transitions(&h, sample.payload());
+                match transitions_out.put(bytes).wait() {
                     Ok(()) => counts.sent += h.count as u64,
                     Err(_) => counts.dropped += h.count as u64,
                 }
@@ -229,7 +248,7 @@ fn local_weights(
     stop: &AtomicBool,
     held: &AtomicU64,
 ) -> anyhow::Result<()> {
-    let graph = Graph::new(local, "bridge-weights")?;
+    let graph = Graph::new(local, "join-weights")?;
     let service = graph.weights()?;
     let bell = graph.bell(Topic::Weights)?;
     let mut publisher = None;

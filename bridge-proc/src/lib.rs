@@ -88,21 +88,7 @@ pub mod keys {
     }
 }
 
-/// A host name: 1 to [`common::graph::MAX_HOST_NAME`] letters, digits,
-/// '-' or '_' (it becomes part of keys and of the joining host's run
-/// name).
-pub fn check_host_name(host: &str) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        !host.is_empty()
-            && host.len() <= common::graph::MAX_HOST_NAME
-            && host
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'),
-        "host name {host:?}: use 1-{} letters, digits, '-' or '_'",
-        common::graph::MAX_HOST_NAME
-    );
-    Ok(())
-}
+pub use common::graph::check_host_name;
 
 #[cfg(test)]
 mod tests {

@@ -97,6 +97,7 @@ impl Host {
             actors: self.per_actor.iter().filter(|r| **r > 0.0).count() as u32,
             transitions_per_s: self.rate,
             transitions: self.transitions,
+            sent: self.report.sent,
             dropped: self.report.dropped,
             episodes: self.episodes,
             weights_version: self.report.weights_version,
@@ -108,20 +109,32 @@ impl Host {
 
 /// The hosts by name; numbers from 1 in the order they first appeared,
 /// kept when a host goes and comes back.
-#[derive(Debug, Default)]
-struct Hosts(Vec<Host>);
+#[derive(Debug)]
+struct Hosts(Vec<Host>, u32);
 
 impl Hosts {
+    /// A host that sent a message: only one whose token was seen.
+    fn known(&mut self, name: &str) -> Option<&mut Host> {
+        self.0.iter_mut().find(|h| h.name == name)
+    }
+
+    /// A host whose token appeared: known, or added (a gone host's entry
+    /// makes room when the table is full).
     fn get(&mut self, name: &str) -> Option<&mut Host> {
         if let Some(i) = self.0.iter().position(|h| h.name == name) {
             return Some(&mut self.0[i]);
         }
-        if self.0.len() >= MAX_HOSTS || crate::check_host_name(name).is_err() {
+        if crate::check_host_name(name).is_err() {
             return None;
+        }
+        if self.0.len() >= MAX_HOSTS {
+            let gone = self.0.iter().position(|h| !h.alive)?;
+            self.0.remove(gone);
         }
         self.0.push(Host {
             name: name.to_string(),
-            number: self.0.len() as u32 + 1,
+            // Numbers are never given twice, so actor ids stay apart.
+            number: self.1,
             alive: true,
             transitions: 0,
             episodes: 0,
@@ -131,6 +144,7 @@ impl Hosts {
             report: wire::HostReport::default(),
             heard: Instant::now(),
         });
+        self.1 += 1;
         self.0.last_mut()
     }
 
@@ -210,11 +224,17 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         s.run, s.listen, credentials.user
     );
 
-    let mut hosts = Hosts::default();
+    let mut hosts = Hosts(Vec::new(), 1);
     let (mut floats, mut refused) = (Vec::new(), 0u64);
     let mut figures = Instant::now();
     let _ = hosts_out.send_copy(hosts.report(1.0));
     while graph.wait(Duration::ZERO) {
+        // Without weights going out the bridge is no use: its end makes
+        // the launcher start it again.
+        anyhow::ensure!(
+            !weights_thread.is_finished(),
+            "the weights' forwarding stopped"
+        );
         // Hosts that come and go.
         while let Ok(Some(t)) = tokens.try_recv() {
             let Some(name) = keys::parse_host(&s.run, t.key_expr().as_str()) else {
@@ -248,7 +268,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             let Some((name, what)) = keys::parse_from_host(&s.run, key) else {
                 continue;
             };
-            let Some(h) = hosts.get(name) else {
+            let Some(h) = hosts.known(name) else {
                 refused += 1;
                 continue;
             };

@@ -80,10 +80,10 @@ impl Credentials {
                 "# written by launch train --listen: copy it to a host that runs\n# launch join, which reads it with --credentials\n{}",
                 toml::to_string(&c)?
             );
-            common::container::write_atomic(&path, text.as_bytes())?;
+            common::container::write_private(&path, text.as_bytes())?;
             c
         };
-        common::container::write_atomic(
+        common::container::write_private(
             &dir.join(USERS_FILE),
             format!("{}:{}\n", c.user, c.password).as_bytes(),
         )?;
@@ -199,6 +199,12 @@ mod tests {
         assert_eq!(a, b, "a restarted learner keeps its credentials");
         let users = std::fs::read_to_string(dir.join(USERS_FILE)).unwrap();
         assert_eq!(users, format!("{}:{}\n", a.user, a.password));
+        // Secrets: readable by their owner alone.
+        use std::os::unix::fs::PermissionsExt;
+        for f in [CREDENTIALS_FILE, USERS_FILE] {
+            let mode = std::fs::metadata(dir.join(f)).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o600, "{f}: {mode:o}");
+        }
         let e = Credentials::in_run_folder(&dir, "r2")
             .unwrap_err()
             .to_string();

@@ -54,15 +54,15 @@ fn length(what: &'static str, len: usize, expected: impl ToString) -> WireError 
 const TRANSITION_HEADER: usize = 16;
 
 /// A transition batch: its header, then its floats.
-pub fn encode_transitions(h: &TransitionHeader, data: &[f32], out: &mut Vec<u8>) {
-    out.clear();
-    out.reserve(TRANSITION_HEADER + 4 * data.len());
+pub fn encode_transitions(h: &TransitionHeader, data: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(TRANSITION_HEADER + 4 * data.len());
     for x in [h.version, h.actor, h.count, h.obs_dim] {
         out.extend_from_slice(&x.to_le_bytes());
     }
     for x in data {
         out.extend_from_slice(&x.to_le_bytes());
     }
+    out
 }
 
 /// The header and floats of a batch (into `data`, reused), checked as the
@@ -243,8 +243,7 @@ mod tests {
     #[test]
     fn a_batch_travels_bit_for_bit() {
         let (h, data) = batch(5, 28);
-        let mut bytes = Vec::new();
-        encode_transitions(&h, &data, &mut bytes);
+        let bytes = encode_transitions(&h, &data);
         assert_eq!(bytes.len(), 16 + 4 * data.len());
         let mut back = vec![1.0; 3];
         assert_eq!(decode_transitions(&bytes, &mut back), Ok(h));
@@ -254,8 +253,7 @@ mod tests {
     #[test]
     fn a_damaged_batch_is_refused_with_its_reason() {
         let (h, data) = batch(2, 8);
-        let mut bytes = Vec::new();
-        encode_transitions(&h, &data, &mut bytes);
+        let bytes = encode_transitions(&h, &data);
         let mut out = Vec::new();
         // A float short.
         let e = decode_transitions(&bytes[..bytes.len() - 4], &mut out).unwrap_err();

@@ -158,6 +158,20 @@ pub struct FileError {
 /// a rename, so a reader never sees half a file; creates the folder. Every
 /// checkpoint, policy, log and result file goes through here.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
+    write_atomic_mode(path, bytes, 0o666)
+}
+
+/// [`write_atomic`] for a secret: the file is readable by its owner
+/// alone (mode 0600) from the moment it exists.
+pub fn write_private(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
+    write_atomic_mode(path, bytes, 0o600)
+}
+
+/// [`write_atomic`] with the temporary file created with `mode` (before
+/// the umask).
+fn write_atomic_mode(path: &std::path::Path, bytes: &[u8], mode: u32) -> Result<(), FileError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
     let fail = |action, path: &std::path::Path| {
         let path = path.to_path_buf();
         move |source| FileError {
@@ -179,7 +193,14 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileErro
         name.to_string_lossy(),
         std::process::id()
     ));
-    std::fs::write(&tmp, bytes).map_err(fail("writing", &tmp))?;
+    let _ = std::fs::remove_file(&tmp);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(mode)
+        .open(&tmp)
+        .and_then(|mut f| f.write_all(bytes))
+        .map_err(fail("writing", &tmp))?;
     std::fs::rename(&tmp, path).map_err(fail("renaming to", path))
 }
 

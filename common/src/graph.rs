@@ -166,9 +166,13 @@ pub struct HostEntry {
     /// Actors that sent transitions in the last seconds.
     pub actors: u32,
     pub transitions_per_s: f32,
+    /// Transitions received from it.
     pub transitions: u64,
-    /// Transitions it could not deliver (no learner reachable), as it
-    /// last reported.
+    /// Transitions it sent, and those it dropped because no learner was
+    /// reachable, as it last reported. What zenoh itself loses (its
+    /// congestion control, a link that dies with data in flight) is in
+    /// neither: it is what `sent` exceeds `transitions` by.
+    pub sent: u64,
     pub dropped: u64,
     pub episodes: u64,
     /// The newest weights version it holds, as it last reported.
@@ -199,6 +203,7 @@ impl Default for HostEntry {
             actors: 0,
             transitions_per_s: 0.0,
             transitions: 0,
+            sent: 0,
             dropped: 0,
             episodes: 0,
             weights_version: 0,
@@ -466,6 +471,24 @@ pub fn check_run_name(run: &str) -> Result<(), GraphError> {
         return Err(GraphError {
             what: format!("run name {run:?}"),
             message: "use 1-64 letters, digits, '-' or '_'".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Checks a remote host's name: 1 to [`MAX_HOST_NAME`] letters, digits,
+/// '-' or '_' (it becomes part of zenoh keys and of the host's own run
+/// name).
+pub fn check_host_name(host: &str) -> Result<(), GraphError> {
+    if host.is_empty()
+        || host.len() > MAX_HOST_NAME
+        || !host
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(GraphError {
+            what: format!("host name {host:?}"),
+            message: format!("use 1-{MAX_HOST_NAME} letters, digits, '-' or '_'"),
         });
     }
     Ok(())

@@ -251,15 +251,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         while let Some(sample) = weights_sub.receive().map_err(ipc("weights"))? {
             let h = *sample.user_header();
             if h.version == GRAPH_VERSION {
-                // Not the first: that one may be an old publication kept
-                // for newcomers (history), not one in flight.
-                if h.weights_version > actor.weights_version()
-                    && actor.weights_version() > 0
-                    && h.published_ns > 0
-                {
+                let held = actor.weights_version();
+                actor.on_weights(h.weights_version, sample.payload());
+                // Weights it took, but not its first: that one may be an
+                // old publication kept for newcomers (history), not one
+                // in flight.
+                if actor.weights_version() > held && held > 0 && h.published_ns > 0 {
                     delays.push(common::graph::unix_ns().saturating_sub(h.published_ns));
                 }
-                actor.on_weights(h.weights_version, sample.payload());
                 actor.on_learner_updates(h.updates);
             }
         }

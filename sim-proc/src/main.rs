@@ -2,8 +2,9 @@
 //! slots of one scenario over iceoryx2 (see `common::graph`), and in
 //! training up to `--max-slots` in all: a slot beyond the first ones is
 //! created when an actor asks for one (`Graph::request_slot`) and freed
-//! when that actor leaves (its command publisher gone, or silent for 10
-//! s), so its number can be given again. Each slot
+//! when that actor leaves (its command publisher gone, a dead one's
+//! reclaimed), so its number can be given again; a number comes back
+//! with episodes of its own, not the last holder's again. Each slot
 //! writes its observation straight into a loaned shared-memory sample,
 //! rings the slot's doorbell, and steps when the command answering it
 //! arrives. Between commands it sleeps on the commands' doorbells. Stale,
@@ -55,8 +56,12 @@ struct Args {
     seeds: Option<String>,
 }
 
-/// A driven slot without commands this long is freed.
+/// A driven slot without commands this long has its episode restarted
+/// (and, made on request, is freed if its actor is gone).
 const SILENT: Duration = Duration::from_secs(10);
+
+/// How long the actor of a slot made on request has to connect.
+const GRACE: Duration = Duration::from_secs(30);
 
 fn main() {
     if let Err(e) = run(Args::parse()) {
@@ -152,8 +157,8 @@ struct Served {
     slot: Slot,
     ports: Ports,
     last: Option<Instant>,
-    /// Created on request: freed when its actor leaves.
-    requested: bool,
+    /// Created on request (when): freed when its actor leaves.
+    requested: Option<Instant>,
     /// Its actor has sent a command.
     driven: bool,
 }
@@ -163,9 +168,10 @@ fn open_slot(
     graph: &Graph,
     cfg: &common::config::ScenarioConfig,
     i: usize,
+    seeds: usize,
     mode: Mode,
 ) -> anyhow::Result<(Slot, Ports)> {
-    let slot = Slot::new(slot_config(cfg, i), mode)?;
+    let slot = Slot::new(slot_config(cfg, seeds), mode)?;
     let obs = graph.obs(i)?;
     let publisher = obs
         .publisher_builder()
@@ -238,17 +244,19 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     // Indexed by slot number; a freed requested slot leaves a hole.
     let mut slots: Vec<Option<Served>> = Vec::with_capacity(max_slots);
+    // How often each number was created on request.
+    let mut created: Vec<usize> = Vec::new();
     for i in 0..args.slots {
         let mode = match &eval_seeds {
             None => Mode::Train,
             Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
         };
-        let (slot, ports) = open_slot(&graph, &cfg, i, mode)?;
+        let (slot, ports) = open_slot(&graph, &cfg, i, i, mode)?;
         slots.push(Some(Served {
             slot,
             ports,
             last: None,
-            requested: false,
+            requested: None,
             driven: false,
         }));
     }
@@ -285,34 +293,60 @@ fn run(args: Args) -> anyhow::Result<()> {
             .receive()
             .map_err(|e| anyhow::anyhow!("slot requests: {e:?}"))?
         {
-            let free = (0..max_slots).find(|&i| slots.get(i).is_none_or(|s| s.is_none()));
+            // A number is free when no slot holds it and no actor still
+            // commands it (one that outlived its slot).
+            let unused = |i: usize| {
+                slots.get(i).is_none_or(|s| s.is_none())
+                    && graph
+                        .cmd(i)
+                        .is_ok_and(|c| c.dynamic_config().number_of_publishers() == 0)
+            };
+            let free = (0..max_slots).find(|&i| unused(i));
             let mut grant = SlotGrant {
                 version: GRAPH_VERSION,
                 granted: 0,
                 slot: 0,
                 max_slots: max_slots as u32,
             };
-            if let (Some(i), true) = (free, request.version == GRAPH_VERSION) {
-                let (slot, ports) = open_slot(&graph, &cfg, i, Mode::Train)?;
-                if slots.len() <= i {
-                    slots.resize_with(i + 1, || None);
+            let opened = match free {
+                _ if request.version != GRAPH_VERSION => Err(format!(
+                    "it speaks graph version {}, this {GRAPH_VERSION}",
+                    request.version
+                )),
+                None => Err(format!("all {max_slots} slots are taken")),
+                Some(i) => {
+                    if created.len() <= i {
+                        created.resize(i + 1, 0);
+                    }
+                    // Each creation of a number has training seeds of its
+                    // own.
+                    let seeds = i + common::graph::MAX_SLOTS * created[i];
+                    open_slot(&graph, &cfg, i, seeds, Mode::Train)
+                        .map(|opened| (i, opened))
+                        .map_err(|e| format!("slot {i}: {e:#}"))
                 }
-                // Its actor has until SILENT to send its first command.
-                slots[i] = Some(Served {
-                    slot,
-                    ports,
-                    last: Some(Instant::now()),
-                    requested: true,
-                    driven: false,
-                });
-                grant.granted = 1;
-                grant.slot = i as u32;
-                eprintln!("sim-proc: slot {i} created for process {}", request.pid);
-            } else {
-                eprintln!(
-                    "sim-proc: a slot request from process {} refused: all {max_slots} taken",
+            };
+            match opened {
+                Ok((i, (slot, ports))) => {
+                    created[i] += 1;
+                    if slots.len() <= i {
+                        slots.resize_with(i + 1, || None);
+                    }
+                    slots[i] = Some(Served {
+                        slot,
+                        ports,
+                        last: None,
+                        requested: Some(Instant::now()),
+                        driven: false,
+                    });
+                    grant.granted = 1;
+                    grant.slot = i as u32;
+                    eprintln!("sim-proc: slot {i} created for process {}", request.pid);
+                }
+                Err(why) => eprintln!(
+                    "sim-proc: a slot request from process {} refused: {why}",
                     request.pid
-                );
+                ),
             }
             let _ = request.send_copy(grant);
         }
@@ -369,22 +403,32 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
+        // A silent actor may have died without a word: its publisher is
+        // counted until its node is reclaimed.
+        if slots
+            .iter()
+            .flatten()
+            .any(|s| s.last.is_some_and(|t| t.elapsed() >= SILENT))
+        {
+            common::graph::reclaim_dead_nodes();
+        }
         // A requested slot whose actor left (its command publisher is
-        // gone, or it went silent) is freed.
+        // gone, after it drove the slot or past the grace to connect) is
+        // freed; one whose actor is there but silent keeps it.
         for (i, served) in slots.iter_mut().enumerate() {
             let leave = served.as_ref().is_some_and(|s| {
-                s.requested
-                    && (s.last.is_some_and(|t| t.elapsed() >= SILENT)
-                        || (s.driven
-                            && s.ports.services.2.dynamic_config().number_of_publishers() == 0))
+                s.requested.is_some_and(|at| {
+                    (s.driven || at.elapsed() >= GRACE)
+                        && s.ports.services.2.dynamic_config().number_of_publishers() == 0
+                })
             });
             if leave {
                 *served = None;
                 eprintln!("sim-proc: slot {i}: its actor left; freed");
             }
         }
-        // A first slot whose actor died or went silent: logged, and its
-        // episode restarted for whoever attaches next.
+        // A slot whose actor died or went silent: logged, and its episode
+        // restarted for whoever attaches next.
         for (i, served) in slots.iter_mut().enumerate() {
             let Some(Served {
                 slot, ports, last, ..
@@ -407,7 +451,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 send_map(slot, &ports.map)?;
                 send_observation(slot, ports)?;
                 eprintln!(
-                    "sim-proc: slot {i}: no command for {} s; freed, episode restarted",
+                    "sim-proc: slot {i}: no command for {} s; episode restarted",
                     SILENT.as_secs()
                 );
             }

@@ -163,7 +163,13 @@ fn drain(
 impl Spawned {
     /// Starts a workspace binary with `args`.
     pub fn start(bin: &str, args: &[&str]) -> Self {
+        Self::start_in(Path::new("."), bin, args)
+    }
+
+    /// Starts a workspace binary with `args` in folder `cwd`.
+    pub fn start_in(cwd: &Path, bin: &str, args: &[&str]) -> Self {
         let mut child = Command::new(binary(bin))
+            .current_dir(cwd)
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -285,4 +291,53 @@ pub fn wait_for_status(run: &str, what: &str, ok: impl Fn(&str) -> bool) -> Stri
         },
         || last.borrow().clone(),
     )
+}
+
+/// A training configuration small enough for tests (`small.toml` in
+/// `dir`): a short warmup, small batches and networks.
+pub fn small_config(dir: &Path) -> PathBuf {
+    let cfg = dir.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
+    )
+    .expect("writing small.toml");
+    cfg
+}
+
+/// Starts `launch train --actors ACTORS --episodes EPISODES` with the
+/// small configuration, runs under `dir/runs`, and `extra` flags, in the
+/// background.
+pub fn start_graph(dir: &Path, run: &str, actors: &str, episodes: &str, extra: &[&str]) -> Spawned {
+    let cfg = small_config(dir);
+    let runs = dir.join("runs");
+    let mut args = vec![
+        "train",
+        "--actors",
+        actors,
+        "--episodes",
+        episodes,
+        "--config",
+        cfg.to_str().unwrap(),
+        "--runs",
+        runs.to_str().unwrap(),
+        "--run",
+        run,
+    ];
+    args.extend_from_slice(extra);
+    Spawned::start("launch", &args)
+}
+
+/// The figure `key=VALUE` in the line of `out` that starts with
+/// `prefix`; fails naming what is missing.
+pub fn printed(out: &str, prefix: &str, key: &str) -> f64 {
+    let line = out
+        .lines()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
+    line.split(&format!("{key}="))
+        .nth(1)
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {key} in {line}"))
 }

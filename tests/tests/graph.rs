@@ -3,7 +3,8 @@
 //! iceoryx2.
 
 use e2e_tests::{
-    Spawned, launch, left_running, read, scratch, signal, text, wait_for, wait_for_status,
+    Spawned, launch, left_running, read, scratch, signal, start_graph, text, wait_for,
+    wait_for_status,
 };
 use std::path::Path;
 
@@ -25,12 +26,7 @@ fn final_weights_version(log: &str) -> u64 {
 #[test]
 fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     let dir = scratch("graph");
-    let cfg = dir.join("small.toml");
-    std::fs::write(
-        &cfg,
-        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
-    )
-    .unwrap();
+    let cfg = e2e_tests::small_config(&dir);
     let run = format!("e2e-graph-{}", std::process::id());
     let runs = dir.join("runs");
     let o = launch(&[
@@ -158,32 +154,6 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     );
 }
 
-/// Starts `launch train --actors N` in the background.
-fn start_graph(dir: &Path, run: &str, actors: &str, episodes: &str) -> Spawned {
-    let cfg = dir.join("small.toml");
-    std::fs::write(
-        &cfg,
-        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
-    )
-    .unwrap();
-    Spawned::start(
-        "launch",
-        &[
-            "train",
-            "--actors",
-            actors,
-            "--episodes",
-            episodes,
-            "--config",
-            cfg.to_str().unwrap(),
-            "--runs",
-            dir.join("runs").to_str().unwrap(),
-            "--run",
-            run,
-        ],
-    )
-}
-
 /// Waits until `file` holds `needle` `times` times.
 fn wait_for_log(file: &Path, needle: &str, times: usize) {
     wait_for(
@@ -225,7 +195,7 @@ fn feeding(out: &str, actors: &[&str]) -> bool {
 fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
     let dir = scratch("graph-kill");
     let run = format!("e2e-kill-{}", std::process::id());
-    let graph = start_graph(&dir, &run, "2", "100000000");
+    let graph = start_graph(&dir, &run, "2", "100000000", &[]);
     let d = dir.join("runs").join(&run);
 
     // Actor 0, once it drives its slot, is killed and started again.
@@ -321,7 +291,7 @@ fn a_learner_without_a_checkpoint_publishes_above_the_runs_latest_version() {
 fn ctrl_c_stops_the_graph_cleanly() {
     let dir = scratch("graph-ctrlc");
     let run = format!("e2e-ctrlc-{}", std::process::id());
-    let graph = start_graph(&dir, &run, "2", "100000000");
+    let graph = start_graph(&dir, &run, "2", "100000000", &[]);
 
     // While it runs: `launch status` lists its processes and figures...
     wait_for_status(
@@ -382,8 +352,8 @@ fn two_runs_side_by_side_do_not_see_each_other() {
         format!("e2e-a-{}", std::process::id()),
         format!("e2e-b-{}", std::process::id()),
     );
-    let ca = start_graph(&dir, &a, "1", "40");
-    let cb = start_graph(&dir, &b, "2", "60");
+    let ca = start_graph(&dir, &a, "1", "40", &[]);
+    let cb = start_graph(&dir, &b, "2", "60", &[]);
     let ((sa, _, ea), (sb, _, eb)) = (ca.finish(), cb.finish());
     assert!(sa.success(), "{ea}");
     assert!(sb.success(), "{eb}");
@@ -423,17 +393,7 @@ fn the_graph_benchmarks_print_their_figures() {
     let o = launch(&["graph-bench", "--actors", "1", "--seconds", "5"]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let out = text(&o.stdout);
-    let figure = |prefix: &str, key: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| l.starts_with(prefix))
-            .unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
-        line.split(&format!("{key}="))
-            .nth(1)
-            .and_then(|v| v.split_whitespace().next())
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("no {key} in {line}"))
-    };
+    let figure = |prefix: &str, key: &str| e2e_tests::printed(&out, prefix, key);
     let solo = figure("solo learner ", "updates_per_s");
     let alone = figure("actor loop ", "env_steps_per_s");
     let steps = figure("actors=1 ", "env_steps_per_s");
@@ -626,31 +586,8 @@ fn a_paced_graph_keeps_the_ratio_and_finishes() {
 fn attached_actors_get_slots_on_request_and_free_them_on_leaving() {
     let dir = scratch("graph-attach");
     let run = format!("e2e-attach-{}", std::process::id());
-    let cfg = dir.join("small.toml");
-    std::fs::write(
-        &cfg,
-        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
-    )
-    .unwrap();
     let runs = dir.join("runs");
-    let graph = Spawned::start(
-        "launch",
-        &[
-            "train",
-            "--actors",
-            "1",
-            "--max-actors",
-            "4",
-            "--episodes",
-            "100000000",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--runs",
-            runs.to_str().unwrap(),
-            "--run",
-            &run,
-        ],
-    );
+    let graph = start_graph(&dir, &run, "1", "100000000", &["--max-actors", "4"]);
     let sim_log = runs.join(&run).join("sim.log");
     wait_for_log(&sim_log, "serving 1 slot(s)", 1);
     let attach = |k: &str| {

@@ -3,7 +3,9 @@
 //! one machine under different run names (`RUN` and `RUN-h1`), so their
 //! iceoryx2 services never meet: only zenoh over 127.0.0.1 joins them.
 
-use e2e_tests::{Spawned, left_running, read, scratch, signal, wait_for, wait_for_status};
+use e2e_tests::{
+    Spawned, left_running, read, scratch, signal, start_graph, wait_for, wait_for_status,
+};
 use std::path::Path;
 
 /// A TCP port that was free a moment ago.
@@ -38,8 +40,20 @@ fn after(line: &str, prefix: &str) -> Option<u64> {
         .ok()
 }
 
-fn join(endpoint: &str, run: &str, runs: &Path) -> Spawned {
-    Spawned::start(
+/// `launch join` as host `h1`, in an iceoryx2 domain of its own: it runs
+/// in `home`, whose `config/iceoryx2.toml` (iceoryx2's project-local
+/// configuration) gives its shared memory another prefix, so its
+/// processes could not see the learner's host's services even under the
+/// same names.
+fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
+    std::fs::create_dir_all(home.join("config")).unwrap();
+    std::fs::write(
+        home.join("config/iceoryx2.toml"),
+        "[global]\nprefix = \"iox2h1_\"\n",
+    )
+    .unwrap();
+    Spawned::start_in(
+        home,
         "launch",
         &[
             "join",
@@ -65,31 +79,8 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
     let dir = scratch("hosts");
     let run = format!("e2e-hosts-{}", std::process::id());
     let runs = dir.join("runs");
-    let cfg = dir.join("small.toml");
-    std::fs::write(
-        &cfg,
-        "warmup = 200\nbatch = 32\ncapacity = 20000\n[td3]\nhidden = 16\n",
-    )
-    .unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let graph = Spawned::start(
-        "launch",
-        &[
-            "train",
-            "--actors",
-            "1",
-            "--episodes",
-            "100000000",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--runs",
-            runs.to_str().unwrap(),
-            "--run",
-            &run,
-            "--listen",
-            &endpoint,
-        ],
-    );
+    let graph = start_graph(&dir, &run, "1", "100000000", &["--listen", &endpoint]);
     let d = runs.join(&run);
     wait_for(
         "the run's credentials",
@@ -101,7 +92,7 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
 
     // 1. It joins: its actor's transitions and episodes reach the
     //    learner's host, and the learner's weights reach it.
-    let host = join(&endpoint, &run, &runs);
+    let host = join(&endpoint, &run, &runs, &dir.join("h1"));
     let out = wait_for_status(&run, "host h1 feeding, with weights and episodes", |out| {
         host_line(out, "h1").is_some_and(|l| {
             l.contains(": up, 1 actor(s)")
@@ -145,17 +136,25 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
         left_running(&remote)
     );
 
-    // 3. It comes back and gets the latest weights at once: the first it
-    //    holds is at least the learner's version when it came.
-    let before = after(&wait_for_status(&run, "status", |_| true), "weights v").unwrap();
+    // 3. It comes back and gets the latest weights at once: with the
+    //    learner paused, nothing new is published, so what it gets is the
+    //    learner's end republishing the latest for it (the learner writes
+    //    weights.version just before each publication).
+    let learner = format!("learner-proc --run {run} ");
+    signal("-STOP", &learner);
+    let before: u64 = read(&d.join("weights.version")).trim().parse().unwrap();
     let _ = std::fs::remove_file(rd.join("bridge.log"));
-    let host = join(&endpoint, &run, &runs);
+    let host = join(&endpoint, &run, &runs, &dir.join("h1"));
     let first = wait_for(
-        "host h1's first weights after it came back",
+        "host h1's first weights after it came back, the learner paused",
         || after(&read(&rd.join("bridge.log")), "first weights v"),
         || read(&rd.join("bridge.log")),
     );
-    assert!(first >= before, "v{first} when the learner had v{before}");
+    assert!(
+        first + 1 >= before && first <= before,
+        "v{first} when the learner had published v{before}"
+    );
+    signal("-CONT", &learner);
     let up = wait_for_status(&run, "host h1 up again", |out| {
         host_line(out, "h1").is_some_and(|l| l.contains(": up, 1 actor(s)"))
     });
@@ -205,20 +204,10 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
 /// leaves nothing running.
 #[test]
 fn the_hosts_benchmark_prints_its_figures() {
-    let o = e2e_tests::launch(&["hosts-bench", "--seconds", "4"]);
+    let o = e2e_tests::launch(&["hosts-bench", "--seconds", "8"]);
     let out = e2e_tests::text(&o.stdout);
     assert!(o.status.success(), "{out}{}", e2e_tests::text(&o.stderr));
-    let figure = |prefix: &str, key: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| l.starts_with(prefix))
-            .unwrap_or_else(|| panic!("no {prefix:?} line in {out}"));
-        line.split(&format!("{key}="))
-            .nth(1)
-            .and_then(|v| v.split_whitespace().next())
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("no {key} in {line}"))
-    };
+    let figure = |prefix: &str, key: &str| e2e_tests::printed(&out, prefix, key);
     let (local, bridged) = (
         figure("local ", "transitions_per_s"),
         figure("bridge ", "transitions_per_s"),

@@ -13,12 +13,12 @@
 //! ```
 
 use anyhow::Context;
-use common::graph::SlotMode;
+use common::graph::{GRAPH_VERSION, SlotMode};
 use planner_proc::PlannerName;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -86,69 +86,96 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             n.to_string(),
         ];
     }
+    // Ctrl-C (or SIGINT to this process alone) stops the actors, each
+    // cleanly, and then this; a second one kills them.
+    let presses = Arc::new(AtomicU32::new(0));
+    let count = presses.clone();
+    ctrlc::set_handler(move || {
+        count.fetch_add(1, Ordering::Relaxed);
+    })
+    .context("installing the Ctrl-C handler")?;
     // Each actor asks the simulator for a slot of its own; the simulator
     // frees it when the actor leaves.
     let mut children = Vec::new();
-    for _ in 0..args.actors {
-        let grant = graph.request_slot(std::time::Duration::from_secs(30))?;
-        anyhow::ensure!(
-            grant.granted == 1,
-            "run `{}` serves at most {} actors, and has them all (launch train --max-actors sets more)",
-            args.run,
-            grant.max_slots
-        );
-        let slot = grant.slot as usize;
-        // An actor's index is its slot: unique within the graph.
-        let actor = slot;
-        eprintln!(
-            "attaching an actor ({}, {:?}) to slot {slot} of run {}",
-            args.planner, args.mode, args.run
-        );
-        let mut cmd = std::process::Command::new(&exe);
-        cmd.args(&record).args([
-            "--run",
-            &args.run,
-            "--scenario",
-            &scenario,
-            "--slot",
-            &slot.to_string(),
-            "--actor",
-            &actor.to_string(),
-            "--planner",
-            args.planner.as_str(),
-            "--mode",
-            args.mode.as_str(),
-        ]);
-        // SAFETY: prctl is async-signal-safe; it sets the child's
-        // parent-death signal before exec: the actors leave with us.
-        unsafe {
-            cmd.pre_exec(|| {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGINT) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
+    let started = (|| -> anyhow::Result<()> {
+        for _ in 0..args.actors {
+            if presses.load(Ordering::Relaxed) > 0 {
+                break;
+            }
+            let grant = graph.request_slot(std::time::Duration::from_secs(30))?;
+            anyhow::ensure!(
+                grant.version == GRAPH_VERSION,
+                "the simulator of run `{}` speaks graph version {}, this build {GRAPH_VERSION}",
+                args.run,
+                grant.version
+            );
+            anyhow::ensure!(
+                grant.granted == 1,
+                "run `{}` refused a slot: it serves at most {} actors (launch train --max-actors sets more; sim.log says why)",
+                args.run,
+                grant.max_slots
+            );
+            let slot = grant.slot as usize;
+            // An actor's index is its slot: unique within the graph.
+            let actor = slot;
+            eprintln!(
+                "attaching an actor ({}, {:?}) to slot {slot} of run {}",
+                args.planner, args.mode, args.run
+            );
+            let mut cmd = std::process::Command::new(&exe);
+            cmd.args(&record).args([
+                "--run",
+                &args.run,
+                "--scenario",
+                &scenario,
+                "--slot",
+                &slot.to_string(),
+                "--actor",
+                &actor.to_string(),
+                "--planner",
+                args.planner.as_str(),
+                "--mode",
+                args.mode.as_str(),
+            ]);
+            let parent = std::process::id() as libc::pid_t;
+            // SAFETY: prctl and getppid are async-signal-safe; they set
+            // the child's parent-death signal before exec (and catch a
+            // parent that died before it was set): the actors leave with
+            // us.
+            unsafe {
+                cmd.pre_exec(move || {
+                    if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGINT) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    if libc::getppid() != parent {
+                        return Err(std::io::Error::other("launch attach has gone"));
+                    }
+                    Ok(())
+                });
+            }
+            children.push(
+                cmd.spawn()
+                    .with_context(|| format!("starting {}", exe.display()))?,
+            );
         }
-        children.push(
-            cmd.spawn()
-                .with_context(|| format!("starting {}", exe.display()))?,
-        );
-    }
+        Ok(())
+    })();
     drop(graph);
-    // Ctrl-C (or SIGINT to this process alone) stops the actors, each
-    // cleanly, and then this.
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
-    let (mut failed, mut signalled) = (Vec::new(), false);
+    let (mut failed, mut signalled) = (Vec::new(), 0);
     while !children.is_empty() {
-        if stop.load(Ordering::Relaxed) && !signalled {
+        // A failed start stops the actors already started, as Ctrl-C does.
+        let wanted = presses.load(Ordering::Relaxed).max(started.is_err() as u32);
+        if wanted > signalled {
+            let sig = if wanted >= 2 {
+                libc::SIGKILL
+            } else {
+                libc::SIGINT
+            };
             for c in &children {
                 // SAFETY: a signal to our own child.
-                unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGINT) };
+                unsafe { libc::kill(c.id() as libc::pid_t, sig) };
             }
-            signalled = true;
+            signalled = wanted;
         }
         // Those that exited are reaped (try_wait) and dropped.
         children.retain_mut(|c| match c.try_wait() {
@@ -166,6 +193,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
+    started?;
     anyhow::ensure!(
         failed.is_empty(),
         "actors exited with {}",

@@ -77,7 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         common::graph::MAX_ACTORS
     );
     let host = args.host.clone().unwrap_or_else(host_name);
-    bridge_check_host(&host)?;
+    common::graph::check_host_name(&host).context("--host")?;
     let local = format!("{}-{host}", args.run);
     common::graph::check_run_name(&local)
         .with_context(|| format!("this host's run name `{local}` (run and host together)"))?;
@@ -92,10 +92,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let dir = args.runs.join(&local);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    // The bridge writes the run's settings afresh.
-    for f in ["graph.toml", "train.toml", "scenario.toml"] {
-        let _ = std::fs::remove_file(dir.join(f));
-    }
+    // The bridge writes the learner's settings afresh into learner/;
+    // this host's own (its seeds) are derived from them once, here, so a
+    // restarted bridge changes nothing the actors read.
+    let learner = dir.join("learner");
+    let _ = std::fs::remove_dir_all(&learner);
     let s = |x: &str| x.to_string();
     let mut children = vec![Proc::start(
         s("bridge"),
@@ -113,7 +114,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s("--credentials"),
             credentials.display().to_string(),
             s("--dir"),
-            dir.display().to_string(),
+            learner.display().to_string(),
             s("--actors"),
             args.actors.to_string(),
             s("--patience"),
@@ -123,10 +124,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &[],
     )?];
     let result = (|| -> anyhow::Result<()> {
-        // The bridge has the settings once it reached the learner.
-        let scenario = dir.join("scenario.toml");
+        // The bridge has the settings once it reached the learner (it
+        // writes the scenario last).
         let deadline = Instant::now() + Duration::from_secs(args.patience + 30);
-        while !scenario.exists() {
+        while !learner.join("scenario.toml").exists() {
             if let Some(status) = children[0].child.try_wait()? {
                 let log = std::fs::read_to_string(&children[0].log).unwrap_or_default();
                 anyhow::bail!(
@@ -142,16 +143,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             std::thread::sleep(Duration::from_millis(50));
         }
-        let mut train: TrainConfig = common::config::read_toml(&dir.join("train.toml"))?;
-        let graph: toml::Table = common::config::read_toml(&dir.join("graph.toml"))?;
+        let mut train: TrainConfig = common::config::read_toml(&learner.join("train.toml"))?;
+        let graph: toml::Table = common::config::read_toml(&learner.join("graph.toml"))?;
         let epsilon = match graph.get("epsilon").and_then(|v| v.as_str()) {
             Some("apex") => planner_proc::actor_loop::EpsilonSchedule::Apex,
             _ => planner_proc::actor_loop::EpsilonSchedule::Paper,
         };
         // Episodes and exploration of this host's own.
         let salt = salt(&host);
-        let mut sc = common::config::ScenarioConfig::from_file(&scenario)?;
+        let mut sc = common::config::ScenarioConfig::from_file(&learner.join("scenario.toml"))?;
         sc.seeds.train = sc.seeds.train.wrapping_add(salt);
+        let scenario = dir.join("scenario.toml");
         super::write_atomic(&scenario, sc.to_toml().as_bytes())?;
         train.seed ^= salt;
         // The learner's host paces its own actors; these explore freely.
@@ -218,19 +220,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })();
     stop(&mut children);
     result
-}
-
-fn bridge_check_host(host: &str) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        !host.is_empty()
-            && host.len() <= common::graph::MAX_HOST_NAME
-            && host
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'),
-        "--host {host:?}: use 1-{} letters, digits, '-' or '_'",
-        common::graph::MAX_HOST_NAME
-    );
-    Ok(())
 }
 
 /// Until Ctrl-C: a child that died is started again (an actor goes on

@@ -8,6 +8,39 @@
 //! ```
 
 use common::graph::{GRAPH_VERSION, Graph, live_nodes};
+use iceoryx2::prelude::{ZeroCopySend, ipc};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use std::fmt::Debug;
+
+/// The newest message of this graph version on a service with history 1:
+/// the publisher delivers it when it next publishes, within a second
+/// (the learner's figures, the bridge's hosts); a loaded machine gets 3.
+fn newest<T: Debug + Copy + ZeroCopySend + 'static>(
+    service: &PortFactory<ipc::Service, T, ()>,
+    what: &str,
+    version: impl Fn(&T) -> u32,
+) -> anyhow::Result<Option<T>> {
+    let sub = service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{what} subscriber: {e:?}"))?;
+    let mut latest = None;
+    for _ in 0..120 {
+        while let Some(s) = sub
+            .receive()
+            .map_err(|e| anyhow::anyhow!("{what}: {e:?}"))?
+        {
+            if version(&s) == GRAPH_VERSION {
+                latest = Some(*s);
+            }
+        }
+        if latest.is_some() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    Ok(latest)
+}
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -39,25 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("  {:<12} pid {}", n.role, n.pid);
         }
         let graph = Graph::new(run, "status")?;
-        let stats = graph.stats()?;
-        let sub = stats
-            .subscriber_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
-        // The learner's latest figures arrive within a second (history 1,
-        // delivered when it next publishes); a loaded machine gets 3.
-        let mut latest = None;
-        for _ in 0..120 {
-            while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("stats: {e:?}"))? {
-                if s.version == GRAPH_VERSION {
-                    latest = Some(*s);
-                }
-            }
-            if latest.is_some() {
-                break;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(25));
-        }
+        let latest = newest(&graph.stats()?, "stats", |s| s.version)?;
         match latest {
             Some(s) => println!(
                 "  learner: {} updates ({:.0}/s), replay {}, {} transitions ({:.0}/s), {} dropped, weights v{}",
@@ -93,24 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// The remote hosts, where the run serves them (`launch train --listen`):
 /// the bridge publishes them once a second (history 1).
 fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
-    let service = graph.hosts()?;
-    let sub = service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("hosts subscriber: {e:?}"))?;
-    let mut latest = None;
-    for _ in 0..120 {
-        while let Some(r) = sub.receive().map_err(|e| anyhow::anyhow!("hosts: {e:?}"))? {
-            if r.version == GRAPH_VERSION {
-                latest = Some(*r);
-            }
-        }
-        if latest.is_some() {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(25));
-    }
-    let Some(r) = latest else {
+    let Some(r) = newest(&graph.hosts()?, "hosts", |r| r.version)? else {
         println!("  remote hosts: no figures yet");
         return Ok(());
     };
@@ -120,12 +118,13 @@ fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
     for h in &r.hosts[..(r.count as usize).min(r.hosts.len())] {
         let state = if h.alive == 1 { "up" } else { "gone" };
         println!(
-            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s), {} dropped there, {} episodes, weights v{}, heard {:.1} s ago",
+            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s) of {} sent, {} dropped there, {} episodes, weights v{}, heard {:.1} s ago",
             h.name(),
             h.host,
             h.actors,
             h.transitions,
             h.transitions_per_s,
+            h.sent,
             h.dropped,
             h.episodes,
             h.weights_version,
