@@ -8,7 +8,11 @@ use crate::keys;
 use crate::serve::RunSettings;
 use crate::session::{self, Credentials};
 use crate::wire;
-use common::graph::{GRAPH_VERSION, Graph, TICK, Topic, Waiter};
+use common::graph::{GRAPH_VERSION, Graph, TICK, Topic, Waiter, WeightsHeader};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
+use iceoryx2::service::port_factory::PortFactory as _;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -240,8 +244,8 @@ fn fetch_settings(
 }
 
 /// The learner's weights into this host's graph (history 1: an actor
-/// that starts later gets the latest at once); `held` is the newest
-/// version.
+/// that starts later gets the latest within 200 ms, when this notices
+/// it); `held` is the newest version.
 fn local_weights(
     from: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     local: &str,
@@ -251,8 +255,19 @@ fn local_weights(
     let graph = Graph::new(local, "join-weights")?;
     let service = graph.weights()?;
     let bell = graph.bell(Topic::Weights)?;
-    let mut publisher = None;
+    let mut publisher: Option<Publisher<ipc::Service, [u8], WeightsHeader>> = None;
+    let mut readers = 0;
     while !stop.load(Ordering::Relaxed) && graph.wait(Duration::ZERO) {
+        // An actor that subscribed since gets the latest (history 1) when
+        // the publisher updates its connections, and a ring.
+        if let Some(p) = &publisher {
+            let _ = p.update_connections();
+            let now = service.dynamic_config().number_of_subscribers();
+            if now > readers {
+                bell.ring();
+            }
+            readers = now;
+        }
         let Ok(Some(sample)) = from.recv_timeout(Duration::from_millis(200)) else {
             continue;
         };

@@ -350,6 +350,9 @@ fn forward_weights(z: &zenoh::Session, run: &str, latest: &Mutex<Option<Vec<u8>>
         let inbox = graph.inbox(Topic::Weights)?;
         let waiter = Waiter::new()?;
         let _attached = waiter.attach(&inbox)?;
+        // Created after the subscriber, as an actor's: its arrival makes
+        // the learner deliver its latest weights (history 1) here.
+        let _announce = graph.bell(Topic::Transitions)?;
         let publisher = z
             .declare_publisher(keys::weights(run))
             .wait()

@@ -204,9 +204,9 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
 /// leaves nothing running.
 #[test]
 fn the_hosts_benchmark_prints_its_figures() {
-    let o = e2e_tests::launch(&["hosts-bench", "--seconds", "8"]);
-    let out = e2e_tests::text(&o.stdout);
-    assert!(o.status.success(), "{out}{}", e2e_tests::text(&o.stderr));
+    // Waited for within the deadline: a bench that hangs fails the test.
+    let (status, out, err) = Spawned::start("launch", &["hosts-bench", "--seconds", "8"]).finish();
+    assert!(status.success(), "{out}{err}");
     let figure = |prefix: &str, key: &str| e2e_tests::printed(&out, prefix, key);
     let (local, bridged) = (
         figure("local ", "transitions_per_s"),
