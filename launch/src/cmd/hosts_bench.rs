@@ -8,10 +8,10 @@
 //!
 //! For each it prints the transitions/s the learner received (the median
 //! of its once-a-second figures over the run's second half) and the delay
-//! from each weights publication to its arrival at an actor (median and
-//! p99 over the run's publications, from the actors' own clocks: one
-//! machine, one clock), then `bridge_of_local`, the ratio of the two
-//! transition rates.
+//! from each weights publication until an actor has loaded them (median
+//! and p99 over the run's publications but each actor's first, from the
+//! actors' own clocks: one machine, one clock), then `bridge_of_local`,
+//! the ratio of the two transition rates.
 //!
 //! ```text
 //! launch hosts-bench                      # 1 actor, 20 s each
