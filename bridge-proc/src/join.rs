@@ -63,8 +63,6 @@ pub fn run(j: Join) -> anyhow::Result<()> {
     let z = session::connect(&j.connect, &cred, j.patience)?;
     let settings = fetch_settings(&z, &j.run, j.patience)
         .map_err(|e| e.context(format!("the settings of run `{}` at {}", j.run, j.connect)))?;
-    std::fs::create_dir_all(&j.dir)?;
-    settings.write(&j.dir)?;
     // One name, one host: a second host that takes a name in use would
     // merge with the first (its actor ids, its exploration, its going).
     let taken = z
@@ -79,6 +77,9 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         j.host,
         j.run
     );
+    // Only then the settings, which `launch join` waits for.
+    std::fs::create_dir_all(&j.dir)?;
+    settings.write(&j.dir)?;
     eprintln!(
         "bridge-proc: host {} joined run {} at {}; settings in {}",
         j.host,

@@ -114,15 +114,40 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
         || graph.stderr(),
     );
 
+    // A second host that asks for the same name is refused.
+    let twin = Spawned::start_in(
+        &dir.join("h1"),
+        "launch",
+        &[
+            "join",
+            &endpoint,
+            "--run",
+            &run,
+            "--host",
+            "h1",
+            "--runs",
+            dir.join("twin").to_str().unwrap(),
+            "--credentials",
+            d.join("join.toml").to_str().unwrap(),
+        ],
+    );
+    let (status, _, err) = twin.finish();
+    assert!(!status.success() && err.contains("is in use"), "{err}");
+
     // 2. Every process of the remote host is killed: the learner's host
     //    goes on, and shows it gone.
     host.signal("-STOP");
+    let killed = std::time::Instant::now();
     signal("-KILL", &remote);
     host.signal("-KILL");
     drop(host);
     let gone = wait_for_status(&run, "host h1 shown gone", |out| {
         host_line(out, "h1").is_some_and(|l| l.contains(": gone"))
     });
+    eprintln!(
+        "host h1 shown gone {:.1} s after it was killed",
+        killed.elapsed().as_secs_f32()
+    );
     let version_gone = after(&gone, "weights v").expect("the learner's weights version");
     wait_for_status(&run, "the learner going on without host h1", |out| {
         after(out, "weights v").is_some_and(|v| v > version_gone + 2)

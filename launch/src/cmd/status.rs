@@ -87,16 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None => println!("  learner: no figures yet"),
         }
         if let Some(s) = latest {
-            let rates: Vec<String> = s
-                .per_actor
-                .iter()
-                .enumerate()
-                .filter(|(_, r)| **r > 0.0)
-                .map(|(i, r)| format!("actor{i} {r:.0}"))
-                .collect();
-            if !rates.is_empty() {
-                println!("  transitions/s per actor: {}", rates.join(", "));
-            }
+            print_rates("  ", &s.per_actor);
         }
         if nodes.iter().any(|n| n.run == run && n.role == "bridge") {
             print_hosts(&graph)?;
@@ -130,16 +121,20 @@ fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
             h.weights_version,
             h.silent_s
         );
-        let rates: Vec<String> = h
-            .per_actor
-            .iter()
-            .enumerate()
-            .filter(|(_, r)| **r > 0.0)
-            .map(|(i, r)| format!("actor{i} {r:.0}"))
-            .collect();
-        if !rates.is_empty() {
-            println!("    transitions/s per actor: {}", rates.join(", "));
-        }
+        print_rates("    ", &h.per_actor);
     }
     Ok(())
+}
+
+/// The actors that sent transitions, with their rates, indented.
+fn print_rates(indent: &str, per_actor: &[f32]) {
+    let rates: Vec<String> = per_actor
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| **r > 0.0)
+        .map(|(i, r)| format!("actor{i} {r:.0}"))
+        .collect();
+    if !rates.is_empty() {
+        println!("{indent}transitions/s per actor: {}", rates.join(", "));
+    }
 }
