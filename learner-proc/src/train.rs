@@ -484,12 +484,13 @@ mod tests {
     }
 
     fn parse(text: &str, name: &str) -> TrainConfig {
-        let dir = std::env::temp_dir().join(format!("td3dwa-train-{}", std::process::id()));
+        // A folder per file: the tests run in parallel.
+        let dir = std::env::temp_dir().join(format!("td3dwa-train-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let f = dir.join(name);
         std::fs::write(&f, text).unwrap();
         let cfg = common::config::read_toml(&f).unwrap();
-        let _ = std::fs::remove_file(&f);
+        let _ = std::fs::remove_dir_all(&dir);
         cfg
     }
 
