@@ -510,6 +510,7 @@ mod tests {
     use planner_proc::gap::GapFollower;
     use planner_proc::record::Recording;
     use sim_proc::env::Env;
+    use std::collections::BTreeMap;
 
     #[test]
     fn same_seeds_same_results() {
@@ -653,12 +654,22 @@ mod tests {
         let bytes = rec.to_mcap().unwrap();
         assert_eq!(&bytes[..8], b"\x89MCAP0\r\n");
         assert_eq!(Recording::from_mcap(&bytes).unwrap(), rec);
-        // Compact: well under 20 KB a step for 360 beams and the samples.
-        assert!(
-            bytes.len() / rec.steps.len() < 20_000,
-            "{} bytes",
-            bytes.len()
+        let mut by_topic = BTreeMap::<String, usize>::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            *by_topic.entry(m.channel.topic.clone()).or_default() += m.data.len();
+        }
+        eprintln!(
+            "bytes by topic over {} steps: {by_topic:?}",
+            rec.steps.len()
         );
+        // Compact: the project's topics under 12 KB a step for 360 beams
+        // and 400 samples, Foxglove's under 12 KB more.
+        let n = rec.steps.len();
+        let ours = by_topic["/episode"] + by_topic["/step"] + by_topic["/result"];
+        let theirs: usize = by_topic.values().sum::<usize>() - ours;
+        assert!(ours / n < 12_000 && theirs / n < 12_000, "{by_topic:?}");
+        assert!(bytes.len() / n < 25_000, "{} bytes", bytes.len());
     }
 
     #[test]
@@ -681,6 +692,163 @@ mod tests {
         assert!(s.trajectories[0].poses.len() > 5);
         let back = Recording::from_mcap(&rec.to_mcap().unwrap()).unwrap();
         assert_eq!(back.steps[1].trajectories, s.trajectories);
+    }
+
+    /// Every message on `topic` of an MCAP file, decoded as `T`, with its
+    /// schema's name and its log time.
+    fn fox<T: foxglove::Decode>(bytes: &[u8], topic: &str) -> Vec<(String, u64, T)> {
+        mcap::MessageStream::new(bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.topic == topic)
+            .map(|m| {
+                assert_eq!(m.channel.message_encoding, "protobuf");
+                let schema = m.channel.schema.as_ref().unwrap();
+                assert_eq!(schema.encoding, "protobuf");
+                let t = T::decode(&m.data[..]).unwrap_or_else(|e| panic!("{topic}: {e}"));
+                (schema.name.clone(), m.log_time, t)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_foxglove_topics_draw_the_episode() {
+        use foxglove::messages::{FrameTransform, LaserScan, PosesInFrame, SceneUpdate};
+        let (_, rec) = recorded(40);
+        let bytes = rec.to_mcap().unwrap();
+        let yaw = |q: &foxglove::messages::Quaternion| 2.0 * q.z.atan2(q.w);
+        let close = |a: f64, b: f32| (a - b as f64).abs() < 1e-5;
+        let angle_close =
+            |a: f64, b: f32| common::kinematics::wrap_angle((a - b as f64) as f32).abs() < 1e-5;
+
+        // Log times never go back.
+        let times: Vec<u64> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap().log_time)
+            .collect();
+        assert!(times.windows(2).all(|w| w[0] <= w[1]));
+
+        let tf = fox::<FrameTransform>(&bytes, "/tf");
+        assert_eq!(tf.len(), rec.steps.len());
+        for ((name, t, m), s) in tf.iter().zip(&rec.steps) {
+            assert_eq!(name, "foxglove.FrameTransform");
+            assert_eq!(*t, (s.t as f64 * 1e9) as u64);
+            assert_eq!(
+                (m.parent_frame_id.as_str(), m.child_frame_id.as_str()),
+                ("world", "base_link")
+            );
+            let p = m.translation.as_ref().unwrap();
+            assert!(close(p.x, s.pose.x) && close(p.y, s.pose.y) && p.z == 0.0);
+            assert!(angle_close(yaw(m.rotation.as_ref().unwrap()), s.pose.theta));
+        }
+
+        let scans = fox::<LaserScan>(&bytes, "/scan");
+        assert_eq!(scans.len(), rec.steps.len());
+        for ((name, _, m), s) in scans.iter().zip(&rec.steps) {
+            assert_eq!(name, "foxglove.LaserScan");
+            assert_eq!(m.frame_id, "base_link");
+            assert_eq!(m.ranges.len(), s.ranges.len());
+            assert!(m.ranges.iter().zip(&s.ranges).all(|(&a, &b)| close(a, b)));
+            let last = rec.info.scan_angle_min
+                + rec.info.scan_angle_increment * (s.ranges.len() - 1) as f32;
+            assert!(
+                close(m.start_angle, rec.info.scan_angle_min)
+                    && (m.end_angle - last as f64).abs() < 1e-4
+            );
+        }
+
+        let scene = fox::<SceneUpdate>(&bytes, "/scene");
+        assert_eq!(scene.len(), rec.steps.len() + 1);
+        let first = &scene[0].2;
+        assert_eq!(scene[0].0, "foxglove.SceneUpdate");
+        let ids: Vec<&str> = first.entities.iter().map(|e| e.id.as_str()).collect();
+        assert_eq!(ids, ["room", "obstacles", "goal"]);
+        let o = &first.entities[1];
+        assert_eq!(
+            o.cubes.len() + o.cylinders.len() + o.triangles.len(),
+            rec.info.obstacles.len()
+        );
+        let mut chosen_drawn = 0;
+        for ((_, _, m), s) in scene[1..].iter().zip(&rec.steps) {
+            let e = |id: &str| m.entities.iter().find(|e| e.id == id).unwrap();
+            assert!(e("robot").frame_locked && e("robot").frame_id == "base_link");
+            let people = &e("pedestrians").cylinders;
+            assert_eq!(people.len(), s.pedestrians.len());
+            for (c, p) in people.iter().zip(&s.pedestrians) {
+                let at = c.pose.as_ref().unwrap().position.as_ref().unwrap();
+                assert!(close(at.x, p.x) && close(at.y, p.y));
+                assert!(close(c.size.as_ref().unwrap().x, 2.0 * p.r));
+            }
+            let admissible = s.samples.iter().filter(|c| c.2.is_some()).count();
+            assert_eq!(
+                e("candidates").lines.len(),
+                admissible.min(planner_proc::record::foxglove_topics::SAMPLES_DRAWN)
+                    + s.trajectories.len()
+            );
+            let chosen = &e("chosen").lines;
+            match s.chosen {
+                None => assert!(chosen.is_empty()),
+                Some(c) => {
+                    // The chosen sample's arc, ending where the planner's
+                    // rollout of that command ends.
+                    let (v, w, _) = s.samples[c as usize];
+                    let mut p = s.pose;
+                    for _ in 0..s.sample_poses {
+                        p = common::kinematics::integrate_arc(
+                            p,
+                            Twist::new(v, w),
+                            rec.info.rollout_step_s,
+                        );
+                    }
+                    let end = chosen[0].points.last().unwrap();
+                    assert!((end.x - p.x as f64).abs() < 1e-4 && (end.y - p.y as f64).abs() < 1e-4);
+                    assert_eq!(chosen[0].points.len() as u32, s.sample_poses + 1);
+                    chosen_drawn += 1;
+                }
+            }
+        }
+        assert!(chosen_drawn > rec.steps.len() / 2);
+
+        let global = fox::<PosesInFrame>(&bytes, "/path/global");
+        assert_eq!(global.len(), 1);
+        let route: Vec<_> = global[0]
+            .2
+            .poses
+            .iter()
+            .map(|p| p.position.unwrap())
+            .collect();
+        assert_eq!(route.len(), rec.info.route.len());
+        assert!(
+            route
+                .iter()
+                .zip(&rec.info.route)
+                .all(|(a, b)| close(a.x, b.x) && close(a.y, b.y))
+        );
+
+        let driven = fox::<PosesInFrame>(&bytes, "/path/driven");
+        // Once a simulated second (10 steps) and at the end.
+        let n = rec.steps.len();
+        assert_eq!(
+            driven.len(),
+            n.div_ceil(10) + usize::from((n - 1) % 10 != 0)
+        );
+        let all = &driven.last().unwrap().2.poses;
+        assert_eq!(all.len(), rec.steps.len());
+        assert!(all.iter().zip(&rec.steps).all(|(a, s)| {
+            let p = a.position.unwrap();
+            close(p.x, s.pose.x) && close(p.y, s.pose.y)
+        }));
+    }
+
+    #[test]
+    fn a_format_1_recording_still_opens() {
+        // Written by the build before the Foxglove topics (a gap follower's
+        // episode of room-10x15, seed 0).
+        let bytes = include_bytes!("../../tests/fixtures/format1-gap.mcap");
+        let rec = Recording::from_mcap(bytes).unwrap();
+        assert_eq!((rec.info.format, rec.info.planner.as_str()), (1, "gap"));
+        assert_eq!(rec.steps.len() as u32, rec.result.steps + 1);
+        assert_eq!(rec.steps[0].ranges.len(), 360);
     }
 
     #[test]

@@ -4,6 +4,8 @@
 //! - [`cmd`]: one module per subcommand.
 //! - [`eval`]: the evaluation harness: a planner drives the simulator for
 //!   N episodes, with recordings on request.
+//! - [`gym`]: the simulator stepped as a learning library steps it (the
+//!   Python package's environments).
 //! - [`trainer`]: the one-process trainer: the simulator, an actor's
 //!   exploration and the learner in one loop.
 
@@ -11,6 +13,7 @@ use clap::{Parser, Subcommand};
 
 pub mod cmd;
 pub mod eval;
+pub mod gym;
 pub mod trainer;
 
 /// td3-dwa: collision-free robot navigation with DWA, TEB and learned planners.
@@ -25,6 +28,7 @@ pub struct Cli {
 pub enum Command {
     Attach(cmd::attach::Args),
     Bench(cmd::bench::Args),
+    Export(cmd::export::Args),
     GraphBench(cmd::graph_bench::Args),
     HostsBench(cmd::hosts_bench::Args),
     IpcBench(cmd::ipc_bench::Args),
@@ -41,6 +45,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Attach(a) => cmd::attach::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Export(a) => cmd::export::run(a),
         Command::GraphBench(a) => cmd::graph_bench::run(a),
         Command::HostsBench(a) => cmd::hosts_bench::run(a),
         Command::IpcBench(a) => cmd::ipc_bench::run(a),

@@ -181,6 +181,11 @@ impl Trainer {
         Ok(t)
     }
 
+    /// The global path of the current episode.
+    pub fn route(&self) -> &Route {
+        &self.route
+    }
+
     /// The encoded state of `obs`.
     pub fn state(&self, obs: &Observation, route: &Route) -> Vec<f32> {
         encode_observation(
@@ -417,7 +422,12 @@ pub fn trained_planner(t: &TrainConfig) -> PlannerName {
     }
 }
 
-fn episode_route(env: &Env, cfg: &PathConfig, episode: u64) -> Result<Route, TrainerError> {
+/// The global path of the environment's current episode.
+pub(crate) fn episode_route(
+    env: &Env,
+    cfg: &PathConfig,
+    episode: u64,
+) -> Result<Route, TrainerError> {
     let start = EpisodeStart::new(&env.scenario().episode_map(), cfg.resolution);
     Route::for_episode(&start, env.config().robot.radius, cfg)
         .map_err(|source| TrainerError::NoPath { episode, source })

@@ -199,6 +199,27 @@ impl Policy {
         )
     }
 
+    /// The network's raw outputs for `rows` encoded states (row-major):
+    /// the TD3 actor's actions (after tanh) or the DQN's Q values, one row
+    /// each, as [`Policy::act`] computes them.
+    pub fn outputs(&self, states: &[f32], rows: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        self.plain.forward(states, rows, &mut out);
+        out
+    }
+
+    /// The networks this policy holds, by role: `actor` (TD3) or `q`
+    /// (DQN), and `critic` where a TD3 critic came along.
+    pub fn networks(&self) -> Vec<(&'static str, &PlainMlp)> {
+        let main = match self.net {
+            PolicyNet::Td3(_) => "actor",
+            PolicyNet::Dqn(..) => "q",
+        };
+        let mut v = vec![(main, &self.plain)];
+        v.extend(self.plain_critic.as_ref().map(|c| ("critic", c)));
+        v
+    }
+
     /// The action for an encoded observation, in window coordinates.
     pub fn act(&self, state: &[f32]) -> [f32; 2] {
         let mut out = Vec::with_capacity(self.plain.outputs());

@@ -158,6 +158,43 @@ fn js(tab: &Tab, expr: &str) -> String {
     }
 }
 
+/// A recording of format 1 (before the Foxglove topics), as the build of
+/// that format wrote it, opens in the viewer of today.
+#[test]
+fn a_format_1_recording_opens_in_the_viewer_in_chromium() {
+    let Some(chrome) = chromium() else { return };
+    let dir = scratch("viewer-format1");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/format1-gap.mcap");
+    let page = dir.join("view.html");
+    let o = launch(&[
+        "view",
+        fixture.to_str().unwrap(),
+        "--html",
+        page.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let rec = Recording::from_mcap(&std::fs::read(&fixture).unwrap()).unwrap();
+    assert_eq!(rec.info.format, 1);
+    let (_browser, tab) = open(chrome, (1200, 800));
+    tab.navigate_to(&format!("file://{}", page.display()))
+        .unwrap()
+        .wait_until_navigated()
+        .unwrap();
+    tab.wait_for_element("#canvas").unwrap();
+    assert_eq!(js(&tab, "window.__errors.join('; ')"), "");
+    assert_eq!(
+        js(
+            &tab,
+            "document.querySelector('#meta td[data-k=planner]').textContent"
+        ),
+        "gap"
+    );
+    assert_eq!(
+        js(&tab, "document.getElementById('timeline').max"),
+        rec.result.steps.to_string()
+    );
+}
+
 #[test]
 fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let Some(chrome) = chromium() else { return };

@@ -82,7 +82,8 @@ impl WeightsArgs {
         }
     }
 
-    fn load(&self, kind: PolicyKind) -> anyhow::Result<Policy> {
+    /// The policy for `kind`: under `--weights`, or the shipped one.
+    pub fn load(&self, kind: PolicyKind) -> anyhow::Result<Policy> {
         let algorithm = kind_name(kind);
         let (policy, from) = match self.file(kind) {
             Some(path) => {
@@ -210,6 +211,26 @@ fn fmt(x: f32, digits: usize) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let summaries = summaries(&args)?;
+    let tables = tables(&summaries, &args.against);
+    print!("{tables}");
+    write_outputs(&args, &summaries)?;
+    if let Some(spec) = &args.report {
+        write_report(spec, &tables)?;
+    }
+    if let Some(dir) = &args.record {
+        // Beside the recordings, for the viewer's plots.
+        let json = serde_json::to_string_pretty(&summaries)?;
+        super::write_atomic(&dir.join("bench.json"), json.as_bytes())?;
+        eprintln!("recordings in {} (launch view {0})", dir.display());
+    }
+    Ok(())
+}
+
+/// The benchmark's figures, one [`Summary`] per scenario and planner
+/// (what `launch bench` prints as tables and writes to JSON and CSV),
+/// with the recordings of `--record` written; nothing else is written.
+pub fn summaries(args: &Args) -> anyhow::Result<Vec<Summary>> {
     anyhow::ensure!(args.episodes != Some(0), "--episodes must be at least 1");
     let pcfg = match &args.planner_config {
         Some(p) => PlannerConfig::from_file(p)?,
@@ -354,19 +375,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
     }
-    let tables = tables(&summaries, &args.against);
-    print!("{tables}");
-    write_outputs(&args, &summaries)?;
-    if let Some(spec) = &args.report {
-        write_report(spec, &tables)?;
-    }
-    if let Some(dir) = &args.record {
-        // Beside the recordings, for the viewer's plots.
-        let json = serde_json::to_string_pretty(&summaries)?;
-        super::write_atomic(&dir.join("bench.json"), json.as_bytes())?;
-        eprintln!("recordings in {} (launch view {0})", dir.display());
-    }
-    Ok(())
+    Ok(summaries)
 }
 
 /// Writes `rec` into `dir` (atomically) under its episode's name.
@@ -559,52 +568,89 @@ pub fn splice(text: &str, name: &str, body: &str) -> anyhow::Result<String> {
     ))
 }
 
+/// A line of `bench.csv`, one planner on one scenario: the fields in
+/// column order, named as the header names them.
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct CsvRow {
+    scenario: String,
+    planner: String,
+    episodes: usize,
+    collisions: usize,
+    collision_ci_lo: f64,
+    collision_ci_hi: f64,
+    collisions_active: usize,
+    collisions_passive: usize,
+    collisions_pedestrian: usize,
+    successes: usize,
+    success_ci_lo: f64,
+    success_ci_hi: f64,
+    timeouts: usize,
+    no_path: usize,
+    avg_time_s: f32,
+    avg_path_m: f32,
+    min_clearance_m: f32,
+    worst_clearance_m: f32,
+    min_pedestrian_gap_m: f32,
+    intimate_share: f32,
+    learned_share: f32,
+    jerk: f32,
+    plan_ms_mean: f32,
+    plan_ms_p99: f32,
+    /// McNemar's p-values against DWA on the same seeds; empty for DWA
+    /// itself and where DWA did not run.
+    vs_dwa_collision_p: Option<f64>,
+    vs_dwa_success_p: Option<f64>,
+}
+
+impl From<&Summary> for CsvRow {
+    fn from(s: &Summary) -> Self {
+        let dwa = s.vs.iter().find(|v| v.against == "dwa");
+        Self {
+            scenario: s.scenario.clone(),
+            planner: s.planner.clone(),
+            episodes: s.episodes,
+            collisions: s.collisions,
+            collision_ci_lo: s.collision_ci[0],
+            collision_ci_hi: s.collision_ci[1],
+            collisions_active: s.collisions_active,
+            collisions_passive: s.collisions_passive,
+            collisions_pedestrian: s.collisions_pedestrian,
+            successes: s.successes,
+            success_ci_lo: s.success_ci[0],
+            success_ci_hi: s.success_ci[1],
+            timeouts: s.timeouts,
+            no_path: s.no_path,
+            avg_time_s: s.avg_time_s,
+            avg_path_m: s.avg_path_m,
+            min_clearance_m: s.min_clearance_m,
+            worst_clearance_m: s.worst_clearance_m,
+            min_pedestrian_gap_m: s.min_pedestrian_gap_m,
+            intimate_share: s.intimate_share,
+            learned_share: s.learned_share,
+            jerk: s.jerk,
+            plan_ms_mean: s.plan_ms_mean,
+            plan_ms_p99: s.plan_ms_p99,
+            vs_dwa_collision_p: dwa.map(|v| v.collision_p),
+            vs_dwa_success_p: dwa.map(|v| v.success_p),
+        }
+    }
+}
+
+/// The text of `bench.csv`: the header, then one line per summary (a
+/// name is quoted where it needs it).
+fn bench_csv(summaries: &[Summary]) -> anyhow::Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for s in summaries {
+        w.serialize(CsvRow::from(s))
+            .context("encoding the results as CSV")?;
+    }
+    w.into_inner().context("encoding the results as CSV")
+}
+
 fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
     let json = serde_json::to_string_pretty(summaries).context("encoding the results as JSON")?;
     super::write_atomic(&args.json, json.as_bytes())?;
-    let mut csv = String::from(
-        "scenario,planner,episodes,collisions,collision_ci_lo,collision_ci_hi,collisions_active,collisions_passive,collisions_pedestrian,successes,success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,learned_share,jerk,plan_ms_mean,plan_ms_p99,vs_dwa_collision_p,vs_dwa_success_p\n",
-    );
-    // Names are quoted (a scenario file may be called anything).
-    let quote = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
-    for s in summaries {
-        let (pc, ps) =
-            s.vs.iter()
-                .find(|v| v.against == "dwa")
-                .map_or((String::new(), String::new()), |v| {
-                    (v.collision_p.to_string(), v.success_p.to_string())
-                });
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            quote(&s.scenario),
-            quote(&s.planner),
-            s.episodes,
-            s.collisions,
-            s.collision_ci[0],
-            s.collision_ci[1],
-            s.collisions_active,
-            s.collisions_passive,
-            s.collisions_pedestrian,
-            s.successes,
-            s.success_ci[0],
-            s.success_ci[1],
-            s.timeouts,
-            s.no_path,
-            s.avg_time_s,
-            s.avg_path_m,
-            s.min_clearance_m,
-            s.worst_clearance_m,
-            s.min_pedestrian_gap_m,
-            s.intimate_share,
-            s.learned_share,
-            s.jerk,
-            s.plan_ms_mean,
-            s.plan_ms_p99,
-            pc,
-            ps
-        ));
-    }
-    super::write_atomic(&args.csv, csv.as_bytes())?;
+    super::write_atomic(&args.csv, &bench_csv(summaries)?)?;
     eprintln!("wrote {} and {}", args.json.display(), args.csv.display());
     Ok(())
 }
@@ -612,6 +658,77 @@ fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// bench.csv reads back into the rows it was written from, under its
+    /// header; a name with a comma is quoted, and the p-values against
+    /// DWA are empty for DWA itself.
+    #[test]
+    fn the_csv_reads_back_under_its_header() {
+        let summary = |scenario: &str, planner: &str| Summary {
+            scenario: scenario.into(),
+            planner: planner.into(),
+            episodes: 4,
+            collisions: 1,
+            collision_ci: [0.05, 0.7],
+            collisions_active: 1,
+            collisions_passive: 0,
+            collisions_pedestrian: 1,
+            successes: 3,
+            success_ci: [0.3, 0.95],
+            timeouts: 0,
+            no_path: 0,
+            avg_time_s: 12.5,
+            avg_path_m: 14.25,
+            min_clearance_m: 0.5,
+            worst_clearance_m: 0.125,
+            min_pedestrian_gap_m: 0.75,
+            intimate_share: 0.0625,
+            learned_share: f32::NAN,
+            jerk: 1.5,
+            plan_ms_mean: 2.0,
+            plan_ms_p99: 4.0,
+            vs: Vec::new(),
+        };
+        let mut fused = summary("room, big", "td3-dwa");
+        fused.learned_share = 0.75;
+        fused.vs.push(crate::eval::Paired {
+            against: "dwa".into(),
+            collisions_only_this: 0,
+            collisions_only_other: 1,
+            collision_p: 1.0,
+            successes_only_this: 1,
+            successes_only_other: 0,
+            success_p: 0.5,
+        });
+        let summaries = [summary("room-10x15", "dwa"), fused];
+        let bytes = bench_csv(&summaries).unwrap();
+        let text = String::from_utf8(bytes.clone()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3, "{text}");
+        assert_eq!(
+            lines[0],
+            "scenario,planner,episodes,collisions,collision_ci_lo,collision_ci_hi,\
+             collisions_active,collisions_passive,collisions_pedestrian,successes,\
+             success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,\
+             min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,\
+             learned_share,jerk,plan_ms_mean,plan_ms_p99,vs_dwa_collision_p,vs_dwa_success_p"
+        );
+        assert!(
+            lines[1].starts_with("room-10x15,dwa,4,1,0.05,0.7,"),
+            "{text}"
+        );
+        assert!(lines[1].ends_with(",NaN,1.5,2.0,4.0,,"), "{text}");
+        assert!(lines[2].starts_with("\"room, big\",td3-dwa,"), "{text}");
+        assert!(lines[2].ends_with(",1.0,0.5"), "{text}");
+
+        let mut reader = csv::Reader::from_reader(bytes.as_slice());
+        let back: Vec<CsvRow> = reader.deserialize().collect::<Result<_, _>>().unwrap();
+        let want: Vec<CsvRow> = summaries.iter().map(CsvRow::from).collect();
+        // NaN is not equal to itself: compared as printed.
+        assert_eq!(format!("{back:?}"), format!("{want:?}"));
+        assert_eq!(back[0].vs_dwa_collision_p, None);
+        assert_eq!(back[1].vs_dwa_success_p, Some(0.5));
+    }
 
     #[test]
     fn a_thousand_episodes_are_a_thousand_distinct_seeds() {

@@ -775,7 +775,7 @@ fn watch(
             || g.duration
                 .is_some_and(|d| measuring.is_some_and(|t| t.elapsed() >= d));
         if rows.len() > written && (end || last_write.elapsed() >= Duration::from_secs(2)) {
-            super::write_atomic(&log, super::train::csv(&rows).as_bytes())?;
+            super::write_atomic(&log, &super::train::log_csv(&rows)?)?;
             written = rows.len();
             last_write = Instant::now();
         }
@@ -784,7 +784,7 @@ fn watch(
         }
     }
     if rows.len() > written {
-        super::write_atomic(&log, super::train::csv(&rows).as_bytes())?;
+        super::write_atomic(&log, &super::train::log_csv(&rows)?)?;
     }
     Ok(Outcome {
         episodes: done,

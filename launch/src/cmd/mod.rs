@@ -1,5 +1,6 @@
 pub mod attach;
 pub mod bench;
+pub mod export;
 pub mod graph;
 pub mod graph_bench;
 pub mod hosts_bench;

@@ -21,6 +21,7 @@
 
 use crate::trainer::{EpisodeLog, Trainer};
 use anyhow::{Context, bail};
+use common::msg::Outcome;
 use learner_proc::train::{Algorithm, TrainConfig};
 use planner_proc::actor_loop::EpsilonSchedule;
 use std::path::{Path, PathBuf};
@@ -123,7 +124,8 @@ impl RunFiles {
     }
 }
 
-fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
+/// A training settings file, read and checked; errors name the file.
+pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
     let cfg: TrainConfig = common::config::read_toml(path).context("training config")?;
     cfg.validate()
         .with_context(|| format!("{}", path.display()))?;
@@ -328,73 +330,87 @@ pub struct Row {
     pub updates_per_s: f64,
 }
 
-const HEADER: &str =
-    "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s";
+/// A line of `log.csv` as the csv crate writes and reads it: the fields
+/// in column order, named as the header names them.
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct LogRecord {
+    episode: u64,
+    steps: u32,
+    #[serde(rename = "return")]
+    return_: f32,
+    outcome: Outcome,
+    epsilon: f32,
+    critic_loss: f32,
+    actor_loss: f32,
+    updates: u64,
+    #[serde(serialize_with = "one_decimal")]
+    updates_per_s: f64,
+}
 
-pub fn csv(rows: &[Row]) -> String {
-    let mut s = format!("{HEADER}\n");
-    for r in rows {
+/// A rate written with one decimal, as the log has always had it.
+fn one_decimal<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{v:.1}"))
+}
+
+impl From<&Row> for LogRecord {
+    fn from(r: &Row) -> Self {
         let l = &r.log;
-        s += &format!(
-            "{},{},{},{},{},{},{},{},{:.1}\n",
-            l.episode,
-            l.steps,
-            l.return_,
-            l.outcome.as_str(),
-            l.epsilon,
-            l.critic_loss,
-            l.actor_loss,
-            l.updates,
-            r.updates_per_s
-        );
+        Self {
+            episode: l.episode,
+            steps: l.steps,
+            return_: l.return_,
+            outcome: l.outcome,
+            epsilon: l.epsilon,
+            critic_loss: l.critic_loss,
+            actor_loss: l.actor_loss,
+            updates: l.updates,
+            updates_per_s: r.updates_per_s,
+        }
     }
-    s
+}
+
+impl From<LogRecord> for Row {
+    fn from(r: LogRecord) -> Self {
+        Self {
+            log: EpisodeLog {
+                episode: r.episode,
+                steps: r.steps,
+                return_: r.return_,
+                outcome: r.outcome,
+                epsilon: r.epsilon,
+                critic_loss: r.critic_loss,
+                actor_loss: r.actor_loss,
+                updates: r.updates,
+            },
+            updates_per_s: r.updates_per_s,
+        }
+    }
+}
+
+/// The text of `log.csv`: the header, then one line per row (no rows:
+/// an empty file).
+pub fn log_csv(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.serialize(LogRecord::from(r))
+            .context("encoding log.csv")?;
+    }
+    w.into_inner().context("encoding log.csv")
 }
 
 /// The rows of an existing log before episode `upto` (a resumed run
 /// rewrites the log from its checkpoint on).
 fn read_log(path: &Path, upto: u64) -> anyhow::Result<Vec<Row>> {
-    let Ok(text) = std::fs::read_to_string(path) else {
+    let Ok(bytes) = std::fs::read(path) else {
         return Ok(Vec::new());
     };
     let mut rows = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        let bad = || {
-            anyhow::anyhow!(
-                "{} line {}: {line:?} is not a log row",
-                path.display(),
-                i + 1
-            )
-        };
-        if f.len() != 9 {
-            return Err(bad());
-        }
-        let num = |k: usize| f[k].parse::<f64>().map_err(|_| bad());
-        let outcome = match f[3] {
-            "goal" => common::msg::Outcome::Goal,
-            "collision" => common::msg::Outcome::Collision,
-            "timeout" => common::msg::Outcome::Timeout,
-            "running" => common::msg::Outcome::Running,
-            _ => return Err(bad()),
-        };
-        let episode = num(0)? as u64;
-        if episode >= upto {
+    for record in csv::Reader::from_reader(bytes.as_slice()).deserialize::<LogRecord>() {
+        let record = record.with_context(|| format!("{}: not a log row", path.display()))?;
+        if record.episode >= upto {
             break;
         }
-        rows.push(Row {
-            log: EpisodeLog {
-                episode,
-                steps: num(1)? as u32,
-                return_: num(2)? as f32,
-                outcome,
-                epsilon: num(4)? as f32,
-                critic_loss: num(5)? as f32,
-                actor_loss: num(6)? as f32,
-                updates: num(7)? as u64,
-            },
-            updates_per_s: num(8)?,
-        });
+        rows.push(record.into());
     }
     Ok(rows)
 }
@@ -404,10 +420,7 @@ fn rates(rows: &[Row], window: usize) -> (f64, f64) {
     let tail = &rows[rows.len().saturating_sub(window)..];
     let n = tail.len().max(1) as f64;
     let count = |o| tail.iter().filter(|r| r.log.outcome == o).count() as f64 / n;
-    (
-        count(common::msg::Outcome::Goal),
-        count(common::msg::Outcome::Collision),
-    )
+    (count(Outcome::Goal), count(Outcome::Collision))
 }
 
 fn save(trainer: &Trainer, files: &RunFiles, rows: &[Row], window: usize) -> anyhow::Result<()> {
@@ -422,7 +435,7 @@ fn save(trainer: &Trainer, files: &RunFiles, rows: &[Row], window: usize) -> any
     let ck = trainer.checkpoint()?;
     write_atomic(&files.checkpoint(), &ck)?;
     write_atomic(&files.policy(), &policy)?;
-    write_atomic(&files.log(), csv(rows).as_bytes())?;
+    write_atomic(&files.log(), &log_csv(rows)?)?;
     write_atomic(&files.plot(), plot(rows, window).as_bytes())?;
     Ok(())
 }
@@ -486,6 +499,58 @@ fn plot(rows: &[Row], window: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// log.csv reads back into the rows it was written from, under the
+    /// header that the viewer's page and the tests read.
+    #[test]
+    fn the_log_reads_back_under_its_header() {
+        let row = |episode, outcome, losses, updates_per_s| Row {
+            log: EpisodeLog {
+                episode,
+                steps: 12 + episode as u32,
+                return_: -3.5,
+                outcome,
+                epsilon: 0.95,
+                critic_loss: losses,
+                actor_loss: -losses,
+                updates: 200 * episode,
+            },
+            updates_per_s,
+        };
+        let rows = [
+            row(0, Outcome::Collision, f32::NAN, 0.0),
+            row(1, Outcome::Goal, 0.125, 1234.56),
+        ];
+        let bytes = log_csv(&rows).unwrap();
+        let text = String::from_utf8(bytes.clone()).unwrap();
+        assert_eq!(
+            text.lines().collect::<Vec<_>>(),
+            [
+                "episode,steps,return,outcome,epsilon,critic_loss,actor_loss,updates,updates_per_s",
+                "0,12,-3.5,collision,0.95,NaN,NaN,0,0.0",
+                "1,13,-3.5,goal,0.95,0.125,-0.125,200,1234.6",
+            ]
+        );
+        let mut reader = csv::Reader::from_reader(bytes.as_slice());
+        let back: Vec<LogRecord> = reader.deserialize().collect::<Result<_, _>>().unwrap();
+        let mut want: Vec<LogRecord> = rows.iter().map(LogRecord::from).collect();
+        want[1].updates_per_s = 1234.6; // as written, with one decimal
+        // NaN is not equal to itself: compared as printed.
+        assert_eq!(format!("{back:?}"), format!("{want:?}"));
+
+        // A resumed run keeps the rows before its checkpoint.
+        let dir = std::env::temp_dir().join(format!("td3dwa-train-log-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("log.csv");
+        std::fs::write(&path, &bytes).unwrap();
+        let kept = read_log(&path, 1).unwrap();
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].log.outcome, Outcome::Collision);
+        std::fs::write(&path, "episode,steps\n0,12\n").unwrap();
+        let err = read_log(&path, 1).err().unwrap();
+        assert!(format!("{err:#}").contains("not a log row"), "{err:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// Every configuration file the repository ships reads and validates:
     /// the training settings of the shipped weights, the scenarios off the

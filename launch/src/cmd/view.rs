@@ -16,8 +16,6 @@
 use anyhow::Context;
 use base64::Engine;
 use planner_proc::record::Recording;
-use std::io::{BufRead, BufReader, Write};
-use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 
 /// The page: its script reads the JSON that replaces `__DATA__`.
@@ -117,11 +115,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eprintln!("wrote {} ({} recordings)", out.display(), recs.len());
         return Ok(());
     }
-    let listener = TcpListener::bind(("127.0.0.1", args.port))
+    let server = tiny_http::Server::http(("127.0.0.1", args.port))
+        .map_err(|e| anyhow::anyhow!(e))
         .with_context(|| format!("listening on 127.0.0.1:{}", args.port))?;
-    let addr = listener.local_addr()?;
     eprintln!(
-        "viewer on http://{addr}/ ({} recordings{}); Ctrl-C stops it",
+        "viewer on http://{}/ ({} recordings{}); Ctrl-C stops it",
+        server.server_addr(),
         recs.len(),
         if dir.is_some() {
             ", new ones in the folder appear as they are written"
@@ -129,30 +128,65 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ""
         }
     );
-    for stream in listener.incoming() {
-        let Ok(stream) = stream else { continue };
-        if let Err(e) = serve(stream, &args.path, dir) {
-            eprintln!("request: {e:#}");
-        }
-    }
+    serve(&server, &args.path, dir);
     Ok(())
 }
 
-/// Answers one request: `/` (the page), `/list` (the recordings' names,
-/// JSON) or `/rec/NAME` (one recording's bytes).
-fn serve(mut stream: TcpStream, path: &Path, dir: Option<&Path>) -> anyhow::Result<()> {
-    // One request at a time: a client that sends nothing is dropped soon.
-    stream.set_read_timeout(Some(std::time::Duration::from_secs(2)))?;
-    let mut line = String::new();
-    BufReader::new(&stream).read_line(&mut line)?;
-    let Some(target) = line.split_whitespace().nth(1) else {
-        return Ok(()); // an empty or cut request
-    };
-    let (status, kind, body): (&str, &str, Vec<u8>) = match target {
+/// Answers the server's requests one at a time until it is unblocked. A
+/// request that fails gets a 500 with the error, which also goes to
+/// stderr; tiny_http itself answers a malformed request with a 400.
+fn serve(server: &tiny_http::Server, path: &Path, dir: Option<&Path>) {
+    for request in server.incoming_requests() {
+        let reply = answer(request.url(), path, dir).unwrap_or_else(|e| {
+            eprintln!("request: {e:#}");
+            Reply::text(500, format!("{e:#}"))
+        });
+        let header = |name: &str, value: &str| {
+            tiny_http::Header::from_bytes(name, value).expect("a valid header")
+        };
+        let response = tiny_http::Response::from_data(reply.body)
+            .with_status_code(reply.status)
+            .with_header(header("Content-Type", reply.kind))
+            .with_header(header("Cache-Control", "no-store"));
+        if let Err(e) = request.respond(response) {
+            eprintln!("request: {e}");
+        }
+    }
+}
+
+/// What a request gets: a status code, a content type and a body.
+struct Reply {
+    status: u16,
+    kind: &'static str,
+    body: Vec<u8>,
+}
+
+impl Reply {
+    fn ok(kind: &'static str, body: Vec<u8>) -> Self {
+        Self {
+            status: 200,
+            kind,
+            body,
+        }
+    }
+
+    fn text(status: u16, body: impl Into<String>) -> Self {
+        Self {
+            status,
+            kind: "text/plain",
+            body: body.into().into_bytes(),
+        }
+    }
+}
+
+/// The answer to a request for `target`: `/` (the page), `/list` (the
+/// recordings' names, JSON) or `/rec/NAME` (one recording's bytes); any
+/// other target is not found.
+fn answer(target: &str, path: &Path, dir: Option<&Path>) -> anyhow::Result<Reply> {
+    Ok(match target {
         "/" | "/index.html" => {
             let recs = recordings(path)?;
-            (
-                "200 OK",
+            Reply::ok(
                 "text/html; charset=utf-8",
                 page(&recs, dir, dir.is_some()).into_bytes(),
             )
@@ -165,7 +199,7 @@ fn serve(mut stream: TcpStream, path: &Path, dir: Option<&Path>) -> anyhow::Resu
                     .collect(),
                 None => Vec::new(),
             };
-            ("200 OK", "application/json", serde_json::to_vec(&names)?)
+            Reply::ok("application/json", serde_json::to_vec(&names)?)
         }
         t if t.starts_with("/rec/") => {
             let name = percent_decode(&t["/rec/".len()..]);
@@ -177,19 +211,12 @@ fn serve(mut stream: TcpStream, path: &Path, dir: Option<&Path>) -> anyhow::Resu
                     .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy() == name))
             });
             match file.map(std::fs::read) {
-                Some(Ok(bytes)) => ("200 OK", "application/octet-stream", bytes),
-                _ => ("404 Not Found", "text/plain", b"no such recording".to_vec()),
+                Some(Ok(bytes)) => Reply::ok("application/octet-stream", bytes),
+                _ => Reply::text(404, "no such recording"),
             }
         }
-        _ => ("404 Not Found", "text/plain", b"not found".to_vec()),
-    };
-    write!(
-        stream,
-        "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
-        body.len()
-    )?;
-    stream.write_all(&body)?;
-    Ok(())
+        _ => Reply::text(404, "not found"),
+    })
 }
 
 fn percent_decode(s: &str) -> String {
@@ -221,5 +248,93 @@ mod tests {
         assert_eq!(percent_decode("a%20b%2Fc.mcap"), "a b/c.mcap");
         assert_eq!(percent_decode("plain-seed1.mcap"), "plain-seed1.mcap");
         assert_eq!(percent_decode("bad%2"), "bad%2");
+    }
+
+    /// A folder with one (unreadable) recording and a file that is not
+    /// one, removed when dropped.
+    struct Folder(PathBuf);
+
+    impl Folder {
+        fn new(name: &str) -> Self {
+            let d = std::env::temp_dir().join(format!("td3dwa-view-{name}-{}", std::process::id()));
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("a b.mcap"), b"not really mcap").unwrap();
+            std::fs::write(d.join("notes.txt"), b"notes").unwrap();
+            Self(d)
+        }
+    }
+
+    impl Drop for Folder {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn the_routes_answer_as_the_page_expects() {
+        let f = Folder::new("routes");
+        let get = |target: &str| answer(target, &f.0, Some(&f.0)).unwrap();
+        let r = get("/");
+        assert_eq!((r.status, r.kind), (200, "text/html; charset=utf-8"));
+        assert!(String::from_utf8(r.body).unwrap().contains("\"live\":true"));
+        assert_eq!(get("/index.html").status, 200);
+        let r = get("/list");
+        assert_eq!((r.status, r.kind), (200, "application/json"));
+        assert_eq!(r.body, br#"["a b.mcap"]"#);
+        let r = get("/rec/a%20b.mcap");
+        assert_eq!((r.status, r.kind), (200, "application/octet-stream"));
+        assert_eq!(r.body, b"not really mcap");
+        for (target, body) in [
+            ("/rec/notes.txt", "no such recording"),
+            ("/rec/../a%20b.mcap", "no such recording"),
+            ("/list?x=1", "not found"),
+            ("/elsewhere", "not found"),
+        ] {
+            let r = get(target);
+            assert_eq!((r.status, r.kind), (404, "text/plain"), "{target}");
+            assert_eq!(r.body, body.as_bytes(), "{target}");
+        }
+        // A single recording has no folder to list or serve from.
+        assert_eq!(answer("/list", &f.0, None).unwrap().body, b"[]");
+        assert_eq!(answer("/rec/a%20b.mcap", &f.0, None).unwrap().status, 404);
+    }
+
+    #[test]
+    fn the_server_answers_over_http() {
+        use std::io::{Read, Write};
+        let f = Folder::new("http");
+        let server = std::sync::Arc::new(tiny_http::Server::http("127.0.0.1:0").unwrap());
+        let addr = server.server_addr().to_ip().unwrap();
+        let serving = {
+            let (server, dir) = (server.clone(), f.0.clone());
+            std::thread::spawn(move || serve(&server, &dir, Some(&dir)))
+        };
+        let send = |request: &str| {
+            let mut s = std::net::TcpStream::connect(addr).unwrap();
+            s.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+                .unwrap();
+            s.write_all(request.as_bytes()).unwrap();
+            let mut out = String::new();
+            s.read_to_string(&mut out).unwrap();
+            out
+        };
+        let get = |target: &str| {
+            send(&format!(
+                "GET {target} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+            ))
+        };
+        let r = get("/list");
+        assert!(r.starts_with("HTTP/1.1 200 OK\r\n"), "{r}");
+        assert!(r.contains("\r\nContent-Type: application/json\r\n"), "{r}");
+        assert!(r.contains("\r\nCache-Control: no-store\r\n"), "{r}");
+        assert!(r.contains("\r\nContent-Length: 12\r\n"), "{r}");
+        assert!(r.ends_with("\r\n\r\n[\"a b.mcap\"]"), "{r}");
+        let r = get("/nothing");
+        assert!(r.starts_with("HTTP/1.1 404 Not Found\r\n"), "{r}");
+        assert!(r.ends_with("\r\n\r\nnot found"), "{r}");
+        let r = send("nonsense\r\n\r\n");
+        assert!(r.contains(" 400 Bad Request\r\n"), "{r}");
+        server.unblock();
+        serving.join().unwrap();
     }
 }

@@ -2,8 +2,9 @@
 //! planner did at every step, as an MCAP file that Foxglove opens and the
 //! replay viewer (`launch view`) draws.
 //!
-//! An MCAP file of format [`FORMAT`] has three JSON topics (schema
-//! encoding `jsonschema`, message encoding `json`):
+//! An MCAP file of format [`FORMAT`] has the project's three JSON topics
+//! (schema encoding `jsonschema`, message encoding `json`), which this
+//! module and the viewer read:
 //!
 //! | topic | messages | content |
 //! |---|---|---|
@@ -11,7 +12,13 @@
 //! | `/step` | one per step | [`StepRecord`]: pose, velocity, command, reward, pedestrians, scan, carrot, candidates |
 //! | `/result` | one, last | [`ResultRecord`]: outcome and metrics |
 //!
-//! Messages are stamped with the simulated time in nanoseconds. The file
+//! Beside them, the same episode in Foxglove's own schemas (protobuf), so
+//! that Foxglove's 3D panel draws it: `/tf`, `/scan`, `/scene`,
+//! `/path/global` and `/path/driven` ([`foxglove_topics`]). They are
+//! derived from the others and not read back.
+//!
+//! Messages are stamped with the simulated time in nanoseconds, and
+//! written in time order. The file
 //! is unchunked and uncompressed, so a reader needs no decompressor.
 //! Lengths are rounded to the millimetre and costs to 1e-3 before they are
 //! stored; a recording read back equals the one written.
@@ -23,6 +30,8 @@
 //!
 //! This module builds and reads bytes; writing files is the caller's.
 
+pub mod foxglove_topics;
+
 use common::kinematics::{Point2, Pose2, Twist};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -33,8 +42,13 @@ use common::config::ScenarioConfig;
 use common::map::{EpisodeMap, ObstacleShape};
 use common::msg::Observation;
 
-/// The recording format's version, in [`EpisodeInfo::format`].
-pub const FORMAT: u32 = 1;
+/// The recording format's version, in [`EpisodeInfo::format`]: 2 added
+/// the Foxglove topics ([`foxglove_topics`]); 1 had only the project's.
+pub const FORMAT: u32 = 2;
+
+/// The oldest format this build still reads (their project topics are
+/// the same).
+pub const FIRST_FORMAT: u32 = 1;
 
 /// MCAP's profile field: ours is no registered profile.
 const PROFILE: &str = "td3-dwa";
@@ -419,7 +433,7 @@ pub enum RecordError {
         topic: String,
         source: serde_json::Error,
     },
-    #[error("recording format {found}, this build reads {FORMAT}")]
+    #[error("recording format {found}, this build reads {FIRST_FORMAT} to {FORMAT}")]
     Format { found: u32 },
     #[error("no {0} message: not a td3-dwa recording")]
     Missing(&'static str),
@@ -448,26 +462,35 @@ impl Recording {
         let episode = channel(&mut w, "/episode", "Episode")?;
         let step = channel(&mut w, "/step", "Step")?;
         let result = channel(&mut w, "/result", "Result")?;
-        let ns = |t: f32| (t.max(0.0) as f64 * 1e9) as u64;
-        let mut seq = 0u32;
-        let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: Vec<u8>| {
-            seq += 1;
+        let mut fox_channels = Vec::new();
+        for t in foxglove_topics::topics() {
+            let s = w.add_schema(&t.schema.name, &t.schema.encoding, &t.schema.data)?;
+            fox_channels.push(w.add_channel(s, t.topic, "protobuf", &none)?);
+        }
+        // Every message, in time order (a stable sort keeps each step's
+        // own before its Foxglove ones).
+        let mut all: Vec<(u64, u16, Vec<u8>)> = Vec::with_capacity(4 * self.steps.len() + 8);
+        all.push((0, episode, json("/episode", &self.info)?));
+        for s in &self.steps {
+            all.push((foxglove_topics::ns(s.t), step, json("/step", s)?));
+        }
+        let end = self.steps.last().map_or(0, |s| foxglove_topics::ns(s.t));
+        all.push((end, result, json("/result", &self.result)?));
+        for m in foxglove_topics::messages(self) {
+            all.push((m.t_ns, fox_channels[m.topic], m.data));
+        }
+        all.sort_by_key(|m| m.0);
+        for (seq, (t, channel_id, data)) in all.into_iter().enumerate() {
             w.write_to_known_channel(
                 &mcap::records::MessageHeader {
-                    channel_id: ch,
-                    sequence: seq,
+                    channel_id,
+                    sequence: seq as u32 + 1,
                     log_time: t,
                     publish_time: t,
                 },
                 &data,
-            )
-        };
-        put(&mut w, episode, 0, json("/episode", &self.info)?)?;
-        for s in &self.steps {
-            put(&mut w, step, ns(s.t), json("/step", s)?)?;
+            )?;
         }
-        let end = self.steps.last().map_or(0, |s| ns(s.t));
-        put(&mut w, result, end, json("/result", &self.result)?)?;
         w.finish()?;
         Ok(w.into_inner().into_inner())
     }
@@ -485,7 +508,7 @@ impl Recording {
             match topic {
                 "/episode" => {
                     let i: EpisodeInfo = serde_json::from_slice(&m.data).map_err(err)?;
-                    if i.format != FORMAT {
+                    if !(FIRST_FORMAT..=FORMAT).contains(&i.format) {
                         return Err(RecordError::Format { found: i.format });
                     }
                     info = Some(i);

@@ -1,0 +1,119 @@
+"""A recording's Foxglove topics, decoded by a third-party protobuf decoder
+(`mcap-protobuf-support`, from the descriptors the file carries), against
+the JSON schemas Foxglove publishes in the npm package `@foxglove/schemas`.
+
+The package is installed by `.ci/run` (`npm install --prefix
+python/tests/js @foxglove/schemas@2.1.0`); elsewhere the test is skipped
+with the command to run, unless TD3DWA_REQUIRE_ALL is set."""
+
+import base64
+import json
+import os
+import shutil
+import subprocess
+
+import jsonschema
+import pytest
+from google.protobuf.message import Message
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+import td3dwa
+from conftest import ROOT
+
+PACKAGE = ROOT / "python" / "tests" / "js" / "node_modules" / "@foxglove" / "schemas" / "jsonschema"
+TOPICS = {
+    "/tf": "FrameTransform",
+    "/scan": "LaserScan",
+    "/scene": "SceneUpdate",
+    "/path/global": "PosesInFrame",
+    "/path/driven": "PosesInFrame",
+}
+
+
+def published_schemas():
+    node = shutil.which("node")
+    if node is None or not PACKAGE.with_suffix(".js").exists():
+        why = "needs node and `npm install --prefix python/tests/js @foxglove/schemas@2.1.0`"
+        if os.environ.get("TD3DWA_REQUIRE_ALL"):
+            pytest.fail(why)
+        pytest.skip(why)
+    out = subprocess.run(
+        [node, "-e", "process.stdout.write(JSON.stringify(require(process.argv[1])))", str(PACKAGE)],
+        capture_output=True, text=True, check=True,
+    )
+    return json.loads(out.stdout)
+
+
+def strict(schema):
+    """The schema with every property it names required and no others
+    allowed: what we write must be exactly Foxglove's message."""
+    if isinstance(schema, dict):
+        schema = {k: strict(v) for k, v in schema.items()}
+        if schema.get("type") == "object" and "properties" in schema:
+            schema["required"] = sorted(schema["properties"])
+            schema["additionalProperties"] = False
+    elif isinstance(schema, list):
+        schema = [strict(v) for v in schema]
+    return schema
+
+
+def to_json(msg: Message):
+    """A decoded protobuf message in the JSON form Foxglove's JSON schemas
+    describe: times as {sec, nsec}, enums as integers, bytes as base64,
+    every field present."""
+    name = msg.DESCRIPTOR.full_name
+    if name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
+        return {"sec": msg.seconds, "nsec": msg.nanos}
+    out = {}
+    for f in msg.DESCRIPTOR.fields:
+        v = getattr(msg, f.name)
+        if f.message_type is not None:
+            if f.is_repeated:
+                out[f.name] = [to_json(x) for x in v]
+            else:
+                out[f.name] = to_json(v)
+        elif f.type == f.TYPE_BYTES:
+            out[f.name] = base64.b64encode(v).decode()
+        elif f.is_repeated:
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+@pytest.mark.parametrize("planner", ["dwa", "td3-dwa", "teb"])
+def test_the_foxglove_topics_follow_foxglove_s_published_schemas(tmp_path, planner):
+    schemas = published_schemas()
+    td3dwa.bench(scenarios=["room-10x15"], planners=[planner], episodes=1, seed_start=7, record=str(tmp_path))
+    path = tmp_path / f"room-10x15-seed7-{planner}.mcap"
+    validators = {
+        topic: jsonschema.Draft7Validator(strict(schemas[name])) for topic, name in TOPICS.items()
+    }
+    seen = {t: 0 for t in TOPICS}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(TOPICS)):
+            assert schema.name == "foxglove." + TOPICS[channel.topic]
+            assert schema.encoding == channel.message_encoding == "protobuf"
+            errors = list(validators[channel.topic].iter_errors(to_json(decoded)))
+            assert not errors, f"{channel.topic}: {errors[0].message} at {list(errors[0].path)}"
+            seen[channel.topic] += 1
+    _, steps, _ = __import__("conftest").read_recording(path)
+    assert seen["/tf"] == seen["/scan"] == len(steps)
+    assert seen["/scene"] == len(steps) + 1 and seen["/path/global"] == 1 and seen["/path/driven"] >= 1
+
+
+def test_the_strict_schema_catches_a_wrong_message():
+    """The check above can fail: a message with a field of the wrong type
+    or name is refused."""
+    schemas = published_schemas()
+    v = jsonschema.Draft7Validator(strict(schemas["FrameTransform"]))
+    good = {
+        "timestamp": {"sec": 1, "nsec": 0}, "parent_frame_id": "world", "child_frame_id": "base_link",
+        "translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+    }
+    assert not list(v.iter_errors(good))
+    assert list(v.iter_errors({**good, "timestamp": "1970-01-01T00:00:01Z"}))
+    assert list(v.iter_errors({**good, "frame": "world"}))
+    assert list(v.iter_errors({k: good[k] for k in good if k != "rotation"}))
