@@ -1,6 +1,8 @@
 //! The crates form layers: the simulator, the planners and the learner
 //! each build on `common` alone, and the simulator builds without burn.
-//! What wires them together lives in `launch`.
+//! What wires them together lives in `launch`. (`workspace-hack`, which
+//! every crate depends on, holds no code: it only fixes each
+//! dependency's features; see its Cargo.toml.)
 
 use std::process::Command;
 

@@ -1,12 +1,12 @@
 //! Recordings and the replay viewer, as a user meets them: `launch bench
 //! --record`, then `launch view --html`, opened in real headless Chromium.
 
-use e2e_tests::{deadline, launch, scratch, text, wait_for};
-use headless_chrome::{Browser, LaunchOptions, Tab};
+mod chromium;
+
+use chromium::Chromium;
+use e2e_tests::{launch, scratch, text, wait_for};
 use planner_proc::record::Recording;
-use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// Set to 1 to skip the browser tests on a machine without Chromium.
 const SKIP: &str = "TD3DWA_SKIP_BROWSER_TESTS";
@@ -44,23 +44,11 @@ const FLAGS: [&str; 6] = [
     "--disable-sync",
 ];
 
-/// Headless Chromium and a tab, both waiting as long as the tests wait
-/// for anything (a loaded machine is slow to render a page).
-fn open(chrome: PathBuf, window: (u32, u32)) -> (Browser, Arc<Tab>) {
-    let browser = Browser::new(LaunchOptions {
-        path: Some(chrome),
-        headless: true,
-        sandbox: false,
-        window_size: Some(window),
-        args: FLAGS.iter().map(OsStr::new).collect(),
-        idle_browser_timeout: deadline(),
-        ..Default::default()
-    })
-    .expect("starting Chromium");
-    browser.set_default_timeout(deadline());
-    let tab = browser.new_tab().unwrap();
-    tab.set_default_timeout(deadline());
-    (browser, tab)
+/// Headless Chromium with a blank page; each of its commands waits as
+/// long as the tests wait for anything (a loaded machine is slow to
+/// render a page).
+fn open(chrome: PathBuf, window: (u32, u32)) -> Chromium {
+    Chromium::start(&chrome, window, &FLAGS)
 }
 
 /// Records DWA and TD3-DWA on one test seed of the small room.
@@ -138,21 +126,14 @@ fn bench_records_every_episode_and_they_read_back() {
 }
 
 /// The canvas as a data URL: its pixels, compared as a string.
-fn pixels(tab: &Tab) -> String {
+fn pixels(tab: &mut Chromium) -> String {
     js(tab, "document.getElementById('canvas').toDataURL()")
 }
 
 /// Evaluates `expr` in the page; a string as it is, anything else as
 /// JSON.
-fn js(tab: &Tab, expr: &str) -> String {
-    let r = tab
-        .evaluate(&format!("JSON.stringify({expr})"), false)
-        .unwrap();
-    let json = r
-        .value
-        .and_then(|v| v.as_str().map(String::from))
-        .unwrap_or_else(|| panic!("{expr}: no value ({:?})", r.description));
-    match serde_json::from_str(&json).unwrap() {
+fn js(tab: &mut Chromium, expr: &str) -> String {
+    match tab.eval(expr) {
         serde_json::Value::String(s) => s,
         other => other.to_string(),
     }
@@ -175,22 +156,19 @@ fn a_format_1_recording_opens_in_the_viewer_in_chromium() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let rec = Recording::from_mcap(&std::fs::read(&fixture).unwrap()).unwrap();
     assert_eq!(rec.info.format, 1);
-    let (_browser, tab) = open(chrome, (1200, 800));
-    tab.navigate_to(&format!("file://{}", page.display()))
-        .unwrap()
-        .wait_until_navigated()
-        .unwrap();
-    tab.wait_for_element("#canvas").unwrap();
-    assert_eq!(js(&tab, "window.__errors.join('; ')"), "");
+    let mut tab = open(chrome, (1200, 800));
+    tab.navigate(&format!("file://{}", page.display()));
+    tab.wait_for_element("#canvas");
+    assert_eq!(js(&mut tab, "window.__errors.join('; ')"), "");
     assert_eq!(
         js(
-            &tab,
+            &mut tab,
             "document.querySelector('#meta td[data-k=planner]').textContent"
         ),
         "gap"
     );
     assert_eq!(
-        js(&tab, "document.getElementById('timeline').max"),
+        js(&mut tab, "document.getElementById('timeline').max"),
         rec.result.steps.to_string()
     );
 }
@@ -211,18 +189,15 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let dwa = Recording::from_mcap(&std::fs::read(rec.join("room-10x15-seed7-dwa.mcap")).unwrap())
         .unwrap();
 
-    let (_browser, tab) = open(chrome, (1400, 900));
-    tab.navigate_to(&format!("file://{}", page.display()))
-        .unwrap()
-        .wait_until_navigated()
-        .unwrap();
-    tab.wait_for_element("#canvas").unwrap();
-    let errors = js(&tab, "window.__errors.join('; ')");
+    let mut tab = open(chrome, (1400, 900));
+    tab.navigate(&format!("file://{}", page.display()));
+    tab.wait_for_element("#canvas");
+    let errors = js(&mut tab, "window.__errors.join('; ')");
     assert_eq!(errors, "");
 
     // The episode list: both planners of seed 7; the first is selected.
     let listed = js(
-        &tab,
+        &mut tab,
         "[...document.querySelectorAll('#episodes .ep')].map(b => b.dataset.name).join(',')",
     );
     assert_eq!(
@@ -230,36 +205,39 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
         "room-10x15-seed7-dwa.mcap,room-10x15-seed7-td3-dwa.mcap"
     );
     // The metadata shown is the recording's.
-    let meta = |k: &str| {
+    let meta = |tab: &mut Chromium, k: &str| {
         js(
-            &tab,
+            tab,
             &format!("document.querySelector('#meta td[data-k={k}]').textContent"),
         )
     };
-    assert_eq!(meta("planner"), "dwa");
-    assert_eq!(meta("seed"), "7");
-    assert_eq!(meta("outcome"), dwa.result.outcome);
-    assert_eq!(meta("steps"), dwa.result.steps.to_string());
-    assert_eq!(meta("path_m"), format!("{:.2} m", dwa.result.path_m));
+    assert_eq!(meta(&mut tab, "planner"), "dwa");
+    assert_eq!(meta(&mut tab, "seed"), "7");
+    assert_eq!(meta(&mut tab, "outcome"), dwa.result.outcome);
+    assert_eq!(meta(&mut tab, "steps"), dwa.result.steps.to_string());
     assert_eq!(
-        js(&tab, "document.getElementById('timeline').max"),
+        meta(&mut tab, "path_m"),
+        format!("{:.2} m", dwa.result.path_m)
+    );
+    assert_eq!(
+        js(&mut tab, "document.getElementById('timeline').max"),
         dwa.result.steps.to_string()
     );
 
     // Moving the timeline moves the drawing: a click in the slider's
     // middle jumps there.
-    let at_start = pixels(&tab);
-    tab.find_element("#timeline").unwrap().click().unwrap();
-    let k: usize = js(&tab, "document.getElementById('timeline').value")
+    let at_start = pixels(&mut tab);
+    tab.click("#timeline");
+    let k: usize = js(&mut tab, "document.getElementById('timeline').value")
         .parse()
         .unwrap();
     let last = dwa.result.steps as usize;
     assert!(k > last / 4 && k < 3 * last / 4, "slider at {k} of {last}");
-    let moved = pixels(&tab);
+    let moved = pixels(&mut tab);
     assert_ne!(moved, at_start, "the drawing did not change");
     let pose = &dwa.steps[k].pose;
     let shown = js(
-        &tab,
+        &mut tab,
         "document.querySelector('#stepInfo td:nth-child(2)').textContent",
     );
     assert_eq!(
@@ -267,63 +245,73 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
         format!("{:.2}, {:.2}, {:.2}", pose.x, pose.y, pose.theta)
     );
     assert!(
-        js(&tab, "document.getElementById('clock').textContent").starts_with(&format!("step {k} "))
+        js(&mut tab, "document.getElementById('clock').textContent")
+            .starts_with(&format!("step {k} "))
     );
 
     // Step forward and back with the buttons.
-    tab.find_element("#stepFwd").unwrap().click().unwrap();
+    tab.click("#stepFwd");
     assert_eq!(
-        js(&tab, "document.getElementById('timeline').value"),
+        js(&mut tab, "document.getElementById('timeline').value"),
         (k + 1).to_string()
     );
-    assert_ne!(pixels(&tab), moved);
-    tab.find_element("#stepBack").unwrap().click().unwrap();
+    assert_ne!(pixels(&mut tab), moved);
+    tab.click("#stepBack");
     assert_eq!(
-        js(&tab, "document.getElementById('timeline').value"),
+        js(&mut tab, "document.getElementById('timeline').value"),
         k.to_string()
     );
-    assert_eq!(pixels(&tab), moved, "the same step draws the same picture");
+    assert_eq!(
+        pixels(&mut tab),
+        moved,
+        "the same step draws the same picture"
+    );
 
     // A layer off changes the picture; on again restores it.
-    tab.find_element("#layer-lidar").unwrap().click().unwrap();
-    assert_ne!(pixels(&tab), moved);
-    tab.find_element("#layer-lidar").unwrap().click().unwrap();
-    assert_eq!(pixels(&tab), moved);
+    tab.click("#layer-lidar");
+    assert_ne!(pixels(&mut tab), moved);
+    tab.click("#layer-lidar");
+    assert_eq!(pixels(&mut tab), moved);
 
     // TD3-DWA overlaid on the same seed, then side by side.
-    tab.find_element("#compare input[data-name='room-10x15-seed7-td3-dwa.mcap']")
-        .unwrap()
-        .click()
-        .unwrap();
-    assert_ne!(pixels(&tab), moved);
+    tab.click("#compare input[data-name='room-10x15-seed7-td3-dwa.mcap']");
+    assert_ne!(pixels(&mut tab), moved);
     js(
-        &tab,
+        &mut tab,
         "(() => { const s = document.getElementById('layout'); s.value = 'side'; s.dispatchEvent(new Event('change')); return s.value; })()",
     );
     assert_eq!(
-        js(&tab, "document.querySelectorAll('#views canvas').length"),
+        js(
+            &mut tab,
+            "document.querySelectorAll('#views canvas').length"
+        ),
         "2"
     );
 
     // Play advances the timeline by itself.
-    tab.find_element("#play").unwrap().click().unwrap();
-    let at = || -> usize {
-        js(&tab, "document.getElementById('timeline').value")
-            .parse()
-            .unwrap()
-    };
+    tab.click("#play");
+    let seen = std::cell::Cell::new(k);
     wait_for(
         &format!("playing to move the timeline past step {k}"),
-        || (at() > k).then_some(()),
-        || format!("at step {}", at()),
+        || {
+            let at: usize = js(&mut tab, "document.getElementById('timeline').value")
+                .parse()
+                .unwrap();
+            seen.set(at);
+            (at > k).then_some(())
+        },
+        || format!("at step {}", seen.get()),
     );
 
     // The plots tab draws the benchmark beside the recordings.
-    tab.find_element("#tab-plots").unwrap().click().unwrap();
+    tab.click("#tab-plots");
     assert!(
-        js(&tab, "document.querySelectorAll('#plots canvas').length")
-            .parse::<usize>()
-            .unwrap()
+        js(
+            &mut tab,
+            "document.querySelectorAll('#plots canvas').length"
+        )
+        .parse::<usize>()
+        .unwrap()
             >= 2
     );
 }
@@ -358,33 +346,34 @@ fn the_served_viewer_shows_new_recordings_as_they_appear() {
         .find(|w| w.starts_with("http://127.0.0.1:"))
         .unwrap_or_else(|| panic!("no address in {line:?}"))
         .to_string();
-    let (_browser, tab) = open(chrome, (1200, 800));
-    tab.navigate_to(&url)
-        .unwrap()
-        .wait_until_navigated()
-        .unwrap();
-    tab.wait_for_element("#canvas").unwrap();
-    let count = || js(&tab, "document.querySelectorAll('#episodes .ep').length");
-    assert_eq!(count(), "1");
+    let mut tab = open(chrome, (1200, 800));
+    tab.navigate(&url);
+    tab.wait_for_element("#canvas");
+    let count = |tab: &mut Chromium| js(tab, "document.querySelectorAll('#episodes .ep').length");
+    assert_eq!(count(&mut tab), "1");
     // A recording appears, written as the actors write theirs.
     let bytes = std::fs::read(rec.join("room-10x15-seed7-td3-dwa.mcap")).unwrap();
     let tmp = live.join(".new.mcap.tmp");
     std::fs::write(&tmp, &bytes).unwrap();
     std::fs::rename(&tmp, live.join("room-10x15-seed7-td3-dwa.mcap")).unwrap();
+    let listed = std::cell::RefCell::new(String::new());
     wait_for(
         "the new recording to be listed",
-        || (count() == "2").then_some(()),
-        || format!("{} listed", count()),
+        || {
+            *listed.borrow_mut() = count(&mut tab);
+            (*listed.borrow() == "2").then_some(())
+        },
+        || format!("{} listed", listed.borrow()),
     );
     // Following, the page switched to it.
     assert_eq!(
         js(
-            &tab,
+            &mut tab,
             "document.querySelector('#meta td[data-k=planner]').textContent"
         ),
         "td3-dwa"
     );
-    assert_eq!(js(&tab, "window.__errors.join('; ')"), "");
+    assert_eq!(js(&mut tab, "window.__errors.join('; ')"), "");
     let _ = server.kill();
     let _ = server.wait();
 }
