@@ -93,6 +93,10 @@ pub struct Summary {
     pub learned_share: f32,
     pub plan_ms_mean: f32,
     pub plan_ms_p99: f32,
+    /// Episodes that ran at the same time as the planning times were
+    /// measured (`launch bench --jobs`, or the graph's actors): with more
+    /// than one, the planners shared the machine.
+    pub plan_jobs: usize,
     /// Against each baseline planner (`launch bench --against`, DWA by
     /// default) on the same seeds, for the other planners, when the
     /// baseline ran too.
@@ -427,6 +431,126 @@ pub fn evaluate_recorded(
     Ok((summarize(&cfg.name, planner.name(), &results), results))
 }
 
+/// Episodes to run on several threads: `runs` planners, each over every
+/// one of `seeds` in `cfg`.
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<'a> {
+    pub cfg: &'a ScenarioConfig,
+    pub seeds: &'a [u64],
+    pub runs: usize,
+    pub map_resolution: f32,
+    /// Each episode's [`Recording`] too.
+    pub record: bool,
+    /// Threads, each driving one episode at a time (at most one per
+    /// episode; at least one).
+    pub jobs: usize,
+}
+
+impl Batch<'_> {
+    /// The threads that will run: `jobs`, but no more than the episodes.
+    pub fn threads(&self) -> usize {
+        self.jobs.clamp(1, (self.runs * self.seeds.len()).max(1))
+    }
+}
+
+/// The default number of jobs: the CPUs this process may use.
+pub fn available_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Runs every episode of `batch` on [`Batch::threads`] threads and
+/// returns, per run, its results in the order of the seeds.
+///
+/// Each thread makes its own planner for a run (`make(run)`) the first
+/// time it takes one of that run's episodes, and resets it before every
+/// episode, as one thread does: an episode's result depends on its seed
+/// and its planner's settings only, never on the job count or on which
+/// thread ran it. The episodes are handed out run by run, in seed order.
+/// `episode(run, result, recording)` is called on this thread as each
+/// episode ends (in the order they end); the first error, of `make`, an
+/// episode or `episode`, stops the threads and is returned.
+pub fn evaluate_parallel<E>(
+    batch: &Batch,
+    make: impl Fn(usize) -> Result<Box<dyn Planner>, E> + Sync,
+    mut episode: impl FnMut(usize, &EpisodeResult, Option<Recording>) -> Result<(), E>,
+) -> Result<Vec<Vec<EpisodeResult>>, E>
+where
+    E: From<EvalError> + Send,
+{
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let n = batch.seeds.len();
+    let tasks = batch.runs * n;
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let mut out: Vec<Vec<Option<EpisodeResult>>> = vec![vec![None; n]; batch.runs];
+    let mut failed: Option<(usize, E)> = None;
+    type Report<E> = (usize, Result<(EpisodeResult, Option<Recording>), E>);
+    let (tx, rx) = std::sync::mpsc::channel::<Report<E>>();
+    std::thread::scope(|s| {
+        for _ in 0..batch.threads() {
+            let tx = tx.clone();
+            let (next, stop, make) = (&next, &stop, &make);
+            s.spawn(move || {
+                let mut planners: Vec<Option<Box<dyn Planner>>> =
+                    (0..batch.runs).map(|_| None).collect();
+                while !stop.load(Ordering::Relaxed) {
+                    let t = next.fetch_add(1, Ordering::Relaxed);
+                    if t >= tasks {
+                        break;
+                    }
+                    let (run, i) = (t / n, t % n);
+                    let result = (|| {
+                        let planner = match &mut planners[run] {
+                            Some(p) => p,
+                            slot => slot.insert(make(run)?),
+                        };
+                        Ok(run_episode_recorded(
+                            batch.cfg,
+                            batch.seeds[i],
+                            planner.as_mut(),
+                            batch.map_resolution,
+                            batch.record,
+                        )?)
+                    })();
+                    if tx.send((t, result)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        // Ends when every thread has ended.
+        for (t, result) in rx {
+            let (run, i) = (t / n, t % n);
+            let outcome = result.and_then(|(r, rec)| {
+                if failed.is_none() {
+                    episode(run, &r, rec)?;
+                }
+                out[run][i] = Some(r);
+                Ok(())
+            });
+            if let Err(e) = outcome {
+                stop.store(true, Ordering::Relaxed);
+                // The earliest episode's error, whichever thread saw it first.
+                if failed.as_ref().is_none_or(|(k, _)| t < *k) {
+                    failed = Some((t, e));
+                }
+            }
+        }
+    });
+    if let Some((_, e)) = failed {
+        return Err(e);
+    }
+    Ok(out
+        .into_iter()
+        .map(|run| {
+            run.into_iter()
+                .map(|r| r.expect("every episode reported"))
+                .collect()
+        })
+        .collect())
+}
+
 pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Summary {
     let count = |o| results.iter().filter(|r| r.outcome == o).count();
     let goals: Vec<&EpisodeResult> = results
@@ -498,6 +622,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         learned_share: share(learned, fused),
         plan_ms_mean: mean(&mut times.iter().copied()),
         plan_ms_p99: p99,
+        plan_jobs: 1,
         vs: Vec::new(),
     }
 }
@@ -511,6 +636,117 @@ mod tests {
     use planner_proc::record::Recording;
     use sim_proc::env::Env;
     use std::collections::BTreeMap;
+
+    /// A batch of `runs` gap followers over `seeds` on `jobs` threads.
+    fn gap_batch(
+        cfg: &ScenarioConfig,
+        seeds: &[u64],
+        jobs: usize,
+        mut episode: impl FnMut(usize, &EpisodeResult) -> anyhow::Result<()>,
+    ) -> anyhow::Result<Vec<Vec<EpisodeResult>>> {
+        let batch = Batch {
+            cfg,
+            seeds,
+            runs: 2,
+            map_resolution: 0.1,
+            record: false,
+            jobs,
+        };
+        evaluate_parallel(
+            &batch,
+            |_| -> anyhow::Result<Box<dyn Planner>> { Ok(Box::new(GapFollower::new(&cfg.robot))) },
+            |run, r, _| episode(run, r),
+        )
+    }
+
+    #[test]
+    fn episodes_on_several_threads_are_the_one_threads() {
+        let cfg = ScenarioConfig::room_10x15();
+        let seeds = [3, 1, 4, 1, 5];
+        let mut seen = Vec::new();
+        let one = gap_batch(&cfg, &seeds, 1, |run, r| {
+            seen.push((run, r.seed));
+            Ok(())
+        })
+        .unwrap();
+        // One thread: run by run, in seed order.
+        let order: Vec<(usize, u64)> = [0, 1]
+            .into_iter()
+            .flat_map(|run| seeds.map(|s| (run, s)))
+            .collect();
+        assert_eq!(seen, order);
+        let mut count = 0;
+        let four = gap_batch(&cfg, &seeds, 4, |_, _| {
+            count += 1;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(count, 10);
+        let strip = |r: &[EpisodeResult]| {
+            r.iter()
+                .map(|e| {
+                    (
+                        e.seed,
+                        e.outcome,
+                        e.steps,
+                        e.path_m.to_bits(),
+                        e.jerk.to_bits(),
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        for (a, b) in one.iter().zip(&four) {
+            assert_eq!(a.len(), seeds.len());
+            assert_eq!(strip(a), strip(b));
+        }
+        assert_eq!(
+            Batch {
+                cfg: &cfg,
+                seeds: &seeds,
+                runs: 2,
+                map_resolution: 0.1,
+                record: false,
+                jobs: 64
+            }
+            .threads(),
+            10
+        );
+    }
+
+    #[test]
+    fn the_first_error_stops_the_batch() {
+        let cfg = ScenarioConfig::room_10x15();
+        let seeds = [1, 2, 3, 4, 5, 6];
+        let mut calls = 0;
+        let e = gap_batch(&cfg, &seeds, 2, |_, r| {
+            calls += 1;
+            anyhow::ensure!(calls < 3, "stop at seed {}", r.seed);
+            Ok(())
+        })
+        .unwrap_err();
+        assert!(e.to_string().starts_with("stop at seed"), "{e}");
+        // No episode is handed on after the error.
+        assert_eq!(calls, 3);
+        // A planner that cannot be made is an error too.
+        let batch = Batch {
+            cfg: &cfg,
+            seeds: &seeds,
+            runs: 3,
+            map_resolution: 0.1,
+            record: false,
+            jobs: 3,
+        };
+        let e = evaluate_parallel(
+            &batch,
+            |run| -> anyhow::Result<Box<dyn Planner>> {
+                anyhow::ensure!(run != 1, "no planner for run {run}");
+                Ok(Box::new(GapFollower::new(&cfg.robot)))
+            },
+            |_, _, _| Ok(()),
+        )
+        .unwrap_err();
+        assert_eq!(e.to_string(), "no planner for run 1");
+    }
 
     #[test]
     fn same_seeds_same_results() {

@@ -6,6 +6,7 @@
 //!   N episodes, with recordings on request.
 //! - [`gym`]: the simulator stepped as a learning library steps it (the
 //!   Python package's environments).
+//! - [`progress`]: a live bar on a terminal, plain lines elsewhere.
 //! - [`trainer`]: the one-process trainer: the simulator, an actor's
 //!   exploration and the learner in one loop.
 
@@ -14,6 +15,7 @@ use clap::{Parser, Subcommand};
 pub mod cmd;
 pub mod eval;
 pub mod gym;
+pub mod progress;
 pub mod trainer;
 
 /// td3-dwa: collision-free robot navigation with DWA, TEB and learned planners.
@@ -28,6 +30,7 @@ pub struct Cli {
 pub enum Command {
     Attach(cmd::attach::Args),
     Bench(cmd::bench::Args),
+    BenchScaling(cmd::bench_scaling::Args),
     Export(cmd::export::Args),
     GraphBench(cmd::graph_bench::Args),
     HostsBench(cmd::hosts_bench::Args),
@@ -45,6 +48,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Attach(a) => cmd::attach::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::BenchScaling(a) => cmd::bench_scaling::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::GraphBench(a) => cmd::graph_bench::run(a),
         Command::HostsBench(a) => cmd::hosts_bench::run(a),

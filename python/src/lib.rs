@@ -435,9 +435,12 @@ impl Policy {
 /// Runs `launch bench` with these arguments (as on its command line) and
 /// returns its figures as JSON: what it writes to `--json`. Only
 /// `--record` writes files.
+///
+/// The episodes run on `--jobs` threads (default: every CPU), with the
+/// interpreter released meanwhile.
 #[pyfunction]
 #[pyo3(name = "bench")]
-fn run_bench(args: Vec<String>) -> PyResult<String> {
+fn run_bench(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
     /// `launch bench`'s flags.
     #[derive(Parser)]
     struct Cli {
@@ -446,7 +449,9 @@ fn run_bench(args: Vec<String>) -> PyResult<String> {
     }
     let argv = std::iter::once("bench".to_string()).chain(args);
     let cli = Cli::try_parse_from(argv).map_err(value_err)?;
-    let summaries = launch::cmd::bench::summaries(&cli.args).map_err(runtime_err)?;
+    let summaries = py
+        .detach(|| launch::cmd::bench::summaries(&cli.args))
+        .map_err(runtime_err)?;
     serde_json::to_string(&summaries).map_err(runtime_err)
 }
 

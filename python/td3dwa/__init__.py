@@ -183,12 +183,16 @@ def bench(
     seed_start: int | None = None,
     weights: str | None = None,
     record: str | None = None,
+    jobs: int | None = None,
     extra: Iterable[str] = (),
 ) -> list[dict[str, Any]]:
     """``launch bench``: one dict per scenario and planner, the fields
     ``launch bench --json`` writes (successes, collisions, timeouts,
-    their intervals, times, path lengths, ...). ``extra``: further
-    ``launch bench`` flags, as on its command line."""
+    their intervals, times, path lengths, ...). ``jobs``: episodes run at
+    the same time (default: every CPU; the figures do not depend on it,
+    but planning times measured beside other episodes are the machine's
+    share). ``extra``: further ``launch bench`` flags, as on its command
+    line."""
     args: list[str] = []
     for s in scenarios or ():
         args += ["--scenario", s]
@@ -202,5 +206,7 @@ def bench(
         args += ["--weights", weights]
     if record is not None:
         args += ["--record", record]
+    if jobs is not None:
+        args += ["--jobs", str(jobs)]
     args += list(extra)
     return json.loads(_native.bench(args))

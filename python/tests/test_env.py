@@ -101,6 +101,21 @@ def test_a_python_episode_is_the_rust_one_step_for_step(tmp_path, planner):
     assert rows[0][key] == 1
 
 
+def test_the_benchmark_from_python_does_not_depend_on_its_jobs():
+    """`bench(jobs=...)`: the same figures on one thread as on three, but
+    the planning times (measured beside the other episodes)."""
+    def rows(jobs):
+        out = td3dwa.bench(scenarios=["room-10x15"], planners=["dwa", "gap"], episodes=3, jobs=jobs)
+        for r in out:
+            assert r.pop("plan_jobs") == jobs
+            del r["plan_ms_mean"], r["plan_ms_p99"]
+        return out
+
+    one = rows(1)
+    assert len(one) == 2 and one[0]["episodes"] == 3
+    assert rows(3) == one
+
+
 def test_training_episodes_are_launch_trains(tmp_path, launch_bin):
     """`reset(seed=e)` in train mode is `launch train`'s episode e: the
     same start, goal, scan and (stepping with its commands) the same

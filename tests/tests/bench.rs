@@ -44,6 +44,21 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     );
     assert_eq!(stdout.matches("| DWA | ").count(), 2, "{stdout}");
     assert!(stdout.contains("room-10x15") && stdout.contains("room-25x25"));
+    // Progress on stderr, as plain lines (stderr is not a terminal here):
+    // a line per planner as it finishes, one per scenario at its end.
+    let err = text(&o.stderr);
+    for room in ["room-10x15", "room-25x25"] {
+        for planner in ["dwa", "gap"] {
+            assert!(
+                err.contains(&format!("{room}  {planner} 3/3  goal ")),
+                "{err}"
+            );
+        }
+        assert!(
+            err.contains(&format!("{room}  2 planners x 3 episodes  goal ")),
+            "{err}"
+        );
+    }
 
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -348,4 +363,125 @@ fn bench_runs_each_planner_with_each_pedestrian_source() {
     let o = launch(&["bench", "--pedestrians", "psychic"]);
     assert!(!o.status.success());
     assert!(text(&o.stderr).contains("possible values: oracle, tracked"));
+}
+
+/// The JSON rows of a bench run, but the planning-time fields (which
+/// depend on the machine and on what else ran meanwhile).
+fn without_planning_times(rows: &serde_json::Value) -> Vec<serde_json::Value> {
+    rows.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let mut r = r.as_object().unwrap().clone();
+            for field in ["plan_ms_mean", "plan_ms_p99", "plan_jobs"] {
+                assert!(r.remove(field).is_some(), "no {field} in {r:?}");
+            }
+            serde_json::Value::Object(r)
+        })
+        .collect()
+}
+
+#[test]
+fn bench_results_do_not_depend_on_the_job_count() {
+    // Every kind of planner, each with both pedestrian sources (the
+    // tracker keeps state across steps), on seeds that one job runs in
+    // order and three jobs deal among themselves: each thread's planners
+    // then drive seeds that are not consecutive.
+    let dir = scratch("bench-jobs");
+    let run = |jobs: &str| {
+        let sub = dir.join(format!("jobs{jobs}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        bench_json(
+            &sub,
+            &[
+                "--scenario",
+                "room-10x15-blind",
+                "--episodes",
+                "4",
+                "--planners",
+                "dwa,teb,dqn-dwa,td3-dwa,td3,gap",
+                "--pedestrians",
+                "oracle,tracked",
+                "--jobs",
+                jobs,
+            ],
+        )
+    };
+    let (one_table, one) = run("1");
+    let (three_table, three) = run("3");
+    assert_eq!(one.as_array().unwrap().len(), 12);
+    let (a, b) = (without_planning_times(&one), without_planning_times(&three));
+    for (a, b) in a.iter().zip(&b) {
+        assert_eq!(a, b, "one job and three disagree");
+    }
+    assert_eq!(a.len(), b.len());
+    for (rows, jobs) in [(&one, 1), (&three, 3)] {
+        for r in rows.as_array().unwrap() {
+            assert_eq!(r["plan_jobs"], jobs, "{r}");
+        }
+    }
+    // The header says when planning times were measured beside others.
+    assert!(
+        one_table.contains("| Plan mean (ms) | Plan p99 (ms) |"),
+        "{one_table}"
+    );
+    assert!(
+        three_table.contains("| Plan mean (ms, 3 jobs) | Plan p99 (ms, 3 jobs) |"),
+        "{three_table}"
+    );
+}
+
+#[test]
+fn bench_writes_only_the_outputs_it_is_asked_for() {
+    let dir = scratch("bench-outputs");
+    let run = |args: &[&str]| {
+        let mut all = vec!["bench", "--scenario", "room-25x25", "--episodes", "1"];
+        all.extend_from_slice(&["--planners", "gap"]);
+        all.extend_from_slice(args);
+        let o = std::process::Command::new(e2e_tests::binary("launch"))
+            .current_dir(&dir)
+            .args(&all)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        text(&o.stderr)
+    };
+    let listing = || {
+        let mut names: Vec<String> = walk(&dir)
+            .into_iter()
+            .map(|p| p.strip_prefix(&*dir).unwrap().display().to_string())
+            .collect();
+        names.sort();
+        names
+    };
+    // --json alone: that file, and nothing under out/.
+    let err = run(&["--json", "r.json"]);
+    assert_eq!(listing(), ["r.json"]);
+    assert_eq!(err.matches("wrote r.json").count(), 1, "{err}");
+    assert!(!err.contains(".csv"), "{err}");
+    std::fs::remove_file(dir.join("r.json")).unwrap();
+    // --csv alone: that file.
+    let err = run(&["--csv", "r.csv"]);
+    assert_eq!(listing(), ["r.csv"]);
+    assert_eq!(err.matches("wrote r.csv").count(), 1, "{err}");
+    std::fs::remove_file(dir.join("r.csv")).unwrap();
+    // Neither: both defaults, each named once.
+    let err = run(&[]);
+    assert_eq!(listing(), ["out/bench.csv", "out/bench.json"]);
+    assert_eq!(err.matches("wrote out/bench.json").count(), 1, "{err}");
+    assert_eq!(err.matches("wrote out/bench.csv").count(), 1, "{err}");
+}
+
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
 }

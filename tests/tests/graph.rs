@@ -46,7 +46,7 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
-    assert!(err.contains("episodes 60/60"), "{err}");
+    assert!(err.contains("60/60 episodes"), "{err}");
     // The same run again is refused without --resume.
     let again = launch(&[
         "train",
@@ -358,8 +358,8 @@ fn two_runs_side_by_side_do_not_see_each_other() {
     assert!(sa.success(), "{ea}");
     assert!(sb.success(), "{eb}");
     // Each launcher counted its own actors' episodes only.
-    assert!(ea.contains("episodes 40/40"), "{ea}");
-    assert!(eb.contains("episodes 60/60"), "{eb}");
+    assert!(ea.contains("40/40 episodes"), "{ea}");
+    assert!(eb.contains("60/60 episodes"), "{eb}");
     let slots =
         |run: &str| std::fs::read_to_string(dir.join("runs").join(run).join("sim.log")).unwrap();
     // One and two actors' slots, and room for more on request.
@@ -453,6 +453,11 @@ fn bench_through_the_graph_matches_the_one_process_bench() {
             assert!(row["plan_ms_mean"].as_f64().unwrap() > 0.0, "{row:?}");
             row.remove("plan_ms_mean");
             row.remove("plan_ms_p99");
+            // The graph's planning times were measured by its 3 actors.
+            let jobs = row.remove("plan_jobs").unwrap();
+            if graph {
+                assert_eq!(jobs, 3, "{row:?}");
+            }
         }
         v
     };
@@ -564,7 +569,7 @@ fn a_paced_graph_keeps_the_ratio_and_finishes() {
         &run,
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
-    assert!(text(&o.stderr).contains("episodes 40/40"));
+    assert!(text(&o.stderr).contains("40/40 episodes"));
     let learner = std::fs::read_to_string(runs.join(&run).join("learner.log")).unwrap();
     let line = learner.lines().find(|l| l.contains("stopped at")).unwrap();
     let number_before = |marker: &str| -> f64 {

@@ -108,7 +108,7 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
         "the remote actor's episodes in the launcher's progress",
         || {
             let err = graph.stderr();
-            let line = err.lines().rev().find(|l| l.starts_with("episodes "))?;
+            let line = err.lines().rev().find(|l| l.contains("(remote "))?;
             (after(line, "(remote ")? > 0).then_some(())
         },
         || graph.stderr(),

@@ -1,7 +1,8 @@
 //! `launch bench`: the paper's Table I/II, measured.
 //!
 //! ```text
-//! launch bench                                    # all five planners on both rooms, 100 test episodes each
+//! launch bench                                    # all five planners on both rooms, 100 test episodes each, on every CPU
+//! launch bench --jobs 1                           # one episode at a time: planning times of a quiet machine
 //! launch bench --planners dwa,td3-dwa --weights runs/td3   # a freshly trained policy
 //! launch bench --planners dwa --episodes 20 --json out/bench.json
 //! launch bench --scenario my-room.toml --seed-start 5000
@@ -12,9 +13,12 @@
 //!
 //! Rates come with 95% Wilson intervals; every planner but DWA is
 //! compared with DWA on the same seeds by an exact McNemar test, for
-//! collisions and for successes.
+//! collisions and for successes. Episodes run on `--jobs` threads
+//! ([`crate::eval::evaluate_parallel`]); the figures do not depend on
+//! how many. Each scenario's table is printed as soon as its episodes are
+//! done; progress goes to stderr.
 
-use crate::eval::{EpisodeResult, EvalOutcome, Summary, evaluate_recorded, summarize};
+use crate::eval::{EpisodeResult, EvalOutcome, Summary, summarize};
 use anyhow::Context;
 use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
@@ -22,9 +26,8 @@ use common::planner_config::{PedestrianSource, PlannerConfig};
 use planner_proc::learned::Policy;
 use planner_proc::record::Recording;
 use planner_proc::{Planner, PlannerName};
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// The policies shipped in `weights/`, built into the binary, so that a
 /// copied `launch` finds them wherever it runs.
@@ -109,7 +112,7 @@ impl WeightsArgs {
 
 /// Benchmark planners on the test episodes of each scenario and print the
 /// paper's table; also written to CSV and JSON.
-#[derive(Debug, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// Preset name or TOML file; repeat for several. Default: both presets.
     #[arg(long = "scenario")]
@@ -155,6 +158,13 @@ pub struct Args {
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
     #[arg(long)]
     pub planner_config: Option<PathBuf>,
+    /// Episodes run at the same time, each on a thread of its own.
+    /// The results are the same for any count; planning times measured
+    /// with more than one job say so in the table's header (`--jobs 1`
+    /// for planning times on a quiet machine). Default: the CPUs this
+    /// process may use.
+    #[arg(long)]
+    pub jobs: Option<usize>,
     /// Run the episodes through the process graph (one `sim-proc`,
     /// `--actors` eval actors over iceoryx2) instead of in this process.
     /// The results are the same for the same seeds; only planning times
@@ -162,19 +172,22 @@ pub struct Args {
     #[arg(long)]
     pub graph: bool,
     /// Eval actors with `--graph`; the seeds are dealt to them in turn.
-    #[arg(long, default_value_t = 2)]
-    pub actors: usize,
+    /// Default: `--jobs`.
+    #[arg(long)]
+    pub actors: Option<usize>,
     /// Record every episode into DIR as MCAP
     /// (`<scenario>-seed<N>-<planner>.mcap`; see `launch view`). Planning
     /// times then include listing the candidates. One process only.
     #[arg(long, value_name = "DIR", conflicts_with = "graph")]
     pub record: Option<PathBuf>,
-    /// Where the JSON results go.
-    #[arg(long, default_value = "out/bench.json")]
-    pub json: PathBuf,
-    /// Where the CSV results go.
-    #[arg(long, default_value = "out/bench.csv")]
-    pub csv: PathBuf,
+    /// Write the results as JSON to FILE. With neither `--json` nor
+    /// `--csv`, both go to `out/bench.json` and `out/bench.csv`.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Write the results as CSV to FILE (one line per scenario and
+    /// planner).
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
     /// Also write the tables as Markdown, with the command that produced
     /// them. `FILE.md#NAME` replaces only what lies between the lines
     /// `<!-- bench-report:NAME -->` and `<!-- /bench-report:NAME -->` of
@@ -211,18 +224,29 @@ fn fmt(x: f32, digits: usize) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let summaries = summaries(&args)?;
-    let tables = tables(&summaries, &args.against);
-    print!("{tables}");
-    write_outputs(&args, &summaries)?;
+    let mut printed = String::new();
+    // Each scenario's table as soon as its episodes are done.
+    let summaries = summaries_each(&args, |scenario| {
+        let table = tables(scenario, &args.against);
+        print!("{table}");
+        let _ = std::io::stdout().flush();
+        printed += &table;
+    })?;
+    for path in write_outputs(&args, &summaries)? {
+        eprintln!("wrote {}", path.display());
+    }
     if let Some(spec) = &args.report {
-        write_report(spec, &tables)?;
+        write_report(spec, &printed)?;
+        eprintln!("wrote the report to {spec}");
     }
     if let Some(dir) = &args.record {
         // Beside the recordings, for the viewer's plots.
         let json = serde_json::to_string_pretty(&summaries)?;
         super::write_atomic(&dir.join("bench.json"), json.as_bytes())?;
-        eprintln!("recordings in {} (launch view {0})", dir.display());
+        eprintln!(
+            "wrote the recordings and bench.json to {} (launch view {0})",
+            dir.display()
+        );
     }
     Ok(())
 }
@@ -231,7 +255,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// (what `launch bench` prints as tables and writes to JSON and CSV),
 /// with the recordings of `--record` written; nothing else is written.
 pub fn summaries(args: &Args) -> anyhow::Result<Vec<Summary>> {
+    summaries_each(args, |_| {})
+}
+
+/// One planner with one pedestrian source: a row of a scenario's table.
+struct Row {
+    name: PlannerName,
+    pcfg: PlannerConfig,
+    /// The row's name: the planner's, with its source where several ran
+    /// or it is not the simulator's list.
+    label: String,
+}
+
+/// [`summaries`], handing each scenario's summaries to `scenario` as soon
+/// as its episodes are done.
+pub fn summaries_each(
+    args: &Args,
+    mut scenario: impl FnMut(&[Summary]),
+) -> anyhow::Result<Vec<Summary>> {
     anyhow::ensure!(args.episodes != Some(0), "--episodes must be at least 1");
+    let jobs = args.jobs.unwrap_or_else(crate::eval::available_jobs);
+    anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
+    let actors = args.actors.unwrap_or(jobs);
+    anyhow::ensure!(
+        (1..=common::graph::MAX_ACTORS).contains(&actors),
+        "--actors {actors}: must lie in 1..={}{}",
+        common::graph::MAX_ACTORS,
+        if args.actors.is_none() {
+            " (it defaults to --jobs; pass --actors)"
+        } else {
+            ""
+        }
+    );
     let pcfg = match &args.planner_config {
         Some(p) => PlannerConfig::from_file(p)?,
         None => PlannerConfig::default(),
@@ -245,127 +300,79 @@ pub fn summaries(args: &Args) -> anyhow::Result<Vec<Summary>> {
     for &p in &args.planners {
         make(p, &scenarios[0], &pcfg, &args.weights)?;
     }
+    let sources = match args.pedestrians.as_slice() {
+        [] => vec![pcfg.pedestrians],
+        s => s.to_vec(),
+    };
+    let rows: Vec<Row> = args
+        .planners
+        .iter()
+        .flat_map(|&name| sources.iter().map(move |&s| (name, s)))
+        .map(|(name, source)| Row {
+            name,
+            pcfg: PlannerConfig {
+                pedestrians: source,
+                ..pcfg.clone()
+            },
+            label: match source {
+                PedestrianSource::Oracle if sources.len() == 1 => name.to_string(),
+                s => format!("{name} ({})", s.as_str()),
+            },
+        })
+        .collect();
     let mut summaries: Vec<Summary> = Vec::new();
-    let t0 = Instant::now();
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
-        "--actors {}: must lie in 1..={}",
-        args.actors,
-        common::graph::MAX_ACTORS
-    );
-    // The graph's logs, beside the results.
-    let logs = args
-        .json
-        .parent()
-        .unwrap_or(Path::new("."))
-        .join("bench-graph");
     let mut graphs = 0;
     for (k, cfg) in scenarios.iter().enumerate() {
         let seeds = test_seeds(cfg, args.seed_start, args.episodes)?;
         let first = summaries.len();
-        let mut results: Vec<Vec<EpisodeResult>> = Vec::new();
-        let sources = match args.pedestrians.as_slice() {
-            [] => vec![pcfg.pedestrians],
-            s => s.to_vec(),
-        };
-        let runs = args
-            .planners
-            .iter()
-            .flat_map(|&n| sources.iter().map(move |&s| (n, s)));
-        for (name, source) in runs {
-            let pcfg = PlannerConfig {
-                pedestrians: source,
-                ..pcfg.clone()
-            };
-            // Rows say their source when it is not the simulator's list.
-            let label = match source {
-                PedestrianSource::Oracle if sources.len() == 1 => name.to_string(),
-                s => format!("{name} ({})", s.as_str()),
-            };
-            let mut planner = make(name, cfg, &pcfg, &args.weights)?;
-            let mut done = 0;
-            let (mut goals, mut hits) = (0, 0);
-            let live = std::io::stderr().is_terminal();
-            let progress = |r: &EpisodeResult| {
-                done += 1;
-                goals += (r.outcome == EvalOutcome::Goal) as usize;
-                hits += (r.outcome == EvalOutcome::Collision) as usize;
-                // On a terminal, a line that counts up; elsewhere one
-                // line per run.
-                if !live && done < seeds.len() {
-                    return;
-                }
-                eprint!(
-                    "\r{:<12} {:<8} {done:>4}/{} episodes  goal {goals}  collision {hits}  ({:.0} s)",
-                    cfg.name,
-                    label,
-                    seeds.len(),
-                    t0.elapsed().as_secs_f32()
-                );
-                let _ = std::io::stderr().flush();
-            };
-            let mut summary = if args.graph {
+        let mut tally = Tally::new(&cfg.name, &rows, seeds.len());
+        let (results, plan_jobs) = if args.graph {
+            let mut results = Vec::new();
+            for (r, row) in rows.iter().enumerate() {
                 let run = format!("bench-{}-{graphs}", std::process::id());
                 graphs += 1;
-                let dir = logs.join(&run);
-                let weights = name
-                    .policy_kind()
-                    .map(|kind| args.weights.file_in(kind, &dir))
-                    .transpose()?;
-                // The actors read the planner settings, with this source.
-                let planner_config = dir.join("planner.toml");
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-                super::write_atomic(&planner_config, toml::to_string(&pcfg)?.as_bytes())?;
-                let graph_results = super::graph::evaluate(
-                    &super::graph::EvalRun {
-                        run: &run,
-                        dir: &dir,
-                        scenario: &names[k],
-                        planner: name,
-                        weights: weights.as_deref(),
-                        planner_config: Some(&planner_config),
-                        seeds: &seeds,
-                        actors: args.actors,
-                    },
-                    progress,
-                )?;
-                // The children's logs are kept only when something failed.
-                let _ = std::fs::remove_dir_all(&dir);
-                let summary = summarize(&cfg.name, &label, &graph_results);
-                results.push(graph_results);
-                summary
-            } else {
-                let mut progress = progress;
-                let mut failed = None;
-                let (summary, episodes) = evaluate_recorded(
-                    cfg,
+                results.push(graph_run(
+                    args,
+                    &names[k],
+                    &run,
+                    row,
                     &seeds,
-                    planner.as_mut(),
-                    pcfg.path.resolution,
-                    args.record.is_some(),
-                    |r, rec| {
-                        progress(r);
-                        if let (Some(dir), Some(rec), None) = (&args.record, rec, &failed) {
-                            failed = save_recording(dir, &rec).err();
-                        }
-                    },
-                )?;
-                if let Some(e) = failed {
-                    return Err(e);
-                }
-                results.push(episodes);
-                summary
+                    actors,
+                    |e| tally.episode(r, e),
+                )?);
+            }
+            (results, actors.min(seeds.len()))
+        } else {
+            let batch = crate::eval::Batch {
+                cfg,
+                seeds: &seeds,
+                runs: rows.len(),
+                map_resolution: pcfg.path.resolution,
+                record: args.record.is_some(),
+                jobs,
             };
-            eprintln!();
-            summary.planner = label;
+            let results = crate::eval::evaluate_parallel(
+                &batch,
+                |r| make(rows[r].name, cfg, &rows[r].pcfg, &args.weights),
+                |r, e, rec| {
+                    tally.episode(r, e);
+                    if let (Some(dir), Some(rec)) = (&args.record, rec) {
+                        save_recording(dir, &rec)?;
+                    }
+                    Ok(())
+                },
+            )?;
+            (results, batch.threads())
+        };
+        tally.finish();
+        for (row, episodes) in rows.iter().zip(&results) {
+            let mut summary = summarize(&cfg.name, &row.label, episodes);
+            summary.plan_jobs = plan_jobs;
             summaries.push(summary);
         }
         // Each planner against each baseline (its first row), seed by seed.
         for base in &args.against {
-            let b = summaries[first..]
-                .iter()
-                .position(|s| s.planner.split(' ').next() == Some(base.as_str()));
+            let b = rows.iter().position(|row| row.name == *base);
             if let Some(b) = b {
                 for (k, s) in summaries[first..].iter_mut().enumerate() {
                     if k != b {
@@ -374,8 +381,124 @@ pub fn summaries(args: &Args) -> anyhow::Result<Vec<Summary>> {
                 }
             }
         }
+        scenario(&summaries[first..]);
     }
     Ok(summaries)
+}
+
+/// One row's episodes through the process graph: a `sim-proc` and
+/// `actors` eval actors under a run named `run`.
+fn graph_run(
+    args: &Args,
+    scenario: &str,
+    run: &str,
+    row: &Row,
+    seeds: &[u64],
+    actors: usize,
+    progress: impl FnMut(&EpisodeResult),
+) -> anyhow::Result<Vec<EpisodeResult>> {
+    // The graph's logs, beside the results; kept only when something
+    // failed.
+    let logs = args
+        .json
+        .as_deref()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new("out"))
+        .join("bench-graph");
+    let dir = logs.join(run);
+    let weights = row
+        .name
+        .policy_kind()
+        .map(|kind| args.weights.file_in(kind, &dir))
+        .transpose()?;
+    // The actors read the planner settings, with this source.
+    let planner_config = dir.join("planner.toml");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    super::write_atomic(&planner_config, toml::to_string(&row.pcfg)?.as_bytes())?;
+    let results = super::graph::evaluate(
+        &super::graph::EvalRun {
+            run,
+            dir: &dir,
+            scenario,
+            planner: row.name,
+            weights: weights.as_deref(),
+            planner_config: Some(&planner_config),
+            seeds,
+            actors,
+        },
+        progress,
+    )?;
+    let _ = std::fs::remove_dir_all(&dir);
+    // The folder of all graphs, if this was the last.
+    let _ = std::fs::remove_dir(&logs);
+    Ok(results)
+}
+
+/// A scenario's progress: a bar over all its rows' episodes, and a line
+/// for each row as it finishes.
+struct Tally<'a> {
+    progress: crate::progress::Progress,
+    rows: &'a [Row],
+    /// Per row: episodes done, goals, collisions.
+    counts: Vec<[usize; 3]>,
+    seeds: usize,
+}
+
+impl<'a> Tally<'a> {
+    fn new(scenario: &str, rows: &'a [Row], seeds: usize) -> Self {
+        Self {
+            progress: crate::progress::Progress::new(
+                scenario,
+                (rows.len() * seeds) as u64,
+                "episodes",
+            ),
+            rows,
+            counts: vec![[0; 3]; rows.len()],
+            seeds,
+        }
+    }
+
+    fn episode(&mut self, row: usize, r: &EpisodeResult) {
+        let c = &mut self.counts[row];
+        c[0] += 1;
+        c[1] += (r.outcome == EvalOutcome::Goal) as usize;
+        c[2] += (r.outcome == EvalOutcome::Collision) as usize;
+        let count = |k: usize, c: &[usize; 3]| {
+            format!(
+                "{} {}/{}  goal {}  collision {}",
+                self.rows[k].label, c[0], self.seeds, c[1], c[2]
+            )
+        };
+        if c[0] == self.seeds {
+            self.progress.println(format!(
+                "{}  {}",
+                self.progress.prefix(),
+                count(row, &self.counts[row])
+            ));
+        }
+        // The rows under way.
+        let running: Vec<String> = self
+            .counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c[0] > 0 && c[0] < self.seeds)
+            .map(|(k, c)| count(k, c))
+            .collect();
+        let done: usize = self.counts.iter().map(|c| c[0]).sum();
+        self.progress.set(done as u64, running.join(" | "));
+    }
+
+    fn finish(&self) {
+        let (goals, hits): (usize, usize) = self
+            .counts
+            .iter()
+            .fold((0, 0), |(g, h), c| (g + c[1], h + c[2]));
+        self.progress.finish(format!(
+            "{} planners x {} episodes  goal {goals}  collision {hits}",
+            self.rows.len(),
+            self.seeds
+        ));
+    }
 }
 
 /// Writes `rec` into `dir` (atomically) under its episode's name.
@@ -457,7 +580,14 @@ pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
         if s.scenario != scenario {
             scenario = &s.scenario;
             out += &format!("\n{scenario}\n\n");
-            out += "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean (ms) | Plan p99 (ms) |";
+            // Planning times measured beside other episodes say so.
+            let ms = match s.plan_jobs {
+                0 | 1 => "ms".to_string(),
+                n => format!("ms, {n} jobs"),
+            };
+            out += &format!(
+                "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean ({ms}) | Plan p99 ({ms}) |"
+            );
             for b in against {
                 let b = b.as_str().to_uppercase();
                 out += &format!(" vs {b}: collisions p | vs {b}: successes p |");
@@ -541,7 +671,6 @@ fn write_report(spec: &str, tables: &str) -> anyhow::Result<()> {
         }
     };
     super::write_atomic(path, text.as_bytes())?;
-    eprintln!("wrote the report to {spec}");
     Ok(())
 }
 
@@ -596,6 +725,8 @@ struct CsvRow {
     jerk: f32,
     plan_ms_mean: f32,
     plan_ms_p99: f32,
+    /// Episodes run at the same time as the planning times were measured.
+    plan_jobs: usize,
     /// McNemar's p-values against DWA on the same seeds; empty for DWA
     /// itself and where DWA did not run.
     vs_dwa_collision_p: Option<f64>,
@@ -630,6 +761,7 @@ impl From<&Summary> for CsvRow {
             jerk: s.jerk,
             plan_ms_mean: s.plan_ms_mean,
             plan_ms_p99: s.plan_ms_p99,
+            plan_jobs: s.plan_jobs,
             vs_dwa_collision_p: dwa.map(|v| v.collision_p),
             vs_dwa_success_p: dwa.map(|v| v.success_p),
         }
@@ -647,12 +779,33 @@ fn bench_csv(summaries: &[Summary]) -> anyhow::Result<Vec<u8>> {
     w.into_inner().context("encoding the results as CSV")
 }
 
-fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<()> {
-    let json = serde_json::to_string_pretty(summaries).context("encoding the results as JSON")?;
-    super::write_atomic(&args.json, json.as_bytes())?;
-    super::write_atomic(&args.csv, &bench_csv(summaries)?)?;
-    eprintln!("wrote {} and {}", args.json.display(), args.csv.display());
-    Ok(())
+/// Where the results go: what `--json` and `--csv` name, or with
+/// neither, both under `out/`.
+fn outputs(args: &Args) -> (Option<PathBuf>, Option<PathBuf>) {
+    match (&args.json, &args.csv) {
+        (None, None) => (
+            Some(PathBuf::from("out/bench.json")),
+            Some(PathBuf::from("out/bench.csv")),
+        ),
+        (json, csv) => (json.clone(), csv.clone()),
+    }
+}
+
+/// Writes the results where [`outputs`] says; returns the files written.
+fn write_outputs(args: &Args, summaries: &[Summary]) -> anyhow::Result<Vec<PathBuf>> {
+    let (json, csv) = outputs(args);
+    let mut written = Vec::new();
+    if let Some(path) = json {
+        let text =
+            serde_json::to_string_pretty(summaries).context("encoding the results as JSON")?;
+        super::write_atomic(&path, text.as_bytes())?;
+        written.push(path);
+    }
+    if let Some(path) = csv {
+        super::write_atomic(&path, &bench_csv(summaries)?)?;
+        written.push(path);
+    }
+    Ok(written)
 }
 
 #[cfg(test)]
@@ -687,6 +840,7 @@ mod tests {
             jerk: 1.5,
             plan_ms_mean: 2.0,
             plan_ms_p99: 4.0,
+            plan_jobs: 1,
             vs: Vec::new(),
         };
         let mut fused = summary("room, big", "td3-dwa");
@@ -711,13 +865,13 @@ mod tests {
              collisions_active,collisions_passive,collisions_pedestrian,successes,\
              success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,\
              min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,\
-             learned_share,jerk,plan_ms_mean,plan_ms_p99,vs_dwa_collision_p,vs_dwa_success_p"
+             learned_share,jerk,plan_ms_mean,plan_ms_p99,plan_jobs,vs_dwa_collision_p,vs_dwa_success_p"
         );
         assert!(
             lines[1].starts_with("room-10x15,dwa,4,1,0.05,0.7,"),
             "{text}"
         );
-        assert!(lines[1].ends_with(",NaN,1.5,2.0,4.0,,"), "{text}");
+        assert!(lines[1].ends_with(",NaN,1.5,2.0,4.0,1,,"), "{text}");
         assert!(lines[2].starts_with("\"room, big\",td3-dwa,"), "{text}");
         assert!(lines[2].ends_with(",1.0,0.5"), "{text}");
 

@@ -6,6 +6,7 @@
 //! the learner writes its final checkpoint and policy) and waits for them.
 
 use crate::eval::EpisodeResult;
+use crate::progress::Progress;
 use crate::trainer::trained_planner;
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
@@ -40,8 +41,9 @@ pub struct GraphRun<'a> {
     /// (benchmarks: a slow start is not measured), if not after
     /// `episodes`.
     pub duration: Option<Duration>,
-    /// Print progress lines.
-    pub quiet: bool,
+    /// Show the run's progress under this label (a bar over the
+    /// episodes, or over the seconds of a `duration`); `None`: silent.
+    pub progress: Option<&'a str>,
     /// Each actor records every Nth episode into `dir/recordings/`.
     pub record_every: Option<u64>,
     /// The rows of `log.csv` so far (a resumed run continues after them).
@@ -654,8 +656,10 @@ fn watch(
     // Episodes of actors on other hosts (`--listen`).
     let mut remote = 0u64;
     let mut per_actor = vec![0u64; g.actors];
-    let mut shown = Instant::now();
-    let started = Instant::now();
+    let progress = g.progress.map(|label| match g.duration {
+        Some(d) => Progress::new(label, d.as_secs(), "s"),
+        None => Progress::new(label, g.episodes, "episodes"),
+    });
     let mut measuring: Option<Instant> = None;
     eprintln!(
         "graph `{}`: {}learner-proc ({}), {} actor(s){}; logs in {}",
@@ -746,7 +750,7 @@ fn watch(
             );
             p.child = spawn(p.bin, &p.args, &p.log, &p.cpus)?;
         }
-        if !g.quiet && (shown.elapsed() >= Duration::from_secs(2) || done >= g.episodes) {
+        if let Some(p) = &progress {
             let n = recent.len().max(1) as f32;
             let rate = |o| recent.iter().filter(|x| **x == o).count() as f32 / n;
             let (u, ups, w, tps) = latest.map_or((0, 0.0, 0, 0.0), |s| {
@@ -757,19 +761,28 @@ fn watch(
                     s.transitions_per_s,
                 )
             });
+            // Of the episodes, those of actors on other hosts.
             let remote = if g.listen.is_some() {
-                format!(" (remote {remote})")
+                format!("(remote {remote})  ")
             } else {
                 String::new()
             };
-            eprintln!(
-                "episodes {done}/{}{remote}  success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  transitions {tps:.0}/s  weights v{w}  {:.0} s",
-                g.episodes,
-                rate(EpisodeEnd::Goal),
-                rate(EpisodeEnd::Collision),
-                started.elapsed().as_secs_f32()
+            // The bar counts episodes, or a duration's seconds.
+            let (pos, episodes) = match g.duration {
+                Some(_) => (
+                    measuring.map_or(0, |t| t.elapsed().as_secs()),
+                    format!("episodes {done} "),
+                ),
+                None => (done, String::new()),
+            };
+            p.set(
+                pos,
+                format!(
+                    "{episodes}{remote}success {:.2}  collision {:.2}  updates {u} ({ups:.0}/s)  env steps {tps:.0}/s  weights v{w}",
+                    rate(EpisodeEnd::Goal),
+                    rate(EpisodeEnd::Collision),
+                ),
             );
-            shown = Instant::now();
         }
         let end = done >= g.episodes
             || g.duration
@@ -785,6 +798,12 @@ fn watch(
     }
     if rows.len() > written {
         super::write_atomic(&log, &super::train::log_csv(&rows)?)?;
+    }
+    if let Some(p) = &progress {
+        p.finish(match g.duration {
+            Some(_) => format!("{done} episodes"),
+            None => format!("{done}/{} episodes", g.episodes),
+        });
     }
     Ok(Outcome {
         episodes: done,
@@ -809,7 +828,7 @@ mod tests {
             epsilon: EpsilonSchedule::Paper,
             window: 100,
             duration: None,
-            quiet: true,
+            progress: None,
             record_every: None,
             log: Vec::new(),
             pin: true,

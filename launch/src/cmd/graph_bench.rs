@@ -78,14 +78,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // The replay as full as the graph's gets in a run (at 15,000
     // transitions a second).
     let fill = (15_000 * args.seconds as usize).min(train.capacity);
+    let baselines = crate::progress::Progress::new("baselines", 3, "parts");
+    baselines.set(0, "the learner alone");
     let solo = solo_learner(&train, part, fill, None)?;
+    baselines.set(1, "the learner beside the actor loop");
     let beside = solo_learner(&train, part, fill, Some(&scenario))?;
-    println!("solo learner updates_per_s={solo:.0} beside_the_actor_loop={beside:.0}");
+    baselines.set(2, "the actor loop");
     let alone = actor_loop(&scenario, &train, part)?;
+    baselines.finish("measured");
+    println!("solo learner updates_per_s={solo:.0} beside_the_actor_loop={beside:.0}");
     println!("actor loop env_steps_per_s={alone:.0}");
     let dir = std::env::temp_dir().join(format!("td3dwa-graph-bench-{}", std::process::id()));
     for n in counts {
         let run = format!("graphbench{}-{n}", std::process::id());
+        let label = format!("actors={n}");
         let out = super::graph::run(super::graph::GraphRun {
             run: &run,
             dir: &dir.join(&run),
@@ -98,7 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             epsilon: planner_proc::actor_loop::EpsilonSchedule::Paper,
             window: 100,
             duration: Some(Duration::from_secs(args.seconds)),
-            quiet: true,
+            progress: Some(&label),
             record_every: None,
             log: Vec::new(),
             pin: !args.no_pin,

@@ -63,7 +63,13 @@ fn delays(dir: &Path) -> (f64, f64, u64) {
     worst
 }
 
-fn graph_run<'a>(args: &'a Args, run: &'a str, dir: &'a Path, actors: usize) -> GraphRun<'a> {
+fn graph_run<'a>(
+    args: &'a Args,
+    run: &'a str,
+    dir: &'a Path,
+    actors: usize,
+    label: &'a str,
+) -> GraphRun<'a> {
     GraphRun {
         run,
         dir,
@@ -76,7 +82,7 @@ fn graph_run<'a>(args: &'a Args, run: &'a str, dir: &'a Path, actors: usize) -> 
         epsilon: EpsilonSchedule::Paper,
         window: 100,
         duration: Some(Duration::from_secs(args.seconds)),
-        quiet: true,
+        progress: Some(label),
         record_every: None,
         log: Vec::new(),
         pin: true,
@@ -110,7 +116,7 @@ fn bench(args: &Args, root: &Path, pid: u32) -> anyhow::Result<()> {
     let n = args.actors;
     let run = format!("hostsbench{pid}-local");
     let dir = root.join(&run);
-    let out = super::graph::run(graph_run(args, &run, &dir, n))?;
+    let out = super::graph::run(graph_run(args, &run, &dir, n, "local"))?;
     anyhow::ensure!(!out.stats.is_empty(), "the local run gave no figures");
     let local = rate(&out.stats);
     let (m, p, k) = delays(&dir);
@@ -124,7 +130,7 @@ fn bench(args: &Args, root: &Path, pid: u32) -> anyhow::Result<()> {
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut g = graph_run(args, &run, &dir, 0);
+    let mut g = graph_run(args, &run, &dir, 0, "bridge");
     g.listen = Some(endpoint.clone());
     // The joining host's processes where the local run's actors were.
     let rest = Placement::here().map(|p| p.rest).unwrap_or_default();

@@ -191,7 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             epsilon,
             window: 100,
             duration: None,
-            quiet: true,
+            progress: None,
             record_every: None,
             log: Vec::new(),
             pin: false,

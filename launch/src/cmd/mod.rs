@@ -1,5 +1,6 @@
 pub mod attach;
 pub mod bench;
+pub mod bench_scaling;
 pub mod export;
 pub mod graph;
 pub mod graph_bench;

@@ -183,7 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             epsilon: args.epsilon,
             window: args.window,
             duration: None,
-            quiet: false,
+            progress: Some("train"),
             record_every: args.record_every,
             log,
             pin: !args.no_pin,
@@ -256,8 +256,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trainer.episodes_done(),
         started,
     );
+    let progress = crate::progress::Progress::new(
+        &format!("{} {}", trainer.cfg.algorithm.as_str(), scenario_name),
+        total,
+        "episodes",
+    );
     let mut steps_since = 0u64;
+    let mut updates_then = trainer.agent.updates();
     let mut since = Instant::now();
+    let mut shown = String::new();
     while trainer.episodes_done() < total && !stop.load(Ordering::SeqCst) {
         let t0 = Instant::now();
         let record = args
@@ -291,23 +298,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             save(&trainer, &files, &rows, args.window)?;
             schedule.saved(done, Instant::now());
         }
-        if since.elapsed().as_secs_f64() >= 5.0 || done == total {
-            let (success, collision) = rates(&rows, args.window);
-            eprintln!(
-                "episode {done}/{total}  success {:.2}  collision {:.2}  epsilon {:.3}  \
-                 memory {}  updates {}  {:.0} steps/s  {:.0} s",
-                success,
-                collision,
+        // The rates over the last second or more.
+        if since.elapsed().as_secs_f64() >= 1.0 || shown.is_empty() {
+            let secs = since.elapsed().as_secs_f64();
+            let updates = trainer.agent.updates();
+            shown = format!(
+                "{:.0} env steps/s  {:.0} updates/s",
+                steps_since as f64 / secs,
+                (updates - updates_then) as f64 / secs
+            );
+            steps_since = 0;
+            updates_then = updates;
+            since = Instant::now();
+        }
+        let (success, collision) = rates(&rows, args.window);
+        progress.set(
+            done,
+            format!(
+                "success {success:.2}  collision {collision:.2}  epsilon {:.3}  memory {}  updates {}  {shown}",
                 trainer.epsilon,
                 trainer.memory.len(),
                 trainer.agent.updates(),
-                steps_since as f64 / since.elapsed().as_secs_f64(),
-                started.elapsed().as_secs_f64()
-            );
-            steps_since = 0;
-            since = Instant::now();
-        }
+            ),
+        );
     }
+    progress.finish(format!(
+        "{} episodes, {} updates",
+        trainer.episodes_done(),
+        trainer.agent.updates()
+    ));
     save(&trainer, &files, &rows, args.window)?;
     if stop.load(Ordering::SeqCst) {
         eprintln!(
