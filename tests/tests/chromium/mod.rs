@@ -223,8 +223,19 @@ impl Chromium {
 static NEXT_PROFILE: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 impl Drop for Chromium {
-    /// A test that ends, passing or not, leaves no browser running.
+    /// A test that ends, passing or not, leaves no browser running and
+    /// nothing on disk: asked to close, Chromium removes its own files
+    /// (its singleton socket under the temporary folder), and is killed
+    /// if it has not exited within the deadline.
     fn drop(&mut self) {
+        let close = b"{\"id\":0,\"method\":\"Browser.close\"}\0";
+        if self.to.write_all(close).is_ok() {
+            let limit = std::time::Instant::now() + deadline();
+            while matches!(self.child.try_wait(), Ok(None)) && std::time::Instant::now() < limit {
+                // A poll interval, not a synchronisation.
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
         let _ = std::fs::remove_dir_all(&self.profile);
