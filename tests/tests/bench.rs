@@ -253,6 +253,13 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
             && e.contains("dwa, teb, dqn-dwa, td3-dwa, td3, dqn, gap"),
         "{e}"
     );
+    let o = launch(&["bench", "--jobs", "0"]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("--jobs must be at least 1"),
+        "{}",
+        text(&o.stderr)
+    );
     let dir = scratch("bench-bad");
     let f = dir.join("p.toml");
     std::fs::write(&f, "[dwa]\nn_v = 0\n").unwrap();

@@ -172,7 +172,7 @@ pub struct Args {
     #[arg(long)]
     pub graph: bool,
     /// Eval actors with `--graph`; the seeds are dealt to them in turn.
-    /// Default: `--jobs`.
+    /// Default: `--jobs` (at most the graph's limit of actors).
     #[arg(long)]
     pub actors: Option<usize>,
     /// Record every episode into DIR as MCAP
@@ -276,16 +276,12 @@ pub fn summaries_each(
     anyhow::ensure!(args.episodes != Some(0), "--episodes must be at least 1");
     let jobs = args.jobs.unwrap_or_else(crate::eval::available_jobs);
     anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
-    let actors = args.actors.unwrap_or(jobs);
+    // The graph's actors: as many as jobs, within what a graph serves.
+    let actors = args.actors.unwrap_or(jobs.min(common::graph::MAX_ACTORS));
     anyhow::ensure!(
         (1..=common::graph::MAX_ACTORS).contains(&actors),
-        "--actors {actors}: must lie in 1..={}{}",
+        "--actors {actors}: must lie in 1..={}",
         common::graph::MAX_ACTORS,
-        if args.actors.is_none() {
-            " (it defaults to --jobs; pass --actors)"
-        } else {
-            ""
-        }
     );
     let pcfg = match &args.planner_config {
         Some(p) => PlannerConfig::from_file(p)?,
