@@ -5,6 +5,8 @@
 //!   variants).
 //! - [`container`]: the byte layout of checkpoints and policy files.
 //! - [`encoding`]: the observation as a learned policy sees it.
+//! - [`future`]: the replayed future of a crowd blind to the robot (for
+//!   the clairvoyant bound).
 //! - [`graph`]: the process graph's iceoryx2 services, named per run.
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
@@ -30,6 +32,7 @@
 pub mod config;
 pub mod container;
 pub mod encoding;
+pub mod future;
 pub mod graph;
 pub mod grid;
 pub mod kinematics;

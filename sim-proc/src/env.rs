@@ -19,12 +19,21 @@ use crate::crowd::{Crowd, RobotMotion};
 use crate::lidar::Lidar;
 use crate::reward::reward;
 use crate::robot::{CommandError, Robot};
-use crate::scenario::{Layout, Scenario, ScenarioError};
+use crate::crowd::Pedestrian;
+use crate::scenario::{Layout, Scenario, ScenarioError, free_point};
 
-/// The seed of an episode's own random stream (waypoints, sensor noise):
-/// not the stream that drew its goal and pedestrians.
-fn stream_seed(episode_seed: u64) -> u64 {
+/// The seed of an episode's crowd stream (the pedestrians' waypoints and
+/// the perturbation of their forces): not the stream that drew its goal
+/// and pedestrians.
+fn crowd_seed(episode_seed: u64) -> u64 {
     crate::scenario::derive_seed(crate::scenario::SeedDomain::Stream, episode_seed, 0)
+}
+
+/// The seed of an episode's sensor stream (range noise, dropout), apart
+/// from the crowd's: how the robot scans never changes how a crowd that
+/// does not see it walks, so two planners on a seed meet the same crowd.
+fn sensor_seed(episode_seed: u64) -> u64 {
+    crate::scenario::derive_seed(crate::scenario::SeedDomain::Stream, episode_seed, 1)
 }
 
 /// Where episodes come from.
@@ -59,9 +68,23 @@ pub enum StepError {
     EpisodeOver { episode: u64, outcome: &'static str },
 }
 
-/// A robot slower than this, m/s, is at rest: a collision then is a
-/// pedestrian walking into it (passive).
+/// A robot slower than this, m/s, is at rest.
 pub const AT_REST: f32 = 0.05;
+
+/// A collision is passive (a pedestrian walked into the robot) when the
+/// robot had been at rest for at least this long before it, s: a robot
+/// that brakes into a blind walker's path at the last moment is not.
+pub const PASSIVE_REST_S: f32 = 1.0;
+
+/// In a crowd that does not see the robot, no pedestrian may start within
+/// this surface gap of the robot, m, ...
+pub const START_GAP: f32 = 1.0;
+
+/// ... or on a straight course that, at its desired speed, touches the
+/// robot's disc within this many seconds of the first step. From rest
+/// the robot needs 0.48 s to reach full speed and about 0.6 s to move its
+/// own width: a contact sooner than this is one no planner could avoid.
+pub const START_THREAT_S: f32 = 1.5;
 
 /// The surface gap to a pedestrian within which the robot is in its
 /// intimate space, m (HuNavSim, after Hall's proxemics).
@@ -75,6 +98,27 @@ pub const MAX_CHORD_TURN: f32 = 0.04;
 /// Closer to anything than this, m, the static part of the collision check
 /// measures along the chords; farther, the ends of the step suffice.
 const NEAR: f32 = 0.25;
+
+/// Whether pedestrian `q` threatens a robot of radius `r` standing at
+/// `robot` at the first step: within [`START_GAP`] of it, or on a straight
+/// course (along its velocity, or where it heads when standing) that at
+/// its desired speed touches it within [`START_THREAT_S`].
+fn threatens(q: &Pedestrian, robot: Point2, r: f32) -> bool {
+    let contact = r + q.radius;
+    let d = q.position.distance(robot);
+    if d - contact < START_GAP {
+        return true;
+    }
+    let speed = q.velocity.x.hypot(q.velocity.y);
+    let dir = if speed > 0.1 {
+        Point2::new(q.velocity.x / speed, q.velocity.y / speed)
+    } else {
+        q.heading()
+    };
+    let reach = q.desired_speed.max(speed) * START_THREAT_S;
+    let end = Point2::new(q.position.x + dir.x * reach, q.position.y + dir.y * reach);
+    common::map::point_segment_distance(robot, q.position, end) < contact
+}
 
 /// What one episode did.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -97,7 +141,8 @@ pub struct EpisodeMetrics {
     pub jerk: f32,
     /// A collision, with a pedestrian (not a wall or an obstacle).
     pub pedestrian_collision: bool,
-    /// A collision with the robot at rest (slower than [`AT_REST`]).
+    /// A collision with the robot at rest (slower than [`AT_REST`]) for
+    /// at least [`PASSIVE_REST_S`] before it.
     pub passive_collision: bool,
     /// Smallest surface gap between the robot and a pedestrian, m
     /// (infinite without pedestrians).
@@ -150,7 +195,10 @@ pub struct Env {
     robot: Robot,
     crowd: Crowd,
     lidar: Lidar,
-    rng: ChaCha8Rng,
+    /// The crowd's random stream and the sensor's: separate, each from
+    /// the episode seed.
+    crowd_rng: ChaCha8Rng,
+    sensor_rng: ChaCha8Rng,
     ranges: Vec<f32>,
     /// Episodes started so far (the current one is `episode`).
     episode: u64,
@@ -162,6 +210,8 @@ pub struct Env {
     /// The applied linear velocity and acceleration of the last step, and
     /// the sum of the jerk's magnitude so far.
     jerk: (f32, f32, f32),
+    /// Seconds the robot has been at rest (it stood through the warm-up).
+    rest_s: f32,
     /// Distance from the robot's centre to walls and obstacles now.
     static_distance: f32,
     /// The robot's positions along the last step's chords.
@@ -189,7 +239,8 @@ impl Env {
         let mut env = Self {
             lidar: Lidar::new(&cfg.lidar),
             ranges: vec![0.0; cfg.lidar.beams],
-            rng: ChaCha8Rng::seed_from_u64(stream_seed(scenario.episode_seed)),
+            crowd_rng: ChaCha8Rng::seed_from_u64(crowd_seed(scenario.episode_seed)),
+            sensor_rng: ChaCha8Rng::seed_from_u64(sensor_seed(scenario.episode_seed)),
             cfg,
             mode,
             layout,
@@ -203,11 +254,13 @@ impl Env {
             goal_distance: 0.0,
             metrics: EpisodeMetrics::empty(episode),
             jerk: (0.0, 0.0, 0.0),
+            rest_s: 0.0,
             static_distance: f32::INFINITY,
             chords: Vec::new(),
             profile: None,
         };
         env.warm_up();
+        env.clear_start();
         env.begin();
         Ok(env)
     }
@@ -261,8 +314,10 @@ impl Env {
         self.episode = next;
         self.robot = Robot::new(&self.cfg.robot, self.scenario.start);
         self.crowd = Crowd::new(&self.cfg.pedestrians, &self.scenario.pedestrians);
-        self.rng = ChaCha8Rng::seed_from_u64(stream_seed(self.scenario.episode_seed));
+        self.crowd_rng = ChaCha8Rng::seed_from_u64(crowd_seed(self.scenario.episode_seed));
+        self.sensor_rng = ChaCha8Rng::seed_from_u64(sensor_seed(self.scenario.episode_seed));
         self.warm_up();
+        self.clear_start();
         self.begin();
         if let (Some(p), Some(t0)) = (&mut self.profile, t0) {
             p.resets += 1;
@@ -272,16 +327,83 @@ impl Env {
     }
 
     /// The crowd walks for `pedestrians.warmup_s` before the first step,
-    /// the robot standing at its start and always seen (so that no
-    /// episode starts in contact, even with an invisible robot).
+    /// the robot standing at its start, seen as it will be in the episode:
+    /// a crowd that does not see the robot never did (no handover at the
+    /// first step).
     fn warm_up(&mut self) {
         let dt = self.cfg.episode.dt;
         let steps = (self.cfg.pedestrians.warmup_s / dt).round() as u32;
         let robot = RobotMotion::standing(self.robot.pose, self.robot.radius);
+        let seen = self.cfg.pedestrians.robot_visible.then_some(robot);
         for _ in 0..steps {
             self.crowd
-                .step(&self.scenario.map, Some(robot), dt, &mut self.rng);
+                .step(&self.scenario.map, seen, dt, &mut self.crowd_rng);
         }
+    }
+
+    /// Where the crowd does not see the robot, a pedestrian that threatens
+    /// it at the first step ([`threatens`]) is re-drawn: at a free point
+    /// at least `start_clearance` from the robot and clear of the others,
+    /// standing, bound for a new waypoint (then checked again, at most 100
+    /// draws each). A seen robot needs none of this: the crowd has walked
+    /// round it through the warm-up.
+    fn clear_start(&mut self) {
+        if self.cfg.pedestrians.robot_visible {
+            return;
+        }
+        let robot = self.robot.pose.position();
+        let r = self.robot.radius;
+        let away = self.cfg.pedestrians.start_clearance;
+        let map = &self.scenario.map;
+        for i in 0..self.crowd.pedestrians.len() {
+            for _ in 0..100 {
+                if !threatens(&self.crowd.pedestrians[i], robot, r) {
+                    break;
+                }
+                let q = self.crowd.pedestrians[i];
+                let clearance = q.radius + 0.05;
+                let Some(p) = free_point(map, clearance, &mut self.crowd_rng, 100) else {
+                    break;
+                };
+                let free = p.distance(robot) - r >= away
+                    && self.crowd.pedestrians.iter().enumerate().all(|(j, o)| {
+                        j == i || p.distance(o.position) > q.radius + o.radius + 0.1
+                    });
+                if !free {
+                    continue;
+                }
+                let w = free_point(map, clearance, &mut self.crowd_rng, 100).unwrap_or(p);
+                self.crowd.respawn(i, p, w);
+            }
+        }
+    }
+
+    /// The true future of a crowd that does not see the robot: the crowd
+    /// replayed from now for `steps` steps on a copy of its own random
+    /// stream, every sub-step kept. `None` where the crowd sees the robot
+    /// (its future then depends on the robot's).
+    pub fn crowd_future(&self, steps: u32) -> Option<common::future::CrowdFuture> {
+        if self.cfg.pedestrians.robot_visible {
+            return None;
+        }
+        let dt = self.cfg.episode.dt;
+        let mut crowd = self.crowd.clone();
+        let mut rng = self.crowd_rng.clone();
+        let mut positions: Vec<Point2> = crowd.pedestrians.iter().map(|p| p.position).collect();
+        let mut substeps = 1;
+        for _ in 0..steps {
+            crowd.step(&self.scenario.map, None, dt, &mut rng);
+            substeps = crowd.substeps().max(1);
+            for k in 1..=substeps {
+                positions.extend((0..crowd.pedestrians.len()).map(|i| crowd.trail(k, i)));
+            }
+        }
+        Some(common::future::CrowdFuture {
+            dt,
+            substeps,
+            radii: crowd.pedestrians.iter().map(|p| p.radius).collect(),
+            positions,
+        })
     }
 
     fn begin(&mut self) {
@@ -296,12 +418,13 @@ impl Env {
         self.metrics.eval_seed = self.mode.eval_seed(self.episode);
         self.metrics.min_pedestrian_gap_m = self.pedestrian_gap();
         self.jerk = (0.0, 0.0, 0.0);
+        self.rest_s = self.cfg.pedestrians.warmup_s;
         self.static_distance = self.scenario.map.distance(self.robot.pose.position());
         self.lidar.scan(
             &self.scenario.map,
             &self.crowd.pedestrians,
             self.robot.pose,
-            &mut self.rng,
+            &mut self.sensor_rng,
             &mut self.ranges,
         );
     }
@@ -336,6 +459,7 @@ impl Env {
         };
 
         let start = self.robot.pose;
+        let start_v = self.robot.twist.v;
         let before = start.position();
         let applied = self.robot.apply(cmd, dt)?;
         self.step += 1;
@@ -348,7 +472,8 @@ impl Env {
             radius: self.robot.radius,
         };
         let seen = self.cfg.pedestrians.robot_visible.then_some(motion);
-        self.crowd.step(&self.scenario.map, seen, dt, &mut self.rng);
+        self.crowd
+            .step(&self.scenario.map, seen, dt, &mut self.crowd_rng);
         lap(|p| &mut p.pedestrians, &mut self.profile);
 
         let sweep = self.sweep(&motion, dt);
@@ -383,10 +508,13 @@ impl Env {
         m.min_clearance_m = m.min_clearance_m.min(clearance);
         m.min_pedestrian_gap_m = m.min_pedestrian_gap_m.min(sweep.pedestrian_gap);
         m.intimate_steps += (sweep.pedestrian_gap < INTIMATE_GAP) as u32;
+        // At rest through the whole step, and for long enough before it.
+        let resting = applied.v.abs() < AT_REST && start_v.abs() < AT_REST;
         if self.outcome == Outcome::Collision {
             m.pedestrian_collision = sweep.pedestrian_gap <= 0.0;
-            m.passive_collision = applied.v < AT_REST;
+            m.passive_collision = resting && self.rest_s >= PASSIVE_REST_S;
         }
+        self.rest_s = if resting { self.rest_s + dt } else { 0.0 };
         m.clamped_commands = self.robot.clamped;
         m.outcome = self.outcome;
         m.return_ += r;
@@ -404,7 +532,7 @@ impl Env {
             &self.scenario.map,
             &self.crowd.pedestrians,
             pose,
-            &mut self.rng,
+            &mut self.sensor_rng,
             &mut self.ranges,
         );
         lap(|p| &mut p.lidar, &mut self.profile);
@@ -940,6 +1068,122 @@ mod tests {
         {
             assert_eq!(p.position, s.position);
         }
+    }
+
+    /// Seeds of `cfg` on which a robot standing still is touched within
+    /// the first `steps` steps.
+    fn touched_standing(cfg: &ScenarioConfig, seeds: std::ops::Range<u64>, steps: u32) -> Vec<u64> {
+        seeds
+            .filter(|&seed| {
+                let mut env = Env::eval(cfg.clone(), seed).unwrap();
+                (0..steps).any(|_| {
+                    env.step(Twist::default()).unwrap();
+                    env.outcome() == Outcome::Collision
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_blind_crowd_never_starts_on_the_robot() {
+        for name in common::config::PRESETS {
+            let cfg = ScenarioConfig::preset(name).unwrap();
+            if cfg.pedestrians.robot_visible {
+                continue;
+            }
+            let touched = touched_standing(&cfg, 0..1000, 10);
+            assert!(touched.len() <= 2, "{name}: touched on seeds {touched:?}");
+            // Nobody starts within the gap, or on a course onto the robot.
+            for seed in 0..50 {
+                let env = Env::eval(cfg.clone(), seed).unwrap();
+                let robot = env.robot().pose.position();
+                for q in &env.crowd().pedestrians {
+                    assert!(!threatens(q, robot, env.robot().radius), "{name} {seed}: {q:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_blind_crowd_is_blind_through_the_warm_up() {
+        // The same crowd with the robot seen and unseen from the start:
+        // the warm-up differs (no handover to a blindness it never had).
+        let mut cfg = ScenarioConfig::preset("room-10x15-blind").unwrap();
+        cfg.pedestrians.start_clearance = 0.0;
+        let blind = Env::eval(cfg.clone(), 3).unwrap();
+        cfg.pedestrians.robot_visible = true;
+        let seen = Env::eval(cfg, 3).unwrap();
+        let mut replay = blind.clone();
+        replay.crowd = Crowd::new(&replay.cfg.pedestrians, &replay.scenario.pedestrians);
+        replay.crowd_rng = ChaCha8Rng::seed_from_u64(crowd_seed(replay.scenario.episode_seed));
+        let dt = replay.cfg.episode.dt;
+        for _ in 0..(replay.cfg.pedestrians.warmup_s / dt).round() as u32 {
+            replay
+                .crowd
+                .step(&replay.scenario.map, None, dt, &mut replay.crowd_rng);
+        }
+        replay.clear_start();
+        assert_eq!(replay.crowd.pedestrians, blind.crowd.pedestrians);
+        assert_ne!(seen.crowd.pedestrians, blind.crowd.pedestrians);
+    }
+
+    #[test]
+    fn two_drivers_meet_the_same_blind_crowd_despite_sensor_noise() {
+        let mut cfg = ScenarioConfig::preset("room-10x15-blind").unwrap();
+        cfg.lidar.noise_std = 0.03;
+        cfg.lidar.dropout = 0.1;
+        let crowd_of = |drive: &dyn Fn(&Observation) -> Twist| {
+            let mut env = Env::eval(cfg.clone(), 21).unwrap();
+            let mut out = vec![];
+            while !env.outcome().is_terminal() {
+                out.push(
+                    env.crowd
+                        .pedestrians
+                        .iter()
+                        .map(|p| (p.position.x.to_bits(), p.position.y.to_bits()))
+                        .collect::<Vec<_>>(),
+                );
+                let cmd = drive(&env.observation());
+                env.step(cmd).unwrap();
+            }
+            out
+        };
+        let seeking = crowd_of(&seek);
+        let spinning = crowd_of(&|_| Twist::new(0.3, 1.5));
+        let n = seeking.len().min(spinning.len());
+        assert!(n > 10, "{n}");
+        assert_eq!(seeking[..n], spinning[..n]);
+        // The replayed future is that crowd too.
+        let env = Env::eval(cfg.clone(), 21).unwrap();
+        let future = env.crowd_future(n as u32).unwrap();
+        for (k, row) in seeking[..n].iter().enumerate() {
+            let at = future.row(k * future.substeps);
+            let bits: Vec<_> = at.iter().map(|p| (p.x.to_bits(), p.y.to_bits())).collect();
+            assert_eq!(&bits, row, "step {k}");
+        }
+        // A seen crowd has no future to replay.
+        cfg.pedestrians.robot_visible = true;
+        assert!(Env::eval(cfg, 21).unwrap().crowd_future(5).is_none());
+    }
+
+    #[test]
+    fn a_collision_is_passive_only_after_a_second_at_rest() {
+        // The robot stops in a blind walker's path just before contact.
+        let mut env = one_pedestrian(
+            PedestrianModel::PowerLaw,
+            false,
+            Pose2::new(5.0, 7.5, 0.0),
+            0.3,
+        );
+        walk(&mut env, Point2::new(6.6, 7.5), 1.3, Point2::new(2.0, 7.5));
+        env.begin();
+        while !env.outcome().is_terminal() {
+            env.step(Twist::default()).unwrap();
+        }
+        let m = env.metrics();
+        assert_eq!(m.outcome, Outcome::Collision, "{m:?}");
+        assert!(m.steps < 10, "{m:?}");
+        assert!(m.pedestrian_collision && !m.passive_collision, "{m:?}");
     }
 
     #[test]

@@ -222,6 +222,20 @@ impl Crowd {
         self.next_waypoints(map, dt, rng);
     }
 
+    /// Puts pedestrian `i` at `position`, standing, bound for `waypoint`
+    /// (its route planned afresh at the next step).
+    pub fn respawn(&mut self, i: usize, position: Point2, waypoint: Point2) {
+        let p = &mut self.pedestrians[i];
+        p.position = position;
+        p.velocity = Point2::default();
+        p.waypoint = waypoint;
+        p.via = waypoint;
+        p.waypoint_age = 0.0;
+        if let Some(r) = self.routes.get_mut(i) {
+            r.clear();
+        }
+    }
+
     /// The sub-steps of the last step (1 for the models without bodies).
     pub fn substeps(&self) -> usize {
         self.substeps
