@@ -50,12 +50,27 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Confi
 }
 
 /// The preset names.
-pub const PRESETS: [&str; 4] = [
+pub const PRESETS: [&str; 6] = [
     "room-10x15",
     "room-25x25",
     "room-10x15-blind",
     "room-25x25-blind",
+    "room-10x15-actors",
+    "room-25x25-actors",
 ];
+
+/// What `launch bench` runs without `--scenario`: the paper's Tables I and
+/// II on Gazebo-like actors (pedestrians that do not react to the robot),
+/// then the visible room 10 x 15 for success and time.
+pub const BENCH_PRESETS: [&str; 3] = ["room-10x15-actors", "room-25x25-actors", "room-10x15"];
+
+/// The actors presets' pedestrians in the 10 x 15 m room: how many, and
+/// their desired speeds, m/s (calibrated with `launch calibrate-actors`;
+/// see README.md).
+pub const ACTORS: (usize, f32, f32) = (6, 0.8, 1.2);
+
+/// The same in the 25 x 25 m room: about the same density.
+pub const ACTORS_25X25: (usize, f32, f32) = (20, 0.8, 1.2);
 
 /// The rooms of the paper's Tables I and II, in the order the benchmark
 /// runs them by default.
@@ -711,11 +726,25 @@ impl ScenarioConfig {
     }
 
     /// A preset by name. The `-blind` rooms are CrowdNav's stress test:
-    /// the pedestrians do not see the robot.
+    /// the pedestrians do not see the robot. The `-actors` rooms are the
+    /// paper's Gazebo worlds as we read them: Gazebo's animated actors walk
+    /// their scripted routes without sensing the robot, so these crowds do
+    /// not see it either, and are sparser and slower than the `-blind`
+    /// ones ([`ACTORS`]).
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
         let blind = |mut c: Self| {
             c.name = format!("{}-blind", c.name);
             c.pedestrians.robot_visible = false;
+            c
+        };
+        let actors = |mut c: Self, crowd: (usize, f32, f32)| {
+            c.name = format!("{}-actors", c.name);
+            c.pedestrians.robot_visible = false;
+            (
+                c.pedestrians.count,
+                c.pedestrians.speed_min,
+                c.pedestrians.speed_max,
+            ) = crowd;
             c
         };
         match name {
@@ -723,6 +752,8 @@ impl ScenarioConfig {
             "room-25x25" => Ok(Self::room_25x25()),
             "room-10x15-blind" => Ok(blind(Self::room_10x15())),
             "room-25x25-blind" => Ok(blind(Self::room_25x25())),
+            "room-10x15-actors" => Ok(actors(Self::room_10x15(), ACTORS)),
+            "room-25x25-actors" => Ok(actors(Self::room_25x25(), ACTORS_25X25)),
             other => Err(ConfigError::UnknownPreset(other.to_string())),
         }
     }
@@ -776,12 +807,23 @@ impl ScenarioConfig {
                     Self::preset(preset).map_err(|e| parse_err("preset".into(), e.to_string()))?;
                 let mut merged = toml::Table::try_from(&base)
                     .map_err(|e| parse_err("preset".into(), e.to_string()))?;
-                let file: toml::Table = toml::from_str(text)
+                let mut file: toml::Table = toml::from_str(text)
                     .map_err(|e| parse_err("(syntax)".into(), e.to_string()))?;
+                // A field's alias names the field in the preset's table.
+                for (table, alias, field) in ALIASES {
+                    if let Some(toml::Value::Table(t)) = file.get_mut(table)
+                        && let Some(v) = t.remove(alias)
+                    {
+                        t.insert(field.to_string(), v);
+                    }
+                }
                 merge(&mut merged, file);
-                let mut cfg: ScenarioConfig = merged
-                    .try_into()
-                    .map_err(|e: toml::de::Error| parse_err("(merged)".into(), e.to_string()))?;
+                let mut cfg: ScenarioConfig = merged.try_into().map_err(|e: toml::de::Error| {
+                    parse_err(
+                        "preset".into(),
+                        format!("the file's fields over preset `{preset}`: {e}"),
+                    )
+                })?;
                 if !text_names_key(text, "name") {
                     cfg.name = base.name;
                 }
@@ -1046,6 +1088,10 @@ impl ScenarioConfig {
 }
 
 /// Lays `over` onto `base`, table by table.
+/// The fields that take another name too (serde aliases): table, alias,
+/// field.
+const ALIASES: [(&str, &str, &str); 1] = [("pedestrians", "yield_to_robot", "robot_visible")];
+
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
@@ -1126,6 +1172,51 @@ mod tests {
     fn round_trips_through_toml() {
         let c = ScenarioConfig::room_25x25();
         assert_eq!(parse(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn an_alias_works_over_a_preset_too() {
+        for preset in ["room-25x25", "room-10x15-blind"] {
+            for visible in [false, true] {
+                let c = parse(&format!(
+                    "preset = \"{preset}\"\n[pedestrians]\nyield_to_robot = {visible}\n"
+                ))
+                .unwrap();
+                assert_eq!(c.pedestrians.robot_visible, visible, "{preset}");
+            }
+        }
+        // Both names at once: the file's own key is named.
+        let e = parse("preset = \"room-25x25\"\n[pedestrians]\nyield_to_robot = false\nrobot_visible = true\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("test.toml") && e.contains("pedestrians"), "{e}");
+        assert!(!e.contains("(merged)"), "{e}");
+    }
+
+    #[test]
+    fn the_actors_rooms_are_the_papers_rooms_with_a_blind_sparser_crowd() {
+        for (room, actors, crowd) in [
+            ("room-10x15", "room-10x15-actors", ACTORS),
+            ("room-25x25", "room-25x25-actors", ACTORS_25X25),
+        ] {
+            let (a, b) = (
+                ScenarioConfig::preset(room).unwrap(),
+                ScenarioConfig::preset(actors).unwrap(),
+            );
+            assert_eq!(
+                (a.room, a.obstacles, a.episode),
+                (b.room, b.obstacles, b.episode)
+            );
+            assert!(!b.pedestrians.robot_visible);
+            assert_eq!(
+                (
+                    b.pedestrians.count,
+                    b.pedestrians.speed_min,
+                    b.pedestrians.speed_max
+                ),
+                crowd
+            );
+        }
     }
 
     #[test]

@@ -58,9 +58,36 @@ pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
     (2.0 * tail).min(1.0)
 }
 
+/// Holm's (1979) step-down adjustment of a family of p-values: the k-th
+/// smallest of m is multiplied by m - k + 1, kept from falling below the
+/// one before it, and capped at 1. Rejecting where the adjusted p is below
+/// alpha keeps the chance of any false rejection in the family below
+/// alpha. Returned in the order given.
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| p[a].total_cmp(&p[b]));
+    let mut out = vec![1.0; m];
+    let mut running: f64 = 0.0;
+    for (k, &i) in order.iter().enumerate() {
+        running = running.max(((m - k) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn holm_steps_down_and_keeps_the_order() {
+        let adj = holm(&[0.04, 0.01, 0.03, 0.5]);
+        // Sorted 0.01, 0.03, 0.04, 0.5: x4, x3, x2, x1, monotone.
+        assert_eq!(adj, vec![0.09, 0.04, 0.09, 0.5]);
+        assert_eq!(holm(&[]), Vec::<f64>::new());
+        assert_eq!(holm(&[0.6, 0.7]), vec![1.0, 1.0]);
+    }
 
     #[test]
     fn nearest_rank_picks_the_ceiling_rank() {

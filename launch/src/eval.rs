@@ -61,20 +61,38 @@ pub struct Summary {
     pub collisions: usize,
     /// 95% Wilson interval of the collision rate.
     pub collision_ci: [f64; 2],
-    /// Collisions with the robot moving (faster than
-    /// [`sim_proc::env::AT_REST`]) and at rest.
+    /// Collisions with the robot moving, and passive ones: at rest
+    /// (slower than [`sim_proc::env::AT_REST`]) for at least
+    /// [`sim_proc::env::PASSIVE_REST_S`] before the contact.
     pub collisions_active: usize,
     pub collisions_passive: usize,
-    /// Collisions with a pedestrian (the rest: walls and obstacles).
+    /// Collisions with a pedestrian, and with walls and obstacles.
     pub collisions_pedestrian: usize,
+    pub collisions_static: usize,
+    /// Collisions per minute of driven time (every driven episode's time
+    /// summed).
+    pub collisions_per_min: f32,
+    /// This row is the clairvoyant bound, not a planner.
+    pub bound: bool,
+    /// Seeds on which this planner avoided a collision that the
+    /// clairvoyant bound did not (each shows the bound is not tight
+    /// there); `None` without a bound in the table.
+    pub beat_bound: Option<usize>,
     pub successes: usize,
     /// 95% Wilson interval of the success rate.
     pub success_ci: [f64; 2],
     pub timeouts: usize,
     pub no_path: usize,
-    /// Over successful episodes; NaN (null in JSON) with none.
+    /// Over this planner's successful episodes; NaN (null in JSON) with
+    /// none.
     pub avg_time_s: f32,
     pub avg_path_m: f32,
+    /// The seeds on which every planner of the table (the bound aside)
+    /// reached the goal, and the averages over those alone: the same
+    /// episodes for every row.
+    pub common_seeds: usize,
+    pub avg_time_common_s: f32,
+    pub avg_path_common_m: f32,
     /// Mean over driven episodes (all but those without a path) of each
     /// episode's smallest clearance.
     pub min_clearance_m: f32,
@@ -82,8 +100,10 @@ pub struct Summary {
     pub worst_clearance_m: f32,
     /// Mean over driven episodes of the mean linear jerk, m/s^3.
     pub jerk: f32,
-    /// Share of the driven time spent within
-    /// [`sim_proc::env::INTIMATE_GAP`] of a pedestrian.
+    /// Share of each driven episode's time spent within
+    /// [`sim_proc::env::INTIMATE_GAP`] of a pedestrian, averaged over the
+    /// episodes (an episode cut short by a collision counts once, as
+    /// every other).
     pub intimate_share: f32,
     /// Mean over driven episodes with pedestrians of each one's smallest
     /// surface gap to a pedestrian, m.
@@ -116,6 +136,11 @@ pub struct Paired {
     pub successes_only_this: usize,
     pub successes_only_other: usize,
     pub success_p: f64,
+    /// The same p-values adjusted by Holm's method over the family of
+    /// every test of the table (each planner against each baseline, on
+    /// collisions and on successes); the raw ones where not adjusted.
+    pub collision_p_holm: f64,
+    pub success_p_holm: f64,
 }
 
 /// `this` against `other` (`against` names it), seed by seed; `None`
@@ -138,19 +163,31 @@ pub fn paired(this: &[EpisodeResult], other: &[EpisodeResult], against: &str) ->
         only(this, other, EvalOutcome::Goal),
         only(other, this, EvalOutcome::Goal),
     );
+    let (collision_p, success_p) = (
+        common::stats::mcnemar_exact(c1, c2),
+        common::stats::mcnemar_exact(s1, s2),
+    );
     Some(Paired {
         against: against.to_string(),
         collisions_only_this: c1,
         collisions_only_other: c2,
-        collision_p: common::stats::mcnemar_exact(c1, c2),
+        collision_p,
         successes_only_this: s1,
         successes_only_other: s2,
-        success_p: common::stats::mcnemar_exact(s1, s2),
+        success_p,
+        collision_p_holm: collision_p,
+        success_p_holm: success_p,
     })
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    #[error("planner {planner}, seed {seed}: {source}")]
+    Plan {
+        planner: String,
+        seed: u64,
+        source: PlanError,
+    },
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     #[error("planner {planner}, seed {seed}, step {step}: {source}")]
@@ -184,7 +221,22 @@ pub fn run_episode_recorded(
 ) -> Result<(EpisodeResult, Option<Recording>), EvalError> {
     let mut env = Env::eval(cfg.clone(), seed)?;
     let map = env.scenario().episode_map();
-    let start = EpisodeStart::new(&map, map_resolution);
+    let mut start = EpisodeStart::new(&map, map_resolution);
+    if planner.wants_future() {
+        // The clairvoyant bound: the crowd replayed past the episode's
+        // last step by a horizon (none where the crowd sees the robot).
+        let dt = cfg.episode.dt;
+        let beyond = (planner_proc::clairvoyant::HORIZON_S / dt).ceil() as u32 + 1;
+        start.world = env
+            .crowd_future(cfg.episode.max_steps + beyond)
+            .map(|crowd| {
+                std::sync::Arc::new(common::future::WorldFuture {
+                    map: map.clone(),
+                    crowd,
+                    goal_tolerance: cfg.episode.goal_tolerance,
+                })
+            });
+    }
     let mut result = EpisodeResult::no_path(seed, env.metrics().start_clearance_m);
     let reset = planner.reset(&start);
     let obs = env.observation();
@@ -212,6 +264,13 @@ pub fn run_episode_recorded(
                     .push(step_record(&env, &obs, &Deliberation::default(), 0.0));
             }
             return Ok((result, recording));
+        }
+        Err(source @ PlanError::NoFuture) => {
+            return Err(EvalError::Plan {
+                planner: planner.name().to_string(),
+                seed,
+                source,
+            });
         }
     }
     let mut deliberation = Deliberation::default();
@@ -582,8 +641,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         let (lo, hi) = common::stats::wilson(k, results.len());
         [lo, hi]
     };
-    let steps: u64 = driven().map(|r| r.steps as u64).sum();
-    let intimate: u64 = driven().map(|r| r.intimate_steps as u64).sum();
+    let driven_s: f64 = driven().map(|r| r.time_s as f64).sum();
     let fused: u64 = results.iter().map(|r| r.fused_steps as u64).sum();
     let learned: u64 = results.iter().map(|r| r.learned_steps as u64).sum();
     let share = |a: u64, b: u64| {
@@ -602,18 +660,33 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
         collisions_active: collided().filter(|r| !r.passive_collision).count(),
         collisions_passive: collided().filter(|r| r.passive_collision).count(),
         collisions_pedestrian: collided().filter(|r| r.pedestrian_collision).count(),
+        collisions_static: collided().filter(|r| !r.pedestrian_collision).count(),
+        collisions_per_min: if driven_s > 0.0 {
+            (collisions as f64 * 60.0 / driven_s) as f32
+        } else {
+            f32::NAN
+        },
+        bound: false,
+        beat_bound: None,
         successes,
         success_ci: ci(successes),
         timeouts: count(EvalOutcome::Timeout),
         no_path: count(EvalOutcome::NoPath),
         avg_time_s: mean(&mut goals.iter().map(|r| r.time_s)),
         avg_path_m: mean(&mut goals.iter().map(|r| r.path_m)),
+        common_seeds: goals.len(),
+        avg_time_common_s: mean(&mut goals.iter().map(|r| r.time_s)),
+        avg_path_common_m: mean(&mut goals.iter().map(|r| r.path_m)),
         min_clearance_m: mean(&mut driven().map(|r| r.min_clearance_m)),
         worst_clearance_m: driven()
             .map(|r| r.min_clearance_m)
             .fold(f32::INFINITY, f32::min),
         jerk: mean(&mut driven().map(|r| r.jerk)),
-        intimate_share: share(intimate, steps),
+        intimate_share: mean(
+            &mut driven()
+                .filter(|r| r.steps > 0)
+                .map(|r| r.intimate_steps as f32 / r.steps as f32),
+        ),
         min_pedestrian_gap_m: mean(
             &mut driven()
                 .map(|r| r.min_pedestrian_gap_m)

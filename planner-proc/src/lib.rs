@@ -52,6 +52,7 @@ use common::planner_config::PedestrianSource;
 
 pub mod actor;
 pub mod actor_loop;
+pub mod clairvoyant;
 pub mod dwa;
 pub mod field;
 pub mod gap;
@@ -68,6 +69,9 @@ pub struct EpisodeStart {
     pub map: OccupancyGrid,
     pub start: Pose2,
     pub goal: Point2,
+    /// The world's future, for the clairvoyant bound only
+    /// ([`Planner::wants_future`]); `None` for every deployable planner.
+    pub world: Option<std::sync::Arc<common::future::WorldFuture>>,
 }
 
 impl EpisodeStart {
@@ -78,6 +82,7 @@ impl EpisodeStart {
             map: map.occupancy(resolution),
             start: map.start,
             goal: map.goal,
+            world: None,
         }
     }
 }
@@ -143,6 +148,13 @@ pub struct Deliberation {
 pub enum PlanError {
     #[error(transparent)]
     Path(#[from] global::PathError),
+    /// The clairvoyant bound was not given the world's future: it exists
+    /// only for a crowd that does not see the robot, in one process.
+    #[error(
+        "the clairvoyant bound needs the crowd's future: a scenario whose pedestrians do not see \
+         the robot (robot_visible = false), run in one process"
+    )]
+    NoFuture,
 }
 
 /// The planners [`by_name`] builds: the one list of their names (a new
@@ -165,6 +177,10 @@ pub enum PlannerName {
     Dqn,
     /// A reactive gap follower.
     Gap,
+    /// The clairvoyant reference: a bound on the unavoidable collisions,
+    /// planned against the crowd's true future; not a planner to deploy
+    /// ([`clairvoyant`]).
+    Clairvoyant,
 }
 
 impl PlannerName {
@@ -177,6 +193,7 @@ impl PlannerName {
             Self::Td3 => "td3",
             Self::Dqn => "dqn",
             Self::Gap => "gap",
+            Self::Clairvoyant => "clairvoyant",
         }
     }
 
@@ -186,7 +203,7 @@ impl PlannerName {
         match self {
             Self::Td3Dwa | Self::Td3 => Some(PolicyKind::Td3),
             Self::DqnDwa | Self::Dqn => Some(PolicyKind::Dqn),
-            Self::Dwa | Self::Teb | Self::Gap => None,
+            Self::Dwa | Self::Teb | Self::Gap | Self::Clairvoyant => None,
         }
     }
 }
@@ -217,6 +234,9 @@ pub fn by_name(
         PlannerName::Dwa => Box::new(dwa::Dwa::new(robot, dt, cfg)),
         PlannerName::Teb => Box::new(teb::Teb::new(robot, dt, cfg)),
         PlannerName::Gap => Box::new(gap::GapFollower::new(robot)),
+        // A bound, not a planner: it reads no observation of the crowd,
+        // so no tracker goes in front of it.
+        PlannerName::Clairvoyant => return Ok(Box::new(clairvoyant::Clairvoyant::new(robot, dt))),
         PlannerName::Td3Dwa | PlannerName::DqnDwa => {
             Box::new(dwa::Dwa::with_policy(robot, dt, cfg, need(policy)?))
         }
@@ -260,6 +280,12 @@ pub trait Planner {
     /// `None` for the others.
     fn learned_chosen(&self) -> Option<bool> {
         None
+    }
+
+    /// Whether the planner is handed the world's future at each episode's
+    /// start ([`EpisodeStart::world`]): the clairvoyant bound only.
+    fn wants_future(&self) -> bool {
+        false
     }
 }
 

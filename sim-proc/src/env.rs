@@ -15,11 +15,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
 
+use crate::crowd::Pedestrian;
 use crate::crowd::{Crowd, RobotMotion};
 use crate::lidar::Lidar;
 use crate::reward::reward;
 use crate::robot::{CommandError, Robot};
-use crate::crowd::Pedestrian;
 use crate::scenario::{Layout, Scenario, ScenarioError, free_point};
 
 /// The seed of an episode's crowd stream (the pedestrians' waypoints and
@@ -365,10 +365,11 @@ impl Env {
                 let Some(p) = free_point(map, clearance, &mut self.crowd_rng, 100) else {
                     break;
                 };
-                let free = p.distance(robot) - r >= away
-                    && self.crowd.pedestrians.iter().enumerate().all(|(j, o)| {
-                        j == i || p.distance(o.position) > q.radius + o.radius + 0.1
-                    });
+                let free =
+                    p.distance(robot) - r >= away
+                        && self.crowd.pedestrians.iter().enumerate().all(|(j, o)| {
+                            j == i || p.distance(o.position) > q.radius + o.radius + 0.1
+                        });
                 if !free {
                     continue;
                 }
@@ -1098,7 +1099,10 @@ mod tests {
                 let env = Env::eval(cfg.clone(), seed).unwrap();
                 let robot = env.robot().pose.position();
                 for q in &env.crowd().pedestrians {
-                    assert!(!threatens(q, robot, env.robot().radius), "{name} {seed}: {q:?}");
+                    assert!(
+                        !threatens(q, robot, env.robot().radius),
+                        "{name} {seed}: {q:?}"
+                    );
                 }
             }
         }

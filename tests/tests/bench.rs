@@ -39,15 +39,39 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     let stdout = text(&o.stdout);
     assert!(
-        stdout.contains("| Method | Collision | active / passive | Success | Timeout |"),
+        stdout.contains(
+            "| Method | Collision | pedestrian / static | active / passive | per min | Success | Timeout |"
+        ),
         "{stdout}"
     );
-    assert_eq!(stdout.matches("| DWA | ").count(), 2, "{stdout}");
-    assert!(stdout.contains("room-10x15") && stdout.contains("room-25x25"));
+    // The default: the actors rooms (Tables I and II) with the bound's
+    // floor under each, then the visible room without one.
+    assert_eq!(stdout.matches("| DWA | ").count(), 3, "{stdout}");
+    assert_eq!(
+        stdout.matches("| CLAIRVOYANT (bound) | ").count(),
+        2,
+        "{stdout}"
+    );
+    assert_eq!(
+        stdout.matches("\nFloor: unavoidable at most ").count(),
+        2,
+        "{stdout}"
+    );
+    let (a, b, c) = (
+        stdout.find("\nroom-10x15-actors\n").unwrap(),
+        stdout.find("\nroom-25x25-actors\n").unwrap(),
+        stdout.find("\nroom-10x15\n").unwrap(),
+    );
+    assert!(a < b && b < c, "{stdout}");
+    assert!(!stdout[c..].contains("Floor"), "{stdout}");
     // Progress on stderr, as plain lines (stderr is not a terminal here):
     // a line per planner as it finishes, one per scenario at its end.
     let err = text(&o.stderr);
-    for room in ["room-10x15", "room-25x25"] {
+    for (room, rows) in [
+        ("room-10x15-actors", 3),
+        ("room-25x25-actors", 3),
+        ("room-10x15", 2),
+    ] {
         for planner in ["dwa", "gap"] {
             assert!(
                 err.contains(&format!("{room}  {planner} 3/3  goal ")),
@@ -55,7 +79,7 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             );
         }
         assert!(
-            err.contains(&format!("{room}  2 planners x 3 episodes  goal ")),
+            err.contains(&format!("{room}  {rows} planners x 3 episodes  goal ")),
             "{err}"
         );
     }
@@ -63,7 +87,12 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 4);
+    assert_eq!(rows.len(), 8);
+    assert_eq!(
+        rows.iter().filter(|r| r["bound"] == true).count(),
+        2,
+        "{rows:?}"
+    );
     for r in rows {
         for field in [
             "scenario",
@@ -84,6 +113,12 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             "intimate_share",
             "min_pedestrian_gap_m",
             "learned_share",
+            "collisions_static",
+            "collisions_per_min",
+            "common_seeds",
+            "avg_time_common_s",
+            "avg_path_common_m",
+            "beat_bound",
         ] {
             assert!(r.get(field).is_some(), "missing {field} in {r}");
         }
@@ -97,12 +132,17 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             n("collisions_active") + n("collisions_passive"),
             n("collisions")
         );
+        assert_eq!(
+            n("collisions_pedestrian") + n("collisions_static"),
+            n("collisions")
+        );
+        assert!(n("common_seeds") <= n("successes"), "{r}");
         // The gap follower against DWA on the same seeds; DWA alone not.
         let paired = r
             .get("vs")
             .and_then(|v| v.as_array())
             .and_then(|v| v.first());
-        assert_eq!(paired.is_some(), r["planner"] == "gap", "{r}");
+        assert_eq!(paired.is_some(), r["planner"] != "dwa", "{r}");
         if let Some(p) = paired {
             assert_eq!(p["against"], "dwa", "{r}");
             let p = p["collision_p"].as_f64().unwrap();
@@ -113,7 +153,7 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
         assert!(ci[0].as_f64().unwrap() <= rate && rate <= ci[1].as_f64().unwrap());
     }
     let csv = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(csv.lines().count(), 5);
+    assert_eq!(csv.lines().count(), 9);
     assert!(csv.starts_with("scenario,planner,episodes,collisions,collision_ci_lo"));
 }
 

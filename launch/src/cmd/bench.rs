@@ -114,7 +114,10 @@ impl WeightsArgs {
 /// paper's table; also written to CSV and JSON.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
-    /// Preset name or TOML file; repeat for several. Default: both presets.
+    /// Preset name or TOML file; repeat for several. Default: the paper's
+    /// rooms on Gazebo-like actors (`room-10x15-actors`,
+    /// `room-25x25-actors`: Tables I and II), then `room-10x15` (visible
+    /// pedestrians, for success and time).
     #[arg(long = "scenario")]
     pub scenarios: Vec<String>,
     /// Test episodes per scenario and planner, each on its own seed.
@@ -153,6 +156,10 @@ pub struct Args {
     /// first row in a scenario. Several give a column pair each.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "dwa")]
     pub against: Vec<PlannerName>,
+    /// Leave out the clairvoyant bound that runs beside the planners where
+    /// the pedestrians do not see the robot (the floor under each table).
+    #[arg(long)]
+    pub no_floor: bool,
     #[command(flatten)]
     pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
@@ -287,7 +294,7 @@ pub fn summaries_each(
         Some(p) => PlannerConfig::from_file(p)?,
         None => PlannerConfig::default(),
     };
-    let names = super::scenario_names(&args.scenarios);
+    let names = super::scenario_names(&args.scenarios, &common::config::BENCH_PRESETS);
     let scenarios: Vec<ScenarioConfig> = names
         .iter()
         .map(|n| super::scenario(n))
@@ -316,10 +323,48 @@ pub fn summaries_each(
             },
         })
         .collect();
+    // The clairvoyant bound needs the crowd's future: a crowd blind to the
+    // robot, replayed in this process.
+    if args.planners.contains(&PlannerName::Clairvoyant) {
+        anyhow::ensure!(
+            !args.graph,
+            "planner clairvoyant: the bound runs in one process only (leave out --graph)"
+        );
+        if let Some(c) = scenarios.iter().find(|c| c.pedestrians.robot_visible) {
+            anyhow::bail!(
+                "planner clairvoyant: scenario `{}`'s pedestrians see the robot, so their future \
+                 depends on it and there is no bound to give (robot_visible = false has one)",
+                c.name
+            );
+        }
+    }
     let mut summaries: Vec<Summary> = Vec::new();
     let mut graphs = 0;
     for (k, cfg) in scenarios.iter().enumerate() {
         let seeds = test_seeds(cfg, args.seed_start, args.episodes)?;
+        // The floor: the bound beside the planners, where there is one.
+        let floor = !args.no_floor
+            && !args.graph
+            && !cfg.pedestrians.robot_visible
+            && !args.planners.contains(&PlannerName::Clairvoyant);
+        let mut rows_here: Vec<&Row> = rows.iter().collect();
+        let bound_row = Row {
+            name: PlannerName::Clairvoyant,
+            pcfg: pcfg.clone(),
+            label: "clairvoyant (bound)".into(),
+        };
+        if floor {
+            rows_here.push(&bound_row);
+        }
+        let rows_here: Vec<Row> = rows_here
+            .into_iter()
+            .map(|r| Row {
+                name: r.name,
+                pcfg: r.pcfg.clone(),
+                label: r.label.clone(),
+            })
+            .collect();
+        let rows = &rows_here;
         let first = summaries.len();
         let mut tally = Tally::new(&cfg.name, &rows, seeds.len());
         let (results, plan_jobs) = if args.graph {
@@ -364,8 +409,10 @@ pub fn summaries_each(
         for (row, episodes) in rows.iter().zip(&results) {
             let mut summary = summarize(&cfg.name, &row.label, episodes);
             summary.plan_jobs = plan_jobs;
+            summary.bound = row.name == PlannerName::Clairvoyant;
             summaries.push(summary);
         }
+        compare_within(&mut summaries[first..], &results);
         // Each planner against each baseline (its first row), seed by seed.
         for base in &args.against {
             let b = rows.iter().position(|row| row.name == *base);
@@ -377,9 +424,77 @@ pub fn summaries_each(
                 }
             }
         }
+        adjust_holm(&mut summaries[first..]);
         scenario(&summaries[first..]);
     }
     Ok(summaries)
+}
+
+/// The figures that need every row of a scenario's table: the averages
+/// over the seeds that every planner (the bound aside) reached the goal
+/// on, and against the bound, the seeds each planner avoided a collision
+/// it did not.
+fn compare_within(table: &mut [Summary], results: &[Vec<EpisodeResult>]) {
+    let planners: Vec<usize> = (0..table.len()).filter(|&k| !table[k].bound).collect();
+    let seeds = results.first().map_or(0, Vec::len);
+    let same = results.iter().all(|r| r.len() == seeds)
+        && results
+            .iter()
+            .all(|r| r.iter().zip(&results[0]).all(|(a, b)| a.seed == b.seed));
+    if !same {
+        return;
+    }
+    let common: Vec<usize> = (0..seeds)
+        .filter(|&i| {
+            planners
+                .iter()
+                .all(|&k| results[k][i].outcome == EvalOutcome::Goal)
+        })
+        .collect();
+    let bound = (0..table.len()).find(|&k| table[k].bound);
+    for (k, s) in table.iter_mut().enumerate() {
+        let mean = |f: fn(&EpisodeResult) -> f32| {
+            if common.is_empty() {
+                return f32::NAN;
+            }
+            (common
+                .iter()
+                .map(|&i| f(&results[k][i]) as f64)
+                .sum::<f64>()
+                / common.len() as f64) as f32
+        };
+        s.common_seeds = common.len();
+        s.avg_time_common_s = mean(|r| r.time_s);
+        s.avg_path_common_m = mean(|r| r.path_m);
+        // For the bound's own row: the seeds where any planner did.
+        let rows: Vec<usize> = if s.bound { planners.clone() } else { vec![k] };
+        s.beat_bound = bound.map(|b| {
+            (0..seeds)
+                .filter(|&i| {
+                    results[b][i].outcome == EvalOutcome::Collision
+                        && rows
+                            .iter()
+                            .any(|&j| results[j][i].outcome != EvalOutcome::Collision)
+                })
+                .count()
+        });
+    }
+}
+
+/// Holm's adjustment over every McNemar test of a scenario's table.
+fn adjust_holm(table: &mut [Summary]) {
+    let raw: Vec<f64> = table
+        .iter()
+        .flat_map(|s| s.vs.iter().flat_map(|v| [v.collision_p, v.success_p]))
+        .collect();
+    let adjusted = common::stats::holm(&raw);
+    let mut it = adjusted.into_iter();
+    for s in table.iter_mut() {
+        for v in &mut s.vs {
+            v.collision_p_holm = it.next().unwrap_or(v.collision_p);
+            v.success_p_holm = it.next().unwrap_or(v.success_p);
+        }
+    }
 }
 
 /// One row's episodes through the process graph: a `sim-proc` and
@@ -557,41 +672,59 @@ fn percent(x: f32) -> String {
     }
 }
 
-/// A McNemar p-value against DWA, with the discordant seeds: `0.021 (9:1)`.
-fn p_value(p: f64, this: usize, other: usize) -> String {
-    let p = if p < 0.001 {
-        "<0.001".to_string()
-    } else {
-        format!("{p:.3}")
+/// A McNemar p-value against a baseline, its Holm-adjusted value, and the
+/// discordant seeds: `0.021 (0.084; 9:1)`.
+fn p_value(p: f64, holm: f64, this: usize, other: usize) -> String {
+    let f = |p: f64| {
+        if p < 0.001 {
+            "<0.001".to_string()
+        } else {
+            format!("{p:.3}")
+        }
     };
-    format!("{p} ({this}:{other})")
+    format!("{} ({}; {this}:{other})", f(p), f(holm))
 }
 
 /// The benchmark's tables, one per scenario, in Markdown, with a column
 /// pair for each baseline in `against`.
 pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
     let mut out = String::new();
-    let mut scenario = "";
-    for s in summaries {
-        if s.scenario != scenario {
-            scenario = &s.scenario;
-            out += &format!("\n{scenario}\n\n");
-            // Planning times measured beside other episodes say so.
-            let ms = match s.plan_jobs {
-                0 | 1 => "ms".to_string(),
-                n => format!("ms, {n} jobs"),
-            };
-            out += &format!(
-                "| Method | Collision | active / passive | Success | Timeout | No path | Avg. Time (s) | Avg. Path Length (m) | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean ({ms}) | Plan p99 ({ms}) |"
-            );
-            for b in against {
-                let b = b.as_str().to_uppercase();
-                out += &format!(" vs {b}: collisions p | vs {b}: successes p |");
-            }
-            out += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
-            out += &"---|---|".repeat(against.len());
-            out += "\n";
-        }
+    let mut start = 0;
+    while start < summaries.len() {
+        let scenario = &summaries[start].scenario;
+        let end = summaries[start..]
+            .iter()
+            .position(|s| &s.scenario != scenario)
+            .map_or(summaries.len(), |n| start + n);
+        out += &table(&summaries[start..end], against);
+        start = end;
+    }
+    out
+}
+
+/// One scenario's table, and under it the floor where the bound ran.
+fn table(rows: &[Summary], against: &[PlannerName]) -> String {
+    let Some(first) = rows.first() else {
+        return String::new();
+    };
+    let mut out = format!("\n{}\n\n", first.scenario);
+    // Planning times measured beside other episodes say so.
+    let ms = match first.plan_jobs {
+        0 | 1 => "ms".to_string(),
+        n => format!("ms, {n} jobs"),
+    };
+    let common = first.common_seeds;
+    out += &format!(
+        "| Method | Collision | pedestrian / static | active / passive | per min | Success | Timeout | No path | Avg. Time (s) | on the {common} common seeds | Avg. Path Length (m) | on the common seeds | Min clearance (m) | Min gap to pedestrians (m) | Time in intimate space | Learned chosen | Jerk (m/s^3) | Plan mean ({ms}) | Plan p99 ({ms}) |"
+    );
+    for b in against {
+        let b = b.as_str().to_uppercase();
+        out += &format!(" vs {b}: collisions p (Holm) | vs {b}: successes p (Holm) |");
+    }
+    out += "\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+    out += &"---|---|".repeat(against.len());
+    out += "\n";
+    for s in rows {
         let mut paired = String::new();
         for b in against {
             match s.vs.iter().find(|v| v.against == b.as_str()) {
@@ -600,29 +733,40 @@ pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
                         " {} | {} |",
                         p_value(
                             v.collision_p,
+                            v.collision_p_holm,
                             v.collisions_only_this,
                             v.collisions_only_other,
                         ),
-                        p_value(v.success_p, v.successes_only_this, v.successes_only_other)
+                        p_value(
+                            v.success_p,
+                            v.success_p_holm,
+                            v.successes_only_this,
+                            v.successes_only_other
+                        )
                     );
                 }
                 None => paired += " - | - |",
             }
         }
         out += &format!(
-            "| {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |{}\n",
+            "| {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |{}\n",
             match s.planner.split_once(' ') {
                 Some((name, source)) => format!("{} {source}", name.to_uppercase()),
                 None => s.planner.to_uppercase(),
             },
             rate(s.collisions, s.episodes, s.collision_ci),
+            s.collisions_pedestrian,
+            s.collisions_static,
             s.collisions_active,
             s.collisions_passive,
+            fmt(s.collisions_per_min, 2),
             rate(s.successes, s.episodes, s.success_ci),
             s.timeouts,
             s.no_path,
             fmt(s.avg_time_s, 1),
+            fmt(s.avg_time_common_s, 1),
             fmt(s.avg_path_m, 1),
+            fmt(s.avg_path_common_m, 1),
             fmt(s.min_clearance_m, 3),
             fmt(s.min_pedestrian_gap_m, 3),
             percent(s.intimate_share),
@@ -633,6 +777,24 @@ pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
             paired,
         );
     }
+    if let Some(b) = rows.iter().find(|s| s.bound) {
+        let beaten: Vec<String> = rows
+            .iter()
+            .filter(|s| !s.bound)
+            .map(|s| format!("{} {}", s.planner, s.beat_bound.unwrap_or(0)))
+            .collect();
+        out += &format!(
+            "\nFloor: unavoidable at most {} of {} collisions ({:.0}-{:.0}%), by the clairvoyant bound \
+             (planned against the crowd's true future; a bound, not a planner). Seeds where a planner \
+             avoided a collision the bound did not: {} in all ({}).\n",
+            b.collisions,
+            b.episodes,
+            100.0 * b.collision_ci[0],
+            100.0 * b.collision_ci[1],
+            b.beat_bound.unwrap_or(0),
+            beaten.join(", "),
+        );
+    }
     out
 }
 
@@ -641,10 +803,14 @@ fn report(tables: &str) -> String {
     let args: Vec<String> = std::env::args().skip(1).collect();
     format!(
         "Produced by `launch {}`. Collision and success: count, and 95% Wilson interval. \
-         active / passive: collisions with the robot moving, and at rest. \
-         vs X: the exact McNemar test's p-value against planner X on the same seeds, with the \
-         seeds where only this planner / only X collided (succeeded). Planning times depend on \
-         the machine.\n{tables}",
+         pedestrian / static: collisions with a pedestrian, and with walls or obstacles. \
+         active / passive: collisions with the robot moving, and after at least 1 s at rest. \
+         per min: collisions per minute of driven time. Avg. time and path: over each planner's \
+         own successes, and over the seeds on which every planner of the table reached the \
+         goal. Time in intimate space: averaged per episode. vs X: the exact McNemar test's \
+         p-value against planner X on the same seeds, Holm-adjusted over every test of the \
+         table in brackets, with the seeds where only this planner / only X collided \
+         (succeeded). Planning times depend on the machine.\n{tables}",
         args.join(" ")
     )
 }
@@ -706,6 +872,10 @@ struct CsvRow {
     collisions_active: usize,
     collisions_passive: usize,
     collisions_pedestrian: usize,
+    collisions_static: usize,
+    collisions_per_min: f32,
+    bound: bool,
+    beat_bound: Option<usize>,
     successes: usize,
     success_ci_lo: f64,
     success_ci_hi: f64,
@@ -713,6 +883,9 @@ struct CsvRow {
     no_path: usize,
     avg_time_s: f32,
     avg_path_m: f32,
+    common_seeds: usize,
+    avg_time_common_s: f32,
+    avg_path_common_m: f32,
     min_clearance_m: f32,
     worst_clearance_m: f32,
     min_pedestrian_gap_m: f32,
@@ -742,6 +915,10 @@ impl From<&Summary> for CsvRow {
             collisions_active: s.collisions_active,
             collisions_passive: s.collisions_passive,
             collisions_pedestrian: s.collisions_pedestrian,
+            collisions_static: s.collisions_static,
+            collisions_per_min: s.collisions_per_min,
+            bound: s.bound,
+            beat_bound: s.beat_bound,
             successes: s.successes,
             success_ci_lo: s.success_ci[0],
             success_ci_hi: s.success_ci[1],
@@ -749,6 +926,9 @@ impl From<&Summary> for CsvRow {
             no_path: s.no_path,
             avg_time_s: s.avg_time_s,
             avg_path_m: s.avg_path_m,
+            common_seeds: s.common_seeds,
+            avg_time_common_s: s.avg_time_common_s,
+            avg_path_common_m: s.avg_path_common_m,
             min_clearance_m: s.min_clearance_m,
             worst_clearance_m: s.worst_clearance_m,
             min_pedestrian_gap_m: s.min_pedestrian_gap_m,

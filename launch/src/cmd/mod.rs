@@ -1,6 +1,7 @@
 pub mod attach;
 pub mod bench;
 pub mod bench_scaling;
+pub mod calibrate_actors;
 pub mod export;
 pub mod graph;
 pub mod graph_bench;
@@ -18,12 +19,9 @@ use anyhow::Context;
 use common::config::ScenarioConfig;
 
 /// The scenarios a command was given, or both presets when none.
-pub fn scenario_names(given: &[String]) -> Vec<String> {
+pub fn scenario_names(given: &[String], default: &[&str]) -> Vec<String> {
     if given.is_empty() {
-        common::config::PAPER_PRESETS
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        default.iter().map(|s| s.to_string()).collect()
     } else {
         given.to_vec()
     }

@@ -43,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|m| PedestrianModel::parse(m).map_err(|e| anyhow::anyhow!("--models: {e}")))
         .collect::<Result<_, _>>()?;
-    let names = super::scenario_names(&args.scenarios);
+    let names = super::scenario_names(&args.scenarios, &common::config::PAPER_PRESETS);
     for name in &names {
         let base = super::scenario(name)?;
         let mut models = given.clone();
