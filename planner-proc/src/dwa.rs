@@ -799,7 +799,13 @@ mod tests {
         let start = Pose2::new(1.0, 3.0, 0.0);
         let goal = Point2::new(7.0, 3.0);
         let mut p = dwa();
-        p.reset(&EpisodeStart { map, start, goal }).unwrap();
+        p.reset(&EpisodeStart {
+            map,
+            start,
+            goal,
+            world: None,
+        })
+        .unwrap();
         let mut pose = start;
         let mut vel = Twist::new(0.8, 0.0);
         let mut turned = false;

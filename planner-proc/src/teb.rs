@@ -987,6 +987,7 @@ mod tests {
             map: grid,
             start: Pose2::new(1.0, 2.0, 0.0),
             goal: Point2::new(4.0, 2.0),
+            world: None,
         }
     }
 

@@ -456,7 +456,8 @@ fn bench_results_do_not_depend_on_the_job_count() {
     };
     let (one_table, one) = run("1");
     let (three_table, three) = run("3");
-    assert_eq!(one.as_array().unwrap().len(), 12);
+    // The planners with each source, and the clairvoyant bound once.
+    assert_eq!(one.as_array().unwrap().len(), 13);
     let (a, b) = (without_planning_times(&one), without_planning_times(&three));
     for (a, b) in a.iter().zip(&b) {
         assert_eq!(a, b, "one job and three disagree");

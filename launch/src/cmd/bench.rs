@@ -366,7 +366,7 @@ pub fn summaries_each(
             .collect();
         let rows = &rows_here;
         let first = summaries.len();
-        let mut tally = Tally::new(&cfg.name, &rows, seeds.len());
+        let mut tally = Tally::new(&cfg.name, rows, seeds.len());
         let (results, plan_jobs) = if args.graph {
             let mut results = Vec::new();
             for (r, row) in rows.iter().enumerate() {
@@ -1002,12 +1002,19 @@ mod tests {
             collisions_active: 1,
             collisions_passive: 0,
             collisions_pedestrian: 1,
+            collisions_static: 0,
+            collisions_per_min: 0.5,
+            bound: false,
+            beat_bound: None,
             successes: 3,
             success_ci: [0.3, 0.95],
             timeouts: 0,
             no_path: 0,
             avg_time_s: 12.5,
             avg_path_m: 14.25,
+            common_seeds: 2,
+            avg_time_common_s: 11.5,
+            avg_path_common_m: 13.25,
             min_clearance_m: 0.5,
             worst_clearance_m: 0.125,
             min_pedestrian_gap_m: 0.75,
@@ -1029,6 +1036,8 @@ mod tests {
             successes_only_this: 1,
             successes_only_other: 0,
             success_p: 0.5,
+            collision_p_holm: 1.0,
+            success_p_holm: 0.5,
         });
         let summaries = [summary("room-10x15", "dwa"), fused];
         let bytes = bench_csv(&summaries).unwrap();
@@ -1038,9 +1047,10 @@ mod tests {
         assert_eq!(
             lines[0],
             "scenario,planner,episodes,collisions,collision_ci_lo,collision_ci_hi,\
-             collisions_active,collisions_passive,collisions_pedestrian,successes,\
+             collisions_active,collisions_passive,collisions_pedestrian,collisions_static,\
+             collisions_per_min,bound,beat_bound,successes,\
              success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,\
-             min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,\
+             common_seeds,avg_time_common_s,avg_path_common_m,min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,\
              learned_share,jerk,plan_ms_mean,plan_ms_p99,plan_jobs,vs_dwa_collision_p,vs_dwa_success_p"
         );
         assert!(

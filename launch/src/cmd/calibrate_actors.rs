@@ -20,8 +20,11 @@ use anyhow::Context;
 /// tables use.
 pub const DEV_SEED_START: u64 = 900_000;
 
-/// The crowds tried per room: pedestrians, and their desired speeds, m/s.
-pub const SETTINGS: [(&str, [(usize, f32, f32); 4]); 2] = [
+/// A crowd: pedestrians, and their desired speeds' range, m/s.
+pub type Crowd = (usize, f32, f32);
+
+/// The crowds tried per room.
+pub const SETTINGS: [(&str, [Crowd; 4]); 2] = [
     (
         "room-10x15",
         [(4, 0.8, 1.2), (6, 0.8, 1.2), (8, 0.8, 1.2), (6, 1.0, 1.3)],
