@@ -266,6 +266,7 @@ pub fn summaries(args: &Args) -> anyhow::Result<Vec<Summary>> {
 }
 
 /// One planner with one pedestrian source: a row of a scenario's table.
+#[derive(Clone)]
 struct Row {
     name: PlannerName,
     pcfg: PlannerConfig,
@@ -347,23 +348,14 @@ pub fn summaries_each(
             && !args.graph
             && !cfg.pedestrians.robot_visible
             && !args.planners.contains(&PlannerName::Clairvoyant);
-        let mut rows_here: Vec<&Row> = rows.iter().collect();
-        let bound_row = Row {
-            name: PlannerName::Clairvoyant,
-            pcfg: pcfg.clone(),
-            label: "clairvoyant (bound)".into(),
-        };
+        let mut rows_here = rows.clone();
         if floor {
-            rows_here.push(&bound_row);
+            rows_here.push(Row {
+                name: PlannerName::Clairvoyant,
+                pcfg: pcfg.clone(),
+                label: "clairvoyant (bound)".into(),
+            });
         }
-        let rows_here: Vec<Row> = rows_here
-            .into_iter()
-            .map(|r| Row {
-                name: r.name,
-                pcfg: r.pcfg.clone(),
-                label: r.label.clone(),
-            })
-            .collect();
         let rows = &rows_here;
         let first = summaries.len();
         let mut tally = Tally::new(&cfg.name, rows, seeds.len());
@@ -688,18 +680,10 @@ fn p_value(p: f64, holm: f64, this: usize, other: usize) -> String {
 /// The benchmark's tables, one per scenario, in Markdown, with a column
 /// pair for each baseline in `against`.
 pub fn tables(summaries: &[Summary], against: &[PlannerName]) -> String {
-    let mut out = String::new();
-    let mut start = 0;
-    while start < summaries.len() {
-        let scenario = &summaries[start].scenario;
-        let end = summaries[start..]
-            .iter()
-            .position(|s| &s.scenario != scenario)
-            .map_or(summaries.len(), |n| start + n);
-        out += &table(&summaries[start..end], against);
-        start = end;
-    }
-    out
+    summaries
+        .chunk_by(|a, b| a.scenario == b.scenario)
+        .map(|rows| table(rows, against))
+        .collect()
 }
 
 /// One scenario's table, and under it the floor where the bound ran.

@@ -112,20 +112,12 @@ fn calibrate(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
         let floor = table.iter().find(|s| s.bound);
         let dwa = table.iter().find(|s| !s.bound);
         if let (Some(f), Some(d)) = (floor, dwa) {
-            let p =
-                d.vs.iter()
-                    .find(|v| v.against == "clairvoyant")
-                    .map_or_else(
-                        || {
-                            // DWA against the bound, seed by seed, from the counts
-                            // the table keeps: the bound's collisions DWA avoided
-                            // and DWA's beyond them.
-                            let only_bound = d.beat_bound.unwrap_or(0);
-                            let only_dwa = d.collisions + only_bound - f.collisions;
-                            common::stats::mcnemar_exact(only_dwa, only_bound)
-                        },
-                        |v| v.collision_p,
-                    );
+            // DWA against the bound, seed by seed, from the counts the
+            // table keeps: the bound's collisions DWA avoided, and DWA's
+            // beyond the bound's.
+            let only_bound = d.beat_bound.unwrap_or(0);
+            let only_dwa = d.collisions + only_bound - f.collisions;
+            let p = common::stats::mcnemar_exact(only_dwa, only_bound);
             println!(
                 "| {} | {}/{} | {}/{} | {} |",
                 d.scenario,
