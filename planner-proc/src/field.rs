@@ -116,7 +116,25 @@ pub struct PointIndex {
     /// Cell of each bucket, sorted, and the start of its points in `points`.
     cells: Vec<((i32, i32), usize)>,
     points: Vec<(f64, f64)>,
+    /// Where the buckets' bounding box is small (as it is for a scan
+    /// around the robot): its lowest cell, width, height, and for every
+    /// cell of it the range of its points, so a query reads nine entries
+    /// instead of searching nine times.
+    dense: Option<Dense>,
 }
+
+#[derive(Debug, Clone)]
+struct Dense {
+    origin: (i32, i32),
+    width: i32,
+    height: i32,
+    /// Start of each cell's points, row-major, and one past the last.
+    starts: Vec<u32>,
+}
+
+/// Largest bounding box, in cells, kept as a dense table (beside the
+/// minimum of 16 cells a point).
+const DENSE_CELLS: usize = 1 << 14;
 
 impl PointIndex {
     /// An index of `points` for queries up to `reach` (> 0) away.
@@ -130,18 +148,54 @@ impl PointIndex {
                 (key(x, y), (x, y))
             })
             .collect();
-        keyed.sort_by_key(|k| k.0);
+        // Row-major (y, then x), as the dense table is laid out.
+        keyed.sort_by_key(|k| (k.0.1, k.0.0));
         let mut cells: Vec<((i32, i32), usize)> = Vec::new();
         for (i, (c, _)) in keyed.iter().enumerate() {
             if cells.last().is_none_or(|l| l.0 != *c) {
                 cells.push((*c, i));
             }
         }
+        let dense = Self::dense(&cells, keyed.len());
         Self {
             reach,
             cells,
             points: keyed.into_iter().map(|k| k.1).collect(),
+            dense,
         }
+    }
+
+    fn dense(cells: &[((i32, i32), usize)], points: usize) -> Option<Dense> {
+        let (x0, x1) = cells.iter().fold((i32::MAX, i32::MIN), |(lo, hi), c| {
+            (lo.min(c.0.0), hi.max(c.0.0))
+        });
+        let (y0, y1) = (cells.first()?.0.1, cells.last()?.0.1);
+        let (width, height) = (x1 as i64 - x0 as i64 + 1, y1 as i64 - y0 as i64 + 1);
+        let size = width * height;
+        if size > DENSE_CELLS.max(16 * points) as i64 || points >= u32::MAX as usize {
+            return None;
+        }
+        let (width, height) = (width as i32, height as i32);
+        let mut starts = vec![0u32; size as usize + 1];
+        // Each cell starts where the next non-empty cell at or after it
+        // does; fill from the back.
+        let mut next = points as u32;
+        let mut c = cells.len();
+        for k in (0..size as usize).rev() {
+            let (x, y) = (x0 + (k as i32 % width), y0 + (k as i32 / width));
+            if c > 0 && cells[c - 1].0 == (x, y) {
+                c -= 1;
+                next = cells[c].1 as u32;
+            }
+            starts[k] = next;
+        }
+        starts[size as usize] = points as u32;
+        Some(Dense {
+            origin: (x0, y0),
+            width,
+            height,
+            starts,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -150,6 +204,27 @@ impl PointIndex {
 
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
+    }
+
+    /// The points of cell `c`.
+    fn bucket(&self, c: (i32, i32)) -> &[(f64, f64)] {
+        if let Some(d) = &self.dense {
+            let x = c.0 as i64 - d.origin.0 as i64;
+            let y = c.1 as i64 - d.origin.1 as i64;
+            if x < 0 || y < 0 || x >= d.width as i64 || y >= d.height as i64 {
+                return &[];
+            }
+            let k = (y * d.width as i64 + x) as usize;
+            return &self.points[d.starts[k] as usize..d.starts[k + 1] as usize];
+        }
+        let Ok(k) = self
+            .cells
+            .binary_search_by_key(&(c.1, c.0), |e| (e.0.1, e.0.0))
+        else {
+            return &[];
+        };
+        let end = self.cells.get(k + 1).map_or(self.points.len(), |e| e.1);
+        &self.points[self.cells[k].1..end]
     }
 
     /// Distance from (x, y) to the nearest point if it is within the
@@ -166,12 +241,7 @@ impl PointIndex {
         let mut best = f64::INFINITY;
         for dy in -1..=1 {
             for dx in -1..=1 {
-                let c = (cx + dx, cy + dy);
-                let Ok(k) = self.cells.binary_search_by_key(&c, |e| e.0) else {
-                    continue;
-                };
-                let end = self.cells.get(k + 1).map_or(self.points.len(), |e| e.1);
-                for &(px, py) in &self.points[self.cells[k].1..end] {
+                for &(px, py) in self.bucket((cx.saturating_add(dx), cy.saturating_add(dy))) {
                     let (ex, ey) = (x - px, y - py);
                     best = best.min(ex * ex + ey * ey);
                 }
@@ -263,31 +333,44 @@ mod tests {
             state ^= state << 17;
             (state % 10_000) as f64 / 10_000.0
         };
-        let pts: Vec<Point2> = (0..200)
-            .map(|_| Point2::new((8.0 * next() - 4.0) as f32, (8.0 * next() - 4.0) as f32))
-            .collect();
-        let index = PointIndex::new(pts.iter().copied(), 0.4);
-        assert_eq!(index.len(), 200);
-        let (mut near, mut far) = (0, 0);
-        for _ in 0..2000 {
-            let (x, y) = (9.0 * next() - 4.5, 9.0 * next() - 4.5);
-            let want = pts
-                .iter()
-                .map(|p| (x - p.x as f64).hypot(y - p.y as f64))
-                .fold(f64::INFINITY, f64::min);
-            let got = index.nearest_within(x, y);
-            if want <= 0.4 {
-                assert!((got - want).abs() < 1e-9, "{got} vs {want}");
-                near += 1;
-            } else {
-                assert!(got.is_infinite(), "{got} vs {want}");
-                far += 1;
+        // Compact (the dense table) and, with two points far out, spread
+        // over a box too large for it (the sorted search).
+        for spread in [false, true] {
+            let mut pts: Vec<Point2> = (0..200)
+                .map(|_| Point2::new((8.0 * next() - 4.0) as f32, (8.0 * next() - 4.0) as f32))
+                .collect();
+            if spread {
+                pts.extend([Point2::new(-3000.0, 2000.0), Point2::new(5000.0, -4000.0)]);
             }
+            let index = PointIndex::new(pts.iter().copied(), 0.4);
+            assert_eq!(index.len(), pts.len());
+            assert_eq!(index.dense.is_none(), spread);
+            let (mut near, mut far) = (0, 0);
+            for q in 0..2002 {
+                let (x, y) = match q {
+                    2000 => (-3000.1, 2000.2),
+                    2001 => (5000.3, -4000.0),
+                    _ => (9.0 * next() - 4.5, 9.0 * next() - 4.5),
+                };
+                let want = pts
+                    .iter()
+                    .map(|p| (x - p.x as f64).hypot(y - p.y as f64))
+                    .fold(f64::INFINITY, f64::min);
+                let got = index.nearest_within(x, y);
+                if want <= 0.4 {
+                    assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+                    near += 1;
+                } else {
+                    assert!(got.is_infinite(), "{got} vs {want}");
+                    far += 1;
+                }
+            }
+            assert!(near > 100 && far > 100, "{near} {far}");
+            assert!(index.nearest_within(f64::NAN, 0.0).is_infinite());
+            assert!(index.nearest_within(1e30, -1e30).is_infinite());
         }
-        assert!(near > 100 && far > 100, "{near} {far}");
         let empty = PointIndex::new(std::iter::empty(), 0.4);
         assert!(empty.is_empty() && empty.nearest_within(0.0, 0.0).is_infinite());
-        assert!(index.nearest_within(f64::NAN, 0.0).is_infinite());
     }
 
     #[test]

@@ -52,6 +52,7 @@ use common::planner_config::PedestrianSource;
 
 pub mod actor;
 pub mod actor_loop;
+pub mod banded;
 pub mod clairvoyant;
 pub mod dwa;
 pub mod field;

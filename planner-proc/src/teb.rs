@@ -24,17 +24,18 @@
 //! and warm-started from the previous cycle. The first segment gives the
 //! command.
 //!
-//! The solver is our own small dense Levenberg-Marquardt: each residual
+//! The solver is our own small Levenberg-Marquardt: each residual
 //! depends on a handful of variables, its Jacobian block is taken by finite
 //! differences on those alone, the normal equations are accumulated block
-//! by block and solved with nalgebra's Cholesky.
+//! by block into a banded matrix (each pose's coordinates beside its time
+//! interval) and solved by a banded Cholesky ([`crate::banded`]).
 
 use common::config::RobotConfig;
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, wrap_angle};
 use common::msg::Observation;
 use common::planner_config::{PathConfig, PedestrianSource, PlannerConfig, TebConfig};
-use nalgebra::{DMatrix, DVector};
 
+use crate::banded::SymBanded;
 use crate::field::PointIndex;
 use crate::global::Route;
 use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
@@ -805,8 +806,16 @@ fn clusters(points: &[Point2], gap: f32, max_extent: f32) -> Vec<(Point2, f32)> 
 /// poses). Returns the cost before the first and after each accepted step.
 fn optimise(p: &mut Problem, x: &mut [f64], iterations: usize) -> Vec<f64> {
     let n = p.n;
-    // Free variables: interior poses and every interval.
-    let free: Vec<usize> = (3..3 * (n - 1)).chain(3 * n..3 * n + n - 1).collect();
+    // Free variables: interior poses and every interval, in time order
+    // (dT_0, p_1, dT_1, p_2, .., p_{n-2}, dT_{n-2}) so that the normal
+    // equations are banded.
+    let mut free: Vec<usize> = Vec::with_capacity(4 * n);
+    for i in 0..n - 1 {
+        if i > 0 {
+            free.extend([3 * i, 3 * i + 1, 3 * i + 2]);
+        }
+        free.push(3 * n + i);
+    }
     let mut slot = vec![usize::MAX; x.len()];
     for (k, &v) in free.iter().enumerate() {
         slot[v] = k;
@@ -828,12 +837,22 @@ fn optimise(p: &mut Problem, x: &mut [f64], iterations: usize) -> Vec<f64> {
     };
     update_times(p, x);
     let factors = p.factors();
+    // The half-bandwidth: the widest spread of one factor's free slots.
+    let mut width = 0;
+    for &f in &factors {
+        p.vars(f, &mut vars);
+        let slots = vars.iter().map(|&v| slot[v]).filter(|&k| k != usize::MAX);
+        if let (Some(lo), Some(hi)) = (slots.clone().min(), slots.max()) {
+            width = width.max(hi - lo);
+        }
+    }
     let mut cost = p.cost(&factors, x, &mut buf);
     let mut history = vec![cost];
     let mut lambda = 1e-3;
+    let mut work = Vec::new();
     for _ in 0..iterations {
-        let mut h = DMatrix::<f64>::zeros(m, m);
-        let mut g = DVector::<f64>::zeros(m);
+        let mut h = SymBanded::zeros(m, width);
+        let mut g = vec![0.0; m];
         for &f in &factors {
             p.vars(f, &mut vars);
             p.residuals(f, x, &mut buf);
@@ -863,24 +882,22 @@ fn optimise(p: &mut Problem, x: &mut [f64], iterations: usize) -> Vec<f64> {
                     g[ka] += ja * buf[r];
                     for (b, &vb) in vars.iter().enumerate() {
                         let kb = slot[vb];
-                        if kb != usize::MAX {
-                            h[(ka, kb)] += ja * jac[r * vars.len() + b];
+                        // The lower triangle only: the matrix is symmetric.
+                        if kb <= ka {
+                            h.add(ka, kb, ja * jac[r * vars.len() + b]);
                         }
                     }
                 }
             }
         }
+        let minus_g: Vec<f64> = g.iter().map(|v| -v).collect();
         let mut improved = false;
         for _ in 0..6 {
-            let mut a = h.clone();
-            for k in 0..m {
-                a[(k, k)] += lambda * h[(k, k)].max(1e-6) + 1e-9;
-            }
-            let Some(chol) = a.cholesky() else {
+            let damping = |d: f64| lambda * d.max(1e-6) + 1e-9;
+            let Some(delta) = h.solve_damped(damping, &minus_g, &mut work) else {
                 lambda *= 10.0;
                 continue;
             };
-            let delta = chol.solve(&(-&g));
             let mut trial = x.to_vec();
             for (k, &v) in free.iter().enumerate() {
                 trial[v] += delta[k];
