@@ -278,6 +278,30 @@ impl Clairvoyant {
         (HORIZON_S / self.dt).round().max(1.0) as usize
     }
 
+    /// For each step of the horizon, the pedestrians some candidate from
+    /// `pose` could come within a metre of (beyond contact) at the step's
+    /// start. The robot is then at most `v_max` times the elapsed time from
+    /// `pose`; a pedestrian farther than that and a metre and a step's
+    /// closing (robot and pedestrian each well under half a metre a
+    /// period) can neither touch it within the step nor pass closer than
+    /// [`COMFORT_GAP`], so leaving it out of every rollout changes no
+    /// score.
+    fn nearby(&self, world: &WorldFuture, step: usize, pose: Pose2) -> Vec<Vec<usize>> {
+        let crowd = &world.crowd;
+        let s = crowd.substeps.max(1);
+        (0..self.horizon())
+            .map(|k| {
+                let reach = self.limits.v_max * k as f32 * self.dt + 1.0;
+                let row = crowd.row((step + k) * s);
+                (0..crowd.pedestrians())
+                    .filter(|&i| {
+                        pose.position().distance(row[i]) - (self.radius + crowd.radii[i]) <= reach
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
     /// The pursuit's command from `pose`, turning at `w` now, at speeds
     /// up to `cap`. With the carrot nearly behind, it keeps turning the
     /// way it turns (else the bearing's sign flips about pi and it
@@ -308,6 +332,7 @@ impl Clairvoyant {
         mut pose: Pose2,
         mut twist: Twist,
         law: Law,
+        nearby: &[Vec<usize>],
         mut out: Option<&mut Vec<Twist>>,
     ) -> Score {
         let horizon = self.horizon();
@@ -361,7 +386,7 @@ impl Clairvoyant {
             }
             let mut gap_min = f32::INFINITY;
             let (first, last) = (crowd.row(row0), crowd.row(row0 + s));
-            for i in 0..crowd.pedestrians() {
+            for &i in &nearby[k] {
                 let contact = r + crowd.radii[i];
                 let near = pose.position().distance(first[i]) - contact;
                 if near > 1.0 {
@@ -440,6 +465,7 @@ impl Planner for Clairvoyant {
         let l = self.limits;
         let holds = [3, 8, 15, 25];
         let caps = [l.v_max, 0.5 * l.v_max, 0.0];
+        let nearby = self.nearby(&world, step, pose);
         let mut best: Option<(Score, Law)> = None;
         fn consider<'a>(score: Score, law: Law<'a>, best: &mut Option<(Score, Law<'a>)>) {
             if best.as_ref().is_none_or(|(b, _)| score.better_than(b)) {
@@ -455,7 +481,7 @@ impl Planner for Clairvoyant {
                 hold: 0,
                 cap: self.plan_cap,
             };
-            let mut score = self.rollout(&world, step, pose, twist, law, None);
+            let mut score = self.rollout(&world, step, pose, twist, law, &nearby, None);
             // Commitment: another candidate must be better by a margin,
             // or two near-equal ones alternate and the robot dithers.
             score.cost -= COMMITMENT_S;
@@ -469,7 +495,7 @@ impl Planner for Clairvoyant {
                 cap,
             };
             consider(
-                self.rollout(&world, step, pose, twist, law, None),
+                self.rollout(&world, step, pose, twist, law, &nearby, None),
                 law,
                 &mut best,
             );
@@ -487,7 +513,7 @@ impl Planner for Clairvoyant {
                             cap,
                         };
                         consider(
-                            self.rollout(&world, step, pose, twist, law, None),
+                            self.rollout(&world, step, pose, twist, law, &nearby, None),
                             law,
                             &mut best,
                         );
@@ -524,7 +550,7 @@ impl Planner for Clairvoyant {
                     hold: 0,
                     cap,
                 };
-                let score = self.rollout(&world, step, pose, twist, law, None);
+                let score = self.rollout(&world, step, pose, twist, law, &nearby, None);
                 let current = found.map_or(best.map(|b| b.0), |f| Some(f.0));
                 if current.is_none_or(|b| score.better_than(&b)) {
                     found = Some((score, cap));
@@ -547,7 +573,7 @@ impl Planner for Clairvoyant {
             return Twist::default();
         };
         let mut commands = Vec::with_capacity(self.horizon());
-        self.rollout(&world, step, pose, twist, law, Some(&mut commands));
+        self.rollout(&world, step, pose, twist, law, &nearby, Some(&mut commands));
         self.plan_cap = law.cap;
         let first = commands.first().copied().unwrap_or_default();
         self.plan = commands;
