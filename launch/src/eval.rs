@@ -199,6 +199,33 @@ pub enum EvalError {
     },
 }
 
+/// What `planner` is told at the start of `env`'s episode: the map, and
+/// for the clairvoyant bound the crowd replayed past the episode's last
+/// step by a horizon (none where the crowd sees the robot).
+pub fn episode_start(
+    cfg: &ScenarioConfig,
+    env: &Env,
+    planner: &dyn Planner,
+    map_resolution: f32,
+) -> EpisodeStart {
+    let map = env.scenario().episode_map();
+    let mut start = EpisodeStart::new(&map, map_resolution);
+    if planner.wants_future() {
+        let dt = cfg.episode.dt;
+        let beyond = (planner_proc::clairvoyant::HORIZON_S / dt).ceil() as u32 + 1;
+        start.world = env
+            .crowd_future(cfg.episode.max_steps + beyond)
+            .map(|crowd| {
+                std::sync::Arc::new(common::future::WorldFuture {
+                    map,
+                    crowd,
+                    goal_tolerance: cfg.episode.goal_tolerance,
+                })
+            });
+    }
+    start
+}
+
 /// Runs the evaluation episode of `seed` with `planner`.
 pub fn run_episode(
     cfg: &ScenarioConfig,
@@ -221,22 +248,7 @@ pub fn run_episode_recorded(
 ) -> Result<(EpisodeResult, Option<Recording>), EvalError> {
     let mut env = Env::eval(cfg.clone(), seed)?;
     let map = env.scenario().episode_map();
-    let mut start = EpisodeStart::new(&map, map_resolution);
-    if planner.wants_future() {
-        // The clairvoyant bound: the crowd replayed past the episode's
-        // last step by a horizon (none where the crowd sees the robot).
-        let dt = cfg.episode.dt;
-        let beyond = (planner_proc::clairvoyant::HORIZON_S / dt).ceil() as u32 + 1;
-        start.world = env
-            .crowd_future(cfg.episode.max_steps + beyond)
-            .map(|crowd| {
-                std::sync::Arc::new(common::future::WorldFuture {
-                    map: map.clone(),
-                    crowd,
-                    goal_tolerance: cfg.episode.goal_tolerance,
-                })
-            });
-    }
+    let start = episode_start(cfg, &env, &*planner, map_resolution);
     let mut result = EpisodeResult::no_path(seed, env.metrics().start_clearance_m);
     let reset = planner.reset(&start);
     let obs = env.observation();

@@ -9,7 +9,7 @@
 
 use anyhow::bail;
 use common::planner_config::PlannerConfig;
-use planner_proc::{EpisodeStart, PlannerName};
+use planner_proc::PlannerName;
 use sim_proc::env::Env;
 use sim_proc::render::{Trace, draw};
 use std::path::PathBuf;
@@ -61,8 +61,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.no_episode {
         let mut planner =
             super::bench::make(args.planner, &cfg, &PlannerConfig::default(), &args.weights)?;
-        planner.reset(&EpisodeStart::new(
-            &env.scenario().episode_map(),
+        planner.reset(&crate::eval::episode_start(
+            &cfg,
+            &env,
+            &*planner,
             PlannerConfig::default().path.resolution,
         ))?;
         while !env.outcome().is_terminal() {
