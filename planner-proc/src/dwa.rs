@@ -266,7 +266,12 @@ impl Dwa {
         }
         self.pedestrians
             .iter()
-            .map(|(q, u, r)| (p.x - q.x - u.x * t).hypot(p.y - q.y - u.y * t) - r)
+            .map(|(q, u, r)| {
+                // sqrt, not hypot: glibc's hypotf is several times slower
+                // and these are far from overflow.
+                let (dx, dy) = (p.x - q.x - u.x * t, p.y - q.y - u.y * t);
+                (dx * dx + dy * dy).sqrt() - r
+            })
             .fold(f32::INFINITY, f32::min)
     }
 
@@ -464,7 +469,7 @@ impl Dwa {
         let along = ((travelled + self.path_cfg.lookahead) / PATH_SPACING).round() as usize;
         let target = path.get(along).copied().unwrap_or(end);
         let (dx, dy) = (target.x - pose.x, target.y - pose.y);
-        if dx.hypot(dy) < 0.1 {
+        if dx * dx + dy * dy < 0.1 * 0.1 {
             0.0
         } else {
             wrap_angle(dy.atan2(dx) - pose.theta).abs() / std::f32::consts::PI
