@@ -108,6 +108,24 @@ enum Factor {
     Path(usize),
 }
 
+impl Factor {
+    /// Whether its residuals are penalties, zero inside their bounds and
+    /// growing outside (`max(0, ..)`), so zero residuals have no gradient
+    /// (the finite differences would find none but within 1e-6 of a
+    /// bound).
+    fn is_penalty(self) -> bool {
+        match self {
+            Factor::Velocity(_)
+            | Factor::Acceleration(_)
+            | Factor::StartAcceleration
+            | Factor::Obstacle(_)
+            | Factor::ObstacleMid(_)
+            | Factor::Pedestrian(..) => true,
+            Factor::Kinematics(_) | Factor::Time(_) | Factor::Path(_) => false,
+        }
+    }
+}
+
 /// Wraps an angle into (-pi, pi] in f64 (the f32 version would round the
 /// finite-difference steps away).
 fn wrap(a: f64) -> f64 {
@@ -142,8 +160,10 @@ impl Problem<'_> {
         let (dx, dy) = (x1 - x0, y1 - y0);
         let dt = self.dt(x, i);
         let forward = dx * t0.cos() + dy * t0.sin();
-        let v = dx
-            .hypot(dy)
+        // sqrt, not hypot: glibc's hypot is several times slower, and these
+        // lengths are far from overflow.
+        let v = (dx * dx + dy * dy)
+            .sqrt()
             .copysign(if forward >= 0.0 { 1.0 } else { -1.0 })
             / dt;
         let w = wrap(t1 - t0) / dt;
@@ -237,7 +257,8 @@ impl Problem<'_> {
                 let (q, v, r) = self.peds[j];
                 let t = self.times[i];
                 let (qx, qy) = (q.x as f64 + v.x as f64 * t, q.y as f64 + v.y as f64 * t);
-                let d = (px - qx).hypot(py - qy);
+                let (ex, ey) = (px - qx, py - qy);
+                let d = (ex * ex + ey * ey).sqrt();
                 let need = self.radius + r as f64 + c.min_obstacle_dist as f64;
                 out.push(w(c.weight_dynamic_obstacle) * (need - d).max(0.0));
             }
@@ -854,8 +875,14 @@ fn optimise(p: &mut Problem, x: &mut [f64], iterations: usize) -> Vec<f64> {
         let mut h = SymBanded::zeros(m, width);
         let mut g = vec![0.0; m];
         for &f in &factors {
-            p.vars(f, &mut vars);
             p.residuals(f, x, &mut buf);
+            // A penalty at zero is flat: it adds nothing to the normal
+            // equations (most obstacle, pedestrian and limit factors, most
+            // of the time).
+            if f.is_penalty() && buf.iter().all(|&r| r == 0.0) {
+                continue;
+            }
+            p.vars(f, &mut vars);
             let rows = buf.len();
             jac.clear();
             jac.resize(rows * vars.len(), 0.0);
