@@ -245,6 +245,18 @@ struct Law<'a> {
     cap: f32,
 }
 
+/// What every rollout of one planning cycle starts from.
+struct Cycle<'a> {
+    world: &'a WorldFuture,
+    /// The episode's step now.
+    step: usize,
+    pose: Pose2,
+    twist: Twist,
+    /// Per step of the horizon, the pedestrians worth checking
+    /// ([`Clairvoyant::nearby`]).
+    nearby: Vec<Vec<usize>>,
+}
+
 /// How a candidate fared.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Score {
@@ -323,18 +335,11 @@ impl Clairvoyant {
         )
     }
 
-    /// Rolls `law` out from `pose`, `twist` at step `step` of the episode;
-    /// with `out`, keeps the commands applied.
-    fn rollout(
-        &self,
-        world: &WorldFuture,
-        step: usize,
-        mut pose: Pose2,
-        mut twist: Twist,
-        law: Law,
-        nearby: &[Vec<usize>],
-        mut out: Option<&mut Vec<Twist>>,
-    ) -> Score {
+    /// Rolls `law` out from the cycle's pose and velocity; with `out`,
+    /// keeps the commands applied.
+    fn rollout(&self, cycle: &Cycle, law: Law, mut out: Option<&mut Vec<Twist>>) -> Score {
+        let (world, step) = (cycle.world, cycle.step);
+        let (mut pose, mut twist) = (cycle.pose, cycle.twist);
         let horizon = self.horizon();
         let crowd = &world.crowd;
         let s = crowd.substeps.max(1);
@@ -342,7 +347,7 @@ impl Clairvoyant {
         let r = self.radius;
         let v_max = self.limits.v_max.max(1e-3);
         let mut penalty = 0.0;
-        for k in 0..horizon {
+        for (k, nearby) in cycle.nearby.iter().enumerate().take(horizon) {
             let cmd = if k < law.prefix.len() {
                 law.prefix[k]
             } else if k < law.prefix.len() + law.hold {
@@ -386,7 +391,7 @@ impl Clairvoyant {
             }
             let mut gap_min = f32::INFINITY;
             let (first, last) = (crowd.row(row0), crowd.row(row0 + s));
-            for &i in &nearby[k] {
+            for &i in nearby {
                 let contact = r + crowd.radii[i];
                 let near = pose.position().distance(first[i]) - contact;
                 if near > 1.0 {
@@ -465,7 +470,13 @@ impl Planner for Clairvoyant {
         let l = self.limits;
         let holds = [3, 8, 15, 25];
         let caps = [l.v_max, 0.5 * l.v_max, 0.0];
-        let nearby = self.nearby(&world, step, pose);
+        let cycle = Cycle {
+            world: &world,
+            step,
+            pose,
+            twist,
+            nearby: self.nearby(&world, step, pose),
+        };
         let mut best: Option<(Score, Law)> = None;
         fn consider<'a>(score: Score, law: Law<'a>, best: &mut Option<(Score, Law<'a>)>) {
             if best.as_ref().is_none_or(|(b, _)| score.better_than(b)) {
@@ -481,7 +492,7 @@ impl Planner for Clairvoyant {
                 hold: 0,
                 cap: self.plan_cap,
             };
-            let mut score = self.rollout(&world, step, pose, twist, law, &nearby, None);
+            let mut score = self.rollout(&cycle, law, None);
             // Commitment: another candidate must be better by a margin,
             // or two near-equal ones alternate and the robot dithers.
             score.cost -= COMMITMENT_S;
@@ -494,11 +505,7 @@ impl Planner for Clairvoyant {
                 hold: 0,
                 cap,
             };
-            consider(
-                self.rollout(&world, step, pose, twist, law, &nearby, None),
-                law,
-                &mut best,
-            );
+            consider(self.rollout(&cycle, law, None), law, &mut best);
         }
         for iv in 0..5 {
             let v = l.v_max * iv as f32 / 4.0;
@@ -512,11 +519,7 @@ impl Planner for Clairvoyant {
                             hold,
                             cap,
                         };
-                        consider(
-                            self.rollout(&world, step, pose, twist, law, &nearby, None),
-                            law,
-                            &mut best,
-                        );
+                        consider(self.rollout(&cycle, law, None), law, &mut best);
                     }
                 }
             }
@@ -550,7 +553,7 @@ impl Planner for Clairvoyant {
                     hold: 0,
                     cap,
                 };
-                let score = self.rollout(&world, step, pose, twist, law, &nearby, None);
+                let score = self.rollout(&cycle, law, None);
                 let current = found.map_or(best.map(|b| b.0), |f| Some(f.0));
                 if current.is_none_or(|b| score.better_than(&b)) {
                     found = Some((score, cap));
@@ -573,7 +576,7 @@ impl Planner for Clairvoyant {
             return Twist::default();
         };
         let mut commands = Vec::with_capacity(self.horizon());
-        self.rollout(&world, step, pose, twist, law, &nearby, Some(&mut commands));
+        self.rollout(&cycle, law, Some(&mut commands));
         self.plan_cap = law.cap;
         let first = commands.first().copied().unwrap_or_default();
         self.plan = commands;
