@@ -176,6 +176,12 @@ impl Grid {
         // centre may pass through any cell whose centre it fits at.
         let slack = CELL * std::f32::consts::FRAC_1_SQRT_2;
         let fits = |g: &Grid, i: usize| g.distance[i] + slack > radius + 0.01;
+        // Cells where the rollouts may refuse the robot (the lower bound
+        // not clear by the margin) cost ten times their length: a descent
+        // through a gap the rollouts refuse leads the pursuit into it and
+        // holds it there, so the gap is taken only when no detour is
+        // shorter.
+        let tight = |g: &Grid, i: usize| g.distance[i] - radius < MARGIN;
         let Some(goal) = self.cell(self.goal) else {
             return;
         };
@@ -212,7 +218,7 @@ impl Grid {
                     CELL * std::f32::consts::SQRT_2
                 } else {
                     CELL
-                };
+                } * if tight(self, j) { 10.0 } else { 1.0 };
                 let nd = d + step;
                 if nd < self.cost[j] {
                     self.cost[j] = nd;
