@@ -69,21 +69,36 @@ impl DistanceField {
             self.dist = d2;
             return;
         }
-        // Columns, then rows.
-        for x in 0..n {
-            for y in 0..n {
-                self.scratch_f[y] = d2[y * n + x];
-            }
-            edt_1d(
-                &self.scratch_f,
-                &mut self.scratch_d,
-                &mut self.scratch_v,
-                &mut self.scratch_z,
-            );
-            for y in 0..n {
-                d2[y * n + x] = self.scratch_d[y];
+        // Columns first: on a binary image the transform's first pass is
+        // the squared distance to the nearest seed of the column, found
+        // exactly by one sweep down and one up, a whole row at a time
+        // (cache-friendly, no parabolas). Only seeds hold 0 throughout.
+        let seed = &mut self.scratch_v;
+        seed.iter_mut().for_each(|s| *s = usize::MAX);
+        for y in 0..n {
+            for x in 0..n {
+                let i = y * n + x;
+                if d2[i] == 0.0 {
+                    seed[x] = y;
+                } else if seed[x] != usize::MAX {
+                    let d = (y - seed[x]) as f32;
+                    d2[i] = d * d;
+                }
             }
         }
+        seed.iter_mut().for_each(|s| *s = usize::MAX);
+        for y in (0..n).rev() {
+            for x in 0..n {
+                let i = y * n + x;
+                if d2[i] == 0.0 {
+                    seed[x] = y;
+                } else if seed[x] != usize::MAX {
+                    let d = (seed[x] - y) as f32;
+                    d2[i] = d2[i].min(d * d);
+                }
+            }
+        }
+        // Then rows, by the lower envelope of parabolas.
         for y in 0..n {
             self.scratch_f.copy_from_slice(&d2[y * n..(y + 1) * n]);
             edt_1d(

@@ -524,5 +524,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Policy>()?;
     m.add_function(wrap_pyfunction!(run_bench, m)?)?;
     m.add_function(wrap_pyfunction!(rust_steps_per_s, m)?)?;
+    // Every preset's name, as `launch` knows them.
+    m.add("PRESETS", common::config::PRESETS.to_vec())?;
     Ok(())
 }

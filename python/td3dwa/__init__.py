@@ -27,6 +27,7 @@ from . import _native
 from ._native import Observation, Planner, Policy
 
 __all__ = [
+    "PRESETS",
     "NavEnv",
     "NavVecEnv",
     "Observation",
@@ -37,6 +38,9 @@ __all__ = [
 ]
 
 rust_steps_per_s = _native.rust_steps_per_s
+#: Every preset scenario's name (the paper's rooms, their ``-blind`` and
+#: ``-actors`` forms).
+PRESETS: list[str] = list(_native.PRESETS)
 
 
 def _observation_space(sectors: int, pedestrians: int) -> gym.spaces.Box:
@@ -61,7 +65,8 @@ def _action_space() -> gym.spaces.Box:
 class NavEnv(gym.Env):
     """One robot crossing one room.
 
-    ``scenario``: a preset (``room-10x15``, ``room-25x25``, their ``-blind`` forms) or a
+    ``scenario``: a preset (``room-10x15``, ``room-25x25``, their ``-blind`` and
+    ``-actors`` forms; all in :data:`PRESETS`) or a
     scenario TOML file. ``mode``: ``"train"`` or ``"eval"`` (which seed
     domain episodes come from). ``train_config``: a ``launch train``
     settings file (its ``[encoding]`` and ``[path]`` are used).

@@ -17,7 +17,13 @@ MM = 0.0005 + 1e-6
 
 from conftest import ROOT
 
-PRESETS = ["room-10x15", "room-25x25", "room-10x15-blind", "room-25x25-blind"]
+PRESETS = td3dwa.PRESETS
+
+
+def test_every_preset_is_listed():
+    assert len(PRESETS) == 6 and len(set(PRESETS)) == 6
+    for name in ("room-10x15", "room-25x25-blind", "room-10x15-actors", "room-25x25-actors"):
+        assert name in PRESETS
 FILES = sorted(str(p) for p in (ROOT / "launch" / "scenarios").glob("*.toml"))
 
 
