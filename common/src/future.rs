@@ -27,11 +27,13 @@ pub struct CrowdFuture {
 }
 
 impl CrowdFuture {
+    #[inline]
     pub fn pedestrians(&self) -> usize {
         self.radii.len()
     }
 
     /// The rows held.
+    #[inline]
     pub fn rows(&self) -> usize {
         self.positions
             .len()
@@ -41,6 +43,7 @@ impl CrowdFuture {
 
     /// The positions at sub-step row `j`, or the last row held past its
     /// end (the pedestrians then stand where the replay stopped).
+    #[inline]
     pub fn row(&self, j: usize) -> &[Point2] {
         let n = self.radii.len();
         let rows = self.rows();

@@ -263,6 +263,27 @@ struct Cycle<'a> {
     nearby: Vec<Vec<usize>>,
 }
 
+/// A rollout under way: its state after `k` periods.
+#[derive(Debug, Clone, Copy)]
+struct Roll {
+    k: usize,
+    pose: Pose2,
+    twist: Twist,
+    /// The comfort penalty so far, s.
+    penalty: f32,
+}
+
+impl Roll {
+    fn start(cycle: &Cycle) -> Self {
+        Self {
+            k: 0,
+            pose: cycle.pose,
+            twist: cycle.twist,
+            penalty: 0.0,
+        }
+    }
+}
+
 /// How a candidate fared.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Score {
@@ -341,96 +362,161 @@ impl Clairvoyant {
         )
     }
 
+    /// The command `law` gives after `roll.k` periods.
+    fn command(&self, law: &Law, roll: &Roll) -> Twist {
+        let k = roll.k;
+        if k < law.prefix.len() {
+            law.prefix[k]
+        } else if k < law.prefix.len() + law.hold {
+            law.target
+        } else {
+            self.pursue(roll.pose, roll.twist.w, law.cap)
+        }
+    }
+
     /// Rolls `law` out from the cycle's pose and velocity; with `out`,
     /// keeps the commands applied.
     fn rollout(&self, cycle: &Cycle, law: Law, mut out: Option<&mut Vec<Twist>>) -> Score {
-        let (world, step) = (cycle.world, cycle.step);
-        let (mut pose, mut twist) = (cycle.pose, cycle.twist);
+        let mut roll = Roll::start(cycle);
+        while roll.k < self.horizon() {
+            let cmd = self.command(&law, &roll);
+            if let Some(score) = self.advance(cycle, &mut roll, cmd, out.as_deref_mut()) {
+                return score;
+            }
+        }
+        self.finish(cycle, &roll)
+    }
+
+    /// The grid's laws for one `target`: each hold of `holds` (ascending)
+    /// and each cap of `caps`, scored in that order by `each`. They share
+    /// the target's periods up to their hold, rolled out once: the same
+    /// scores as a [`Clairvoyant::rollout`] of each, with a third fewer
+    /// periods simulated.
+    fn rollout_holds(
+        &self,
+        cycle: &Cycle,
+        target: Twist,
+        holds: &[usize],
+        caps: &[f32],
+        mut each: impl FnMut(Score, usize, f32),
+    ) {
         let horizon = self.horizon();
+        let mut shared = Roll::start(cycle);
+        // Where the target alone ends the rollout (a contact or the goal).
+        let mut ended: Option<Score> = None;
+        for &hold in holds {
+            while ended.is_none() && shared.k < hold.min(horizon) {
+                ended = self.advance(cycle, &mut shared, target, None);
+            }
+            for &cap in caps {
+                let score = ended.unwrap_or_else(|| {
+                    let mut roll = shared;
+                    while roll.k < horizon {
+                        let cmd = self.pursue(roll.pose, roll.twist.w, cap);
+                        if let Some(score) = self.advance(cycle, &mut roll, cmd, None) {
+                            return score;
+                        }
+                    }
+                    self.finish(cycle, &roll)
+                });
+                each(score, hold, cap);
+            }
+        }
+    }
+
+    /// One period of a rollout under `cmd` (through the dynamic window,
+    /// kept in `out`): the final score where it ends the rollout, with a
+    /// contact or at the goal.
+    fn advance(
+        &self,
+        cycle: &Cycle,
+        roll: &mut Roll,
+        cmd: Twist,
+        out: Option<&mut Vec<Twist>>,
+    ) -> Option<Score> {
+        let (world, k) = (cycle.world, roll.k);
+        let (pose, twist) = (roll.pose, roll.twist);
         let crowd = &world.crowd;
         let s = crowd.substeps.max(1);
         let h = self.dt / s as f32;
         let r = self.radius;
-        let v_max = self.limits.v_max.max(1e-3);
-        let mut penalty = 0.0;
-        for (k, nearby) in cycle.nearby.iter().enumerate().take(horizon) {
-            let cmd = if k < law.prefix.len() {
-                law.prefix[k]
-            } else if k < law.prefix.len() + law.hold {
-                law.target
-            } else {
-                self.pursue(pose, twist.w, law.cap)
-            };
-            let applied = self.limits.window(twist, self.dt).clamp(cmd);
-            if let Some(o) = out.as_deref_mut() {
-                o.push(applied);
-            }
-            let row0 = (step + k) * s;
-            let end = integrate_arc(pose, applied, self.dt);
-            // The step's sub-step positions, worked out only when something
-            // is near enough to matter.
-            let mut at: [Point2; MAX_SUBSTEPS + 1] = [Point2::default(); MAX_SUBSTEPS + 1];
-            let mut known = false;
-            let mut positions = |at: &mut [Point2; MAX_SUBSTEPS + 1]| {
-                if !known {
-                    at[0] = pose.position();
-                    for (m, a) in at.iter_mut().enumerate().take(s + 1).skip(1) {
-                        *a = integrate_arc(pose, applied, m as f32 * h).position();
-                    }
-                    known = true;
+        let applied = self.limits.window(twist, self.dt).clamp(cmd);
+        if let Some(o) = out {
+            o.push(applied);
+        }
+        let row0 = (cycle.step + k) * s;
+        let end = integrate_arc(pose, applied, self.dt);
+        let contact_at = Some(Score {
+            clear: k,
+            cost: f32::INFINITY,
+        });
+        // The step's sub-step positions, worked out only when something
+        // is near enough to matter.
+        let mut at: [Point2; MAX_SUBSTEPS + 1] = [Point2::default(); MAX_SUBSTEPS + 1];
+        let mut known = false;
+        let mut positions = |at: &mut [Point2; MAX_SUBSTEPS + 1]| {
+            if !known {
+                at[0] = pose.position();
+                for (m, a) in at.iter_mut().enumerate().take(s + 1).skip(1) {
+                    *a = integrate_arc(pose, applied, m as f32 * h).position();
                 }
-            };
-            // Within a step the robot moves at most v_max dt, a pedestrian
-            // far less than a metre.
-            let travel = applied.v.abs() * self.dt;
-            if self.grid.distance(pose.position()) - r < MARGIN + travel + CELL {
-                positions(&mut at);
-                if at[1..=s]
-                    .iter()
-                    .any(|&p| self.grid.distance(p) - r < MARGIN)
-                {
-                    return Score {
-                        clear: k,
-                        cost: f32::INFINITY,
-                    };
-                }
+                known = true;
             }
-            let mut gap_min = f32::INFINITY;
-            let (first, last) = (crowd.row(row0), crowd.row(row0 + s));
-            for &i in nearby {
-                let contact = r + crowd.radii[i];
-                let near = pose.position().distance(first[i]) - contact;
-                if near > 1.0 {
-                    gap_min = gap_min.min(end.position().distance(last[i]) - contact);
-                    continue;
-                }
-                positions(&mut at);
-                for m in 1..=s {
-                    let (a, b) = (crowd.row(row0 + m - 1)[i], crowd.row(row0 + m)[i]);
-                    let rel0 = Point2::new(at[m - 1].x - a.x, at[m - 1].y - a.y);
-                    let rel1 = Point2::new(at[m].x - b.x, at[m].y - b.y);
-                    let d = point_segment_distance(Point2::default(), rel0, rel1) - contact;
-                    if d < MARGIN {
-                        return Score {
-                            clear: k,
-                            cost: f32::INFINITY,
-                        };
-                    }
-                    gap_min = gap_min.min(d);
-                }
-            }
-            pose = integrate_arc(pose, applied, self.dt);
-            twist = applied;
-            if gap_min < COMFORT_GAP {
-                penalty += 2.0 * (COMFORT_GAP - gap_min) / COMFORT_GAP * self.dt;
-            }
-            if pose.position().distance(world.map.goal) <= world.goal_tolerance {
-                return Score {
-                    clear: horizon + 1,
-                    cost: (k + 1) as f32 * self.dt + penalty,
-                };
+        };
+        // Within a step the robot moves at most v_max dt, a pedestrian
+        // far less than a metre.
+        let travel = applied.v.abs() * self.dt;
+        if self.grid.distance(pose.position()) - r < MARGIN + travel + CELL {
+            positions(&mut at);
+            if at[1..=s]
+                .iter()
+                .any(|&p| self.grid.distance(p) - r < MARGIN)
+            {
+                return contact_at;
             }
         }
+        let mut gap_min = f32::INFINITY;
+        let first = crowd.row(row0);
+        for &i in &cycle.nearby[k] {
+            let contact = r + crowd.radii[i];
+            // More than a metre apart at the period's start, they are more
+            // than half a metre apart at its end (each moves well under a
+            // quarter): no contact, and a gap wider than COMFORT_GAP.
+            if pose.position().distance(first[i]) - contact > 1.0 {
+                continue;
+            }
+            positions(&mut at);
+            for m in 1..=s {
+                let (a, b) = (crowd.row(row0 + m - 1)[i], crowd.row(row0 + m)[i]);
+                let rel0 = Point2::new(at[m - 1].x - a.x, at[m - 1].y - a.y);
+                let rel1 = Point2::new(at[m].x - b.x, at[m].y - b.y);
+                let d = point_segment_distance(Point2::default(), rel0, rel1) - contact;
+                if d < MARGIN {
+                    return contact_at;
+                }
+                gap_min = gap_min.min(d);
+            }
+        }
+        roll.k += 1;
+        roll.pose = end;
+        roll.twist = applied;
+        if gap_min < COMFORT_GAP {
+            roll.penalty += 2.0 * (COMFORT_GAP - gap_min) / COMFORT_GAP * self.dt;
+        }
+        (end.position().distance(world.map.goal) <= world.goal_tolerance).then_some(Score {
+            clear: self.horizon() + 1,
+            cost: roll.k as f32 * self.dt + roll.penalty,
+        })
+    }
+
+    /// The score of a rollout clear through the horizon: the time driven,
+    /// the navigation function's time to go from where it ends, and the
+    /// comfort penalty.
+    fn finish(&self, cycle: &Cycle, roll: &Roll) -> Score {
+        let world = cycle.world;
+        let horizon = self.horizon();
+        let v_max = self.limits.v_max.max(1e-3);
+        let pose = roll.pose;
         let to_go = self.grid.cost(pose.position());
         let to_go = if to_go.is_finite() {
             to_go
@@ -441,7 +527,7 @@ impl Clairvoyant {
         };
         Score {
             clear: horizon + 1,
-            cost: horizon as f32 * self.dt + to_go / v_max + penalty,
+            cost: horizon as f32 * self.dt + to_go / v_max + roll.penalty,
         }
     }
 }
@@ -517,17 +603,16 @@ impl Planner for Clairvoyant {
             let v = l.v_max * iv as f32 / 4.0;
             for iw in 0..9 {
                 let w = l.w_max * (iw as f32 - 4.0) / 4.0;
-                for &hold in &holds {
-                    for &cap in &caps {
-                        let law = Law {
-                            prefix: &[],
-                            target: Twist::new(v, w),
-                            hold,
-                            cap,
-                        };
-                        consider(self.rollout(&cycle, law, None), law, &mut best);
-                    }
-                }
+                let target = Twist::new(v, w);
+                self.rollout_holds(&cycle, target, &holds, &caps, |score, hold, cap| {
+                    let law = Law {
+                        prefix: &[],
+                        target,
+                        hold,
+                        cap,
+                    };
+                    consider(score, law, &mut best);
+                });
             }
         }
         // Cornered within the horizon: a wider, random search of

@@ -76,25 +76,23 @@ impl DistanceField {
         let seed = &mut self.scratch_v;
         seed.iter_mut().for_each(|s| *s = usize::MAX);
         for y in 0..n {
-            for x in 0..n {
-                let i = y * n + x;
-                if d2[i] == 0.0 {
-                    seed[x] = y;
-                } else if seed[x] != usize::MAX {
-                    let d = (y - seed[x]) as f32;
-                    d2[i] = d * d;
+            for (cell, s) in d2[y * n..(y + 1) * n].iter_mut().zip(seed.iter_mut()) {
+                if *cell == 0.0 {
+                    *s = y;
+                } else if *s != usize::MAX {
+                    let d = (y - *s) as f32;
+                    *cell = d * d;
                 }
             }
         }
         seed.iter_mut().for_each(|s| *s = usize::MAX);
         for y in (0..n).rev() {
-            for x in 0..n {
-                let i = y * n + x;
-                if d2[i] == 0.0 {
-                    seed[x] = y;
-                } else if seed[x] != usize::MAX {
-                    let d = (seed[x] - y) as f32;
-                    d2[i] = d2[i].min(d * d);
+            for (cell, s) in d2[y * n..(y + 1) * n].iter_mut().zip(seed.iter_mut()) {
+                if *cell == 0.0 {
+                    *s = y;
+                } else if *s != usize::MAX {
+                    let d = (*s - y) as f32;
+                    *cell = cell.min(d * d);
                 }
             }
         }
