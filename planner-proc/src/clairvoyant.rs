@@ -749,6 +749,78 @@ mod tests {
     }
 
     #[test]
+    fn laws_that_share_their_target_score_as_their_own_rollouts() {
+        // Three walkers: head-on, crossing, and one standing by the way;
+        // the goal within reach of some laws.
+        let rows = 400;
+        let mut positions = Vec::new();
+        for j in 0..=rows {
+            let t = 0.05 * j as f32;
+            positions.extend([
+                Point2::new(6.0 - 1.1 * t, 3.0),
+                Point2::new(3.5, 0.5 + 0.9 * t),
+                Point2::new(2.6, 3.6),
+            ]);
+        }
+        let mut w = (*world(CrowdFuture {
+            dt: 0.1,
+            substeps: 2,
+            radii: vec![0.25, 0.3, 0.25],
+            positions,
+        }))
+        .clone();
+        w.map.goal = Point2::new(3.2, 3.0);
+        let robot = RobotConfig::default();
+        let mut p = Clairvoyant::new(&robot, 0.1);
+        let map = w.map.clone();
+        let w = Arc::new(w);
+        let start = EpisodeStart {
+            world: Some(w.clone()),
+            ..EpisodeStart::new(&map, 0.05)
+        };
+        p.reset(&start).unwrap();
+        let (holds, caps) = ([3, 8, 15, 25], [robot.v_max, 0.5 * robot.v_max, 0.0]);
+        let (mut ended_early, mut goals, mut compared) = (0, 0, 0);
+        for (step, pose, twist) in [
+            (0, map.start, Twist::default()),
+            (7, Pose2::new(1.4, 2.9, 0.3), Twist::new(0.8, 0.2)),
+            (15, Pose2::new(2.0, 3.3, -0.4), Twist::new(1.2, -0.5)),
+        ] {
+            let cycle = Cycle {
+                world: &w,
+                step,
+                pose,
+                twist,
+                nearby: p.nearby(&w, step, pose),
+            };
+            for iv in 0..5 {
+                for iw in 0..9 {
+                    let target = Twist::new(
+                        robot.v_max * iv as f32 / 4.0,
+                        robot.w_max * (iw as f32 - 4.0) / 4.0,
+                    );
+                    p.rollout_holds(&cycle, target, &holds, &caps, |shared, hold, cap| {
+                        let law = Law {
+                            prefix: &[],
+                            target,
+                            hold,
+                            cap,
+                        };
+                        let own = p.rollout(&cycle, law, None);
+                        assert_eq!(shared, own, "target {target:?} hold {hold} cap {cap}");
+                        compared += 1;
+                        ended_early += usize::from(own.clear <= hold);
+                        goals += usize::from(own.cost.is_finite() && own.cost < 4.0);
+                    });
+                }
+            }
+        }
+        assert_eq!(compared, 3 * 45 * 12);
+        // Both ways of ending inside the target's periods were met.
+        assert!(ended_early > 0 && goals > 0, "{ended_early} {goals}");
+    }
+
+    #[test]
     fn with_no_crowd_it_drives_to_the_goal() {
         let w = world(CrowdFuture {
             dt: 0.1,
