@@ -15,6 +15,7 @@
 //!   encoding and the policy file planners load.
 //! - [`map`]: an episode's static map as the simulator sends it, its
 //!   distances and the planners' occupancy grid of it.
+//! - [`mixture`]: a training mixture, several scenarios with weights.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
 //! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //! - [`stats`]: Wilson intervals and the exact McNemar test.
@@ -37,6 +38,7 @@ pub mod graph;
 pub mod grid;
 pub mod kinematics;
 pub mod map;
+pub mod mixture;
 pub mod msg;
 #[cfg(feature = "nets")]
 pub mod nets;

@@ -22,6 +22,7 @@
 use common::config::ScenarioConfig;
 use common::encoding::action_to_twist;
 use common::kinematics::Twist;
+use common::mixture::Mixture;
 use common::msg::{Observation, Outcome};
 use common::nets::WeightsError;
 use common::planner_config::{PathConfig, PlannerConfig};
@@ -36,7 +37,7 @@ use planner_proc::record::{EpisodeInfo, Recording, q};
 use planner_proc::{Deliberation, EpisodeStart, Planner, PlannerName};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
-use sim_proc::env::{Env, Mode};
+use sim_proc::env::Env;
 use sim_proc::scenario::ScenarioError;
 
 use crate::eval::{EpisodeResult, result_record, step_record};
@@ -88,7 +89,12 @@ struct CheckpointHeader {
     epsilon: f32,
     updates: u64,
     train: TrainConfig,
+    /// The first (or only) scenario trained on.
     scenario: ScenarioConfig,
+    /// The whole mixture (absent from a checkpoint of one scenario and
+    /// from those written before mixtures).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mixture: Option<Mixture>,
 }
 
 /// The trainer: an environment in training mode, the agent and its memory.
@@ -109,16 +115,17 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(scenario: ScenarioConfig, cfg: TrainConfig) -> Result<Self, TrainerError> {
-        Self::starting_at(scenario, cfg, 0)
+        Self::on_mixture(Mixture::single(scenario), cfg)
     }
 
-    fn starting_at(
-        scenario: ScenarioConfig,
-        cfg: TrainConfig,
-        episode: u64,
-    ) -> Result<Self, TrainerError> {
+    /// A trainer on a mixture of scenarios (see [`Env::mixed`]).
+    pub fn on_mixture(mixture: Mixture, cfg: TrainConfig) -> Result<Self, TrainerError> {
+        Self::starting_at(mixture, cfg, 0)
+    }
+
+    fn starting_at(mixture: Mixture, cfg: TrainConfig, episode: u64) -> Result<Self, TrainerError> {
         cfg.validate()?;
-        let env = Env::starting_at(scenario, Mode::Train, episode)?;
+        let env = Env::mixed(mixture, episode)?;
         let route = episode_route(&env, &cfg.path, episode)?;
         let epsilon = epsilon_schedule(
             cfg.epsilon_start,
@@ -153,7 +160,8 @@ impl Trainer {
             epsilon: self.epsilon,
             updates: self.agent.updates(),
             train: self.cfg.clone(),
-            scenario: self.env.config().clone(),
+            scenario: self.mixture().first().clone(),
+            mixture: (self.mixture().len() > 1).then(|| self.mixture().clone()),
         };
         Ok(self.agent.to_container("checkpoint", &header)?)
     }
@@ -171,14 +179,31 @@ impl Trainer {
             ))
             .into());
         }
-        h.scenario
-            .validate()
+        let mixture = h.mixture.unwrap_or_else(|| Mixture::single(h.scenario));
+        mixture
+            .validate("the checkpoint's scenarios")
             .map_err(|e| TrainError::Checkpoint(format!("scenario: {e}")))?;
-        let mut t = Self::starting_at(h.scenario, h.train, h.episodes_done)?;
+        let mut t = Self::starting_at(mixture, h.train, h.episodes_done)?;
         t.agent
             .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
         t.epsilon = h.epsilon;
         Ok(t)
+    }
+
+    /// What the trainer trains on (one scenario: a mixture of one).
+    pub fn mixture(&self) -> &Mixture {
+        self.env
+            .mixture()
+            .expect("a trainer's environment is always on a mixture")
+    }
+
+    /// Trains on `mixture` from the next episode on (a resumed run told to
+    /// change its scenarios), keeping the agent, the counters and the
+    /// replay memory.
+    pub fn change_mixture(&mut self, mixture: Mixture) -> Result<(), TrainerError> {
+        self.env = Env::mixed(mixture, self.episodes_done)?;
+        self.route = episode_route(&self.env, &self.cfg.path, self.episodes_done)?;
+        Ok(())
     }
 
     /// The global path of the current episode.
@@ -436,6 +461,7 @@ pub(crate) fn episode_route(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sim_proc::env::Mode;
 
     /// An empty 6 x 6 m room, goals 2-4 m away.
     fn empty_room() -> ScenarioConfig {
@@ -680,6 +706,60 @@ mod tests {
         for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
             assert!(Trainer::resume(&bytes[..cut]).is_err());
         }
+    }
+
+    /// A run on a mixture checkpoints its mixture and resumes on it; told
+    /// to change, it trains on the new one from its next episode.
+    #[test]
+    fn a_mixture_run_resumes_on_its_mixture_and_changes_when_told() {
+        let mut other = empty_room();
+        other.name = "empty-8x8".into();
+        other.room.width = 8.0;
+        other.room.height = 8.0;
+        let mixture = |a: &ScenarioConfig, b: &ScenarioConfig| {
+            let dir = std::env::temp_dir().join(format!(
+                "td3dwa-trainer-mix-{}-{}-{}",
+                std::process::id(),
+                a.name,
+                b.name
+            ));
+            std::fs::create_dir_all(&dir).unwrap();
+            std::fs::write(dir.join("a.toml"), a.to_toml()).unwrap();
+            std::fs::write(dir.join("b.toml"), b.to_toml()).unwrap();
+            let entries = ["a.toml", "b.toml"].map(|name| common::mixture::MixtureEntry {
+                name: name.into(),
+                weight: 1.0,
+            });
+            let resolved = Mixture::resolve(&entries, Some(&dir), "test").unwrap();
+            std::fs::remove_dir_all(&dir).unwrap();
+            resolved
+        };
+        let m = mixture(&empty_room(), &other);
+        let cfg = TrainConfig {
+            warmup: usize::MAX,
+            ..small()
+        };
+        let mut a = Trainer::on_mixture(m.clone(), cfg).unwrap();
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..80 {
+            seen.insert(a.env.config().name.clone());
+            a.episode().unwrap();
+        }
+        assert_eq!(seen.len(), 2, "{seen:?}");
+        let b = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
+        assert_eq!(*b.mixture(), m);
+        assert_eq!(b.env.config().name, a.env.config().name);
+        assert_eq!(b.env.scenario().start, a.env.scenario().start);
+        // Changed: only the new scenario from here.
+        let mut c = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
+        c.change_mixture(Mixture::single(other.clone())).unwrap();
+        assert_eq!(c.episodes_done(), 80);
+        for _ in 0..3 {
+            assert_eq!(c.env.config().name, "empty-8x8");
+            c.episode().unwrap();
+        }
+        let d = Trainer::resume(&c.checkpoint().unwrap()).unwrap();
+        assert_eq!(*d.mixture(), Mixture::single(other));
     }
 
     #[test]

@@ -5,6 +5,7 @@
 
 use common::encoding::{ActionGrid, EncodingConfig};
 pub use common::graph::Transition;
+use common::mixture::MixtureEntry;
 use common::nets::{
     PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_with_critic_to_bytes,
 };
@@ -108,6 +109,12 @@ pub struct TrainConfig {
     pub dqn: DqnConfig,
     pub encoding: EncodingConfig,
     pub path: PathConfig,
+    /// What to train on: `[[scenario]]` entries, each a preset or a
+    /// scenario file with a weight (see `common::mixture`); one is drawn
+    /// for each block of episodes that share a layout. Empty (the
+    /// default): the command line's `--scenario`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub scenario: Vec<MixtureEntry>,
 }
 
 impl TrainConfig {
@@ -259,6 +266,7 @@ impl Default for TrainConfig {
             dqn: DqnConfig::default(),
             encoding: EncodingConfig::default(),
             path: PathConfig::default(),
+            scenario: Vec::new(),
         }
     }
 }

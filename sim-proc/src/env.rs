@@ -10,9 +10,11 @@
 
 use common::config::ScenarioConfig;
 use common::kinematics::{Point2, Twist};
+use common::mixture::Mixture;
 use common::msg::{MAX_PEDESTRIANS, Observation, Outcome, PROTOCOL_VERSION, PedestrianObs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::crowd::Pedestrian;
@@ -27,6 +29,18 @@ use crate::scenario::{Layout, Scenario, ScenarioError, free_point};
 /// and pedestrians.
 fn crowd_seed(episode_seed: u64) -> u64 {
     crate::scenario::derive_seed(crate::scenario::SeedDomain::Stream, episode_seed, 0)
+}
+
+/// The entry of `mixture` that training episode `episode` draws: one per
+/// block of episodes that share a layout.
+fn mixture_entry(mixture: &Mixture, episode: u64) -> usize {
+    let first = mixture.first();
+    let block = episode / first.episode.start_change_every.max(1) as u64;
+    mixture.pick(crate::scenario::derive_seed(
+        crate::scenario::SeedDomain::Mixture,
+        first.seeds.train,
+        block,
+    ))
 }
 
 /// The seed of an episode's sensor stream (range noise, dropout), apart
@@ -188,7 +202,12 @@ pub struct Profile {
 /// One environment: a scenario being driven through an episode.
 #[derive(Debug, Clone)]
 pub struct Env {
+    /// The current episode's scenario (with a mixture, its entry's).
     cfg: ScenarioConfig,
+    /// Training on several scenarios: one drawn per block of episodes.
+    mixture: Option<Arc<Mixture>>,
+    /// The mixture's entry of the current episode.
+    entry: usize,
     mode: Mode,
     layout: Option<Layout>,
     scenario: Scenario,
@@ -233,7 +252,28 @@ impl Env {
         mode: Mode,
         episode: u64,
     ) -> Result<Self, ScenarioError> {
+        Self::build(cfg, None, mode, episode)
+    }
+
+    /// A training environment on a mixture of scenarios, at episode
+    /// `episode`: each block of `episode.start_change_every` episodes (the
+    /// episodes that share a layout) draws an entry by its weight, keyed
+    /// by the first entry's training seed base and the block, so a
+    /// resumed run draws what the uninterrupted one would have.
+    pub fn mixed(mixture: Mixture, episode: u64) -> Result<Self, ScenarioError> {
+        let entry = mixture_entry(&mixture, episode);
+        let cfg = mixture.get(entry).clone();
+        Self::build(cfg, Some(Arc::new(mixture)), Mode::Train, episode)
+    }
+
+    fn build(
+        cfg: ScenarioConfig,
+        mixture: Option<Arc<Mixture>>,
+        mode: Mode,
+        episode: u64,
+    ) -> Result<Self, ScenarioError> {
         let (layout, scenario) = Self::draw(&cfg, &mode, episode, None)?;
+        let entry = mixture.as_deref().map_or(0, |m| mixture_entry(m, episode));
         let robot = Robot::new(&cfg.robot, scenario.start);
         let crowd = Crowd::new(&cfg.pedestrians, &scenario.pedestrians);
         let mut env = Self {
@@ -242,6 +282,8 @@ impl Env {
             crowd_rng: ChaCha8Rng::seed_from_u64(crowd_seed(scenario.episode_seed)),
             sensor_rng: ChaCha8Rng::seed_from_u64(sensor_seed(scenario.episode_seed)),
             cfg,
+            mixture,
+            entry,
             mode,
             layout,
             scenario,
@@ -286,6 +328,16 @@ impl Env {
         &self.mode
     }
 
+    /// The mixture this environment trains on, if any.
+    pub fn mixture(&self) -> Option<&Mixture> {
+        self.mixture.as_deref()
+    }
+
+    /// The mixture's entry of the current episode (0 without one).
+    pub fn entry(&self) -> usize {
+        self.entry
+    }
+
     fn draw(
         cfg: &ScenarioConfig,
         mode: &Mode,
@@ -308,6 +360,17 @@ impl Env {
     pub fn reset(&mut self) -> Result<(), ScenarioError> {
         let t0 = self.profile.is_some().then(Instant::now);
         let next = self.episode + 1;
+        if let Some(m) = &self.mixture {
+            let entry = mixture_entry(m, next);
+            if entry != self.entry {
+                // Another scenario: its own layout, sensor and crowd.
+                self.entry = entry;
+                self.cfg = m.get(entry).clone();
+                self.layout = None;
+                self.lidar = Lidar::new(&self.cfg.lidar);
+                self.ranges = vec![0.0; self.cfg.lidar.beams];
+            }
+        }
         let (layout, scenario) = Self::draw(&self.cfg, &self.mode, next, self.layout.as_ref())?;
         self.layout = layout;
         self.scenario = scenario;
@@ -1280,6 +1343,56 @@ mod tests {
         assert_eq!(starts[3], starts[5]);
         assert_ne!(starts[5], starts[6]);
         assert_ne!(goals[0], goals[1]);
+    }
+
+    #[test]
+    fn a_mixture_draws_its_scenarios_by_block_and_resumes_where_it_stopped() {
+        use common::mixture::MixtureEntry;
+        let entries = [
+            MixtureEntry {
+                name: "room-10x15".into(),
+                weight: 1.0,
+            },
+            MixtureEntry {
+                name: "room-25x25-actors".into(),
+                weight: 1.0,
+            },
+        ];
+        let mut m = Mixture::resolve(&entries, None, "test").unwrap();
+        m = m.map(|c| {
+            let mut c = c.clone();
+            c.episode.start_change_every = 2;
+            c
+        });
+        let mut env = Env::mixed(m.clone(), 0).unwrap();
+        let mut names = Vec::new();
+        let mut starts = Vec::new();
+        for _ in 0..40 {
+            names.push(env.config().name.clone());
+            starts.push(env.scenario().start);
+            // The room is the entry's: the 25 x 25 m one's starts can lie
+            // beyond 10 x 15.
+            assert_eq!(
+                env.scenario().map.width,
+                env.config().room.width,
+                "{}",
+                env.config().name
+            );
+            env.reset().unwrap();
+        }
+        // A block of two episodes shares its entry; both entries appear.
+        for pair in names.chunks(2) {
+            assert_eq!(pair[0], pair[1]);
+        }
+        let tens = names.iter().filter(|n| *n == "room-10x15").count();
+        assert!((8..=32).contains(&tens), "{names:?}");
+        // Resumed at episode 13: what the uninterrupted run met there.
+        let mut resumed = Env::mixed(m, 13).unwrap();
+        for e in 13..20 {
+            assert_eq!(resumed.config().name, names[e], "episode {e}");
+            assert_eq!(resumed.scenario().start, starts[e], "episode {e}");
+            resumed.reset().unwrap();
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@ use clap::Parser;
 use common::graph::{
     Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, TICK, Topic, Waiter,
 };
+use common::mixture::Mixture;
 use common::msg::{Command, MapHeader, Observation, WireObstacle};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -39,6 +40,11 @@ struct Args {
     /// Preset name or TOML file.
     #[arg(long, default_value = "room-10x15")]
     scenario: String,
+    /// train: a mixture of scenarios instead (a file `launch train`
+    /// writes from a training file's `[[scenario]]` entries; see
+    /// `common::mixture`).
+    #[arg(long, conflicts_with_all = ["scenario", "seeds"])]
+    mixture: Option<std::path::PathBuf>,
     /// Environment slots to serve (one per actor).
     #[arg(long, default_value_t = 1)]
     slots: usize,
@@ -166,12 +172,20 @@ struct Served {
 /// Opens slot `i`'s services and sends its first map and observation.
 fn open_slot(
     graph: &Graph,
-    cfg: &common::config::ScenarioConfig,
+    mixture: &Mixture,
     i: usize,
     seeds: usize,
     mode: Mode,
 ) -> anyhow::Result<(Slot, Ports)> {
-    let slot = Slot::new(slot_config(cfg, seeds), mode)?;
+    let slot = match mode {
+        Mode::Train => Slot::mixed(mixture, seeds)?,
+        Mode::Eval(_) => Slot::new(slot_config(mixture.first(), seeds), mode)?,
+    };
+    let most_obstacles = mixture
+        .scenarios()
+        .map(|c| c.obstacles.count)
+        .max()
+        .unwrap_or(0);
     let obs = graph.obs(i)?;
     let publisher = obs
         .publisher_builder()
@@ -185,7 +199,7 @@ fn open_slot(
     let map = graph.map(i)?;
     let map_publisher = map
         .publisher_builder()
-        .initial_max_slice_len(cfg.obstacles.count.max(1))
+        .initial_max_slice_len(most_obstacles.max(1))
         .create()
         .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
     send_map(&slot, &map_publisher)?;
@@ -207,8 +221,20 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.slots,
         common::graph::MAX_ACTORS
     );
-    let cfg = common::config::ScenarioConfig::resolve(&args.scenario)
-        .with_context(|| format!("scenario `{}`", args.scenario))?;
+    let mixture = match &args.mixture {
+        Some(path) => {
+            anyhow::ensure!(
+                args.mode == SlotMode::Train,
+                "--mixture: only with --mode train"
+            );
+            Mixture::from_toml_file(path)?
+        }
+        None => Mixture::single(
+            common::config::ScenarioConfig::resolve(&args.scenario)
+                .with_context(|| format!("scenario `{}`", args.scenario))?,
+        ),
+    };
+    let cfg = mixture.first();
     let eval_seeds = match (args.mode, &args.seeds) {
         (SlotMode::Train, None) => None,
         (SlotMode::Train, Some(_)) => anyhow::bail!("--seeds: only with --mode eval"),
@@ -251,7 +277,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             None => Mode::Train,
             Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
         };
-        let (slot, ports) = open_slot(&graph, &cfg, i, i, mode)?;
+        let (slot, ports) = open_slot(&graph, &mixture, i, i, mode)?;
         slots.push(Some(Served {
             slot,
             ports,
@@ -272,7 +298,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let _attached = [waiter.attach(&commands)?, waiter.attach(&requests)?];
     eprintln!(
         "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots})",
-        args.run, args.slots, cfg.name
+        args.run,
+        args.slots,
+        mixture.describe()
     );
     let (mut steps, mut dropped, mut episodes) = (0u64, 0u64, 0u64);
     let mut report = Instant::now();
@@ -321,7 +349,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     // Each creation of a number has training seeds of its
                     // own.
                     let seeds = i + common::graph::MAX_SLOTS * created[i];
-                    open_slot(&graph, &cfg, i, seeds, Mode::Train)
+                    open_slot(&graph, &mixture, i, seeds, Mode::Train)
                         .map(|opened| (i, opened))
                         .map_err(|e| format!("slot {i}: {e:#}"))
                 }

@@ -19,6 +19,8 @@ pub enum SeedDomain {
     Eval = 2,
     /// An episode's own stream, derived from its episode seed.
     Stream = 3,
+    /// Which entry of a training mixture a block of episodes draws.
+    Mixture = 4,
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@
 
 use common::config::ScenarioConfig;
 use common::map::MapError;
+use common::mixture::Mixture;
 use common::msg::{Command, MapHeader, Observation, PROTOCOL_VERSION, WireObstacle};
 
 use crate::env::{Env, EpisodeMetrics, Mode};
@@ -54,13 +55,23 @@ impl Slot {
             Mode::Train => None,
             Mode::Eval(seeds) => Some(seeds.len().max(1)),
         };
-        let env = Env::new(cfg, mode)?;
-        Ok(Self {
+        Ok(Self::of(Env::new(cfg, mode)?, left))
+    }
+
+    /// A training slot on a mixture of scenarios (see [`Env::mixed`]),
+    /// each entry with the slot's own training seeds.
+    pub fn mixed(mixture: &Mixture, slot: usize) -> Result<Self, ScenarioError> {
+        let env = Env::mixed(mixture.map(|c| slot_config(c, slot)), 0)?;
+        Ok(Self::of(env, None))
+    }
+
+    fn of(env: Env, left: Option<usize>) -> Self {
+        Self {
             env,
             last_terminal: None,
             last_metrics: None,
             left,
-        })
+        }
     }
 
     /// Whether an evaluation slot has run all its seeds.

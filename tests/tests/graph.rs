@@ -26,7 +26,16 @@ fn final_weights_version(log: &str) -> u64 {
 #[test]
 fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
     let dir = scratch("graph");
-    let cfg = e2e_tests::small_config(&dir);
+    // On a mixture of two scenarios.
+    let small = std::fs::read_to_string(e2e_tests::small_config(&dir)).unwrap();
+    let cfg = dir.join("mixture.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{small}[[scenario]]\nname = \"room-10x15\"\n[[scenario]]\nname = \"room-10x15-actors\"\n"
+        ),
+    )
+    .unwrap();
     let run = format!("e2e-graph-{}", std::process::id());
     let runs = dir.join("runs");
     let o = launch(&[
@@ -93,6 +102,11 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         assert!(["goal", "collision", "timeout"].contains(&r.result.outcome.as_str()));
     }
     let d = runs.join(&run);
+    let sim = std::fs::read_to_string(d.join("sim.log")).unwrap();
+    assert!(
+        sim.contains("mixture of room-10x15 (1), room-10x15-actors (1)"),
+        "{sim}"
+    );
     let learner = std::fs::read_to_string(d.join("learner.log")).unwrap();
     assert!(learner.contains("stopped at"), "{learner}");
     let published = final_weights_version(&learner);

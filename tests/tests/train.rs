@@ -95,6 +95,29 @@ fn train_writes_its_files_resumes_and_feeds_bench() {
     assert!(text(&o.stderr).contains("resuming"), "{}", text(&o.stderr));
     assert_eq!(log_episodes(&t), vec![0, 1, 2, 3, 4, 5]);
 
+    // Resumed on another scenario: refused, naming both, unless told.
+    let o = run(&["--resume", "--episodes", "7", "--scenario", "room-25x25"]);
+    assert!(!o.status.success());
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("room-10x15")
+            && err.contains("room-25x25")
+            && err.contains("--change-scenario"),
+        "{err}"
+    );
+    let o = run(&[
+        "--resume",
+        "--episodes",
+        "7",
+        "--scenario",
+        "room-25x25",
+        "--change-scenario",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(log_episodes(&t), vec![0, 1, 2, 3, 4, 5, 6]);
+    let ck = std::fs::read(t.join("checkpoint.bin")).unwrap();
+    assert!(text(&ck).contains("name = \"room-25x25\""));
+
     // The run's policy drives the learned planners.
     let o = launch(&[
         "bench",

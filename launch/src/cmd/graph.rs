@@ -24,7 +24,12 @@ use std::time::{Duration, Instant};
 pub struct GraphRun<'a> {
     pub run: &'a str,
     pub dir: &'a Path,
+    /// What the actors and `launch attach` take the robot, the control
+    /// period and the episode length from (a preset or a file)...
     pub scenario: &'a str,
+    /// ...and the simulator's scenarios when not that one alone: a file
+    /// `common::mixture::Mixture::to_toml` wrote.
+    pub mixture: Option<&'a Path>,
     pub actors: usize,
     /// The training settings, resolved: the actors explore and build their
     /// transitions with them (n-step, discount, noise, epsilon, `[path]`).
@@ -323,16 +328,20 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             children.push(Proc::start(
                 s("sim-proc"),
                 "sim-proc",
-                vec![
+                [
                     s("--run"),
                     run.clone(),
-                    s("--scenario"),
-                    s(g.scenario),
                     s("--slots"),
                     g.actors.to_string(),
                     s("--max-slots"),
                     g.max_actors.max(g.actors).to_string(),
-                ],
+                ]
+                .into_iter()
+                .chain(match g.mixture {
+                    Some(m) => [s("--mixture"), m.display().to_string()],
+                    None => [s("--scenario"), s(g.scenario)],
+                })
+                .collect(),
                 log("sim.log"),
                 &place.rest,
             )?);
@@ -820,6 +829,7 @@ mod tests {
             run: "t",
             dir,
             scenario: "room-10x15",
+            mixture: None,
             actors: 3,
             train,
             config: None,

@@ -96,6 +96,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             run: &run,
             dir: &dir.join(&run),
             scenario: &args.scenario,
+            mixture: None,
             actors: n,
             train: train.clone(),
             config: None,

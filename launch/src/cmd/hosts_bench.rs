@@ -74,6 +74,7 @@ fn graph_run<'a>(
         run,
         dir,
         scenario: &args.scenario,
+        mixture: None,
         actors,
         train: TrainConfig::default(),
         config: None,

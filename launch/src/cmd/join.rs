@@ -183,6 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             run: &local,
             dir: &dir,
             scenario: &scenario_arg,
+            mixture: None,
             actors: args.actors,
             train,
             config: None,

@@ -21,6 +21,8 @@
 
 use crate::trainer::{EpisodeLog, Trainer};
 use anyhow::{Context, bail};
+use common::config::ScenarioConfig;
+use common::mixture::Mixture;
 use common::msg::Outcome;
 use learner_proc::train::{Algorithm, TrainConfig};
 use planner_proc::actor_loop::EpsilonSchedule;
@@ -41,9 +43,16 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub algorithm: Option<Algorithm>,
     /// The training scenario: a preset name or a TOML file. Training draws
-    /// from its training seeds only.
-    #[arg(long, default_value = "room-10x15")]
-    pub scenario: String,
+    /// from its training seeds only. Default: the training file's
+    /// `[[scenario]]` mixture if it has one, else room-10x15; a resumed
+    /// run: the run's own.
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// With --resume: train on the scenario (or the mixture) that
+    /// --scenario or --config names from now on, although the run trained
+    /// on others (without it a mismatch is an error naming both).
+    #[arg(long, requires = "resume")]
+    pub change_scenario: bool,
     /// Training settings (TOML; see `learner_proc::train::TrainConfig`).
     /// Default: built in (the paper's protocol).
     #[arg(long)]
@@ -132,6 +141,70 @@ pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
     Ok(cfg)
 }
 
+/// The scenarios the command line asks for: `--scenario`, or the
+/// training file's `[[scenario]]` entries; `None` when it names neither.
+fn requested_mixture(args: &Args, cfg: &TrainConfig) -> anyhow::Result<Option<Mixture>> {
+    match (&args.scenario, cfg.scenario.is_empty()) {
+        (Some(name), true) => Ok(Some(Mixture::single(scenario(name)?))),
+        (Some(name), false) => bail!(
+            "--scenario {name} and the [[scenario]] entries of {}: name the scenarios in one place",
+            args.config
+                .as_deref()
+                .map_or("the training file".into(), |p| p.display().to_string())
+        ),
+        (None, false) => {
+            let origin = args
+                .config
+                .as_deref()
+                .map_or("the training settings".into(), |p| p.display().to_string());
+            let base = args.config.as_deref().and_then(Path::parent);
+            Ok(Some(
+                Mixture::resolve(&cfg.scenario, base, &origin)
+                    .with_context(|| format!("{origin}: [[scenario]]"))?,
+            ))
+        }
+        (None, true) => Ok(None),
+    }
+}
+
+/// A resumed run goes on with its own scenarios: another request is an
+/// error naming both, unless `change` (`--change-scenario`) allows it.
+/// Returns the mixture to switch to, if any.
+fn check_resumed_mixture(
+    run: &Mixture,
+    requested: Option<Mixture>,
+    change: bool,
+    dir: &Path,
+) -> anyhow::Result<Option<Mixture>> {
+    match requested {
+        Some(m) if m != *run => {
+            if change {
+                eprintln!(
+                    "--change-scenario: {} trained on {}; from now on {}",
+                    dir.display(),
+                    run.describe(),
+                    m.describe()
+                );
+                Ok(Some(m))
+            } else {
+                bail!(
+                    "--resume: {} trained on {}, but this command names {}; \
+                     pass --change-scenario to train on the new one from here, \
+                     or leave --scenario and [[scenario]] out to go on as before",
+                    dir.display(),
+                    run.describe(),
+                    m.describe()
+                )
+            }
+        }
+        Some(_) | None if change => bail!(
+            "--change-scenario: the command names no other scenario than the run's ({})",
+            run.describe()
+        ),
+        _ => Ok(None),
+    }
+}
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.checkpoint_every > 0,
@@ -155,12 +228,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let files = RunFiles {
         dir: args.runs.join(&name),
     };
+    let requested = requested_mixture(&args, &cfg)?;
     if let Some(actors) = args.actors {
-        super::scenario(&args.scenario)?;
         // As in one process: an earlier graph run continues only with
-        // --resume (the learner from learner.bin, the log after its rows).
+        // --resume (the learner from learner.bin, the log after its rows)
+        // and on its own scenarios (`mixture.toml`) unless told otherwise.
         let learner = files.dir.join("learner.bin");
+        let mixture_file = files.dir.join("mixture.toml");
+        let mut mixture = requested
+            .clone()
+            .unwrap_or_else(|| Mixture::single(ScenarioConfig::room_10x15()));
         let log = if args.resume {
+            if mixture_file.exists() {
+                let run = Mixture::from_toml_file(&mixture_file)?;
+                mixture = check_resumed_mixture(&run, requested, args.change_scenario, &files.dir)?
+                    .unwrap_or(run);
+            }
             read_log(&files.log(), u64::MAX)?
         } else {
             if learner.exists() || files.log().exists() {
@@ -171,10 +254,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Vec::new()
         };
+        anyhow::ensure!(
+            mixture.len() == 1 || args.listen.is_none(),
+            "--listen: joining hosts train on one scenario; a mixture ({}) is not served to them yet",
+            mixture.describe()
+        );
+        std::fs::create_dir_all(&files.dir)
+            .with_context(|| format!("creating {}", files.dir.display()))?;
+        write_atomic(
+            &mixture_file,
+            mixture
+                .to_toml()
+                .context("the run's scenarios as TOML")?
+                .as_bytes(),
+        )?;
+        // The actors (and `launch attach`) need the robot, the control
+        // period and the episode length: the first entry's.
+        let actors_scenario = files.dir.join("scenario.toml");
+        write_atomic(&actors_scenario, mixture.first().to_toml().as_bytes())?;
+        let actors_scenario = actors_scenario.display().to_string();
         return super::graph::run(super::graph::GraphRun {
             run: &name,
             dir: &files.dir,
-            scenario: &args.scenario,
+            scenario: &actors_scenario,
+            mixture: Some(&mixture_file),
             actors,
             train: cfg.clone(),
             config: args.config.as_deref(),
@@ -211,6 +314,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if let Some(n) = args.episodes {
             t.cfg.episodes = n;
         }
+        if let Some(m) =
+            check_resumed_mixture(t.mixture(), requested, args.change_scenario, &files.dir)?
+        {
+            t.cfg.scenario = cfg.scenario.clone();
+            t.change_mixture(m)
+                .with_context(|| format!("run {}", files.dir.display()))?;
+        }
         let rows = read_log(&files.log(), t.episodes_done())?;
         eprintln!(
             "resuming {} at episode {} of {} (the replay memory refills first)",
@@ -229,8 +339,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if let Some(n) = args.episodes {
             cfg.episodes = n;
         }
-        let scenario_cfg = scenario(&args.scenario)?;
-        let t = Trainer::new(scenario_cfg, cfg).context("starting training")?;
+        let mixture = requested.unwrap_or_else(|| Mixture::single(ScenarioConfig::room_10x15()));
+        let t = Trainer::on_mixture(mixture, cfg).context("starting training")?;
         (t, Vec::new())
     };
 
@@ -241,7 +351,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .context("installing the Ctrl-C handler")?;
     }
     let total = trainer.cfg.episodes;
-    let scenario_name = trainer.env.config().name.clone();
+    let scenario_name = trainer.mixture().describe();
     eprintln!(
         "training {} on {} for {} episodes into {}",
         trainer.cfg.algorithm.as_str(),
@@ -257,7 +367,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         started,
     );
     let progress = crate::progress::Progress::new(
-        &format!("{} {}", trainer.cfg.algorithm.as_str(), scenario_name),
+        &format!(
+            "{} {}",
+            trainer.cfg.algorithm.as_str(),
+            trainer.mixture().label()
+        ),
         total,
         "episodes",
     );
@@ -446,7 +560,7 @@ fn save(trainer: &Trainer, files: &RunFiles, rows: &[Row], window: usize) -> any
     let provenance = format!(
         "launch train: {} on {}, {} episodes, {} updates",
         trainer.cfg.algorithm.as_str(),
-        trainer.env.config().name,
+        trainer.mixture().describe(),
         trainer.episodes_done(),
         trainer.agent.updates()
     );
@@ -568,6 +682,95 @@ mod tests {
         std::fs::write(&path, "episode,steps\n0,12\n").unwrap();
         let err = read_log(&path, 1).err().unwrap();
         assert!(format!("{err:#}").contains("not a log row"), "{err:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A resumed run keeps its scenarios; another one named is an error
+    /// naming both, unless `--change-scenario`, which needs another one.
+    #[test]
+    fn a_resumed_run_changes_its_scenarios_only_when_told() {
+        let run = Mixture::single(ScenarioConfig::room_10x15());
+        let other = Mixture::single(scenario("room-25x25-actors").unwrap());
+        let dir = Path::new("runs/x");
+        assert_eq!(check_resumed_mixture(&run, None, false, dir).unwrap(), None);
+        assert_eq!(
+            check_resumed_mixture(&run, Some(run.clone()), false, dir).unwrap(),
+            None
+        );
+        let err = check_resumed_mixture(&run, Some(other.clone()), false, dir)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("room-10x15")
+                && err.contains("room-25x25-actors")
+                && err.contains("--change-scenario"),
+            "{err}"
+        );
+        assert_eq!(
+            check_resumed_mixture(&run, Some(other.clone()), true, dir).unwrap(),
+            Some(other)
+        );
+        for same in [None, Some(run.clone())] {
+            let err = check_resumed_mixture(&run, same, true, dir)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("no other scenario"), "{err}");
+        }
+    }
+
+    /// `--scenario` and a training file's `[[scenario]]` entries do not
+    /// mix; the entries' files are read from the training file's folder.
+    #[test]
+    fn the_scenarios_come_from_one_place() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: Args,
+        }
+        let dir = std::env::temp_dir().join(format!("td3dwa-train-mix-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        let mut corridor = ScenarioConfig::room_10x15();
+        corridor.name = "narrow".into();
+        corridor.room.width = 4.0;
+        corridor.obstacles.count = 2;
+        std::fs::write(dir.join("sub/narrow.toml"), corridor.to_toml()).unwrap();
+        let file = dir.join("mix.toml");
+        std::fs::write(
+            &file,
+            "[[scenario]]\nname = \"room-10x15\"\nweight = 3\n\
+             [[scenario]]\nname = \"sub/narrow.toml\"\n",
+        )
+        .unwrap();
+        let cfg = load_config(&file).unwrap();
+        let parse = |extra: &[&str]| {
+            let mut argv = vec!["train", "--config", file.to_str().unwrap()];
+            argv.extend(extra);
+            Cli::parse_from(argv).args
+        };
+        let m = requested_mixture(&parse(&[]), &cfg).unwrap().unwrap();
+        assert_eq!(
+            m.signature(),
+            [("room-10x15".to_string(), 3.0), ("narrow".to_string(), 1.0)]
+        );
+        let err = requested_mixture(&parse(&["--scenario", "room-25x25"]), &cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("one place") && err.contains("mix.toml"),
+            "{err}"
+        );
+        // A missing entry names the training file and the entry.
+        std::fs::write(&file, "[[scenario]]\nname = \"sub/none.toml\"\n").unwrap();
+        let cfg = load_config(&file).unwrap();
+        let err = format!("{:#}", requested_mixture(&parse(&[]), &cfg).unwrap_err());
+        assert!(err.contains("mix.toml") && err.contains("none"), "{err}");
+        // Without either: none requested (room-10x15 or the run's own).
+        assert!(
+            requested_mixture(&parse(&[]), &TrainConfig::default())
+                .unwrap()
+                .is_none()
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
