@@ -34,6 +34,11 @@ use crate::actor::Transition;
 use crate::global::Route;
 use crate::{EpisodeStart, PlanError, Planner};
 
+/// How far beyond a listed pedestrian's radius a scan point still counts
+/// as that pedestrian's, m: the LiDAR's range noise and a tracked
+/// pedestrian's position error (see [`Policy::rollout`]).
+pub const WALKER_MARGIN: f32 = 0.15;
+
 /// A trained policy ready for inference on the CPU.
 #[derive(Debug, Clone)]
 pub struct Policy {
@@ -48,7 +53,12 @@ pub struct Policy {
     plain_critic: Option<PlainMlp>,
     device: burn::tensor::Device,
     state: Vec<f32>,
+    /// The scan's points that are not on a listed pedestrian, world frame:
+    /// walls and obstacles, frozen along a rollout.
     points: Vec<Point2>,
+    /// The scan's points on a listed pedestrian (its index, the point,
+    /// world frame): they move with it along a rollout.
+    walker_points: Vec<(usize, Point2)>,
     /// The observed pedestrians, world frame: position and velocity (for
     /// an encoding that holds them).
     pedestrians: Vec<(Point2, Point2)>,
@@ -126,6 +136,7 @@ impl Policy {
             critic,
             device: burn::tensor::Device::flex(),
             points: Vec::new(),
+            walker_points: Vec::new(),
             pedestrians: Vec::new(),
             seen: Vec::new(),
         })
@@ -262,15 +273,37 @@ impl Policy {
         [(burn, plain), critic]
     }
 
-    /// Takes in `obs`'s scan points and pedestrians (world frame).
+    /// Takes in `obs`'s scan points and pedestrians (world frame). With an
+    /// encoding that lists pedestrians, a scan point within a listed
+    /// pedestrian's radius plus [`WALKER_MARGIN`] of its centre is that
+    /// pedestrian's: along a rollout it moves with it, so that each
+    /// pedestrian appears once at every step, in the scan and in the list
+    /// at the same place, as the training observations show it (a frozen
+    /// scan would leave a phantom where it stood at t = 0).
     fn observe(&mut self, obs: &Observation) {
         self.points.clear();
-        self.points
-            .extend(obs.scan.points().map(|p| obs.pose.to_world(p)));
+        self.walker_points.clear();
         self.pedestrians.clear();
+        let listed = obs.pedestrians();
         if self.header.encoding.pedestrians > 0 {
             self.pedestrians
-                .extend(obs.pedestrians().iter().map(|p| (p.position, p.velocity)));
+                .extend(listed.iter().map(|p| (p.position, p.velocity)));
+        }
+        for p in obs.scan.points().map(|p| obs.pose.to_world(p)) {
+            let on = (!self.pedestrians.is_empty())
+                .then(|| {
+                    listed
+                        .iter()
+                        .enumerate()
+                        .map(|(j, q)| (j, p.distance(q.position) - q.radius.max(0.0)))
+                        .filter(|&(_, gap)| gap <= WALKER_MARGIN)
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                })
+                .flatten();
+            match on {
+                Some((j, _)) => self.walker_points.push((j, p)),
+                None => self.points.push(p),
+            }
         }
     }
 
@@ -300,10 +333,19 @@ impl Policy {
                 Point2::new(c * v.x + s * v.y, -s * v.x + c * v.y),
             )
         }));
+        let pedestrians = &self.pedestrians;
+        let moved = self.walker_points.iter().map(|&(j, p)| {
+            let v = pedestrians[j].1;
+            Point2::new(p.x + v.x * ahead, p.y + v.y * ahead)
+        });
         encode(
             &self.header.encoding,
             limits,
-            self.points.iter().map(|p| pose.to_local(*p)),
+            self.points
+                .iter()
+                .copied()
+                .chain(moved)
+                .map(|p| pose.to_local(p)),
             range_max,
             velocity,
             pose.to_local(carrot),
@@ -475,6 +517,82 @@ pub(crate) mod tests {
         let tail = &policy.state[41..];
         assert_eq!(tail[4], 1.0);
         assert!((tail[0] - expected.x / 5.0).abs() < 1e-4);
+    }
+
+    /// Along the rollout a walker appears once per step: its scan points
+    /// move with its listed track, and the place it stood at t = 0 reads
+    /// as what lies behind it (here nothing within range), not as a
+    /// second, frozen walker.
+    #[test]
+    fn a_walker_appears_once_at_every_step_of_the_rollout() {
+        let enc = EncodingConfig {
+            pedestrians: 1,
+            ..EncodingConfig::default()
+        };
+        // Standing still: the lowest speed of the window around rest.
+        let mut policy =
+            Policy::from_bytes(&Policy::constant_bytes_for([-1.0, 0.0], enc.clone())).unwrap();
+        let (c, r, v) = (Point2::new(2.0, -1.2), 0.25f32, Point2::new(0.0, 1.5));
+        let walker = move |a: f32| {
+            let d = Point2::new(a.cos(), a.sin());
+            let b = d.x * c.x + d.y * c.y;
+            let disc = b * b - (c.x * c.x + c.y * c.y - r * r);
+            (disc >= 0.0 && b > 0.0).then(|| b - disc.sqrt())
+        };
+        let wall = corridor(3.0);
+        let scene = move |a: f32| walker(a).map_or(wall(a), |t| t.min(wall(a)));
+        let mut o = obs(Twist::default(), Point2::new(6.0, 0.0), &scene);
+        o.pedestrian_count = 1;
+        o.pedestrians[0].position = c;
+        o.pedestrians[0].velocity = v;
+        o.pedestrians[0].radius = r;
+        let sector = |p: Point2| {
+            let width = std::f32::consts::TAU / enc.sectors as f32;
+            ((p.y.atan2(p.x) + std::f32::consts::PI) / width) as usize
+        };
+        let (mut commands, mut poses) = (Vec::new(), Vec::new());
+        let mut checked = 0;
+        for steps in 1..=10usize {
+            policy.rollout(
+                &o,
+                &robot().limits(),
+                |_| Point2::new(6.0, 0.0),
+                0.1,
+                0.1,
+                steps,
+                &mut commands,
+                &mut poses,
+            );
+            // The last command was asked at this pose, this far ahead.
+            let at = if steps == 1 {
+                Pose2::default()
+            } else {
+                poses[steps - 2]
+            };
+            assert!(
+                at.position().distance(Point2::default()) < 1e-3,
+                "standing: {at:?}"
+            );
+            let ahead = (steps - 1) as f32 * 0.1;
+            let moved = at.to_local(Point2::new(c.x + v.x * ahead, c.y + v.y * ahead));
+            let stood = at.to_local(c);
+            let state = &policy.state;
+            let near = (moved.distance(Point2::default()) - r) / enc.scan_range;
+            assert!(
+                (state[sector(moved)] - near).abs() < 0.05,
+                "step {steps}: {} where the walker is, want {near}",
+                state[sector(moved)]
+            );
+            if sector(moved) >= sector(stood) + 2 {
+                assert_eq!(
+                    state[sector(stood)],
+                    1.0,
+                    "step {steps}: a phantom where the walker stood"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 3, "{checked}");
     }
 
     fn robot() -> RobotConfig {
