@@ -421,11 +421,15 @@ pub struct EpisodeConfig {
 
 /// Reward weights. Per step: `progress * (d_prev - d_now) + time +
 /// proximity * max(0, 1 - c / proximity_distance) +
-/// discomfort * max(0, 1 - g / discomfort_distance)`, plus `goal` when the
-/// goal is reached and `collision` on a collision; `d` is the straight-line distance to the goal, `c` the clearance
-/// (the smallest gap during the step between the robot's disc and any
-/// wall, obstacle or pedestrian) and `g` the smallest surface gap to a
-/// pedestrian during the step.
+/// discomfort * max(0, 1 - g / discomfort_distance) +
+/// ttc * max(0, 1 - tau / ttc_horizon_s)`, plus `goal` when the goal is
+/// reached and `collision` on a collision; `d` is the straight-line
+/// distance to the goal, `c` the clearance (the smallest gap during the
+/// step between the robot's disc and any wall, obstacle or pedestrian),
+/// `g` the smallest surface gap to a pedestrian during the step and `tau`
+/// the smallest time to collision with a pedestrian at the step's end,
+/// both moving on at their current velocities (see
+/// `common::kinematics::time_to_collision`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
@@ -449,6 +453,17 @@ pub struct RewardConfig {
     /// applies, m. Default 0.45, the intimate space of Hall's proxemics
     /// as HuNavSim measures it (the benchmark's "time in intimate space").
     pub discomfort_distance: f32,
+    /// Scale of the time-to-collision penalty (negative; 0 switches it
+    /// off). It speaks before contact, and also while the robot stands in
+    /// a walker's path. Default 0: the shipped weights were trained
+    /// without it; `launch/train/mixture-td3.toml` sets it.
+    pub ttc: f32,
+    /// Time to collision below which the penalty applies, s. Default 3,
+    /// the horizon tau_0 of the interaction energy that Karamouzas,
+    /// Skinner & Guy measured in pedestrian data ("Universal power law
+    /// governing pedestrian interactions", PRL 113, 2014): people respond
+    /// to an encounter within about 3 s of it, not to its distance.
+    pub ttc_horizon_s: f32,
 }
 
 /// Seeds. Training and evaluation draw from separate seed domains, so no
@@ -611,6 +626,8 @@ impl Default for RewardConfig {
             time: -0.01,
             discomfort: -0.2,
             discomfort_distance: 0.45,
+            ttc: 0.0,
+            ttc_horizon_s: 3.0,
         }
     }
 }
@@ -937,6 +954,8 @@ impl ScenarioConfig {
         non_negative!(episode.free_margin);
         positive!(episode.grid_resolution);
         non_negative!(reward.proximity_distance);
+        non_negative!(reward.discomfort_distance);
+        non_negative!(reward.ttc_horizon_s);
 
         let o = &self.obstacles;
         if o.size_min > o.size_max {
@@ -1041,6 +1060,8 @@ impl ScenarioConfig {
             ("reward.collision", r.collision),
             ("reward.proximity", r.proximity),
             ("reward.time", r.time),
+            ("reward.discomfort", r.discomfort),
+            ("reward.ttc", r.ttc),
         ] {
             if !v.is_finite() {
                 return bad(field, v.to_string(), "must be a finite number");

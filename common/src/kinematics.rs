@@ -87,6 +87,29 @@ impl Twist {
     }
 }
 
+/// Seconds until two discs moving at constant velocities touch: `d` the
+/// second's centre relative to the first's, `u` its velocity relative to
+/// the first's, `radii` the sum of the radii. 0 when they overlap now,
+/// infinite when they never touch (apart, parallel, or moving away).
+pub fn time_to_collision(d: Point2, u: Point2, radii: f32) -> f32 {
+    let c = d.x * d.x + d.y * d.y - radii * radii;
+    if c <= 0.0 {
+        return 0.0;
+    }
+    let a = u.x * u.x + u.y * u.y;
+    let b = d.x * u.x + d.y * u.y;
+    if a <= f32::EPSILON || b >= 0.0 {
+        return f32::INFINITY;
+    }
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return f32::INFINITY;
+    }
+    // The smaller root of a t^2 + 2 b t + c = 0, written without
+    // cancellation: c / (-b + sqrt(disc)).
+    c / (-b + disc.sqrt())
+}
+
 /// Wraps an angle into (-pi, pi].
 pub fn wrap_angle(a: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
@@ -179,6 +202,47 @@ impl VelocityLimits {
             v_max,
             w_min,
             w_max,
+        }
+    }
+}
+
+#[cfg(test)]
+mod ttc_tests {
+    use super::*;
+
+    #[test]
+    fn time_to_collision_of_two_discs() {
+        let p = Point2::new;
+        // Head on, 5 m apart, closing at 1 m/s, radii summing to 1 m.
+        assert!((time_to_collision(p(5.0, 0.0), p(-1.0, 0.0), 1.0) - 4.0).abs() < 1e-5);
+        // Grazing: they touch once, at t = 5.
+        assert!((time_to_collision(p(5.0, 1.0), p(-1.0, 0.0), 1.0) - 5.0).abs() < 1e-3);
+        // Passing 3 m apart, moving away, at rest relative to each other.
+        assert_eq!(
+            time_to_collision(p(0.0, 3.0), p(-1.0, 0.0), 1.0),
+            f32::INFINITY
+        );
+        assert_eq!(
+            time_to_collision(p(5.0, 0.0), p(1.0, 0.0), 1.0),
+            f32::INFINITY
+        );
+        assert_eq!(
+            time_to_collision(p(5.0, 0.0), p(0.0, 0.0), 1.0),
+            f32::INFINITY
+        );
+        // Overlapping now.
+        assert_eq!(time_to_collision(p(0.5, 0.0), p(1.0, 0.0), 1.0), 0.0);
+        // Wherever it is finite, the discs touch then and not before.
+        for i in 0..200 {
+            let f = i as f32;
+            let d = p(3.0 + (f * 0.37).sin() * 2.0, (f * 0.91).cos() * 2.0);
+            let u = p(-1.0 - (f * 0.13).cos(), (f * 0.53).sin());
+            let t = time_to_collision(d, u, 0.6);
+            if t.is_finite() {
+                let at = |t: f32| p(d.x + u.x * t, d.y + u.y * t).distance(p(0.0, 0.0));
+                assert!((at(t) - 0.6).abs() < 1e-3, "{d:?} {u:?} {t}");
+                assert!(at(t * 0.9) > 0.6 - 1e-4, "{d:?} {u:?} {t}");
+            }
         }
     }
 }

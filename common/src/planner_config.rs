@@ -126,6 +126,15 @@ pub struct DwaConfig {
     /// the goals from 92 to 96 in 100 and the mean time from 13.7 s to
     /// 12.5 s; 1 and 3 did no better).
     pub learned_bonus: f32,
+    /// Along the learned trajectory's rollout (TD3-DWA, DQN-DWA), the scan
+    /// points on a listed pedestrian move with it, so that each walker
+    /// appears once per step, in the scan and in the policy's pedestrian
+    /// list at the same place, as in every training observation; off, the
+    /// scan stays as observed at t = 0 while the listed pedestrians move
+    /// on (a phantom where each stood). Default off: the README's tables
+    /// of the shipped weights were measured so, and on them it changed
+    /// nothing beyond noise (README, "The planners", TD3-DWA).
+    pub moving_walkers: bool,
 }
 
 /// The tracker's settings (`[tracker]` of the planner configuration).
@@ -245,6 +254,7 @@ impl Default for DwaConfig {
             pedestrian_growth: 0.3,
             delta: 0.0,
             learned_bonus: 0.3,
+            moving_walkers: false,
         }
     }
 }

@@ -3,6 +3,7 @@
 //! The learner process and the one-process trainer (`launch::trainer`)
 //! both learn through [`learn`].
 
+use common::config::RewardConfig;
 use common::encoding::{ActionGrid, EncodingConfig};
 pub use common::graph::Transition;
 use common::mixture::MixtureEntry;
@@ -115,6 +116,11 @@ pub struct TrainConfig {
     /// default): the command line's `--scenario`.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub scenario: Vec<MixtureEntry>,
+    /// The reward to train with, replacing every training scenario's own
+    /// `[reward]` (e.g. with the time-to-collision term on). Unset (the
+    /// default): each scenario's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reward: Option<RewardConfig>,
 }
 
 impl TrainConfig {
@@ -267,6 +273,7 @@ impl Default for TrainConfig {
             encoding: EncodingConfig::default(),
             path: PathConfig::default(),
             scenario: Vec::new(),
+            reward: None,
         }
     }
 }

@@ -636,6 +636,7 @@ impl Dwa {
             std::mem::take(&mut self.learned_poses),
         );
         let route = self.route.as_ref();
+        policy.moving_walkers = self.cfg.moving_walkers;
         policy.rollout(
             obs,
             &self.limits,

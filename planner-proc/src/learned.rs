@@ -62,6 +62,10 @@ pub struct Policy {
     /// The observed pedestrians, world frame: position and velocity (for
     /// an encoding that holds them).
     pedestrians: Vec<(Point2, Point2)>,
+    /// Whether [`Policy::rollout`] moves the scan points on a listed
+    /// pedestrian with it (`dwa.moving_walkers`); off, they stay frozen
+    /// with the rest of the scan.
+    pub moving_walkers: bool,
     /// Them as the pose being encoded sees them.
     seen: Vec<(Point2, Point2)>,
 }
@@ -138,6 +142,7 @@ impl Policy {
             points: Vec::new(),
             walker_points: Vec::new(),
             pedestrians: Vec::new(),
+            moving_walkers: false,
             seen: Vec::new(),
         })
     }
@@ -273,8 +278,8 @@ impl Policy {
         [(burn, plain), critic]
     }
 
-    /// Takes in `obs`'s scan points and pedestrians (world frame). With an
-    /// encoding that lists pedestrians, a scan point within a listed
+    /// Takes in `obs`'s scan points and pedestrians (world frame). With
+    /// `moving_walkers` and an encoding that lists pedestrians, a scan point within a listed
     /// pedestrian's radius plus [`WALKER_MARGIN`] of its centre is that
     /// pedestrian's: along a rollout it moves with it, so that each
     /// pedestrian appears once at every step, in the scan and in the list
@@ -290,7 +295,7 @@ impl Policy {
                 .extend(listed.iter().map(|p| (p.position, p.velocity)));
         }
         for p in obs.scan.points().map(|p| obs.pose.to_world(p)) {
-            let on = (!self.pedestrians.is_empty())
+            let on = (self.moving_walkers && !self.pedestrians.is_empty())
                 .then(|| {
                     listed
                         .iter()
@@ -532,6 +537,7 @@ pub(crate) mod tests {
         // Standing still: the lowest speed of the window around rest.
         let mut policy =
             Policy::from_bytes(&Policy::constant_bytes_for([-1.0, 0.0], enc.clone())).unwrap();
+        policy.moving_walkers = true;
         let (c, r, v) = (Point2::new(2.0, -1.2), 0.25f32, Point2::new(0.0, 1.5));
         let walker = move |a: f32| {
             let d = Point2::new(a.cos(), a.sin());
@@ -593,6 +599,24 @@ pub(crate) mod tests {
             }
         }
         assert!(checked >= 3, "{checked}");
+        // Off (the default), the scan stays as observed: the phantom.
+        policy.moving_walkers = false;
+        policy.rollout(
+            &o,
+            &robot().limits(),
+            |_| Point2::new(6.0, 0.0),
+            0.1,
+            0.1,
+            10,
+            &mut commands,
+            &mut poses,
+        );
+        let stood = poses[8].to_local(c);
+        assert!(
+            policy.state[sector(stood)] < 0.8,
+            "{}",
+            policy.state[sector(stood)]
+        );
     }
 
     fn robot() -> RobotConfig {

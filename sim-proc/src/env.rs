@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use crate::crowd::Pedestrian;
 use crate::crowd::{Crowd, RobotMotion};
 use crate::lidar::Lidar;
-use crate::reward::reward;
+use crate::reward::{StepFacts, reward};
 use crate::robot::{CommandError, Robot};
 use crate::scenario::{Layout, Scenario, ScenarioError, free_point};
 
@@ -555,13 +555,21 @@ impl Env {
         };
         lap(|p| &mut p.collisions, &mut self.profile);
 
+        let ttc = if self.cfg.reward.ttc != 0.0 {
+            self.time_to_collision()
+        } else {
+            f32::INFINITY
+        };
         let r = reward(
             &self.cfg.reward,
-            self.goal_distance,
-            d,
-            clearance,
-            sweep.pedestrian_gap,
-            self.outcome,
+            &StepFacts {
+                d_prev: self.goal_distance,
+                d_now: d,
+                clearance,
+                pedestrian_gap: sweep.pedestrian_gap,
+                ttc,
+                outcome: self.outcome,
+            },
         );
         self.goal_distance = d;
         self.last_reward = r;
@@ -618,6 +626,27 @@ impl Env {
     }
 
     /// Surface gap between the robot and the nearest pedestrian now.
+    /// The smallest time to collision between the robot and a pedestrian,
+    /// both moving on at their current velocities (the robot along its
+    /// heading at its applied linear velocity), s.
+    pub fn time_to_collision(&self) -> f32 {
+        let pose = self.robot.pose;
+        let v = self.robot.twist.v;
+        let robot_v = Point2::new(v * pose.theta.cos(), v * pose.theta.sin());
+        let p = pose.position();
+        self.crowd
+            .pedestrians
+            .iter()
+            .map(|q| {
+                common::kinematics::time_to_collision(
+                    Point2::new(q.position.x - p.x, q.position.y - p.y),
+                    Point2::new(q.velocity.x - robot_v.x, q.velocity.y - robot_v.y),
+                    self.robot.radius + q.radius,
+                )
+            })
+            .fold(f32::INFINITY, f32::min)
+    }
+
     fn pedestrian_gap(&self) -> f32 {
         let p = self.robot.pose.position();
         let r = self.robot.radius;
@@ -1231,6 +1260,39 @@ mod tests {
         // A seen crowd has no future to replay.
         cfg.pedestrians.robot_visible = true;
         assert!(Env::eval(cfg, 21).unwrap().crowd_future(5).is_none());
+    }
+
+    /// With the time-to-collision term on, a robot standing in a blind
+    /// walker's path is charged seconds before contact, and one beside the
+    /// path is not.
+    #[test]
+    fn standing_in_a_walkers_path_costs_before_contact() {
+        let reward_of_standing = |y: f32, ttc: f32| {
+            let mut env = one_pedestrian(
+                PedestrianModel::PowerLaw,
+                false,
+                Pose2::new(5.0, 7.5, 0.0),
+                0.0,
+            );
+            env.cfg.reward.ttc = ttc;
+            // 3 m away, walking at 1.2 m/s along y = `y`.
+            walk(&mut env, Point2::new(8.0, y), 1.2, Point2::new(1.0, y));
+            env.begin();
+            let out = env.step(Twist::default()).unwrap();
+            assert_eq!(out.outcome, Outcome::Running);
+            (out.reward, env.time_to_collision())
+        };
+        let (in_path, tau) = reward_of_standing(7.5, -0.3);
+        assert!(tau > 1.0 && tau < 2.5, "{tau}");
+        let (beside, tau_beside) = reward_of_standing(9.5, -0.3);
+        assert_eq!(tau_beside, f32::INFINITY);
+        let (off, _) = reward_of_standing(7.5, 0.0);
+        let time = ScenarioConfig::room_10x15().reward.time;
+        assert!((beside - time).abs() < 1e-5, "{beside}");
+        assert!((off - time).abs() < 1e-5, "{off}");
+        let want = time - 0.3 * (1.0 - tau / 3.0);
+        assert!((in_path - want).abs() < 0.02, "{in_path} vs {want}");
+        assert!(in_path < time - 0.05, "{in_path}");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //!   + time                                             every step (negative)
 //!   + proximity * max(0, 1 - clearance / proximity_distance)   near obstacles
 //!   + discomfort * max(0, 1 - gap / discomfort_distance)      near pedestrians
+//!   + ttc * max(0, 1 - tau / ttc_horizon_s)             on a collision course
 //!   + goal       if the goal was reached
 //!   + collision  if the robot collided
 //! ```
@@ -17,21 +18,40 @@
 //! "Crowd-Robot Interaction" (ICRA 2019), which penalises entering a
 //! discomfort distance around each person; ours is 0.45 m, the intimate
 //! space of Hall's proxemics, and grows linearly towards contact.
+//!
+//! `tau` is the smallest time to collision with a pedestrian, robot and
+//! pedestrians moving on at their current velocities: the quantity that
+//! Karamouzas, Skinner & Guy (PRL 2014) found pedestrians' interactions to
+//! depend on, with a horizon of about 3 s. Unlike the distance terms it
+//! speaks seconds before contact, and it charges a robot that stands in a
+//! walker's path (the walker's velocity alone closes the gap). Off (0) by
+//! default; a training file's `[reward]` switches it on.
 
 use common::config::RewardConfig;
 use common::msg::Outcome;
 
-pub fn reward(
-    cfg: &RewardConfig,
-    d_prev: f32,
-    d_now: f32,
-    clearance: f32,
-    pedestrian_gap: f32,
-    outcome: Outcome,
-) -> f32 {
-    let mut r = cfg.progress * (d_prev - d_now) + cfg.time;
-    r += cfg.proximity * ramp(clearance, cfg.proximity_distance);
-    r += cfg.discomfort * ramp(pedestrian_gap, cfg.discomfort_distance);
+/// What a step's reward is computed from.
+#[derive(Debug, Clone, Copy)]
+pub struct StepFacts {
+    /// Distance to the goal before and after the step, m.
+    pub d_prev: f32,
+    pub d_now: f32,
+    /// The smallest gap to anything during the step, m.
+    pub clearance: f32,
+    /// The smallest surface gap to a pedestrian during the step, m.
+    pub pedestrian_gap: f32,
+    /// The smallest time to collision with a pedestrian at the step's
+    /// end, s (infinite: none on a collision course).
+    pub ttc: f32,
+    pub outcome: Outcome,
+}
+
+pub fn reward(cfg: &RewardConfig, f: &StepFacts) -> f32 {
+    let mut r = cfg.progress * (f.d_prev - f.d_now) + cfg.time;
+    r += cfg.proximity * ramp(f.clearance, cfg.proximity_distance);
+    r += cfg.discomfort * ramp(f.pedestrian_gap, cfg.discomfort_distance);
+    r += cfg.ttc * ramp(f.ttc, cfg.ttc_horizon_s);
+    let outcome = f.outcome;
     match outcome {
         Outcome::Goal => r + cfg.goal,
         Outcome::Collision => r + cfg.collision,
@@ -52,6 +72,57 @@ fn ramp(gap: f32, distance: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The reward of a step with these facts and no collision course.
+    fn reward(
+        c: &RewardConfig,
+        d_prev: f32,
+        d_now: f32,
+        clearance: f32,
+        pedestrian_gap: f32,
+        outcome: Outcome,
+    ) -> f32 {
+        super::reward(
+            c,
+            &StepFacts {
+                d_prev,
+                d_now,
+                clearance,
+                pedestrian_gap,
+                ttc: f32::INFINITY,
+                outcome,
+            },
+        )
+    }
+
+    #[test]
+    fn the_ttc_term_ramps_up_inside_its_horizon() {
+        let c = RewardConfig {
+            ttc: -0.3,
+            ..RewardConfig::default()
+        };
+        let at = |ttc| {
+            super::reward(
+                &c,
+                &StepFacts {
+                    d_prev: 5.0,
+                    d_now: 5.0,
+                    clearance: 2.0,
+                    pedestrian_gap: 2.0,
+                    ttc,
+                    outcome: Outcome::Running,
+                },
+            )
+        };
+        let base = at(f32::INFINITY);
+        assert!((base - c.time).abs() < 1e-6);
+        assert_eq!(at(3.0), base);
+        assert!((at(1.5) - (base - 0.15)).abs() < 1e-6);
+        assert!((at(0.0) - (base - 0.3)).abs() < 1e-6);
+        // Off by default.
+        let off = RewardConfig::default();
+        assert_eq!(off.ttc, 0.0);
+    }
 
     #[test]
     fn terms() {

@@ -142,8 +142,39 @@ pub fn load_config(path: &Path) -> anyhow::Result<TrainConfig> {
 }
 
 /// The scenarios the command line asks for: `--scenario`, or the
-/// training file's `[[scenario]]` entries; `None` when it names neither.
+/// training file's `[[scenario]]` entries, each with the training file's
+/// `[reward]` if it has one; `None` when it names neither.
 fn requested_mixture(args: &Args, cfg: &TrainConfig) -> anyhow::Result<Option<Mixture>> {
+    named_mixture(args, cfg)?
+        .map(|m| with_reward(m, args, cfg))
+        .transpose()
+}
+
+/// `mixture` with the training file's `[reward]` in every entry, checked.
+fn with_reward(mixture: Mixture, args: &Args, cfg: &TrainConfig) -> anyhow::Result<Mixture> {
+    let Some(r) = &cfg.reward else {
+        return Ok(mixture);
+    };
+    let m = mixture.map(|c| ScenarioConfig {
+        reward: r.clone(),
+        ..c.clone()
+    });
+    let origin = args
+        .config
+        .as_deref()
+        .map_or("the training settings".into(), |p| p.display().to_string());
+    m.validate(&origin)
+        .with_context(|| format!("{origin}: [reward]"))?;
+    Ok(m)
+}
+
+/// The default training scenario, room-10x15, with the training file's
+/// `[reward]`.
+fn default_mixture(args: &Args, cfg: &TrainConfig) -> anyhow::Result<Mixture> {
+    with_reward(Mixture::single(ScenarioConfig::room_10x15()), args, cfg)
+}
+
+fn named_mixture(args: &Args, cfg: &TrainConfig) -> anyhow::Result<Option<Mixture>> {
     match (&args.scenario, cfg.scenario.is_empty()) {
         (Some(name), true) => Ok(Some(Mixture::single(scenario(name)?))),
         (Some(name), false) => bail!(
@@ -235,9 +266,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // and on its own scenarios (`mixture.toml`) unless told otherwise.
         let learner = files.dir.join("learner.bin");
         let mixture_file = files.dir.join("mixture.toml");
-        let mut mixture = requested
-            .clone()
-            .unwrap_or_else(|| Mixture::single(ScenarioConfig::room_10x15()));
+        let mut mixture = match &requested {
+            Some(m) => m.clone(),
+            None => default_mixture(&args, &cfg)?,
+        };
         let log = if args.resume {
             if mixture_file.exists() {
                 let run = Mixture::from_toml_file(&mixture_file)?;
@@ -793,12 +825,31 @@ mod tests {
         assert!(train.len() >= 2, "{train:?}");
         for f in &train {
             let cfg = load_config(f).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+            // A mixture's entries resolve, from the file's folder.
+            if !cfg.scenario.is_empty() {
+                let m = Mixture::resolve(&cfg.scenario, f.parent(), &f.display().to_string())
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+                assert_eq!(m.len(), cfg.scenario.len());
+            }
             let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or_default();
             match name {
                 // The shipped weights' runs see the 4 nearest pedestrians.
                 "td3" | "dqn" => assert_eq!(cfg.encoding.pedestrians, 4, "{name}"),
                 // The paper's protocol through the graph, rate limited.
                 "graph2" => assert_eq!(cfg.transitions_per_update, Some(3.5)),
+                // The mixtures cover both sizes, visible and actors.
+                "mixture-td3" | "mixture-dqn" => {
+                    let names: Vec<&str> = cfg.scenario.iter().map(|e| e.name.as_str()).collect();
+                    for preset in [
+                        "room-10x15",
+                        "room-25x25",
+                        "room-10x15-actors",
+                        "room-25x25-actors",
+                    ] {
+                        assert!(names.contains(&preset), "{name}: {names:?}");
+                    }
+                    assert!(cfg.reward.as_ref().is_some_and(|r| r.ttc < 0.0), "{name}");
+                }
                 _ => {}
             }
         }
