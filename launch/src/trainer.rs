@@ -95,6 +95,42 @@ struct CheckpointHeader {
     /// from those written before mixtures).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     mixture: Option<Mixture>,
+    /// The best held-out score so far (absent: never evaluated).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    best: Option<HeldOut>,
+}
+
+/// A policy's score on the held-out seeds ([`Trainer::held_out`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeldOut {
+    /// Training episodes done and updates when it was measured.
+    pub episode: u64,
+    pub updates: u64,
+    pub episodes: u32,
+    pub goals: u32,
+    pub collisions: u32,
+}
+
+impl HeldOut {
+    /// The rule the best policy is kept by: (goals - collisions) per
+    /// held-out episode, in [-1, 1]; a tie keeps the earlier policy.
+    pub fn score(&self) -> f64 {
+        (self.goals as f64 - self.collisions as f64) / self.episodes.max(1) as f64
+    }
+
+    pub fn success(&self) -> f64 {
+        self.goals as f64 / self.episodes.max(1) as f64
+    }
+
+    pub fn collision(&self) -> f64 {
+        self.collisions as f64 / self.episodes.max(1) as f64
+    }
+
+    /// Whether this beats `best` by the rule.
+    pub fn beats(&self, best: Option<&HeldOut>) -> bool {
+        best.is_none_or(|b| self.score() > b.score())
+    }
 }
 
 /// The trainer: an environment in training mode, the agent and its memory.
@@ -111,6 +147,8 @@ pub struct Trainer {
     fusion: Option<Box<dyn Planner>>,
     episodes_done: u64,
     steps: u64,
+    /// The best held-out score so far, kept across a resume.
+    pub best: Option<HeldOut>,
 }
 
 impl Trainer {
@@ -140,6 +178,7 @@ impl Trainer {
             rng: episode_rng(cfg.seed, episode),
             route,
             fusion: None,
+            best: None,
             episodes_done: episode,
             steps: 0,
             env,
@@ -162,6 +201,7 @@ impl Trainer {
             train: self.cfg.clone(),
             scenario: self.mixture().first().clone(),
             mixture: (self.mixture().len() > 1).then(|| self.mixture().clone()),
+            best: self.best,
         };
         Ok(self.agent.to_container("checkpoint", &header)?)
     }
@@ -187,6 +227,7 @@ impl Trainer {
         t.agent
             .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
         t.epsilon = h.epsilon;
+        t.best = h.best;
         Ok(t)
     }
 
@@ -409,6 +450,62 @@ impl Trainer {
     /// One update on a prioritized batch.
     fn update(&mut self) -> (f32, Option<f32>) {
         learn(&self.cfg, &mut self.agent, &mut self.memory, &mut self.rng)
+    }
+
+    /// The current policy's held-out score: the fused planner it ships in
+    /// (TD3-DWA for TD3, DQN-DWA for the DQN), without exploration, on
+    /// evaluation seeds `seeds` (evaluation domain, never trained on); with
+    /// a mixture, seed k runs in entry k mod the entries' count.
+    pub fn held_out(&self, seeds: &[u64]) -> Result<HeldOut, TrainerError> {
+        let bytes = self
+            .agent
+            .policy_bytes(&self.cfg, "held-out evaluation".into())?;
+        let policy = Policy::from_bytes(&bytes)?;
+        let name = match self.cfg.algorithm {
+            Algorithm::Td3 => PlannerName::Td3Dwa,
+            Algorithm::Dqn => PlannerName::DqnDwa,
+        };
+        let planner_cfg = PlannerConfig {
+            path: self.cfg.path.clone(),
+            ..PlannerConfig::default()
+        };
+        let mixture = self.mixture();
+        let mut out = HeldOut {
+            episode: self.episodes_done,
+            updates: self.agent.updates(),
+            episodes: 0,
+            goals: 0,
+            collisions: 0,
+        };
+        let fail = |reason: String| TrainerError::Fusion {
+            episode: self.episodes_done,
+            reason,
+        };
+        for (k, &seed) in seeds.iter().enumerate() {
+            let cfg = mixture.get(k % mixture.len());
+            let mut planner = planner_proc::by_name(
+                name,
+                &cfg.robot,
+                cfg.episode.dt,
+                &planner_cfg,
+                Some(policy.clone()),
+            )
+            .map_err(|e| fail(e.to_string()))?;
+            let (_, results) = crate::eval::evaluate(
+                cfg,
+                &[seed],
+                planner.as_mut(),
+                self.cfg.path.resolution,
+                |_| {},
+            )
+            .map_err(|e| fail(format!("held-out seed {seed} of {}: {e}", cfg.name)))?;
+            for r in results {
+                out.episodes += 1;
+                out.goals += (r.outcome == crate::eval::EvalOutcome::Goal) as u32;
+                out.collisions += (r.outcome == crate::eval::EvalOutcome::Collision) as u32;
+            }
+        }
+        Ok(out)
     }
 
     /// Greedy (no exploration) success rate of the current policy, acting
@@ -706,6 +803,22 @@ mod tests {
         for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
             assert!(Trainer::resume(&bytes[..cut]).is_err());
         }
+    }
+
+    #[test]
+    fn the_best_policy_is_kept_by_goals_minus_collisions_and_a_tie_keeps_the_earlier() {
+        let h = |goals, collisions| HeldOut {
+            episode: 0,
+            updates: 0,
+            episodes: 10,
+            goals,
+            collisions,
+        };
+        assert!(h(5, 0).beats(None));
+        assert!(h(6, 1).beats(Some(&h(4, 0)))); // 0.5 against 0.4
+        assert!(!h(6, 2).beats(Some(&h(4, 0)))); // a tie
+        assert!(!h(9, 6).beats(Some(&h(4, 0)))); // more goals, more collisions
+        assert_eq!((h(3, 2).success(), h(3, 2).collision()), (0.3, 0.2));
     }
 
     /// A run on a mixture checkpoints its mixture and resumes on it; told

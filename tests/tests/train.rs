@@ -158,6 +158,93 @@ fn train_writes_its_files_resumes_and_feeds_bench() {
     );
 }
 
+/// With `--eval-every`, the policy is scored on held-out seeds as it
+/// trains: `eval.csv` holds the scores, `policy.bin` is the best by the
+/// stated rule, `policy-last.bin` the last, and a resumed run keeps the
+/// best.
+#[test]
+fn held_out_evaluation_keeps_the_best_policy() {
+    let dir = scratch("train-eval");
+    let cfg = small_config(&dir);
+    let runs = dir.join("runs");
+    let run = |extra: &[&str]| {
+        let mut a = vec![
+            "train",
+            "--config",
+            &cfg,
+            "--runs",
+            runs.to_str().unwrap(),
+            "--run",
+            "e",
+            "--eval-every",
+            "10",
+            "--eval-seeds",
+            "8000..8003",
+        ];
+        a.extend_from_slice(extra);
+        launch(&a)
+    };
+    let o = run(&["--episodes", "6"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let t = runs.join("e");
+    let read_rows = || -> Vec<Vec<String>> {
+        let text = std::fs::read_to_string(t.join("eval.csv")).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(
+            lines.next(),
+            Some("episode,updates,episodes,goals,collisions,score")
+        );
+        lines
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect()
+    };
+    let rows = read_rows();
+    assert!(!rows.is_empty(), "no held-out evaluation");
+    for r in &rows {
+        assert_eq!(r[2], "3", "{r:?}");
+        let (g, c): (i32, i32) = (r[3].parse().unwrap(), r[4].parse().unwrap());
+        let score: f64 = r[5].parse().unwrap();
+        assert!((score - (g - c) as f64 / 3.0).abs() < 1e-9, "{r:?}");
+    }
+    // policy.bin is the best row's policy; the last one is beside it.
+    let best = rows
+        .iter()
+        .map(|r| r[5].parse::<f64>().unwrap())
+        .fold(f64::NEG_INFINITY, f64::max);
+    let policy = std::fs::read(t.join("policy.bin")).unwrap();
+    assert!(
+        text(&policy).contains(&format!("best held-out score {best:.3}")),
+        "{}",
+        text(&policy[..400.min(policy.len())])
+    );
+    assert!(t.join("policy-last.bin").is_file());
+    assert!(text(&std::fs::read(t.join("checkpoint.bin")).unwrap()).contains("[best]"));
+    // Resumed, it goes on with its rows and its best.
+    let o = run(&["--resume", "--episodes", "9"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let more = read_rows();
+    assert!(more.len() >= rows.len());
+    assert_eq!(more[..rows.len()], rows[..]);
+    // Not through the graph yet: said so.
+    let o = launch(&[
+        "train",
+        "--actors",
+        "1",
+        "--eval-every",
+        "100",
+        "--runs",
+        runs.to_str().unwrap(),
+        "--run",
+        "g",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("one process only"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
 #[test]
 fn ctrl_c_stops_training_after_a_final_checkpoint() {
     let dir = scratch("train-ctrlc");

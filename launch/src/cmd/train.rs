@@ -19,7 +19,7 @@
 //!
 //! Every file is written to a temporary file and renamed.
 
-use crate::trainer::{EpisodeLog, Trainer};
+use crate::trainer::{EpisodeLog, HeldOut, Trainer};
 use anyhow::{Context, bail};
 use common::config::ScenarioConfig;
 use common::mixture::Mixture;
@@ -111,6 +111,19 @@ pub struct Args {
     /// `launch attach` adds while it runs.
     #[arg(long, default_value_t = common::graph::MAX_ACTORS)]
     pub max_actors: usize,
+    /// Every this many updates, score the policy on the held-out seeds
+    /// (`--eval-seeds`) as the fused planner it ships in, into
+    /// `eval.csv`; `policy.bin` is then the best so far by (goals -
+    /// collisions) per held-out episode and `policy-last.bin` the last.
+    /// 0 (the default): no held-out evaluation, `policy.bin` is the last.
+    /// One process only for now.
+    #[arg(long, value_name = "UPDATES", default_value_t = 0)]
+    pub eval_every: u64,
+    /// The held-out seeds (evaluation domain; with a mixture, seed k runs
+    /// in entry k mod the entries' count). The default range is one no
+    /// README table reports.
+    #[arg(long, default_value = "8000..8040")]
+    pub eval_seeds: String,
 }
 
 /// The files of a run.
@@ -131,6 +144,22 @@ impl RunFiles {
     fn plot(&self) -> PathBuf {
         self.dir.join("plot.svg")
     }
+    fn last_policy(&self) -> PathBuf {
+        self.dir.join("policy-last.bin")
+    }
+    fn eval_log(&self) -> PathBuf {
+        self.dir.join("eval.csv")
+    }
+}
+
+/// The held-out evaluation of a run: its rows so far and the best
+/// policy's bytes.
+#[derive(Default)]
+struct HeldOutRuns {
+    every: u64,
+    seeds: Vec<u64>,
+    rows: Vec<HeldOut>,
+    best_policy: Option<Vec<u8>>,
 }
 
 /// A training settings file, read and checked; errors name the file.
@@ -242,6 +271,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--checkpoint-every must be at least 1"
     );
     anyhow::ensure!(args.window > 0, "--window must be at least 1");
+    anyhow::ensure!(
+        args.eval_every == 0 || args.actors.is_none(),
+        "--eval-every: held-out evaluation runs in one process only for now (leave out --actors, \
+         or score a graph run's policy with `launch bench --weights runs/NAME`)"
+    );
+    let eval_seeds = common::config::parse_seeds(&args.eval_seeds)
+        .map_err(|e| anyhow::anyhow!("--eval-seeds: {e}"))?;
+    anyhow::ensure!(
+        !eval_seeds.is_empty() && eval_seeds.len() <= 10_000,
+        "--eval-seeds {}: 1..=10000 seeds",
+        args.eval_seeds
+    );
     let algorithm = args.algorithm;
     let mut cfg = match &args.config {
         Some(p) => load_config(p)?,
@@ -376,6 +417,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (t, Vec::new())
     };
 
+    let mut held_out = HeldOutRuns {
+        every: args.eval_every,
+        seeds: eval_seeds,
+        ..Default::default()
+    };
+    if args.eval_every > 0 {
+        held_out.rows = read_eval_log(&files.eval_log(), trainer.episodes_done())?;
+        if trainer.best.is_some() {
+            // The best policy of the run so far is its policy.bin.
+            held_out.best_policy = Some(std::fs::read(files.policy()).with_context(|| {
+                format!(
+                    "--resume: the best policy so far, {}",
+                    files.policy().display()
+                )
+            })?);
+        }
+    }
+    let mut next_eval = match args.eval_every {
+        0 => u64::MAX,
+        k => (trainer.agent.updates() / k + 1) * k,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -439,9 +501,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             },
             log,
         });
+        if trainer.agent.updates() >= next_eval {
+            let h = trainer
+                .held_out(&held_out.seeds)
+                .with_context(|| format!("run {}", files.dir.display()))?;
+            if h.beats(trainer.best.as_ref()) {
+                trainer.best = Some(h);
+                held_out.best_policy = Some(trainer.agent.policy_bytes(
+                    &trainer.cfg,
+                    format!(
+                        "{}; best held-out score {:.3}",
+                        provenance(&trainer),
+                        h.score()
+                    ),
+                )?);
+            }
+            progress.println(format!(
+                "held out at update {}: {}/{} goals, {} collisions, score {:.3} (best {:.3})",
+                h.updates,
+                h.goals,
+                h.episodes,
+                h.collisions,
+                h.score(),
+                trainer.best.map_or(f64::NAN, |b| b.score())
+            ));
+            held_out.rows.push(h);
+            next_eval = (trainer.agent.updates() / held_out.every + 1) * held_out.every;
+        }
         let done = trainer.episodes_done();
         if schedule.due(done, Instant::now()) || done == total {
-            save(&trainer, &files, &rows, args.window)?;
+            save(&trainer, &files, &rows, &held_out, args.window)?;
             schedule.saved(done, Instant::now());
         }
         // The rates over the last second or more.
@@ -473,7 +562,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trainer.episodes_done(),
         trainer.agent.updates()
     ));
-    save(&trainer, &files, &rows, args.window)?;
+    save(&trainer, &files, &rows, &held_out, args.window)?;
     if stop.load(Ordering::SeqCst) {
         eprintln!(
             "stopped at episode {}; `launch train --run {name} --resume` continues",
@@ -588,26 +677,115 @@ fn rates(rows: &[Row], window: usize) -> (f64, f64) {
     (count(Outcome::Goal), count(Outcome::Collision))
 }
 
-fn save(trainer: &Trainer, files: &RunFiles, rows: &[Row], window: usize) -> anyhow::Result<()> {
-    let provenance = format!(
+/// How a run's policy files say where they came from.
+fn provenance(trainer: &Trainer) -> String {
+    format!(
         "launch train: {} on {}, {} episodes, {} updates",
         trainer.cfg.algorithm.as_str(),
         trainer.mixture().describe(),
         trainer.episodes_done(),
         trainer.agent.updates()
-    );
-    let policy = trainer.agent.policy_bytes(&trainer.cfg, provenance)?;
+    )
+}
+
+fn save(
+    trainer: &Trainer,
+    files: &RunFiles,
+    rows: &[Row],
+    held_out: &HeldOutRuns,
+    window: usize,
+) -> anyhow::Result<()> {
+    let policy = trainer
+        .agent
+        .policy_bytes(&trainer.cfg, provenance(trainer))?;
     let ck = trainer.checkpoint()?;
+    // The best policy first, then the checkpoint that names its score: a
+    // crash between the two leaves a best policy the checkpoint does not
+    // know yet, never the other way round.
+    match &held_out.best_policy {
+        Some(best) => {
+            write_atomic(&files.policy(), best)?;
+            write_atomic(&files.last_policy(), &policy)?;
+        }
+        None => write_atomic(&files.policy(), &policy)?,
+    }
+    if held_out.every > 0 {
+        write_atomic(&files.eval_log(), &eval_csv(&held_out.rows)?)?;
+    }
     write_atomic(&files.checkpoint(), &ck)?;
-    write_atomic(&files.policy(), &policy)?;
     write_atomic(&files.log(), &log_csv(rows)?)?;
-    write_atomic(&files.plot(), plot(rows, window).as_bytes())?;
+    write_atomic(&files.plot(), plot(rows, &held_out.rows, window).as_bytes())?;
     Ok(())
+}
+
+/// The text of `eval.csv`: one row per held-out evaluation.
+fn eval_csv(rows: &[HeldOut]) -> anyhow::Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.serialize(EvalRecord::from(r))
+            .context("encoding eval.csv")?;
+    }
+    w.into_inner().context("encoding eval.csv")
+}
+
+/// A line of `eval.csv`.
+#[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct EvalRecord {
+    episode: u64,
+    updates: u64,
+    episodes: u32,
+    goals: u32,
+    collisions: u32,
+    score: f64,
+}
+
+impl From<&HeldOut> for EvalRecord {
+    fn from(h: &HeldOut) -> Self {
+        Self {
+            episode: h.episode,
+            updates: h.updates,
+            episodes: h.episodes,
+            goals: h.goals,
+            collisions: h.collisions,
+            score: h.score(),
+        }
+    }
+}
+
+/// The rows of an existing `eval.csv` before episode `upto`.
+fn read_eval_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HeldOut>> {
+    let Ok(bytes) = std::fs::read(path) else {
+        return Ok(Vec::new());
+    };
+    let mut rows = Vec::new();
+    for record in csv::Reader::from_reader(bytes.as_slice()).deserialize::<EvalRecord>() {
+        let r = record.with_context(|| format!("{}: not an evaluation row", path.display()))?;
+        if r.episode > upto {
+            break;
+        }
+        anyhow::ensure!(
+            r.goals + r.collisions <= r.episodes,
+            "{}: row at episode {}: {} goals and {} collisions in {} episodes",
+            path.display(),
+            r.episode,
+            r.goals,
+            r.collisions,
+            r.episodes
+        );
+        rows.push(HeldOut {
+            episode: r.episode,
+            updates: r.updates,
+            episodes: r.episodes,
+            goals: r.goals,
+            collisions: r.collisions,
+        });
+    }
+    Ok(rows)
 }
 
 /// An SVG chart of the success and collision rates (rolling over `window`
 /// episodes) and epsilon, against the episode.
-fn plot(rows: &[Row], window: usize) -> String {
+fn plot(rows: &[Row], held_out: &[HeldOut], window: usize) -> String {
     let (w, h, m) = (720.0f64, 360.0f64, 40.0f64);
     let n = rows.len().max(2) as f64;
     let x = |i: usize| m + (w - 2.0 * m) * i as f64 / (n - 1.0);
@@ -656,6 +834,26 @@ fn plot(rows: &[Row], window: usize) -> String {
              <text x=\"{}\" y=\"20\" fill=\"{color}\">{label}</text>\n",
             path.join(" "),
             w - m - 200.0 + 70.0 * k as f64
+        );
+    }
+    // Held-out evaluations: a dot at the episode each was taken after.
+    for h in held_out {
+        let i = rows
+            .iter()
+            .position(|r| r.log.episode + 1 >= h.episode)
+            .unwrap_or(rows.len().saturating_sub(1));
+        for (v, color) in [(h.success(), "#2a7"), (h.collision(), "#d33")] {
+            svg += &format!(
+                "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"3.5\" fill=\"white\" stroke=\"{color}\" stroke-width=\"2\"/>\n",
+                x(i),
+                y(v)
+            );
+        }
+    }
+    if !held_out.is_empty() {
+        svg += &format!(
+            "<text x=\"{m}\" y=\"{}\">circles: held-out success and collision rates</text>\n",
+            h - 12.0
         );
     }
     svg + "</svg>\n"
