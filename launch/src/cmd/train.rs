@@ -342,10 +342,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .as_bytes(),
         )?;
         // The actors (and `launch attach`) need the robot, the control
-        // period and the episode length: the first entry's.
-        let actors_scenario = files.dir.join("scenario.toml");
-        write_atomic(&actors_scenario, mixture.first().to_toml().as_bytes())?;
-        let actors_scenario = actors_scenario.display().to_string();
+        // period and the episode length: the first entry's, by its preset
+        // name when it is one unchanged, else as a file in the run folder.
+        let first = mixture.first();
+        let actors_scenario = if ScenarioConfig::preset(&first.name).is_ok_and(|p| p == *first) {
+            first.name.clone()
+        } else {
+            let path = files.dir.join("scenario.toml");
+            write_atomic(&path, first.to_toml().as_bytes())?;
+            path.display().to_string()
+        };
         return super::graph::run(super::graph::GraphRun {
             run: &name,
             dir: &files.dir,
