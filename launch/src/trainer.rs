@@ -481,16 +481,19 @@ impl Trainer {
             episode: self.episodes_done,
             reason,
         };
+        // One planner for every seed: a mixture's entries share the robot
+        // and the control period, and each episode resets it.
+        let first = mixture.first();
+        let mut planner = planner_proc::by_name(
+            name,
+            &first.robot,
+            first.episode.dt,
+            &planner_cfg,
+            Some(policy),
+        )
+        .map_err(|e| fail(e.to_string()))?;
         for (k, &seed) in seeds.iter().enumerate() {
             let cfg = mixture.get(k % mixture.len());
-            let mut planner = planner_proc::by_name(
-                name,
-                &cfg.robot,
-                cfg.episode.dt,
-                &planner_cfg,
-                Some(policy.clone()),
-            )
-            .map_err(|e| fail(e.to_string()))?;
             let (_, results) = crate::eval::evaluate(
                 cfg,
                 &[seed],

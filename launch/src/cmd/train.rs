@@ -760,11 +760,30 @@ impl From<&HeldOut> for EvalRecord {
 
 /// The rows of an existing `eval.csv` before episode `upto`.
 fn read_eval_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HeldOut>> {
-    let Ok(bytes) = std::fs::read(path) else {
-        return Ok(Vec::new());
+    // Absent, or empty (saved before the first evaluation): no rows.
+    let bytes = match std::fs::read(path) {
+        Ok(b) if !b.is_empty() => b,
+        _ => return Ok(Vec::new()),
     };
     let mut rows = Vec::new();
-    for record in csv::Reader::from_reader(bytes.as_slice()).deserialize::<EvalRecord>() {
+    let mut reader = csv::Reader::from_reader(bytes.as_slice());
+    let want = [
+        "episode",
+        "updates",
+        "episodes",
+        "goals",
+        "collisions",
+        "score",
+    ];
+    let header = reader.headers().ok().cloned().unwrap_or_default();
+    anyhow::ensure!(
+        header.iter().eq(want),
+        "{}: not an evaluation log (its header is {:?}, not {})",
+        path.display(),
+        header.iter().collect::<Vec<_>>(),
+        want.join(",")
+    );
+    for record in reader.deserialize::<EvalRecord>() {
         let r = record.with_context(|| format!("{}: not an evaluation row", path.display()))?;
         if r.episode > upto {
             break;
@@ -918,6 +937,38 @@ mod tests {
         std::fs::write(&path, "episode,steps\n0,12\n").unwrap();
         let err = read_log(&path, 1).err().unwrap();
         assert!(format!("{err:#}").contains("not a log row"), "{err:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A damaged `eval.csv` on resume is an error naming the file, and a
+    /// row with more outcomes than episodes is refused.
+    #[test]
+    fn a_damaged_eval_log_is_an_error_naming_it() {
+        let dir = std::env::temp_dir().join(format!("td3dwa-train-eval-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("eval.csv");
+        let row = HeldOut {
+            episode: 4,
+            updates: 40,
+            episodes: 3,
+            goals: 2,
+            collisions: 1,
+        };
+        std::fs::write(&path, eval_csv(&[row]).unwrap()).unwrap();
+        assert_eq!(read_eval_log(&path, 4).unwrap(), [row]);
+        assert!(read_eval_log(&path, 3).unwrap().is_empty());
+        // Saved before the first evaluation: empty, no rows.
+        std::fs::write(&path, eval_csv(&[]).unwrap()).unwrap();
+        assert!(read_eval_log(&path, 10).unwrap().is_empty());
+        for garbage in [
+            "episode,updates\n1,2\n",
+            "episode,updates,episodes,goals,collisions,score\n4,40,3,3,3,0\n",
+            "\u{0}\u{ff}garbage",
+        ] {
+            std::fs::write(&path, garbage).unwrap();
+            let err = format!("{:#}", read_eval_log(&path, 10).unwrap_err());
+            assert!(err.contains("eval.csv"), "{garbage:?}: {err}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
