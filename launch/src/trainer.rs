@@ -131,6 +131,17 @@ impl HeldOut {
     pub fn beats(&self, best: Option<&HeldOut>) -> bool {
         best.is_none_or(|b| self.score() > b.score())
     }
+
+    /// The best of `rows` by the rule (the earliest of equals).
+    pub fn best_of(rows: &[HeldOut]) -> Option<HeldOut> {
+        rows.iter().fold(None, |best, r| {
+            if r.beats(best.as_ref()) {
+                Some(*r)
+            } else {
+                best
+            }
+        })
+    }
 }
 
 /// The trainer: an environment in training mode, the agent and its memory.
@@ -452,63 +463,19 @@ impl Trainer {
         learn(&self.cfg, &mut self.agent, &mut self.memory, &mut self.rng)
     }
 
-    /// The current policy's held-out score: the fused planner it ships in
-    /// (TD3-DWA for TD3, DQN-DWA for the DQN), without exploration, on
-    /// evaluation seeds `seeds` (evaluation domain, never trained on); with
-    /// a mixture, seed k runs in entry k mod the entries' count.
+    /// The current policy's held-out score ([`held_out`]).
     pub fn held_out(&self, seeds: &[u64]) -> Result<HeldOut, TrainerError> {
         let bytes = self
             .agent
             .policy_bytes(&self.cfg, "held-out evaluation".into())?;
-        let policy = Policy::from_bytes(&bytes)?;
-        let name = match self.cfg.algorithm {
-            Algorithm::Td3 => PlannerName::Td3Dwa,
-            Algorithm::Dqn => PlannerName::DqnDwa,
-        };
-        let planner_cfg = PlannerConfig {
-            path: self.cfg.path.clone(),
-            ..PlannerConfig::default()
-        };
-        let mixture = self.mixture();
-        let mut out = HeldOut {
-            episode: self.episodes_done,
-            updates: self.agent.updates(),
-            episodes: 0,
-            goals: 0,
-            collisions: 0,
-        };
-        let fail = |reason: String| TrainerError::Fusion {
-            episode: self.episodes_done,
-            reason,
-        };
-        // One planner for every seed: a mixture's entries share the robot
-        // and the control period, and each episode resets it.
-        let first = mixture.first();
-        let mut planner = planner_proc::by_name(
-            name,
-            &first.robot,
-            first.episode.dt,
-            &planner_cfg,
-            Some(policy),
+        held_out(
+            &bytes,
+            &self.cfg,
+            self.mixture(),
+            seeds,
+            self.episodes_done,
+            self.agent.updates(),
         )
-        .map_err(|e| fail(e.to_string()))?;
-        for (k, &seed) in seeds.iter().enumerate() {
-            let cfg = mixture.get(k % mixture.len());
-            let (_, results) = crate::eval::evaluate(
-                cfg,
-                &[seed],
-                planner.as_mut(),
-                self.cfg.path.resolution,
-                |_| {},
-            )
-            .map_err(|e| fail(format!("held-out seed {seed} of {}: {e}", cfg.name)))?;
-            for r in results {
-                out.episodes += 1;
-                out.goals += (r.outcome == crate::eval::EvalOutcome::Goal) as u32;
-                out.collisions += (r.outcome == crate::eval::EvalOutcome::Collision) as u32;
-            }
-        }
-        Ok(out)
     }
 
     /// Greedy (no exploration) success rate of the current policy, acting
@@ -538,6 +505,66 @@ impl Trainer {
 /// What training episodes run: the bare policy, or with `execute =
 /// "fusion"` the fused planner on it (the one-process trainer and the
 /// graph's actors alike).
+/// A policy's held-out score (`bytes`, a policy file or the graph's
+/// weights): the fused planner it ships in (TD3-DWA for TD3, DQN-DWA for
+/// the DQN), without exploration, on evaluation seeds `seeds` (evaluation
+/// domain, never trained on); with a mixture, seed k runs in entry k mod
+/// the entries' count. `episode` and `updates` say when it was trained to.
+pub fn held_out(
+    bytes: &[u8],
+    cfg: &TrainConfig,
+    mixture: &Mixture,
+    seeds: &[u64],
+    episode: u64,
+    updates: u64,
+) -> Result<HeldOut, TrainerError> {
+    let policy = Policy::from_bytes(bytes)?;
+    let name = match cfg.algorithm {
+        Algorithm::Td3 => PlannerName::Td3Dwa,
+        Algorithm::Dqn => PlannerName::DqnDwa,
+    };
+    let planner_cfg = PlannerConfig {
+        path: cfg.path.clone(),
+        ..PlannerConfig::default()
+    };
+    let mut out = HeldOut {
+        episode,
+        updates,
+        episodes: 0,
+        goals: 0,
+        collisions: 0,
+    };
+    let fail = |reason: String| TrainerError::Fusion { episode, reason };
+    // One planner for every seed: a mixture's entries share the robot
+    // and the control period, and each episode resets it.
+    let first = mixture.first();
+    let mut planner = planner_proc::by_name(
+        name,
+        &first.robot,
+        first.episode.dt,
+        &planner_cfg,
+        Some(policy),
+    )
+    .map_err(|e| fail(e.to_string()))?;
+    for (k, &seed) in seeds.iter().enumerate() {
+        let scenario = mixture.get(k % mixture.len());
+        let (_, results) = crate::eval::evaluate(
+            scenario,
+            &[seed],
+            planner.as_mut(),
+            cfg.path.resolution,
+            |_| {},
+        )
+        .map_err(|e| fail(format!("held-out seed {seed} of {}: {e}", scenario.name)))?;
+        for r in results {
+            out.episodes += 1;
+            out.goals += (r.outcome == crate::eval::EvalOutcome::Goal) as u32;
+            out.collisions += (r.outcome == crate::eval::EvalOutcome::Collision) as u32;
+        }
+    }
+    Ok(out)
+}
+
 pub fn trained_planner(t: &TrainConfig) -> PlannerName {
     match (t.execute, t.algorithm) {
         (Execute::Policy, Algorithm::Td3) => PlannerName::Td3,
@@ -822,6 +849,13 @@ mod tests {
         assert!(!h(6, 2).beats(Some(&h(4, 0)))); // a tie
         assert!(!h(9, 6).beats(Some(&h(4, 0)))); // more goals, more collisions
         assert_eq!((h(3, 2).success(), h(3, 2).collision()), (0.3, 0.2));
+        // Of a resumed run's rows, the earliest of the best.
+        let mut rows = [h(4, 0), h(7, 1), h(3, 0), h(6, 0), h(8, 2)];
+        for (i, r) in rows.iter_mut().enumerate() {
+            r.episode = i as u64;
+        }
+        assert_eq!(HeldOut::best_of(&rows).map(|b| b.episode), Some(1));
+        assert_eq!(HeldOut::best_of(&[]), None);
     }
 
     /// A run on a mixture checkpoints its mixture and resumes on it; told

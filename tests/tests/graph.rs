@@ -52,10 +52,45 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         &run,
         "--record-every",
         "10",
+        "--eval-every",
+        "50",
+        "--eval-seeds",
+        "8000..8002",
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let err = text(&o.stderr);
     assert!(err.contains("60/60 episodes"), "{err}");
+    // The launcher scored the learner's weights on the held-out seeds
+    // (`launch train`'s own test checks the rule): each score is a row
+    // and a line, the best policy is policy.bin, the learner's last
+    // policy-last.bin.
+    let d = runs.join(&run);
+    let eval = std::fs::read_to_string(d.join("eval.csv")).unwrap();
+    let mut lines = eval.lines();
+    assert_eq!(
+        lines.next(),
+        Some("episode,updates,episodes,goals,collisions,score")
+    );
+    let scores: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    assert!(!scores.is_empty(), "no held-out score: {err}");
+    for r in &scores {
+        assert_eq!(r[2], "2", "{r:?}");
+        assert!(r[1].parse::<u64>().unwrap() >= 50, "{r:?}");
+    }
+    assert_eq!(
+        err.matches("held out at update").count(),
+        scores.len(),
+        "{err}"
+    );
+    assert!(d.join("policy-last.bin").is_file() && d.join("policy.bin").is_file());
+    assert!(
+        std::fs::read_to_string(d.join("plot.svg"))
+            .unwrap()
+            .contains("held-out"),
+        "no held-out scores on the plot"
+    );
     // The same run again is refused without --resume.
     let again = launch(&[
         "train",
@@ -101,7 +136,6 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         assert_eq!(r.steps.len() as u32, r.result.steps + 1, "{}", p.display());
         assert!(["goal", "collision", "timeout"].contains(&r.result.outcome.as_str()));
     }
-    let d = runs.join(&run);
     let sim = std::fs::read_to_string(d.join("sim.log")).unwrap();
     assert!(
         sim.contains("mixture of room-10x15 (1), room-10x15-actors (1)"),

@@ -225,24 +225,6 @@ fn held_out_evaluation_keeps_the_best_policy() {
     let more = read_rows();
     assert!(more.len() >= rows.len());
     assert_eq!(more[..rows.len()], rows[..]);
-    // Not through the graph yet: said so.
-    let o = launch(&[
-        "train",
-        "--actors",
-        "1",
-        "--eval-every",
-        "100",
-        "--runs",
-        runs.to_str().unwrap(),
-        "--run",
-        "g",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o.stderr).contains("one process only"),
-        "{}",
-        text(&o.stderr)
-    );
 }
 
 #[test]

@@ -178,6 +178,12 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let Some(chrome) = chromium() else { return };
     let dir = scratch("viewer");
     let rec = record(&dir);
+    // A training run's held-out scores beside the recordings.
+    std::fs::write(
+        rec.join("eval.csv"),
+        "episode,updates,episodes,goals,collisions,score\n40,1000,4,1,2,-0.25\n90,2000,4,3,0,0.75\n",
+    )
+    .unwrap();
     let page = dir.join("view.html");
     let o = launch(&[
         "view",
@@ -303,17 +309,19 @@ fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
         || format!("at step {}", seen.get()),
     );
 
-    // The plots tab draws the benchmark beside the recordings.
+    // The plots tab draws the benchmark and the held-out scores beside
+    // the recordings.
     tab.click("#tab-plots");
-    assert!(
-        js(
-            &mut tab,
-            "document.querySelectorAll('#plots canvas').length"
-        )
-        .parse::<usize>()
-        .unwrap()
-            >= 2
+    let titles = js(
+        &mut tab,
+        "[...document.querySelectorAll('#plots canvas')].map((c) => c.title).join('|')",
     );
+    assert!(titles.contains("benchmark room-10x15"), "{titles}");
+    assert!(
+        titles.contains("held-out: success and collision rate (4 seeds each)"),
+        "{titles}"
+    );
+    assert!(titles.contains("recorded episodes"), "{titles}");
 }
 
 /// Served, the viewer follows a folder that a running graph records into:

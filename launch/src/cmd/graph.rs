@@ -62,6 +62,9 @@ pub struct GraphRun<'a> {
     /// The most actors the simulator serves, counting those `launch
     /// attach` adds.
     pub max_actors: usize,
+    /// Score the learner's weights on held-out seeds as it trains
+    /// (`policy.bin` the best, `policy-last.bin` the last).
+    pub eval: Option<super::held_out::GraphEval>,
 }
 
 /// What a graph run did: the learner's figures as it published them (with
@@ -316,6 +319,10 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         )
         .as_bytes(),
     )?;
+    let mut evaluator = match g.eval.take() {
+        Some(e) => Some(super::held_out::Evaluator::new(e, &g.train, g.dir)?),
+        None => None,
+    };
     let place = if g.pin {
         Placement::here().unwrap_or_default()
     } else {
@@ -362,7 +369,13 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             s("--version-file"),
             g.dir.join("weights.version").display().to_string(),
             s("--policy"),
-            g.dir.join("policy.bin").display().to_string(),
+            g.dir
+                .join(match evaluator {
+                    Some(_) => "policy-last.bin",
+                    None => "policy.bin",
+                })
+                .display()
+                .to_string(),
         ];
         if let Some(c) = g.config {
             learner.extend([s("--config"), c.display().to_string()]);
@@ -429,10 +442,13 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             children.push(actor);
         }
         let rows = std::mem::take(&mut g.log);
-        watch(&g, &mut children, rows)
+        watch(&g, &mut children, rows, evaluator.as_mut())
     })();
     stop(&mut children);
     let outcome = result?;
+    if let Some(e) = &mut evaluator {
+        e.finish()?;
+    }
     eprintln!(
         "stopped; logs, learner.bin and policy.bin in {}",
         g.dir.display()
@@ -642,8 +658,20 @@ fn watch(
     g: &GraphRun,
     children: &mut [Proc],
     mut rows: Vec<super::train::Row>,
+    mut evaluator: Option<&mut super::held_out::Evaluator>,
 ) -> anyhow::Result<Outcome> {
     let graph = Graph::new(g.run, "launch")?;
+    // The learner's weights, for held-out evaluation only.
+    let weights_service = graph.weights()?;
+    let weights = match evaluator {
+        Some(_) => Some(
+            weights_service
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?,
+        ),
+        None => None,
+    };
     let episodes_service = graph.episodes()?;
     let episodes = episodes_service
         .subscriber_builder()
@@ -656,9 +684,9 @@ fn watch(
         .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
     // log.csv, as the one-process trainer writes it (episodes in the
     // order they ended, with the learner's latest figures).
-    let log = g.dir.join("log.csv");
     let first = rows.last().map_or(0, |r| r.log.episode + 1);
     let (mut written, mut last_write) = (rows.len(), Instant::now());
+    let mut last_plot = Instant::now();
     let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
     let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
@@ -738,6 +766,21 @@ fn watch(
                 all.push(*s);
             }
         }
+        if let (Some(e), Some(w)) = (evaluator.as_deref_mut(), &weights) {
+            while let Some(sample) = w.receive().map_err(|e| anyhow::anyhow!("weights: {e:?}"))? {
+                let h = sample.user_header();
+                if h.version == GRAPH_VERSION {
+                    e.offer(h.updates, first + done, sample.payload())?;
+                }
+            }
+            if let Some(h) = e.poll(false)? {
+                let line = e.line(&h);
+                match &progress {
+                    Some(p) => p.println(line),
+                    None => eprintln!("{line}"),
+                }
+            }
+        }
         // A dead actor or learner is started again (the learner from its
         // checkpoint); the others go on meanwhile. Without the simulator
         // there is no graph.
@@ -797,7 +840,12 @@ fn watch(
             || g.duration
                 .is_some_and(|d| measuring.is_some_and(|t| t.elapsed() >= d));
         if rows.len() > written && (end || last_write.elapsed() >= Duration::from_secs(2)) {
-            super::write_atomic(&log, &super::train::log_csv(&rows)?)?;
+            // The plot (a point per episode) less often.
+            let plot = end || last_plot.elapsed() >= Duration::from_secs(30);
+            save_log(g, &rows, evaluator.as_deref(), plot)?;
+            if plot {
+                last_plot = Instant::now();
+            }
             written = rows.len();
             last_write = Instant::now();
         }
@@ -805,8 +853,14 @@ fn watch(
             break;
         }
     }
-    if rows.len() > written {
-        super::write_atomic(&log, &super::train::log_csv(&rows)?)?;
+    if let Some(e) = evaluator.as_deref_mut() {
+        // The score being computed, before the learner stops.
+        if let Some(h) = e.poll(true)? {
+            eprintln!("{}", e.line(&h));
+        }
+    }
+    if !rows.is_empty() || evaluator.is_some() {
+        save_log(g, &rows, evaluator.as_deref(), true)?;
     }
     if let Some(p) = &progress {
         p.finish(match g.duration {
@@ -818,6 +872,25 @@ fn watch(
         episodes: done,
         stats: all,
     })
+}
+
+/// `log.csv`, as the one-process trainer writes it, and with `plot`
+/// `plot.svg` with the held-out scores on it.
+fn save_log(
+    g: &GraphRun,
+    rows: &[super::train::Row],
+    evaluator: Option<&super::held_out::Evaluator>,
+    plot: bool,
+) -> anyhow::Result<()> {
+    super::write_atomic(&g.dir.join("log.csv"), &super::train::log_csv(rows)?)?;
+    if !plot {
+        return Ok(());
+    }
+    let held_out = evaluator.map_or(&[][..], |e| e.rows());
+    super::write_atomic(
+        &g.dir.join("plot.svg"),
+        super::train::plot(rows, held_out, g.window).as_bytes(),
+    )
 }
 
 #[cfg(test)]
@@ -844,6 +917,7 @@ mod tests {
             pin: true,
             listen: None,
             max_actors: common::graph::MAX_ACTORS,
+            eval: None,
         }
     }
 

@@ -111,6 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pin: !args.no_pin,
             listen: None,
             max_actors: common::graph::MAX_ACTORS,
+            eval: None,
         })?;
         let half = &out.stats[out.stats.len() / 2..];
         let steps = median(half.iter().map(|s| s.transitions_per_s).collect());

@@ -89,6 +89,7 @@ fn graph_run<'a>(
         pin: true,
         listen: None,
         max_actors: common::graph::MAX_ACTORS,
+        eval: None,
     }
 }
 

@@ -198,6 +198,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pin: false,
             listen: None,
             max_actors: args.actors,
+            eval: None,
         };
         for i in 0..args.actors {
             let mut actor = Proc::start(

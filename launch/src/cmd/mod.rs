@@ -5,6 +5,7 @@ pub mod calibrate_actors;
 pub mod export;
 pub mod graph;
 pub mod graph_bench;
+pub mod held_out;
 pub mod hosts_bench;
 pub mod ipc_bench;
 pub mod join;

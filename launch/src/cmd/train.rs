@@ -116,7 +116,8 @@ pub struct Args {
     /// `eval.csv`; `policy.bin` is then the best so far by (goals -
     /// collisions) per held-out episode and `policy-last.bin` the last.
     /// 0 (the default): no held-out evaluation, `policy.bin` is the last.
-    /// One process only for now.
+    /// Through the graph (`--actors`) the launcher scores the learner's
+    /// published weights on a thread of its own.
     #[arg(long, value_name = "UPDATES", default_value_t = 0)]
     pub eval_every: u64,
     /// The held-out seeds (evaluation domain; with a mixture, seed k runs
@@ -271,11 +272,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--checkpoint-every must be at least 1"
     );
     anyhow::ensure!(args.window > 0, "--window must be at least 1");
-    anyhow::ensure!(
-        args.eval_every == 0 || args.actors.is_none(),
-        "--eval-every: held-out evaluation runs in one process only for now (leave out --actors, \
-         or score a graph run's policy with `launch bench --weights runs/NAME`)"
-    );
     let eval_seeds = common::config::parse_seeds(&args.eval_seeds)
         .map_err(|e| anyhow::anyhow!("--eval-seeds: {e}"))?;
     anyhow::ensure!(
@@ -352,6 +348,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             write_atomic(&path, first.to_toml().as_bytes())?;
             path.display().to_string()
         };
+        // The launcher scores the learner's weights (`held_out`).
+        let eval = match args.eval_every {
+            0 => None,
+            every => Some(super::held_out::GraphEval {
+                every,
+                seeds: eval_seeds,
+                mixture: mixture.clone(),
+                rows: if args.resume {
+                    read_eval_log(&files.eval_log(), u64::MAX)?
+                } else {
+                    Vec::new()
+                },
+            }),
+        };
         return super::graph::run(super::graph::GraphRun {
             run: &name,
             dir: &files.dir,
@@ -371,6 +381,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pin: !args.no_pin,
             listen: args.listen.clone(),
             max_actors: args.max_actors,
+            eval,
         })
         .map(|_| ());
     }
@@ -725,7 +736,7 @@ fn save(
 }
 
 /// The text of `eval.csv`: one row per held-out evaluation.
-fn eval_csv(rows: &[HeldOut]) -> anyhow::Result<Vec<u8>> {
+pub(super) fn eval_csv(rows: &[HeldOut]) -> anyhow::Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
     for r in rows {
         w.serialize(EvalRecord::from(r))
@@ -759,7 +770,7 @@ impl From<&HeldOut> for EvalRecord {
 }
 
 /// The rows of an existing `eval.csv` before episode `upto`.
-fn read_eval_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HeldOut>> {
+pub(super) fn read_eval_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HeldOut>> {
     // Absent, or empty (saved before the first evaluation): no rows.
     let bytes = match std::fs::read(path) {
         Ok(b) if !b.is_empty() => b,
@@ -810,7 +821,7 @@ fn read_eval_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HeldOut>> {
 
 /// An SVG chart of the success and collision rates (rolling over `window`
 /// episodes) and epsilon, against the episode.
-fn plot(rows: &[Row], held_out: &[HeldOut], window: usize) -> String {
+pub(super) fn plot(rows: &[Row], held_out: &[HeldOut], window: usize) -> String {
     let (w, h, m) = (720.0f64, 360.0f64, 40.0f64);
     let n = rows.len().max(2) as f64;
     let x = |i: usize| m + (w - 2.0 * m) * i as f64 / (n - 1.0);

@@ -94,6 +94,7 @@ pub fn page(recordings: &[(String, Vec<u8>)], dir: Option<&Path>, live: bool) ->
             .map(|(name, bytes)| serde_json::json!({ "name": name, "mcap": b64.encode(bytes) }))
             .collect::<Vec<_>>(),
         "log": text("log.csv"),
+        "eval": text("eval.csv"),
         "bench": bench,
         "live": live,
     });
