@@ -112,8 +112,15 @@ pub struct DwaConfig {
     /// samples. Off by default (the check over the whole horizon).
     pub braking: bool,
     /// Growth of a predicted pedestrian's disc, m per second ahead (the
-    /// prediction's uncertainty). Default 0.3.
+    /// prediction's uncertainty), in the `braking` check. Default 0.3.
     pub pedestrian_growth: f32,
+    /// The same growth in the check over the whole horizon (`braking`
+    /// off) and in the pedestrian term of G: a pedestrian predicted t
+    /// seconds ahead counts as `horizon_growth * t` metres closer, since a
+    /// constant-velocity prediction drifts from where people go the
+    /// farther it looks (Schöller et al. 2020, "What the constant velocity
+    /// model can teach us about pedestrian motion prediction"). Default 0.
+    pub horizon_growth: f32,
     /// Weight of the pedestrian term of G: 1 - min(the smallest predicted
     /// gap along the rollout, dist_cap) / dist_cap. Default 0 (the
     /// paper's G).
@@ -252,6 +259,7 @@ impl Default for DwaConfig {
             pedestrian_margin: 0.1,
             braking: false,
             pedestrian_growth: 0.3,
+            horizon_growth: 0.0,
             delta: 0.0,
             learned_bonus: 0.3,
             moving_walkers: false,
@@ -330,6 +338,7 @@ impl PlannerConfig {
             ("dwa.gamma", self.dwa.gamma),
             ("dwa.safety_margin", self.dwa.safety_margin),
             ("dwa.pedestrian_growth", self.dwa.pedestrian_growth),
+            ("dwa.horizon_growth", self.dwa.horizon_growth),
             ("dwa.delta", self.dwa.delta),
             ("dwa.learned_bonus", self.dwa.learned_bonus),
             ("teb.dt_hysteresis", self.teb.dt_hysteresis),

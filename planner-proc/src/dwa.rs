@@ -275,6 +275,13 @@ impl Dwa {
             .fold(f32::INFINITY, f32::min)
     }
 
+    /// [`Dwa::pedestrian_clearance`] less the prediction's uncertainty
+    /// (`horizon_growth` per second ahead): what the check over the
+    /// horizon and G's pedestrian term see.
+    fn predicted_gap(&self, p: Point2, t: f32) -> f32 {
+        self.pedestrian_clearance(p, t) - self.cfg.horizon_growth * t
+    }
+
     /// The gap to the predicted pedestrians below which a rollout is
     /// dropped, relaxed like [`Dwa::limit`] when the robot is already
     /// inside it.
@@ -432,7 +439,7 @@ impl Dwa {
             k += 1;
             min_clearance = min_clearance.min(self.clearance(p.position()));
             pedestrian_clearance = pedestrian_clearance
-                .min(self.pedestrian_clearance(p.position(), k as f32 * self.cfg.step_s));
+                .min(self.predicted_gap(p.position(), k as f32 * self.cfg.step_s));
             if k <= horizon_steps && (k % HEADING_EVERY == 0 || k == horizon_steps) {
                 heading += self.heading_error(path, p, t.v.abs() * k as f32 * self.cfg.step_s);
                 looks += 1;
@@ -498,8 +505,8 @@ impl Dwa {
         for (k, (t, p)) in commands.iter().zip(poses).take(n).enumerate() {
             let c = self.clearance(p.position());
             min_clearance = min_clearance.min(c);
-            pedestrian_clearance = pedestrian_clearance
-                .min(self.pedestrian_clearance(p.position(), (k + 1) as f32 * dt));
+            pedestrian_clearance =
+                pedestrian_clearance.min(self.predicted_gap(p.position(), (k + 1) as f32 * dt));
             if free.is_none() && c <= limit {
                 free = Some(travelled);
             }
@@ -521,7 +528,7 @@ impl Dwa {
                 let q = last_p.compose(q).position();
                 min_clearance = min_clearance.min(self.clearance(q));
                 pedestrian_clearance =
-                    pedestrian_clearance.min(self.pedestrian_clearance(q, (n + k + 1) as f32 * dt));
+                    pedestrian_clearance.min(self.predicted_gap(q, (n + k + 1) as f32 * dt));
             }
         }
         let free_length = match free {
@@ -975,6 +982,46 @@ mod tests {
         let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
         p.plan_explained(&o, &mut d);
         assert_eq!(still(&d), Some(true));
+    }
+
+    #[test]
+    fn horizon_growth_keeps_a_margin_that_widens_with_the_prediction() {
+        // Standing at the origin; a pedestrian passes 0.75 m to the left at
+        // 1 m/s, closest 1.5 s ahead with a 0.25 m gap (more than the
+        // 0.1 m margin). Grown by 0.2 m per second ahead, it is 0.05 m
+        // too close there: standing is no longer admissible.
+        let mut o = obs(Twist::new(0.0, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
+        o.pedestrian_count = 1;
+        o.pedestrians[0] = common::msg::PedestrianObs {
+            position: Point2::new(-1.5, 0.75),
+            velocity: Point2::new(1.0, 0.0),
+            radius: 0.3,
+        };
+        let still = |d: &Deliberation| {
+            d.candidates
+                .iter()
+                .find(|c| c.twist.v == 0.0 && c.twist.w.abs() < 0.1)
+                .map(|c| c.admissible)
+        };
+        let mut d = Deliberation::default();
+        dwa().plan_explained(&o, &mut d);
+        assert_eq!(still(&d), Some(true));
+        let mut cfg = PlannerConfig::default();
+        cfg.dwa.horizon_growth = 0.2;
+        let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
+        p.plan_explained(&o, &mut d);
+        assert_eq!(still(&d), Some(false));
+        for c in d.candidates.iter().filter(|c| c.admissible) {
+            for (k, q) in c.poses.iter().enumerate() {
+                let t = (k + 1) as f32 * 0.1;
+                let ped = Point2::new(-1.5 + t, 0.75);
+                assert!(
+                    q.position().distance(ped) - 0.5 - 0.2 * t >= 0.1 - 1e-4,
+                    "{:?} at {k}",
+                    c.twist
+                );
+            }
+        }
     }
 
     #[test]
