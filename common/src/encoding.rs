@@ -17,7 +17,9 @@
 //! first: position (x, y) over `distance_scale` clipped to [-1, 1],
 //! velocity over `v_max`, and 1 for a pedestrian present (0, with zeros,
 //! for a missing one), all in the frame of the pose being encoded. The
-//! default, 0, is the paper's observation.
+//! default, 0, is the paper's observation. `order = "ttc"` lists them
+//! soonest to collide first instead, and `relative` gives their
+//! velocities relative to the robot's ([`PedestrianOrder`]).
 //!
 //! Action: `a` in `[-1, 1]^2` spans the dynamic window, `-1` its lower
 //! edge and `1` its upper, so every action is feasible.
@@ -39,7 +41,35 @@ pub struct EncodingConfig {
     /// The nearest pedestrians in the observation (five numbers each).
     /// Default 0 (none: the paper's observation).
     pub pedestrians: usize,
+    /// Which `pedestrians` are listed, and in what order. Default
+    /// `distance`.
+    pub order: PedestrianOrder,
+    /// Pedestrian velocities relative to the robot's (the pedestrian's
+    /// velocity less the robot's forward velocity, in the robot's frame)
+    /// rather than over the ground. Default false.
+    pub relative: bool,
 }
+
+/// How the pedestrians of an observation are chosen and ordered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PedestrianOrder {
+    /// Nearest first, by centre distance.
+    #[default]
+    Distance,
+    /// Soonest first by time to collision, each pedestrian a disc of
+    /// [`TTC_RADII`] around the robot, on the two's current velocities
+    /// (the robot driving straight on); those that never touch follow,
+    /// nearest first. The time to collision is what people react to
+    /// (Karamouzas, Skinner & Guy 2014, "Universal power law governing
+    /// pedestrian interactions"), where distance lists a walker that
+    /// leaves before one that closes in.
+    Ttc,
+}
+
+/// The robot's and a pedestrian's radii together, as the `ttc` order
+/// assumes them (the benchmark's 0.2 m robot and a 0.3 m pedestrian), m.
+pub const TTC_RADII: f32 = 0.5;
 
 impl Default for EncodingConfig {
     fn default() -> Self {
@@ -48,6 +78,8 @@ impl Default for EncodingConfig {
             scan_range: 3.0,
             distance_scale: 5.0,
             pedestrians: 0,
+            order: PedestrianOrder::Distance,
+            relative: false,
         }
     }
 }
@@ -100,15 +132,33 @@ pub fn encode(
     out[k + 3] = velocity.v / limits.v_max;
     out[k + 4] = velocity.w / limits.w_max;
     if cfg.pedestrians > 0 {
-        let mut near: Vec<&(Point2, Point2)> = pedestrians
+        // (position, velocity as listed, sort key)
+        let own = Point2::new(velocity.v, 0.0);
+        let mut near: Vec<(Point2, Point2, (f32, f32))> = pedestrians
             .iter()
             .filter(|(p, v)| p.is_finite() && v.is_finite())
+            .map(|&(p, v)| {
+                let rel = Point2::new(v.x - own.x, v.y - own.y);
+                let d = p.x.hypot(p.y);
+                let key = match cfg.order {
+                    PedestrianOrder::Distance => (0.0, d),
+                    PedestrianOrder::Ttc => {
+                        let t = crate::kinematics::time_to_collision(p, rel, TTC_RADII);
+                        if t.is_finite() {
+                            (t, d)
+                        } else {
+                            (f32::INFINITY, d)
+                        }
+                    }
+                };
+                (p, if cfg.relative { rel } else { v }, key)
+            })
             .collect();
-        near.sort_by(|a, b| a.0.x.hypot(a.0.y).total_cmp(&b.0.x.hypot(b.0.y)));
+        near.sort_by(|a, b| a.2.0.total_cmp(&b.2.0).then(a.2.1.total_cmp(&b.2.1)));
         let tail = &mut out[k + 5..];
         tail.iter_mut().for_each(|x| *x = 0.0);
         let unit = |x: f32| (x / cfg.distance_scale).clamp(-1.0, 1.0);
-        for (slot, (p, v)) in tail.chunks_mut(5).zip(near) {
+        for (slot, (p, v, _)) in tail.chunks_mut(5).zip(near) {
             slot.copy_from_slice(&[
                 unit(p.x),
                 unit(p.y),
@@ -216,6 +266,68 @@ mod tests {
         crate::config::RobotConfig::default().limits()
     }
 
+    /// `order = "ttc"` lists first the walker that closes in, however far,
+    /// then those that never touch by distance; `relative` takes the
+    /// robot's forward velocity off theirs.
+    #[test]
+    fn the_ttc_order_lists_the_walker_closing_in_first() {
+        let peds = [
+            // 1 m to the left, walking away: never touches.
+            (Point2::new(0.0, 1.0), Point2::new(0.0, 1.0)),
+            // 3 m ahead, walking at the robot: touches in 2.5 / 2 s.
+            (Point2::new(3.0, 0.0), Point2::new(-1.0, 0.0)),
+            // 2 m behind, standing: the robot drives away from it.
+            (Point2::new(-2.0, 0.0), Point2::new(0.0, 0.0)),
+        ];
+        let run = |order, relative| {
+            let cfg = EncodingConfig {
+                pedestrians: 3,
+                order,
+                relative,
+                ..EncodingConfig::default()
+            };
+            let mut out = vec![9.0; cfg.dims()];
+            encode(
+                &cfg,
+                &limits(),
+                std::iter::empty(),
+                10.0,
+                Twist::new(1.0, 0.0),
+                Point2::new(1.0, 0.0),
+                &peds,
+                &mut out,
+            );
+            out[41..].to_vec()
+        };
+        let by_distance = run(PedestrianOrder::Distance, false);
+        assert_eq!(&by_distance[..2], &[0.0, 0.2]);
+        assert_eq!(&by_distance[5..7], &[-0.4, 0.0]);
+        let by_ttc = run(PedestrianOrder::Ttc, false);
+        assert_eq!(&by_ttc[..5], &[0.6, 0.0, -1.0 / 1.2, 0.0, 1.0]);
+        assert_eq!(&by_ttc[5..7], &[0.0, 0.2]);
+        assert_eq!(&by_ttc[10..12], &[-0.4, 0.0]);
+        let relative = run(PedestrianOrder::Ttc, true);
+        assert_eq!(&relative[2..4], &[-2.0 / 1.2, 0.0]);
+        // The one standing behind closes at the robot's speed, backwards.
+        assert_eq!(&relative[12..14], &[-1.0 / 1.2, 0.0]);
+        // The header's TOML reads back, and an older one (no order, no
+        // relative) means the distance order over the ground.
+        let cfg = EncodingConfig {
+            pedestrians: 4,
+            order: PedestrianOrder::Ttc,
+            relative: true,
+            ..EncodingConfig::default()
+        };
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("order = \"ttc\""), "{text}");
+        assert_eq!(toml::from_str::<EncodingConfig>(&text).unwrap(), cfg);
+        let old: EncodingConfig = toml::from_str("pedestrians = 4").unwrap();
+        assert_eq!(
+            (old.order, old.relative),
+            (PedestrianOrder::Distance, false)
+        );
+    }
+
     #[test]
     fn the_nearest_pedestrians_follow_nearest_first_and_missing_ones_are_zeros() {
         let cfg = EncodingConfig {
@@ -267,6 +379,7 @@ mod tests {
             scan_range: 20.0,
             distance_scale: 5.0,
             pedestrians: 0,
+            ..EncodingConfig::default()
         };
         // Sectors: [-pi, -pi/2) behind-right, [-pi/2, 0) front-right,
         // [0, pi/2) front-left, [pi/2, pi) behind-left.
