@@ -142,6 +142,16 @@ pub struct DwaConfig {
     /// of the shipped weights were measured so, and on them it changed
     /// nothing beyond noise (README, "The planners", TD3-DWA).
     pub moving_walkers: bool,
+    /// Value-aware fusion (TD3-DWA, DQN-DWA; beyond the paper): the
+    /// `value_candidates` cheapest admissible candidates under G are
+    /// ranked again with the learned value of their first command
+    /// subtracted, this weight times it min-max normalised over them (the
+    /// TD3 critic's Q(s, a), for a policy file that carries the critic as
+    /// the graph's do, or the DQN's Q of the nearest grid action). 0, the
+    /// default, or a TD3 policy without its critic: G alone.
+    pub value_weight: f32,
+    /// How many candidates value-aware fusion ranks again. Default 16.
+    pub value_candidates: usize,
 }
 
 /// The tracker's settings (`[tracker]` of the planner configuration).
@@ -263,6 +273,8 @@ impl Default for DwaConfig {
             delta: 0.0,
             learned_bonus: 0.3,
             moving_walkers: false,
+            value_weight: 0.0,
+            value_candidates: 16,
         }
     }
 }
@@ -341,6 +353,7 @@ impl PlannerConfig {
             ("dwa.horizon_growth", self.dwa.horizon_growth),
             ("dwa.delta", self.dwa.delta),
             ("dwa.learned_bonus", self.dwa.learned_bonus),
+            ("dwa.value_weight", self.dwa.value_weight),
             ("teb.dt_hysteresis", self.teb.dt_hysteresis),
             ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
             ("tracker.static_margin", self.tracker.static_margin),
@@ -439,6 +452,13 @@ impl PlannerConfig {
                 "dwa.n_v",
                 format!("{} x {}", self.dwa.n_v, self.dwa.n_w),
                 "n_v and n_w must each lie in 1..=100",
+            );
+        }
+        if !(1..=1000).contains(&self.dwa.value_candidates) {
+            return bad(
+                "dwa.value_candidates",
+                self.dwa.value_candidates.to_string(),
+                "must lie in 1..=1000",
             );
         }
         if self.dwa.horizon_s / self.dwa.step_s > 1000.0 {

@@ -634,6 +634,42 @@ impl Dwa {
         Twist::new(window.v_min, w)
     }
 
+    /// Value-aware fusion (`value_weight`): the cheapest
+    /// `value_candidates` admissible candidates, their costs lowered by
+    /// the weight times the learned value of their first command (min-max
+    /// over them), and the cheapest of them then. `None` (G's choice
+    /// stands) without a policy that has values or with fewer than two
+    /// candidates to tell apart.
+    fn value_choice(&self, scored: &mut [Scored], window: &DynamicWindow) -> Option<usize> {
+        let policy = self.policy.as_ref().filter(|p| p.has_values())?;
+        let mut top: Vec<usize> = (0..scored.len())
+            .filter(|&i| scored[i].admissible)
+            .collect();
+        top.sort_by(|&a, &b| scored[a].cost.total_cmp(&scored[b].cost));
+        top.truncate(self.cfg.value_candidates.max(1));
+        if top.len() < 2 {
+            return None;
+        }
+        let actions: Vec<[f32; 2]> = top
+            .iter()
+            .map(|&i| common::encoding::twist_to_action(scored[i].twist, window))
+            .collect();
+        let q = policy.values(&actions)?;
+        let (lo, hi) = q
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &x| {
+                (l.min(x), h.max(x))
+            });
+        if !(lo.is_finite() && hi.is_finite() && hi > lo) {
+            return None;
+        }
+        for (&i, &v) in top.iter().zip(&q) {
+            scored[i].cost -= self.cfg.value_weight * (v - lo) / (hi - lo);
+        }
+        top.into_iter()
+            .min_by(|&a, &b| scored[a].cost.total_cmp(&scored[b].cost))
+    }
+
     /// The policy's trajectory, scored, when there is a policy.
     fn propose(&mut self, obs: &Observation, now: f32, path: &[Point2]) -> Option<Scored> {
         let mut policy = self.policy.take()?;
@@ -692,6 +728,11 @@ impl Dwa {
             if best.is_none_or(|b| scored[l].cost < scored[b].cost) {
                 best = Some(l);
             }
+        }
+        if self.cfg.value_weight > 0.0
+            && let Some(b) = self.value_choice(&mut scored, &window)
+        {
+            best = Some(b);
         }
         // Nothing admissible: the candidate clear of the scan that stays
         // farthest from the predicted pedestrians, if any.

@@ -68,6 +68,9 @@ pub struct Policy {
     pub moving_walkers: bool,
     /// Them as the pose being encoded sees them.
     seen: Vec<(Point2, Point2)>,
+    /// The encoded observation itself (the rollout's first state), for
+    /// [`Policy::values`].
+    now: Vec<f32>,
 }
 
 impl Policy {
@@ -80,6 +83,16 @@ impl Policy {
 
     /// [`Policy::constant_bytes`] for the observation encoding `enc`.
     pub fn constant_bytes_for(action: [f32; 2], enc: common::encoding::EncodingConfig) -> Vec<u8> {
+        let (header, actor) = Self::constant_actor(action, enc);
+        let actor = common::nets::module_to_bytes(&actor).expect("a fresh network encodes");
+        common::nets::policy_to_bytes(&header, &actor).expect("its header encodes")
+    }
+
+    /// The header and the actor of [`Policy::constant_bytes_for`].
+    fn constant_actor(
+        action: [f32; 2],
+        enc: common::encoding::EncodingConfig,
+    ) -> (PolicyHeader, common::nets::Actor) {
         let dev = burn::tensor::Device::flex();
         let mut actor = common::nets::seeded_init(&dev, Some(0), || {
             common::nets::materialize(common::nets::Actor::new(enc.dims(), 8, &dev))
@@ -101,8 +114,7 @@ impl Policy {
             encoding: enc,
             provenance: "test".into(),
         };
-        let actor = common::nets::module_to_bytes(&actor).expect("a fresh network encodes");
-        common::nets::policy_to_bytes(&header, &actor).expect("its header encodes")
+        (header, actor)
     }
 
     /// [`Policy::constant_bytes`], loaded.
@@ -144,6 +156,7 @@ impl Policy {
             pedestrians: Vec::new(),
             moving_walkers: false,
             seen: Vec::new(),
+            now: Vec::new(),
         })
     }
 
@@ -234,6 +247,40 @@ impl Policy {
         let mut v = vec![(main, &self.plain)];
         v.extend(self.plain_critic.as_ref().map(|c| ("critic", c)));
         v
+    }
+
+    /// Whether [`Policy::values`] can answer: a TD3 policy that carries
+    /// its critic (the graph's weights), or a DQN.
+    pub fn has_values(&self) -> bool {
+        matches!(self.net, PolicyNet::Dqn(..)) || self.plain_critic.is_some()
+    }
+
+    /// The learned values of `actions` (window coordinates) in the state
+    /// the last [`Policy::rollout`] started from: the TD3 critic's Q(s, a),
+    /// or the DQN's Q of the grid action nearest each. `None` without a
+    /// critic or before a rollout.
+    pub fn values(&self, actions: &[[f32; 2]]) -> Option<Vec<f32>> {
+        let d = self.header.obs_dim;
+        if self.now.len() != d {
+            return None;
+        }
+        let n = actions.len();
+        match (&self.net, &self.plain_critic) {
+            (PolicyNet::Td3(_), Some(critic)) => {
+                let states: Vec<f32> = (0..n).flat_map(|_| self.now.iter().copied()).collect();
+                let a: Vec<f32> = actions.iter().flatten().copied().collect();
+                let (mut x, mut q) = (Vec::new(), Vec::new());
+                join_rows(&states, d, &a, 2, &mut x);
+                critic.forward(&x, n, &mut q);
+                Some(q)
+            }
+            (PolicyNet::Td3(_), None) => None,
+            (PolicyNet::Dqn(_, grid), _) => {
+                let mut q = Vec::new();
+                self.plain.forward(&self.now, 1, &mut q);
+                Some(actions.iter().map(|&a| q[grid.index(a)]).collect())
+            }
+        }
     }
 
     /// The action for an encoded observation, in window coordinates.
@@ -397,6 +444,9 @@ impl Policy {
                 control_dt,
                 k as f32 * step_s,
             );
+            if k == 0 {
+                self.now.clone_from(&self.state);
+            }
             world = integrate_arc(world, t, step_s);
             velocity = t;
             commands.push(t);
@@ -804,6 +854,81 @@ pub(crate) mod tests {
             &mut d,
         );
         assert_eq!(d.candidates[d.chosen.unwrap()].kind, CandidateKind::Sampled);
+    }
+
+    /// A TD3 policy of constant action `action` whose critic says
+    /// Q(s, a) = 1 - a[0]: the slower the better, whatever the state.
+    fn policy_valuing_slowness(action: [f32; 2]) -> Policy {
+        use burn::module::Param;
+        use burn::tensor::{Tensor, TensorData};
+        let dev = burn::tensor::Device::flex();
+        let enc = EncodingConfig::default();
+        let d = enc.dims();
+        let h = 8;
+        let mut critic = seeded_init(&dev, Some(3), || materialize(Critic::new(d, h, &dev)));
+        let matrix = |rows: usize, cols: usize, at: &[(usize, usize, f32)]| {
+            let mut w = vec![0.0f32; rows * cols];
+            for &(r, c, x) in at {
+                w[r * cols + c] = x;
+            }
+            Param::from_tensor(Tensor::from_data(TensorData::new(w, [rows, cols]), &dev))
+        };
+        let vector = |n: usize, first: f32| {
+            let mut b = vec![0.0f32; n];
+            b[0] = first;
+            Param::from_tensor(Tensor::from_data(TensorData::new(b, [n]), &dev))
+        };
+        // Hidden unit 0 = relu(1 - a[0]), carried through; the rest zero.
+        critic.l1.weight = matrix(d + 2, h, &[(d, 0, -1.0)]);
+        critic.l1.bias = Some(vector(h, 1.0));
+        critic.l2.weight = matrix(h, h, &[(0, 0, 1.0)]);
+        critic.l2.bias = Some(vector(h, 0.0));
+        critic.l3.weight = matrix(h, 1, &[(0, 0, 1.0)]);
+        critic.l3.bias = Some(vector(1, 0.0));
+        let (header, actor) = Policy::constant_actor(action, enc);
+        let actor = module_to_bytes(&actor).unwrap();
+        let critic = module_to_bytes(&critic).unwrap();
+        Policy::from_bytes(
+            &common::nets::policy_with_critic_to_bytes(&header, &actor, Some(&critic)).unwrap(),
+        )
+        .unwrap()
+    }
+
+    /// Value-aware fusion: with a heavy `value_weight` the candidate of
+    /// the highest learned value among the cheapest ones under G is
+    /// executed; without a critic, or with weight 0, G's choice stands.
+    #[test]
+    fn value_aware_fusion_takes_the_candidate_the_critic_values_most() {
+        // An open corridor, the goal ahead: G drives on as fast as it can.
+        let o = obs(Twist::new(0.4, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
+        let with = |weight: f32, policy: Policy| {
+            let mut cfg = PlannerConfig::default();
+            cfg.dwa.value_weight = weight;
+            cfg.dwa.value_candidates = 1000;
+            Dwa::with_policy(&robot(), 0.1, &cfg, policy)
+        };
+        let p = policy_valuing_slowness([-0.5, 0.0]);
+        assert_eq!(p.values(&[[0.0, 0.0]]), None, "before a rollout");
+        let mut d = Deliberation::default();
+        let g = with(0.0, p.clone()).plan_explained(&o, &mut d);
+        let slowest = d
+            .candidates
+            .iter()
+            .filter(|c| c.admissible)
+            .map(|c| c.twist.v)
+            .fold(f32::INFINITY, f32::min);
+        assert!(
+            g.v > slowest + 0.1,
+            "G alone does not take the slowest: {g:?}"
+        );
+        let valued = with(100.0, p).plan_explained(&o, &mut d);
+        assert!(
+            (valued.v - slowest).abs() < 1e-6,
+            "{valued:?}, slowest {slowest}"
+        );
+        // A TD3 policy without its critic: G's choice.
+        let plain = with(100.0, Policy::constant([-0.5, 0.0])).plan_explained(&o, &mut d);
+        assert_eq!(plain, g);
     }
 
     #[test]
