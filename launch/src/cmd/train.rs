@@ -1104,7 +1104,7 @@ mod tests {
                 // The paper's protocol through the graph, rate limited.
                 "graph2" => assert_eq!(cfg.transitions_per_update, Some(3.5)),
                 // The mixtures cover both sizes, visible and actors.
-                "mixture-td3" | "mixture-dqn" => {
+                "mixture-td3" | "mixture-dqn" | "mixture-td3-ttc" => {
                     let names: Vec<&str> = cfg.scenario.iter().map(|e| e.name.as_str()).collect();
                     for preset in [
                         "room-10x15",
@@ -1115,6 +1115,9 @@ mod tests {
                         assert!(names.contains(&preset), "{name}: {names:?}");
                     }
                     assert!(cfg.reward.as_ref().is_some_and(|r| r.ttc < 0.0), "{name}");
+                    assert_eq!(cfg.transitions_per_update, Some(8.0), "{name}");
+                    let ttc = cfg.encoding.order == common::encoding::PedestrianOrder::Ttc;
+                    assert_eq!(ttc && cfg.encoding.relative, name.ends_with("-ttc"));
                 }
                 _ => {}
             }
