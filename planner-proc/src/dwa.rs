@@ -39,9 +39,14 @@
 //! its disc grown by `pedestrian_growth` per second ahead (the
 //! prediction's uncertainty). A robot that can still stop in time may
 //! drive on; one standing in a walking pedestrian's way may not stand.
-//! Stop, brake-and-turn and full-speed-away candidates join the samples,
-//! and `delta` weighs a pedestrian term in G (the smallest predicted gap
-//! along the rollout, as `dist` is normalised).
+//! Stop, brake-and-turn and full-speed-away candidates join the samples.
+//!
+//! In either mode `delta` (default 0) weighs a pedestrian term in G (the
+//! smallest predicted gap along the rollout, normalised as `dist` is),
+//! `horizon_growth` (default 0) grows the predicted discs per second
+//! ahead, and `value_weight` (default 0) ranks the cheapest candidates
+//! again by the learned value of their first command (value-aware fusion,
+//! for a planner with a policy that has values).
 //!
 //! With no admissible candidate, the one that keeps clear of the scan and
 //! stays farthest from the predicted pedestrians is taken; with none clear
