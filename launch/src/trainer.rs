@@ -132,6 +132,19 @@ impl HeldOut {
         best.is_none_or(|b| self.score() > b.score())
     }
 
+    /// The line a run prints for this score, beside the best so far.
+    pub fn line(&self, best: Option<&HeldOut>) -> String {
+        format!(
+            "held out at update {}: {}/{} goals, {} collisions, score {:.3} (best {:.3})",
+            self.updates,
+            self.goals,
+            self.episodes,
+            self.collisions,
+            self.score(),
+            best.map_or(f64::NAN, |b| b.score())
+        )
+    }
+
     /// The best of `rows` by the rule (the earliest of equals).
     pub fn best_of(rows: &[HeldOut]) -> Option<HeldOut> {
         rows.iter().fold(None, |best, r| {

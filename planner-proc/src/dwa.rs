@@ -988,6 +988,14 @@ mod tests {
         }
     }
 
+    /// Whether standing still (v = 0, no turn) was admissible.
+    fn standing_admissible(d: &Deliberation) -> Option<bool> {
+        d.candidates
+            .iter()
+            .find(|c| c.twist.v == 0.0 && c.twist.w.abs() < 0.1)
+            .map(|c| c.admissible)
+    }
+
     #[test]
     fn a_pedestrian_walking_at_the_robot_makes_standing_still_inadmissible() {
         // Standing at the origin, facing +x; a pedestrian 1.5 m to the right
@@ -999,16 +1007,10 @@ mod tests {
             velocity: Point2::new(0.0, 1.0),
             radius: 0.3,
         };
-        let still = |d: &Deliberation| {
-            d.candidates
-                .iter()
-                .find(|c| c.twist.v == 0.0 && c.twist.w.abs() < 0.1)
-                .map(|c| c.admissible)
-        };
         let mut p = dwa();
         let mut d = Deliberation::default();
         let cmd = p.plan_explained(&o, &mut d);
-        assert_eq!(still(&d), Some(false));
+        assert_eq!(standing_admissible(&d), Some(false));
         assert!(cmd.v > 0.2, "moves out of the way: {cmd:?}");
         // Every admissible candidate keeps the margin to the pedestrian at
         // each pose's time.
@@ -1027,7 +1029,7 @@ mod tests {
         cfg.dwa.pedestrian_horizon_s = 0.0;
         let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
         p.plan_explained(&o, &mut d);
-        assert_eq!(still(&d), Some(true));
+        assert_eq!(standing_admissible(&d), Some(true));
     }
 
     #[test]
@@ -1043,20 +1045,14 @@ mod tests {
             velocity: Point2::new(1.0, 0.0),
             radius: 0.3,
         };
-        let still = |d: &Deliberation| {
-            d.candidates
-                .iter()
-                .find(|c| c.twist.v == 0.0 && c.twist.w.abs() < 0.1)
-                .map(|c| c.admissible)
-        };
         let mut d = Deliberation::default();
         dwa().plan_explained(&o, &mut d);
-        assert_eq!(still(&d), Some(true));
+        assert_eq!(standing_admissible(&d), Some(true));
         let mut cfg = PlannerConfig::default();
         cfg.dwa.horizon_growth = 0.2;
         let mut p = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
         p.plan_explained(&o, &mut d);
-        assert_eq!(still(&d), Some(false));
+        assert_eq!(standing_admissible(&d), Some(false));
         for c in d.candidates.iter().filter(|c| c.admissible) {
             for (k, q) in c.poses.iter().enumerate() {
                 let t = (k + 1) as f32 * 0.1;

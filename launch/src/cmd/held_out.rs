@@ -40,6 +40,7 @@ pub struct Evaluator {
     next: u64,
     /// The weights being scored, and the thread scoring them.
     running: Option<(Vec<u8>, Scoring)>,
+    dropped: u64,
 }
 
 impl Evaluator {
@@ -60,6 +61,7 @@ impl Evaluator {
             best,
             next,
             running: None,
+            dropped: 0,
         })
     }
 
@@ -96,10 +98,19 @@ impl Evaluator {
             _ => return Ok(None),
         }
         let (policy, thread) = self.running.take().expect("checked above");
-        let h = thread
+        let h = match thread
             .join()
             .map_err(|_| anyhow::anyhow!("the held-out evaluation panicked"))?
-            .map_err(|e| anyhow::anyhow!("held-out evaluation: {e}"))?;
+        {
+            Ok(h) => h,
+            // Weights from shared memory that do not decode (or a policy
+            // that cannot be evaluated) cost that score, not the run.
+            Err(e) => {
+                self.dropped += 1;
+                eprintln!("held-out evaluation skipped: {e}");
+                return Ok(None);
+            }
+        };
         if h.beats(self.best.as_ref()) {
             self.best = Some(h);
             super::write_atomic(&self.dir.join("policy.bin"), &policy)?;
@@ -115,15 +126,13 @@ impl Evaluator {
 
     /// A line about a score, as one process prints it.
     pub fn line(&self, h: &HeldOut) -> String {
-        format!(
-            "held out at update {}: {}/{} goals, {} collisions, score {:.3} (best {:.3})",
-            h.updates,
-            h.goals,
-            h.episodes,
-            h.collisions,
-            h.score(),
-            self.best.map_or(f64::NAN, |b| b.score())
-        )
+        h.line(self.best.as_ref())
+    }
+
+    /// Published weights that could not be scored (not a policy of this
+    /// run's kind, or an episode that failed), each said on stderr.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 
     /// After the learner stopped: without a score that made `policy.bin`,
@@ -195,6 +204,32 @@ mod tests {
         let log = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
         assert_eq!(log.lines().count(), 3, "{log}");
         assert!(log.lines().nth(2).unwrap().starts_with("9,230,2,"), "{log}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Published bytes that are no policy are counted and skipped; the
+    /// next due weights are scored as usual.
+    #[test]
+    fn garbage_weights_are_skipped_not_fatal() {
+        let dir = std::env::temp_dir().join(format!("td3dwa-held-out-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = GraphEval {
+            every: 10,
+            seeds: vec![8000],
+            mixture: Mixture::single(ScenarioConfig::room_10x15()),
+            rows: Vec::new(),
+        };
+        let mut e = Evaluator::new(e, &TrainConfig::default(), &dir).unwrap();
+        let mut truncated = Policy::constant_bytes([0.5, 0.0]);
+        truncated.truncate(truncated.len() / 2);
+        for garbage in [b"not a policy".to_vec(), truncated, vec![0xff; 4096]] {
+            e.offer(10, 1, &garbage).unwrap();
+            assert_eq!(e.poll(true).unwrap(), None);
+        }
+        assert_eq!(e.dropped(), 3);
+        assert!(!dir.join("policy.bin").exists() && e.rows().is_empty());
+        e.offer(10, 2, &Policy::constant_bytes([0.5, 0.0])).unwrap();
+        assert!(e.poll(true).unwrap().is_some());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -533,15 +533,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     ),
                 )?);
             }
-            progress.println(format!(
-                "held out at update {}: {}/{} goals, {} collisions, score {:.3} (best {:.3})",
-                h.updates,
-                h.goals,
-                h.episodes,
-                h.collisions,
-                h.score(),
-                trainer.best.map_or(f64::NAN, |b| b.score())
-            ));
+            progress.println(h.line(trainer.best.as_ref()));
             held_out.rows.push(h);
             next_eval = (trainer.agent.updates() / held_out.every + 1) * held_out.every;
         }
