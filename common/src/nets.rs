@@ -369,6 +369,19 @@ pub fn policy_with_critic_to_bytes(
     crate::container::write("policy", header, &sections).map_err(|e| WeightsError(e.to_string()))
 }
 
+/// A policy's bytes with its header's provenance replaced by `provenance`
+/// (the networks' sections as they were).
+pub fn with_provenance(bytes: &[u8], provenance: String) -> Result<Vec<u8>, WeightsError> {
+    let (mut header, sections): (PolicyHeader, _) =
+        crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
+    header.provenance = provenance;
+    let sections: Vec<(&str, &[u8])> = sections
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.as_slice()))
+        .collect();
+    crate::container::write("policy", &header, &sections).map_err(|e| WeightsError(e.to_string()))
+}
+
 /// Reads a policy file's bytes into its header and a network on the plain
 /// CPU device.
 pub fn policy_from_bytes(bytes: &[u8]) -> Result<(PolicyHeader, PolicyNet), WeightsError> {

@@ -113,7 +113,7 @@ impl Evaluator {
         };
         if h.beats(self.best.as_ref()) {
             self.best = Some(h);
-            super::write_atomic(&self.dir.join("policy.bin"), &policy)?;
+            super::write_atomic(&self.dir.join("policy.bin"), &self.kept(&policy, &h)?)?;
         }
         self.rows.push(h);
         self.next = next_after(h.updates, self.every);
@@ -122,6 +122,24 @@ impl Evaluator {
             &super::train::eval_csv(&self.rows)?,
         )?;
         Ok(Some(h))
+    }
+
+    /// The best policy's bytes, its provenance naming the mixture and the
+    /// held-out score that kept it.
+    fn kept(&self, policy: &[u8], h: &HeldOut) -> anyhow::Result<Vec<u8>> {
+        let (header, _) = common::nets::policy_from_bytes(policy)?;
+        let provenance = format!(
+            "{}; on {}; kept as the best held-out score, {} goals and {} collisions \
+             in {} episodes, after {} updates and {} training episodes",
+            header.provenance,
+            self.mixture.describe(),
+            h.goals,
+            h.collisions,
+            h.episodes,
+            h.updates,
+            h.episode
+        );
+        Ok(common::nets::with_provenance(policy, provenance)?)
     }
 
     /// A line about a score, as one process prints it.
@@ -200,7 +218,26 @@ mod tests {
         } else {
             &ahead
         };
-        assert_eq!(&std::fs::read(dir.join("policy.bin")).unwrap(), best);
+        // The best one's networks, its provenance naming the score.
+        let kept = std::fs::read(dir.join("policy.bin")).unwrap();
+        let (header, _) = common::nets::policy_from_bytes(&kept).unwrap();
+        let h = if std::ptr::eq(best, &standing) {
+            second
+        } else {
+            first
+        };
+        let said = format!(
+            "{} collisions in 2 episodes, after {} updates",
+            h.collisions, h.updates
+        );
+        assert!(header.provenance.contains(&said), "{}", header.provenance);
+        assert!(
+            header.provenance.contains("room-10x15"),
+            "{}",
+            header.provenance
+        );
+        let networks = common::nets::with_provenance(best, header.provenance).unwrap();
+        assert_eq!(kept, networks);
         let log = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
         assert_eq!(log.lines().count(), 3, "{log}");
         assert!(log.lines().nth(2).unwrap().starts_with("9,230,2,"), "{log}");
