@@ -138,9 +138,11 @@ pub struct DwaConfig {
     /// appears once per step, in the scan and in the policy's pedestrian
     /// list at the same place, as in every training observation; off, the
     /// scan stays as observed at t = 0 while the listed pedestrians move
-    /// on (a phantom where each stood). Default off: the README's tables
-    /// of the shipped weights were measured so, and on them it changed
-    /// nothing beyond noise (README, "The planners", TD3-DWA).
+    /// on (a phantom where each stood), as the policies shipped before
+    /// the mixture-trained ones were measured. Default on: with the
+    /// shipped weights it cost nothing on the development seeds and
+    /// TD3-DWA's collisions in the actors rooms fell (README, "The
+    /// planners", TD3-DWA).
     pub moving_walkers: bool,
     /// Value-aware fusion (TD3-DWA, DQN-DWA; beyond the paper): the
     /// `value_candidates` cheapest admissible candidates under G are
@@ -272,7 +274,7 @@ impl Default for DwaConfig {
             horizon_growth: 0.0,
             delta: 0.0,
             learned_bonus: 0.3,
-            moving_walkers: false,
+            moving_walkers: true,
             value_weight: 0.0,
             value_candidates: 16,
         }

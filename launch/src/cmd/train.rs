@@ -1091,7 +1091,7 @@ mod tests {
             }
             let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or_default();
             match name {
-                // The shipped weights' runs see the 4 nearest pedestrians.
+                // The paper's protocol on one room, 4 nearest pedestrians.
                 "td3" | "dqn" => assert_eq!(cfg.encoding.pedestrians, 4, "{name}"),
                 // The paper's protocol through the graph, rate limited.
                 "graph2" => assert_eq!(cfg.transitions_per_update, Some(3.5)),
@@ -1109,7 +1109,8 @@ mod tests {
                     assert!(cfg.reward.as_ref().is_some_and(|r| r.ttc < 0.0), "{name}");
                     assert_eq!(cfg.transitions_per_update, Some(8.0), "{name}");
                     let ttc = cfg.encoding.order == common::encoding::PedestrianOrder::Ttc;
-                    assert_eq!(ttc && cfg.encoding.relative, name.ends_with("-ttc"));
+                    let distance_order = name == "mixture-td3";
+                    assert_eq!(ttc && cfg.encoding.relative, !distance_order, "{name}");
                 }
                 _ => {}
             }
@@ -1128,6 +1129,34 @@ mod tests {
         for f in files("planners") {
             common::planner_config::PlannerConfig::from_file(&f)
                 .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        }
+    }
+
+    /// The weights in `weights/` are what their recipes train: the
+    /// network and the observation of `launch/train/mixture-td3-ttc.toml`
+    /// and `mixture-dqn.toml`, and a provenance that names a mixture run.
+    #[test]
+    fn the_shipped_weights_come_from_their_recipes() {
+        use common::nets::{PolicyKind, policy_from_bytes};
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("train");
+        for (kind, file) in [
+            (PolicyKind::Td3, "mixture-td3-ttc.toml"),
+            (PolicyKind::Dqn, "mixture-dqn.toml"),
+        ] {
+            let cfg = load_config(&root.join(file)).unwrap();
+            let (header, _) = policy_from_bytes(super::super::bench::shipped(kind)).unwrap();
+            assert_eq!(header.kind, kind, "{file}");
+            assert_eq!(header.encoding, cfg.encoding, "{file}");
+            let hidden = match kind {
+                PolicyKind::Td3 => cfg.td3.hidden,
+                PolicyKind::Dqn => cfg.dqn.hidden,
+            };
+            assert_eq!(header.hidden, hidden, "{file}");
+            assert!(
+                header.provenance.contains("mixture"),
+                "{file}: {}",
+                header.provenance
+            );
         }
     }
 }
