@@ -84,10 +84,60 @@ impl Default for EncodingConfig {
     }
 }
 
+/// The most sectors an encoding may pool the scan into.
+pub const MAX_SECTORS: usize = 360;
+
+/// An encoding setting out of its range: the field, its value, and what
+/// is asked of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BadEncoding {
+    pub field: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
 impl EncodingConfig {
     /// Length of an encoded observation.
     pub fn dims(&self) -> usize {
         self.sectors.max(1) + 5 + 5 * self.pedestrians
+    }
+
+    /// Checks the sizes and scales before anything is sized from them
+    /// (a policy file's header is untrusted input): sectors in
+    /// 1..=[`MAX_SECTORS`], pedestrians at most
+    /// [`crate::msg::MAX_PEDESTRIANS`] (what an observation carries), and
+    /// finite positive scales.
+    pub fn check(&self) -> Result<(), BadEncoding> {
+        let bad = |field, value: String, reason| {
+            Err(BadEncoding {
+                field,
+                value,
+                reason,
+            })
+        };
+        if !(1..=MAX_SECTORS).contains(&self.sectors) {
+            return bad(
+                "encoding.sectors",
+                self.sectors.to_string(),
+                "must lie in 1..=360",
+            );
+        }
+        if self.pedestrians > crate::msg::MAX_PEDESTRIANS {
+            return bad(
+                "encoding.pedestrians",
+                self.pedestrians.to_string(),
+                "must lie in 0..=32",
+            );
+        }
+        for (field, v) in [
+            ("encoding.scan_range", self.scan_range),
+            ("encoding.distance_scale", self.distance_scale),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v.to_string(), "must be a finite number > 0");
+            }
+        }
+        Ok(())
     }
 }
 

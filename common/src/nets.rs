@@ -404,6 +404,13 @@ pub fn policy_with_critic_from_bytes(
             )));
         }
     };
+    // Sizes from the header are checked before any is used.
+    if let Err(e) = header.encoding.check() {
+        return Err(WeightsError(format!(
+            "{} = {}: {}",
+            e.field, e.value, e.reason
+        )));
+    }
     if header.obs_dim != header.encoding.dims() {
         return Err(WeightsError(format!(
             "obs_dim {} does not match the encoding's {} values",
@@ -542,6 +549,44 @@ mod tests {
         let bytes = policy_to_bytes(&no_grid, &module_to_bytes(&q).unwrap()).unwrap();
         let e = policy_from_bytes(&bytes).unwrap_err().to_string();
         assert!(e.contains("actions"), "{e}");
+    }
+
+    /// A header that would size a network from an encoding out of range
+    /// is refused, naming the field, before anything is allocated (the
+    /// sizes agree with `obs_dim`, so only the range check can catch it).
+    #[test]
+    fn a_policy_header_out_of_range_is_refused_before_allocation() {
+        let ok = EncodingConfig::default();
+        let cases = [
+            EncodingConfig {
+                pedestrians: 1 << 40,
+                ..ok.clone()
+            },
+            EncodingConfig {
+                sectors: 50_000_000,
+                ..ok.clone()
+            },
+            EncodingConfig {
+                scan_range: f32::NAN,
+                ..ok.clone()
+            },
+        ];
+        for (enc, field) in cases
+            .into_iter()
+            .zip(["pedestrians", "sectors", "scan_range"])
+        {
+            let header = PolicyHeader {
+                kind: PolicyKind::Td3,
+                obs_dim: enc.dims(),
+                hidden: 8,
+                actions: None,
+                encoding: enc,
+                provenance: "an attack".into(),
+            };
+            let bytes = policy_to_bytes(&header, b"no network").unwrap();
+            let e = policy_from_bytes(&bytes).unwrap_err().to_string();
+            assert!(e.contains(&format!("encoding.{field}")), "{e}");
+        }
     }
 
     #[test]

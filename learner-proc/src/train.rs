@@ -213,26 +213,8 @@ impl TrainConfig {
                 "must lie in 1..=1000",
             );
         }
-        if !(1..=360).contains(&self.encoding.sectors) {
-            return bad(
-                "encoding.sectors",
-                self.encoding.sectors.to_string(),
-                "must lie in 1..=360",
-            );
-        }
-        if !(self.encoding.scan_range.is_finite() && self.encoding.scan_range > 0.0) {
-            return bad(
-                "encoding.scan_range",
-                self.encoding.scan_range.to_string(),
-                "must be a finite number > 0",
-            );
-        }
-        if !(self.encoding.distance_scale.is_finite() && self.encoding.distance_scale > 0.0) {
-            return bad(
-                "encoding.distance_scale",
-                self.encoding.distance_scale.to_string(),
-                "must be a finite number > 0",
-            );
+        if let Err(e) = self.encoding.check() {
+            return bad(e.field, e.value, e.reason);
         }
         Ok(())
     }
