@@ -258,6 +258,22 @@ impl TransitionHeader {
     }
 }
 
+/// The largest magnitude of any float in a transitions payload.
+/// Legitimate values are far below it: encoded observations are a few
+/// units at most, rewards and n-step returns are tens to hundreds with any
+/// sane reward weights, discounts lie in [0, 1], priorities are |TD
+/// errors|. Far above it, a finite value (3e38, say) still overflows the
+/// critic's squared error into infinity and poisons the networks.
+pub const WIRE_VALUE_BOUND: f32 = 1.0e6;
+
+/// Whether every float of a transitions payload is finite and within
+/// [`WIRE_VALUE_BOUND`]; the learner drops (and counts) a batch that is
+/// not, before [`WireTransition::read`].
+pub fn payload_in_bounds(data: &[f32]) -> bool {
+    data.iter()
+        .all(|x| x.is_finite() && x.abs() <= WIRE_VALUE_BOUND)
+}
+
 /// Floats per transition on the wire for observations of `obs_dim`.
 pub fn stride(obs_dim: usize) -> usize {
     2 * obs_dim + 5
@@ -1093,6 +1109,17 @@ mod tests {
         wire[7] = f32::NAN; // the priority
         let odd = WireTransition::read(&h, &wire).next().unwrap();
         assert_eq!((odd.action[0], odd.priority), (1.0, None));
+        // A batch with any value that is not finite, or finite but huge,
+        // is refused whole, before it is read.
+        wire[7] = 0.3;
+        assert!(payload_in_bounds(&wire));
+        for poison in [f32::NAN, f32::INFINITY, 3.0e38, -2.0e6] {
+            for at in [0, 3, 5, 9] {
+                let mut bad = wire.clone();
+                bad[at] = poison;
+                assert!(!payload_in_bounds(&bad), "{poison} at {at}");
+            }
+        }
     }
 
     #[test]

@@ -259,7 +259,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let data = sample.payload();
             if !h.valid(data.len())
                 || h.obs_dim as usize != obs_dim
-                || !data.iter().all(|x| x.is_finite())
+                || !common::graph::payload_in_bounds(data)
             {
                 dropped += 1;
                 continue;

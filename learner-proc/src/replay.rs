@@ -114,6 +114,12 @@ pub struct Batch {
     pub weights: Vec<f32>,
 }
 
+/// The largest priority an item gets, whatever its sender or its TD
+/// error says (common::graph::WIRE_VALUE_BOUND): one huge priority would
+/// otherwise become `max_priority`, given to every later item without
+/// one, and crowd the sampling onto itself.
+pub const MAX_PRIORITY: f64 = 1.0e6;
+
 #[derive(Debug, Clone)]
 pub struct PrioritizedReplay<T> {
     tree: SumTree,
@@ -152,7 +158,7 @@ impl<T> PrioritizedReplay<T> {
     /// the largest so far.
     pub fn push(&mut self, item: T, priority: Option<f64>) -> usize {
         let p = match priority {
-            Some(p) if p.is_finite() && p >= 0.0 => p + self.epsilon,
+            Some(p) if p.is_finite() && p >= 0.0 => (p + self.epsilon).min(MAX_PRIORITY),
             _ => self.max_priority,
         };
         self.max_priority = self.max_priority.max(p);
@@ -192,7 +198,7 @@ impl<T> PrioritizedReplay<T> {
             if i >= self.len() || !e.is_finite() {
                 continue;
             }
-            let p = e.abs() as f64 + self.epsilon;
+            let p = (e.abs() as f64 + self.epsilon).min(MAX_PRIORITY);
             self.max_priority = self.max_priority.max(p);
             self.tree.set(i, p.powf(self.alpha));
         }
@@ -414,6 +420,23 @@ mod tests {
         assert_eq!(t.total(), 8.5);
         assert_eq!(t.find(1.2), 1);
         assert_eq!(t.find(1.6), 2);
+    }
+
+    /// A sender's huge (finite) priority, or a huge TD error, is capped:
+    /// it does not become the priority of every item that comes without
+    /// one.
+    #[test]
+    fn a_huge_priority_is_capped() {
+        let mut r = PrioritizedReplay::new(8, 0.6);
+        r.push(0u32, Some(1.0));
+        r.push(1, Some(3.4e38));
+        assert_eq!(r.max_priority, MAX_PRIORITY);
+        let fresh = r.push(2, None);
+        r.update(&[0], &[3.0e38]);
+        assert_eq!(r.max_priority, MAX_PRIORITY);
+        let cap = MAX_PRIORITY.powf(0.6);
+        assert!((r.tree.get(fresh) - cap).abs() <= 1e-9 * cap);
+        assert!((r.tree.get(0) - cap).abs() <= 1e-9 * cap);
     }
 
     #[test]
