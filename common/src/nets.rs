@@ -369,12 +369,15 @@ pub fn policy_with_critic_to_bytes(
     crate::container::write("policy", header, &sections).map_err(|e| WeightsError(e.to_string()))
 }
 
-/// A policy's bytes with its header's provenance replaced by `provenance`
-/// (the networks' sections as they were).
-pub fn with_provenance(bytes: &[u8], provenance: String) -> Result<Vec<u8>, WeightsError> {
+/// A policy's bytes with its header's provenance replaced by what
+/// `provenance` makes of the old one (the networks' sections as they were).
+pub fn with_provenance(
+    bytes: &[u8],
+    provenance: impl FnOnce(&str) -> String,
+) -> Result<Vec<u8>, WeightsError> {
     let (mut header, sections): (PolicyHeader, _) =
         crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
-    header.provenance = provenance;
+    header.provenance = provenance(&header.provenance);
     let sections: Vec<(&str, &[u8])> = sections
         .iter()
         .map(|(n, b)| (n.as_str(), b.as_slice()))

@@ -127,19 +127,19 @@ impl Evaluator {
     /// The best policy's bytes, its provenance naming the mixture and the
     /// held-out score that kept it.
     fn kept(&self, policy: &[u8], h: &HeldOut) -> anyhow::Result<Vec<u8>> {
-        let (header, _) = common::nets::policy_from_bytes(policy)?;
-        let provenance = format!(
-            "{}; on {}; kept as the best held-out score, {} goals and {} collisions \
-             in {} episodes, after {} updates and {} training episodes",
-            header.provenance,
-            self.mixture.describe(),
-            h.goals,
-            h.collisions,
-            h.episodes,
-            h.updates,
-            h.episode
-        );
-        Ok(common::nets::with_provenance(policy, provenance)?)
+        let said = |old: &str| {
+            format!(
+                "{old}; on {}; kept as the best held-out score, {} goals and {} collisions \
+                 in {} episodes, after {} updates and {} training episodes",
+                self.mixture.describe(),
+                h.goals,
+                h.collisions,
+                h.episodes,
+                h.updates,
+                h.episode
+            )
+        };
+        Ok(common::nets::with_provenance(policy, said)?)
     }
 
     /// A line about a score, as one process prints it.
@@ -236,7 +236,7 @@ mod tests {
             "{}",
             header.provenance
         );
-        let networks = common::nets::with_provenance(best, header.provenance).unwrap();
+        let networks = common::nets::with_provenance(best, |_| header.provenance).unwrap();
         assert_eq!(kept, networks);
         let log = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
         assert_eq!(log.lines().count(), 3, "{log}");
