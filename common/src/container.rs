@@ -158,18 +158,33 @@ pub struct FileError {
 /// a rename, so a reader never sees half a file; creates the folder. Every
 /// checkpoint, policy, log and result file goes through here.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
-    write_atomic_mode(path, bytes, 0o666)
+    write_atomic_mode(path, bytes, 0o666, false)
+}
+
+/// [`write_atomic`] that also reaches the disk before it returns: the
+/// file's data is synced before the rename and the folder after it, so a
+/// power cut leaves the old file or the new one, never an empty name
+/// (ext4 and xfs may otherwise commit the rename before the data).
+/// Checkpoints and policies go through here.
+pub fn write_durable(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
+    write_atomic_mode(path, bytes, 0o666, true)
 }
 
 /// [`write_atomic`] for a secret: the file is readable by its owner
 /// alone (mode 0600) from the moment it exists.
 pub fn write_private(path: &std::path::Path, bytes: &[u8]) -> Result<(), FileError> {
-    write_atomic_mode(path, bytes, 0o600)
+    write_atomic_mode(path, bytes, 0o600, true)
 }
 
 /// [`write_atomic`] with the temporary file created with `mode` (before
-/// the umask).
-fn write_atomic_mode(path: &std::path::Path, bytes: &[u8], mode: u32) -> Result<(), FileError> {
+/// the umask), synced to the disk with its folder where `sync` says. A
+/// write that fails (a full disk) removes its temporary file.
+fn write_atomic_mode(
+    path: &std::path::Path,
+    bytes: &[u8],
+    mode: u32,
+    sync: bool,
+) -> Result<(), FileError> {
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
     let fail = |action, path: &std::path::Path| {
@@ -194,14 +209,40 @@ fn write_atomic_mode(path: &std::path::Path, bytes: &[u8], mode: u32) -> Result<
         std::process::id()
     ));
     let _ = std::fs::remove_file(&tmp);
-    std::fs::OpenOptions::new()
+    let written = std::fs::OpenOptions::new()
         .write(true)
         .create_new(true)
         .mode(mode)
         .open(&tmp)
-        .and_then(|mut f| f.write_all(bytes))
-        .map_err(fail("writing", &tmp))?;
-    std::fs::rename(&tmp, path).map_err(fail("renaming to", path))
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            if sync { f.sync_all() } else { Ok(()) }
+        })
+        .map_err(fail("writing", &tmp))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(fail("renaming to", path)));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written?;
+    if sync {
+        sync_dir(path)?;
+    }
+    Ok(())
+}
+
+/// Syncs the folder that holds `path` (its entries: a rename in it).
+pub fn sync_dir(path: &std::path::Path) -> Result<(), FileError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|source| FileError {
+            action: "syncing",
+            path: dir.to_path_buf(),
+            source,
+        })
 }
 
 #[cfg(test)]

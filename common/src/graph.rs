@@ -94,7 +94,7 @@ impl SlotMode {
 }
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 5;
+pub const GRAPH_VERSION: u32 = 6;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -444,6 +444,12 @@ pub struct LearnerStats {
     /// Transitions per second from each actor, by its index (an actor's
     /// index is its slot).
     pub per_actor: [f32; MAX_SLOTS],
+    /// Updates skipped since the learner started because a loss or a
+    /// gradient was not finite (nothing moved).
+    pub skipped: u64,
+    /// Checkpoint and weights-version writes that failed (a full disk):
+    /// while they fail, checkpoints and publications pause.
+    pub disk_errors: u64,
 }
 
 impl Default for LearnerStats {
@@ -460,6 +466,8 @@ impl Default for LearnerStats {
             critic_loss: f32::NAN,
             actor_loss: f32::NAN,
             per_actor: [0.0; MAX_SLOTS],
+            skipped: 0,
+            disk_errors: 0,
         }
     }
 }

@@ -133,6 +133,11 @@ impl Net {
     }
 }
 
+/// Whether every gradient in `g` is finite.
+fn finite(g: &Grads) -> bool {
+    g.0.iter().flatten().all(|x| x.is_finite())
+}
+
 fn resize(v: &mut Vec<f32>, n: usize) {
     v.clear();
     v.resize(n, 0.0);
@@ -219,6 +224,9 @@ pub struct FusedTd3 {
     pub critic2_adam: Adam,
     pub updates: u64,
     pub noise_seed: u64,
+    /// Updates skipped because a loss or a gradient was not finite (see
+    /// [`FusedTd3::update`]); counted from this process's start.
+    pub skipped: u64,
     scratch: Scratch,
 }
 
@@ -258,6 +266,7 @@ impl FusedTd3 {
             critic2_adam: Adam::default(),
             updates: td3.updates,
             noise_seed: td3.noise_seed,
+            skipped: 0,
             scratch: Scratch::default(),
         }
     }
@@ -378,6 +387,13 @@ impl FusedTd3 {
 
     /// One TD3 step, as [`Td3::update`]: `(critic_loss, actor_loss if
     /// updated, |q1 - y| per sample)`.
+    ///
+    /// A step whose loss or gradients are not finite (a poisoned or
+    /// overflowing batch) changes nothing: no network, optimiser moment
+    /// or target moves, `updates` stays and `skipped` counts it. The critic
+    /// step is checked before anything moves; the delayed actor step after
+    /// the critics have moved is checked on its own and skipped alone (the
+    /// targets then stay too), counted the same.
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -390,6 +406,10 @@ impl FusedTd3 {
         weights: &[f32],
     ) -> (f32, Option<f32>, Vec<f32>) {
         let (loss, td) = self.critic_pass(obs, act, rew, next_obs, discount, batch, weights);
+        if !(loss.is_finite() && finite(&self.scratch.g) && finite(&self.scratch.g2)) {
+            self.skipped += 1;
+            return (loss, None, td);
+        }
         let lr = self.cfg.critic_lr as f32;
         self.critic1_adam
             .step(&mut self.critic1, &self.scratch.g, lr);
@@ -398,7 +418,12 @@ impl FusedTd3 {
         self.updates += 1;
         let mut actor_loss = None;
         if self.updates.is_multiple_of(self.cfg.policy_delay.max(1)) {
-            actor_loss = Some(self.actor_pass(obs, batch));
+            let loss = self.actor_pass(obs, batch);
+            if !(loss.is_finite() && finite(&self.scratch.g)) {
+                self.skipped += 1;
+                return (loss, None, td);
+            }
+            actor_loss = Some(loss);
             self.actor_adam
                 .step(&mut self.actor, &self.scratch.g, self.cfg.actor_lr as f32);
             let tau = self.cfg.tau;
@@ -617,6 +642,8 @@ pub struct FusedDqn {
     pub target: Net,
     pub adam: Adam,
     pub updates: u64,
+    /// Updates skipped for a loss or gradient that was not finite.
+    pub skipped: u64,
     scratch: DqnScratch,
 }
 
@@ -640,6 +667,7 @@ impl FusedDqn {
             target: Net::from_plain(PlainMlp::from_qnet(&dqn.target)),
             adam: Adam::default(),
             updates: dqn.updates,
+            skipped: 0,
             scratch: DqnScratch::default(),
         }
     }
@@ -690,7 +718,9 @@ impl FusedDqn {
         (loss / batch as f32, td_abs)
     }
 
-    /// One double-DQN step, as [`crate::dqn::Dqn::update`].
+    /// One double-DQN step, as [`crate::dqn::Dqn::update`]; one whose loss
+    /// or gradients are not finite changes nothing and counts in
+    /// `skipped` (as [`FusedTd3::update`]).
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -703,6 +733,10 @@ impl FusedDqn {
         weights: &[f32],
     ) -> (f32, Vec<f32>) {
         let out = self.pass(obs, act, rew, next_obs, discount, batch, weights);
+        if !(out.0.is_finite() && finite(&self.scratch.g)) {
+            self.skipped += 1;
+            return out;
+        }
         self.adam
             .step(&mut self.online, &self.scratch.g, self.cfg.lr as f32);
         polyak(&mut self.target, &self.online, self.cfg.tau);
@@ -1030,5 +1064,89 @@ mod tests {
         assert_eq!(ta.0.to_bits(), tb.0.to_bits());
         assert_eq!(fused.online, back.online);
         assert!(back.restore(&fused.blobs()[..2], 1).is_err());
+    }
+
+    /// A batch that overflows the loss (a reward of 3e38, an observation
+    /// of NaN) moves nothing in either learner and is counted; the next
+    /// sound batch trains as if it had never come.
+    #[test]
+    fn a_non_finite_update_is_skipped_and_counted() {
+        let mut rng = StdRng::seed_from_u64(11);
+        let (d, b) = (41, 16);
+        let mut td3 = FusedTd3::new(Td3Config::new(d, 32));
+        let mut clean = td3.clone();
+        let good = batch(&mut rng, d, b);
+        for poison in [3.0e38f32, f32::NAN, f32::INFINITY] {
+            let mut bad = batch(&mut rng, d, b);
+            bad.rew[3] = poison;
+            bad.obs[5] = if poison.is_nan() { poison } else { 1.0 };
+            let before = td3.blobs();
+            let (loss, actor, _) = td3.update(
+                &bad.obs,
+                &bad.act,
+                &bad.rew,
+                &bad.next,
+                &bad.discount,
+                b,
+                &bad.w,
+            );
+            assert!(!loss.is_finite() && actor.is_none(), "{poison}: {loss}");
+            assert_eq!(td3.blobs(), before, "{poison}: something moved");
+        }
+        assert_eq!((td3.skipped, td3.updates), (3, 0));
+        for _ in 0..2 {
+            let a = td3.update(
+                &good.obs,
+                &good.act,
+                &good.rew,
+                &good.next,
+                &good.discount,
+                b,
+                &good.w,
+            );
+            let c = clean.update(
+                &good.obs,
+                &good.act,
+                &good.rew,
+                &good.next,
+                &good.discount,
+                b,
+                &good.w,
+            );
+            assert!(a.0.is_finite() && a.0 == c.0);
+        }
+        assert_eq!(td3.blobs(), clean.blobs());
+        assert_eq!(td3.updates, 2);
+
+        let mut dqn = FusedDqn::new(crate::dqn::DqnConfig::new(d, 32));
+        let act: Vec<usize> = (0..b).map(|i| i % 5).collect();
+        let mut bad = batch(&mut rng, d, b);
+        // A huge reward alone does not overflow the Huber loss. A NaN in
+        // an observation does not reach it either (ReLU's max drops it),
+        // but it makes the first layer's gradient NaN: the gradients are
+        // checked, not the loss alone.
+        bad.obs[7] = f32::NAN;
+        let before = dqn.blobs();
+        dqn.update(
+            &bad.obs,
+            &act,
+            &bad.rew,
+            &bad.next,
+            &bad.discount,
+            b,
+            &bad.w,
+        );
+        assert_eq!(dqn.blobs(), before);
+        assert_eq!((dqn.skipped, dqn.updates), (1, 0));
+        let (loss, _) = dqn.update(
+            &good.obs,
+            &act,
+            &good.rew,
+            &good.next,
+            &good.discount,
+            b,
+            &good.w,
+        );
+        assert!(loss.is_finite() && dqn.updates == 1 && dqn.skipped == 1);
     }
 }

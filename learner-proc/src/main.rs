@@ -81,9 +81,51 @@ fn main() {
     }
 }
 
-fn save(path: &std::path::Path, agent: &Agent, header: &Header) -> anyhow::Result<()> {
+/// Writes a checkpoint: the newest of two (see
+/// [`learner_proc::checkpoint::Generations`]).
+fn save(
+    generations: &learner_proc::checkpoint::Generations,
+    agent: &Agent,
+    header: &Header,
+) -> anyhow::Result<()> {
     let bytes = agent.to_container("learner", header)?;
-    Ok(common::container::write_atomic(path, &bytes)?)
+    Ok(generations.save(&bytes)?)
+}
+
+/// Whether the files the learner writes can be written, and what it says
+/// when they cannot: a full disk (or a folder gone read-only) pauses
+/// checkpoints and publications with one message, and the learner trains
+/// on and tries again at the next one, instead of ending the run.
+#[derive(Debug, Default)]
+struct Disk {
+    /// Writes that failed since the start.
+    errors: u64,
+    failing: bool,
+}
+
+impl Disk {
+    /// Notes the result of a write of `what`; true if it succeeded.
+    fn wrote(&mut self, what: &str, result: anyhow::Result<()>) -> bool {
+        match result {
+            Ok(()) => {
+                if std::mem::take(&mut self.failing) {
+                    eprintln!(
+                        "learner-proc: {what} written again; checkpoints and publications go on"
+                    );
+                }
+                true
+            }
+            Err(e) => {
+                self.errors += 1;
+                if !std::mem::replace(&mut self.failing, true) {
+                    eprintln!(
+                        "learner-proc: warning: cannot write {what} ({e:#}); checkpoints and weights publications are paused until it can be written, training goes on"
+                    );
+                }
+                false
+            }
+        }
+    }
 }
 
 /// The version in `--version-file`, or 0 where there is none yet.
@@ -126,16 +168,27 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     let mut agent = Agent::new(&cfg);
     let (mut weights_version, mut transitions) = (0u64, 0u64);
-    if let Some(path) = args.checkpoint.as_ref().filter(|p| p.exists()) {
-        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let (h, sections): (Header, _) = common::container::read("learner", &bytes)
-            .with_context(|| format!("{}", path.display()))?;
+    let generations = args
+        .checkpoint
+        .as_deref()
+        .map(learner_proc::checkpoint::Generations::new);
+    let loaded = match &generations {
+        Some(g) => g.load(|_, bytes| -> anyhow::Result<(Header, Agent)> {
+            let (h, sections): (Header, _) = common::container::read("learner", bytes)?;
+            h.train.validate()?;
+            let mut agent = Agent::new(&h.train);
+            agent.restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
+            Ok((h, agent))
+        })?,
+        None => None,
+    };
+    if let Some(loaded) = loaded {
+        for why in &loaded.passed_over {
+            eprintln!("learner-proc: warning: passed over a checkpoint that does not load: {why}");
+        }
+        let (h, restored) = loaded.value;
         cfg = h.train;
-        cfg.validate()?;
-        agent = Agent::new(&cfg);
-        agent
-            .restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)
-            .with_context(|| format!("{}", path.display()))?;
+        agent = restored;
         // Versions published after the checkpoint (at most one per
         // `publish_every` updates until the next checkpoint) may already be
         // in the actors' hands: continue above them, so the next
@@ -145,7 +198,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         transitions = h.transitions;
         eprintln!(
             "learner-proc: resumed {} at {} updates, weights version {}",
-            path.display(),
+            loaded.from.display(),
             h.updates,
             weights_version
         );
@@ -192,33 +245,51 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("stats publisher: {e:?}"))?;
-    let publish = |version: u64, updates: u64, bytes: &[u8]| -> anyhow::Result<()> {
-        // On disk first: whatever an actor may hold, a restart goes above.
-        if let Some(path) = &args.version_file {
-            common::container::write_atomic(path, format!("{version}\n").as_bytes())?;
-        }
-        let mut sample = publisher
-            .loan_slice_uninit(bytes.len())
-            .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
-        *sample.user_header_mut() = WeightsHeader {
-            version: GRAPH_VERSION,
-            weights_version: version,
-            updates,
-            published_ns: common::graph::unix_ns(),
+    let mut disk = Disk::default();
+    // Publishes `bytes` as `version`; false where the version could not be
+    // put on disk first (then nothing is published).
+    let publish =
+        |disk: &mut Disk, version: u64, updates: u64, bytes: &[u8]| -> anyhow::Result<bool> {
+            // On disk first: whatever an actor may hold, a restart goes above.
+            if let Some(path) = &args.version_file {
+                let written =
+                    common::container::write_atomic(path, format!("{version}\n").as_bytes());
+                if !disk.wrote("the weights version file", written.map_err(Into::into)) {
+                    return Ok(false);
+                }
+            }
+            let mut sample = publisher
+                .loan_slice_uninit(bytes.len())
+                .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
+            *sample.user_header_mut() = WeightsHeader {
+                version: GRAPH_VERSION,
+                weights_version: version,
+                updates,
+                published_ns: common::graph::unix_ns(),
+            };
+            sample
+                .write_from_slice(bytes)
+                .send()
+                .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
+            weights_bell.ring();
+            Ok(true)
         };
-        sample
-            .write_from_slice(bytes)
-            .send()
-            .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
-        weights_bell.ring();
-        Ok(())
-    };
-    weights_version += 1;
-    publish(weights_version, agent.updates(), &first)?;
+    // A publication that could not be made (its version not on disk) is
+    // owed, and tried again every second: actors without weights send
+    // nothing to learn from.
+    let mut owed = !publish(&mut disk, weights_version + 1, agent.updates(), &first)?;
+    if !owed {
+        weights_version += 1;
+    }
     eprintln!(
-        "learner-proc: run {} training {} (published weights version {weights_version})",
+        "learner-proc: run {} training {} ({})",
         args.run,
-        cfg.algorithm.as_str()
+        cfg.algorithm.as_str(),
+        if owed {
+            "no weights published yet: their version cannot be written".to_string()
+        } else {
+            format!("published weights version {weights_version}")
+        }
     );
 
     let (mut dropped, mut last_updates, mut last_transitions) =
@@ -275,6 +346,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         let ready = memory.len() >= cfg.warmup.max(cfg.batch);
         if ready {
+            let before = agent.updates();
             let (critic, actor) = learn(&cfg, &mut agent, &mut memory, &mut rng);
             losses.0 += critic as f64;
             losses.1 += 1;
@@ -283,19 +355,26 @@ fn run(args: Args) -> anyhow::Result<()> {
                 losses.3 += 1;
             }
             let u = agent.updates();
-            if u.is_multiple_of(args.publish_every) {
-                weights_version += 1;
-                publish(
-                    weights_version,
-                    u,
-                    &agent.policy_bytes_with(&cfg, provenance.clone(), true)?,
-                )?;
+            // A skipped update (not finite) publishes and saves nothing.
+            if u > before && u.is_multiple_of(args.publish_every) {
+                owed = true;
             }
-            if let Some(path) = &args.checkpoint
+            if let Some(g) = &generations
+                && u > before
                 && schedule.due(u, Instant::now())
             {
-                save(path, &agent, &header(&agent, weights_version, transitions))?;
+                let saved = save(g, &agent, &header(&agent, weights_version, transitions));
+                disk.wrote(&format!("the checkpoint {}", g.newest().display()), saved);
+                // Tried again at the next interval, not at every update.
                 schedule.saved(u, Instant::now());
+            }
+        }
+        // At once; while the disk fails, once a second.
+        if owed && (!disk.failing || tick.elapsed() >= Duration::from_secs(1)) {
+            let bytes = agent.policy_bytes_with(&cfg, provenance.clone(), true)?;
+            if publish(&mut disk, weights_version + 1, agent.updates(), &bytes)? {
+                weights_version += 1;
+                owed = false;
             }
         }
         if tick.elapsed() >= Duration::from_secs(1) {
@@ -311,6 +390,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 weights_version,
                 critic_loss: mean(losses.0, losses.1),
                 actor_loss: mean(losses.2, losses.3),
+                skipped: agent.skipped(),
+                disk_errors: disk.errors,
                 ..LearnerStats::default()
             };
             losses = (0.0, 0, 0.0, 0);
@@ -337,8 +418,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             break;
         }
     }
-    if let Some(path) = &args.checkpoint {
-        save(path, &agent, &header(&agent, weights_version, transitions))?;
+    if let Some(g) = &generations {
+        save(g, &agent, &header(&agent, weights_version, transitions))
+            .context("the checkpoint on stop (the one before it is kept)")?;
     }
     if let Some(path) = &args.policy {
         let bytes = agent.policy_bytes(
@@ -349,11 +431,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                 agent.updates()
             ),
         )?;
-        common::container::write_atomic(path, &bytes)?;
+        common::container::write_durable(path, &bytes)?;
     }
     eprintln!(
-        "learner-proc: stopped at {} updates, {transitions} transitions ({prioritized} with the actor's priority), weights version {weights_version}, {dropped} batches dropped",
-        agent.updates()
+        "learner-proc: stopped at {} updates, {transitions} transitions ({prioritized} with the actor's priority), weights version {weights_version}, {dropped} batches dropped, {} updates skipped as not finite",
+        agent.updates(),
+        agent.skipped()
     );
     Ok(())
 }

@@ -306,6 +306,15 @@ impl Agent {
         }
     }
 
+    /// Updates skipped by this process for a loss or gradient that was not
+    /// finite (nothing moved; see [`FusedTd3::update`]).
+    pub fn skipped(&self) -> u64 {
+        match self {
+            Agent::Td3(a) => a.skipped,
+            Agent::Dqn(a) => a.skipped,
+        }
+    }
+
     /// The greedy action for one encoded state.
     pub fn greedy(&self, state: &[f32]) -> [f32; 2] {
         match self {
@@ -433,6 +442,11 @@ pub fn flush_denormals() {
 /// priorities become its |TD errors|. Returns the (critic or Q) loss and
 /// TD3's actor loss when the actor was updated. The one-process trainer
 /// and the learner process both learn through this.
+///
+/// An update whose loss or gradients are not finite is skipped by the
+/// agent ([`Agent::skipped`] counts it); the samples whose TD error was
+/// not finite then drop to the replay's smallest priority, so the batch
+/// that overflowed is not drawn again and again.
 pub fn learn(
     cfg: &TrainConfig,
     agent: &mut Agent,
@@ -445,7 +459,8 @@ pub fn learn(
     let mut g = Gathered::default();
     memory.gather(&batch.indices, &mut g);
     let (s, a, r, n, discount) = (&g.state, &g.action, &g.reward, &g.next, &g.discount);
-    let (loss, aux, td) = match agent {
+    let skipped = agent.skipped();
+    let (loss, aux, mut td) = match agent {
         Agent::Td3(agent) => agent.update(s, a, r, n, discount, b, &batch.weights),
         Agent::Dqn(agent) => {
             let grid: ActionGrid = agent.cfg.actions;
@@ -454,6 +469,11 @@ pub fn learn(
             (l, None, td)
         }
     };
+    if agent.skipped() > skipped {
+        td.iter_mut()
+            .filter(|e| !e.is_finite())
+            .for_each(|e| *e = 0.0);
+    }
     memory.update(&batch.indices, &td);
     (loss, aux)
 }

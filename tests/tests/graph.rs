@@ -335,6 +335,144 @@ fn a_learner_without_a_checkpoint_publishes_above_the_runs_latest_version() {
     );
 }
 
+/// A learner started alone on `run` with `extra`, stopped with SIGINT once
+/// it has published; its stderr.
+fn learner_once(run: &str, extra: &[&str]) -> String {
+    let mut args = vec!["--run", run];
+    args.extend_from_slice(extra);
+    let learner = Spawned::start("learner-proc", &args);
+    learner.wait_for_stderr("(published weights version");
+    learner.signal("-INT");
+    let (status, _, err) = learner.finish();
+    assert!(status.success(), "{err}");
+    err
+}
+
+#[test]
+fn a_damaged_newest_checkpoint_falls_back_to_the_one_before() {
+    let dir = scratch("learner-generations");
+    let run = format!("e2e-generations-{}", std::process::id());
+    let ck = dir.join("learner.bin");
+    let args = ["--checkpoint", ck.to_str().unwrap()];
+    learner_once(&run, &args);
+    learner_once(&run, &args);
+    let older = dir.join("learner.bin.prev");
+    assert!(ck.is_file() && older.is_file());
+    // The newest cut short, as a crash of the disk or a bad copy leaves it.
+    let bytes = std::fs::read(&ck).unwrap();
+    std::fs::write(&ck, &bytes[..bytes.len() / 2]).unwrap();
+    let err = learner_once(&run, &args);
+    assert!(
+        err.contains("passed over a checkpoint that does not load")
+            && err.contains(&format!("resumed {}", older.display())),
+        "{err}"
+    );
+    // Both damaged: an error that names both files, and no panic.
+    std::fs::write(&older, b"td3-dwa learner 1\ngarbage").unwrap();
+    std::fs::write(&ck, &bytes[..100]).unwrap();
+    let o = std::process::Command::new(e2e_tests::binary("learner-proc"))
+        .args(["--run", &run, "--checkpoint", ck.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = text(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("no checkpoint loads")
+            && err.contains("learner.bin:")
+            && err.contains("learner.bin.prev:")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+}
+
+/// Mounts a small tmpfs at `at`; `None` (with the reason) where this
+/// machine cannot (not root, no mount).
+fn small_tmpfs(at: &Path) -> Option<String> {
+    std::fs::create_dir_all(at).unwrap();
+    let o = std::process::Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=8m",
+            "tmpfs",
+            at.to_str().unwrap(),
+        ])
+        .output();
+    match o {
+        Ok(o) if o.status.success() => None,
+        Ok(o) => Some(text(&o.stderr)),
+        Err(e) => Some(e.to_string()),
+    }
+}
+
+#[test]
+fn a_full_disk_pauses_the_learner_instead_of_ending_the_run() {
+    const SKIP: &str = "TD3DWA_SKIP_ROOT_TESTS";
+    let dir = scratch("learner-full-disk");
+    let disk = dir.join("disk");
+    if let Some(why) = small_tmpfs(&disk) {
+        if std::env::var(SKIP).is_ok_and(|v| v == "1") {
+            eprintln!("SKIPPED: {SKIP}=1 skips the full-disk test ({why})");
+            return;
+        }
+        panic!("cannot mount a tmpfs for the full-disk test ({why}); run as root or set {SKIP}=1");
+    }
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount").arg(self.0).status();
+        }
+    }
+    let _unmount = Unmount(&disk);
+    // Fill it to the last byte.
+    let filler = disk.join("filler");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&filler).unwrap();
+        let block = vec![7u8; 1 << 16];
+        while f.write_all(&block).is_ok() {}
+        while f.write_all(&[7]).is_ok() {}
+    }
+    let run = format!("e2e-full-disk-{}", std::process::id());
+    let (ck, version) = (disk.join("learner.bin"), disk.join("weights.version"));
+    let learner = Spawned::start(
+        "learner-proc",
+        &[
+            "--run",
+            &run,
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "--version-file",
+            version.to_str().unwrap(),
+        ],
+    );
+    learner.wait_for_stderr("publications are paused until it can be written, training goes on");
+    // Still running, and training: it waits for transitions.
+    learner.wait_for_stderr(&format!("learner-proc: run {run} training td3"));
+    let alive = std::process::Command::new("kill")
+        .args(["-0", &learner.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(alive.success(), "{}", learner.stderr());
+    // Space again: the owed publication goes out (its version on disk),
+    // the checkpoint on stop is written, and no temporary file of the
+    // failed writes is left.
+    std::fs::remove_file(&filler).unwrap();
+    learner.wait_for_stderr("written again; checkpoints and publications go on");
+    learner.signal("-INT");
+    let (status, _, err) = learner.finish();
+    assert!(status.success(), "{err}");
+    assert!(ck.is_file(), "{err}");
+    let mut left: Vec<String> = std::fs::read_dir(&disk)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["learner.bin", "weights.version"], "{err}");
+    assert_eq!(read(&version), "1\n");
+}
+
 #[test]
 fn ctrl_c_stops_the_graph_cleanly() {
     let dir = scratch("graph-ctrlc");

@@ -74,16 +74,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let graph = Graph::new(run, "status")?;
         let latest = newest(&graph.stats()?, "stats", |s| s.version)?;
         match latest {
-            Some(s) => println!(
-                "  learner: {} updates ({:.0}/s), replay {}, {} transitions ({:.0}/s), {} dropped, weights v{}",
-                s.updates,
-                s.updates_per_s,
-                s.replay,
-                s.transitions,
-                s.transitions_per_s,
-                s.dropped,
-                s.weights_version
-            ),
+            Some(s) => {
+                println!(
+                    "  learner: {} updates ({:.0}/s), replay {}, {} transitions ({:.0}/s), {} dropped, weights v{}, {} updates skipped as not finite",
+                    s.updates,
+                    s.updates_per_s,
+                    s.replay,
+                    s.transitions,
+                    s.transitions_per_s,
+                    s.dropped,
+                    s.weights_version,
+                    s.skipped
+                );
+                if s.disk_errors > 0 {
+                    println!(
+                        "  learner: {} writes failed (a full disk?): checkpoints and publications pause while they fail; see learner.log",
+                        s.disk_errors
+                    );
+                }
+            }
             None => println!("  learner: no figures yet"),
         }
         if let Some(s) = latest {
