@@ -713,15 +713,15 @@ fn save(
     // know yet, never the other way round.
     match &held_out.best_policy {
         Some(best) => {
-            write_atomic(&files.policy(), best)?;
-            write_atomic(&files.last_policy(), &policy)?;
+            common::container::write_durable(&files.policy(), best)?;
+            common::container::write_durable(&files.last_policy(), &policy)?;
         }
-        None => write_atomic(&files.policy(), &policy)?,
+        None => common::container::write_durable(&files.policy(), &policy)?,
     }
     if held_out.every > 0 {
         write_atomic(&files.eval_log(), &eval_csv(&held_out.rows)?)?;
     }
-    write_atomic(&files.checkpoint(), &ck)?;
+    common::container::write_durable(&files.checkpoint(), &ck)?;
     write_atomic(&files.log(), &log_csv(rows)?)?;
     write_atomic(&files.plot(), plot(rows, &held_out.rows, window).as_bytes())?;
     Ok(())
