@@ -122,6 +122,22 @@ pub struct ScenarioConfig {
     pub seeds: SeedConfig,
 }
 
+impl ScenarioConfig {
+    /// The largest |reward| one step of this scenario can give (see
+    /// `sim_proc::reward`): the progress term is at most the distance the
+    /// robot drives in a step (`v_max * dt`), each penalty ramp at most its
+    /// scale, and an episode ends with the goal or a collision, not both.
+    pub fn reward_bound(&self) -> f32 {
+        let r = &self.reward;
+        r.progress.abs() * self.robot.v_max * self.episode.dt
+            + r.time.abs()
+            + r.proximity.abs()
+            + r.discomfort.abs()
+            + r.ttc.abs()
+            + r.goal.abs().max(r.collision.abs())
+    }
+}
+
 /// The closed rectangular room; the world spans [0, width] x [0, height].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

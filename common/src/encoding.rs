@@ -141,6 +141,46 @@ impl EncodingConfig {
     }
 }
 
+/// The fastest a walker's velocity in an observation can be, m/s: well
+/// above any walking or running person (sprinters peak near 12 m/s, the
+/// crowd models here cap walkers near 1.7 m/s) and above a tracker's
+/// noisy estimate, so a bound built on it refuses only what no person,
+/// simulated or tracked, produces.
+pub const WALKER_SPEED_BOUND: f32 = 10.0;
+
+impl EncodingConfig {
+    /// The range `(lo, hi)` of every component of an encoded observation
+    /// for a robot of top speed `v_max` (m/s): sector distances, the
+    /// carrot's distance and a walker's presence in [0, 1], bearings and
+    /// walker positions in [-1, 1], the robot's own velocities over their
+    /// limits within [-4, 4] (their limits may be the planner's, below
+    /// the robot's), a walker's velocity within [`WALKER_SPEED_BOUND`]
+    /// plus the robot's top speed (relative velocities), over `v_max`.
+    /// Untrusted transitions are checked against these.
+    pub fn component_ranges(&self, v_max: f32) -> Vec<(f32, f32)> {
+        let k = self.sectors.max(1);
+        let walker = (WALKER_SPEED_BOUND + v_max) / v_max;
+        let mut out = vec![(0.0, 1.0); k];
+        out.extend([
+            (0.0, 1.0),
+            (-1.0, 1.0),
+            (-1.0, 1.0),
+            (-4.0, 4.0),
+            (-4.0, 4.0),
+        ]);
+        for _ in 0..self.pedestrians {
+            out.extend([
+                (-1.0, 1.0),
+                (-1.0, 1.0),
+                (-walker, walker),
+                (-walker, walker),
+                (0.0, 1.0),
+            ]);
+        }
+        out
+    }
+}
+
 /// Writes the encoding into `out` (of length [`EncodingConfig::dims`]).
 /// `points`, `carrot` and `pedestrians` (position, velocity) are in the
 /// frame of the pose being encoded; `range_max` is the sensor's range.

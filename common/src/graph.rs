@@ -274,6 +274,110 @@ pub fn payload_in_bounds(data: &[f32]) -> bool {
         .all(|x| x.is_finite() && x.abs() <= WIRE_VALUE_BOUND)
 }
 
+/// What a learner accepts of a transition from an actor it cannot trust
+/// (a joined host's above all): every observation component within the
+/// range its encoding gives it ([`crate::encoding::EncodingConfig::component_ranges`]),
+/// actions in [-1, 1], discounts in [0, 1], and a reward (an n-step
+/// return) no larger than `n_step` steps of the largest reward any of the
+/// run's scenarios gives ([`crate::config::ScenarioConfig::reward_bound`]).
+/// Legitimate transitions sit inside with room to spare (a small slack
+/// absorbs float rounding); a batch with one transition outside is
+/// dropped whole and counted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransitionBounds {
+    observation: Vec<(f32, f32)>,
+    reward: f32,
+}
+
+/// Why a transitions payload was refused: which transition, which field
+/// and the value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("transition {transition}: {field} = {value} is outside [{lo}, {hi}]")]
+pub struct OutOfBounds {
+    pub transition: usize,
+    pub field: String,
+    pub value: f32,
+    pub lo: f32,
+    pub hi: f32,
+}
+
+impl TransitionBounds {
+    /// Slack on every range, for float rounding.
+    const SLACK: f32 = 1e-3;
+
+    /// The bounds for observations of `encoding` in any of `scenarios`
+    /// (its rewards as each gives them, or as `reward` replaces them) and
+    /// returns of `n_step` steps.
+    pub fn new<'a>(
+        encoding: &crate::encoding::EncodingConfig,
+        scenarios: impl IntoIterator<Item = &'a crate::config::ScenarioConfig>,
+        reward: Option<&crate::config::RewardConfig>,
+        n_step: u32,
+    ) -> Self {
+        let (mut v_max, mut step) = (f32::INFINITY, 0.0f32);
+        for s in scenarios {
+            v_max = v_max.min(s.robot.v_max);
+            step = step.max(s.reward_bound());
+            if let Some(r) = reward {
+                let replaced = crate::config::ScenarioConfig {
+                    reward: r.clone(),
+                    ..s.clone()
+                };
+                step = step.max(replaced.reward_bound());
+            }
+        }
+        let observation = if v_max.is_finite() {
+            encoding.component_ranges(v_max)
+        } else {
+            vec![(-WIRE_VALUE_BOUND, WIRE_VALUE_BOUND); encoding.dims()]
+        };
+        Self {
+            observation,
+            reward: (step * n_step.max(1) as f32 * 1.01 + Self::SLACK).min(WIRE_VALUE_BOUND),
+        }
+    }
+
+    /// The largest |reward| accepted.
+    pub fn reward(&self) -> f32 {
+        self.reward
+    }
+
+    /// Checks every transition of a payload laid out as
+    /// [`WireTransition::write_into`] writes it (its length already
+    /// checked against its header).
+    pub fn check(&self, data: &[f32]) -> Result<(), OutOfBounds> {
+        let d = self.observation.len();
+        let e = Self::SLACK;
+        let within = |transition, field: &dyn Fn() -> String, value: f32, lo: f32, hi: f32| {
+            if value.is_finite() && value >= lo - e && value <= hi + e {
+                Ok(())
+            } else {
+                Err(OutOfBounds {
+                    transition,
+                    field: field(),
+                    value,
+                    lo,
+                    hi,
+                })
+            }
+        };
+        for (t, x) in data.chunks_exact(stride(d)).enumerate() {
+            let (state, rest) = x.split_at(d);
+            let next = &rest[5..];
+            for (which, obs) in [("state", state), ("next state", next)] {
+                for (i, (&v, &(lo, hi))) in obs.iter().zip(&self.observation).enumerate() {
+                    within(t, &|| format!("{which}[{i}]"), v, lo, hi)?;
+                }
+            }
+            within(t, &|| "action[0]".into(), rest[0], -1.0, 1.0)?;
+            within(t, &|| "action[1]".into(), rest[1], -1.0, 1.0)?;
+            within(t, &|| "reward".into(), rest[2], -self.reward, self.reward)?;
+            within(t, &|| "discount".into(), rest[3], 0.0, 1.0)?;
+        }
+        Ok(())
+    }
+}
+
 /// Floats per transition on the wire for observations of `obs_dim`.
 pub fn stride(obs_dim: usize) -> usize {
     2 * obs_dim + 5
@@ -1128,6 +1232,69 @@ mod tests {
                 assert!(!payload_in_bounds(&bad), "{poison} at {at}");
             }
         }
+    }
+
+    #[test]
+    fn transitions_outside_the_worlds_bounds_are_refused_with_the_field() {
+        let enc = crate::encoding::EncodingConfig {
+            pedestrians: 1,
+            ..Default::default()
+        };
+        let room = crate::config::ScenarioConfig::room_10x15();
+        let b = TransitionBounds::new(&enc, [&room], None, 3);
+        // Defaults: 1.2 m/s x 0.1 s of progress, 0.01 + 0.1 + 0.2, and 10.
+        let step = 0.12 + 0.01 + 0.1 + 0.2 + 10.0;
+        assert!(
+            (b.reward() - 3.0 * step * 1.01).abs() < 0.01,
+            "{}",
+            b.reward()
+        );
+        let d = enc.dims();
+        let state: Vec<f32> = (0..d).map(|i| if i < 36 { 0.5 } else { 0.0 }).collect();
+        let t = WireTransition {
+            state: &state,
+            action: [1.0, -1.0],
+            reward: -30.0,
+            discount: 0.97,
+            priority: Some(2.0),
+            next: &state,
+        };
+        let mut good = Vec::new();
+        t.write(&mut good);
+        t.write(&mut good);
+        assert_eq!(b.check(&good), Ok(()));
+        let s = stride(d);
+        // (float index within the second transition, value, field named)
+        for (at, value, field) in [
+            (3, 1.5, "state[3]"),
+            (3, f32::NAN, "state[3]"),
+            (37, -1.2, "state[37]"),
+            (36 + 5 + 2, 3.0e38, "state[43]"),
+            (d, 7.0, "action[0]"),
+            (d + 1, f32::NAN, "action[1]"),
+            (d + 2, 3.0e38, "reward"),
+            (d + 2, 1.0e5, "reward"),
+            (d + 3, 2.0, "discount"),
+            (d + 5 + 40, 1.0e6, "next state[40]"),
+        ] {
+            let mut bad = good.clone();
+            bad[s + at] = value;
+            let e = b.check(&bad).unwrap_err();
+            assert_eq!((e.transition, e.field.as_str()), (1, field), "{e}");
+        }
+        // A walker's velocity of 10 m/s against a robot at 1.2 m/s passes,
+        // 12 does not.
+        let mut fast = good.clone();
+        fast[36 + 5 + 2] = 10.0 / 1.2;
+        assert_eq!(b.check(&fast), Ok(()));
+        fast[36 + 5 + 2] = 12.0 / 1.2 + 1.0;
+        assert!(b.check(&fast).is_err());
+        // A training file's larger reward widens the bound.
+        let big = crate::config::RewardConfig {
+            goal: 100.0,
+            ..Default::default()
+        };
+        assert!(TransitionBounds::new(&enc, [&room], Some(&big), 3).reward() > 300.0);
     }
 
     #[test]

@@ -748,6 +748,52 @@ mod tests {
         assert!(seen);
     }
 
+    /// The learner's bounds on untrusted transitions refuse nothing that
+    /// training itself stores: walkers encoded, their velocities relative,
+    /// the time-to-collision penalty on, in the room with actors.
+    #[test]
+    fn every_transition_training_stores_lies_inside_the_learners_bounds() {
+        let mut room = ScenarioConfig::resolve("room-10x15-actors").unwrap();
+        room.episode.max_steps = 120;
+        let mut cfg = TrainConfig {
+            warmup: 20,
+            batch: 8,
+            reward: Some(common::config::RewardConfig {
+                ttc: -0.5,
+                ..room.reward.clone()
+            }),
+            ..small()
+        };
+        cfg.encoding.pedestrians = 4;
+        cfg.encoding.relative = true;
+        cfg.encoding.order = common::encoding::PedestrianOrder::Ttc;
+        let bounds = common::graph::TransitionBounds::new(
+            &cfg.encoding,
+            [&room],
+            cfg.reward.as_ref(),
+            cfg.n_step,
+        );
+        let mut t = Trainer::new(room, cfg).unwrap();
+        for _ in 0..4 {
+            t.episode().unwrap();
+        }
+        assert!(t.memory.len() > 100);
+        let mut wire = Vec::new();
+        for i in 0..t.memory.len() {
+            let r = t.memory.get(i);
+            common::graph::WireTransition {
+                state: r.state,
+                action: r.action,
+                reward: r.reward,
+                discount: r.discount,
+                priority: None,
+                next: r.next,
+            }
+            .write(&mut wire);
+        }
+        assert_eq!(bounds.check(&wire), Ok(()));
+    }
+
     #[test]
     fn bad_settings_are_errors_naming_the_field() {
         for (cfg, field) in [

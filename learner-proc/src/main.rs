@@ -63,6 +63,14 @@ struct Args {
     /// Stop after this many updates (0: run until stopped).
     #[arg(long, default_value_t = 0)]
     max_updates: u64,
+    /// The scenario the actors' transitions come from (as sim-proc's
+    /// `--scenario`): it bounds the observations and rewards the learner
+    /// accepts (`common::graph::TransitionBounds`).
+    #[arg(long, default_value = "room-10x15")]
+    scenario: String,
+    /// A mixture of scenarios instead (as sim-proc's `--mixture`).
+    #[arg(long, conflicts_with = "scenario")]
+    mixture: Option<PathBuf>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -212,6 +220,19 @@ fn run(args: Args) -> anyhow::Result<()> {
         weights_version = published;
     }
     let obs_dim = cfg.encoding.dims();
+    let mixture = match &args.mixture {
+        Some(path) => common::mixture::Mixture::from_toml_file(path)?,
+        None => common::mixture::Mixture::single(
+            common::config::ScenarioConfig::resolve(&args.scenario)
+                .with_context(|| format!("scenario `{}`", args.scenario))?,
+        ),
+    };
+    let bounds = common::graph::TransitionBounds::new(
+        &cfg.encoding,
+        mixture.scenarios(),
+        cfg.reward.as_ref(),
+        cfg.n_step,
+    );
     let mut memory = TransitionReplay::new(cfg.capacity, cfg.alpha, obs_dim);
     // Its own stream, apart from every actor's exploration.
     let mut rng = StdRng::seed_from_u64(
@@ -328,11 +349,25 @@ fn run(args: Args) -> anyhow::Result<()> {
         {
             let h = *sample.user_header();
             let data = sample.payload();
-            if !h.valid(data.len())
-                || h.obs_dim as usize != obs_dim
-                || !common::graph::payload_in_bounds(data)
-            {
+            let refused = if !h.valid(data.len()) || h.obs_dim as usize != obs_dim {
+                Err(format!(
+                    "a header of {} transitions of {} floats for a payload of {} floats (observations here: {obs_dim})",
+                    h.count,
+                    h.obs_dim,
+                    data.len()
+                ))
+            } else {
+                bounds.check(data).map_err(|e| e.to_string())
+            };
+            if let Err(why) = refused {
                 dropped += 1;
+                let (host, _) = common::graph::actor_origin(h.actor);
+                if dropped.is_power_of_two() {
+                    eprintln!(
+                        "learner-proc: dropped a batch from actor {} of host {host} ({dropped} so far): {why}",
+                        h.actor & 0xffff
+                    );
+                }
                 continue;
             }
             for t in WireTransition::read(&h, data) {

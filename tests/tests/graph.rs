@@ -162,6 +162,8 @@ fn a_training_graph_advances_the_weights_and_its_actors_load_them() {
         number_before(" with the actor's priority"),
     );
     assert!(all > 0 && with == all, "{line}");
+    // The learner's bounds on transitions refused none of its actors'.
+    assert!(line.contains(", 0 batches dropped"), "{line}");
     for i in 0..2 {
         let log = std::fs::read_to_string(d.join(format!("actor{i}.log"))).unwrap();
         let loaded = final_weights_version(&log);

@@ -380,6 +380,11 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         if let Some(c) = g.config {
             learner.extend([s("--config"), c.display().to_string()]);
         }
+        // The world the transitions come from bounds what it accepts.
+        learner.extend(match g.mixture {
+            Some(m) => [s("--mixture"), m.display().to_string()],
+            None => [s("--scenario"), s(g.scenario)],
+        });
         children.push(Proc::start(
             s("learner-proc"),
             "learner-proc",
