@@ -124,7 +124,7 @@ impl Hosts {
         if let Some(i) = self.0.iter().position(|h| h.name == name) {
             return Some(&mut self.0[i]);
         }
-        if crate::check_host_name(name).is_err() {
+        if crate::check_host_name(name).is_err() || self.1 > common::graph::MAX_HOST_NUMBER {
             return None;
         }
         if self.0.len() >= MAX_HOSTS {
@@ -242,7 +242,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             };
             let Some(h) = hosts.get(name) else {
                 eprintln!(
-                    "bridge-proc: host {name:?} refused (bad name, or {MAX_HOSTS} hosts already)"
+                    "bridge-proc: host {name:?} refused (a bad name, {MAX_HOSTS} hosts alive already, or the run's host numbers used up)"
                 );
                 continue;
             };
@@ -279,7 +279,8 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                         let mut header = wire::decode_transitions(&bytes, &mut floats)?;
                         let slot = header.actor as usize;
                         anyhow::ensure!(slot < MAX_ACTORS, "slot {slot}");
-                        header.actor = remote_actor(h.number, header.actor);
+                        header.actor = remote_actor(h.number, header.actor)
+                            .ok_or_else(|| anyhow::anyhow!("host number {}", h.number))?;
                         if transitions.is_none() {
                             transitions = Some(
                                 transitions_service
@@ -305,7 +306,8 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                     }
                     "episodes" => {
                         let mut e: EpisodeReport = wire::decode_episode(&bytes)?;
-                        e.actor = remote_actor(h.number, e.actor);
+                        e.actor = remote_actor(h.number, e.actor)
+                            .ok_or_else(|| anyhow::anyhow!("host number {}", h.number))?;
                         episodes
                             .send_copy(e)
                             .map_err(|e| anyhow::anyhow!("episodes send: {e:?}"))?;
@@ -380,5 +382,30 @@ fn forward_weights(z: &zenoh::Session, run: &str, latest: &Mutex<Option<Vec<u8>>
     })();
     if let Err(e) = outcome {
         eprintln!("bridge-proc: weights: {e:#}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn host_numbers_never_wrap_into_local_actor_ids() {
+        let mut hosts = Hosts(Vec::new(), 1);
+        // Names cycled through the table: each new name a new number, the
+        // gone ones making room.
+        for i in 0..40 {
+            let h = hosts.get(&format!("h{i}")).expect("room in the table");
+            assert_eq!(h.number, i + 1);
+            h.alive = false;
+        }
+        hosts.1 = common::graph::MAX_HOST_NUMBER;
+        let last = hosts.get("last").expect("the last number").number;
+        let id = remote_actor(last, 0xffff).unwrap();
+        assert!(id >= 1 << 16, "{id:#x} is a local actor's id");
+        assert!(hosts.get("one-more").is_none(), "a number past the last");
+        assert!(hosts.get("last").is_some(), "a known host keeps its number");
+        assert_eq!(remote_actor(0x1_0000, 3), None);
+        assert_eq!(remote_actor(0, 3), None);
     }
 }

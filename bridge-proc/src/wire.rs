@@ -297,7 +297,7 @@ mod tests {
 
         let e = EpisodeReport {
             version: GRAPH_VERSION,
-            actor: common::graph::remote_actor(2, 5),
+            actor: common::graph::remote_actor(2, 5).unwrap(),
             episode: 17,
             outcome: 1,
             steps: 300,

@@ -141,11 +141,19 @@ pub const MAX_HOSTS: usize = 16;
 /// Longest host name, bytes.
 pub const MAX_HOST_NAME: usize = 32;
 
+/// The largest remote host number: numbers are never given twice in a
+/// run, and above this one `host << 16` would wrap into this host's own
+/// actor ids, so a run refuses new hosts past it.
+pub const MAX_HOST_NUMBER: u32 = 0xffff;
+
 /// The actor id, in the learner's graph, of slot `slot` of remote host
-/// number `host` (1, 2, ...): the host in the upper 16 bits. This host's
-/// own actors are their slots, below 2^16.
-pub fn remote_actor(host: u32, slot: u32) -> u32 {
-    (host << 16) | (slot & 0xffff)
+/// number `host` (1..=[`MAX_HOST_NUMBER`]): the host in the upper 16 bits.
+/// This host's own actors are their slots, below 2^16. `None` for a host
+/// number out of that range.
+pub fn remote_actor(host: u32, slot: u32) -> Option<u32> {
+    (1..=MAX_HOST_NUMBER)
+        .contains(&host)
+        .then(|| (host << 16) | (slot & 0xffff))
 }
 
 /// The remote host number and slot of an actor id (host 0: this host).
