@@ -168,13 +168,24 @@ impl Spawned {
 
     /// Starts a workspace binary with `args` in folder `cwd`.
     pub fn start_in(cwd: &Path, bin: &str, args: &[&str]) -> Self {
-        let mut child = Command::new(binary(bin))
-            .current_dir(cwd)
-            .args(args)
+        Self::start_with(cwd, &[], bin, args)
+    }
+
+    /// Starts a workspace binary with `args` in folder `cwd`, with the
+    /// environment variables `env` set.
+    pub fn start_with(cwd: &Path, env: &[(&str, &Path)], bin: &str, args: &[&str]) -> Self {
+        let mut cmd = Command::new(binary(bin));
+        cmd.current_dir(cwd).envs(env.iter().copied()).args(args);
+        Self::spawn(cmd)
+    }
+
+    /// Starts `cmd`, its output read as it comes.
+    pub fn spawn(mut cmd: Command) -> Self {
+        let mut child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("starting {bin}: {e}"));
+            .unwrap_or_else(|e| panic!("starting {cmd:?}: {e}"));
         let (stdout, stderr) = (Arc::default(), Arc::default());
         let readers = vec![
             drain(child.stdout.take().unwrap(), Arc::clone(&stdout)),

@@ -475,6 +475,55 @@ fn a_full_disk_pauses_the_learner_instead_of_ending_the_run() {
     assert_eq!(read(&version), "1\n");
 }
 
+/// Another user's learner of the same run name starts beside this
+/// user's: each user's shared memory has its own root and prefix, and an
+/// `iceoryx2.toml` in the working folder (here one that points at this
+/// user's root) is not read.
+#[test]
+fn two_users_graphs_of_one_run_name_run_side_by_side() {
+    const SKIP: &str = "TD3DWA_SKIP_ROOT_TESTS";
+    let setpriv = std::process::Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "true"])
+        .status();
+    if !setpriv.as_ref().is_ok_and(|s| s.success()) {
+        if std::env::var(SKIP).is_ok_and(|v| v == "1") {
+            eprintln!("SKIPPED: {SKIP}=1 skips the second-user test (setpriv: {setpriv:?})");
+            return;
+        }
+        panic!(
+            "cannot run a process as user 65534 (setpriv: {setpriv:?}); run as root or set {SKIP}=1"
+        );
+    }
+    let dir = scratch("two-users");
+    let run = format!("e2e-users-{}", std::process::id());
+    let mine = Spawned::start("learner-proc", &["--run", &run]);
+    mine.wait_for_stderr("(published weights version 1)");
+    // The other user works in a folder whose config/iceoryx2.toml names
+    // this user's root: iceoryx2 would take it from the working folder.
+    std::fs::create_dir_all(dir.join("config")).unwrap();
+    std::fs::write(
+        dir.join("config/iceoryx2.toml"),
+        format!(
+            "[global]\nroot-path = \"{}/\"\nprefix = \"iox2_\"\n",
+            common::graph::shm_root().display()
+        ),
+    )
+    .unwrap();
+    let mut cmd = std::process::Command::new("setpriv");
+    cmd.current_dir(&dir)
+        .env_remove("XDG_RUNTIME_DIR")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+        .arg(e2e_tests::binary("learner-proc"))
+        .args(["--run", &run]);
+    let theirs = Spawned::spawn(cmd);
+    theirs.wait_for_stderr("(published weights version 1)");
+    for p in [theirs, mine] {
+        p.signal("-INT");
+        let (status, _, err) = p.finish();
+        assert!(status.success() && !err.contains("error"), "{err}");
+    }
+}
+
 #[test]
 fn ctrl_c_stops_the_graph_cleanly() {
     let dir = scratch("graph-ctrlc");

@@ -40,20 +40,19 @@ fn after(line: &str, prefix: &str) -> Option<u64> {
         .ok()
 }
 
-/// `launch join` as host `h1`, in an iceoryx2 domain of its own: it runs
-/// in `home`, whose `config/iceoryx2.toml` (iceoryx2's project-local
-/// configuration) gives its shared memory another prefix, so its
-/// processes could not see the learner's host's services even under the
-/// same names.
+/// `launch join` as host `h1`, in an iceoryx2 domain of its own: its
+/// `XDG_RUNTIME_DIR` is its own, so its shared memory has another root
+/// and prefix (`common::graph::iceoryx_config`) and its processes could
+/// not see the learner's host's services even under the same names.
 fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
-    std::fs::create_dir_all(home.join("config")).unwrap();
-    std::fs::write(
-        home.join("config/iceoryx2.toml"),
-        "[global]\nprefix = \"iox2h1_\"\n",
-    )
-    .unwrap();
-    Spawned::start_in(
+    // Short (event sockets live under it, and a socket's path is at most
+    // 107 bytes): in the test's folder, beside `runs`.
+    let xdg = runs.parent().unwrap().join("x");
+    std::fs::create_dir_all(&xdg).unwrap();
+    std::fs::create_dir_all(home).unwrap();
+    Spawned::start_with(
         home,
+        &[("XDG_RUNTIME_DIR", &xdg)],
         "launch",
         &[
             "join",
