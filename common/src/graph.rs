@@ -153,7 +153,7 @@ pub const MAX_HOST_NUMBER: u32 = 0xffff;
 pub fn remote_actor(host: u32, slot: u32) -> Option<u32> {
     (1..=MAX_HOST_NUMBER)
         .contains(&host)
-        .then(|| (host << 16) | (slot & 0xffff))
+        .then_some((host << 16) | (slot & 0xffff))
 }
 
 /// The remote host number and slot of an actor id (host 0: this host).
