@@ -173,6 +173,48 @@ fn a_format_1_recording_opens_in_the_viewer_in_chromium() {
     );
 }
 
+/// A shared recording whose text fields carry HTML (stored XSS) shows
+/// that text as text: nothing in it runs.
+#[test]
+fn a_recording_that_carries_html_runs_nothing_in_the_viewer() {
+    let Some(chrome) = chromium() else { return };
+    let dir = scratch("viewer-xss");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/format1-gap.mcap");
+    let mut rec = Recording::from_mcap(&std::fs::read(&fixture).unwrap()).unwrap();
+    let payload = "<img src=x onerror=\"window.__pwned=1\">";
+    rec.info.planner = payload.into();
+    rec.result.outcome = "<b onmouseover=\"window.__pwned=2\">goal</b>".into();
+    let bad = dir.join("shared.mcap");
+    std::fs::write(&bad, rec.to_mcap().unwrap()).unwrap();
+    let page = dir.join("view.html");
+    let o = launch(&[
+        "view",
+        bad.to_str().unwrap(),
+        "--html",
+        page.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let mut tab = open(chrome, (1200, 800));
+    tab.navigate(&format!("file://{}", page.display()));
+    tab.wait_for_element("#canvas");
+    // The image would have failed to load and run its handler by now, had
+    // it been made: the page has drawn, after the list and the key.
+    tab.wait_for_element("#episodes button");
+    assert_eq!(js(&mut tab, "String(window.__pwned)"), "undefined");
+    assert_eq!(
+        js(&mut tab, "document.querySelectorAll('img, b').length"),
+        "0"
+    );
+    assert!(js(&mut tab, "document.getElementById('key').textContent").contains(payload));
+    assert!(
+        js(
+            &mut tab,
+            "document.querySelector('#episodes button').textContent"
+        )
+        .contains(payload)
+    );
+}
+
 #[test]
 fn the_viewer_draws_the_recording_and_follows_its_timeline_in_chromium() {
     let Some(chrome) = chromium() else { return };

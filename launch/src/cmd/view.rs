@@ -73,7 +73,10 @@ fn recording_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
                 .with_context(|| format!("listing {}", d.display()))?
                 .path();
             let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
-            if name.is_some_and(|n| n.ends_with(".mcap") && !n.starts_with('.')) && p.is_file() {
+            // Regular files only: a link in a shared folder could point
+            // anywhere on the machine.
+            let regular = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_file());
+            if name.is_some_and(|n| n.ends_with(".mcap") && !n.starts_with('.')) && regular {
                 files.push(p);
             }
         }
@@ -136,12 +139,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// Answers the server's requests one at a time until it is unblocked. A
 /// request that fails gets a 500 with the error, which also goes to
 /// stderr; tiny_http itself answers a malformed request with a 400.
+///
+/// A request whose `Host` header is not this server's own address (a
+/// page on another site whose name was rebound to 127.0.0.1, DNS
+/// rebinding) gets a 403: the viewer serves recordings and logs, and only
+/// a page the user opened at the viewer's address may read them.
 fn serve(server: &tiny_http::Server, path: &Path, dir: Option<&Path>) {
+    let port = server.server_addr().to_ip().map_or(0, |a| a.port());
     for request in server.incoming_requests() {
-        let reply = answer(request.url(), path, dir).unwrap_or_else(|e| {
-            eprintln!("request: {e:#}");
-            Reply::text(500, format!("{e:#}"))
-        });
+        let host = request
+            .headers()
+            .iter()
+            .find(|h| h.field.equiv("Host"))
+            .map(|h| h.value.as_str().to_string());
+        let reply = if !host.as_deref().is_some_and(|h| own_host(h, port)) {
+            Reply::text(
+                403,
+                format!(
+                    "Host {host:?} is not this viewer's address (127.0.0.1:{port} or localhost:{port})"
+                ),
+            )
+        } else {
+            answer(request.url(), path, dir).unwrap_or_else(|e| {
+                eprintln!("request: {e:#}");
+                Reply::text(500, format!("{e:#}"))
+            })
+        };
         let header = |name: &str, value: &str| {
             tiny_http::Header::from_bytes(name, value).expect("a valid header")
         };
@@ -153,6 +176,14 @@ fn serve(server: &tiny_http::Server, path: &Path, dir: Option<&Path>) {
             eprintln!("request: {e}");
         }
     }
+}
+
+/// Whether a `Host` header names this viewer on the loopback address at
+/// `port`.
+fn own_host(host: &str, port: u16) -> bool {
+    ["127.0.0.1", "localhost", "[::1]"]
+        .iter()
+        .any(|name| host.eq_ignore_ascii_case(&format!("{name}:{port}")))
 }
 
 /// What a request gets: a status code, a content type and a body.
@@ -245,6 +276,27 @@ mod tests {
     use super::*;
 
     #[test]
+    fn only_the_viewers_own_address_is_a_host() {
+        for ok in [
+            "127.0.0.1:8000",
+            "localhost:8000",
+            "LOCALHOST:8000",
+            "[::1]:8000",
+        ] {
+            assert!(own_host(ok, 8000), "{ok}");
+        }
+        for bad in [
+            "evil.example:8000",
+            "127.0.0.1:8001",
+            "127.0.0.1",
+            "localhost",
+            "",
+        ] {
+            assert!(!own_host(bad, 8000), "{bad}");
+        }
+    }
+
+    #[test]
     fn names_are_percent_decoded() {
         assert_eq!(percent_decode("a%20b%2Fc.mcap"), "a b/c.mcap");
         assert_eq!(percent_decode("plain-seed1.mcap"), "plain-seed1.mcap");
@@ -295,6 +347,11 @@ mod tests {
             assert_eq!((r.status, r.kind), (404, "text/plain"), "{target}");
             assert_eq!(r.body, body.as_bytes(), "{target}");
         }
+        // A link to a file elsewhere is neither listed nor served.
+        std::fs::write(f.0.join("secret"), b"private").unwrap();
+        std::os::unix::fs::symlink(f.0.join("secret"), f.0.join("link.mcap")).unwrap();
+        assert_eq!(get("/list").body, br#"["a b.mcap"]"#);
+        assert_eq!(get("/rec/link.mcap").status, 404);
         // A single recording has no folder to list or serve from.
         assert_eq!(answer("/list", &f.0, None).unwrap().body, b"[]");
         assert_eq!(answer("/rec/a%20b.mcap", &f.0, None).unwrap().status, 404);
@@ -319,11 +376,12 @@ mod tests {
             s.read_to_string(&mut out).unwrap();
             out
         };
-        let get = |target: &str| {
+        let get_from = |host: &str, target: &str| {
             send(&format!(
-                "GET {target} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n"
+                "GET {target} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
             ))
         };
+        let get = |target: &str| get_from(&addr.to_string(), target);
         let r = get("/list");
         assert!(r.starts_with("HTTP/1.1 200 OK\r\n"), "{r}");
         assert!(r.contains("\r\nContent-Type: application/json\r\n"), "{r}");
@@ -333,6 +391,13 @@ mod tests {
         let r = get("/nothing");
         assert!(r.starts_with("HTTP/1.1 404 Not Found\r\n"), "{r}");
         assert!(r.ends_with("\r\n\r\nnot found"), "{r}");
+        // DNS rebinding: a page of another site, its name pointed at
+        // 127.0.0.1, asks for the recordings with its own Host.
+        let r = get_from(&format!("rebound.example:{}", addr.port()), "/list");
+        assert!(r.starts_with("HTTP/1.1 403 Forbidden\r\n"), "{r}");
+        assert!(!r.contains("a b.mcap"), "{r}");
+        let r = get_from(&format!("localhost:{}", addr.port()), "/list");
+        assert!(r.starts_with("HTTP/1.1 200 OK\r\n"), "{r}");
         let r = send("nonsense\r\n\r\n");
         assert!(r.contains(" 400 Bad Request\r\n"), "{r}");
         server.unblock();
