@@ -180,8 +180,15 @@ pub fn paired(this: &[EpisodeResult], other: &[EpisodeResult], against: &str) ->
     })
 }
 
+/// Set by an embedding (the Python package, on Ctrl-C) to stop every
+/// running [`evaluate_parallel`] at its threads' next episode: it then
+/// returns [`EvalError::Interrupted`]. The embedding clears it again.
+pub static INTERRUPT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    #[error("interrupted")]
+    Interrupted,
     #[error("planner {planner}, seed {seed}: {source}")]
     Plan {
         planner: String,
@@ -564,7 +571,7 @@ where
             s.spawn(move || {
                 let mut planners: Vec<Option<Box<dyn Planner>>> =
                     (0..batch.runs).map(|_| None).collect();
-                while !stop.load(Ordering::Relaxed) {
+                while !stop.load(Ordering::Relaxed) && !INTERRUPT.load(Ordering::Relaxed) {
                     let t = next.fetch_add(1, Ordering::Relaxed);
                     if t >= tasks {
                         break;
@@ -612,14 +619,13 @@ where
     if let Some((_, e)) = failed {
         return Err(e);
     }
-    Ok(out
-        .into_iter()
+    out.into_iter()
         .map(|run| {
             run.into_iter()
-                .map(|r| r.expect("every episode reported"))
+                .map(|r| r.ok_or_else(|| EvalError::Interrupted.into()))
                 .collect()
         })
-        .collect())
+        .collect()
 }
 
 pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Summary {

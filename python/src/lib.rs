@@ -18,6 +18,11 @@ use pyo3::prelude::*;
 use rand::{RngExt, SeedableRng};
 
 /// A Rust error as a Python one, with its whole chain of causes.
+/// The most environments one vector environment steps: each holds a
+/// world, so a number beyond this (a typo, or a value from elsewhere)
+/// would exhaust memory and abort the interpreter instead of raising.
+const MAX_VEC_ENVS: usize = 1024;
+
 fn value_err(e: impl Into<anyhow::Error>) -> PyErr {
     PyValueError::new_err(format!("{:#}", e.into()))
 }
@@ -231,8 +236,10 @@ impl VecEnv {
         train_config: Option<&str>,
         first: u64,
     ) -> PyResult<Self> {
-        if n == 0 {
-            return Err(PyValueError::new_err("n: at least one environment"));
+        if !(1..=MAX_VEC_ENVS).contains(&n) {
+            return Err(PyValueError::new_err(format!(
+                "n: {n} environments, expected 1 to {MAX_VEC_ENVS}"
+            )));
         }
         let episodes = Episodes::parse(mode).map_err(value_err)?;
         let inner = VecGymEnv::new(
@@ -303,7 +310,8 @@ impl VecEnv {
                 truncated: tr.as_slice_mut().expect(contiguous),
                 final_obs: f.as_slice_mut().expect(contiguous),
             };
-            self.inner.step(a, out).map_err(runtime_err)?;
+            let inner = &mut self.inner;
+            py.detach(|| inner.step(a, out)).map_err(runtime_err)?;
         }
         Ok((obs, rewards, terminated, truncated, fin))
     }
@@ -449,9 +457,28 @@ fn run_bench(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
     }
     let argv = std::iter::once("bench".to_string()).chain(args);
     let cli = Cli::try_parse_from(argv).map_err(value_err)?;
-    let summaries = py
-        .detach(|| launch::cmd::bench::summaries(&cli.args))
-        .map_err(runtime_err)?;
+    // On a thread of its own, so that this one can take Ctrl-C: it polls
+    // for signals with the interpreter released between polls, and on one
+    // stops the episodes (launch::eval::INTERRUPT) and raises it.
+    use std::sync::atomic::Ordering;
+    let interrupt = &launch::eval::INTERRUPT;
+    interrupt.store(false, Ordering::Relaxed);
+    let summaries = std::thread::scope(|s| {
+        let bench = s.spawn(|| launch::cmd::bench::summaries(&cli.args));
+        while !bench.is_finished() {
+            py.detach(|| std::thread::sleep(std::time::Duration::from_millis(50)));
+            if let Err(signal) = py.check_signals() {
+                interrupt.store(true, Ordering::Relaxed);
+                let _ = py.detach(|| bench.join());
+                interrupt.store(false, Ordering::Relaxed);
+                return Err(signal);
+            }
+        }
+        bench
+            .join()
+            .map_err(|_| PyRuntimeError::new_err("the benchmark's thread panicked"))?
+            .map_err(runtime_err)
+    })?;
     serde_json::to_string(&summaries).map_err(runtime_err)
 }
 
@@ -470,6 +497,11 @@ fn rust_steps_per_s(
     seed: u64,
     encode: bool,
 ) -> PyResult<f64> {
+    if !(1..=MAX_VEC_ENVS).contains(&n) {
+        return Err(PyValueError::new_err(format!(
+            "n: {n} environments, expected 1 to {MAX_VEC_ENVS}"
+        )));
+    }
     let cfg = scenario(scenario_name)?;
     let train = TrainConfig::default();
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

@@ -205,3 +205,44 @@ def test_a_random_policy_runs_an_episode():
             assert info["outcome"] in ("goal", "collision", "timeout")
             return
     pytest.fail("no end within the step limit")
+
+
+def test_an_oversize_vector_env_is_a_value_error():
+    """A vector env of a billion worlds raises instead of exhausting memory
+    and aborting the interpreter."""
+    for n in [0, 10**9]:
+        with pytest.raises(ValueError, match="n: .* expected 1 to 1024"):
+            td3dwa.NavVecEnv(n)
+    with pytest.raises(ValueError, match="expected 1 to 1024"):
+        td3dwa.rust_steps_per_s(10**9, 1)
+
+
+def test_ctrl_c_stops_a_running_benchmark():
+    """`bench()` runs with the interpreter released and takes Ctrl-C: a
+    benchmark of hours stops within seconds of SIGINT with
+    KeyboardInterrupt."""
+    import signal
+    import sys
+    import time
+
+    script = (
+        "import sys, td3dwa\n"
+        "print('running', flush=True)\n"
+        "try:\n"
+        "    td3dwa.bench(scenarios=['room-25x25-actors'], planners=['teb'], episodes=100000, jobs=1)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', flush=True)\n"
+        "    sys.exit(3)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "running"
+        # Inside bench() by the time it has compiled its planners; a signal
+        # before that raises KeyboardInterrupt all the same.
+        time.sleep(1.0)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    assert p.returncode == 3, out
+    assert "interrupted" in out

@@ -4,6 +4,7 @@ Rust policy computes."""
 import subprocess
 
 import numpy as np
+import pytest
 from safetensors.numpy import load, load_file, safe_open
 
 import td3dwa
@@ -68,3 +69,29 @@ def test_a_bad_weights_folder_is_a_clear_error(tmp_path, launch_bin):
     assert r.returncode != 0
     assert "td3.policy" in r.stderr
     assert not (tmp_path / "x.safetensors").exists()
+
+
+def _with_header(policy: bytes, old: str, new: str) -> bytes:
+    """A policy file with `old` replaced by `new` in its TOML header (the
+    header's length line rewritten to match)."""
+    magic, length, rest = policy.split(b"\n", 2)
+    header, body = rest[: int(length)], rest[int(length):]
+    assert old.encode() in header, header[:200]
+    header = header.replace(old.encode(), new.encode(), 1)
+    return magic + b"\n" + str(len(header)).encode() + b"\n" + header + body
+
+
+@pytest.mark.parametrize("old,new,named", [
+    ("obs_dim = 61", "obs_dim = 4000000000", "obs_dim"),
+    ("hidden = 128", "hidden = 3000000000", "hidden"),
+    ("sectors = 36", "sectors = 100000000", "sectors"),
+    ("len = ", "len = 99999999999999", "truncated"),
+])
+def test_a_malicious_policy_file_is_a_value_error(tmp_path, old, new, named):
+    """A policy file whose header asks for a huge network (or claims more
+    bytes than it has) raises ValueError naming the problem; before its
+    sizes were checked, the allocation aborted the interpreter."""
+    shipped = (ROOT / "weights" / "td3.policy").read_bytes()
+    (tmp_path / "td3.policy").write_bytes(_with_header(shipped, old, new))
+    with pytest.raises(ValueError, match=named):
+        td3dwa.Policy("td3", weights=str(tmp_path))
