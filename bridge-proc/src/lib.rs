@@ -43,6 +43,7 @@
 //!   once zenoh has reconnected.
 
 pub mod join;
+pub mod ledger;
 pub mod serve;
 pub mod session;
 pub mod wire;

@@ -83,6 +83,11 @@ struct Host {
     rate: f32,
     report: wire::HostReport,
     heard: Instant,
+    /// What its episode reports may claim.
+    ledger: crate::ledger::Ledger,
+    /// Its messages refused (malformed, or reports its transitions do
+    /// not cover).
+    refused: u64,
 }
 
 impl Host {
@@ -103,6 +108,7 @@ impl Host {
             weights_version: self.report.weights_version,
             silent_s: self.heard.elapsed().as_secs_f32(),
             per_actor: self.per_actor,
+            refused: self.refused,
         }
     }
 }
@@ -143,6 +149,8 @@ impl Hosts {
             rate: 0.0,
             report: wire::HostReport::default(),
             heard: Instant::now(),
+            ledger: crate::ledger::Ledger::default(),
+            refused: 0,
         });
         self.1 += 1;
         self.0.last_mut()
@@ -303,9 +311,13 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                         transitions_bell.ring();
                         h.transitions += header.count as u64;
                         h.window[slot] += header.count as u64;
+                        h.ledger.transitions(slot, header.count);
                     }
                     "episodes" => {
                         let mut e: EpisodeReport = wire::decode_episode(&bytes)?;
+                        h.ledger
+                            .episode(e.actor as usize, &e)
+                            .map_err(|why| anyhow::anyhow!("episode report: {why}"))?;
                         e.actor = remote_actor(h.number, e.actor)
                             .ok_or_else(|| anyhow::anyhow!("host number {}", h.number))?;
                         episodes
@@ -320,6 +332,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             })();
             if let Err(e) = outcome {
                 refused += 1;
+                h.refused += 1;
                 if refused.is_power_of_two() {
                     eprintln!(
                         "bridge-proc: refused a message from {name} ({refused} so far): {e:#}"

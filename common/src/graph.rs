@@ -189,6 +189,9 @@ pub struct HostEntry {
     pub silent_s: f32,
     /// Transitions per second from each of its slots.
     pub per_actor: [f32; MAX_ACTORS],
+    /// Its messages the learner's end refused: malformed, or episode
+    /// reports its transitions do not cover (`bridge_proc::ledger`).
+    pub refused: u64,
 }
 
 impl HostEntry {
@@ -217,6 +220,7 @@ impl Default for HostEntry {
             weights_version: 0,
             silent_s: 0.0,
             per_actor: [0.0; MAX_ACTORS],
+            refused: 0,
         }
     }
 }

@@ -101,6 +101,9 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
         })
     });
     assert!(out.contains("bridge"), "{out}");
+    // An honest host's reports are all covered by its transitions.
+    let line = host_line(&out, "h1").unwrap();
+    assert_eq!(figure(line, " messages refused here"), Some(0), "{line}");
     // The remote actor's episodes are in the launcher's count (and
     // log.csv, which has a row for each episode it counts).
     wait_for(

@@ -1,0 +1,170 @@
+//! What a remote host's episode reports may claim: only episodes its
+//! transitions paid for. `launch train` counts episode reports toward
+//! `--episodes` and writes them into `log.csv`, so a host that sends
+//! reports without the transitions behind them (3,300 forged "goal"
+//! reports of 40 bytes) would end the run as if trained, with a log made
+//! up.
+//!
+//! Each slot of a host holds a credit: the transitions it sent, less the
+//! steps of the episodes it reported. An actor sends one transition per
+//! step of an episode with a path, in batches of at most
+//! [`MAX_BATCH`], so a report may arrive before the last batch of its
+//! episode and an episode without a path sends none: the credit may go
+//! [`MAX_BATCH`] below zero, and no further. A report is also refused
+//! when its episode number does not grow on its slot, its outcome is not
+//! one, its step count is 0 or its return or exploration rate is not a
+//! number of the kind the actor sends.
+
+use common::graph::{EpisodeReport, MAX_ACTORS, MAX_BATCH};
+
+/// Per slot of one host: credit and the last episode reported.
+#[derive(Debug, Clone)]
+pub struct Ledger {
+    credit: [i64; MAX_ACTORS],
+    last: [Option<u64>; MAX_ACTORS],
+}
+
+impl Default for Ledger {
+    fn default() -> Self {
+        Self {
+            credit: [0; MAX_ACTORS],
+            last: [None; MAX_ACTORS],
+        }
+    }
+}
+
+/// The most credit a slot keeps (transitions far ahead of any report buy
+/// no more than a few episodes' worth).
+const MAX_CREDIT: i64 = 1 << 20;
+
+impl Ledger {
+    /// `count` transitions arrived from `slot` (checked by the caller).
+    pub fn transitions(&mut self, slot: usize, count: u32) {
+        if let Some(c) = self.credit.get_mut(slot) {
+            *c = (*c + count as i64).min(MAX_CREDIT);
+        }
+    }
+
+    /// Admits the report `e` of `slot`, or says why not (then nothing
+    /// changes).
+    pub fn episode(&mut self, slot: usize, e: &EpisodeReport) -> Result<(), String> {
+        if slot >= MAX_ACTORS {
+            return Err(format!("slot {slot}"));
+        }
+        if common::msg::Outcome::from_code(e.outcome).is_none() {
+            return Err(format!("outcome code {}", e.outcome));
+        }
+        if e.steps == 0 {
+            return Err("an episode of 0 steps".into());
+        }
+        if !e.return_.is_finite() || !(0.0..=1.0).contains(&e.epsilon) {
+            return Err(format!(
+                "return {} and exploration rate {}",
+                e.return_, e.epsilon
+            ));
+        }
+        if self.last[slot].is_some_and(|l| e.episode <= l) {
+            return Err(format!(
+                "episode {} after episode {} on slot {slot}",
+                e.episode,
+                self.last[slot].unwrap_or(0)
+            ));
+        }
+        let after = self.credit[slot] - e.steps as i64;
+        if after < -(MAX_BATCH as i64) {
+            return Err(format!(
+                "an episode of {} steps that slot {slot}'s transitions do not cover (credit {})",
+                e.steps, self.credit[slot]
+            ));
+        }
+        self.credit[slot] = after;
+        self.last[slot] = Some(e.episode);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(episode: u64, steps: u32) -> EpisodeReport {
+        EpisodeReport {
+            version: common::graph::GRAPH_VERSION,
+            actor: 0,
+            episode,
+            outcome: common::msg::Outcome::Goal.code(),
+            steps,
+            return_: 9.5,
+            epsilon: 0.3,
+            weights_version: 4,
+        }
+    }
+
+    #[test]
+    fn an_honest_actor_s_reports_pass() {
+        // Batches of 64 lag behind the reports; one episode had no path
+        // and sent nothing.
+        let mut l = Ledger::default();
+        let (mut pending, mut sent) = (0u32, 0u64);
+        for (k, steps) in [120u32, 37, 300, 5, 64, 200].into_iter().enumerate() {
+            let with_path = k != 3;
+            if with_path {
+                pending += steps;
+            }
+            while pending >= 64 {
+                l.transitions(2, 64);
+                pending -= 64;
+                sent += 64;
+            }
+            l.episode(2, &report(k as u64 + 10, steps)).unwrap();
+        }
+        assert!(sent > 0);
+    }
+
+    #[test]
+    fn reports_without_transitions_are_refused() {
+        let mut l = Ledger::default();
+        // Forged goals: the slack of one batch, then nothing.
+        let admitted = (0..3300u64)
+            .filter(|&i| l.episode(0, &report(i, 1)).is_ok())
+            .count();
+        assert_eq!(admitted, MAX_BATCH);
+        // Transitions buy episodes again.
+        l.transitions(0, 200);
+        assert!(l.episode(0, &report(5000, 150)).is_ok());
+        assert!(l.episode(0, &report(5001, 150)).is_err());
+        // Replays, bad codes, zero steps, NaN returns.
+        l.transitions(1, 10_000);
+        l.episode(1, &report(7, 10)).unwrap();
+        for (e, why) in [
+            (report(7, 10), "after episode 7"),
+            (report(3, 10), "after episode 7"),
+            (
+                EpisodeReport {
+                    outcome: 99,
+                    ..report(8, 10)
+                },
+                "outcome code 99",
+            ),
+            (report(9, 0), "0 steps"),
+            (
+                EpisodeReport {
+                    return_: f32::NAN,
+                    ..report(10, 10)
+                },
+                "return NaN",
+            ),
+            (
+                EpisodeReport {
+                    epsilon: 7.0,
+                    ..report(11, 10)
+                },
+                "exploration rate 7",
+            ),
+        ] {
+            let got = l.episode(1, &e).unwrap_err();
+            assert!(got.contains(why), "{got}");
+        }
+        assert!(l.episode(MAX_ACTORS, &report(1, 1)).is_err());
+    }
+}
