@@ -9,8 +9,11 @@
 //! steps of the episodes it reported. An actor sends one transition per
 //! step of an episode with a path, in batches of at most
 //! [`MAX_BATCH`], so a report may arrive before the last batch of its
-//! episode and an episode without a path sends none: the credit may go
-//! [`MAX_BATCH`] below zero, and no further. A report is also refused
+//! episode and an episode without a path sends none: the credit of a
+//! slot that has sent transitions may go [`MAX_BATCH`] below zero, and
+//! no further; the slots that have sent none share one such allowance
+//! per host (an actor's first episode may end before its first batch),
+//! so a host cannot multiply it by its 64 slots. A report is also refused
 //! when its episode number does not grow on its slot, its outcome is not
 //! one, its step count is 0 or its return or exploration rate is not a
 //! number of the kind the actor sends.
@@ -22,6 +25,8 @@ use common::graph::{EpisodeReport, MAX_ACTORS, MAX_BATCH};
 pub struct Ledger {
     credit: [i64; MAX_ACTORS],
     last: [Option<u64>; MAX_ACTORS],
+    /// Whether the slot has sent transitions.
+    paid: [bool; MAX_ACTORS],
 }
 
 impl Default for Ledger {
@@ -29,6 +34,7 @@ impl Default for Ledger {
         Self {
             credit: [0; MAX_ACTORS],
             last: [None; MAX_ACTORS],
+            paid: [false; MAX_ACTORS],
         }
     }
 }
@@ -42,6 +48,7 @@ impl Ledger {
     pub fn transitions(&mut self, slot: usize, count: u32) {
         if let Some(c) = self.credit.get_mut(slot) {
             *c = (*c + count as i64).min(MAX_CREDIT);
+            self.paid[slot] = true;
         }
     }
 
@@ -71,7 +78,18 @@ impl Ledger {
             ));
         }
         let after = self.credit[slot] - e.steps as i64;
-        if after < -(MAX_BATCH as i64) {
+        let slack = MAX_BATCH as i64;
+        let short = if self.paid[slot] {
+            after < -slack
+        } else {
+            // The unpaid slots' deficits together, this one's as it would be.
+            let others: i64 = (0..MAX_ACTORS)
+                .filter(|&k| k != slot && !self.paid[k])
+                .map(|k| (-self.credit[k]).max(0))
+                .sum();
+            others + (-after).max(0) > slack
+        };
+        if short {
             return Err(format!(
                 "an episode of {} steps that slot {slot}'s transitions do not cover (credit {})",
                 e.steps, self.credit[slot]
@@ -166,5 +184,13 @@ mod tests {
             assert!(got.contains(why), "{got}");
         }
         assert!(l.episode(MAX_ACTORS, &report(1, 1)).is_err());
+        // The allowance of slots that sent nothing is one for the host,
+        // not one per slot.
+        let mut l = Ledger::default();
+        let admitted = (0..MAX_ACTORS)
+            .flat_map(|slot| (0..100u64).map(move |i| (slot, i)))
+            .filter(|&(slot, i)| l.episode(slot, &report(i, 1)).is_ok())
+            .count();
+        assert_eq!(admitted, MAX_BATCH);
     }
 }

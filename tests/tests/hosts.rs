@@ -257,3 +257,102 @@ fn the_hosts_benchmark_prints_its_figures() {
     let left = e2e_tests::text(&ps.stdout);
     assert!(left.trim().is_empty(), "left running: {left}");
 }
+
+/// A host that holds the run's credentials and lies: 3,300 forged "goal"
+/// reports without a transition behind them, batches with NaN and with a
+/// reward of 3e38, a batch longer than any actor sends. The run goes on;
+/// the launcher counts no more forged episodes than one batch's
+/// allowance, and each refusal is counted (the reports by the learner's
+/// end per host, the batches by the learner).
+#[test]
+fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
+    use bridge_proc::keys;
+    use common::graph::{EpisodeReport, GRAPH_VERSION, MAX_BATCH, TransitionHeader};
+    use zenoh::Wait;
+    let dir = scratch("liar");
+    let run = format!("e2e-liar-{}", std::process::id());
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let graph = start_graph(&dir, &run, "1", "100000000", &["--listen", &endpoint]);
+    let d = dir.join("runs").join(&run);
+    wait_for(
+        "the run's credentials",
+        || d.join("join.toml").is_file().then_some(()),
+        || graph.stderr(),
+    );
+    let cred = bridge_proc::session::Credentials::read(&d.join("join.toml")).unwrap();
+    let z = bridge_proc::session::connect(&endpoint, &cred, e2e_tests::deadline()).unwrap();
+    let _token = z
+        .liveliness()
+        .declare_token(keys::host(&run, "liar"))
+        .wait()
+        .unwrap();
+    wait_for_status(&run, "host liar listed", |out| {
+        host_line(out, "liar").is_some_and(|l| l.contains(": up"))
+    });
+    let put = |what: &str, bytes: Vec<u8>| {
+        z.put(keys::from_host(&run, "liar", what), bytes)
+            .wait()
+            .unwrap()
+    };
+    for i in 0..3300u64 {
+        let e = EpisodeReport {
+            version: GRAPH_VERSION,
+            actor: (i % 8) as u32,
+            episode: i,
+            outcome: common::msg::Outcome::Goal.code(),
+            steps: 1,
+            return_: 10.0,
+            epsilon: 0.0,
+            weights_version: 1,
+        };
+        put("episodes", bridge_proc::wire::encode_episode(&e));
+    }
+    // Batches of the default observation (41 floats).
+    let (obs_dim, count) = (41usize, 4u32);
+    let stride = common::graph::stride(obs_dim);
+    let header = TransitionHeader {
+        version: GRAPH_VERSION,
+        actor: 0,
+        count,
+        obs_dim: obs_dim as u32,
+    };
+    let sound = vec![0.5f32; count as usize * stride];
+    for (at, poison) in [(3, f32::NAN), (obs_dim + 2, 3.0e38)] {
+        let mut bad = sound.clone();
+        bad[at] = poison;
+        put(
+            "transitions",
+            bridge_proc::wire::encode_transitions(&header, &bad),
+        );
+    }
+    let long = TransitionHeader {
+        count: MAX_BATCH as u32 + 1,
+        ..header
+    };
+    let data = vec![0.5f32; long.count as usize * stride];
+    put(
+        "transitions",
+        bridge_proc::wire::encode_transitions(&long, &data),
+    );
+    let out = wait_for_status(&run, "the liar's reports and batches refused", |out| {
+        let refused = host_line(out, "liar").and_then(|l| figure(l, " messages refused here"));
+        let learner = out.lines().find(|l| l.contains("learner: "));
+        refused.is_some_and(|n| n >= 3300 - MAX_BATCH as u64 + 1)
+            && learner
+                .and_then(|l| figure(l, " dropped"))
+                .is_some_and(|n| n >= 2)
+    });
+    let line = host_line(&out, "liar").unwrap();
+    assert!(
+        figure(line, " episodes").is_some_and(|n| n <= MAX_BATCH as u64),
+        "{line}"
+    );
+    // The run goes on: its own actor still feeds the learner.
+    wait_for_status(&run, "the learner still training", |out| {
+        out.lines()
+            .find(|l| l.contains("learner: "))
+            .and_then(|l| figure(l, " updates"))
+            .is_some_and(|n| n > 0)
+    });
+    drop(graph);
+}
