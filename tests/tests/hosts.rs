@@ -337,7 +337,7 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     let out = wait_for_status(&run, "the liar's reports and batches refused", |out| {
         let refused = host_line(out, "liar").and_then(|l| figure(l, " messages refused here"));
         let learner = out.lines().find(|l| l.contains("learner: "));
-        refused.is_some_and(|n| n >= 3300 - MAX_BATCH as u64 + 1)
+        refused.is_some_and(|n| n > 3300 - MAX_BATCH as u64)
             && learner
                 .and_then(|l| figure(l, " dropped"))
                 .is_some_and(|n| n >= 2)
