@@ -179,7 +179,12 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
     common::graph::check_run_name(&s.run)?;
     let credentials = Credentials::in_run_folder(&s.dir, &s.run)?;
     let settings = RunSettings::read(&s.dir)?;
-    let config = session::serve_config(&s.listen, &s.dir.join(session::USERS_FILE))?;
+    let config = session::serve_config_for_run(
+        &s.listen,
+        &s.dir.join(session::USERS_FILE),
+        &s.run,
+        &credentials.user,
+    )?;
     let z = session::open(config, &s.listen)?;
     let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
     let weights_thread = {

@@ -132,6 +132,47 @@ pub fn serve_config(endpoint: &str, users: &Path) -> anyhow::Result<zenoh::Confi
     Ok(c)
 }
 
+/// [`serve_config`] for run `run`, with zenoh's access control on the
+/// joined hosts (every session of `user`, the run's one user): they may
+/// not put (or delete) on the run's weights or settings keys, and may not
+/// declare a queryable or send a reply anywhere. So the weights a host
+/// gets come from the learner's end alone, and a host cannot answer
+/// another's query for the run's settings (with a settings file of its
+/// own, a room of 1e9 m, say). What is not refused is allowed: a host
+/// puts under `td3dwa/RUN/host/NAME/`, subscribes to the weights, queries
+/// the settings and holds a liveliness token, as `bridge-proc join` does.
+/// That every host is one user means one host can still send as another:
+/// per-host credentials are not built.
+pub fn serve_config_for_run(
+    endpoint: &str,
+    users: &Path,
+    run: &str,
+    user: &str,
+) -> anyhow::Result<zenoh::Config> {
+    let mut c = serve_config(endpoint, users)?;
+    let learners_keys = [crate::keys::weights(run), crate::keys::config(run)];
+    set(
+        &mut c,
+        "access_control",
+        &format!(
+            r#"{{
+  enabled: true,
+  default_permission: "allow",
+  rules: [
+    {{ id: "learners-keys", messages: ["put", "delete"], flows: ["ingress"], permission: "deny", key_exprs: [{}, {}] }},
+    {{ id: "no-answers", messages: ["declare_queryable", "reply"], flows: ["ingress"], permission: "deny", key_exprs: ["**"] }},
+  ],
+  subjects: [ {{ id: "hosts", usernames: [{}] }} ],
+  policies: [ {{ rules: ["learners-keys", "no-answers"], subjects: ["hosts"] }} ],
+}}"#,
+            quoted(&learners_keys[0]),
+            quoted(&learners_keys[1]),
+            quoted(user)
+        ),
+    )?;
+    Ok(c)
+}
+
 /// A joining host's end: a client of `endpoint`, with `credentials`
 /// (none: as a stranger would try).
 pub fn join_config(

@@ -258,9 +258,11 @@ fn the_hosts_benchmark_prints_its_figures() {
     assert!(left.trim().is_empty(), "left running: {left}");
 }
 
-/// A host that holds the run's credentials and lies: 3,300 forged "goal"
-/// reports without a transition behind them, batches with NaN and with a
-/// reward of 3e38, a batch longer than any actor sends. The run goes on;
+/// A host that holds the run's credentials and lies: it puts weights of
+/// the largest version and answers the settings query (zenoh's access
+/// control refuses both), sends 3,300 forged "goal" reports without a
+/// transition behind them, batches with NaN and with a reward of 3e38,
+/// and a batch longer than any actor sends. The run goes on;
 /// the launcher counts no more forged episodes than one batch's
 /// allowance, and each refusal is counted (the reports by the learner's
 /// end per host, the batches by the learner).
@@ -294,6 +296,62 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
             .wait()
             .unwrap()
     };
+    // An honest host's view, with the same credentials: the weights it
+    // hears and the settings it is answered.
+    let honest = bridge_proc::session::connect(&endpoint, &cred, e2e_tests::deadline()).unwrap();
+    let weights = honest
+        .declare_subscriber(keys::weights(&run))
+        .wait()
+        .unwrap();
+    // The liar answers settings queries (complete, so it would be asked
+    // first) and puts weights of the largest version.
+    let _answers = z
+        .declare_queryable(keys::config(&run))
+        .complete(true)
+        .callback(|q| {
+            let _ = q.reply(q.key_expr().clone(), "graph = \"LIAR\"").wait();
+        })
+        .wait()
+        .unwrap();
+    let bogus = common::graph::WeightsHeader {
+        version: GRAPH_VERSION,
+        weights_version: u64::MAX,
+        updates: 0,
+        published_ns: 0,
+    };
+    let real = std::cell::Cell::new(0);
+    wait_for(
+        "20 weights publications while the liar puts its own",
+        || {
+            z.put(
+                keys::weights(&run),
+                bridge_proc::wire::encode_weights(&bogus, b"LIAR"),
+            )
+            .wait()
+            .unwrap();
+            while let Ok(Some(s)) = weights.try_recv() {
+                let bytes = s.payload().to_bytes();
+                let (h, _) = bridge_proc::wire::decode_weights(&bytes).unwrap();
+                assert_ne!(
+                    h.weights_version,
+                    u64::MAX,
+                    "the liar's weights got through"
+                );
+                real.set(real.get() + 1);
+            }
+            (real.get() >= 20).then_some(())
+        },
+        || format!("{} so far", real.get()),
+    );
+    let replies = honest.get(keys::config(&run)).wait().unwrap();
+    let mut answers = Vec::new();
+    while let Ok(r) = replies.recv() {
+        if let Ok(s) = r.result() {
+            answers.push(String::from_utf8_lossy(&s.payload().to_bytes()).into_owned());
+        }
+    }
+    assert!(!answers.is_empty(), "no settings came");
+    assert!(answers.iter().all(|a| !a.contains("LIAR")), "{answers:?}");
     for i in 0..3300u64 {
         let e = EpisodeReport {
             version: GRAPH_VERSION,
