@@ -150,6 +150,15 @@ pub fn serve_config_for_run(
     user: &str,
 ) -> anyhow::Result<zenoh::Config> {
     let mut c = serve_config(endpoint, users)?;
+    // A host's messages are at most a batch of transitions: a larger one
+    // is refused by zenoh before it is assembled (the default is 1 GiB,
+    // copied whole before anything could check it). 4 KiB above, for
+    // zenoh's own framing.
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        &(crate::wire::MAX_HOST_MESSAGE + 4096).to_string(),
+    )?;
     let learners_keys = [crate::keys::weights(run), crate::keys::config(run)];
     set(
         &mut c,

@@ -53,6 +53,13 @@ fn length(what: &'static str, len: usize, expected: impl ToString) -> WireError 
 
 const TRANSITION_HEADER: usize = 16;
 
+/// The largest message a host sends: a batch of
+/// [`common::graph::MAX_BATCH`] transitions of the largest observation
+/// ([`common::graph::MAX_OBS_DIM`]), about 257 KiB. Episode reports and
+/// figures are far smaller.
+pub const MAX_HOST_MESSAGE: usize =
+    TRANSITION_HEADER + 4 * common::graph::MAX_BATCH * (2 * common::graph::MAX_OBS_DIM + 5);
+
 /// A transition batch: its header, then its floats.
 pub fn encode_transitions(h: &TransitionHeader, data: &[f32]) -> Vec<u8> {
     let mut out = Vec::with_capacity(TRANSITION_HEADER + 4 * data.len());

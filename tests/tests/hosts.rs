@@ -405,6 +405,27 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         figure(line, " episodes").is_some_and(|n| n <= MAX_BATCH as u64),
         "{line}"
     );
+    // A message far beyond the largest a host sends (8 MiB) is refused
+    // by zenoh itself: it never reaches the bridge (which would count
+    // it), and the session goes on (the short one after it is counted).
+    let before = figure(line, " messages refused here").unwrap();
+    put("transitions", vec![0u8; 8 << 20]);
+    put("transitions", vec![1, 2, 3]);
+    let out = wait_for_status(
+        &run,
+        "the short message after the huge one refused",
+        |out| {
+            host_line(out, "liar")
+                .and_then(|l| figure(l, " messages refused here"))
+                .is_some_and(|n| n > before)
+        },
+    );
+    let line = host_line(&out, "liar").unwrap();
+    assert_eq!(
+        figure(line, " messages refused here"),
+        Some(before + 1),
+        "{line}"
+    );
     // The run goes on: its own actor still feeds the learner.
     wait_for_status(&run, "the learner still training", |out| {
         out.lines()
