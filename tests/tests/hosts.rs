@@ -433,5 +433,9 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
             .and_then(|l| figure(l, " updates"))
             .is_some_and(|n| n > 0)
     });
-    drop(graph);
+    // Stopped and waited for, so that nothing writes into the test's
+    // folder once it is removed.
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
 }
