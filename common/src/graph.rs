@@ -279,8 +279,9 @@ impl TransitionHeader {
 pub const WIRE_VALUE_BOUND: f32 = 1.0e6;
 
 /// Whether every float of a transitions payload is finite and within
-/// [`WIRE_VALUE_BOUND`]; the learner drops (and counts) a batch that is
-/// not, before [`WireTransition::read`].
+/// [`WIRE_VALUE_BOUND`]: the wire's magnitude alone, without a world to
+/// bound it by. The learner checks [`TransitionBounds`], which implies
+/// this for every field but the priority (capped by the replay).
 pub fn payload_in_bounds(data: &[f32]) -> bool {
     data.iter()
         .all(|x| x.is_finite() && x.abs() <= WIRE_VALUE_BOUND)

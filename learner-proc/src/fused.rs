@@ -1094,25 +1094,11 @@ mod tests {
             assert_eq!(td3.blobs(), before, "{poison}: something moved");
         }
         assert_eq!((td3.skipped, td3.updates), (3, 0));
+        let step = |t: &mut FusedTd3, x: &Batch| {
+            t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, b, &x.w)
+        };
         for _ in 0..2 {
-            let a = td3.update(
-                &good.obs,
-                &good.act,
-                &good.rew,
-                &good.next,
-                &good.discount,
-                b,
-                &good.w,
-            );
-            let c = clean.update(
-                &good.obs,
-                &good.act,
-                &good.rew,
-                &good.next,
-                &good.discount,
-                b,
-                &good.w,
-            );
+            let (a, c) = (step(&mut td3, &good), step(&mut clean, &good));
             assert!(a.0.is_finite() && a.0 == c.0);
         }
         assert_eq!(td3.blobs(), clean.blobs());

@@ -361,11 +361,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             if let Err(why) = refused {
                 dropped += 1;
-                let (host, _) = common::graph::actor_origin(h.actor);
+                let (host, slot) = common::graph::actor_origin(h.actor);
                 if dropped.is_power_of_two() {
                     eprintln!(
-                        "learner-proc: dropped a batch from actor {} of host {host} ({dropped} so far): {why}",
-                        h.actor & 0xffff
+                        "learner-proc: dropped a batch from actor {slot} of host {host} ({dropped} so far): {why}"
                     );
                 }
                 continue;
