@@ -26,11 +26,15 @@ pub struct Join {
     pub run: String,
     /// This host's graph (its services' prefix here).
     pub local: String,
-    /// This host's name in the learner's graph.
+    /// This host's name in the learner's graph: the one its credentials
+    /// carry.
     pub host: String,
-    /// The learner's endpoint, e.g. `tcp/10.0.0.5:7447`.
+    /// The learner's endpoint, e.g. `tls/10.0.0.5:7447`.
     pub connect: String,
+    /// This host's credentials file.
     pub credentials: PathBuf,
+    /// Plain TCP to an address that is not loopback is taken.
+    pub insecure: bool,
     /// Where the run's settings are written (as the learner's end sent
     /// them: `launch join` derives this host's own from them).
     pub dir: PathBuf,
@@ -54,12 +58,17 @@ pub fn run(j: Join) -> anyhow::Result<()> {
     crate::check_host_name(&j.host)?;
     let cred = Credentials::read(&j.credentials)?;
     anyhow::ensure!(
-        cred.run == j.run,
-        "{}: credentials of run `{}`, not `{}`",
+        cred.run == j.run && cred.host == j.host,
+        "{}: credentials of host `{}` in run `{}`, not of `{}` in `{}`",
         j.credentials.display(),
+        cred.host,
         cred.run,
+        j.host,
         j.run
     );
+    if session::transport(&j.connect, j.insecure)? == session::Transport::Insecure {
+        eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
+    }
     let z = session::connect(&j.connect, &cred, j.patience)?;
     let settings = fetch_settings(&z, &j.run, j.patience)
         .map_err(|e| e.context(format!("the settings of run `{}` at {}", j.run, j.connect)))?;

@@ -16,12 +16,21 @@ enum Args {
     Serve {
         #[arg(long)]
         run: String,
-        /// A zenoh endpoint, e.g. tcp/0.0.0.0:7447.
+        /// A zenoh endpoint, e.g. tls/0.0.0.0:7447.
         #[arg(long)]
         listen: String,
         /// The run's folder (credentials and settings).
         #[arg(long)]
         dir: PathBuf,
+        /// The hosts admitted (comma-separated names).
+        #[arg(long, value_delimiter = ',', required = true)]
+        hosts: Vec<String>,
+        /// Take plain TCP to an address that is not loopback.
+        #[arg(long)]
+        insecure: bool,
+        /// Another name or address for the learner's certificate.
+        #[arg(long)]
+        tls_name: Vec<String>,
     },
     /// A joining host's end.
     Join {
@@ -37,9 +46,13 @@ enum Args {
         /// The learner's endpoint, e.g. tcp/10.0.0.5:7447.
         #[arg(long)]
         connect: String,
-        /// The run's join.toml.
+        /// This host's credentials file (runs/RUN/join/HOST.toml on the
+        /// learner's host).
         #[arg(long)]
         credentials: PathBuf,
+        /// Take plain TCP to an address that is not loopback.
+        #[arg(long)]
+        insecure: bool,
         /// Where the run's settings are written.
         #[arg(long)]
         dir: PathBuf,
@@ -53,15 +66,28 @@ enum Args {
 
 fn main() {
     let outcome = match Args::parse() {
-        Args::Serve { run, listen, dir } => {
-            bridge_proc::serve::run(bridge_proc::serve::Serve { run, listen, dir })
-        }
+        Args::Serve {
+            run,
+            listen,
+            dir,
+            hosts,
+            insecure,
+            tls_name,
+        } => bridge_proc::serve::run(bridge_proc::serve::Serve {
+            run,
+            listen,
+            dir,
+            hosts,
+            insecure,
+            tls_names: tls_name,
+        }),
         Args::Join {
             run,
             local,
             host,
             connect,
             credentials,
+            insecure,
             dir,
             actors,
             patience,
@@ -71,6 +97,7 @@ fn main() {
             host,
             connect,
             credentials,
+            insecure,
             dir,
             actors,
             patience: Duration::from_secs(patience),

@@ -6,7 +6,7 @@
 //! status`.
 
 use crate::keys;
-use crate::session::{self, Credentials};
+use crate::session::{self, Transport};
 use crate::wire;
 use common::graph::{
     EpisodeReport, GRAPH_VERSION, Graph, HostEntry, HostsReport, MAX_ACTORS, MAX_HOST_NAME,
@@ -26,8 +26,14 @@ type TransitionsPublisher = Publisher<ipc::Service, [f32], common::graph::Transi
 #[derive(Debug, Clone)]
 pub struct Serve {
     pub run: String,
-    /// A zenoh endpoint, e.g. `tcp/0.0.0.0:7447`.
+    /// A zenoh endpoint, e.g. `tls/0.0.0.0:7447`.
     pub listen: String,
+    /// The hosts admitted, each with its credentials file in `dir/join/`.
+    pub hosts: Vec<String>,
+    /// Plain TCP off this machine is taken (with a warning).
+    pub insecure: bool,
+    /// More names for the learner's certificate (what hosts dial).
+    pub tls_names: Vec<String>,
     /// The run's folder: credentials, and the settings it answers with
     /// (`graph.toml`, `train.toml`, `scenario.toml`).
     pub dir: PathBuf,
@@ -177,13 +183,30 @@ impl Hosts {
 /// Runs until SIGINT or SIGTERM.
 pub fn run(s: Serve) -> anyhow::Result<()> {
     common::graph::check_run_name(&s.run)?;
-    let credentials = Credentials::in_run_folder(&s.dir, &s.run)?;
+    let transport = session::transport(&s.listen, s.insecure)?;
+    if transport == Transport::Insecure {
+        eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
+    }
+    let (admitted, revoked) = session::admit(&s.dir, &s.run, &s.hosts)?;
+    for r in revoked {
+        eprintln!(
+            "bridge-proc: host `{r}` is no longer admitted (not in --hosts); its credentials file is removed"
+        );
+    }
+    let tls = match transport {
+        Transport::Tls => Some(
+            session::Authority::in_run_folder(&s.dir, &s.run)?
+                .learner_tls(&session::learner_names(&s.listen, &s.tls_names))?,
+        ),
+        Transport::Loopback | Transport::Insecure => None,
+    };
     let settings = RunSettings::read(&s.dir)?;
     let config = session::serve_config_for_run(
         &s.listen,
         &s.dir.join(session::USERS_FILE),
         &s.run,
-        &credentials.user,
+        &admitted,
+        tls.as_ref(),
     )?;
     let z = session::open(config, &s.listen)?;
     let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
@@ -233,8 +256,16 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         .create()
         .map_err(|e| anyhow::anyhow!("hosts publisher: {e:?}"))?;
     eprintln!(
-        "bridge-proc: run {} listening on {} (user {})",
-        s.run, s.listen, credentials.user
+        "bridge-proc: run {} listening on {} ({}), admitting {}: their credentials are in {}",
+        s.run,
+        s.listen,
+        match transport {
+            Transport::Tls => "mutual TLS",
+            Transport::Loopback => "plain TCP on loopback",
+            Transport::Insecure => "plain TCP, insecure",
+        },
+        s.hosts.join(", "),
+        s.dir.join(session::JOIN_DIR).display()
     );
 
     let mut hosts = Hosts(Vec::new(), 1);

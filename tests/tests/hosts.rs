@@ -40,7 +40,13 @@ fn after(line: &str, prefix: &str) -> Option<u64> {
         .ok()
 }
 
-/// `launch join` as host `h1`, in an iceoryx2 domain of its own: its
+/// Host `h1`'s credentials file in the learner's run folder `d`.
+fn h1_credentials(d: &Path) -> std::path::PathBuf {
+    bridge_proc::session::credentials_path(d, "h1")
+}
+
+/// `launch join` as host `h1` (its credentials file in the learner's run
+/// folder), in an iceoryx2 domain of its own: its
 /// `XDG_RUNTIME_DIR` is its own, so its shared memory has another root
 /// and prefix (`common::graph::iceoryx_config`) and its processes could
 /// not see the learner's host's services even under the same names.
@@ -61,8 +67,8 @@ fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
             run,
             "--actors",
             "1",
-            "--host",
-            "h1",
+            "--credentials",
+            h1_credentials(&runs.join(run)).to_str().unwrap(),
             "--runs",
             runs.to_str().unwrap(),
         ],
@@ -72,18 +78,28 @@ fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
 /// A remote host feeds the learner and gets its weights; it dies, and
 /// the learner's host goes on and shows it gone; it comes back and gets
 /// the latest weights at once; the network drops, and its actors go on
-/// while it counts what it could not deliver, then delivers again.
+/// while it counts what it could not deliver, then delivers again; the
+/// learner's end is killed and started again, and the host delivers to
+/// the new one.
 #[test]
 fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
     let dir = scratch("hosts");
     let run = format!("e2e-hosts-{}", std::process::id());
     let runs = dir.join("runs");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let graph = start_graph(&dir, &run, "1", "100000000", &["--listen", &endpoint]);
+    // Over TLS, as between machines (a bare address is tls/).
+    let address = format!("127.0.0.1:{}", free_port());
+    let endpoint = format!("tls/{address}");
+    let graph = start_graph(
+        &dir,
+        &run,
+        "1",
+        "100000000",
+        &["--listen", &address, "--hosts", "h1,h2"],
+    );
     let d = runs.join(&run);
     wait_for(
-        "the run's credentials",
-        || d.join("join.toml").is_file().then_some(()),
+        "the hosts' credentials",
+        || h1_credentials(&d).is_file().then_some(()),
         || graph.stderr(),
     );
     let remote = format!("{run}-h1");
@@ -125,12 +141,10 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
             &endpoint,
             "--run",
             &run,
-            "--host",
-            "h1",
             "--runs",
             dir.join("twin").to_str().unwrap(),
             "--credentials",
-            d.join("join.toml").to_str().unwrap(),
+            h1_credentials(&d).to_str().unwrap(),
         ],
     );
     let (status, _, err) = twin.finish();
@@ -213,6 +227,21 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
             })
         },
     );
+
+    // 5. The learner's end is killed: the graph starts it again (on the
+    //    same port, with the same certificate authority and hosts), the
+    //    host reconnects by itself and delivers again.
+    let up = wait_for_status(&run, "host h1 up before the bridge is killed", |out| {
+        host_line(out, "h1").is_some_and(|l| l.contains(": up"))
+    });
+    let sent_before = figure(host_line(&up, "h1").unwrap(), " transitions").unwrap();
+    signal("-KILL", &serve);
+    graph.wait_for_stderr("bridge stopped (signal: 9");
+    wait_for_status(&run, "host h1 delivering to the new bridge", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            l.contains(": up") && figure(l, " transitions").is_some_and(|n| n > sent_before)
+        })
+    });
     host.signal("-INT");
     let (status, _, err) = host.finish();
     assert!(status.success(), "{err}");
@@ -227,7 +256,7 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
     );
 }
 
-/// `launch hosts-bench` prints both runs' figures and their ratio, and
+/// `launch hosts-bench` prints the three runs' figures and their ratios, and
 /// leaves nothing running.
 #[test]
 fn the_hosts_benchmark_prints_its_figures() {
@@ -235,12 +264,13 @@ fn the_hosts_benchmark_prints_its_figures() {
     let (status, out, err) = Spawned::start("launch", &["hosts-bench", "--seconds", "8"]).finish();
     assert!(status.success(), "{out}{err}");
     let figure = |prefix: &str, key: &str| e2e_tests::printed(&out, prefix, key);
-    let (local, bridged) = (
+    let (local, bridged, tls) = (
         figure("local ", "transitions_per_s"),
         figure("bridge ", "transitions_per_s"),
+        figure("tls ", "transitions_per_s"),
     );
-    assert!(local > 0.0 && bridged > 0.0, "{out}");
-    for run in ["local ", "bridge "] {
+    assert!(local > 0.0 && bridged > 0.0 && tls > 0.0, "{out}");
+    for run in ["local ", "bridge ", "tls "] {
         let (median, p99) = (figure(run, "median"), figure(run, "p99"));
         assert!(0.0 < median && median <= p99, "{out}");
         assert!(figure(run, "publications") > 0.0, "{out}");
@@ -248,6 +278,11 @@ fn the_hosts_benchmark_prints_its_figures() {
     let ratio = figure("bridge_of_local", "bridge_of_local");
     assert!(
         (ratio - bridged / local).abs() <= 0.006 + 0.01 * ratio,
+        "{out}"
+    );
+    let ratio = figure("tls_of_tcp", "tls_of_tcp");
+    assert!(
+        (ratio - tls / bridged).abs() <= 0.006 + 0.01 * ratio,
         "{out}"
     );
     let ps = std::process::Command::new("pgrep")
@@ -258,9 +293,9 @@ fn the_hosts_benchmark_prints_its_figures() {
     assert!(left.trim().is_empty(), "left running: {left}");
 }
 
-/// A host that holds the run's credentials and lies: it puts weights of
-/// the largest version and answers the settings query (zenoh's access
-/// control refuses both), sends 3,300 forged "goal" reports without a
+/// A host that holds credentials of the run and lies: it sends as
+/// another host, puts weights of the largest version and answers the
+/// settings query (zenoh's access control refuses all three), sends 3,300 forged "goal" reports without a
 /// transition behind them, batches with NaN and with a reward of 3e38,
 /// and a batch longer than any actor sends. The run goes on;
 /// the launcher counts no more forged episodes than one batch's
@@ -273,15 +308,22 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     use zenoh::Wait;
     let dir = scratch("liar");
     let run = format!("e2e-liar-{}", std::process::id());
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let graph = start_graph(&dir, &run, "1", "100000000", &["--listen", &endpoint]);
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let graph = start_graph(
+        &dir,
+        &run,
+        "1",
+        "100000000",
+        &["--listen", &endpoint, "--hosts", "liar,h2"],
+    );
     let d = dir.join("runs").join(&run);
+    let path = |h| bridge_proc::session::credentials_path(&d, h);
     wait_for(
-        "the run's credentials",
-        || d.join("join.toml").is_file().then_some(()),
+        "the hosts' credentials",
+        || path("h2").is_file().then_some(()),
         || graph.stderr(),
     );
-    let cred = bridge_proc::session::Credentials::read(&d.join("join.toml")).unwrap();
+    let cred = bridge_proc::session::Credentials::read(&path("liar")).unwrap();
     let z = bridge_proc::session::connect(&endpoint, &cred, e2e_tests::deadline()).unwrap();
     let _token = z
         .liveliness()
@@ -296,9 +338,35 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
             .wait()
             .unwrap()
     };
-    // An honest host's view, with the same credentials: the weights it
-    // hears and the settings it is answered.
-    let honest = bridge_proc::session::connect(&endpoint, &cred, e2e_tests::deadline()).unwrap();
+    // An honest host's view (h2's): the weights it hears and the
+    // settings it is answered.
+    let h2 = bridge_proc::session::Credentials::read(&path("h2")).unwrap();
+    let honest = bridge_proc::session::connect(&endpoint, &h2, e2e_tests::deadline()).unwrap();
+    // The liar sends as h2 (its token, an episode, a batch): zenoh's
+    // access control refuses each, so h2 is never listed.
+    let _stolen = z
+        .liveliness()
+        .declare_token(keys::host(&run, "h2"))
+        .wait()
+        .unwrap();
+    let as_h2 = EpisodeReport {
+        version: GRAPH_VERSION,
+        actor: 0,
+        episode: 0,
+        outcome: common::msg::Outcome::Goal.code(),
+        steps: 1,
+        return_: 1.0,
+        epsilon: 0.0,
+        weights_version: 1,
+    };
+    for _ in 0..10 {
+        z.put(
+            keys::from_host(&run, "h2", "episodes"),
+            bridge_proc::wire::encode_episode(&as_h2),
+        )
+        .wait()
+        .unwrap();
+    }
     let weights = honest
         .declare_subscriber(keys::weights(&run))
         .wait()
@@ -408,9 +476,16 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     // A message far beyond the largest a host sends (8 MiB) is refused
     // by zenoh itself: it never reaches the bridge (which would count
     // it), and the session goes on (the short one after it is counted).
+    // Both are sent blocking: a put that finds the liar's own queue full
+    // (encrypting 8 MiB on a busy machine) would otherwise be dropped
+    // before it left.
     let before = figure(line, " messages refused here").unwrap();
-    put("transitions", vec![0u8; 8 << 20]);
-    put("transitions", vec![1, 2, 3]);
+    for bytes in [vec![0u8; 8 << 20], vec![1, 2, 3]] {
+        z.put(keys::from_host(&run, "liar", "transitions"), bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap();
+    }
     let out = wait_for_status(
         &run,
         "the short message after the huge one refused",
@@ -426,13 +501,18 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         Some(before + 1),
         "{line}"
     );
-    // The run goes on: its own actor still feeds the learner.
-    wait_for_status(&run, "the learner still training", |out| {
+    // The run goes on: its own actor still feeds the learner. Nothing
+    // the liar sent as h2 reached the bridge.
+    let out = wait_for_status(&run, "the learner still training", |out| {
         out.lines()
             .find(|l| l.contains("learner: "))
             .and_then(|l| figure(l, " updates"))
             .is_some_and(|n| n > 0)
     });
+    assert!(
+        host_line(&out, "h2").is_none(),
+        "the liar sent as h2:\n{out}"
+    );
     // Stopped and waited for, so that nothing writes into the test's
     // folder once it is removed.
     graph.signal("-INT");

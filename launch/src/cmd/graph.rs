@@ -20,6 +20,40 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Where and to whom the run is served (`launch train --listen`).
+#[derive(Debug, Clone)]
+pub struct Listen {
+    /// A zenoh endpoint, `tls/HOST:PORT` or `tcp/HOST:PORT`.
+    pub endpoint: String,
+    /// The hosts admitted, each with its credentials file.
+    pub hosts: Vec<String>,
+    /// Plain TCP off this machine is taken.
+    pub insecure: bool,
+    /// More names for the learner's certificate.
+    pub tls_names: Vec<String>,
+}
+
+impl Listen {
+    /// `bridge-proc serve`'s flags after `--run`.
+    fn args(&self, dir: &std::path::Path) -> Vec<String> {
+        let mut a = vec![
+            "--listen".to_string(),
+            self.endpoint.clone(),
+            "--dir".to_string(),
+            dir.display().to_string(),
+            "--hosts".to_string(),
+            self.hosts.join(","),
+        ];
+        if self.insecure {
+            a.push("--insecure".into());
+        }
+        for n in &self.tls_names {
+            a.extend(["--tls-name".to_string(), n.clone()]);
+        }
+        a
+    }
+}
+
 /// What the graph is started with.
 pub struct GraphRun<'a> {
     pub run: &'a str,
@@ -56,9 +90,8 @@ pub struct GraphRun<'a> {
     /// The learner on a CPU of its own, the simulator and the actors on
     /// the others ([`Placement`]).
     pub pin: bool,
-    /// Serve the run to other hosts at this zenoh endpoint (`bridge-proc
-    /// serve`).
-    pub listen: Option<String>,
+    /// Serve the run to other hosts (`bridge-proc serve`).
+    pub listen: Option<Listen>,
     /// The most actors the simulator serves, counting those `launch
     /// attach` adds.
     pub max_actors: usize,
@@ -407,7 +440,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         if let Some(n) = g.record_every {
             anyhow::ensure!(n >= 1, "--record-every must be at least 1");
         }
-        if let Some(endpoint) = &g.listen {
+        if let Some(listen) = &g.listen {
             // What a joining host's simulator and actors run with.
             super::write_atomic(
                 &g.dir.join("train.toml"),
@@ -422,15 +455,10 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             children.push(Proc::start(
                 s("bridge"),
                 "bridge-proc",
-                vec![
-                    s("serve"),
-                    s("--run"),
-                    run.clone(),
-                    s("--listen"),
-                    endpoint.clone(),
-                    s("--dir"),
-                    g.dir.display().to_string(),
-                ],
+                [s("serve"), s("--run"), run.clone()]
+                    .into_iter()
+                    .chain(listen.args(g.dir))
+                    .collect(),
                 log("bridge.log"),
                 &place.rest,
             )?);
@@ -709,9 +737,12 @@ fn watch(
         if g.actors > 0 { "sim-proc, " } else { "" },
         g.train.algorithm.as_str(),
         g.actors,
-        g.listen
-            .as_ref()
-            .map_or(String::new(), |e| format!(", serving other hosts at {e}")),
+        g.listen.as_ref().map_or(String::new(), |l| format!(
+            ", serving hosts {} at {} (credentials in {})",
+            l.hosts.join(","),
+            l.endpoint,
+            g.dir.join(bridge_proc::session::JOIN_DIR).display()
+        )),
         g.dir.display()
     );
     while graph.wait(Duration::from_millis(20)) {

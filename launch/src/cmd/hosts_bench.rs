@@ -4,14 +4,17 @@
 //! - `local`: on the learner's host (`launch train --actors N`);
 //! - `bridge`: on a "host" that joins over zenoh through 127.0.0.1
 //!   (`launch train --actors 0 --listen` and `launch join --actors N`),
-//!   its simulator and actors on the same CPUs as in the local run.
+//!   its simulator and actors on the same CPUs as in the local run, over
+//!   plain TCP;
+//! - `tls`: the same over mutual TLS, as a run between machines goes.
 //!
 //! For each it prints the transitions/s the learner received (the median
 //! of its once-a-second figures over the run's second half) and the delay
 //! from each weights publication until an actor has loaded them (median
 //! and p99 over the run's publications but each actor's first, from the
 //! actors' own clocks: one machine, one clock), then `bridge_of_local`,
-//! the ratio of the two transition rates.
+//! the ratio of the bridged and the local transition rates, and
+//! `tls_of_tcp`, that of the two bridged ones.
 //!
 //! ```text
 //! launch hosts-bench                      # 1 actor, 20 s each
@@ -126,20 +129,38 @@ fn bench(args: &Args, root: &Path, pid: u32) -> anyhow::Result<()> {
         "local   actors={n} transitions_per_s={local:.0} weights_delay_ms median={m:.3} p99={p:.3} publications={k}"
     );
 
-    let run = format!("hostsbench{pid}-bridge");
+    let tcp = bridged(args, root, pid, "tcp")?;
+    println!("bridge_of_local={:.2}", tcp / local);
+    let tls = bridged(args, root, pid, "tls")?;
+    println!("tls_of_tcp={:.2}", tls / tcp);
+    Ok(())
+}
+
+/// The bridged run over `scheme` (`tcp` or `tls`, through 127.0.0.1):
+/// prints its line, returns its transitions/s.
+fn bridged(args: &Args, root: &Path, pid: u32, scheme: &str) -> anyhow::Result<f32> {
+    let n = args.actors;
+    let run = format!("hostsbench{pid}-{scheme}");
     let dir = root.join(&run);
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut g = graph_run(args, &run, &dir, 0, "bridge");
-    g.listen = Some(endpoint.clone());
+    let endpoint = format!("{scheme}/127.0.0.1:{port}");
+    let label = if scheme == "tls" { "tls" } else { "bridge" };
+    let mut g = graph_run(args, &run, &dir, 0, label);
+    g.listen = Some(super::graph::Listen {
+        endpoint: endpoint.clone(),
+        hosts: vec!["h1".into()],
+        insecure: false,
+        tls_names: Vec::new(),
+    });
     // The joining host's processes where the local run's actors were.
     let rest = Placement::here().map(|p| p.rest).unwrap_or_default();
     let host_dir: PathBuf = root.join(format!("{run}-h1"));
+    let log = root.join(format!("join-{scheme}.log"));
     let stats = std::thread::scope(|s| -> anyhow::Result<_> {
         let learner = s.spawn(|| super::graph::run(g));
-        let credentials = dir.join("join.toml");
+        let credentials = bridge_proc::session::credentials_path(&dir, "h1");
         while !credentials.exists() {
             anyhow::ensure!(!learner.is_finished(), "the learner's graph stopped");
             std::thread::sleep(Duration::from_millis(20));
@@ -154,12 +175,12 @@ fn bench(args: &Args, root: &Path, pid: u32) -> anyhow::Result<()> {
                 run.clone(),
                 "--actors".into(),
                 n.to_string(),
-                "--host".into(),
-                "h1".into(),
+                "--credentials".into(),
+                credentials.display().to_string(),
                 "--runs".into(),
                 root.display().to_string(),
             ],
-            &root.join("join.log"),
+            &log,
             &rest,
         )?;
         let result = learner
@@ -172,14 +193,13 @@ fn bench(args: &Args, root: &Path, pid: u32) -> anyhow::Result<()> {
     })?;
     anyhow::ensure!(
         !stats.stats.is_empty(),
-        "the bridged run gave no figures (see {})",
-        root.join("join.log").display()
+        "the bridged run over {scheme} gave no figures (see {})",
+        log.display()
     );
     let bridged = rate(&stats.stats);
     let (m, p, k) = delays(&host_dir);
     println!(
-        "bridge  actors={n} transitions_per_s={bridged:.0} weights_delay_ms median={m:.3} p99={p:.3} publications={k}"
+        "{label:<7} actors={n} transitions_per_s={bridged:.0} weights_delay_ms median={m:.3} p99={p:.3} publications={k}"
     );
-    println!("bridge_of_local={:.2}", bridged / local);
-    Ok(())
+    Ok(bridged)
 }

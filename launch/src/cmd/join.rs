@@ -8,8 +8,12 @@
 //! bridge is started again.
 //!
 //! ```text
-//! launch join tcp/10.0.0.5:7447 --run td3 --actors 4 --credentials join.toml
+//! # with runs/td3/join/host1.toml from the learner's host copied here:
+//! launch join 10.0.0.5:7447 --run td3 --actors 4 --credentials host1.toml
 //! ```
+//!
+//! The credentials file names the host: its name in the run is the one
+//! the learner admitted it under (`launch train --listen ... --hosts`).
 
 use super::graph::{GraphRun, MAX_RESTARTS, Proc, actor_args, fresh_log, set_arg, spawn, stop};
 use anyhow::Context;
@@ -19,7 +23,9 @@ use std::time::{Duration, Instant};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The learner's zenoh endpoint, e.g. tcp/10.0.0.5:7447.
+    /// The learner's zenoh endpoint: `10.0.0.5:7447` is
+    /// `tls/10.0.0.5:7447`; plain `tcp/` only to loopback, or with
+    /// --insecure.
     pub endpoint: String,
     /// The run to join.
     #[arg(long)]
@@ -27,37 +33,21 @@ pub struct Args {
     /// Actors to run here.
     #[arg(long, default_value_t = 1)]
     pub actors: usize,
-    /// This host's name in the run (default: the machine's host name).
+    /// This host's credentials file: `runs/NAME/join/HOST.toml` from the
+    /// learner's host (written by launch train --listen). It names the
+    /// host.
     #[arg(long)]
-    pub host: Option<String>,
-    /// The run's join.toml (written by launch train --listen into its run
-    /// folder). Default: runs/NAME/join.toml.
+    pub credentials: PathBuf,
+    /// Take plain TCP to an address that is not loopback (weights,
+    /// settings and transitions cross the network in clear).
     #[arg(long)]
-    pub credentials: Option<PathBuf>,
+    pub insecure: bool,
     /// Where this host's side of the run lives: runs/NAME-HOST/.
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
     /// Seconds to keep trying to reach the learner.
     #[arg(long, default_value_t = 60)]
     pub patience: u64,
-}
-
-/// The machine's host name, made fit for a run name.
-fn host_name() -> String {
-    let raw = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
-    let name: String = raw
-        .trim()
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .take(common::graph::MAX_HOST_NAME)
-        .collect();
-    if name.is_empty() { "host".into() } else { name }
 }
 
 /// A number of the host name's, so that this host's episodes and
@@ -76,20 +66,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.actors,
         common::graph::MAX_ACTORS
     );
-    let host = args.host.clone().unwrap_or_else(host_name);
-    common::graph::check_host_name(&host).context("--host")?;
+    let credentials = args.credentials.clone();
+    let cred = bridge_proc::session::Credentials::read(&credentials).with_context(|| {
+        format!(
+            "--credentials {} (copy this host's file from runs/{}/join/ on the learner's host)",
+            credentials.display(),
+            args.run
+        )
+    })?;
+    anyhow::ensure!(
+        cred.run == args.run,
+        "{}: credentials of run `{}`, not `{}`",
+        credentials.display(),
+        cred.run,
+        args.run
+    );
+    let host = cred.host;
+    let endpoint = bridge_proc::session::with_scheme(&args.endpoint);
+    if bridge_proc::session::transport(&endpoint, args.insecure)?
+        == bridge_proc::session::Transport::Insecure
+    {
+        eprintln!("{}", bridge_proc::session::INSECURE_WARNING);
+    }
     let local = format!("{}-{host}", args.run);
     common::graph::check_run_name(&local)
         .with_context(|| format!("this host's run name `{local}` (run and host together)"))?;
-    let credentials = args
-        .credentials
-        .clone()
-        .unwrap_or_else(|| args.runs.join(&args.run).join("join.toml"));
-    anyhow::ensure!(
-        credentials.exists(),
-        "{}: no credentials (copy join.toml from the learner's run folder, or pass --credentials)",
-        credentials.display()
-    );
     let dir = args.runs.join(&local);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     // The bridge writes the learner's settings afresh into learner/;
@@ -98,28 +99,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let learner = dir.join("learner");
     let _ = std::fs::remove_dir_all(&learner);
     let s = |x: &str| x.to_string();
+    let mut bridge_args = vec![
+        s("join"),
+        s("--run"),
+        args.run.clone(),
+        s("--local"),
+        local.clone(),
+        s("--host"),
+        host.clone(),
+        s("--connect"),
+        endpoint.clone(),
+        s("--credentials"),
+        credentials.display().to_string(),
+        s("--dir"),
+        learner.display().to_string(),
+        s("--actors"),
+        args.actors.to_string(),
+        s("--patience"),
+        args.patience.to_string(),
+    ];
+    if args.insecure {
+        bridge_args.push(s("--insecure"));
+    }
     let mut children = vec![Proc::start(
         s("bridge"),
         "bridge-proc",
-        vec![
-            s("join"),
-            s("--run"),
-            args.run.clone(),
-            s("--local"),
-            local.clone(),
-            s("--host"),
-            host.clone(),
-            s("--connect"),
-            args.endpoint.clone(),
-            s("--credentials"),
-            credentials.display().to_string(),
-            s("--dir"),
-            learner.display().to_string(),
-            s("--actors"),
-            args.actors.to_string(),
-            s("--patience"),
-            args.patience.to_string(),
-        ],
+        bridge_args,
         fresh_log(&dir, "bridge.log"),
         &[],
     )?];

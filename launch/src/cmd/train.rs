@@ -103,10 +103,27 @@ pub struct Args {
     #[arg(long)]
     pub no_pin: bool,
     /// With --actors: also serve the run to other hosts over zenoh at
-    /// this endpoint (e.g. tcp/0.0.0.0:7447); `launch join` there adds
-    /// their actors. The credentials go to `runs/NAME/join.toml`.
+    /// this endpoint, mutual TLS with the run's own certificates
+    /// (`10.0.0.5:7447` is `tls/10.0.0.5:7447`; plain `tcp/` only to
+    /// loopback, or with --insecure); `launch join` there adds their
+    /// actors. Each host of --hosts gets its credentials file,
+    /// `runs/NAME/join/HOST.toml`.
     #[arg(long, value_name = "ENDPOINT", requires = "actors")]
     pub listen: Option<String>,
+    /// With --listen: the hosts admitted, by name (comma-separated, at
+    /// most 16). At a restart, names left out are revoked.
+    #[arg(long, value_delimiter = ',', default_values_t = bridge_proc::session::DEFAULT_HOSTS.map(String::from), requires = "listen")]
+    pub hosts: Vec<String>,
+    /// With --listen: take plain TCP to an address that is not loopback
+    /// (weights, settings and transitions cross the network in clear).
+    #[arg(long, requires = "listen")]
+    pub insecure: bool,
+    /// With --listen: another name or address for the learner's
+    /// certificate, which must name what hosts dial (the listen address,
+    /// unless it is 0.0.0.0, loopback and this machine's host name are
+    /// in it already).
+    #[arg(long, value_name = "NAME", requires = "listen")]
+    pub tls_name: Vec<String>,
     /// With --actors: the most actors the graph serves, counting those
     /// `launch attach` adds while it runs.
     #[arg(long, default_value_t = common::graph::MAX_ACTORS)]
@@ -328,6 +345,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "--listen: joining hosts train on one scenario; a mixture ({}) is not served to them yet",
             mixture.describe()
         );
+        if let Some(e) = &args.listen {
+            let endpoint = bridge_proc::session::with_scheme(e);
+            let t =
+                bridge_proc::session::transport(&endpoint, args.insecure).context("--listen")?;
+            if t == bridge_proc::session::Transport::Insecure {
+                eprintln!("{}", bridge_proc::session::INSECURE_WARNING);
+            }
+        }
         std::fs::create_dir_all(&files.dir)
             .with_context(|| format!("creating {}", files.dir.display()))?;
         write_atomic(
@@ -379,7 +404,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             record_every: args.record_every,
             log,
             pin: !args.no_pin,
-            listen: args.listen.clone(),
+            listen: args.listen.as_ref().map(|e| super::graph::Listen {
+                endpoint: bridge_proc::session::with_scheme(e),
+                hosts: args.hosts.clone(),
+                insecure: args.insecure,
+                tls_names: args.tls_name.clone(),
+            }),
             max_actors: args.max_actors,
             eval,
         })
