@@ -30,6 +30,26 @@ pub fn binary(name: &str) -> PathBuf {
         // The whole workspace with all its targets: the same features as
         // `cargo test --workspace` resolves, so nothing is compiled again.
         cmd.args(["build", "--quiet", "--workspace", "--all-targets"]);
+        // Without what `cargo test` set for this test (the package's name,
+        // folder and version): a build script that reads one of these
+        // declares it an input (ring's does, CARGO_PKG_NAME among them),
+        // and cargo compares it with its own environment, so these values
+        // would build ring, and everything above it, again.
+        for (name, _) in std::env::vars_os() {
+            let name = name.to_string_lossy();
+            if [
+                "CARGO_PKG_",
+                "CARGO_MANIFEST_",
+                "CARGO_CRATE_",
+                "CARGO_BIN_",
+            ]
+            .iter()
+            .any(|p| name.starts_with(p))
+                || ["CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "OUT_DIR"].contains(&&*name)
+            {
+                cmd.env_remove(&*name);
+            }
+        }
         if profile_dir.file_name().is_some_and(|n| n == "release") {
             cmd.arg("--release");
         }
