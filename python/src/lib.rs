@@ -132,8 +132,9 @@ impl Env {
 
     /// Starts episode `episode`, or the next one.
     #[pyo3(signature = (episode=None))]
-    fn reset(&mut self, episode: Option<u64>) -> PyResult<()> {
-        self.inner.reset(episode).map_err(runtime_err)
+    fn reset(&mut self, py: Python<'_>, episode: Option<u64>) -> PyResult<()> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.reset(episode)).map_err(runtime_err)
     }
 
     /// The encoded observation.
@@ -150,17 +151,17 @@ impl Env {
 
     /// One step with an action in [-1, 1]^2 (clipped): reward,
     /// terminated, truncated, outcome.
-    fn step(&mut self, action: (f32, f32)) -> PyResult<StepTuple> {
-        self.inner
-            .step([action.0, action.1])
+    fn step(&mut self, py: Python<'_>, action: (f32, f32)) -> PyResult<StepTuple> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.step([action.0, action.1]))
             .map(step_tuple)
             .map_err(runtime_err)
     }
 
     /// One step with a velocity command (v, w), as a planner gives it.
-    fn step_command(&mut self, command: (f32, f32)) -> PyResult<StepTuple> {
-        self.inner
-            .step_command(Twist::new(command.0, command.1))
+    fn step_command(&mut self, py: Python<'_>, command: (f32, f32)) -> PyResult<StepTuple> {
+        let inner = &mut self.inner;
+        py.detach(|| inner.step_command(Twist::new(command.0, command.1)))
             .map(step_tuple)
             .map_err(runtime_err)
     }
