@@ -42,6 +42,7 @@
 //!   drops each batch, counting it (nothing queues), and delivers again
 //!   once zenoh has reconnected.
 
+pub mod inbox;
 pub mod join;
 pub mod ledger;
 pub mod serve;

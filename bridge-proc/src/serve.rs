@@ -5,6 +5,7 @@
 //! the hosts' figures go to this graph's `hosts` service for `launch
 //! status`.
 
+use crate::inbox::{Inbox, Message};
 use crate::keys;
 use crate::session::{self, Transport};
 use crate::wire;
@@ -94,6 +95,8 @@ struct Host {
     /// Its messages refused (malformed, or reports its transitions do
     /// not cover).
     refused: u64,
+    /// Its messages dropped because its queue was full.
+    queue_dropped: u64,
 }
 
 impl Host {
@@ -115,6 +118,7 @@ impl Host {
             silent_s: self.heard.elapsed().as_secs_f32(),
             per_actor: self.per_actor,
             refused: self.refused,
+            queue_dropped: self.queue_dropped,
         }
     }
 }
@@ -157,6 +161,7 @@ impl Hosts {
             heard: Instant::now(),
             ledger: crate::ledger::Ledger::default(),
             refused: 0,
+            queue_dropped: 0,
         });
         self.1 += 1;
         self.0.last_mut()
@@ -224,10 +229,23 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
-    let data = z
-        .declare_subscriber(keys::from_hosts(&s.run))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+    // What hosts send: into each host's own queue, never blocking zenoh.
+    let inbox = Arc::new(Inbox::new(&s.hosts));
+    let _data = {
+        let (inbox, run) = (inbox.clone(), s.run.clone());
+        z.declare_subscriber(keys::from_hosts(&s.run))
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let (host, what) = keys::parse_from_host(&run, key).unwrap_or(("", ""));
+                let message = Message {
+                    what: what.to_string(),
+                    bytes: sample.payload().to_bytes().into_owned(),
+                };
+                inbox.push(host, message);
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?
+    };
     let tokens = z
         .liveliness()
         .declare_subscriber(keys::hosts(&s.run))
@@ -274,11 +292,14 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
     let _ = hosts_out.send_copy(hosts.report(1.0));
     while graph.wait(Duration::ZERO) {
         // Without weights going out the bridge is no use: its end makes
-        // the launcher start it again.
-        anyhow::ensure!(
-            !weights_thread.is_finished(),
-            "the weights' forwarding stopped"
-        );
+        // the launcher start it again. (The thread also ends on a stop
+        // request, which may come between the check above and this one.)
+        if weights_thread.is_finished() {
+            if !graph.wait(Duration::ZERO) {
+                break;
+            }
+            anyhow::bail!("the weights' forwarding stopped");
+        }
         // Hosts that come and go.
         while let Ok(Some(t)) = tokens.try_recv() {
             let Some(name) = keys::parse_host(&s.run, t.key_expr().as_str()) else {
@@ -306,19 +327,15 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                 }
             }
         }
-        if let Ok(Some(sample)) = data.recv_timeout(Duration::from_millis(50)) {
-            let key = sample.key_expr().as_str();
-            let bytes = sample.payload().to_bytes();
-            let Some((name, what)) = keys::parse_from_host(&s.run, key) else {
-                continue;
-            };
+        if let Some((name, Message { what, bytes })) = inbox.next(Duration::from_millis(50)) {
+            let name = name.as_str();
             let Some(h) = hosts.known(name) else {
                 refused += 1;
                 continue;
             };
             h.heard = Instant::now();
             let outcome: anyhow::Result<()> = (|| {
-                match what {
+                match what.as_str() {
                     "transitions" => {
                         let mut header = wire::decode_transitions(&bytes, &mut floats)?;
                         let slot = header.actor as usize;
@@ -378,6 +395,9 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         }
         let elapsed = figures.elapsed();
         if elapsed >= TICK {
+            for h in hosts.0.iter_mut() {
+                h.queue_dropped = inbox.dropped(&h.name);
+            }
             let _ = hosts_out.send_copy(hosts.report(elapsed.as_secs_f32()));
             figures = Instant::now();
         }

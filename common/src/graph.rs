@@ -94,7 +94,7 @@ impl SlotMode {
 }
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 6;
+pub const GRAPH_VERSION: u32 = 7;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -192,6 +192,10 @@ pub struct HostEntry {
     /// Its messages the learner's end refused: malformed, or episode
     /// reports its transitions do not cover (`bridge_proc::ledger`).
     pub refused: u64,
+    /// Its messages the learner's end dropped because the host's own
+    /// queue was full (`bridge_proc::inbox`): it sent faster than its
+    /// share.
+    pub queue_dropped: u64,
 }
 
 impl HostEntry {
@@ -221,6 +225,7 @@ impl Default for HostEntry {
             silent_s: 0.0,
             per_actor: [0.0; MAX_ACTORS],
             refused: 0,
+            queue_dropped: 0,
         }
     }
 }

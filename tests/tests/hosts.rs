@@ -300,7 +300,8 @@ fn the_hosts_benchmark_prints_its_figures() {
 /// and a batch longer than any actor sends. The run goes on;
 /// the launcher counts no more forged episodes than one batch's
 /// allowance, and each refusal is counted (the reports by the learner's
-/// end per host, the batches by the learner).
+/// end per host, refused or dropped from the liar's full queue; the
+/// batches by the learner).
 #[test]
 fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     use bridge_proc::keys;
@@ -433,6 +434,27 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         };
         put("episodes", bridge_proc::wire::encode_episode(&e));
     }
+    // Every report is accounted for: counted as an episode (at most one
+    // batch's allowance), refused, or dropped because the liar's queue
+    // was full (a flood beyond its share of the learner's end).
+    let accounted = |l: &str| {
+        [" episodes", " messages refused here", " dropped here"]
+            .iter()
+            .map(|k| figure(l, k).unwrap_or(0))
+            .sum::<u64>()
+    };
+    let out = wait_for_status(
+        &run,
+        "each of the liar's 3,300 reports accounted for",
+        |out| host_line(out, "liar").is_some_and(|l| accounted(l) >= 3300),
+    );
+    let line = host_line(&out, "liar").unwrap();
+    assert_eq!(accounted(line), 3300, "{line}");
+    assert!(
+        figure(line, " episodes").is_some_and(|n| n <= MAX_BATCH as u64),
+        "{line}"
+    );
+    let refused_reports = figure(line, " messages refused here").unwrap();
     // Batches of the default observation (41 floats).
     let (obs_dim, count) = (41usize, 4u32);
     let stride = common::graph::stride(obs_dim);
@@ -460,19 +482,16 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         "transitions",
         bridge_proc::wire::encode_transitions(&long, &data),
     );
-    let out = wait_for_status(&run, "the liar's reports and batches refused", |out| {
+    // The long one refused here, the other two by the learner.
+    let out = wait_for_status(&run, "the liar's batches refused", |out| {
         let refused = host_line(out, "liar").and_then(|l| figure(l, " messages refused here"));
         let learner = out.lines().find(|l| l.contains("learner: "));
-        refused.is_some_and(|n| n > 3300 - MAX_BATCH as u64)
+        refused.is_some_and(|n| n > refused_reports)
             && learner
                 .and_then(|l| figure(l, " dropped"))
                 .is_some_and(|n| n >= 2)
     });
     let line = host_line(&out, "liar").unwrap();
-    assert!(
-        figure(line, " episodes").is_some_and(|n| n <= MAX_BATCH as u64),
-        "{line}"
-    );
     // A message far beyond the largest a host sends (8 MiB) is refused
     // by zenoh itself: it never reaches the bridge (which would count
     // it), and the session goes on (the short one after it is counted).
