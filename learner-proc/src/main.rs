@@ -71,15 +71,25 @@ struct Args {
     /// A mixture of scenarios instead (as sim-proc's `--mixture`).
     #[arg(long, conflicts_with = "scenario")]
     mixture: Option<PathBuf>,
+    /// Keep the replay memory in each checkpoint too, so a learner
+    /// started again resumes with its memory instead of an empty one. A
+    /// full memory of the default 1,000,000 transitions of 41 numbers
+    /// adds about 350 MB to each checkpoint.
+    #[arg(long)]
+    keep_replay: bool,
 }
 
-#[derive(Debug, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Header {
     updates: u64,
     weights_version: u64,
     transitions: u64,
     train: TrainConfig,
+    /// With `--keep-replay`: the memory saved in the sections named
+    /// `replay.*`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    replay: Option<learner_proc::replay::ReplayHeader>,
 }
 
 fn main() {
@@ -95,8 +105,21 @@ fn save(
     generations: &learner_proc::checkpoint::Generations,
     agent: &Agent,
     header: &Header,
+    memory: Option<&TransitionReplay>,
 ) -> anyhow::Result<()> {
-    let bytes = agent.to_container("learner", header)?;
+    let bytes = match memory {
+        None => agent.to_container("learner", header)?,
+        Some(m) => {
+            let header = Header {
+                replay: Some(m.header()),
+                ..header.clone()
+            };
+            let sections = m.sections();
+            let extra: Vec<(&str, &[u8])> =
+                sections.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+            agent.to_container_with("learner", &header, &extra)?
+        }
+    };
     Ok(generations.save(&bytes)?)
 }
 
@@ -176,27 +199,46 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     let mut agent = Agent::new(&cfg);
     let (mut weights_version, mut transitions) = (0u64, 0u64);
+    let mut kept_memory: Option<TransitionReplay> = None;
     let generations = args
         .checkpoint
         .as_deref()
         .map(learner_proc::checkpoint::Generations::new);
     let loaded = match &generations {
-        Some(g) => g.load(|_, bytes| -> anyhow::Result<(Header, Agent)> {
-            let (h, sections): (Header, _) = common::container::read("learner", bytes)?;
-            h.train.validate()?;
-            let mut agent = Agent::new(&h.train);
-            agent.restore(sections.into_iter().map(|(_, b)| b).collect(), h.updates)?;
-            Ok((h, agent))
-        })?,
+        Some(g) => g.load(
+            |_, bytes| -> anyhow::Result<(Header, Agent, Option<TransitionReplay>)> {
+                let (h, sections): (Header, _) = common::container::read("learner", bytes)?;
+                h.train.validate()?;
+                let (blobs, rest): (Vec<_>, Vec<_>) = sections
+                    .into_iter()
+                    .partition(|(n, _)| n.starts_with("blob"));
+                let mut agent = Agent::new(&h.train);
+                agent.restore(blobs.into_iter().map(|(_, b)| b).collect(), h.updates)?;
+                // A damaged memory fails this checkpoint, like damaged
+                // weights: the one before is tried.
+                let memory = match &h.replay {
+                    Some(r) => Some(TransitionReplay::restore(
+                        h.train.capacity,
+                        h.train.alpha,
+                        h.train.encoding.dims(),
+                        r,
+                        &rest,
+                    )?),
+                    None => None,
+                };
+                Ok((h, agent, memory))
+            },
+        )?,
         None => None,
     };
     if let Some(loaded) = loaded {
         for why in &loaded.passed_over {
             eprintln!("learner-proc: warning: passed over a checkpoint that does not load: {why}");
         }
-        let (h, restored) = loaded.value;
+        let (h, restored, memory) = loaded.value;
         cfg = h.train;
         agent = restored;
+        kept_memory = memory;
         // Versions published after the checkpoint (at most one per
         // `publish_every` updates until the next checkpoint) may already be
         // in the actors' hands: continue above them, so the next
@@ -205,10 +247,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             h.weights_version + args.checkpoint_every.div_ceil(args.publish_every) + 1;
         transitions = h.transitions;
         eprintln!(
-            "learner-proc: resumed {} at {} updates, weights version {}",
+            "learner-proc: resumed {} at {} updates, weights version {}, {}",
             loaded.from.display(),
             h.updates,
-            weights_version
+            weights_version,
+            match &kept_memory {
+                Some(m) => format!("with {} transitions in its replay memory", m.len()),
+                None => "with an empty replay memory".to_string(),
+            }
         );
     }
     let published = published_version(args.version_file.as_deref())?;
@@ -233,7 +279,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         cfg.reward.as_ref(),
         cfg.n_step,
     );
-    let mut memory = TransitionReplay::new(cfg.capacity, cfg.alpha, obs_dim);
+    let mut memory = kept_memory
+        .take()
+        .unwrap_or_else(|| TransitionReplay::new(cfg.capacity, cfg.alpha, obs_dim));
     // Its own stream, apart from every actor's exploration.
     let mut rng = StdRng::seed_from_u64(
         cfg.seed
@@ -332,6 +380,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         weights_version,
         transitions,
         train: cfg.clone(),
+        replay: None,
     };
     loop {
         // Delivers the latest weights (history 1) to actors that have just
@@ -397,7 +446,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                 && u > before
                 && schedule.due(u, Instant::now())
             {
-                let saved = save(g, &agent, &header(&agent, weights_version, transitions));
+                let saved = save(
+                    g,
+                    &agent,
+                    &header(&agent, weights_version, transitions),
+                    args.keep_replay.then_some(&memory),
+                );
                 disk.wrote(&format!("the checkpoint {}", g.newest().display()), saved);
                 // Tried again at the next interval, not at every update.
                 schedule.saved(u, Instant::now());
@@ -453,8 +507,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if let Some(g) = &generations {
-        save(g, &agent, &header(&agent, weights_version, transitions))
-            .context("the checkpoint on stop (the one before it is kept)")?;
+        save(
+            g,
+            &agent,
+            &header(&agent, weights_version, transitions),
+            args.keep_replay.then_some(&memory),
+        )
+        .context("the checkpoint on stop (the one before it is kept)")?;
     }
     if let Some(path) = &args.policy {
         let bytes = agent.policy_bytes(

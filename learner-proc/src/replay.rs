@@ -383,6 +383,154 @@ impl TransitionReplay {
     }
 }
 
+/// What a checkpoint says of a replay memory besides its arrays (see
+/// [`TransitionReplay::sections`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayHeader {
+    /// Transitions stored.
+    pub len: u64,
+    /// The ring's next slot: where the next transition goes.
+    pub next: u64,
+    /// The priority a transition without one gets.
+    pub max_priority: f64,
+}
+
+/// A saved replay memory that does not fit the one it is restored into,
+/// or whose contents are out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("replay in the checkpoint: {0}")]
+pub struct ReplayError(String);
+
+/// The names of a saved replay's sections, in order.
+pub const REPLAY_SECTIONS: [&str; 6] = [
+    "replay.priorities",
+    "replay.state",
+    "replay.action",
+    "replay.reward",
+    "replay.discount",
+    "replay.next",
+];
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn f32s(name: &str, b: &[u8], want: usize) -> Result<Vec<f32>, ReplayError> {
+    if b.len() != 4 * want {
+        return Err(ReplayError(format!(
+            "section `{name}` holds {} bytes, {want} numbers need {}",
+            b.len(),
+            4 * want
+        )));
+    }
+    let v: Vec<f32> = b
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect();
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(ReplayError(format!(
+            "section `{name}`: number {i} is {}",
+            v[i]
+        ))),
+        None => Ok(v),
+    }
+}
+
+impl TransitionReplay {
+    /// What [`Self::restore`] needs besides the sections.
+    pub fn header(&self) -> ReplayHeader {
+        ReplayHeader {
+            len: self.len() as u64,
+            next: self.index.ring.next as u64,
+            max_priority: self.index.max_priority,
+        }
+    }
+
+    /// The stored transitions and their priorities (as the sum tree holds
+    /// them, raised to alpha) as little-endian bytes, named as
+    /// [`REPLAY_SECTIONS`].
+    pub fn sections(&self) -> Vec<(&'static str, Vec<u8>)> {
+        let priorities: Vec<u8> = (0..self.len())
+            .flat_map(|i| self.index.tree.get(i).to_le_bytes())
+            .collect();
+        let arrays = [
+            &self.state,
+            &self.action,
+            &self.reward,
+            &self.discount,
+            &self.next,
+        ];
+        std::iter::once(priorities)
+            .chain(arrays.map(|a| f32_bytes(a)))
+            .zip(REPLAY_SECTIONS)
+            .map(|(b, n)| (n, b))
+            .collect()
+    }
+
+    /// A memory of `capacity`, `alpha` and `obs_dim` holding what
+    /// [`Self::header`] and [`Self::sections`] saved; an error, never a
+    /// panic, where the sizes do not fit or a number is out of range.
+    pub fn restore(
+        capacity: usize,
+        alpha: f64,
+        obs_dim: usize,
+        header: &ReplayHeader,
+        sections: &[(String, Vec<u8>)],
+    ) -> Result<Self, ReplayError> {
+        let bad = |m: String| Err(ReplayError(m));
+        let (len, next) = (header.len as usize, header.next as usize);
+        if len > capacity.max(1) {
+            return bad(format!("{len} transitions, the memory holds {capacity}"));
+        }
+        let full = len == capacity.max(1);
+        if next >= capacity.max(1) || (!full && next != len) {
+            return bad(format!("next slot {next} with {len} of {capacity} stored"));
+        }
+        let mp = header.max_priority;
+        if !(mp.is_finite() && (0.0..=MAX_PRIORITY).contains(&mp)) {
+            return bad(format!("max_priority {mp}"));
+        }
+        let section = |name: &str| -> Result<&[u8], ReplayError> {
+            sections
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, b)| b.as_slice())
+                .ok_or_else(|| ReplayError(format!("no section `{name}`")))
+        };
+        let p = section(REPLAY_SECTIONS[0])?;
+        if p.len() != 8 * len {
+            return bad(format!(
+                "{} bytes of priorities for {len} transitions",
+                p.len()
+            ));
+        }
+        let most = MAX_PRIORITY.powf(alpha);
+        let mut r = Self::new(capacity, alpha, obs_dim);
+        for (i, c) in p.chunks_exact(8).enumerate() {
+            let v = f64::from_le_bytes(c.try_into().expect("8 bytes"));
+            if !(v.is_finite() && (0.0..=most).contains(&v)) {
+                return bad(format!("priority {i} is {v}"));
+            }
+            r.index.tree.set(i, v);
+        }
+        let d = obs_dim;
+        let [_, state, action, reward, discount, next_state] = REPLAY_SECTIONS;
+        r.state = f32s(state, section(state)?, len * d)?;
+        r.action = f32s(action, section(action)?, len * 2)?;
+        r.reward = f32s(reward, section(reward)?, len)?;
+        r.discount = f32s(discount, section(discount)?, len)?;
+        r.next = f32s(next_state, section(next_state)?, len * d)?;
+        if let Some(i) = r.discount.iter().position(|g| !(0.0..=1.0).contains(g)) {
+            return bad(format!("discount {i} is {}", r.discount[i]));
+        }
+        r.index.ring.items = vec![(); len];
+        r.index.ring.next = next;
+        r.index.max_priority = mp;
+        Ok(r)
+    }
+}
+
 /// Beta annealed linearly from `start` to 1 over `steps`.
 pub fn beta_at(start: f64, steps: u64, step: u64) -> f64 {
     if steps == 0 {
@@ -567,5 +715,124 @@ mod tests {
         assert_eq!(beta_at(0.4, 100, 0), 0.4);
         assert!((beta_at(0.4, 100, 50) - 0.7).abs() < 1e-12);
         assert_eq!(beta_at(0.4, 100, 500), 1.0);
+    }
+
+    #[test]
+    fn a_saved_memory_comes_back_as_it_was_and_a_damaged_one_is_refused() {
+        let d = 3;
+        let mut m = TransitionReplay::new(5, 0.6, d);
+        for k in 0..7u32 {
+            let s = [k as f32, 1.0, 2.0];
+            let t = common::graph::WireTransition {
+                state: &s,
+                action: [0.5, -0.5],
+                reward: k as f32,
+                discount: 0.99,
+                priority: None,
+                next: &s,
+            };
+            m.push(&t, Some(k as f64));
+        }
+        m.update(&[1, 3], &[7.0, 0.25]);
+        let named = |m: &TransitionReplay| -> Vec<(String, Vec<u8>)> {
+            m.sections()
+                .into_iter()
+                .map(|(n, b)| (n.to_string(), b))
+                .collect()
+        };
+        let back = TransitionReplay::restore(5, 0.6, d, &m.header(), &named(&m)).unwrap();
+        assert_eq!(back.header(), m.header());
+        assert_eq!(back.len(), 5);
+        for i in 0..5 {
+            assert_eq!(back.get(i), m.get(i), "transition {i}");
+            assert_eq!(back.index.tree.get(i), m.index.tree.get(i), "priority {i}");
+        }
+        assert_eq!(back.index.tree.total(), m.index.tree.total());
+        // The same draws from the same stream.
+        let mut a = ChaCha8Rng::seed_from_u64(3);
+        let mut b = ChaCha8Rng::seed_from_u64(3);
+        assert_eq!(back.sample(4, 0.4, &mut a), m.sample(4, 0.4, &mut b));
+        // And the next transition goes where it would have.
+        let mut m2 = back.clone();
+        let s = [9.0, 9.0, 9.0];
+        let t = common::graph::WireTransition {
+            state: &s,
+            action: [0.0, 0.0],
+            reward: 0.0,
+            discount: 1.0,
+            priority: None,
+            next: &s,
+        };
+        assert_eq!(m2.push(&t, None), m.clone().push(&t, None));
+
+        // Damage, each named.
+        let h = m.header();
+        type Damage = Box<dyn Fn(&mut Vec<(String, Vec<u8>)>)>;
+        let cases: Vec<(ReplayHeader, Damage, &str)> = vec![
+            (
+                ReplayHeader {
+                    len: 6,
+                    ..h.clone()
+                },
+                Box::new(|_| {}),
+                "6 transitions",
+            ),
+            (
+                ReplayHeader {
+                    next: 9,
+                    ..h.clone()
+                },
+                Box::new(|_| {}),
+                "next slot 9",
+            ),
+            (
+                ReplayHeader {
+                    max_priority: f64::NAN,
+                    ..h.clone()
+                },
+                Box::new(|_| {}),
+                "max_priority",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| s[1].1[0..4].copy_from_slice(&f32::NAN.to_le_bytes())),
+                "replay.state",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| {
+                    s[2].1.pop();
+                }),
+                "replay.action",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| s[0].1[0..8].copy_from_slice(&1e300f64.to_le_bytes())),
+                "priority 0",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| s[4].1[0..4].copy_from_slice(&2.0f32.to_le_bytes())),
+                "discount 0",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| {
+                    s.remove(5);
+                }),
+                "no section `replay.next`",
+            ),
+        ];
+        for (header, damage, says) in cases {
+            let mut sections = named(&m);
+            damage(&mut sections);
+            let e = TransitionReplay::restore(5, 0.6, d, &header, &sections)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(says), "{says}: {e}");
+        }
+        // Another memory's size.
+        let e = TransitionReplay::restore(5, 0.6, 4, &h, &named(&m)).unwrap_err();
+        assert!(e.to_string().contains("replay.state"), "{e}");
     }
 }

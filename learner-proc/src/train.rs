@@ -384,12 +384,24 @@ impl Agent {
         kind: &str,
         header: &H,
     ) -> Result<Vec<u8>, TrainError> {
+        self.to_container_with(kind, header, &[])
+    }
+
+    /// [`Self::to_container`] with `extra` sections after the agent's
+    /// (named other than `blobN`, which [`Self::restore`] takes).
+    pub fn to_container_with<H: Serialize>(
+        &self,
+        kind: &str,
+        header: &H,
+        extra: &[(&str, &[u8])],
+    ) -> Result<Vec<u8>, TrainError> {
         let blobs = self.blobs()?;
         let names: Vec<String> = (0..blobs.len()).map(|i| format!("blob{i}")).collect();
         let sections: Vec<(&str, &[u8])> = names
             .iter()
             .zip(&blobs)
             .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .chain(extra.iter().copied())
             .collect();
         common::container::write(kind, header, &sections)
             .map_err(|e| TrainError::Checkpoint(e.to_string()))

@@ -245,7 +245,7 @@ fn feeding(out: &str, actors: &[&str]) -> bool {
 fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
     let dir = scratch("graph-kill");
     let run = format!("e2e-kill-{}", std::process::id());
-    let graph = start_graph(&dir, &run, "2", "100000000", &[]);
+    let graph = start_graph(&dir, &run, "2", "100000000", &["--keep-replay"]);
     let d = dir.join("runs").join(&run);
 
     // Actor 0, once it drives its slot, is killed and started again.
@@ -255,7 +255,8 @@ fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
     wait_for_log(&d.join("actor0.log"), "planner-proc: actor 0 on slot 0", 2);
 
     // The learner, once it has a checkpoint, is killed and resumes from
-    // it, publishing above every version it published before.
+    // it, with its replay memory, publishing above every version it
+    // published before.
     wait_for(
         "the learner's first checkpoint",
         || d.join("learner.bin").is_file().then_some(()),
@@ -270,6 +271,16 @@ fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
     graph.wait_for_stderr("learner-proc stopped");
     wait_for_log(&d.join("learner.log"), "resumed", 1);
     let learner_log = || read(&d.join("learner.log"));
+    // With its replay memory (--keep-replay), not an empty one.
+    let log = learner_log();
+    let kept: u64 = log
+        .lines()
+        .find(|l| l.contains("resumed"))
+        .and_then(|l| l.split("with ").nth(1))
+        .and_then(|w| w.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no replay size in the resumed line: {log}"));
+    assert!(kept > 0, "{log}");
     let after = wait_for(
         "the restarted learner's first publication",
         || published_at_start(&learner_log(), 2),

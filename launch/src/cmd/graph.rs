@@ -95,6 +95,9 @@ pub struct GraphRun<'a> {
     /// The most actors the simulator serves, counting those `launch
     /// attach` adds.
     pub max_actors: usize,
+    /// The learner keeps its replay memory in its checkpoints
+    /// (`learner-proc --keep-replay`).
+    pub keep_replay: bool,
     /// Score the learner's weights on held-out seeds as it trains
     /// (`policy.bin` the best, `policy-last.bin` the last).
     pub eval: Option<super::held_out::GraphEval>,
@@ -412,6 +415,9 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         ];
         if let Some(c) = g.config {
             learner.extend([s("--config"), c.display().to_string()]);
+        }
+        if g.keep_replay {
+            learner.push(s("--keep-replay"));
         }
         // The world the transitions come from bounds what it accepts.
         learner.extend(match g.mixture {
@@ -953,6 +959,7 @@ mod tests {
             pin: true,
             listen: None,
             max_actors: common::graph::MAX_ACTORS,
+            keep_replay: false,
             eval: None,
         }
     }

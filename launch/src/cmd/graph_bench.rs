@@ -111,6 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pin: !args.no_pin,
             listen: None,
             max_actors: common::graph::MAX_ACTORS,
+            keep_replay: false,
             eval: None,
         })?;
         let half = &out.stats[out.stats.len() / 2..];

@@ -92,6 +92,7 @@ fn graph_run<'a>(
         pin: true,
         listen: None,
         max_actors: common::graph::MAX_ACTORS,
+        keep_replay: false,
         eval: None,
     }
 }

@@ -203,6 +203,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pin: false,
             listen: None,
             max_actors: args.actors,
+            keep_replay: false,
             eval: None,
         };
         for i in 0..args.actors {

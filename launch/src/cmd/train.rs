@@ -128,6 +128,12 @@ pub struct Args {
     /// `launch attach` adds while it runs.
     #[arg(long, default_value_t = common::graph::MAX_ACTORS)]
     pub max_actors: usize,
+    /// With --actors: the learner keeps its replay memory in its
+    /// checkpoints, so a learner killed and started again (or a run
+    /// resumed) goes on with its memory. A full memory of the default
+    /// 1,000,000 transitions adds about 350 MB to each checkpoint.
+    #[arg(long, requires = "actors")]
+    pub keep_replay: bool,
     /// Every this many updates, score the policy on the held-out seeds
     /// (`--eval-seeds`) as the fused planner it ships in, into
     /// `eval.csv`; `policy.bin` is then the best so far by (goals -
@@ -411,6 +417,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 tls_names: args.tls_name.clone(),
             }),
             max_actors: args.max_actors,
+            keep_replay: args.keep_replay,
             eval,
         })
         .map(|_| ());
