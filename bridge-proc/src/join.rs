@@ -82,7 +82,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("zenoh liveliness query: {e}"))?;
     anyhow::ensure!(
         taken.recv().is_err(),
-        "host name `{}` is in use in run `{}`: pass another with --host",
+        "host name `{}` is in use in run `{}`: another session holds it (this host's own, if it was just stopped: try again once the 3-s lease has passed), or join with another host's credentials file",
         j.host,
         j.run
     );

@@ -97,6 +97,9 @@ struct Host {
     refused: u64,
     /// Its messages dropped because its queue was full.
     queue_dropped: u64,
+    /// When the latest weights were last put again for it (its token
+    /// appeared).
+    weights_resent: Option<Instant>,
 }
 
 impl Host {
@@ -162,6 +165,7 @@ impl Hosts {
             ledger: crate::ledger::Ledger::default(),
             refused: 0,
             queue_dropped: 0,
+            weights_resent: None,
         });
         self.1 += 1;
         self.0.last_mut()
@@ -316,9 +320,16 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                 SampleKind::Put => {
                     h.alive = true;
                     eprintln!("bridge-proc: host {name} (number {}) joined", h.number);
-                    // It gets the latest weights at once.
-                    if let Some(w) = latest.lock().expect("weights lock").clone() {
+                    // It gets the latest weights at once; at most once a
+                    // second per host, so a host that drops and declares
+                    // its token in a loop cannot make the learner's end
+                    // flood every host with weights.
+                    let due = h
+                        .weights_resent
+                        .is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+                    if due && let Some(w) = latest.lock().expect("weights lock").clone() {
                         let _ = weights_out.put(w).wait();
+                        h.weights_resent = Some(Instant::now());
                     }
                 }
                 SampleKind::Delete => {

@@ -17,8 +17,11 @@
 //!
 //! **TLS.** An endpoint `tls/HOST:PORT` (what `launch` makes of a bare
 //! `HOST:PORT`) is mutual TLS 1.3: the host checks that the learner's
-//! certificate is the run's and names the address it dialled; the learner
-//! checks that the host's is the run's. Plain `tcp/` sends weights,
+//! certificate names the address it dialled and is signed by the run's
+//! authority (or, as zenoh always loads them too, by a public web
+//! authority: someone with a publicly signed certificate for that very
+//! address could pose as the learner); the learner checks that the
+//! host's is the run's. Plain `tcp/` sends weights,
 //! settings and transitions in clear, so it is taken only for a loopback
 //! address or with `--insecure` ([`transport`]). The certificates' key
 //! usages keep the roles apart: a host's certificate is for clients only,
@@ -89,6 +92,12 @@ impl std::fmt::Debug for Credentials {
     }
 }
 
+/// Host `host`'s zenoh user in run `run`: one per host, so the access
+/// control can tell hosts apart.
+pub fn user_name(run: &str, host: &str) -> String {
+    format!("td3dwa-{run}-{host}")
+}
+
 /// 128 bits from the OS's random source, in hex.
 fn random_hex() -> anyhow::Result<String> {
     use std::io::Read;
@@ -104,9 +113,11 @@ impl Credentials {
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let c: Self = common::config::read_toml(path)?;
         crate::check_host_name(&c.host).with_context(|| format!("{}: `host`", path.display()))?;
+        let plain =
+            |s: &str| !s.is_empty() && s.chars().all(|ch| ch.is_ascii_graphic() && ch != ':');
         anyhow::ensure!(
-            !c.user.is_empty() && !c.user.contains(':') && !c.password.is_empty(),
-            "{}: `user` must be non-empty without ':', `password` non-empty",
+            plain(&c.user) && plain(&c.password),
+            "{}: `user` and `password` must be non-empty printable ASCII without ':' or spaces",
             path.display()
         );
         for (field, text) in [
@@ -240,7 +251,7 @@ impl Authority {
         Ok(Credentials {
             run: self.run.clone(),
             host: host.to_string(),
-            user: format!("td3dwa-{}-{host}", self.run),
+            user: user_name(&self.run, host),
             password: random_hex()?,
             ca: self.certificate.clone(),
             certificate,
@@ -310,11 +321,13 @@ pub fn admit(
         let kept = if path.exists() {
             let c = Credentials::read(&path)?;
             anyhow::ensure!(
-                c.run == run && &c.host == h,
-                "{}: credentials of host `{}` in run `{}`, not `{h}` in `{run}`",
+                c.run == run && &c.host == h && c.user == user_name(run, h),
+                "{}: credentials of host `{}` (user `{}`) in run `{}`, not `{h}` (user `{}`) in `{run}`",
                 path.display(),
                 c.host,
-                c.run
+                c.user,
+                c.run,
+                user_name(run, h)
             );
             // Signed by an authority since replaced: made again.
             (c.ca == authority.certificate).then_some(c)
@@ -612,8 +625,9 @@ pub fn serve_config_for_run(
 
 /// A joining host's end: a client of `endpoint`, with `credentials`
 /// (none: as a stranger would try). Over `tls/`, the host presents its
-/// certificate and takes only a learner's certificate that the run's
-/// authority signed for the address it dialled.
+/// certificate and takes a learner's certificate for the address it
+/// dialled, signed by the run's authority (or a public web authority,
+/// which zenoh always trusts as well).
 pub fn join_config(
     endpoint: &str,
     credentials: Option<&Credentials>,

@@ -487,8 +487,9 @@ impl TransitionReplay {
         if next >= capacity.max(1) || (!full && next != len) {
             return bad(format!("next slot {next} with {len} of {capacity} stored"));
         }
+        // A memory's largest priority starts at 1 and only grows.
         let mp = header.max_priority;
-        if !(mp.is_finite() && (0.0..=MAX_PRIORITY).contains(&mp)) {
+        if !(mp.is_finite() && (1.0..=MAX_PRIORITY).contains(&mp)) {
             return bad(format!("max_priority {mp}"));
         }
         let section = |name: &str| -> Result<&[u8], ReplayError> {
@@ -509,7 +510,9 @@ impl TransitionReplay {
         let mut r = Self::new(capacity, alpha, obs_dim);
         for (i, c) in p.chunks_exact(8).enumerate() {
             let v = f64::from_le_bytes(c.try_into().expect("8 bytes"));
-            if !(v.is_finite() && (0.0..=most).contains(&v)) {
+            // At least epsilon^alpha: a zero would make the smallest
+            // priority, and so every importance weight, zero.
+            if !(v.is_finite() && v > 0.0 && v <= most) {
                 return bad(format!("priority {i} is {v}"));
             }
             r.index.tree.set(i, v);
@@ -792,6 +795,19 @@ mod tests {
                 },
                 Box::new(|_| {}),
                 "max_priority",
+            ),
+            (
+                ReplayHeader {
+                    max_priority: 0.5,
+                    ..h.clone()
+                },
+                Box::new(|_| {}),
+                "max_priority 0.5",
+            ),
+            (
+                h.clone(),
+                Box::new(|s| s[0].1[8..16].copy_from_slice(&0f64.to_le_bytes())),
+                "priority 1 is 0",
             ),
             (
                 h.clone(),
