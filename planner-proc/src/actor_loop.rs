@@ -771,6 +771,65 @@ mod tests {
         assert!(a.take_batch().is_none());
     }
 
+    /// A simulator started again mid-episode (`sim-proc --state`) goes on
+    /// at a later episode without ending the one in flight: the actor
+    /// starts the new one, keeps the abandoned episode's complete n-step
+    /// transitions, and drops its open windows, so that no transition
+    /// spans the two episodes. The abandoned episode is not reported.
+    #[test]
+    fn an_episode_abandoned_by_a_restarted_simulator_spans_no_transition() {
+        let mut s = settings(SlotMode::Train, PlannerName::Td3);
+        s.batch = 1;
+        let mut a = Actor::new(s, None).unwrap();
+        let bytes = Policy::constant_bytes([0.5, 0.0]);
+        assert!(a.on_weights(1, &bytes));
+        let (h, o) = map(0);
+        a.on_map(&h, &o).unwrap();
+        // Steps 0..=3 answered: one 3-step transition (0 -> 3) complete,
+        // three windows open.
+        for step in 0..4 {
+            let s = a.on_observation(&obs(0, step, Outcome::Running)).unwrap();
+            assert!(matches!(s, Step::Command(_)), "{s:?}");
+        }
+        let mut sent = 0;
+        while a.take_batch().is_some() {
+            sent += 1;
+        }
+        assert_eq!(sent, 1);
+        // The new simulator's episode 5 (its map first).
+        assert!(matches!(
+            a.on_observation(&obs(5, 0, Outcome::Running)).unwrap(),
+            Step::Wait
+        ));
+        let (h, o) = map(5);
+        a.on_map(&h, &o).unwrap();
+        for step in 0..4 {
+            let s = a.on_observation(&obs(5, step, Outcome::Running)).unwrap();
+            let Step::Command(c) = s else { panic!("{s:?}") };
+            assert_eq!((c.episode, c.step), (5, step));
+        }
+        // Episode 5's first window closes at its own step 3, not earlier.
+        while a.take_batch().is_some() {
+            sent += 1;
+        }
+        assert_eq!(sent, 2, "the abandoned windows were dropped");
+        let Step::Ended(end) = a.on_observation(&obs(5, 4, Outcome::Collision)).unwrap() else {
+            panic!("no end");
+        };
+        assert_eq!((end.report.episode, end.report.steps), (5, 4));
+        // The end flushes episode 5's remaining three windows.
+        while a.take_batch().is_some() {
+            sent += 1;
+        }
+        assert_eq!(sent, 2 + 4 - 1);
+        assert_eq!(a.episodes_done(), 1, "only episode 5 was reported");
+        // A late observation of the abandoned episode is not taken.
+        assert!(matches!(
+            a.on_observation(&obs(0, 4, Outcome::Running)).unwrap(),
+            Step::Skip
+        ));
+    }
+
     /// `--mode train --planner td3-dwa`: the fused planner acts, and its
     /// commands, in window coordinates, are the stored actions.
     #[test]

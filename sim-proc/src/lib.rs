@@ -16,6 +16,8 @@
 //! - [`env`]: episodes, observations, metrics, the step profile.
 //! - [`slot`]: a slot of the process graph: an episode stream that steps
 //!   on fresh commands and sends each episode's map.
+//! - [`book`]: where each slot stands, so that a restarted simulator goes
+//!   on from there.
 //! - [`bench`]: the env-steps-per-second benchmark behind `launch sim-bench`.
 //! - [`render`]: a scenario and an episode drawn to SVG or PNG.
 //!
@@ -33,6 +35,7 @@
 //! ```
 
 pub mod bench;
+pub mod book;
 pub mod crowd;
 pub mod env;
 pub mod lidar;

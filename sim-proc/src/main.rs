@@ -24,6 +24,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use sim_proc::book::Book;
 use sim_proc::env::Mode;
 use sim_proc::slot::{Slot, slot_config};
 use std::time::{Duration, Instant};
@@ -60,6 +61,13 @@ struct Args {
     /// the scenario's evaluation seeds.
     #[arg(long)]
     seeds: Option<String>,
+    /// train: keep the slot book in FILE (see `sim_proc::book`), written
+    /// after each episode start. A simulator that finds it at its start
+    /// goes on where the last one stood: each slot at the episode after
+    /// the one it was running, and a slot made on request served again
+    /// while its actor is there.
+    #[arg(long, value_name = "FILE")]
+    state: Option<std::path::PathBuf>,
 }
 
 /// A driven slot without commands this long has its episode restarted
@@ -169,16 +177,19 @@ struct Served {
     driven: bool,
 }
 
-/// Opens slot `i`'s services and sends its first map and observation.
+/// Opens slot `i`'s services and sends its first map and observation:
+/// episode `episode` of the training seeds of `seeds`, or the first of
+/// `mode`'s evaluation seeds.
 fn open_slot(
     graph: &Graph,
     mixture: &Mixture,
     i: usize,
     seeds: usize,
     mode: Mode,
+    episode: u64,
 ) -> anyhow::Result<(Slot, Ports)> {
     let slot = match mode {
-        Mode::Train => Slot::mixed(mixture, seeds)?,
+        Mode::Train => Slot::mixed(mixture, seeds, episode)?,
         Mode::Eval(_) => Slot::new(slot_config(mixture.first(), seeds), mode)?,
     };
     let most_obstacles = mixture
@@ -251,6 +262,19 @@ fn run(args: Args) -> anyhow::Result<()> {
             seeds.len()
         );
     }
+    anyhow::ensure!(
+        args.state.is_none() || args.mode == SlotMode::Train,
+        "--state: only with --mode train"
+    );
+    let mut book = match &args.state {
+        Some(path) if path.exists() => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            Book::from_toml(&text).with_context(|| format!("slot book {}", path.display()))?
+        }
+        _ => Book::default(),
+    };
+    let resumed = book.open().count() > 0;
     let graph = Graph::new(&args.run, "sim")?;
     let results_service = graph.results()?;
     let results = results_service
@@ -270,14 +294,14 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     // Indexed by slot number; a freed requested slot leaves a hole.
     let mut slots: Vec<Option<Served>> = Vec::with_capacity(max_slots);
-    // How often each number was created on request.
-    let mut created: Vec<usize> = Vec::new();
     for i in 0..args.slots {
         let mode = match &eval_seeds {
             None => Mode::Train,
             Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
         };
-        let (slot, ports) = open_slot(&graph, &mixture, i, i, mode)?;
+        let episode = book.resume_episode(i);
+        let (slot, ports) = open_slot(&graph, &mixture, i, i, mode, episode)?;
+        book.running(i, episode);
         slots.push(Some(Served {
             slot,
             ports,
@@ -285,6 +309,43 @@ fn run(args: Args) -> anyhow::Result<()> {
             requested: None,
             driven: false,
         }));
+    }
+    // Resuming: a slot made on request is served again while an actor
+    // still commands it (it has the grace to drive it), with the seeds it
+    // had; one whose actor is gone is free.
+    let held: Vec<(usize, u32)> = book
+        .open()
+        .filter(|(i, e)| e.requested && *i >= args.slots)
+        .map(|(i, e)| (i, e.created))
+        .collect();
+    for (i, created) in held {
+        let commanded = i < max_slots
+            && graph
+                .cmd(i)
+                .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0);
+        if !commanded {
+            book.freed(i);
+            continue;
+        }
+        let seeds = i + common::graph::MAX_SLOTS * (created as usize - 1);
+        let episode = book.resume_episode(i);
+        let (slot, ports) = open_slot(&graph, &mixture, i, seeds, Mode::Train, episode)?;
+        book.running(i, episode);
+        if slots.len() <= i {
+            slots.resize_with(i + 1, || None);
+        }
+        slots[i] = Some(Served {
+            slot,
+            ports,
+            last: None,
+            requested: Some(Instant::now()),
+            driven: false,
+        });
+        eprintln!("sim-proc: slot {i} served again for its actor");
+    }
+    let mut keeper = args.state.as_deref().map(Keeper::new);
+    if let Some(k) = &mut keeper {
+        k.save(&book);
     }
     // Actors ring one doorbell after each command; requesters another.
     let commands = graph.inbox(Topic::Cmd)?;
@@ -297,10 +358,15 @@ fn run(args: Args) -> anyhow::Result<()> {
     let waiter = Waiter::new()?;
     let _attached = [waiter.attach(&commands)?, waiter.attach(&requests)?];
     eprintln!(
-        "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots})",
+        "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots}){}",
         args.run,
         args.slots,
-        mixture.describe()
+        mixture.describe(),
+        if resumed {
+            ", going on from its slot book"
+        } else {
+            ""
+        }
     );
     let (mut steps, mut dropped, mut episodes) = (0u64, 0u64, 0u64);
     let mut report = Instant::now();
@@ -343,20 +409,18 @@ fn run(args: Args) -> anyhow::Result<()> {
                 )),
                 None => Err(format!("all {max_slots} slots are taken")),
                 Some(i) => {
-                    if created.len() <= i {
-                        created.resize(i + 1, 0);
-                    }
                     // Each creation of a number has training seeds of its
                     // own.
-                    let seeds = i + common::graph::MAX_SLOTS * created[i];
-                    open_slot(&graph, &mixture, i, seeds, Mode::Train)
+                    let seeds = i + common::graph::MAX_SLOTS * book.get(i).created as usize;
+                    open_slot(&graph, &mixture, i, seeds, Mode::Train, 0)
                         .map(|opened| (i, opened))
                         .map_err(|e| format!("slot {i}: {e:#}"))
                 }
             };
             match opened {
                 Ok((i, (slot, ports))) => {
-                    created[i] += 1;
+                    book.created(i);
+                    book.running(i, 0);
                     if slots.len() <= i {
                         slots.resize_with(i + 1, || None);
                     }
@@ -422,6 +486,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                                 *last = None;
                                 continue;
                             }
+                            book.running(i, slot.observation().episode);
                             send_map(slot, &ports.map)?;
                         }
                         send_observation(slot, ports)
@@ -452,6 +517,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             });
             if leave {
                 *served = None;
+                book.freed(i);
                 eprintln!("sim-proc: slot {i}: its actor left; freed");
             }
         }
@@ -476,6 +542,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     continue;
                 }
                 slot.restart()?;
+                book.running(i, slot.observation().episode);
                 send_map(slot, &ports.map)?;
                 send_observation(slot, ports)?;
                 eprintln!(
@@ -483,6 +550,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                     SILENT.as_secs()
                 );
             }
+        }
+        if let Some(k) = &mut keeper {
+            k.save(&book);
         }
         if report.elapsed() >= Duration::from_secs(10) {
             eprintln!("sim-proc: {steps} steps, {episodes} episodes, {dropped} commands dropped");
@@ -493,4 +563,43 @@ fn run(args: Args) -> anyhow::Result<()> {
         "sim-proc: stopped after {steps} steps, {episodes} episodes, {dropped} commands dropped"
     );
     Ok(())
+}
+
+/// Writes the slot book to its file when it changed (a temporary file
+/// renamed: a crash leaves the old book or the new one). A write that
+/// fails (a full disk) is reported and tried again with the next change;
+/// the slots go on meanwhile.
+struct Keeper {
+    path: std::path::PathBuf,
+    written: Option<Book>,
+    failing: bool,
+}
+
+impl Keeper {
+    fn new(path: &std::path::Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            written: None,
+            failing: false,
+        }
+    }
+
+    fn save(&mut self, book: &Book) {
+        if self.written.as_ref() == Some(book) {
+            return;
+        }
+        match common::container::write_atomic(&self.path, book.to_toml().as_bytes()) {
+            Ok(()) => {
+                if std::mem::take(&mut self.failing) {
+                    eprintln!("sim-proc: slot book {} written again", self.path.display());
+                }
+                self.written = Some(book.clone());
+            }
+            Err(e) if !self.failing => {
+                self.failing = true;
+                eprintln!("sim-proc: {e}; the slots go on, the book is tried again at each change");
+            }
+            Err(_) => {}
+        }
+    }
 }

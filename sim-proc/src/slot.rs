@@ -59,9 +59,10 @@ impl Slot {
     }
 
     /// A training slot on a mixture of scenarios (see [`Env::mixed`]),
-    /// each entry with the slot's own training seeds.
-    pub fn mixed(mixture: &Mixture, slot: usize) -> Result<Self, ScenarioError> {
-        let env = Env::mixed(mixture.map(|c| slot_config(c, slot)), 0)?;
+    /// each entry with the slot's own training seeds (those of `slot`),
+    /// at episode `episode` of its sequence.
+    pub fn mixed(mixture: &Mixture, slot: usize, episode: u64) -> Result<Self, ScenarioError> {
+        let env = Env::mixed(mixture.map(|c| slot_config(c, slot)), episode)?;
         Ok(Self::of(env, None))
     }
 

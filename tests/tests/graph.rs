@@ -233,6 +233,44 @@ fn status_weights_version(out: &str) -> Option<u64> {
         .ok()
 }
 
+/// The episode each slot runs, from the simulator's slot book.
+fn book_episodes(book: &Path) -> Vec<(usize, u64)> {
+    let text = read(book);
+    let b = sim_proc::book::Book::from_toml(&text)
+        .unwrap_or_else(|e| panic!("{}: {e}: {text}", book.display()));
+    b.open()
+        .map(|(i, e)| (i, e.episode.expect("open")))
+        .collect()
+}
+
+/// Kills the run's simulator (paused first, so that its slot book can be
+/// read), waits until the launcher has started it again and every slot
+/// of the book has ended an episode past those it ran at the kill, and
+/// returns the book at the kill.
+fn kill_the_simulator(graph: &Spawned, run: &str, d: &Path) -> Vec<(usize, u64)> {
+    let sim = format!("sim-proc --run {run} ");
+    let book = d.join("sim-slots.toml");
+    signal("-STOP", &sim);
+    let before = book_episodes(&book);
+    signal("-KILL", &sim);
+    graph.wait_for_stderr("sim-proc stopped");
+    wait_for_log(&d.join("sim.log"), "going on from its slot book", 1);
+    // The new simulator opened each slot at the episode after the one it
+    // ran, then ended it: the slots are driven again.
+    wait_for(
+        "every slot an episode past the restart",
+        || {
+            let now = book_episodes(&book);
+            let past = before
+                .iter()
+                .all(|&(i, e)| now.iter().any(|&(j, f)| j == i && f >= e + 2));
+            past.then_some(())
+        },
+        || format!("{}\n{}", read(&book), read(&d.join("sim.log"))),
+    );
+    before
+}
+
 /// Whether `launch status` output shows transitions coming from each of
 /// `actors`.
 fn feeding(out: &str, actors: &[&str]) -> bool {
@@ -301,10 +339,27 @@ fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
                 && feeding(out, &["actor0", "actor1"])
         },
     );
+
+    // The simulator, killed, is started again from its slot book: both
+    // slots go on past their episodes at the kill, driven by the same
+    // actors, and the learner keeps learning from them.
+    let before = kill_the_simulator(&graph, &run, &d);
+    assert_eq!(before.len(), 2, "{before:?}");
+    let updates = |out: &str| -> Option<u64> {
+        let at = out.find("learner: ")? + "learner: ".len();
+        out[at..].split_whitespace().next()?.parse().ok()
+    };
+    let o = launch(&["status", "--run", &run]);
+    let at_restart = updates(&text(&o.stdout)).unwrap_or(0);
+    wait_for_status(
+        &run,
+        "both actors feeding the learner after the simulator's restart",
+        |out| updates(out).is_some_and(|u| u > at_restart) && feeding(out, &["actor0", "actor1"]),
+    );
     graph.signal("-INT");
     let (status, _, err) = graph.finish();
     assert!(status.success(), "{err}");
-    assert_eq!(err.matches("starting it again").count(), 2, "{err}");
+    assert_eq!(err.matches("starting it again").count(), 3, "{err}");
     let actor1 = read(&d.join("actor1.log"));
     assert_eq!(
         actor1.matches("planner-proc: actor 1 on slot 1").count(),
@@ -886,6 +941,14 @@ fn attached_actors_get_slots_on_request_and_free_them_on_leaving() {
     wait_for_status(&run, "the newcomer feeding on slot 1", |out| {
         feeding(out, &["actor0", "actor1"])
     });
+    // A killed simulator, started again, serves the requested slot 1 to
+    // the actor that still holds it, and slot 0 to the graph's own.
+    let before = kill_the_simulator(&graph, &run, &runs.join(&run));
+    assert_eq!(
+        before.iter().map(|&(i, _)| i).collect::<Vec<_>>(),
+        vec![0, 1]
+    );
+    wait_for_log(&sim_log, "slot 1 served again for its actor", 1);
     again.signal("-INT");
     let (status, _, err) = again.finish();
     assert!(status.success(), "{err}");

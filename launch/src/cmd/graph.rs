@@ -277,6 +277,48 @@ pub(super) fn fresh_log(dir: &Path, name: &str) -> PathBuf {
 /// Restarts of one child before the launcher gives up.
 pub(super) const MAX_RESTARTS: u32 = 5;
 
+/// The simulator's slot book in a run's folder (`sim-proc --state`):
+/// removed when a graph starts, so that it starts from episode 0, and
+/// kept across a restart of the simulator, which then goes on where the
+/// dead one stood.
+pub(super) fn slot_book(dir: &Path) -> anyhow::Result<PathBuf> {
+    let path = dir.join("sim-slots.toml");
+    match std::fs::remove_file(&path) {
+        Ok(()) => Ok(path),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(path),
+        Err(e) => Err(e).with_context(|| format!("removing {}", path.display())),
+    }
+}
+
+/// Starts again each child that died: the simulator from its slot book,
+/// the learner from its checkpoint, an actor from the episode count
+/// `first_episode` gives for it (its exploration schedule goes on); the
+/// others go on meanwhile. A child that died more than [`MAX_RESTARTS`]
+/// times ends the graph.
+pub(super) fn restart_dead(
+    children: &mut [Proc],
+    first_episode: impl Fn(usize) -> u64,
+) -> anyhow::Result<()> {
+    for p in children.iter_mut() {
+        let Some(status) = p.child.try_wait()? else {
+            continue;
+        };
+        if p.restarts >= MAX_RESTARTS {
+            anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
+        }
+        p.restarts += 1;
+        if let Some(i) = p.actor {
+            set_arg(&mut p.args, "--first-episode", first_episode(i).to_string());
+        }
+        eprintln!(
+            "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
+            p.name, p.restarts
+        );
+        p.child = spawn(p.bin, &p.args, &p.log, &p.cpus)?;
+    }
+    Ok(())
+}
+
 /// Starts `bin` with `args`, its stderr appended to `log`, dying with us,
 /// on `cpus` (any where empty).
 pub(super) fn spawn(
@@ -378,6 +420,8 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                     g.actors.to_string(),
                     s("--max-slots"),
                     g.max_actors.max(g.actors).to_string(),
+                    s("--state"),
+                    slot_book(g.dir)?.display().to_string(),
                 ]
                 .into_iter()
                 .chain(match g.mixture {
@@ -823,27 +867,7 @@ fn watch(
                 }
             }
         }
-        // A dead actor or learner is started again (the learner from its
-        // checkpoint); the others go on meanwhile. Without the simulator
-        // there is no graph.
-        for p in children.iter_mut() {
-            let Some(status) = p.child.try_wait()? else {
-                continue;
-            };
-            if p.bin == "sim-proc" || p.restarts >= MAX_RESTARTS {
-                anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
-            }
-            p.restarts += 1;
-            // An actor goes on with its exploration schedule.
-            if let Some(i) = p.actor {
-                set_arg(&mut p.args, "--first-episode", per_actor[i].to_string());
-            }
-            eprintln!(
-                "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
-                p.name, p.restarts
-            );
-            p.child = spawn(p.bin, &p.args, &p.log, &p.cpus)?;
-        }
+        restart_dead(children, |i| per_actor[i])?;
         if let Some(p) = &progress {
             let n = recent.len().max(1) as f32;
             let rate = |o| recent.iter().filter(|x| **x == o).count() as f32 / n;

@@ -15,7 +15,7 @@
 //! The credentials file names the host: its name in the run is the one
 //! the learner admitted it under (`launch train --listen ... --hosts`).
 
-use super::graph::{GraphRun, MAX_RESTARTS, Proc, actor_args, fresh_log, set_arg, spawn, stop};
+use super::graph::{GraphRun, Proc, actor_args, fresh_log, restart_dead, slot_book, stop};
 use anyhow::Context;
 use learner_proc::train::TrainConfig;
 use std::path::PathBuf;
@@ -174,6 +174,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 scenario_arg.clone(),
                 s("--slots"),
                 args.actors.to_string(),
+                s("--state"),
+                slot_book(&dir)?.display().to_string(),
             ],
             fresh_log(&dir, "sim.log"),
             &[],
@@ -235,23 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn supervise(local: &str, children: &mut [Proc]) -> anyhow::Result<()> {
     let graph = common::graph::Graph::new(local, "launch")?;
     while graph.wait(Duration::from_millis(100)) {
-        for p in children.iter_mut() {
-            let Some(status) = p.child.try_wait()? else {
-                continue;
-            };
-            if p.bin == "sim-proc" || p.restarts >= MAX_RESTARTS {
-                anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
-            }
-            p.restarts += 1;
-            if p.actor.is_some() {
-                set_arg(&mut p.args, "--first-episode", "0".into());
-            }
-            eprintln!(
-                "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
-                p.name, p.restarts
-            );
-            p.child = spawn(p.bin, &p.args, &p.log, &[])?;
-        }
+        restart_dead(children, |_| 0)?;
     }
     Ok(())
 }
