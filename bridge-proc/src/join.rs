@@ -173,7 +173,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                     counts.dropped += h.count as u64;
                     continue;
                 }
-                let bytes = wire::encode_transitions(&h, sample.payload());
+                let bytes = wire::encode_transitions(counts.sent, &h, sample.payload());
                 match transitions_out.put(bytes).wait() {
                     Ok(()) => counts.sent += h.count as u64,
                     Err(_) => counts.dropped += h.count as u64,

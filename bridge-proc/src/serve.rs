@@ -97,6 +97,8 @@ struct Host {
     refused: u64,
     /// Its messages dropped because its queue was full.
     queue_dropped: u64,
+    /// Its batch numbers: what it sent that never arrived.
+    numbering: wire::Numbering,
     /// When the latest weights were last put again for it (its token
     /// appeared).
     weights_resent: Option<Instant>,
@@ -122,6 +124,7 @@ impl Host {
             per_actor: self.per_actor,
             refused: self.refused,
             queue_dropped: self.queue_dropped,
+            lost: self.numbering.lost,
         }
     }
 }
@@ -165,6 +168,7 @@ impl Hosts {
             ledger: crate::ledger::Ledger::default(),
             refused: 0,
             queue_dropped: 0,
+            numbering: wire::Numbering::default(),
             weights_resent: None,
         });
         self.1 += 1;
@@ -348,7 +352,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             let outcome: anyhow::Result<()> = (|| {
                 match what.as_str() {
                     "transitions" => {
-                        let mut header = wire::decode_transitions(&bytes, &mut floats)?;
+                        let (seq, mut header) = wire::decode_transitions(&bytes, &mut floats)?;
                         let slot = header.actor as usize;
                         anyhow::ensure!(slot < MAX_ACTORS, "slot {slot}");
                         header.actor = remote_actor(h.number, header.actor)
@@ -373,6 +377,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                             .send()
                             .map_err(|e| anyhow::anyhow!("transitions send: {e:?}"))?;
                         transitions_bell.ring();
+                        h.numbering.arrived(seq, header.count);
                         h.transitions += header.count as u64;
                         h.window[slot] += header.count as u64;
                         h.ledger.transitions(slot, header.count);

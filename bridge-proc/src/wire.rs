@@ -51,7 +51,8 @@ fn length(what: &'static str, len: usize, expected: impl ToString) -> WireError 
     }
 }
 
-const TRANSITION_HEADER: usize = 16;
+/// A batch's number (8 bytes), then the graph's header (16).
+const TRANSITION_HEADER: usize = 24;
 
 /// The largest message a host sends: a batch of
 /// [`common::graph::MAX_BATCH`] transitions of the largest observation
@@ -60,9 +61,12 @@ const TRANSITION_HEADER: usize = 16;
 pub const MAX_HOST_MESSAGE: usize =
     TRANSITION_HEADER + 4 * common::graph::MAX_BATCH * (2 * common::graph::MAX_OBS_DIM + 5);
 
-/// A transition batch: its header, then its floats.
-pub fn encode_transitions(h: &TransitionHeader, data: &[f32]) -> Vec<u8> {
+/// A transition batch: its number `seq` (the transitions the host sent
+/// before it, so that the learner's end can count what never arrived:
+/// [`Numbering`]), its header, then its floats.
+pub fn encode_transitions(seq: u64, h: &TransitionHeader, data: &[f32]) -> Vec<u8> {
     let mut out = Vec::with_capacity(TRANSITION_HEADER + 4 * data.len());
+    out.extend_from_slice(&seq.to_le_bytes());
     for x in [h.version, h.actor, h.count, h.obs_dim] {
         out.extend_from_slice(&x.to_le_bytes());
     }
@@ -72,16 +76,18 @@ pub fn encode_transitions(h: &TransitionHeader, data: &[f32]) -> Vec<u8> {
     out
 }
 
-/// The header and floats of a batch (into `data`, reused), checked as the
-/// learner checks a local batch ([`TransitionHeader::valid`]).
+/// The number, header and floats of a batch (the floats into `data`,
+/// reused), checked as the learner checks a local batch
+/// ([`TransitionHeader::valid`]).
 pub fn decode_transitions(
     bytes: &[u8],
     data: &mut Vec<f32>,
-) -> Result<TransitionHeader, WireError> {
+) -> Result<(u64, TransitionHeader), WireError> {
     if bytes.len() < TRANSITION_HEADER || !(bytes.len() - TRANSITION_HEADER).is_multiple_of(4) {
-        return Err(length("transitions", bytes.len(), "16 + 4 per float"));
+        return Err(length("transitions", bytes.len(), "24 + 4 per float"));
     }
     let mut r = Reader(bytes);
+    let seq = r.u64();
     let h = TransitionHeader {
         version: r.u32(),
         actor: r.u32(),
@@ -103,7 +109,35 @@ pub fn decode_transitions(
         r.0.chunks_exact(4)
             .map(|c| f32::from_le_bytes(c.try_into().expect("chunks of 4"))),
     );
-    Ok(h)
+    Ok((seq, h))
+}
+
+/// What the learner's end makes of one host's batch numbers: each batch
+/// says how many transitions the host sent before it, so a batch whose
+/// number is past the end of the last one shows how many never arrived.
+/// zenoh drops a message its congestion control cannot queue, and a link
+/// that dies takes what it carried, without a word to either end; a full
+/// queue here drops a batch too (`crate::inbox`). A number below the
+/// expected one is a host that started counting again (its bridge was
+/// started again): nothing is lost, the count goes on from there. What is
+/// lost after the host's last batch shows only when a later one comes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Numbering {
+    expected: Option<u64>,
+    /// Transitions the host numbered that never arrived.
+    pub lost: u64,
+}
+
+impl Numbering {
+    /// Batch `seq` of `count` transitions arrived.
+    pub fn arrived(&mut self, seq: u64, count: u32) {
+        if let Some(e) = self.expected
+            && seq > e
+        {
+            self.lost = self.lost.saturating_add(seq - e);
+        }
+        self.expected = Some(seq.saturating_add(count as u64));
+    }
 }
 
 const WEIGHTS_HEADER: usize = 28;
@@ -250,17 +284,41 @@ mod tests {
     #[test]
     fn a_batch_travels_bit_for_bit() {
         let (h, data) = batch(5, 28);
-        let bytes = encode_transitions(&h, &data);
-        assert_eq!(bytes.len(), 16 + 4 * data.len());
+        let bytes = encode_transitions(1 << 35, &h, &data);
+        assert_eq!(bytes.len(), 24 + 4 * data.len());
         let mut back = vec![1.0; 3];
-        assert_eq!(decode_transitions(&bytes, &mut back), Ok(h));
+        assert_eq!(decode_transitions(&bytes, &mut back), Ok((1 << 35, h)));
         assert_eq!(back, data);
+    }
+
+    #[test]
+    fn gaps_in_a_hosts_numbering_are_counted_as_lost() {
+        let mut n = Numbering::default();
+        n.arrived(0, 32);
+        n.arrived(32, 32);
+        assert_eq!(n.lost, 0);
+        // Batches 64 and 96 never came.
+        n.arrived(128, 32);
+        assert_eq!(n.lost, 64);
+        // The host's bridge started again: it counts from 0.
+        n.arrived(0, 32);
+        n.arrived(32, 16);
+        assert_eq!(n.lost, 64);
+        n.arrived(80, 32);
+        assert_eq!(n.lost, 96);
+        // Numbers at the end of the range saturate; they cannot wrap.
+        n.arrived(u64::MAX, u32::MAX);
+        n.arrived(u64::MAX, 1);
+        assert_eq!(n.lost, u64::MAX - 16);
+        n.arrived(0, 0);
+        n.arrived(u64::MAX, 0);
+        assert_eq!(n.lost, u64::MAX);
     }
 
     #[test]
     fn a_damaged_batch_is_refused_with_its_reason() {
         let (h, data) = batch(2, 8);
-        let bytes = encode_transitions(&h, &data);
+        let bytes = encode_transitions(7, &h, &data);
         let mut out = Vec::new();
         // A float short.
         let e = decode_transitions(&bytes[..bytes.len() - 4], &mut out).unwrap_err();
@@ -274,16 +332,16 @@ mod tests {
             Err(WireError::Length { .. })
         ));
         assert!(matches!(
-            decode_transitions(&bytes[..10], &mut out),
+            decode_transitions(&bytes[..20], &mut out),
             Err(WireError::Length { .. })
         ));
         // A count the payload does not hold.
         let mut lying = bytes.clone();
-        lying[8..12].copy_from_slice(&3u32.to_le_bytes());
+        lying[16..20].copy_from_slice(&3u32.to_le_bytes());
         assert!(decode_transitions(&lying, &mut out).is_err());
         // Another graph version.
         let mut old = bytes.clone();
-        old[0..4].copy_from_slice(&(GRAPH_VERSION - 1).to_le_bytes());
+        old[8..12].copy_from_slice(&(GRAPH_VERSION - 1).to_le_bytes());
         let e = decode_transitions(&old, &mut out).unwrap_err();
         assert!(e.to_string().contains("graph version"), "{e}");
     }

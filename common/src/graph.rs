@@ -94,7 +94,7 @@ impl SlotMode {
 }
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 7;
+pub const GRAPH_VERSION: u32 = 8;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -196,6 +196,11 @@ pub struct HostEntry {
     /// queue was full (`bridge_proc::inbox`): it sent faster than its
     /// share.
     pub queue_dropped: u64,
+    /// Transitions it sent that never reached the learner: gaps in its
+    /// batch numbers (`bridge_proc::wire::Numbering`), lost on the way or
+    /// dropped at its full queue here. Its `sent` is
+    /// `transitions + lost`, give or take what is in flight.
+    pub lost: u64,
 }
 
 impl HostEntry {
@@ -226,6 +231,7 @@ impl Default for HostEntry {
             per_actor: [0.0; MAX_ACTORS],
             refused: 0,
             queue_dropped: 0,
+            lost: 0,
         }
     }
 }

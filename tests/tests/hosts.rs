@@ -470,7 +470,7 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         bad[at] = poison;
         put(
             "transitions",
-            bridge_proc::wire::encode_transitions(&header, &bad),
+            bridge_proc::wire::encode_transitions(0, &header, &bad),
         );
     }
     let long = TransitionHeader {
@@ -480,7 +480,7 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     let data = vec![0.5f32; long.count as usize * stride];
     put(
         "transitions",
-        bridge_proc::wire::encode_transitions(&long, &data),
+        bridge_proc::wire::encode_transitions(0, &long, &data),
     );
     // The long one refused here, the other two by the learner.
     let out = wait_for_status(&run, "the liar's batches refused", |out| {

@@ -118,13 +118,14 @@ fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
     for h in &r.hosts[..(r.count as usize).min(r.hosts.len())] {
         let state = if h.alive == 1 { "up" } else { "gone" };
         println!(
-            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s) of {} sent, {} dropped there, {} episodes, {} messages refused here, {} dropped here (its queue full), weights v{}, heard {:.1} s ago",
+            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s) of {} sent, {} never arrived, {} dropped there, {} episodes, {} messages refused here, {} dropped here (its queue full), weights v{}, heard {:.1} s ago",
             h.name(),
             h.host,
             h.actors,
             h.transitions,
             h.transitions_per_s,
             h.sent,
+            h.lost,
             h.dropped,
             h.episodes,
             h.refused,
