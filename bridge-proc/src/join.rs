@@ -49,6 +49,101 @@ pub struct Join {
 struct Counts {
     sent: u64,
     dropped: u64,
+    /// Of the dropped, those that found the window full (the link
+    /// behind).
+    behind: u64,
+}
+
+/// A host that hears nothing from the learner's end for this long
+/// (its acknowledgements come ten times a second) takes it for out of
+/// reach, and the learner's end shows a host it has not heard from for
+/// as long gone.
+pub const SILENCE: Duration = Duration::from_secs(5);
+
+/// The least window, in transitions.
+pub const LEAST_WINDOW: u64 = 1024;
+
+/// A window whose acknowledgement has not moved for this long is
+/// written off: what was in it is lost or stuck, and the learner's end
+/// counts it when it sees the gap. So the window never closes for good.
+pub const STALL: Duration = Duration::from_secs(1);
+
+/// How many unacknowledged transitions a host may have in flight: twice
+/// what the learner's end acknowledged over the last second, and at
+/// least [`LEAST_WINDOW`]. On a fast link the window grows with what the
+/// link carries; on a slow one it keeps the link's buffers to about two
+/// seconds of batches, not the minutes that a kernel's megabytes of
+/// socket buffer hold at a lossy link's rate.
+#[derive(Debug)]
+pub struct Window {
+    /// Everything the host sent before this was acknowledged (arrived or
+    /// counted lost) or written off.
+    acked: u64,
+    /// When `acked` last moved.
+    moved: Instant,
+    /// When the learner's end was last heard; since the start before.
+    heard: Instant,
+    /// The highest acknowledgement (what was written off left out).
+    confirmed: u64,
+    /// `(when, confirmed)` over the last second.
+    history: std::collections::VecDeque<(Instant, u64)>,
+}
+
+impl Window {
+    pub fn new(now: Instant) -> Self {
+        Self {
+            acked: 0,
+            moved: now,
+            heard: now,
+            confirmed: 0,
+            history: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// The learner's end expects batch `expected` next; the host has
+    /// sent `sent`. A number beyond `sent` (the learner's end remembers a
+    /// numbering this host's bridge restarted from) counts as `sent`; an
+    /// older one changes nothing.
+    pub fn on_ack(&mut self, expected: u64, sent: u64, now: Instant) {
+        self.heard = now;
+        let acked = expected.min(sent);
+        if acked > self.acked {
+            self.acked = acked;
+            self.moved = now;
+        }
+        self.confirmed = self.confirmed.max(acked);
+        self.history.push_back((now, self.confirmed));
+        while self
+            .history
+            .front()
+            .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            self.history.pop_front();
+        }
+    }
+
+    /// Whether the learner's end was heard within [`SILENCE`].
+    pub fn reachable(&self, now: Instant) -> bool {
+        now.duration_since(self.heard) < SILENCE
+    }
+
+    /// The window now, in transitions.
+    pub fn limit(&self) -> u64 {
+        let rate = match (self.history.front(), self.history.back()) {
+            (Some((_, first)), Some((_, last))) => last - first,
+            _ => 0,
+        };
+        (2 * rate).max(LEAST_WINDOW)
+    }
+
+    /// Whether `count` more transitions fit, `sent` having been sent.
+    pub fn room(&mut self, sent: u64, count: u32, now: Instant) -> bool {
+        if sent > self.acked && now.duration_since(self.moved) >= STALL {
+            self.acked = sent;
+            self.moved = now;
+        }
+        sent - self.acked.min(sent) + count as u64 <= self.limit()
+    }
 }
 
 /// Runs until SIGINT or SIGTERM.
@@ -131,6 +226,10 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         publisher("episodes")?,
         publisher("report")?,
     );
+    let acks = z
+        .declare_subscriber(keys::ack(&j.run, &j.host))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
 
     let outcome = (|| -> anyhow::Result<()> {
         let graph = Graph::new(&j.local, "join")?;
@@ -148,6 +247,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
             .create()
             .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
         let mut counts = Counts::default();
+        let mut window = Window::new(Instant::now());
         let (mut report, mut shown) = (Instant::now(), Instant::now());
         while waiter.wait_for(|| transitions.has_samples().unwrap_or(true), TICK / 4)? {
             inbox.drain();
@@ -155,12 +255,19 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                 !weights_thread.is_finished(),
                 "the weights' forwarding stopped"
             );
-            // No learner subscribed (the network is down, or its end is):
-            // batches are dropped and counted, never queued.
-            let reachable = transitions_out
-                .matching_status()
-                .wait()
-                .is_ok_and(|m| m.matching());
+            while let Ok(Some(sample)) = acks.try_recv() {
+                if let Ok(a) = wire::decode_ack(&sample.payload().to_bytes()) {
+                    window.on_ack(a.expected, counts.sent, Instant::now());
+                }
+            }
+            // No learner subscribed, or none heard of late (the network is
+            // down, or its end is): batches are dropped and counted, never
+            // queued.
+            let reachable = window.reachable(Instant::now())
+                && transitions_out
+                    .matching_status()
+                    .wait()
+                    .is_ok_and(|m| m.matching());
             while let Some(sample) = transitions
                 .receive()
                 .map_err(|e| anyhow::anyhow!("transitions: {e:?}"))?
@@ -171,6 +278,11 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                 }
                 if !reachable {
                     counts.dropped += h.count as u64;
+                    continue;
+                }
+                if !window.room(counts.sent, h.count, Instant::now()) {
+                    counts.dropped += h.count as u64;
+                    counts.behind += h.count as u64;
                     continue;
                 }
                 let bytes = wire::encode_transitions(counts.sent, &h, sample.payload());
@@ -200,9 +312,10 @@ pub fn run(j: Join) -> anyhow::Result<()> {
             }
             if shown.elapsed() >= Duration::from_secs(10) {
                 eprintln!(
-                    "bridge-proc: {} transitions sent, {} dropped, weights v{}{}",
+                    "bridge-proc: {} transitions sent, {} dropped ({} with the link behind), weights v{}{}",
                     counts.sent,
                     counts.dropped,
+                    counts.behind,
                     held.load(Ordering::Relaxed),
                     if reachable {
                         ""
@@ -319,4 +432,44 @@ fn local_weights(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_window_follows_what_arrives_and_never_closes_for_good() {
+        let t0 = Instant::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut w = Window::new(t0);
+        // Before any acknowledgement: the least window.
+        assert!(w.room(0, 1000, t0));
+        assert!(!w.room(1000, 100, t0));
+        // 3,000 a second acknowledged: a window of 6,000.
+        let mut sent = 0;
+        for k in 0..=10 {
+            sent = 300 * k;
+            w.on_ack(sent, sent, ms(100 * k));
+        }
+        assert_eq!(w.limit(), 6000);
+        assert!(w.room(sent + 5000, 1000, ms(1000)));
+        assert!(!w.room(sent + 5001, 1000, ms(1000)));
+        // Heard within SILENCE, then not.
+        assert!(w.reachable(ms(1000) + SILENCE - Duration::from_millis(1)));
+        assert!(!w.reachable(ms(1000) + SILENCE));
+        // Nothing acknowledged for STALL: the window is written off and
+        // opens again.
+        let late = ms(1000) + STALL;
+        assert!(w.room(sent + 6001, 1000, late));
+        // An acknowledgement past what was sent (a numbering from before
+        // this bridge restarted) counts as all of it, and an older one
+        // changes nothing.
+        let mut w = Window::new(t0);
+        w.on_ack(1 << 40, 500, ms(10));
+        assert!(w.room(500, 1024, ms(10)));
+        w.on_ack(100, 600, ms(20));
+        assert!(w.room(600, 924, ms(20)));
+        assert!(!w.room(600, 925, ms(20)));
+    }
 }

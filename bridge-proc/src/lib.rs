@@ -38,9 +38,20 @@
 //!   appear and publishes the latest weights again, so it has them at
 //!   once.
 //! - The network drops: the joining host's actors go on with the weights
-//!   they hold; its bridge sees no learner matching its publisher and
-//!   drops each batch, counting it (nothing queues), and delivers again
-//!   once zenoh has reconnected.
+//!   they hold; its bridge sees no learner matching its publisher, or
+//!   hears no acknowledgement for [`join::SILENCE`], and drops each batch,
+//!   counting it (nothing queues), and delivers again once the learner
+//!   answers. The learner's end shows a host it has not heard for as long
+//!   gone. Neither end waits for zenoh to notice: over TLS a zenoh link
+//!   whose writer is stuck on a dead peer cannot close (its close takes
+//!   the writer's lock), so its lease runs out and nothing happens.
+//! - A slow link: the host keeps at most a window of unacknowledged
+//!   transitions in flight, twice what the learner acknowledged in the
+//!   last second (`join::Window`), and drops the rest, counted. So the
+//!   link's buffers never hold minutes of batches that the weights and
+//!   zenoh's keep-alives would queue behind.
+//! - Each batch is numbered, so the learner's end counts what was sent
+//!   and never arrived (`wire::Numbering`).
 
 pub mod inbox;
 pub mod join;
@@ -63,6 +74,11 @@ pub mod keys {
     /// A host's liveliness token.
     pub fn host(run: &str, host: &str) -> String {
         format!("td3dwa/{run}/host/{host}")
+    }
+    /// What the learner's end tells one host of what arrived from it
+    /// (`wire::Ack`), a few times a second.
+    pub fn ack(run: &str, host: &str) -> String {
+        format!("td3dwa/{run}/ack/{host}")
     }
     /// All hosts' tokens.
     pub fn hosts(run: &str) -> String {

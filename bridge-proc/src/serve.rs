@@ -76,6 +76,9 @@ impl RunSettings {
     }
 }
 
+/// How often each host is told what arrived from it.
+const ACK_EVERY: Duration = Duration::from_millis(100);
+
 /// One remote host as this end tracks it.
 #[derive(Debug)]
 struct Host {
@@ -296,7 +299,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
 
     let mut hosts = Hosts(Vec::new(), 1);
     let (mut floats, mut refused) = (Vec::new(), 0u64);
-    let mut figures = Instant::now();
+    let (mut figures, mut acked) = (Instant::now(), Instant::now());
     let _ = hosts_out.send_copy(hosts.report(1.0));
     while graph.wait(Duration::ZERO) {
         // Without weights going out the bridge is no use: its end makes
@@ -349,6 +352,19 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                 continue;
             };
             h.heard = Instant::now();
+            if !h.alive {
+                // Shown gone for its silence, with its token still there
+                // (or back): it is up again, and gets the latest weights.
+                h.alive = true;
+                eprintln!("bridge-proc: host {name} heard again");
+                if h.weights_resent
+                    .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+                    && let Some(w) = latest.lock().expect("weights lock").clone()
+                {
+                    let _ = weights_out.put(w).wait();
+                    h.weights_resent = Some(Instant::now());
+                }
+            }
             let outcome: anyhow::Result<()> = (|| {
                 match what.as_str() {
                     "transitions" => {
@@ -408,6 +424,33 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                     );
                 }
             }
+        }
+        // What arrived, to each host, and the hosts gone silent shown
+        // gone (zenoh's lease may never end a stuck link: see the
+        // crate's doc).
+        if acked.elapsed() >= ACK_EVERY {
+            for h in hosts.0.iter_mut().filter(|h| h.alive) {
+                if h.heard.elapsed() >= crate::join::SILENCE {
+                    h.alive = false;
+                    eprintln!(
+                        "bridge-proc: host {} silent for {} s; shown gone",
+                        h.name,
+                        crate::join::SILENCE.as_secs()
+                    );
+                    continue;
+                }
+                // Before its first batch too: a host that hears nothing
+                // sends nothing.
+                let ack = wire::Ack {
+                    version: GRAPH_VERSION,
+                    expected: h.numbering.expected().unwrap_or(0),
+                };
+                let _ = z
+                    .put(keys::ack(&s.run, &h.name), wire::encode_ack(&ack))
+                    .congestion_control(zenoh::qos::CongestionControl::Drop)
+                    .wait();
+            }
+            acked = Instant::now();
         }
         let elapsed = figures.elapsed();
         if elapsed >= TICK {

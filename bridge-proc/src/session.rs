@@ -578,13 +578,18 @@ pub fn access_control(run: &str, hosts: &[Credentials], tls: bool) -> serde_json
             json!({ "id": token, "messages": ["liveliness_token", "liveliness_query"],
             "flows": ["ingress"], "permission": "allow", "key_exprs": [keys::host(run, &c.host)] }),
         );
+        let ack = format!("ack-{}", c.host);
+        rules.push(
+            json!({ "id": ack, "messages": ["declare_subscriber"], "flows": ["ingress"],
+            "permission": "allow", "key_exprs": [keys::ack(run, &c.host)] }),
+        );
         let mut subject = json!({ "id": format!("host-{}", c.host), "usernames": [c.user] });
         if tls {
             subject["cert_common_names"] = json!([c.host]);
         }
         subjects.push(subject);
         policies.push(json!({
-            "rules": ["toward-hosts", "weights", "settings", sends, token],
+            "rules": ["toward-hosts", "weights", "settings", sends, token, ack],
             "subjects": [format!("host-{}", c.host)],
         }));
     }

@@ -112,6 +112,42 @@ pub fn decode_transitions(
     Ok((seq, h))
 }
 
+/// What the learner's end tells a host, a few times a second: the batch
+/// number it expects next (every transition before it arrived or was
+/// counted lost) and when it said so.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Ack {
+    pub version: u32,
+    pub expected: u64,
+}
+
+const ACK: usize = 12;
+
+pub fn encode_ack(a: &Ack) -> Vec<u8> {
+    let mut out = Vec::with_capacity(ACK);
+    out.extend_from_slice(&a.version.to_le_bytes());
+    out.extend_from_slice(&a.expected.to_le_bytes());
+    out
+}
+
+pub fn decode_ack(bytes: &[u8]) -> Result<Ack, WireError> {
+    if bytes.len() != ACK {
+        return Err(length("ack", bytes.len(), ACK));
+    }
+    let mut r = Reader(bytes);
+    let a = Ack {
+        version: r.u32(),
+        expected: r.u64(),
+    };
+    if a.version != GRAPH_VERSION {
+        return Err(WireError::Version {
+            what: "ack",
+            found: a.version,
+        });
+    }
+    Ok(a)
+}
+
 /// What the learner's end makes of one host's batch numbers: each batch
 /// says how many transitions the host sent before it, so a batch whose
 /// number is past the end of the last one shows how many never arrived.
@@ -129,6 +165,11 @@ pub struct Numbering {
 }
 
 impl Numbering {
+    /// The number the next batch should carry; none before the first.
+    pub fn expected(&self) -> Option<u64> {
+        self.expected
+    }
+
     /// Batch `seq` of `count` transitions arrived.
     pub fn arrived(&mut self, seq: u64, count: u32) {
         if let Some(e) = self.expected
@@ -372,6 +413,13 @@ mod tests {
         };
         assert_eq!(decode_episode(&encode_episode(&e)), Ok(e));
         assert!(decode_episode(&encode_episode(&e)[1..]).is_err());
+
+        let a = Ack {
+            version: GRAPH_VERSION,
+            expected: 1 << 50,
+        };
+        assert_eq!(decode_ack(&encode_ack(&a)), Ok(a));
+        assert!(decode_ack(&encode_ack(&a)[1..]).is_err());
 
         let r = HostReport {
             version: GRAPH_VERSION,

@@ -7,6 +7,8 @@
 //! machine several times slower than a developer's, and loaded. The
 //! deadline is generous ([`deadline`]) and a miss names what was awaited.
 
+pub mod netns;
+
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Output, Stdio};

@@ -7,6 +7,7 @@ use e2e_tests::{
     Spawned, left_running, read, scratch, signal, start_graph, wait_for, wait_for_status,
 };
 use std::path::Path;
+use std::time::Duration;
 
 /// A TCP port that was free a moment ago.
 fn free_port() -> u16 {
@@ -537,4 +538,186 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     graph.signal("-INT");
     let (status, _, err) = graph.finish();
     assert!(status.success(), "{err}");
+}
+
+/// Two hosts apart as two machines are: the learner's graph in one
+/// network namespace, the joining host in another, a veth pair between
+/// them and nothing else (`e2e_tests::netns`). The link has 50 ms of
+/// delay and 5% loss (`tc netem` where the kernel has it, the relay's
+/// model of a lossy TCP link elsewhere), then is cut for 10 s. Training
+/// goes on throughout, the host reconnects by itself, and once its
+/// actors pause, every transition it sent is either at the learner or
+/// counted as never arrived, and what it could not send is counted
+/// there.
+#[test]
+fn a_host_across_a_lossy_link_and_a_partition_reconnects_and_every_loss_is_counted() {
+    const SKIP: &str = "TD3DWA_SKIP_ROOT_TESTS";
+    if let Some(why) = e2e_tests::netns::unavailable() {
+        if std::env::var(SKIP).is_ok_and(|v| v == "1") {
+            eprintln!("SKIPPED: {SKIP}=1 skips the network-namespace test ({why})");
+            return;
+        }
+        panic!(
+            "cannot make network namespaces for the partition test ({why}); run as root with iproute2, or set {SKIP}=1"
+        );
+    }
+    let ns = e2e_tests::netns::Netns::make("hosts").unwrap();
+    let dir = scratch("hosts-netns");
+    let run = format!("e2e-netns-{}", std::process::id());
+    let runs = dir.join("runs");
+    let d = runs.join(&run);
+    // The namespaces are new: their ports are all free.
+    let learner_at = std::net::SocketAddr::from((ns.addr_a(), 7447));
+    let relay_at = std::net::SocketAddr::from((ns.addr_a(), 7448));
+    let cfg = e2e_tests::small_config(&dir);
+    let mut train = ns.command(&ns.a, "launch");
+    train.args(["train", "--actors", "1", "--episodes", "100000000"]);
+    train.arg("--config").arg(&cfg).arg("--runs").arg(&runs);
+    train.args([
+        "--run",
+        &run,
+        "--listen",
+        &learner_at.to_string(),
+        "--hosts",
+        "h1",
+    ]);
+    let graph = Spawned::spawn(train);
+    wait_for(
+        "the hosts' credentials",
+        || h1_credentials(&d).is_file().then_some(()),
+        || graph.stderr(),
+    );
+    let relay = e2e_tests::netns::Relay::start(&ns.a, relay_at, learner_at).unwrap();
+    let netem = ns.netem(50, 5);
+    if !netem {
+        relay.faults.set(50, 0.05);
+    }
+    eprintln!(
+        "50 ms and 5% loss from {}",
+        if netem { "tc netem" } else { "the relay" }
+    );
+
+    // The host, in the other namespace, dials the learner's address
+    // across the pair (through the relay), over mutual TLS.
+    let remote = format!("{run}-h1");
+    let home = dir.join("h1");
+    let xdg = dir.join("x");
+    std::fs::create_dir_all(&home).unwrap();
+    std::fs::create_dir_all(&xdg).unwrap();
+    let mut join = ns.command(&ns.b, "launch");
+    join.current_dir(&home).env("XDG_RUNTIME_DIR", &xdg);
+    join.args([
+        "join",
+        &relay_at.to_string(),
+        "--run",
+        &run,
+        "--actors",
+        "1",
+    ]);
+    join.arg("--credentials").arg(h1_credentials(&d));
+    join.arg("--runs").arg(&runs);
+    let host = Spawned::spawn(join);
+
+    // 1. Over the lossy link: transitions and episodes come, and weights
+    //    go, more than once.
+    let first = wait_for_status(&run, "host h1 feeding across the lossy link", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            l.contains(": up, 1 actor(s)")
+                && figure(l, " transitions").is_some_and(|n| n > 0)
+                && figure(l, " episodes").is_some_and(|n| n > 0)
+                && after(l, "weights v").is_some_and(|v| v > 0)
+        })
+    });
+    let v1 = after(host_line(&first, "h1").unwrap(), "weights v").unwrap();
+    let lossy = wait_for_status(&run, "host h1 taking newer weights across it", |out| {
+        host_line(out, "h1").is_some_and(|l| after(l, "weights v").is_some_and(|v| v >= v1 + 2))
+    });
+    if !netem {
+        assert!(
+            relay.faults.lost.load(std::sync::atomic::Ordering::Relaxed) > 0,
+            "the relay lost no segment"
+        );
+    }
+    let sent_before = figure(host_line(&lossy, "h1").unwrap(), " transitions").unwrap();
+
+    // 2. The link is cut for 10 s: the learner's end sees the host go
+    //    (its lease runs out), and the learner trains on with its own
+    //    actor meanwhile.
+    let cut = std::time::Instant::now();
+    ns.set_link(false).unwrap();
+    let gone = wait_for_status(&run, "host h1 shown gone during the partition", |out| {
+        host_line(out, "h1").is_some_and(|l| l.contains(": gone"))
+    });
+    let learner_version = |out: &str| {
+        out.lines()
+            .find(|l| l.contains("learner: "))
+            .and_then(|l| after(l, "weights v"))
+    };
+    let during = learner_version(&gone).expect("the learner's weights version");
+    wait_for_status(
+        &run,
+        "the learner training on during the partition",
+        |out| learner_version(out).is_some_and(|v| v > during + 2),
+    );
+    // The partition's length is the fault itself, not a wait for
+    // something: 10 s in all.
+    std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
+    let held = cut.elapsed();
+    ns.set_link(true).unwrap();
+    relay.faults.set(0, 0.0);
+
+    // 3. The host reconnects by itself: it delivers again and takes the
+    //    weights the learner published meanwhile.
+    let back = wait_for_status(&run, "host h1 back and delivering", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            l.contains(": up")
+                && figure(l, " transitions").is_some_and(|n| n > sent_before)
+                && after(l, "weights v").is_some_and(|v| v > during)
+        })
+    });
+    eprintln!(
+        "the link was cut for {:.1} s; then: {}",
+        held.as_secs_f32(),
+        host_line(&back, "h1").unwrap()
+    );
+
+    // 4. Its actors paused, every transition its bridge sent is at the
+    //    learner or counted as never arrived, and it counted what it
+    //    could not send while the learner was out of reach.
+    signal("-STOP", &format!("planner-proc --run {remote} "));
+    let settled = wait_for_status(&run, "host h1's accounts closing", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            let (Some(sent), Some(got), Some(lost)) = (
+                figure(l, " sent"),
+                figure(l, " transitions"),
+                figure(l, " never arrived"),
+            ) else {
+                return false;
+            };
+            sent == got + lost
+        })
+    });
+    let line = host_line(&settled, "h1").unwrap();
+    eprintln!("at the close: {line}");
+    assert!(
+        figure(line, " dropped there").is_some_and(|n| n > 0),
+        "nothing counted as dropped during a 10-s partition: {line}"
+    );
+    // An episode report whose transitions were lost on the way is refused
+    // (its transitions no longer cover it: `bridge_proc::ledger`), and
+    // counted; that is the only refusal an honest host can earn.
+    signal("-CONT", &format!("planner-proc --run {remote} "));
+
+    host.signal("-INT");
+    let (status, _, err) = host.finish();
+    assert!(status.success(), "{err}");
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+    assert!(
+        left_running(&remote).is_empty(),
+        "{}",
+        left_running(&remote)
+    );
 }
