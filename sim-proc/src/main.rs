@@ -65,7 +65,8 @@ struct Args {
     /// after each episode start. A simulator that finds it at its start
     /// goes on where the last one stood: each slot at the episode after
     /// the one it was running, and a slot made on request served again
-    /// while its actor is there.
+    /// while its actor is there. A damaged book is reported and the
+    /// slots start afresh.
     #[arg(long, value_name = "FILE")]
     state: Option<std::path::PathBuf>,
 }
@@ -266,12 +267,19 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.state.is_none() || args.mode == SlotMode::Train,
         "--state: only with --mode train"
     );
+    // A book that cannot be read is said and set aside: the slots start
+    // afresh (episode 0) and the book is written anew.
     let mut book = match &args.state {
-        Some(path) if path.exists() => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            Book::from_toml(&text).with_context(|| format!("slot book {}", path.display()))?
-        }
+        Some(path) if path.exists() => std::fs::read_to_string(path)
+            .map_err(|e| e.to_string())
+            .and_then(|text| Book::from_toml(&text).map_err(|e| e.to_string()))
+            .unwrap_or_else(|e| {
+                eprintln!(
+                    "sim-proc: slot book {}: {e}; the slots start afresh",
+                    path.display()
+                );
+                Book::default()
+            }),
         _ => Book::default(),
     };
     let resumed = book.open().count() > 0;

@@ -957,3 +957,35 @@ fn attached_actors_get_slots_on_request_and_free_them_on_leaving() {
     assert!(status.success(), "{err}");
     assert!(left_running(&run).is_empty(), "{}", left_running(&run));
 }
+
+/// A slot book that cannot be read (damaged, or from another build) is
+/// reported by its file, and the simulator starts its slots afresh and
+/// writes the book anew, instead of failing every restart.
+#[test]
+fn a_damaged_slot_book_is_reported_and_set_aside() {
+    let dir = scratch("sim-book");
+    let run = format!("e2e-book-{}", std::process::id());
+    let book = dir.join("sim-slots.toml");
+    std::fs::write(
+        &book,
+        "[[slot]]\nnumber = 999\ncreated = 0\nrequested = false\n",
+    )
+    .unwrap();
+    let sim = Spawned::start(
+        "sim-proc",
+        &["--run", &run, "--state", book.to_str().unwrap()],
+    );
+    sim.wait_for_stderr("serving 1 slot(s)");
+    let err = sim.stderr();
+    assert!(
+        err.contains(&format!("slot book {}: slot 999", book.display()))
+            && err.contains("the slots start afresh")
+            && !err.contains("going on from its slot book"),
+        "{err}"
+    );
+    // Written anew: slot 0 at its first episode.
+    assert_eq!(book_episodes(&book), vec![(0, 0)]);
+    sim.signal("-INT");
+    let (status, _, err) = sim.finish();
+    assert!(status.success(), "{err}");
+}

@@ -277,12 +277,17 @@ pub(super) fn fresh_log(dir: &Path, name: &str) -> PathBuf {
 /// Restarts of one child before the launcher gives up.
 pub(super) const MAX_RESTARTS: u32 = 5;
 
-/// The simulator's slot book in a run's folder (`sim-proc --state`):
-/// removed when a graph starts, so that it starts from episode 0, and
+/// The simulator's slot book in a run's folder (`sim-proc --state`),
 /// kept across a restart of the simulator, which then goes on where the
-/// dead one stood.
-pub(super) fn slot_book(dir: &Path) -> anyhow::Result<PathBuf> {
+/// dead one stood. `fresh`: removed first, so that the graph starts from
+/// episode 0 (a training graph); otherwise a graph started again on the
+/// same folder goes on too (a joining host that comes back: the
+/// learner's end takes its episodes only in order, slot by slot).
+pub(super) fn slot_book(dir: &Path, fresh: bool) -> anyhow::Result<PathBuf> {
     let path = dir.join("sim-slots.toml");
+    if !fresh {
+        return Ok(path);
+    }
     match std::fs::remove_file(&path) {
         Ok(()) => Ok(path),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(path),
@@ -421,7 +426,7 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                     s("--max-slots"),
                     g.max_actors.max(g.actors).to_string(),
                     s("--state"),
-                    slot_book(g.dir)?.display().to_string(),
+                    slot_book(g.dir, true)?.display().to_string(),
                 ]
                 .into_iter()
                 .chain(match g.mixture {

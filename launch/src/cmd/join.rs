@@ -175,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 s("--slots"),
                 args.actors.to_string(),
                 s("--state"),
-                slot_book(&dir)?.display().to_string(),
+                slot_book(&dir, false)?.display().to_string(),
             ],
             fresh_log(&dir, "sim.log"),
             &[],
