@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 
 #[derive(Debug, Clone)]
 pub struct Join {
@@ -71,9 +71,14 @@ pub const STALL: Duration = Duration::from_secs(1);
 /// How many unacknowledged transitions a host may have in flight: twice
 /// what the learner's end acknowledged over the last second, and at
 /// least [`LEAST_WINDOW`]. On a fast link the window grows with what the
-/// link carries; on a slow one it keeps the link's buffers to about two
-/// seconds of batches, not the minutes that a kernel's megabytes of
-/// socket buffer hold at a lossy link's rate.
+/// link carries; on a slow one it bounds what waits in the link's
+/// buffers to about two seconds of what the link delivers, or the least
+/// window where that is more (1,024 transitions of the default
+/// observation are a few hundred KB: about two seconds at the test
+/// link's 145 KB/s), not the minutes that a kernel's megabytes of socket
+/// buffer hold at a lossy link's rate. A window written off ([`STALL`])
+/// lets another in, so batches stuck behind a dead link while acks still
+/// come add a window a second.
 #[derive(Debug)]
 pub struct Window {
     /// Everything the host sent before this was acknowledged (arrived or
@@ -215,16 +220,19 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         .declare_token(keys::host(&j.run, &j.host))
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh liveliness token: {e}"))?;
-    let publisher = |what: &str| {
+    let publisher = |what: &str, priority| {
         z.declare_publisher(keys::from_host(&j.run, &j.host, what))
             .congestion_control(CongestionControl::Drop)
+            .priority(priority)
             .wait()
             .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))
     };
+    // The report, which keeps this host up at the learner's end, ahead of
+    // the batches on a slow link.
     let (transitions_out, episodes_out, report_out) = (
-        publisher("transitions")?,
-        publisher("episodes")?,
-        publisher("report")?,
+        publisher("transitions", Priority::Data)?,
+        publisher("episodes", Priority::Data)?,
+        publisher("report", Priority::InteractiveHigh)?,
     );
     let acks = z
         .declare_subscriber(keys::ack(&j.run, &j.host))

@@ -85,6 +85,9 @@ struct Host {
     name: String,
     number: u32,
     alive: bool,
+    /// Its liveliness token is there (a host shown gone for its silence
+    /// may still hold it, and comes back up at its next message).
+    token: bool,
     transitions: u64,
     episodes: u64,
     /// Per slot, transitions since the last figures.
@@ -161,6 +164,7 @@ impl Hosts {
             // Numbers are never given twice, so actor ids stay apart.
             number: self.1,
             alive: true,
+            token: true,
             transitions: 0,
             episodes: 0,
             window: [0; MAX_ACTORS],
@@ -326,6 +330,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             match t.kind() {
                 SampleKind::Put => {
                     h.alive = true;
+                    h.token = true;
                     eprintln!("bridge-proc: host {name} (number {}) joined", h.number);
                     // It gets the latest weights at once; at most once a
                     // second per host, so a host that drops and declares
@@ -341,6 +346,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                 }
                 SampleKind::Delete => {
                     h.alive = false;
+                    h.token = false;
                     eprintln!("bridge-proc: host {name} gone");
                 }
             }
@@ -352,9 +358,9 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                 continue;
             };
             h.heard = Instant::now();
-            if !h.alive {
-                // Shown gone for its silence, with its token still there
-                // (or back): it is up again, and gets the latest weights.
+            if !h.alive && h.token {
+                // Shown gone for its silence, with its token still there:
+                // it is up again, and gets the latest weights.
                 h.alive = true;
                 eprintln!("bridge-proc: host {name} heard again");
                 if h.weights_resent
@@ -410,7 +416,10 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                             .map_err(|e| anyhow::anyhow!("episodes send: {e:?}"))?;
                         h.episodes += 1;
                     }
-                    "report" => h.report = wire::decode_report(&bytes)?,
+                    "report" => {
+                        h.report = wire::decode_report(&bytes)?;
+                        h.numbering.reported(h.report.sent);
+                    }
                     other => anyhow::bail!("unknown message kind {other:?}"),
                 }
                 Ok(())
@@ -445,9 +454,13 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
                     version: GRAPH_VERSION,
                     expected: h.numbering.expected().unwrap_or(0),
                 };
+                // Ahead of the weights on a slow link (a late ack would
+                // make the host take the learner for out of reach).
                 let _ = z
                     .put(keys::ack(&s.run, &h.name), wire::encode_ack(&ack))
                     .congestion_control(zenoh::qos::CongestionControl::Drop)
+                    .priority(zenoh::qos::Priority::InteractiveHigh)
+                    .express(true)
                     .wait();
             }
             acked = Instant::now();

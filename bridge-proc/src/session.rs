@@ -553,8 +553,9 @@ const ALL_MESSAGES: [&str; 9] = [
 /// the host subscribed to or asked). From host `H` (user `td3dwa-RUN-H`,
 /// and over TLS the common name `H`): puts under `td3dwa/RUN/host/H/*`,
 /// its token and the query whether its name is taken on
-/// `td3dwa/RUN/host/H`, a subscriber on the weights, a query for the
-/// settings. Nothing else: no weights, no replies, no other host's keys.
+/// `td3dwa/RUN/host/H`, a subscriber on the weights and one on its own
+/// acknowledgements (`td3dwa/RUN/ack/H`), a query for the settings.
+/// Nothing else: no weights, no replies, no other host's keys.
 pub fn access_control(run: &str, hosts: &[Credentials], tls: bool) -> serde_json::Value {
     use crate::keys;
     use serde_json::json;

@@ -156,13 +156,26 @@ pub fn decode_ack(bytes: &[u8]) -> Result<Ack, WireError> {
 /// queue here drops a batch too (`crate::inbox`). A number below the
 /// expected one is a host that started counting again (its bridge was
 /// started again): nothing is lost, the count goes on from there. What is
-/// lost after the host's last batch shows only when a later one comes.
+/// lost after the host's last batch shows when a later batch comes, or
+/// when [`TAIL_REPORTS`] of the host's reports in a row say it sent more
+/// than arrived and nothing came meanwhile; a batch written off that way
+/// and arriving after all is taken back from the lost.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Numbering {
     expected: Option<u64>,
     /// Transitions the host numbered that never arrived.
     pub lost: u64,
+    /// The host's reported total while it stays past `expected`, and how
+    /// many reports in a row said so.
+    tail: Option<(u64, u32)>,
+    /// The last range written off from the reports.
+    written_off: Option<(u64, u64)>,
 }
+
+/// Reports in a row (about a second apart) that show the same transitions
+/// sent and not arrived before they are counted lost: longer than a
+/// batch waits in a slow link's buffers behind the host's window.
+pub const TAIL_REPORTS: u32 = 5;
 
 impl Numbering {
     /// The number the next batch should carry; none before the first.
@@ -172,12 +185,39 @@ impl Numbering {
 
     /// Batch `seq` of `count` transitions arrived.
     pub fn arrived(&mut self, seq: u64, count: u32) {
+        self.tail = None;
+        if let Some((from, to)) = self.written_off
+            && seq >= from
+            && seq.saturating_add(count as u64) <= to
+        {
+            self.lost = self.lost.saturating_sub(count as u64);
+            return;
+        }
         if let Some(e) = self.expected
             && seq > e
         {
             self.lost = self.lost.saturating_add(seq - e);
         }
         self.expected = Some(seq.saturating_add(count as u64));
+    }
+
+    /// The host reports `sent` transitions sent in all.
+    pub fn reported(&mut self, sent: u64) {
+        let Some(e) = self.expected.filter(|&e| sent > e) else {
+            self.tail = None;
+            return;
+        };
+        let n = match self.tail {
+            Some((s, n)) if s == sent => n + 1,
+            _ => 1,
+        };
+        self.tail = Some((sent, n));
+        if n >= TAIL_REPORTS {
+            self.lost = self.lost.saturating_add(sent - e);
+            self.written_off = Some((e, sent));
+            self.expected = Some(sent);
+            self.tail = None;
+        }
     }
 }
 
@@ -330,6 +370,35 @@ mod tests {
         let mut back = vec![1.0; 3];
         assert_eq!(decode_transitions(&bytes, &mut back), Ok((1 << 35, h)));
         assert_eq!(back, data);
+    }
+
+    #[test]
+    fn a_lost_tail_is_written_off_from_the_reports_and_taken_back_if_it_comes() {
+        let mut n = Numbering::default();
+        n.arrived(0, 32);
+        // The host says it sent 96: 64 not here (yet).
+        for _ in 0..TAIL_REPORTS - 1 {
+            n.reported(96);
+        }
+        assert_eq!(n.lost, 0);
+        // A batch arriving restarts the count.
+        n.arrived(32, 32);
+        for _ in 0..TAIL_REPORTS - 1 {
+            n.reported(96);
+        }
+        assert_eq!(n.lost, 0);
+        n.reported(96);
+        assert_eq!((n.lost, n.expected()), (32, Some(96)));
+        // The written-off batch comes after all: taken back.
+        n.arrived(64, 32);
+        assert_eq!((n.lost, n.expected()), (0, Some(96)));
+        // Reports that match what arrived change nothing.
+        for _ in 0..2 * TAIL_REPORTS {
+            n.reported(96);
+        }
+        assert_eq!(n.lost, 0);
+        n.arrived(96, 32);
+        assert_eq!((n.lost, n.expected()), (0, Some(128)));
     }
 
     #[test]

@@ -1115,7 +1115,17 @@ impl Graph {
     /// Sleeps up to `d`; false when the process was asked to stop (SIGINT
     /// or SIGTERM).
     pub fn wait(&self, d: std::time::Duration) -> bool {
-        self.node.wait(d).is_ok()
+        match self.node.wait(d) {
+            Ok(()) => true,
+            // Any signal cuts the sleep short (SIGCONT after Ctrl-Z and
+            // `fg`, say), and iceoryx2 calls that an interrupt; asked again
+            // without sleeping, the node says whether it was SIGINT or
+            // SIGTERM.
+            Err(iceoryx2::node::NodeWaitFailure::Interrupt) => {
+                self.node.wait(Duration::ZERO).is_ok()
+            }
+            Err(_) => false,
+        }
     }
 }
 
@@ -1259,7 +1269,17 @@ impl Waiter {
             .waitset
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
         {
-            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => Ok(false),
+            Ok(WaitSetRunResult::TerminationRequest) => Ok(false),
+            // Any signal cuts the wait short (SIGCONT after a stop, say);
+            // asked again without waiting, the waitset says whether it
+            // was SIGINT or SIGTERM (it checks those first).
+            Ok(WaitSetRunResult::Interrupt) => Ok(!matches!(
+                self.waitset.wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::ZERO
+                ),
+                Ok(WaitSetRunResult::TerminationRequest)
+            )),
             Ok(_) => Ok(true),
             Err(e) => Err(err("waitset wait")(format!("{e:?}"))),
         }

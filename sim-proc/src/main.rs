@@ -65,8 +65,9 @@ struct Args {
     /// after each episode start. A simulator that finds it at its start
     /// goes on where the last one stood: each slot at the episode after
     /// the one it was running, and a slot made on request served again
-    /// while its actor is there. A damaged book is reported and the
-    /// slots start afresh.
+    /// while its actor is there. A damaged book is reported and set
+    /// aside: a slot whose actor outlived the last simulator then starts
+    /// far ahead, the others at 0.
     #[arg(long, value_name = "FILE")]
     state: Option<std::path::PathBuf>,
 }
@@ -267,23 +268,45 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.state.is_none() || args.mode == SlotMode::Train,
         "--state: only with --mode train"
     );
-    // A book that cannot be read is said and set aside: the slots start
-    // afresh (episode 0) and the book is written anew.
-    let mut book = match &args.state {
-        Some(path) if path.exists() => std::fs::read_to_string(path)
+    // A book that cannot be read is said and set aside, and the book is
+    // written anew.
+    let (book, trusted) = match &args.state {
+        Some(path) if path.exists() => match std::fs::read_to_string(path)
             .map_err(|e| e.to_string())
             .and_then(|text| Book::from_toml(&text).map_err(|e| e.to_string()))
-            .unwrap_or_else(|e| {
-                eprintln!(
-                    "sim-proc: slot book {}: {e}; the slots start afresh",
-                    path.display()
-                );
-                Book::default()
-            }),
-        _ => Book::default(),
+        {
+            Ok(book) => (book, true),
+            Err(e) => {
+                eprintln!("sim-proc: slot book {}: {e}; set aside", path.display());
+                (Book::default(), false)
+            }
+        },
+        _ => (Book::default(), false),
     };
     let resumed = book.open().count() > 0;
+    let mut keeper = Keeper::new(args.state.as_deref(), book);
     let graph = Graph::new(&args.run, "sim")?;
+    // Without a book to trust, a slot whose actor outlived the last
+    // simulator starts far past any episode that actor can have answered
+    // (it skips what it has answered, so a lower number would never be
+    // driven): at the clock's seconds times 2^16, which no run reaches
+    // by counting and a later start exceeds.
+    let far = || {
+        let secs = common::graph::unix_ns() / 1_000_000_000;
+        (secs << 16).min(sim_proc::book::MAX_EPISODE / 2)
+    };
+    let first_episode = |keeper: &Keeper, i: usize| {
+        let outlived = !trusted
+            && args.state.is_some()
+            && graph
+                .cmd(i)
+                .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0);
+        if outlived {
+            far()
+        } else {
+            keeper.book.resume_episode(i)
+        }
+    };
     let results_service = graph.results()?;
     let results = results_service
         .publisher_builder()
@@ -307,9 +330,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             None => Mode::Train,
             Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
         };
-        let episode = book.resume_episode(i);
+        let episode = match mode {
+            Mode::Train => first_episode(&keeper, i),
+            Mode::Eval(_) => 0,
+        };
+        // Written before the episode's first observation goes out.
+        keeper.running(i, episode);
         let (slot, ports) = open_slot(&graph, &mixture, i, i, mode, episode)?;
-        book.running(i, episode);
         slots.push(Some(Served {
             slot,
             ports,
@@ -321,7 +348,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     // Resuming: a slot made on request is served again while an actor
     // still commands it (it has the grace to drive it), with the seeds it
     // had; one whose actor is gone is free.
-    let held: Vec<(usize, u32)> = book
+    let held: Vec<(usize, u32)> = keeper
+        .book
         .open()
         .filter(|(i, e)| e.requested && *i >= args.slots)
         .map(|(i, e)| (i, e.created))
@@ -332,13 +360,13 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .cmd(i)
                 .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0);
         if !commanded {
-            book.freed(i);
+            keeper.freed(i);
             continue;
         }
         let seeds = i + common::graph::MAX_SLOTS * (created as usize - 1);
-        let episode = book.resume_episode(i);
+        let episode = keeper.book.resume_episode(i);
+        keeper.running(i, episode);
         let (slot, ports) = open_slot(&graph, &mixture, i, seeds, Mode::Train, episode)?;
-        book.running(i, episode);
         if slots.len() <= i {
             slots.resize_with(i + 1, || None);
         }
@@ -350,10 +378,6 @@ fn run(args: Args) -> anyhow::Result<()> {
             driven: false,
         });
         eprintln!("sim-proc: slot {i} served again for its actor");
-    }
-    let mut keeper = args.state.as_deref().map(Keeper::new);
-    if let Some(k) = &mut keeper {
-        k.save(&book);
     }
     // Actors ring one doorbell after each command; requesters another.
     let commands = graph.inbox(Topic::Cmd)?;
@@ -418,17 +442,20 @@ fn run(args: Args) -> anyhow::Result<()> {
                 None => Err(format!("all {max_slots} slots are taken")),
                 Some(i) => {
                     // Each creation of a number has training seeds of its
-                    // own.
-                    let seeds = i + common::graph::MAX_SLOTS * book.get(i).created as usize;
+                    // own. Booked before its first observation goes out.
+                    let seeds = i + common::graph::MAX_SLOTS * keeper.book.get(i).created as usize;
+                    keeper.created(i);
+                    keeper.running(i, 0);
                     open_slot(&graph, &mixture, i, seeds, Mode::Train, 0)
                         .map(|opened| (i, opened))
-                        .map_err(|e| format!("slot {i}: {e:#}"))
+                        .map_err(|e| {
+                            keeper.freed(i);
+                            format!("slot {i}: {e:#}")
+                        })
                 }
             };
             match opened {
                 Ok((i, (slot, ports))) => {
-                    book.created(i);
-                    book.running(i, 0);
                     if slots.len() <= i {
                         slots.resize_with(i + 1, || None);
                     }
@@ -494,7 +521,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                                 *last = None;
                                 continue;
                             }
-                            book.running(i, slot.observation().episode);
+                            keeper.running(i, slot.observation().episode);
                             send_map(slot, &ports.map)?;
                         }
                         send_observation(slot, ports)
@@ -525,7 +552,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             });
             if leave {
                 *served = None;
-                book.freed(i);
+                keeper.freed(i);
                 eprintln!("sim-proc: slot {i}: its actor left; freed");
             }
         }
@@ -550,7 +577,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     continue;
                 }
                 slot.restart()?;
-                book.running(i, slot.observation().episode);
+                keeper.running(i, slot.observation().episode);
                 send_map(slot, &ports.map)?;
                 send_observation(slot, ports)?;
                 eprintln!(
@@ -558,9 +585,6 @@ fn run(args: Args) -> anyhow::Result<()> {
                     SILENT.as_secs()
                 );
             }
-        }
-        if let Some(k) = &mut keeper {
-            k.save(&book);
         }
         if report.elapsed() >= Duration::from_secs(10) {
             eprintln!("sim-proc: {steps} steps, {episodes} episodes, {dropped} commands dropped");
@@ -573,41 +597,64 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes the slot book to its file when it changed (a temporary file
-/// renamed: a crash leaves the old book or the new one). A write that
-/// fails (a full disk) is reported and tried again with the next change;
-/// the slots go on meanwhile.
+/// The slot book, written to its file (`--state`) at each change, before
+/// the observation that the change announces goes out: a simulator
+/// killed at any point leaves a book no older than what its actors saw.
+/// A temporary file renamed: a crash leaves the old book or the new one.
+/// A write that fails (a full disk) is reported, and the old file
+/// removed if it can be, so that a later simulator does not trust a
+/// stale book (it then starts the slots whose actors remain far ahead);
+/// the slots go on meanwhile, and each change tries again.
 struct Keeper {
-    path: std::path::PathBuf,
-    written: Option<Book>,
+    book: Book,
+    path: Option<std::path::PathBuf>,
     failing: bool,
 }
 
 impl Keeper {
-    fn new(path: &std::path::Path) -> Self {
+    fn new(path: Option<&std::path::Path>, book: Book) -> Self {
         Self {
-            path: path.to_path_buf(),
-            written: None,
+            book,
+            path: path.map(|p| p.to_path_buf()),
             failing: false,
         }
     }
 
-    fn save(&mut self, book: &Book) {
-        if self.written.as_ref() == Some(book) {
-            return;
+    fn running(&mut self, slot: usize, episode: u64) {
+        if self.book.running(slot, episode) {
+            self.save();
         }
-        match common::container::write_atomic(&self.path, book.to_toml().as_bytes()) {
+    }
+
+    fn created(&mut self, slot: usize) {
+        self.book.created(slot);
+        self.save();
+    }
+
+    fn freed(&mut self, slot: usize) {
+        self.book.freed(slot);
+        self.save();
+    }
+
+    fn save(&mut self) {
+        let Some(path) = &self.path else {
+            return;
+        };
+        match common::container::write_atomic(path, self.book.to_toml().as_bytes()) {
             Ok(()) => {
                 if std::mem::take(&mut self.failing) {
-                    eprintln!("sim-proc: slot book {} written again", self.path.display());
+                    eprintln!("sim-proc: slot book {} written again", path.display());
                 }
-                self.written = Some(book.clone());
             }
-            Err(e) if !self.failing => {
-                self.failing = true;
-                eprintln!("sim-proc: {e}; the slots go on, the book is tried again at each change");
+            Err(e) => {
+                let _ = std::fs::remove_file(path);
+                if !self.failing {
+                    self.failing = true;
+                    eprintln!(
+                        "sim-proc: {e}; the slots go on, the book is removed and tried again at each change"
+                    );
+                }
             }
-            Err(_) => {}
         }
     }
 }

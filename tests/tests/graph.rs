@@ -245,28 +245,51 @@ fn book_episodes(book: &Path) -> Vec<(usize, u64)> {
 
 /// Kills the run's simulator (paused first, so that its slot book can be
 /// read), waits until the launcher has started it again and every slot
-/// of the book has ended an episode past those it ran at the kill, and
-/// returns the book at the kill.
-fn kill_the_simulator(graph: &Spawned, run: &str, d: &Path) -> Vec<(usize, u64)> {
+/// of the book has ended an episode under the new simulator, past those
+/// it ran at the kill, and returns the book at the kill. `damage`: the
+/// book is damaged while the simulator is down (the launcher paused
+/// meanwhile), so the new one cannot trust it and starts the slots whose
+/// actors remain far ahead.
+fn kill_the_simulator(graph: &Spawned, run: &str, d: &Path, damage: bool) -> Vec<(usize, u64)> {
     let sim = format!("sim-proc --run {run} ");
     let book = d.join("sim-slots.toml");
+    let log = d.join("sim.log");
+    let starts = read(&log).matches(" serving ").count();
     signal("-STOP", &sim);
     let before = book_episodes(&book);
+    if damage {
+        graph.signal("-STOP");
+    }
     signal("-KILL", &sim);
+    if damage {
+        std::fs::write(&book, "not a book").unwrap();
+        graph.signal("-CONT");
+    }
     graph.wait_for_stderr("sim-proc stopped");
-    wait_for_log(&d.join("sim.log"), "going on from its slot book", 1);
-    // The new simulator opened each slot at the episode after the one it
-    // ran, then ended it: the slots are driven again.
+    wait_for_log(&log, " serving ", starts + 1);
+    let said = if damage {
+        "set aside"
+    } else {
+        "going on from its slot book"
+    };
+    assert!(read(&log).contains(said), "{}", read(&log));
+    // What the new simulator opened each slot at (or later): the book is
+    // written before a slot's first observation goes out.
+    let opened = book_episodes(&book);
+    for &(i, e) in &before {
+        let o = opened.iter().find(|&&(j, _)| j == i).map(|&(_, o)| o);
+        assert!(o.is_some_and(|o| o > e), "slot {i} at {o:?} after {e}");
+    }
     wait_for(
         "every slot an episode past the restart",
         || {
             let now = book_episodes(&book);
-            let past = before
+            let past = opened
                 .iter()
-                .all(|&(i, e)| now.iter().any(|&(j, f)| j == i && f >= e + 2));
+                .all(|&(i, o)| now.iter().any(|&(j, f)| j == i && f > o));
             past.then_some(())
         },
-        || format!("{}\n{}", read(&book), read(&d.join("sim.log"))),
+        || format!("{}\n{}", read(&book), read(&log)),
     );
     before
 }
@@ -340,10 +363,11 @@ fn a_killed_actor_or_learner_is_started_again_and_the_rest_go_on() {
         },
     );
 
-    // The simulator, killed, is started again from its slot book: both
-    // slots go on past their episodes at the kill, driven by the same
-    // actors, and the learner keeps learning from them.
-    let before = kill_the_simulator(&graph, &run, &d);
+    // The simulator, killed, is started again, its slot book damaged
+    // meanwhile: both slots go on, far past their episodes at the kill,
+    // driven by the same actors, and the learner keeps learning from
+    // them.
+    let before = kill_the_simulator(&graph, &run, &d, true);
     assert_eq!(before.len(), 2, "{before:?}");
     let updates = |out: &str| -> Option<u64> {
         let at = out.find("learner: ")? + "learner: ".len();
@@ -943,7 +967,7 @@ fn attached_actors_get_slots_on_request_and_free_them_on_leaving() {
     });
     // A killed simulator, started again, serves the requested slot 1 to
     // the actor that still holds it, and slot 0 to the graph's own.
-    let before = kill_the_simulator(&graph, &run, &runs.join(&run));
+    let before = kill_the_simulator(&graph, &run, &runs.join(&run), false);
     assert_eq!(
         before.iter().map(|&(i, _)| i).collect::<Vec<_>>(),
         vec![0, 1]
@@ -979,7 +1003,7 @@ fn a_damaged_slot_book_is_reported_and_set_aside() {
     let err = sim.stderr();
     assert!(
         err.contains(&format!("slot book {}: slot 999", book.display()))
-            && err.contains("the slots start afresh")
+            && err.contains("set aside")
             && !err.contains("going on from its slot book"),
         "{err}"
     );

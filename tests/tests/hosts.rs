@@ -640,9 +640,10 @@ fn a_host_across_a_lossy_link_and_a_partition_reconnects_and_every_loss_is_count
     }
     let sent_before = figure(host_line(&lossy, "h1").unwrap(), " transitions").unwrap();
 
-    // 2. The link is cut for 10 s: the learner's end sees the host go
-    //    (its lease runs out), and the learner trains on with its own
-    //    actor meanwhile.
+    // 2. The link is cut for 10 s: the learner's end shows the host gone
+    //    (silent for `bridge_proc::join::SILENCE`; zenoh's lease cannot
+    //    end a TLS link whose writer is stuck), and the learner trains on
+    //    with its own actor meanwhile.
     let cut = std::time::Instant::now();
     ns.set_link(false).unwrap();
     let gone = wait_for_status(&run, "host h1 shown gone during the partition", |out| {
@@ -703,9 +704,10 @@ fn a_host_across_a_lossy_link_and_a_partition_reconnects_and_every_loss_is_count
         figure(line, " dropped there").is_some_and(|n| n > 0),
         "nothing counted as dropped during a 10-s partition: {line}"
     );
-    // An episode report whose transitions were lost on the way is refused
-    // (its transitions no longer cover it: `bridge_proc::ledger`), and
-    // counted; that is the only refusal an honest host can earn.
+    // Not checked: refusals. An episode report whose transitions were
+    // lost on the way is refused (they no longer cover it:
+    // `bridge_proc::ledger`) and counted, so an honest host may earn some
+    // here.
     signal("-CONT", &format!("planner-proc --run {remote} "));
 
     host.signal("-INT");
