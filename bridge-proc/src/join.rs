@@ -341,7 +341,10 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         Ok(())
     })();
     stop.store(true, Ordering::Relaxed);
-    let _ = weights_thread.join();
+    session::close_within(move || {
+        let _ = weights_thread.join();
+        drop(z);
+    });
     outcome
 }
 

@@ -475,8 +475,10 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         }
     }
     eprintln!("bridge-proc: stopped");
-    drop(z);
-    let _ = weights_thread.join();
+    session::close_within(move || {
+        let _ = weights_thread.join();
+        drop(z);
+    });
     Ok(())
 }
 

@@ -673,6 +673,31 @@ pub fn join_config(
     Ok(c)
 }
 
+/// How long a stopping bridge gives zenoh to close its session.
+pub const CLOSE_WITHIN: Duration = Duration::from_secs(5);
+
+/// Runs `closing` (which drops the last handle of a session, and what
+/// else must end with it) on a thread of its own, and waits for it at
+/// most [`CLOSE_WITHIN`]. zenoh's close waits for each link's writer, and
+/// over TLS a writer stuck on a dead peer holds it for as long as TCP
+/// retries (minutes): a bridge asked to stop would hang that long. Past
+/// the limit it says so and goes on, and the process exits without it.
+pub fn close_within(closing: impl FnOnce() + Send + 'static) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("close".into())
+        .spawn(move || {
+            closing();
+            let _ = tx.send(());
+        });
+    if spawned.is_ok() && rx.recv_timeout(CLOSE_WITHIN).is_err() {
+        eprintln!(
+            "bridge-proc: zenoh did not close within {} s (a link stuck on a dead peer); leaving it",
+            CLOSE_WITHIN.as_secs()
+        );
+    }
+}
+
 /// Opens a session, or an error naming the endpoint.
 pub fn open(config: zenoh::Config, endpoint: &str) -> anyhow::Result<zenoh::Session> {
     zenoh::open(config)

@@ -710,10 +710,19 @@ fn a_host_across_a_lossy_link_and_a_partition_reconnects_and_every_loss_is_count
     // here.
     signal("-CONT", &format!("planner-proc --run {remote} "));
 
+    // 5. Both ends asked to stop with the link cut again: each stops (its
+    //    bridge gives zenoh a few seconds to close a link stuck on the
+    //    dead peer, then goes without it: `session::close_within`).
+    wait_for_status(&run, "host h1 feeding again before the last cut", |out| {
+        host_line(out, "h1").is_some_and(|l| {
+            l.contains(": up") && figure(l, " transitions").is_some_and(|n| n > sent_before)
+        })
+    });
+    ns.set_link(false).unwrap();
     host.signal("-INT");
+    graph.signal("-INT");
     let (status, _, err) = host.finish();
     assert!(status.success(), "{err}");
-    graph.signal("-INT");
     let (status, _, err) = graph.finish();
     assert!(status.success(), "{err}");
     assert!(left_running(&run).is_empty(), "{}", left_running(&run));
