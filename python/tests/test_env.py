@@ -225,8 +225,13 @@ def test_ctrl_c_stops_a_running_benchmark():
     import sys
     import time
 
+    # Python takes Ctrl-C only where its parent left SIGINT at its
+    # default: a shell's background job (`cmd &`) inherits it ignored, and
+    # then no SIGINT reaches the interpreter at all. The child sets the
+    # default handler, as an interactive session has it.
     script = (
-        "import sys, td3dwa\n"
+        "import signal, sys, td3dwa\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "print('running', flush=True)\n"
         "try:\n"
         "    td3dwa.bench(scenarios=['room-25x25-actors'], planners=['teb'], episodes=100000, jobs=1)\n"
