@@ -179,6 +179,21 @@ struct Served {
     driven: bool,
 }
 
+/// Puts slot `i`, made on request (or served again for its actor), into
+/// the table: freed when its actor leaves.
+fn serve_requested(slots: &mut Vec<Option<Served>>, i: usize, slot: Slot, ports: Ports) {
+    if slots.len() <= i {
+        slots.resize_with(i + 1, || None);
+    }
+    slots[i] = Some(Served {
+        slot,
+        ports,
+        last: None,
+        requested: Some(Instant::now()),
+        driven: false,
+    });
+}
+
 /// Opens slot `i`'s services and sends its first map and observation:
 /// episode `episode` of the training seeds of `seeds`, or the first of
 /// `mode`'s evaluation seeds.
@@ -367,16 +382,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         let episode = keeper.book.resume_episode(i);
         keeper.running(i, episode);
         let (slot, ports) = open_slot(&graph, &mixture, i, seeds, Mode::Train, episode)?;
-        if slots.len() <= i {
-            slots.resize_with(i + 1, || None);
-        }
-        slots[i] = Some(Served {
-            slot,
-            ports,
-            last: None,
-            requested: Some(Instant::now()),
-            driven: false,
-        });
+        serve_requested(&mut slots, i, slot, ports);
         eprintln!("sim-proc: slot {i} served again for its actor");
     }
     // Actors ring one doorbell after each command; requesters another.
@@ -456,16 +462,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             };
             match opened {
                 Ok((i, (slot, ports))) => {
-                    if slots.len() <= i {
-                        slots.resize_with(i + 1, || None);
-                    }
-                    slots[i] = Some(Served {
-                        slot,
-                        ports,
-                        last: None,
-                        requested: Some(Instant::now()),
-                        driven: false,
-                    });
+                    serve_requested(&mut slots, i, slot, ports);
                     grant.granted = 1;
                     grant.slot = i as u32;
                     eprintln!("sim-proc: slot {i} created for process {}", request.pid);
