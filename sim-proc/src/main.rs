@@ -70,6 +70,11 @@ struct Args {
     /// far ahead, the others at 0.
     #[arg(long, value_name = "FILE")]
     state: Option<std::path::PathBuf>,
+    /// This simulator replaces one that died (the launcher says so): a
+    /// missing book is then a lost one, not a first start, and a slot
+    /// whose actor outlived the dead simulator starts far ahead.
+    #[arg(long, requires = "state")]
+    restarted: bool,
 }
 
 /// A driven slot without commands this long has its episode restarted
@@ -285,6 +290,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
     // A book that cannot be read is said and set aside, and the book is
     // written anew.
+    // A first start without a book starts every slot at 0, even where
+    // an actor is already waiting on it.
     let (book, trusted) = match &args.state {
         Some(path) if path.exists() => match std::fs::read_to_string(path)
             .map_err(|e| e.to_string())
@@ -296,7 +303,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 (Book::default(), false)
             }
         },
-        _ => (Book::default(), false),
+        _ => (Book::default(), !args.restarted),
     };
     let resumed = book.open().count() > 0;
     let mut keeper = Keeper::new(args.state.as_deref(), book);

@@ -1013,3 +1013,35 @@ fn a_damaged_slot_book_is_reported_and_set_aside() {
     let (status, _, err) = sim.finish();
     assert!(status.success(), "{err}");
 }
+
+/// A simulator's first start opens each slot at episode 0, even where an
+/// actor is already waiting on it (actors may start first); only a
+/// simulator that replaces a dead one (`--restarted`, from the launcher)
+/// and finds no book takes a waiting actor's slot far ahead.
+#[test]
+fn a_first_simulator_starts_at_zero_and_a_restarted_one_without_a_book_far_ahead() {
+    let dir = scratch("sim-first");
+    let run = format!("e2e-first-{}", std::process::id());
+    let book = dir.join("sim-slots.toml");
+    let actor = Spawned::start("planner-proc", &["--run", &run, "--mode", "train"]);
+    actor.wait_for_stderr("planner-proc: actor 0 on slot 0");
+    let sim = |extra: &[&str]| {
+        let mut args = vec!["--run", &run, "--state", book.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let sim = Spawned::start("sim-proc", &args);
+        sim.wait_for_stderr("serving 1 slot(s)");
+        let episodes = book_episodes(&book);
+        sim.signal("-INT");
+        let (status, _, err) = sim.finish();
+        assert!(status.success(), "{err}");
+        episodes
+    };
+    assert_eq!(sim(&[]), vec![(0, 0)]);
+    std::fs::remove_file(&book).unwrap();
+    let far = sim(&["--restarted"]);
+    assert_eq!(far.len(), 1);
+    assert!(far[0].1 >= 1 << 40, "{far:?}");
+    actor.signal("-INT");
+    let (status, _, err) = actor.finish();
+    assert!(status.success(), "{err}");
+}

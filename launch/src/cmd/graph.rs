@@ -315,6 +315,12 @@ pub(super) fn restart_dead(
         if let Some(i) = p.actor {
             set_arg(&mut p.args, "--first-episode", first_episode(i).to_string());
         }
+        // A simulator with a slot book is told that it replaces one: a
+        // book it does not find was lost, not never written.
+        let has = |flag: &str| p.args.iter().any(|a| a == flag);
+        if p.bin == "sim-proc" && has("--state") && !has("--restarted") {
+            p.args.push("--restarted".to_string());
+        }
         eprintln!(
             "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
             p.name, p.restarts
