@@ -31,6 +31,10 @@ enum Args {
         /// Another name or address for the learner's certificate.
         #[arg(long)]
         tls_name: Vec<String>,
+        /// What each host may send, MiB/s (a burst of one second's
+        /// worth); the rest is dropped on arrival and counted.
+        #[arg(long, default_value_t = bridge_proc::inbox::Rate::DEFAULT_MIB_PER_S, value_parser = bridge_proc::inbox::Rate::parse_mib)]
+        host_rate: f64,
     },
     /// A joining host's end.
     Join {
@@ -73,6 +77,7 @@ fn main() {
             hosts,
             insecure,
             tls_name,
+            host_rate,
         } => bridge_proc::serve::run(bridge_proc::serve::Serve {
             run,
             listen,
@@ -80,6 +85,7 @@ fn main() {
             hosts,
             insecure,
             tls_names: tls_name,
+            rate: bridge_proc::inbox::Rate::mib_per_s(host_rate),
         }),
         Args::Join {
             run,

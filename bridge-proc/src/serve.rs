@@ -38,6 +38,8 @@ pub struct Serve {
     /// The run's folder: credentials, and the settings it answers with
     /// (`graph.toml`, `train.toml`, `scenario.toml`).
     pub dir: PathBuf,
+    /// What each host may send (`crate::inbox::Rate`).
+    pub rate: crate::inbox::Rate,
 }
 
 /// The run's settings as a joining host gets them: the texts of the run
@@ -101,8 +103,10 @@ struct Host {
     /// Its messages refused (malformed, or reports its transitions do
     /// not cover).
     refused: u64,
-    /// Its messages dropped because its queue was full.
+    /// Its messages dropped because its queue was full...
     queue_dropped: u64,
+    /// ...or because it was over its rate.
+    over_rate: u64,
     /// Its batch numbers: what it sent that never arrived.
     numbering: wire::Numbering,
     /// When the latest weights were last put again for it (its token
@@ -130,6 +134,7 @@ impl Host {
             per_actor: self.per_actor,
             refused: self.refused,
             queue_dropped: self.queue_dropped,
+            over_rate: self.over_rate,
             lost: self.numbering.lost,
         }
     }
@@ -175,6 +180,7 @@ impl Hosts {
             ledger: crate::ledger::Ledger::default(),
             refused: 0,
             queue_dropped: 0,
+            over_rate: 0,
             numbering: wire::Numbering::default(),
             weights_resent: None,
         });
@@ -245,18 +251,14 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
     // What hosts send: into each host's own queue, never blocking zenoh.
-    let inbox = Arc::new(Inbox::new(&s.hosts));
+    let inbox = Arc::new(Inbox::new(&s.hosts, s.rate));
     let _data = {
         let (inbox, run) = (inbox.clone(), s.run.clone());
         z.declare_subscriber(keys::from_hosts(&s.run))
             .callback(move |sample| {
                 let key = sample.key_expr().as_str();
                 let (host, what) = keys::parse_from_host(&run, key).unwrap_or(("", ""));
-                let message = Message {
-                    what: what.to_string(),
-                    bytes: sample.payload().to_bytes().into_owned(),
-                };
-                inbox.push(host, message);
+                inbox.push(host, what, &sample.payload().to_bytes());
             })
             .wait()
             .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?
@@ -469,6 +471,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         if elapsed >= TICK {
             for h in hosts.0.iter_mut() {
                 h.queue_dropped = inbox.dropped(&h.name);
+                h.over_rate = inbox.over_rate(&h.name);
             }
             let _ = hosts_out.send_copy(hosts.report(elapsed.as_secs_f32()));
             figures = Instant::now();

@@ -94,7 +94,7 @@ impl SlotMode {
 }
 
 /// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 8;
+pub const GRAPH_VERSION: u32 = 9;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -196,9 +196,12 @@ pub struct HostEntry {
     /// queue was full (`bridge_proc::inbox`): it sent faster than its
     /// share.
     pub queue_dropped: u64,
+    /// Its messages the learner's end dropped on arrival because the host
+    /// was over its rate (`bridge_proc::inbox::Rate`).
+    pub over_rate: u64,
     /// Transitions it sent that never reached the learner: gaps in its
-    /// batch numbers (`bridge_proc::wire::Numbering`), lost on the way or
-    /// dropped at its full queue here. Its `sent` is
+    /// batch numbers (`bridge_proc::wire::Numbering`), lost on the way,
+    /// dropped at its full queue here or over its rate. Its `sent` is
     /// `transitions + lost`, give or take what is in flight.
     pub lost: u64,
 }
@@ -231,6 +234,7 @@ impl Default for HostEntry {
             per_actor: [0.0; MAX_ACTORS],
             refused: 0,
             queue_dropped: 0,
+            over_rate: 0,
             lost: 0,
         }
     }

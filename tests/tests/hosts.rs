@@ -437,12 +437,18 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     }
     // Every report is accounted for: counted as an episode (at most one
     // batch's allowance), refused, or dropped because the liar's queue
-    // was full (a flood beyond its share of the learner's end).
+    // was full (a flood beyond its share of the learner's end) or it was
+    // over its rate.
     let accounted = |l: &str| {
-        [" episodes", " messages refused here", " dropped here"]
-            .iter()
-            .map(|k| figure(l, k).unwrap_or(0))
-            .sum::<u64>()
+        [
+            " episodes",
+            " messages refused here",
+            " dropped here",
+            " over its rate",
+        ]
+        .iter()
+        .map(|k| figure(l, k).unwrap_or(0))
+        .sum::<u64>()
     };
     let out = wait_for_status(
         &run,
@@ -535,6 +541,132 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     );
     // Stopped and waited for, so that nothing writes into the test's
     // folder once it is removed.
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+}
+
+/// Each host is held to its rate at the learner's end (`--host-rate 1`:
+/// 1 MiB/s, a burst of 16 MiB). One host floods 2,000 sound batches of
+/// 64 transitions (44 MiB) as fast as its link takes them while another
+/// sends a small batch every 20 ms. What the flood got in is at most
+/// its burst and its rate over the time it took, each of its batches is
+/// counted (in, over its rate, or dropped at its full queue), and the
+/// other host loses nothing.
+#[test]
+fn a_flooding_host_is_held_to_its_rate_and_another_loses_nothing() {
+    use bridge_proc::keys;
+    use common::graph::{GRAPH_VERSION, MAX_BATCH, TransitionHeader};
+    use zenoh::Wait;
+    let dir = scratch("rate");
+    let run = format!("e2e-rate-{}", std::process::id());
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let graph = start_graph(
+        &dir,
+        &run,
+        "1",
+        "100000000",
+        &[
+            "--listen",
+            &endpoint,
+            "--hosts",
+            "flood,honest",
+            "--host-rate",
+            "1",
+        ],
+    );
+    let d = dir.join("runs").join(&run);
+    let path = |h: &str| bridge_proc::session::credentials_path(&d, h);
+    wait_for(
+        "the hosts' credentials",
+        || path("honest").is_file().then_some(()),
+        || graph.stderr(),
+    );
+    let session = |h: &str| {
+        let cred = bridge_proc::session::Credentials::read(&path(h)).unwrap();
+        let z = bridge_proc::session::connect(&endpoint, &cred, e2e_tests::deadline()).unwrap();
+        let token = z
+            .liveliness()
+            .declare_token(keys::host(&run, h))
+            .wait()
+            .unwrap();
+        (z, token)
+    };
+    let (flood, _flood_token) = session("flood");
+    let (honest, _honest_token) = session("honest");
+    wait_for_status(&run, "both hosts listed", |out| {
+        ["flood", "honest"]
+            .iter()
+            .all(|h| host_line(out, h).is_some_and(|l| l.contains(": up")))
+    });
+    // Sound batches of the default observation (41 floats); sent
+    // blocking, so that none is dropped before it leaves.
+    let obs_dim = 41usize;
+    let batch = |count: u32, seq: u64| {
+        let header = TransitionHeader {
+            version: GRAPH_VERSION,
+            actor: 0,
+            count,
+            obs_dim: obs_dim as u32,
+        };
+        let data = vec![0.5f32; count as usize * common::graph::stride(obs_dim)];
+        bridge_proc::wire::encode_transitions(seq, &header, &data)
+    };
+    let put = |z: &zenoh::Session, host: &str, bytes: Vec<u8>| {
+        z.put(keys::from_host(&run, host, "transitions"), bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .unwrap()
+    };
+    let (floods, small) = (2000u64, 100u64);
+    let big = batch(MAX_BATCH as u32, 0);
+    let started = std::time::Instant::now();
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            for k in 0..small {
+                put(&honest, "honest", batch(4, 4 * k));
+                // The honest host's pace, not a synchronisation.
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        for k in 0..floods {
+            put(
+                &flood,
+                "flood",
+                batch(MAX_BATCH as u32, k * MAX_BATCH as u64),
+            );
+        }
+    });
+    let counted = |l: &str| {
+        figure(l, " transitions").unwrap_or(0) / MAX_BATCH as u64
+            + [" messages refused here", " dropped here", " over its rate"]
+                .iter()
+                .map(|k| figure(l, k).unwrap_or(0))
+                .sum::<u64>()
+    };
+    let out = wait_for_status(&run, "every batch of both hosts counted", |out| {
+        host_line(out, "flood").is_some_and(|l| counted(l) >= floods)
+            && host_line(out, "honest")
+                .and_then(|l| figure(l, " transitions"))
+                .is_some_and(|n| n >= 4 * small)
+    });
+    let took = started.elapsed().as_secs_f64();
+    let line = host_line(&out, "flood").unwrap();
+    assert_eq!(counted(line), floods, "{line}");
+    let got = figure(line, " transitions").unwrap() / MAX_BATCH as u64;
+    let rate = bridge_proc::inbox::Rate::mib_per_s(1.0);
+    let allowed = (rate.burst + rate.bytes_per_s * took) / big.len() as f64;
+    assert!(
+        got as f64 <= allowed,
+        "{got} batches in {took:.1} s, more than {allowed:.0}: {line}"
+    );
+    assert!(figure(line, " over its rate").unwrap() > 0, "{line}");
+    assert_eq!(figure(line, " messages refused here"), Some(0), "{line}");
+    let line = host_line(&out, "honest").unwrap();
+    assert_eq!(figure(line, " transitions"), Some(4 * small), "{line}");
+    for k in [" dropped here", " over its rate", " never arrived"] {
+        assert_eq!(figure(line, k), Some(0), "{k}: {line}");
+    }
     graph.signal("-INT");
     let (status, _, err) = graph.finish();
     assert!(status.success(), "{err}");

@@ -31,6 +31,8 @@ pub struct Listen {
     pub insecure: bool,
     /// More names for the learner's certificate.
     pub tls_names: Vec<String>,
+    /// What each host may send, MiB/s.
+    pub host_rate: f64,
 }
 
 impl Listen {
@@ -43,6 +45,8 @@ impl Listen {
             dir.display().to_string(),
             "--hosts".to_string(),
             self.hosts.join(","),
+            "--host-rate".to_string(),
+            self.host_rate.to_string(),
         ];
         if self.insecure {
             a.push("--insecure".into());

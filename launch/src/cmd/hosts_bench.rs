@@ -154,6 +154,7 @@ fn bridged(args: &Args, root: &Path, pid: u32, scheme: &str) -> anyhow::Result<f
         hosts: vec!["h1".into()],
         insecure: false,
         tls_names: Vec::new(),
+        host_rate: bridge_proc::inbox::Rate::DEFAULT_MIB_PER_S,
     });
     // The joining host's processes where the local run's actors were.
     let rest = Placement::here().map(|p| p.rest).unwrap_or_default();

@@ -118,7 +118,7 @@ fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
     for h in &r.hosts[..(r.count as usize).min(r.hosts.len())] {
         let state = if h.alive == 1 { "up" } else { "gone" };
         println!(
-            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s) of {} sent, {} never arrived, {} dropped there, {} episodes, {} messages refused here, {} dropped here (its queue full), weights v{}, heard {:.1} s ago",
+            "  host {} (number {}): {state}, {} actor(s), {} transitions ({:.0}/s) of {} sent, {} never arrived, {} dropped there, {} episodes, {} messages refused here, {} dropped here (its queue full), {} over its rate, weights v{}, heard {:.1} s ago",
             h.name(),
             h.host,
             h.actors,
@@ -130,6 +130,7 @@ fn print_hosts(graph: &Graph) -> anyhow::Result<()> {
             h.episodes,
             h.refused,
             h.queue_dropped,
+            h.over_rate,
             h.weights_version,
             h.silent_s
         );

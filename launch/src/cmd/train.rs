@@ -124,6 +124,12 @@ pub struct Args {
     /// in it already).
     #[arg(long, value_name = "NAME", requires = "listen")]
     pub tls_name: Vec<String>,
+    /// With --listen: what each host may send, MiB/s, with a burst of one
+    /// second's worth; the rest is dropped on arrival and shown by
+    /// `launch status` ("over its rate"). 16 MiB/s is about 48,000
+    /// transitions a second of the default observation.
+    #[arg(long, value_name = "MIB_PER_S", default_value_t = bridge_proc::inbox::Rate::DEFAULT_MIB_PER_S, value_parser = bridge_proc::inbox::Rate::parse_mib, requires = "listen")]
+    pub host_rate: f64,
     /// With --actors: the most actors the graph serves, counting those
     /// `launch attach` adds while it runs.
     #[arg(long, default_value_t = common::graph::MAX_ACTORS)]
@@ -415,6 +421,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 hosts: args.hosts.clone(),
                 insecure: args.insecure,
                 tls_names: args.tls_name.clone(),
+                host_rate: args.host_rate,
             }),
             max_actors: args.max_actors,
             keep_replay: args.keep_replay,
