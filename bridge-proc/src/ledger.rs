@@ -17,6 +17,11 @@
 //! when its episode number does not grow on its slot, its outcome is not
 //! one, its step count is 0 or its return or exploration rate is not a
 //! number of the kind the actor sends.
+//!
+//! A host that joins again (its token appears anew) may number its
+//! episodes from 0 again (a fresh folder, a fresh slot book): its
+//! episode numbers start over, its credit does not, so that leaving and
+//! joining buys no episode.
 
 use common::graph::{EpisodeReport, MAX_ACTORS, MAX_BATCH};
 
@@ -50,6 +55,12 @@ impl Ledger {
             *c = (*c + count as i64).min(MAX_CREDIT);
             self.paid[slot] = true;
         }
+    }
+
+    /// The host joined again: its slots' episode numbers may start over.
+    /// Credit and the shared allowance are kept.
+    pub fn rejoined(&mut self) {
+        self.last = [None; MAX_ACTORS];
     }
 
     /// Admits the report `e` of `slot`, or says why not (then nothing
@@ -192,5 +203,28 @@ mod tests {
             .filter(|&(slot, i)| l.episode(slot, &report(i, 1)).is_ok())
             .count();
         assert_eq!(admitted, MAX_BATCH);
+    }
+
+    #[test]
+    fn a_host_that_joins_again_numbers_anew_and_buys_nothing_by_it() {
+        let mut l = Ledger::default();
+        l.transitions(0, 100);
+        l.episode(0, &report(25, 90)).unwrap();
+        assert!(l.episode(0, &report(0, 5)).is_err());
+        // Joined again from a fresh folder: episode 0 is taken, on the
+        // credit left (10 and one batch's slack), no more.
+        l.rejoined();
+        l.episode(0, &report(0, 70)).unwrap();
+        assert!(l.episode(0, &report(1, 10)).is_err());
+        // Nor does joining again refill the allowance of unpaid slots.
+        let mut l = Ledger::default();
+        let forged = |l: &mut Ledger| {
+            (0..100u64)
+                .filter(|&i| l.episode(3, &report(i, 1)).is_ok())
+                .count()
+        };
+        assert_eq!(forged(&mut l), MAX_BATCH);
+        l.rejoined();
+        assert_eq!(forged(&mut l), 0);
     }
 }

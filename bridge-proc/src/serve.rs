@@ -331,6 +331,11 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
             h.heard = Instant::now();
             match t.kind() {
                 SampleKind::Put => {
+                    if !h.token {
+                        // Joined again: perhaps from a fresh folder, its
+                        // episodes numbered from 0 again.
+                        h.ledger.rejoined();
+                    }
                     h.alive = true;
                     h.token = true;
                     eprintln!("bridge-proc: host {name} (number {}) joined", h.number);

@@ -52,6 +52,12 @@ fn h1_credentials(d: &Path) -> std::path::PathBuf {
 /// and prefix (`common::graph::iceoryx_config`) and its processes could
 /// not see the learner's host's services even under the same names.
 fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
+    join_into(endpoint, run, runs, runs, home)
+}
+
+/// [`join`], its own run folder in `own` (a fresh folder: a fresh slot
+/// book, its episodes numbered from 0).
+fn join_into(endpoint: &str, run: &str, runs: &Path, own: &Path, home: &Path) -> Spawned {
     // Short (event sockets live under it, and a socket's path is at most
     // 107 bytes): in the test's folder, beside `runs`.
     let xdg = runs.parent().unwrap().join("x");
@@ -71,7 +77,7 @@ fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
             "--credentials",
             h1_credentials(&runs.join(run)).to_str().unwrap(),
             "--runs",
-            runs.to_str().unwrap(),
+            own.to_str().unwrap(),
         ],
     )
 }
@@ -81,7 +87,8 @@ fn join(endpoint: &str, run: &str, runs: &Path, home: &Path) -> Spawned {
 /// the latest weights at once; the network drops, and its actors go on
 /// while it counts what it could not deliver, then delivers again; the
 /// learner's end is killed and started again, and the host delivers to
-/// the new one.
+/// the new one; it comes back from a fresh folder, its episodes
+/// numbered from 0 again, and they count.
 #[test]
 fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
     let dir = scratch("hosts");
@@ -243,6 +250,38 @@ fn a_remote_host_joins_dies_comes_back_and_survives_a_network_drop() {
             l.contains(": up") && figure(l, " transitions").is_some_and(|n| n > sent_before)
         })
     });
+
+    // 6. It stops and comes back from a fresh folder: its episode
+    //    numbers start from 0 again, and its reports are taken (they
+    //    were refused as going back, "episode 0 after episode 25").
+    host.signal("-INT");
+    let (status, _, err) = host.finish();
+    assert!(status.success(), "{err}");
+    let out = wait_for_status(&run, "host h1 gone before it comes back", |out| {
+        host_line(out, "h1").is_some_and(|l| l.contains(": gone"))
+    });
+    let line = host_line(&out, "h1").unwrap();
+    let (episodes, refused) = (
+        figure(line, " episodes").unwrap(),
+        figure(line, " messages refused here").unwrap(),
+    );
+    let fresh = dir.join("fresh-runs");
+    let host = join_into(&endpoint, &run, &runs, &fresh, &dir.join("h1"));
+    let out = wait_for_status(
+        &run,
+        "host h1's episodes from a fresh folder taken",
+        |out| {
+            host_line(out, "h1").is_some_and(|l| {
+                l.contains(": up") && figure(l, " episodes").is_some_and(|n| n > episodes)
+            })
+        },
+    );
+    let line = host_line(&out, "h1").unwrap();
+    assert_eq!(
+        figure(line, " messages refused here"),
+        Some(refused),
+        "{line}"
+    );
     host.signal("-INT");
     let (status, _, err) = host.finish();
     assert!(status.success(), "{err}");
