@@ -1334,7 +1334,13 @@ mod tests {
         assert_eq!(h.stride(), 87);
         assert!(h.valid(174));
         assert!(!h.valid(173));
-        assert!(!TransitionHeader { version: 9, ..h }.valid(174));
+        assert!(
+            !TransitionHeader {
+                version: GRAPH_VERSION + 1,
+                ..h
+            }
+            .valid(174)
+        );
         assert!(!TransitionHeader { count: 0, ..h }.valid(0));
         assert!(
             !TransitionHeader {
