@@ -66,7 +66,7 @@ pub const BENCH_PRESETS: [&str; 3] = ["room-10x15-actors", "room-25x25-actors", 
 
 /// The actors presets' pedestrians in the 10 x 15 m room: how many, and
 /// their desired speeds, m/s (calibrated with `launch calibrate-actors`;
-/// see README.md).
+/// see docs/benchmark.md, "Gazebo-like actors").
 pub const ACTORS: (usize, f32, f32) = (6, 0.8, 1.2);
 
 /// The same in the 25 x 25 m room: about the same density.

@@ -1,8 +1,8 @@
 //! Messages between processes: `#[repr(C)]`, plain data, fixed capacity
 //! with a length field, so iceoryx2 can hand them over without copying.
 //!
-//! Modules are named by who talks to whom, as in the process graph of the
-//! README: `sim_to_planner` carries observations, `planner_to_sim` commands.
+//! Modules are named by who talks to whom, as in the process graph of
+//! docs/graph.md: `sim_to_planner` carries observations, `planner_to_sim` commands.
 
 use iceoryx2::prelude::ZeroCopySend;
 

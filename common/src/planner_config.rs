@@ -141,8 +141,8 @@ pub struct DwaConfig {
     /// on (a phantom where each stood), as the policies shipped before
     /// the mixture-trained ones were measured. Default on: with the
     /// shipped weights it cost nothing on the development seeds and
-    /// TD3-DWA's collisions in the actors rooms fell (README, "The
-    /// planners", TD3-DWA).
+    /// TD3-DWA's collisions in the actors rooms fell (docs/planners.md,
+    /// TD3-DWA).
     pub moving_walkers: bool,
     /// Value-aware fusion (TD3-DWA, DQN-DWA; beyond the paper): the
     /// `value_candidates` cheapest admissible candidates under G are

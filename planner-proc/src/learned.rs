@@ -4,7 +4,7 @@
 //! - [`Policy`]: a policy file loaded for inference; `act` maps an encoded
 //!   observation to an action in window coordinates.
 //! - [`Policy::rollout`]: the fusion's trajectory (paper Section II.B, as
-//!   the README's section "The planners" reads it). From the robot's pose and velocity, for each
+//!   docs/planners.md reads it). From the robot's pose and velocity, for each
 //!   step of the DWA's horizon: move the scan's points into the predicted
 //!   pose, encode them with the carrot the global path gives at that pose
 //!   and the predicted velocity, ask the policy for an action, map it onto

@@ -8,7 +8,7 @@
 //! launch bench --scenario my-room.toml --seed-start 5000
 //! launch bench --episodes 1000                    # 1000 distinct test seeds per room
 //! launch bench --report out/bench.md              # the Markdown tables, with this command
-//! launch bench --report README.md#paper           # in place, between README's markers
+//! launch bench --report docs/benchmark.md#paper    # in place, between the file's markers
 //! ```
 //!
 //! Rates come with 95% Wilson intervals; every planner but DWA is
@@ -198,7 +198,8 @@ pub struct Args {
     /// Also write the tables as Markdown, with the command that produced
     /// them. `FILE.md#NAME` replaces only what lies between the lines
     /// `<!-- bench-report:NAME -->` and `<!-- /bench-report:NAME -->` of
-    /// an existing file (how README.md's tables are regenerated).
+    /// an existing file (how the tables of README.md and docs/benchmark.md
+    /// are regenerated).
     #[arg(long, value_name = "FILE.md[#NAME]")]
     pub report: Option<String>,
 }

@@ -6,7 +6,7 @@
 //! reported table uses. A room separates planners when its floor is low
 //! (few collisions unavoidable) and DWA's count clearly above it; the
 //! presets take their crowds ([`common::config::ACTORS`],
-//! [`common::config::ACTORS_25X25`]) from this table (see README.md).
+//! [`common::config::ACTORS_25X25`]) from this table (see docs/benchmark.md, "Gazebo-like actors").
 //!
 //! ```text
 //! launch calibrate-actors                      # 50 development seeds per setting
@@ -16,7 +16,7 @@
 use super::bench;
 use anyhow::Context;
 
-/// The first development seed: far from the evaluation seeds the README's
+/// The first development seed: far from the evaluation seeds the benchmark's
 /// tables use.
 pub const DEV_SEED_START: u64 = 900_000;
 

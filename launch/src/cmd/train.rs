@@ -151,7 +151,7 @@ pub struct Args {
     pub eval_every: u64,
     /// The held-out seeds (evaluation domain; with a mixture, seed k runs
     /// in entry k mod the entries' count). The default range is one no
-    /// README table reports.
+    /// reported table uses.
     #[arg(long, default_value = "8000..8040")]
     pub eval_seeds: String,
 }
@@ -1110,7 +1110,7 @@ mod tests {
 
     /// Every configuration file the repository ships reads and validates:
     /// the training settings of the shipped weights, the scenarios off the
-    /// benchmark and the planner settings the README's tables use.
+    /// benchmark and the planner settings the benchmark's tables use.
     #[test]
     fn the_shipped_configuration_files_read() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -728,7 +728,7 @@ mod tests {
     }
 
     /// Both models with bodies, 10 seeds per case; `-- --nocapture` prints
-    /// the table that the README's choice of default quotes. The default
+    /// the table that docs/world.md's choice of default quotes. The default
     /// must keep clear (a surface gap above 0.05 m) and get past.
     #[test]
     fn a_pedestrian_never_walks_into_a_robot_standing_still() {
