@@ -18,6 +18,9 @@
 //!   on fresh commands and sends each episode's map.
 //! - [`book`]: where each slot stands, so that a restarted simulator goes
 //!   on from there.
+//! - [`table`]: the simulator process's slot table: which numbers are
+//!   served, on which episodes and seeds, granted, freed and restarted
+//!   by which rules.
 //! - [`bench`]: the env-steps-per-second benchmark behind `launch sim-bench`.
 //! - [`render`]: a scenario and an episode drawn to SVG or PNG.
 //!
@@ -44,4 +47,5 @@ pub mod reward;
 pub mod robot;
 pub mod scenario;
 pub mod slot;
+pub mod table;
 pub mod world;

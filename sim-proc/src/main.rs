@@ -14,7 +14,8 @@
 use anyhow::Context;
 use clap::Parser;
 use common::graph::{
-    Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, TICK, Topic, Waiter,
+    Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, SlotRequest, TICK, Topic,
+    Waiter,
 };
 use common::mixture::Mixture;
 use common::msg::{Command, MapHeader, Observation, WireObstacle};
@@ -25,8 +26,8 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_proc::book::Book;
-use sim_proc::env::Mode;
-use sim_proc::slot::{Slot, slot_config};
+use sim_proc::slot::Slot;
+use sim_proc::table::{Out, SILENT, Setup, Silence, Table};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Parser)]
@@ -77,13 +78,6 @@ struct Args {
     restarted: bool,
 }
 
-/// A driven slot without commands this long has its episode restarted
-/// (and, made on request, is freed if its actor is gone).
-const SILENT: Duration = Duration::from_secs(10);
-
-/// How long the actor of a slot made on request has to connect.
-const GRACE: Duration = Duration::from_secs(30);
-
 fn main() {
     if let Err(e) = run(Args::parse()) {
         eprintln!("sim-proc: error: {e:#}");
@@ -118,133 +112,159 @@ fn summary(slot: usize, m: &sim_proc::env::EpisodeMetrics) -> EpisodeSummary {
 type Factory<T, H> = PortFactory<ipc::Service, T, H>;
 type MapPublisher = Publisher<ipc::Service, [WireObstacle], MapHeader>;
 
-/// A slot's ports, and the services they belong to.
+/// A served slot's ports, and the services they belong to.
 struct Ports {
     obs: Publisher<ipc::Service, Observation, ()>,
     map: MapPublisher,
     cmd: Subscriber<ipc::Service, Command, ()>,
     /// Rung after each observation (and map).
     obs_bell: Bell,
-    /// Kept so the services live as long as their ports (and to see
-    /// whether the slot's actor is still there).
-    services: Services,
+    /// Kept so that the service lives as long as its ports, and to see
+    /// whether the slot's actor is still there.
+    cmd_service: Factory<Command, ()>,
+    _services: (Factory<Observation, ()>, Factory<[WireObstacle], MapHeader>),
 }
 
-/// Writes the slot's current observation into a loaned sample (zeroed
-/// first: a plain-data struct, and all-zero bytes are a valid one), sends
-/// it and rings the slot's doorbell.
-fn send_observation(slot: &Slot, ports: &Ports) -> anyhow::Result<()> {
-    let mut sample = ports
-        .obs
-        .loan_uninit()
-        .map_err(|e| anyhow::anyhow!("observation loan: {e:?}"))?;
-    // SAFETY: `Observation` is `#[repr(C)]` plain data (integers and
-    // floats), for which all-zero bytes are a valid value.
-    let mut sample = unsafe {
-        sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
-        sample.assume_init()
-    };
-    slot.observe(sample.payload_mut());
-    sample
-        .send()
-        .map_err(|e| anyhow::anyhow!("observation send: {e:?}"))?;
-    ports.obs_bell.ring();
-    Ok(())
-}
-
-type Services = (
-    Factory<Observation, ()>,
-    Factory<[WireObstacle], MapHeader>,
-    Factory<Command, ()>,
-);
-
-/// Sends the slot's current map, before its episode's first observation.
-fn send_map(slot: &Slot, publisher: &MapPublisher) -> anyhow::Result<()> {
-    let (header, obstacles) = slot.map_message()?;
-    let mut sample = publisher
-        .loan_slice_uninit(obstacles.len())
-        .map_err(|e| anyhow::anyhow!("map loan: {e:?}"))?;
-    *sample.user_header_mut() = header;
-    sample
-        .write_from_slice(&obstacles)
-        .send()
-        .map_err(|e| anyhow::anyhow!("map send: {e:?}"))?;
-    Ok(())
-}
-
-/// A slot being served: the environment, its ports, and when its actor
-/// last commanded it.
-struct Served {
-    slot: Slot,
-    ports: Ports,
-    last: Option<Instant>,
-    /// Created on request (when): freed when its actor leaves.
-    requested: Option<Instant>,
-    /// Its actor has sent a command.
-    driven: bool,
-}
-
-/// Puts slot `i`, made on request (or served again for its actor), into
-/// the table: freed when its actor leaves.
-fn serve_requested(slots: &mut Vec<Option<Served>>, i: usize, slot: Slot, ports: Ports) {
-    if slots.len() <= i {
-        slots.resize_with(i + 1, || None);
+impl Ports {
+    /// Opens slot `i`'s services and ports; its map publisher takes
+    /// `most_obstacles`.
+    fn open(graph: &Graph, i: usize, most_obstacles: usize) -> anyhow::Result<Self> {
+        let obs = graph.obs(i)?;
+        let publisher = obs
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("slot {i} obs publisher: {e:?}"))?;
+        let cmd = graph.cmd(i)?;
+        let subscriber = cmd
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
+        let map = graph.map(i)?;
+        let map_publisher = map
+            .publisher_builder()
+            .initial_max_slice_len(most_obstacles.max(1))
+            .create()
+            .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
+        Ok(Self {
+            obs: publisher,
+            map: map_publisher,
+            cmd: subscriber,
+            obs_bell: graph.bell(Topic::Obs(i))?,
+            cmd_service: cmd,
+            _services: (obs, map),
+        })
     }
-    slots[i] = Some(Served {
-        slot,
-        ports,
-        last: None,
-        requested: Some(Instant::now()),
-        driven: false,
-    });
+
+    /// Whether an actor commands the slot.
+    fn commanded(&self) -> bool {
+        self.cmd_service.dynamic_config().number_of_publishers() > 0
+    }
+
+    /// Writes the slot's current observation into a loaned sample (zeroed
+    /// first: a plain-data struct, and all-zero bytes are a valid one),
+    /// sends it and rings the slot's doorbell.
+    fn send_observation(&self, slot: &Slot) -> anyhow::Result<()> {
+        let mut sample = self
+            .obs
+            .loan_uninit()
+            .map_err(|e| anyhow::anyhow!("observation loan: {e:?}"))?;
+        // SAFETY: `Observation` is `#[repr(C)]` plain data (integers and
+        // floats), for which all-zero bytes are a valid value.
+        let mut sample = unsafe {
+            sample.payload_mut().as_mut_ptr().write_bytes(0, 1);
+            sample.assume_init()
+        };
+        slot.observe(sample.payload_mut());
+        sample
+            .send()
+            .map_err(|e| anyhow::anyhow!("observation send: {e:?}"))?;
+        self.obs_bell.ring();
+        Ok(())
+    }
+
+    /// Sends the slot's current map, before its episode's first
+    /// observation.
+    fn send_map(&self, slot: &Slot) -> anyhow::Result<()> {
+        let (header, obstacles) = slot.map_message()?;
+        let mut sample = self
+            .map
+            .loan_slice_uninit(obstacles.len())
+            .map_err(|e| anyhow::anyhow!("map loan: {e:?}"))?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_slice(&obstacles)
+            .send()
+            .map_err(|e| anyhow::anyhow!("map send: {e:?}"))?;
+        Ok(())
+    }
 }
 
-/// Opens slot `i`'s services and sends its first map and observation:
-/// episode `episode` of the training seeds of `seeds`, or the first of
-/// `mode`'s evaluation seeds.
-fn open_slot(
-    graph: &Graph,
-    mixture: &Mixture,
-    i: usize,
-    seeds: usize,
-    mode: Mode,
-    episode: u64,
-) -> anyhow::Result<(Slot, Ports)> {
-    let slot = match mode {
-        Mode::Train => Slot::mixed(mixture, seeds, episode)?,
-        Mode::Eval(_) => Slot::new(slot_config(mixture.first(), seeds), mode)?,
-    };
-    let most_obstacles = mixture
-        .scenarios()
-        .map(|c| c.obstacles.count)
-        .max()
-        .unwrap_or(0);
-    let obs = graph.obs(i)?;
-    let publisher = obs
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("slot {i} obs publisher: {e:?}"))?;
-    let cmd = graph.cmd(i)?;
-    let subscriber = cmd
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
-    let map = graph.map(i)?;
-    let map_publisher = map
-        .publisher_builder()
-        .initial_max_slice_len(most_obstacles.max(1))
-        .create()
-        .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
-    send_map(&slot, &map_publisher)?;
-    let ports = Ports {
-        obs: publisher,
-        map: map_publisher,
-        cmd: subscriber,
-        obs_bell: graph.bell(Topic::Obs(i))?,
-        services: (obs, map, cmd),
-    };
-    send_observation(&slot, &ports)?;
-    Ok((slot, ports))
+/// The process around the table: the served slots' ports, where the
+/// results go, and the book's file.
+struct Process<'a> {
+    graph: &'a Graph,
+    ports: Vec<Option<Ports>>,
+    results: Publisher<ipc::Service, EpisodeSummary, ()>,
+    keeper: Keeper,
+    most_obstacles: usize,
+}
+
+impl Process<'_> {
+    /// Whether an actor commands slot number `i`: by the slot's own port
+    /// where it is served, by the graph's service elsewhere.
+    fn commanded(&self, i: usize) -> bool {
+        match self.ports.get(i).and_then(|p| p.as_ref()) {
+            Some(p) => p.commanded(),
+            None => {
+                i < common::graph::MAX_SLOTS
+                    && self
+                        .graph
+                        .cmd(i)
+                        .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0)
+            }
+        }
+    }
+
+    /// Opens slot `i`'s ports.
+    fn open(&mut self, i: usize) -> anyhow::Result<()> {
+        if self.ports.len() <= i {
+            self.ports.resize_with(i + 1, || None);
+        }
+        self.ports[i] = Some(Ports::open(self.graph, i, self.most_obstacles)?);
+        Ok(())
+    }
+
+    /// Sends what the table said, the book written first where it changed.
+    fn send(&mut self, table: &mut Table, outs: Vec<Out>) -> anyhow::Result<()> {
+        if table.take_changed() {
+            self.keeper.save(table.book());
+        }
+        for out in outs {
+            let i = match &out {
+                Out::Map(i) | Out::Observation(i) | Out::Terminal(i, _) | Out::Ended(i, _) => *i,
+            };
+            let (Some(Some(ports)), Some(slot)) = (self.ports.get(i), table.slot(i)) else {
+                continue;
+            };
+            match out {
+                Out::Map(_) => ports.send_map(slot).with_context(|| format!("slot {i}"))?,
+                Out::Observation(_) => ports
+                    .send_observation(slot)
+                    .with_context(|| format!("slot {i}"))?,
+                Out::Terminal(_, end) => {
+                    ports
+                        .obs
+                        .send_copy(*end)
+                        .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
+                    ports.obs_bell.ring();
+                }
+                Out::Ended(_, m) => {
+                    let _ = self.results.send_copy(summary(i, &m));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -289,9 +309,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         "--state: only with --mode train"
     );
     // A book that cannot be read is said and set aside, and the book is
-    // written anew.
-    // A first start without a book starts every slot at 0, even where
-    // an actor is already waiting on it.
+    // written anew. A first start without a book trusts its absence:
+    // every slot starts at 0, even where an actor is already waiting.
     let (book, trusted) = match &args.state {
         Some(path) if path.exists() => match std::fs::read_to_string(path)
             .map_err(|e| e.to_string())
@@ -306,29 +325,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         _ => (Book::default(), !args.restarted),
     };
     let resumed = book.open().count() > 0;
-    let mut keeper = Keeper::new(args.state.as_deref(), book);
     let graph = Graph::new(&args.run, "sim")?;
-    // Without a book to trust, a slot whose actor outlived the last
-    // simulator starts far past any episode that actor can have answered
-    // (it skips what it has answered, so a lower number would never be
-    // driven): at the clock's seconds times 2^16, which no run reaches
-    // by counting and a later start exceeds.
-    let far = || {
-        let secs = common::graph::unix_ns() / 1_000_000_000;
-        (secs << 16).min(sim_proc::book::MAX_EPISODE / 2)
-    };
-    let first_episode = |keeper: &Keeper, i: usize| {
-        let outlived = !trusted
-            && args.state.is_some()
-            && graph
-                .cmd(i)
-                .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0);
-        if outlived {
-            far()
-        } else {
-            keeper.book.resume_episode(i)
-        }
-    };
     let results_service = graph.results()?;
     let results = results_service
         .publisher_builder()
@@ -345,53 +342,42 @@ fn run(args: Args) -> anyhow::Result<()> {
         max_slots == args.slots || args.mode == SlotMode::Train,
         "--max-slots: only with --mode train"
     );
-    // Indexed by slot number; a freed requested slot leaves a hole.
-    let mut slots: Vec<Option<Served>> = Vec::with_capacity(max_slots);
-    for i in 0..args.slots {
-        let mode = match &eval_seeds {
-            None => Mode::Train,
-            Some(seeds) => Mode::Eval(seeds.iter().copied().skip(i).step_by(args.slots).collect()),
-        };
-        let episode = match mode {
-            Mode::Train => first_episode(&keeper, i),
-            Mode::Eval(_) => 0,
-        };
-        // Written before the episode's first observation goes out.
-        keeper.running(i, episode);
-        let (slot, ports) = open_slot(&graph, &mixture, i, i, mode, episode)?;
-        slots.push(Some(Served {
-            slot,
-            ports,
-            last: None,
-            requested: None,
-            driven: false,
-        }));
-    }
-    // Resuming: a slot made on request is served again while an actor
-    // still commands it (it has the grace to drive it), with the seeds it
-    // had; one whose actor is gone is free.
-    let held: Vec<(usize, u32)> = keeper
-        .book
-        .open()
-        .filter(|(i, e)| e.requested && *i >= args.slots)
-        .map(|(i, e)| (i, e.created))
-        .collect();
-    for (i, created) in held {
-        let commanded = i < max_slots
-            && graph
-                .cmd(i)
-                .is_ok_and(|c| c.dynamic_config().number_of_publishers() > 0);
-        if !commanded {
-            keeper.freed(i);
-            continue;
+    let describe = mixture.describe();
+    let most_obstacles = mixture
+        .scenarios()
+        .map(|c| c.obstacles.count)
+        .max()
+        .unwrap_or(0);
+    // Without a book to trust, a slot whose actor outlived the last
+    // simulator starts far past any episode that actor can have answered:
+    // at the clock's seconds times 2^16, which no run reaches by counting
+    // and a later start exceeds.
+    let far =
+        ((common::graph::unix_ns() / 1_000_000_000) << 16).min(sim_proc::book::MAX_EPISODE / 2);
+    let mut p = Process {
+        graph: &graph,
+        ports: Vec::with_capacity(max_slots),
+        results,
+        keeper: Keeper::new(args.state.as_deref()),
+        most_obstacles,
+    };
+    let setup = Setup {
+        mixture,
+        slots: args.slots,
+        max_slots,
+        eval_seeds,
+        book,
+        untrusted: !trusted,
+        far,
+    };
+    let (mut table, outs) = Table::start(setup, &|i| p.commanded(i), Instant::now())?;
+    for i in table.served().collect::<Vec<_>>() {
+        p.open(i)?;
+        if table.requested(i) {
+            eprintln!("sim-proc: slot {i} served again for its actor");
         }
-        let seeds = i + common::graph::MAX_SLOTS * (created as usize - 1);
-        let episode = keeper.book.resume_episode(i);
-        keeper.running(i, episode);
-        let (slot, ports) = open_slot(&graph, &mixture, i, seeds, Mode::Train, episode)?;
-        serve_requested(&mut slots, i, slot, ports);
-        eprintln!("sim-proc: slot {i} served again for its actor");
     }
+    p.send(&mut table, outs)?;
     // Actors ring one doorbell after each command; requesters another.
     let commands = graph.inbox(Topic::Cmd)?;
     let requests = graph.inbox(Topic::Slots)?;
@@ -406,245 +392,179 @@ fn run(args: Args) -> anyhow::Result<()> {
         "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots}){}",
         args.run,
         args.slots,
-        mixture.describe(),
+        describe,
         if resumed {
             ", going on from its slot book"
         } else {
             ""
         }
     );
-    let (mut steps, mut dropped, mut episodes) = (0u64, 0u64, 0u64);
     let mut report = Instant::now();
     // Sleeps until an actor's command (or its arrival) or a request
     // rings, or a tick passes for the checks below.
-    let commands_waiting = |slots: &[Option<Served>]| {
-        slots
+    let commands_waiting = |ports: &[Option<Ports>]| {
+        ports
             .iter()
             .flatten()
-            .any(|s| s.ports.cmd.has_samples().unwrap_or(true))
+            .any(|s| s.cmd.has_samples().unwrap_or(true))
     };
-    while waiter.wait_for(|| commands_waiting(&slots), TICK)? {
+    while waiter.wait_for(|| commands_waiting(&p.ports), TICK)? {
         let rang = commands.drain();
         requests.drain();
-        // A slot for each requester, while there is room: the lowest
-        // number free.
-        while let Some(request) = server
-            .receive()
-            .map_err(|e| anyhow::anyhow!("slot requests: {e:?}"))?
-        {
-            // A number is free when no slot holds it and no actor still
-            // commands it (one that outlived its slot).
-            let unused = |i: usize| {
-                slots.get(i).is_none_or(|s| s.is_none())
-                    && graph
-                        .cmd(i)
-                        .is_ok_and(|c| c.dynamic_config().number_of_publishers() == 0)
-            };
-            let free = (0..max_slots).find(|&i| unused(i));
-            let mut grant = SlotGrant {
-                version: GRAPH_VERSION,
-                granted: 0,
-                slot: 0,
-                max_slots: max_slots as u32,
-            };
-            let opened = match free {
-                _ if request.version != GRAPH_VERSION => Err(format!(
-                    "it speaks graph version {}, this {GRAPH_VERSION}",
-                    request.version
-                )),
-                None => Err(format!("all {max_slots} slots are taken")),
-                Some(i) => {
-                    // Each creation of a number has training seeds of its
-                    // own. Booked before its first observation goes out.
-                    let seeds = i + common::graph::MAX_SLOTS * keeper.book.get(i).created as usize;
-                    keeper.created(i);
-                    keeper.running(i, 0);
-                    open_slot(&graph, &mixture, i, seeds, Mode::Train, 0)
-                        .map(|opened| (i, opened))
-                        .map_err(|e| {
-                            keeper.freed(i);
-                            format!("slot {i}: {e:#}")
-                        })
-                }
-            };
-            match opened {
-                Ok((i, (slot, ports))) => {
-                    serve_requested(&mut slots, i, slot, ports);
-                    grant.granted = 1;
-                    grant.slot = i as u32;
-                    eprintln!("sim-proc: slot {i} created for process {}", request.pid);
-                }
-                Err(why) => eprintln!(
-                    "sim-proc: a slot request from process {} refused: {why}",
-                    request.pid
-                ),
-            }
-            let _ = request.send_copy(grant);
-        }
-        for (i, served) in slots.iter_mut().enumerate() {
-            let Some(Served {
-                slot,
-                ports,
-                last,
-                driven,
-                ..
-            }) = served
-            else {
-                continue;
-            };
-            // Delivers the current map and observation (history 1) to an
-            // actor that has just attached, and wakes it.
-            let _ = ports.map.update_connections();
-            let _ = ports.obs.update_connections();
-            if rang.attached {
-                ports.obs_bell.ring();
-            }
-            while let Some(sample) = ports
-                .cmd
-                .receive()
-                .map_err(|e| anyhow::anyhow!("slot {i} receive: {e:?}"))?
-            {
-                match slot.apply(&sample)? {
-                    Ok(applied) => {
-                        steps += 1;
-                        *last = Some(Instant::now());
-                        *driven = true;
-                        if applied.ended {
-                            episodes += 1;
-                            if let Some(m) = slot.take_metrics() {
-                                let _ = results.send_copy(summary(i, &m));
-                            }
-                            if let Some(end) = slot.take_terminal() {
-                                ports
-                                    .obs
-                                    .send_copy(end)
-                                    .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
-                                ports.obs_bell.ring();
-                            }
-                            if slot.finished() {
-                                *last = None;
-                                continue;
-                            }
-                            keeper.running(i, slot.observation().episode);
-                            send_map(slot, &ports.map)?;
-                        }
-                        send_observation(slot, ports)
-                            .map_err(|e| e.context(format!("slot {i}")))?;
-                    }
-                    Err(_) => dropped += 1,
-                }
-            }
-        }
+        grant(&mut p, &mut table, &server)?;
+        serve_commands(&mut p, &mut table, rang.attached)?;
         // A silent actor may have died without a word: its publisher is
         // counted until its node is reclaimed.
-        if slots
-            .iter()
-            .flatten()
-            .any(|s| s.last.is_some_and(|t| t.elapsed() >= SILENT))
-        {
+        if table.any_silent(Instant::now()) {
             common::graph::reclaim_dead_nodes();
         }
-        // A requested slot whose actor left (its command publisher is
-        // gone, after it drove the slot or past the grace to connect) is
-        // freed; one whose actor is there but silent keeps it.
-        for (i, served) in slots.iter_mut().enumerate() {
-            let leave = served.as_ref().is_some_and(|s| {
-                s.requested.is_some_and(|at| {
-                    (s.driven || at.elapsed() >= GRACE)
-                        && s.ports.services.2.dynamic_config().number_of_publishers() == 0
-                })
-            });
-            if leave {
-                *served = None;
-                keeper.freed(i);
-                eprintln!("sim-proc: slot {i}: its actor left; freed");
-            }
-        }
-        // A slot whose actor died or went silent: logged, and its episode
-        // restarted for whoever attaches next.
-        for (i, served) in slots.iter_mut().enumerate() {
-            let Some(Served {
-                slot, ports, last, ..
-            }) = served
-            else {
-                continue;
-            };
-            if last.is_some_and(|t| t.elapsed() >= SILENT) {
-                *last = None;
-                if eval_seeds.is_some() {
-                    // An evaluation episode belongs to its seed: it waits
-                    // for its actor (or the next one) to go on.
-                    eprintln!(
-                        "sim-proc: slot {i}: no command for {} s; the episode waits",
-                        SILENT.as_secs()
-                    );
-                    continue;
-                }
-                slot.restart()?;
-                keeper.running(i, slot.observation().episode);
-                send_map(slot, &ports.map)?;
-                send_observation(slot, ports)?;
-                eprintln!(
-                    "sim-proc: slot {i}: no command for {} s; episode restarted",
-                    SILENT.as_secs()
-                );
-            }
-        }
+        free_departed(&mut p, &mut table);
+        restart_silent(&mut p, &mut table)?;
         if report.elapsed() >= Duration::from_secs(10) {
-            eprintln!("sim-proc: {steps} steps, {episodes} episodes, {dropped} commands dropped");
+            eprintln!(
+                "sim-proc: {} steps, {} episodes, {} commands dropped",
+                table.steps, table.episodes, table.dropped
+            );
             report = Instant::now();
         }
     }
     eprintln!(
-        "sim-proc: stopped after {steps} steps, {episodes} episodes, {dropped} commands dropped"
+        "sim-proc: stopped after {} steps, {} episodes, {} commands dropped",
+        table.steps, table.episodes, table.dropped
     );
     Ok(())
 }
 
-/// The slot book, written to its file (`--state`) at each change, before
-/// the observation that the change announces goes out: a simulator
-/// killed at any point leaves a book no older than what its actors saw.
-/// A temporary file renamed: a crash leaves the old book or the new one.
-/// A write that fails (a full disk) is reported, and the old file
-/// removed if it can be, so that a later simulator does not trust a
-/// stale book (it then starts the slots whose actors remain far ahead);
-/// the slots go on meanwhile, and each change tries again.
+type SlotServer = iceoryx2::port::server::Server<ipc::Service, SlotRequest, (), SlotGrant, ()>;
+
+/// A slot for each requester, while there is room (the table's rule),
+/// its ports opened before its first map and observation go out.
+fn grant(p: &mut Process, table: &mut Table, server: &SlotServer) -> anyhow::Result<()> {
+    while let Some(request) = server
+        .receive()
+        .map_err(|e| anyhow::anyhow!("slot requests: {e:?}"))?
+    {
+        let mut grant = SlotGrant {
+            version: GRAPH_VERSION,
+            granted: 0,
+            slot: 0,
+            max_slots: table.max_slots() as u32,
+        };
+        let opened = table
+            .grant(request.version, &|i| p.commanded(i), Instant::now())
+            .and_then(|(i, outs)| match p.open(i) {
+                Ok(()) => Ok((i, outs)),
+                Err(e) => {
+                    table.free(i);
+                    Err(format!("slot {i}: {e:#}"))
+                }
+            });
+        match opened {
+            Ok((i, outs)) => {
+                p.send(table, outs)?;
+                grant.granted = 1;
+                grant.slot = i as u32;
+                eprintln!("sim-proc: slot {i} created for process {}", request.pid);
+            }
+            Err(why) => {
+                // The book may have changed (a number taken and given back).
+                p.send(table, Vec::new())?;
+                eprintln!(
+                    "sim-proc: a slot request from process {} refused: {why}",
+                    request.pid
+                );
+            }
+        }
+        let _ = request.send_copy(grant);
+    }
+    Ok(())
+}
+
+/// Each served slot's commands, stepped; an actor that has just attached
+/// gets the current map and observation (history 1) and is woken.
+fn serve_commands(p: &mut Process, table: &mut Table, attached: bool) -> anyhow::Result<()> {
+    for i in table.served().collect::<Vec<_>>() {
+        let Some(Some(ports)) = p.ports.get(i) else {
+            continue;
+        };
+        let _ = ports.map.update_connections();
+        let _ = ports.obs.update_connections();
+        if attached {
+            ports.obs_bell.ring();
+        }
+        while let Some(Some(ports)) = p.ports.get(i)
+            && let Some(sample) = ports
+                .cmd
+                .receive()
+                .map_err(|e| anyhow::anyhow!("slot {i} receive: {e:?}"))?
+        {
+            let outs = table.command(i, &sample, Instant::now())?;
+            drop(sample);
+            p.send(table, outs)?;
+        }
+    }
+    Ok(())
+}
+
+/// A requested slot whose actor left is freed, its ports closed.
+fn free_departed(p: &mut Process, table: &mut Table) {
+    for i in table.free_departed(&|i| p.commanded(i), Instant::now()) {
+        if let Some(ports) = p.ports.get_mut(i) {
+            *ports = None;
+        }
+        if table.take_changed() {
+            p.keeper.save(table.book());
+        }
+        eprintln!("sim-proc: slot {i}: its actor left; freed");
+    }
+}
+
+/// A slot whose actor died or went silent: its episode restarted for
+/// whoever attaches next, or (evaluation) waiting for its seed's actor.
+fn restart_silent(p: &mut Process, table: &mut Table) -> anyhow::Result<()> {
+    let (silences, outs) = table.restart_silent(Instant::now())?;
+    p.send(table, outs)?;
+    for s in silences {
+        match s {
+            Silence::Restarted(i) => eprintln!(
+                "sim-proc: slot {i}: no command for {} s; episode restarted",
+                SILENT.as_secs()
+            ),
+            Silence::Waits(i) => eprintln!(
+                "sim-proc: slot {i}: no command for {} s; the episode waits",
+                SILENT.as_secs()
+            ),
+        }
+    }
+    Ok(())
+}
+
+/// The slot book's file (`--state`), written at each change before the
+/// outs that the change announces go out: a simulator killed at any
+/// point leaves a book no older than what its actors saw. A temporary
+/// file renamed: a crash leaves the old book or the new one. A write
+/// that fails (a full disk) is reported, and the old file removed if it
+/// can be, so that a later simulator does not trust a stale book (it
+/// then starts the slots whose actors remain far ahead); the slots go on
+/// meanwhile, and each change tries again.
 struct Keeper {
-    book: Book,
     path: Option<std::path::PathBuf>,
     failing: bool,
 }
 
 impl Keeper {
-    fn new(path: Option<&std::path::Path>, book: Book) -> Self {
+    fn new(path: Option<&std::path::Path>) -> Self {
         Self {
-            book,
             path: path.map(|p| p.to_path_buf()),
             failing: false,
         }
     }
 
-    fn running(&mut self, slot: usize, episode: u64) {
-        if self.book.running(slot, episode) {
-            self.save();
-        }
-    }
-
-    fn created(&mut self, slot: usize) {
-        self.book.created(slot);
-        self.save();
-    }
-
-    fn freed(&mut self, slot: usize) {
-        self.book.freed(slot);
-        self.save();
-    }
-
-    fn save(&mut self) {
+    fn save(&mut self, book: &Book) {
         let Some(path) = &self.path else {
             return;
         };
-        match common::container::write_atomic(path, self.book.to_toml().as_bytes()) {
+        match common::container::write_atomic(path, book.to_toml().as_bytes()) {
             Ok(()) => {
                 if std::mem::take(&mut self.failing) {
                     eprintln!("sim-proc: slot book {} written again", path.display());
