@@ -16,7 +16,7 @@ use common::kinematics::{Twist, VelocityLimits};
 use common::msg::{Observation, Outcome};
 use learner_proc::train::TrainConfig;
 use planner_proc::EpisodeStart;
-use planner_proc::actor::encode_observation;
+use planner_proc::explore::encode_observation;
 use planner_proc::global::Route;
 use sim_proc::env::{Env, EpisodeMetrics, Mode, StepError};
 use sim_proc::scenario::ScenarioError;

@@ -28,7 +28,7 @@ use common::nets::WeightsError;
 use common::planner_config::{PathConfig, PlannerConfig};
 use learner_proc::replay::TransitionReplay;
 use learner_proc::train::{Agent, Algorithm, Execute, TrainConfig, TrainError, learn};
-use planner_proc::actor::{
+use planner_proc::explore::{
     Explorer, NStep, encode_observation, episode_rng, epsilon_schedule, fused_action,
 };
 use planner_proc::global::Route;

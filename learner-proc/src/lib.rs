@@ -9,6 +9,9 @@
 //!
 //! - [`dqn`]: double DQN over the DWA's velocity samples in the window.
 //!
+//! - [`handwritten`]: TD3's and the DQN's updates written out by hand
+//!   over `gemm`, held to [`td3`] and [`dqn`] by tests: what trains.
+//!
 //! - [`train`]: the training settings, the agent (TD3 or DQN), its
 //!   checkpoint as bytes, and one update on a prioritized batch. The
 //!   one-process trainer that runs it over the simulator lives in
@@ -35,7 +38,7 @@
 pub mod checkpoint;
 pub mod dqn;
 pub mod flops;
-pub mod fused;
+pub mod handwritten;
 pub mod replay;
 pub mod td3;
 pub mod train;

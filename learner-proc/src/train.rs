@@ -15,7 +15,7 @@ use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
 use crate::dqn::DqnConfig;
-use crate::fused::{FusedDqn, FusedTd3};
+use crate::handwritten::{HandDqn, HandTd3};
 use crate::replay::{Gathered, TransitionReplay, beta_at};
 use crate::td3::Td3Config;
 
@@ -275,23 +275,23 @@ pub enum TrainError {
 }
 
 /// The learning agent: TD3 or the double DQN, each written out by hand
-/// ([`FusedTd3`], [`FusedDqn`]: the same as burn's `Td3` and `Dqn` to
+/// ([`HandTd3`], [`HandDqn`]: the same as burn's `Td3` and `Dqn` to
 /// float rounding, and faster). Both act in window coordinates.
 #[derive(Debug)]
 pub enum Agent {
-    Td3(Box<FusedTd3>),
-    Dqn(Box<FusedDqn>),
+    Td3(Box<HandTd3>),
+    Dqn(Box<HandDqn>),
 }
 
 impl Agent {
     pub fn new(cfg: &TrainConfig) -> Self {
         let obs_dim = cfg.encoding.dims();
         match cfg.algorithm {
-            Algorithm::Td3 => Agent::Td3(Box::new(FusedTd3::new(Td3Config {
+            Algorithm::Td3 => Agent::Td3(Box::new(HandTd3::new(Td3Config {
                 obs_dim,
                 ..cfg.td3.clone()
             }))),
-            Algorithm::Dqn => Agent::Dqn(Box::new(FusedDqn::new(DqnConfig {
+            Algorithm::Dqn => Agent::Dqn(Box::new(HandDqn::new(DqnConfig {
                 obs_dim,
                 ..cfg.dqn.clone()
             }))),
@@ -307,7 +307,7 @@ impl Agent {
     }
 
     /// Updates skipped by this process for a loss or gradient that was not
-    /// finite (nothing moved; see [`FusedTd3::update`]).
+    /// finite (nothing moved; see [`HandTd3::update`]).
     pub fn skipped(&self) -> u64 {
         match self {
             Agent::Td3(a) => a.skipped,

@@ -30,7 +30,7 @@ use common::nets::{
 use common::nets::{argmax_rows, join_rows, to_vec};
 use common::planner_config::{PathConfig, PlannerConfig};
 
-use crate::actor::Transition;
+use crate::explore::Transition;
 use crate::global::Route;
 use crate::{EpisodeStart, PlanError, Planner};
 

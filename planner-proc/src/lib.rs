@@ -12,8 +12,9 @@
 //! - [`gap`]: a reactive gap follower, the simple controller for renders.
 //! - [`tracker`]: pedestrians estimated from the scans alone (clusters of
 //!   what the map does not explain, a constant-velocity Kalman filter).
-//! - [`actor`]: exploration and n-step transitions, for actors that train.
-//! - [`actor_loop`]: a graph actor as one handler per message (the
+//! - [`explore`]: exploration and n-step transitions, for actors that
+//!   train.
+//! - [`actor`]: a graph actor as one handler per message (the
 //!   `planner-proc` binary's logic, without its IPC).
 //! - [`record`]: episode recordings as MCAP, for Foxglove and `launch view`.
 //!
@@ -51,10 +52,10 @@ use common::msg::Observation;
 use common::planner_config::PedestrianSource;
 
 pub mod actor;
-pub mod actor_loop;
 pub mod banded;
 pub mod clairvoyant;
 pub mod dwa;
+pub mod explore;
 pub mod field;
 pub mod gap;
 pub mod global;

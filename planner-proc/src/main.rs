@@ -1,6 +1,6 @@
 //! `planner-proc`: one actor of the process graph. It drives one
 //! environment slot of `sim-proc` over iceoryx2 (see `common::graph`); what
-//! it does with each message is `planner_proc::actor_loop::Actor`.
+//! it does with each message is `planner_proc::actor::Actor`.
 //!
 //! - `--mode train`: the latest published policy acts with exploration
 //!   (the paper's epsilon schedule over this actor's episodes, or Ape-X's
@@ -27,7 +27,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use planner_proc::PlannerName;
-use planner_proc::actor_loop::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Pace, Step};
+use planner_proc::actor::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Pace, Step};
 use planner_proc::learned::Policy;
 use planner_proc::record::ResultRecord;
 use std::path::{Path, PathBuf};

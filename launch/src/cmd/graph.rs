@@ -13,7 +13,7 @@ use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
 use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
-use planner_proc::actor_loop::EpsilonSchedule;
+use planner_proc::actor::EpsilonSchedule;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};

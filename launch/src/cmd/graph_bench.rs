@@ -31,7 +31,7 @@ use common::graph::SlotMode;
 use common::msg::Observation;
 use learner_proc::replay::TransitionReplay;
 use learner_proc::train::{Agent, TrainConfig, learn};
-use planner_proc::actor_loop::{Actor, ActorSettings, EpsilonSchedule, Step};
+use planner_proc::actor::{Actor, ActorSettings, EpsilonSchedule, Step};
 use rand::{RngExt, SeedableRng};
 use sim_proc::env::Mode;
 use sim_proc::slot::{Slot, slot_config};
@@ -102,7 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             config: None,
             episodes: u64::MAX,
             checkpoint_secs: 30,
-            epsilon: planner_proc::actor_loop::EpsilonSchedule::Paper,
+            epsilon: planner_proc::actor::EpsilonSchedule::Paper,
             window: 100,
             duration: Some(Duration::from_secs(args.seconds)),
             progress: Some(&label),

@@ -23,7 +23,7 @@
 
 use super::graph::{GraphRun, Placement, spawn};
 use learner_proc::train::TrainConfig;
-use planner_proc::actor_loop::EpsilonSchedule;
+use planner_proc::actor::EpsilonSchedule;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

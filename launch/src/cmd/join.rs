@@ -151,8 +151,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut train: TrainConfig = common::config::read_toml(&learner.join("train.toml"))?;
         let graph: toml::Table = common::config::read_toml(&learner.join("graph.toml"))?;
         let epsilon = match graph.get("epsilon").and_then(|v| v.as_str()) {
-            Some("apex") => planner_proc::actor_loop::EpsilonSchedule::Apex,
-            _ => planner_proc::actor_loop::EpsilonSchedule::Paper,
+            Some("apex") => planner_proc::actor::EpsilonSchedule::Apex,
+            _ => planner_proc::actor::EpsilonSchedule::Paper,
         };
         // Episodes and exploration of this host's own.
         let salt = salt(&host);

@@ -120,7 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
         let td3_flop = flops::td3_update(obs_dim, hidden, b, td3.cfg.policy_delay);
         report("td3-burn", hidden, td3_flop, r);
-        let mut fused = learner_proc::fused::FusedTd3::new(Td3Config::new(obs_dim, hidden));
+        let mut fused = learner_proc::handwritten::HandTd3::new(Td3Config::new(obs_dim, hidden));
         let r = time(&mut || {
             fused.update(&obs, &act, &rew, &next, &discount, b, &weights);
         });
@@ -131,7 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
         let dqn_flop = flops::dqn_update(obs_dim, hidden, b, dqn.cfg.actions.len());
         report("dqn-burn", hidden, dqn_flop, r);
-        let mut fused = learner_proc::fused::FusedDqn::new(DqnConfig::new(obs_dim, hidden));
+        let mut fused = learner_proc::handwritten::HandDqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
             fused.update(&obs, &actions, &rew, &next, &discount, b, &weights);
         });

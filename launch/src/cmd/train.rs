@@ -25,7 +25,7 @@ use common::config::ScenarioConfig;
 use common::mixture::Mixture;
 use common::msg::Outcome;
 use learner_proc::train::{Algorithm, TrainConfig};
-use planner_proc::actor_loop::EpsilonSchedule;
+use planner_proc::actor::EpsilonSchedule;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

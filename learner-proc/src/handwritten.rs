@@ -211,7 +211,7 @@ fn polyak(target: &mut Net, online: &Net, tau: f32) {
 
 /// The TD3 learner on plain arrays.
 #[derive(Debug, Clone)]
-pub struct FusedTd3 {
+pub struct HandTd3 {
     pub cfg: Td3Config,
     pub actor: Net,
     pub actor_target: Net,
@@ -225,7 +225,7 @@ pub struct FusedTd3 {
     pub updates: u64,
     pub noise_seed: u64,
     /// Updates skipped because a loss or a gradient was not finite (see
-    /// [`FusedTd3::update`]); counted from this process's start.
+    /// [`HandTd3::update`]); counted from this process's start.
     pub skipped: u64,
     scratch: Scratch,
 }
@@ -247,7 +247,7 @@ struct Scratch {
     g2: Grads,
 }
 
-impl FusedTd3 {
+impl HandTd3 {
     /// A learner starting where `td3` stands: its networks, its step and
     /// its noise stream (a fresh `Td3` gives the same initial weights as
     /// `Td3::new` with `cfg`).
@@ -545,7 +545,7 @@ impl Adam {
     }
 }
 
-impl FusedTd3 {
+impl HandTd3 {
     /// The actor as a burn module (what policy files hold).
     pub fn actor_module(&self) -> common::nets::Actor {
         let dev = burn::tensor::Device::flex();
@@ -562,7 +562,7 @@ impl FusedTd3 {
 
     /// Every network, every optimiser's moments and the noise seed as byte
     /// blobs (the update count lives in the checkpoint's header):
-    /// [`FusedTd3::restore`] resumes bit for bit.
+    /// [`HandTd3::restore`] resumes bit for bit.
     pub fn blobs(&self) -> Vec<Vec<u8>> {
         let mut b: Vec<Vec<u8>> = [
             &self.actor,
@@ -582,7 +582,7 @@ impl FusedTd3 {
         b
     }
 
-    /// Loads [`FusedTd3::blobs`] into a learner of the same sizes; on an
+    /// Loads [`HandTd3::blobs`] into a learner of the same sizes; on an
     /// error it is unchanged.
     pub fn restore(&mut self, blobs: &[Vec<u8>], updates: u64) -> Result<(), WeightsError> {
         if blobs.len() != 10 {
@@ -636,7 +636,7 @@ impl FusedTd3 {
 /// weighted by the importance weights, burn's Adam, a Polyak target every
 /// update.
 #[derive(Debug, Clone)]
-pub struct FusedDqn {
+pub struct HandDqn {
     pub cfg: crate::dqn::DqnConfig,
     pub online: Net,
     pub target: Net,
@@ -657,7 +657,7 @@ struct DqnScratch {
     g: Grads,
 }
 
-impl FusedDqn {
+impl HandDqn {
     /// A learner starting where `dqn` stands (a fresh `Dqn` gives the same
     /// initial weights as `Dqn::new` with `cfg`).
     pub fn from_burn(dqn: &crate::dqn::Dqn) -> Self {
@@ -720,7 +720,7 @@ impl FusedDqn {
 
     /// One double-DQN step, as [`crate::dqn::Dqn::update`]; one whose loss
     /// or gradients are not finite changes nothing and counts in
-    /// `skipped` (as [`FusedTd3::update`]).
+    /// `skipped` (as [`HandTd3::update`]).
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -751,7 +751,7 @@ impl FusedDqn {
     }
 
     /// The online and target networks and the optimiser's moments: what
-    /// [`FusedDqn::restore`] resumes bit for bit.
+    /// [`HandDqn::restore`] resumes bit for bit.
     pub fn blobs(&self) -> Vec<Vec<u8>> {
         vec![
             self.online.to_bytes(),
@@ -760,7 +760,7 @@ impl FusedDqn {
         ]
     }
 
-    /// Loads [`FusedDqn::blobs`] into a learner of the same sizes; on an
+    /// Loads [`HandDqn::blobs`] into a learner of the same sizes; on an
     /// error it is unchanged.
     pub fn restore(&mut self, blobs: &[Vec<u8>], updates: u64) -> Result<(), WeightsError> {
         let mut next = self.clone();
@@ -846,7 +846,7 @@ mod tests {
     fn the_gradients_are_burns() {
         let cfg = Td3Config::new(41, 32);
         let burn = Td3::new(cfg.clone());
-        let mut fused = FusedTd3::from_burn(&burn);
+        let mut fused = HandTd3::from_burn(&burn);
         let mut rng = StdRng::seed_from_u64(3);
         let (d, b) = (41, 16);
         let x = batch(&mut rng, d, b);
@@ -906,7 +906,7 @@ mod tests {
     fn the_updates_are_burns() {
         let cfg = Td3Config::new(41, 32);
         let mut burn = Td3::new(cfg.clone());
-        let mut fused = FusedTd3::from_burn(&burn);
+        let mut fused = HandTd3::from_burn(&burn);
         let mut rng = StdRng::seed_from_u64(5);
         for _ in 0..6 {
             let x = batch(&mut rng, 41, 32);
@@ -945,7 +945,7 @@ mod tests {
             }
         }
         // And they moved: the first critic is not where it started.
-        let start = FusedTd3::new(cfg);
+        let start = HandTd3::new(cfg);
         assert!(rel(&start.critic1.layers[0].w, &fused.critic1.layers[0].w) > 1e-4);
     }
 
@@ -954,10 +954,10 @@ mod tests {
     #[test]
     fn a_checkpoint_resumes_bit_for_bit() {
         let cfg = Td3Config::new(41, 16);
-        let mut a = FusedTd3::new(cfg.clone());
+        let mut a = HandTd3::new(cfg.clone());
         let mut rng = StdRng::seed_from_u64(9);
         let batches: Vec<Batch> = (0..6).map(|_| batch(&mut rng, 41, 8)).collect();
-        let step = |t: &mut FusedTd3, x: &Batch| {
+        let step = |t: &mut HandTd3, x: &Batch| {
             t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 8, &x.w)
                 .2
         };
@@ -965,7 +965,7 @@ mod tests {
             step(&mut a, x);
         }
         let blobs = a.blobs();
-        let mut b = FusedTd3::new(Td3Config { seed: 77, ..cfg });
+        let mut b = HandTd3::new(Td3Config { seed: 77, ..cfg });
         b.restore(&blobs, a.updates).unwrap();
         for x in &batches[3..] {
             let (ta, tb) = (step(&mut a, x), step(&mut b, x));
@@ -992,7 +992,7 @@ mod tests {
         let cfg = crate::dqn::DqnConfig::new(41, 32);
         let n = cfg.actions.len();
         let mut burn = crate::dqn::Dqn::new(cfg.clone());
-        let mut fused = FusedDqn::from_burn(&burn);
+        let mut fused = HandDqn::from_burn(&burn);
         let mut rng = StdRng::seed_from_u64(11);
         let b = 16;
         let x = batch(&mut rng, 41, b);
@@ -1053,7 +1053,7 @@ mod tests {
             }
         }
         // A checkpoint resumes bit for bit.
-        let mut back = FusedDqn::new(crate::dqn::DqnConfig { seed: 9, ..cfg });
+        let mut back = HandDqn::new(crate::dqn::DqnConfig { seed: 9, ..cfg });
         back.restore(&fused.blobs(), fused.updates).unwrap();
         let x = batch(&mut rng, 41, 8);
         let act = vec![3; 8];
@@ -1073,7 +1073,7 @@ mod tests {
     fn a_non_finite_update_is_skipped_and_counted() {
         let mut rng = StdRng::seed_from_u64(11);
         let (d, b) = (41, 16);
-        let mut td3 = FusedTd3::new(Td3Config::new(d, 32));
+        let mut td3 = HandTd3::new(Td3Config::new(d, 32));
         let mut clean = td3.clone();
         let good = batch(&mut rng, d, b);
         for poison in [3.0e38f32, f32::NAN, f32::INFINITY] {
@@ -1094,7 +1094,7 @@ mod tests {
             assert_eq!(td3.blobs(), before, "{poison}: something moved");
         }
         assert_eq!((td3.skipped, td3.updates), (3, 0));
-        let step = |t: &mut FusedTd3, x: &Batch| {
+        let step = |t: &mut HandTd3, x: &Batch| {
             t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, b, &x.w)
         };
         for _ in 0..2 {
@@ -1104,7 +1104,7 @@ mod tests {
         assert_eq!(td3.blobs(), clean.blobs());
         assert_eq!(td3.updates, 2);
 
-        let mut dqn = FusedDqn::new(crate::dqn::DqnConfig::new(d, 32));
+        let mut dqn = HandDqn::new(crate::dqn::DqnConfig::new(d, 32));
         let act: Vec<usize> = (0..b).map(|i| i % 5).collect();
         let mut bad = batch(&mut rng, d, b);
         // A huge reward alone does not overflow the Huber loss. A NaN in
