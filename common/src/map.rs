@@ -10,10 +10,7 @@
 
 use crate::grid::OccupancyGrid;
 use crate::kinematics::{Point2, Pose2};
-use crate::msg::{MapHeader, PROTOCOL_VERSION, WireObstacle};
-
-/// The most vertices a polygon obstacle may have on the wire.
-pub const MAX_POLYGON_VERTICES: usize = 8;
+use crate::msg::{MAX_POLYGON_VERTICES, MapHeader, PROTOCOL_VERSION, WireObstacle};
 
 /// An obstacle's geometry in its own frame (centred on the origin).
 #[derive(Debug, Clone, PartialEq)]

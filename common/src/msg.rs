@@ -19,6 +19,9 @@ pub const MAX_BEAMS: usize = 1024;
 /// Capacity of the pedestrian list in an observation.
 pub const MAX_PEDESTRIANS: usize = 32;
 
+/// The most vertices a polygon obstacle may have on the wire.
+pub const MAX_POLYGON_VERTICES: usize = 8;
+
 pub mod sim_to_planner {
     use super::*;
     use crate::kinematics::{Point2, Pose2, Twist};
@@ -149,7 +152,7 @@ pub mod sim_to_planner {
         pub pose: Pose2,
         pub half_extents: Point2,
         pub radius: f32,
-        pub vertices: [Point2; crate::map::MAX_POLYGON_VERTICES],
+        pub vertices: [Point2; MAX_POLYGON_VERTICES],
     }
 
     impl WireObstacle {

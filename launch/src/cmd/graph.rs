@@ -90,7 +90,7 @@ pub struct GraphRun<'a> {
     /// Each actor records every Nth episode into `dir/recordings/`.
     pub record_every: Option<u64>,
     /// The rows of `log.csv` so far (a resumed run continues after them).
-    pub log: Vec<super::train::Row>,
+    pub log: Vec<super::log::Row>,
     /// The learner on a CPU of its own, the simulator and the actors on
     /// the others ([`Placement`]).
     pub pin: bool,
@@ -755,7 +755,7 @@ pub fn evaluate(
 fn watch(
     g: &GraphRun,
     children: &mut [Proc],
-    mut rows: Vec<super::train::Row>,
+    mut rows: Vec<super::log::Row>,
     mut evaluator: Option<&mut super::held_out::Evaluator>,
 ) -> anyhow::Result<Outcome> {
     let graph = Graph::new(g.run, "launch")?;
@@ -827,7 +827,7 @@ fn watch(
                     (s.updates, s.updates_per_s, s.critic_loss, s.actor_loss)
                 },
             );
-            rows.push(super::train::Row {
+            rows.push(super::log::Row {
                 log: crate::trainer::EpisodeLog {
                     episode: first + done,
                     steps: r.steps,
@@ -959,18 +959,18 @@ fn watch(
 /// `plot.svg` with the held-out scores on it.
 fn save_log(
     g: &GraphRun,
-    rows: &[super::train::Row],
+    rows: &[super::log::Row],
     evaluator: Option<&super::held_out::Evaluator>,
     plot: bool,
 ) -> anyhow::Result<()> {
-    super::write_atomic(&g.dir.join("log.csv"), &super::train::log_csv(rows)?)?;
+    super::write_atomic(&g.dir.join("log.csv"), &super::log::log_csv(rows)?)?;
     if !plot {
         return Ok(());
     }
     let held_out = evaluator.map_or(&[][..], |e| e.rows());
     super::write_atomic(
         &g.dir.join("plot.svg"),
-        super::train::plot(rows, held_out, g.window).as_bytes(),
+        super::log::plot(rows, held_out, g.window).as_bytes(),
     )
 }
 

@@ -119,7 +119,7 @@ impl Evaluator {
         self.next = next_after(h.updates, self.every);
         super::write_atomic(
             &self.dir.join("eval.csv"),
-            &super::train::eval_csv(&self.rows)?,
+            &super::log::eval_csv(&self.rows)?,
         )?;
         Ok(Some(h))
     }

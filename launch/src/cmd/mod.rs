@@ -10,6 +10,7 @@ pub mod hosts_bench;
 pub mod ipc_bench;
 pub mod join;
 pub mod learner_bench;
+pub mod log;
 pub mod render;
 pub mod sim_bench;
 pub mod status;
