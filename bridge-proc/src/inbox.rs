@@ -43,9 +43,9 @@ impl Rate {
     pub const LEAST_COST: usize = 1024;
 
     /// The default, MiB/s: 16 MiB/s is about 48,000 transitions a second
-    /// of the default observation (41 floats, 348 bytes each), seven
-    /// times what one actor that is not paced sent here
-    /// (`launch hosts-bench`: 5,600-7,100/s).
+    /// of the default observation (41 floats, 348 bytes each), several
+    /// times what one actor that is not paced sends (docs/hosts.md gives
+    /// `launch hosts-bench`'s figures).
     pub const DEFAULT_MIB_PER_S: f64 = 16.0;
 
     /// `mib_per_s` MiB/s, with a burst of one second's worth, and never

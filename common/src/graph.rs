@@ -1144,12 +1144,12 @@ pub const TICK: Duration = Duration::from_secs(1);
 /// before it sleeps, in a process that may run on more than one CPU: an
 /// answer from another CPU within this time is taken without a wake-up
 /// (the kernel's wake-up of a sleeping process across CPUs is most of an
-/// event-driven round trip on a virtual machine: 72 us against 6.5 us
-/// with the poll, `launch ipc-bench`). A process pinned to one CPU sleeps
-/// at once: the partner it waits for shares that CPU (the graph's
-/// simulator and actors on a 2-CPU machine), and polling only delayed it
-/// (13,000 env steps/s against 14,000). A process without messages for
-/// this long sleeps, so an idle graph still uses no CPU.
+/// event-driven round trip on a virtual machine; `launch ipc-bench`
+/// measures both, docs/graph.md has the figures). A process pinned to
+/// one CPU sleeps at once: the partner it waits for shares that CPU (the
+/// graph's simulator and actors on a 2-CPU machine), and polling only
+/// delayed it. A process without messages for this long sleeps, so an
+/// idle graph still uses no CPU.
 pub const SPIN: Duration = Duration::from_micros(100);
 
 /// What an [`Inbox`] heard since it was last drained.

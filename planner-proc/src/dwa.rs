@@ -28,9 +28,9 @@
 //! at time t comes within the radius plus `pedestrian_margin` of a
 //! pedestrian's predicted position at t is not admissible either (set the
 //! horizon to 0 for the paper's scan-only check). Without it a robot
-//! stopped in front of a walking pedestrian counts as safe; measured on the
-//! benchmark, 34 of DWA's 40 collisions in `room-10x15` were pedestrians
-//! walking into a robot standing still.
+//! stopped in front of a walking pedestrian counts as safe, and most of
+//! DWA's collisions on the benchmark were pedestrians walking into a
+//! robot standing still (docs/planners.md has the figures).
 //!
 //! With `braking` (off by default), the check towards pedestrians is
 //! instead the stopping manoeuvre's: one control period of the candidate,

@@ -167,9 +167,9 @@ impl Proc {
 /// CPU this process may use, the simulator and the actors on the others.
 /// The simulator and the actors hand the robot back and forth thousands of
 /// times a second, and unpinned the scheduler wakes them on the learner's
-/// CPU too: on a 2-CPU machine the learner kept 85% of its solo updates/s
-/// with one actor and 64% with two (`launch graph-bench --no-pin`), and
-/// pinned 98% and 100% in the same sitting.
+/// CPU too, where it loses a good part of its updates (`launch
+/// graph-bench --no-pin` against `launch graph-bench`; docs/graph.md has
+/// the figures).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Placement {
     pub learner: Vec<usize>,
