@@ -93,8 +93,7 @@ impl SlotMode {
     }
 }
 
-/// The version of the graph's messages.
-pub const GRAPH_VERSION: u32 = 9;
+pub use crate::msg::GRAPH_VERSION;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;

@@ -10,7 +10,7 @@
 
 use crate::grid::OccupancyGrid;
 use crate::kinematics::{Point2, Pose2};
-use crate::msg::{MAX_POLYGON_VERTICES, MapHeader, PROTOCOL_VERSION, WireObstacle};
+use crate::msg::{GRAPH_VERSION, MAX_POLYGON_VERTICES, MapHeader, WireObstacle};
 
 /// An obstacle's geometry in its own frame (centred on the origin).
 #[derive(Debug, Clone, PartialEq)]
@@ -94,7 +94,7 @@ pub struct EpisodeMap {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MapError {
-    #[error("map message of protocol version {got}, expected {PROTOCOL_VERSION}")]
+    #[error("map message of graph version {got}, expected {GRAPH_VERSION}")]
     Version { got: u32 },
     #[error("map message: header says {header} obstacles, the payload has {payload}")]
     Count { header: u32, payload: usize },
@@ -187,7 +187,7 @@ impl EpisodeMap {
             })
             .collect::<Result<Vec<_>, _>>()?;
         let header = MapHeader {
-            version: PROTOCOL_VERSION,
+            version: GRAPH_VERSION,
             eval: 0,
             episode: 0,
             eval_seed: 0,
@@ -202,7 +202,7 @@ impl EpisodeMap {
 
     /// The map from the wire; an error names what does not hold.
     pub fn from_wire(header: &MapHeader, obstacles: &[WireObstacle]) -> Result<Self, MapError> {
-        if header.version != PROTOCOL_VERSION {
+        if header.version != GRAPH_VERSION {
             return Err(MapError::Version {
                 got: header.version,
             });

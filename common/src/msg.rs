@@ -9,9 +9,10 @@ use iceoryx2::prelude::ZeroCopySend;
 pub use planner_to_sim::Command;
 pub use sim_to_planner::{MapHeader, Observation, Outcome, PedestrianObs, Scan, WireObstacle};
 
-/// Bumped whenever a message layout changes; a receiver drops messages of
-/// any other version.
-pub const PROTOCOL_VERSION: u32 = 3;
+/// The version of every message between the graph's processes and hosts
+/// (these and `crate::graph`'s): bumped whenever a layout changes; a
+/// receiver drops messages of any other version.
+pub const GRAPH_VERSION: u32 = 10;
 
 /// Capacity of a scan: the most beams a LiDAR may have.
 pub const MAX_BEAMS: usize = 1024;
@@ -198,7 +199,7 @@ pub mod sim_to_planner {
     impl Observation {
         pub const fn empty() -> Self {
             Self {
-                version: PROTOCOL_VERSION,
+                version: GRAPH_VERSION,
                 outcome: 0,
                 episode: 0,
                 step: 0,
@@ -255,7 +256,7 @@ pub mod planner_to_sim {
     impl Command {
         pub fn new(twist: Twist) -> Self {
             Self {
-                version: PROTOCOL_VERSION,
+                version: GRAPH_VERSION,
                 step: 0,
                 episode: 0,
                 twist,
@@ -265,7 +266,7 @@ pub mod planner_to_sim {
         /// A command answering `obs`.
         pub fn reply(obs: &super::Observation, twist: Twist) -> Self {
             Self {
-                version: PROTOCOL_VERSION,
+                version: GRAPH_VERSION,
                 step: obs.step,
                 episode: obs.episode,
                 twist,

@@ -23,7 +23,7 @@ use common::graph::{
 };
 use common::kinematics::{Twist, VelocityLimits};
 use common::map::{EpisodeMap, MapError};
-use common::msg::{Command, MapHeader, Observation, Outcome, PROTOCOL_VERSION, WireObstacle};
+use common::msg::{Command, MapHeader, Observation, Outcome, WireObstacle};
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use rand::rngs::StdRng;
@@ -335,7 +335,7 @@ impl Actor {
     }
 
     pub fn on_observation(&mut self, obs: &Observation) -> Result<Step, ActorError> {
-        let Some(outcome) = obs.outcome().filter(|_| obs.version == PROTOCOL_VERSION) else {
+        let Some(outcome) = obs.outcome().filter(|_| obs.version == GRAPH_VERSION) else {
             self.dropped += 1;
             return Ok(Step::Skip);
         };

@@ -11,7 +11,7 @@
 use common::config::ScenarioConfig;
 use common::kinematics::{Point2, Twist};
 use common::mixture::Mixture;
-use common::msg::{MAX_PEDESTRIANS, Observation, Outcome, PROTOCOL_VERSION, PedestrianObs};
+use common::msg::{GRAPH_VERSION, MAX_PEDESTRIANS, Observation, Outcome, PedestrianObs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -728,7 +728,7 @@ impl Env {
     /// Writes the current observation into `obs` (in place: the simulator
     /// process writes straight into shared memory).
     pub fn observe(&self, obs: &mut Observation) {
-        obs.version = PROTOCOL_VERSION;
+        obs.version = GRAPH_VERSION;
         obs.outcome = self.outcome.code();
         obs.episode = self.episode;
         obs.step = self.step;

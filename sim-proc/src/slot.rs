@@ -6,7 +6,7 @@
 use common::config::ScenarioConfig;
 use common::map::MapError;
 use common::mixture::Mixture;
-use common::msg::{Command, MapHeader, Observation, PROTOCOL_VERSION, WireObstacle};
+use common::msg::{Command, GRAPH_VERSION, MapHeader, Observation, WireObstacle};
 
 use crate::env::{Env, EpisodeMetrics, Mode};
 use crate::scenario::ScenarioError;
@@ -130,7 +130,7 @@ impl Slot {
         if self.finished() {
             return Ok(Err(Rejected::Stale));
         }
-        if cmd.version != PROTOCOL_VERSION {
+        if cmd.version != GRAPH_VERSION {
             return Ok(Err(Rejected::Version));
         }
         if cmd.episode != self.env.episode() || cmd.step != self.env.step_count() {
