@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 /// `sgemm n=N gflop_per_s=F` for the probe's sizes and `sgemm
 /// probe_gflop_per_s=F` (their best), then `td3-burn hidden=H batch=B
 /// updates_per_s=F gflop_per_s=F of_probe=R` and the same for
-/// `td3-fused`, `dqn-burn` and `dqn-fused` (burn's autodiff, and the
+/// `td3-hand`, `dqn-burn` and `dqn-hand` (burn's autodiff, and the
 /// updates written out by hand that training runs), per size (the median
 /// of the runs), then how many transitions per second the
 /// replay memory takes in (`replay ingest transitions_per_s=FLOAT`).
@@ -120,22 +120,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
         let td3_flop = flops::td3_update(obs_dim, hidden, b, td3.cfg.policy_delay);
         report("td3-burn", hidden, td3_flop, r);
-        let mut fused = learner_proc::handwritten::HandTd3::new(Td3Config::new(obs_dim, hidden));
+        let mut hand = learner_proc::handwritten::HandTd3::new(Td3Config::new(obs_dim, hidden));
         let r = time(&mut || {
-            fused.update(&obs, &act, &rew, &next, &discount, b, &weights);
+            hand.update(&obs, &act, &rew, &next, &discount, b, &weights);
         });
-        report("td3-fused", hidden, td3_flop, r);
+        report("td3-hand", hidden, td3_flop, r);
         let mut dqn = Dqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
             dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);
         });
         let dqn_flop = flops::dqn_update(obs_dim, hidden, b, dqn.cfg.actions.len());
         report("dqn-burn", hidden, dqn_flop, r);
-        let mut fused = learner_proc::handwritten::HandDqn::new(DqnConfig::new(obs_dim, hidden));
+        let mut hand = learner_proc::handwritten::HandDqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
-            fused.update(&obs, &actions, &rew, &next, &discount, b, &weights);
+            hand.update(&obs, &actions, &rew, &next, &discount, b, &weights);
         });
-        report("dqn-fused", hidden, dqn_flop, r);
+        report("dqn-hand", hidden, dqn_flop, r);
     }
     // Ingest: decoding transitions from the wire layout into the
     // prioritized replay, as the learner process does with each batch.
