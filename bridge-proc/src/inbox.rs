@@ -229,20 +229,18 @@ impl Inbox {
 
     /// Messages of `host` dropped so far because its queue was full.
     pub fn dropped(&self, host: &str) -> u64 {
-        let s = self.state.lock().expect("inbox lock");
-        s.queues
-            .iter()
-            .find(|q| q.host == host)
-            .map_or(0, |q| q.dropped)
+        self.count(host, |q| q.dropped)
     }
 
     /// Messages of `host` dropped so far because it was over its rate.
     pub fn over_rate(&self, host: &str) -> u64 {
+        self.count(host, |q| q.over_rate)
+    }
+
+    /// A count of `host`'s queue (0 for a name not admitted).
+    fn count(&self, host: &str, of: impl Fn(&Queue) -> u64) -> u64 {
         let s = self.state.lock().expect("inbox lock");
-        s.queues
-            .iter()
-            .find(|q| q.host == host)
-            .map_or(0, |q| q.over_rate)
+        s.queues.iter().find(|q| q.host == host).map_or(0, of)
     }
 
     /// Messages for no admitted host.
