@@ -19,6 +19,10 @@
 //!
 //! - [`checkpoint`]: when to checkpoint, by count and by time.
 //!
+//! - [`node`]: the learner process's state and phases (ingest, learn,
+//!   publish, report) without IPC or files, driven by the binary and by
+//!   tests with hand-made batches.
+//!
 //! - [`flops`]: what an update costs in FLOPs, and a single-core matrix
 //!   product probe to hold it against.
 //!
@@ -39,6 +43,7 @@ pub mod checkpoint;
 pub mod dqn;
 pub mod flops;
 pub mod handwritten;
+pub mod node;
 pub mod replay;
 pub mod td3;
 pub mod train;

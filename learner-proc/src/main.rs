@@ -13,15 +13,16 @@
 use anyhow::Context;
 use clap::Parser;
 use common::graph::{
-    GRAPH_VERSION, Graph, LearnerStats, TICK, Topic, Waiter, WeightsHeader, WireTransition,
+    Bell, GRAPH_VERSION, Graph, Inbox, LearnerStats, Topic, TransitionHeader, Waiter, WeightsHeader,
 };
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use learner_proc::replay::TransitionReplay;
-use learner_proc::train::{Agent, TrainConfig, learn};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
-use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use iceoryx2::service::ipc;
+use learner_proc::checkpoint::Generations;
+use learner_proc::node::{Learner, Resumed, Setup, decode_checkpoint, first_version};
+use learner_proc::train::TrainConfig;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Parser)]
@@ -79,19 +80,6 @@ struct Args {
     keep_replay: bool,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Header {
-    updates: u64,
-    weights_version: u64,
-    transitions: u64,
-    train: TrainConfig,
-    /// With `--keep-replay`: the memory saved in the sections named
-    /// `replay.*`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    replay: Option<learner_proc::replay::ReplayHeader>,
-}
-
 fn main() {
     if let Err(e) = run(Args::parse()) {
         eprintln!("learner-proc: error: {e:#}");
@@ -99,68 +87,8 @@ fn main() {
     }
 }
 
-/// Writes a checkpoint: the newest of two (see
-/// [`learner_proc::checkpoint::Generations`]).
-fn save(
-    generations: &learner_proc::checkpoint::Generations,
-    agent: &Agent,
-    header: &Header,
-    memory: Option<&TransitionReplay>,
-) -> anyhow::Result<()> {
-    let bytes = match memory {
-        None => agent.to_container("learner", header)?,
-        Some(m) => {
-            let header = Header {
-                replay: Some(m.header()),
-                ..header.clone()
-            };
-            let sections = m.sections();
-            let extra: Vec<(&str, &[u8])> =
-                sections.iter().map(|(n, b)| (*n, b.as_slice())).collect();
-            agent.to_container_with("learner", &header, &extra)?
-        }
-    };
-    Ok(generations.save(&bytes)?)
-}
-
-/// Whether the files the learner writes can be written, and what it says
-/// when they cannot: a full disk (or a folder gone read-only) pauses
-/// checkpoints and publications with one message, and the learner trains
-/// on and tries again at the next one, instead of ending the run.
-#[derive(Debug, Default)]
-struct Disk {
-    /// Writes that failed since the start.
-    errors: u64,
-    failing: bool,
-}
-
-impl Disk {
-    /// Notes the result of a write of `what`; true if it succeeded.
-    fn wrote(&mut self, what: &str, result: anyhow::Result<()>) -> bool {
-        match result {
-            Ok(()) => {
-                if std::mem::take(&mut self.failing) {
-                    eprintln!(
-                        "learner-proc: {what} written again; checkpoints and publications go on"
-                    );
-                }
-                true
-            }
-            Err(e) => {
-                self.errors += 1;
-                if !std::mem::replace(&mut self.failing, true) {
-                    eprintln!(
-                        "learner-proc: warning: cannot write {what} ({e:#}); checkpoints and weights publications are paused until it can be written, training goes on"
-                    );
-                }
-                false
-            }
-        }
-    }
-}
-
 /// The version in `--version-file`, or 0 where there is none yet.
-fn published_version(path: Option<&std::path::Path>) -> anyhow::Result<u64> {
+fn published_version(path: Option<&Path>) -> anyhow::Result<u64> {
     let Some(path) = path.filter(|p| p.exists()) else {
         return Ok(0);
     };
@@ -175,12 +103,221 @@ fn published_version(path: Option<&std::path::Path>) -> anyhow::Result<u64> {
     })
 }
 
-fn mean(sum: f64, n: u64) -> f32 {
-    if n == 0 {
-        f32::NAN
-    } else {
-        (sum / n as f64) as f32
+fn say(line: Option<String>) {
+    if let Some(line) = line {
+        eprintln!("learner-proc: {line}");
     }
+}
+
+/// The learner's ports on the graph.
+struct Ports<'g> {
+    graph: &'g Graph,
+    /// Rung by actors that send or attach; `waiter` wakes on it.
+    inbox: &'g Inbox,
+    waiter: &'g Waiter,
+    transitions: Subscriber<ipc::Service, [f32], TransitionHeader>,
+    weights: Publisher<ipc::Service, [u8], WeightsHeader>,
+    weights_bell: Bell,
+    stats: Publisher<ipc::Service, LearnerStats, ()>,
+}
+
+impl<'g> Ports<'g> {
+    /// `first` sizes the weights' publications (one provenance for every
+    /// publication keeps the blob's size fixed).
+    fn open(
+        graph: &'g Graph,
+        inbox: &'g Inbox,
+        waiter: &'g Waiter,
+        first: &[u8],
+    ) -> anyhow::Result<Self> {
+        let transitions = graph
+            .transitions()?
+            .subscriber_builder()
+            .create()
+            .context("transitions subscriber")?;
+        let weights = graph
+            .weights()?
+            .publisher_builder()
+            .initial_max_slice_len(first.len())
+            .create()
+            .context("weights publisher")?;
+        let stats = graph
+            .stats()?
+            .publisher_builder()
+            .create()
+            .context("stats publisher")?;
+        Ok(Self {
+            weights_bell: graph.bell(Topic::Weights)?,
+            graph,
+            inbox,
+            waiter,
+            transitions,
+            weights,
+            stats,
+        })
+    }
+
+    /// Delivers the latest weights (history 1) to actors that have just
+    /// attached, and wakes them.
+    fn welcome(&self) {
+        let rang = self.inbox.drain();
+        let _ = self.weights.update_connections();
+        if rang.attached {
+            self.weights_bell.ring();
+        }
+    }
+
+    fn send_weights(&self, version: u64, updates: u64, bytes: &[u8]) -> anyhow::Result<()> {
+        let mut sample = self
+            .weights
+            .loan_slice_uninit(bytes.len())
+            .context("weights loan")?;
+        *sample.user_header_mut() = WeightsHeader {
+            version: GRAPH_VERSION,
+            weights_version: version,
+            updates,
+            published_ns: common::graph::unix_ns(),
+        };
+        sample
+            .write_from_slice(bytes)
+            .send()
+            .context("weights send")?;
+        self.weights_bell.ring();
+        Ok(())
+    }
+}
+
+/// The loop's phases, over the learner and its ports.
+struct Process<'a> {
+    args: &'a Args,
+    learner: Learner,
+    ports: Ports<'a>,
+    generations: Option<Generations>,
+    /// One provenance for every publication keeps the blob's size fixed.
+    provenance: String,
+}
+
+impl Process<'_> {
+    /// Each batch is read in place in shared memory into the replay's
+    /// flat arrays.
+    fn ingest(&mut self) -> anyhow::Result<()> {
+        while let Some(sample) = self.ports.transitions.receive().context("transitions")? {
+            let h = *sample.user_header();
+            if let Err(why) = self.learner.ingest(&h, sample.payload()) {
+                let dropped = self.learner.counts().dropped;
+                if dropped.is_power_of_two() {
+                    let (host, slot) = common::graph::actor_origin(h.actor);
+                    eprintln!(
+                        "learner-proc: dropped a batch from actor {slot} of host {host} ({dropped} so far): {why}"
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn learn(&mut self) {
+        let now = Instant::now();
+        if self.learner.learn(now)
+            && let Some(g) = &self.generations
+        {
+            let saved = self.save(g);
+            let what = format!("the checkpoint {}", g.newest().display());
+            say(self.learner.saved(&what, saved, now));
+        }
+    }
+
+    fn save(&self, g: &Generations) -> anyhow::Result<()> {
+        let bytes = self.learner.checkpoint(self.args.keep_replay)?;
+        Ok(g.save(&bytes)?)
+    }
+
+    /// The version on disk first: whatever an actor may hold, a restart
+    /// goes above it. Nothing is published where it cannot be written.
+    fn publish(&mut self) -> anyhow::Result<()> {
+        let Some(version) = self.learner.publication(Instant::now()) else {
+            return Ok(());
+        };
+        if let Some(path) = &self.args.version_file {
+            let written = common::container::write_atomic(path, format!("{version}\n").as_bytes());
+            let ok = written.is_ok();
+            say(self.learner.wrote("the weights version file", written));
+            if !ok {
+                return Ok(());
+            }
+        }
+        let bytes = self.learner.agent().policy_bytes_with(
+            self.learner.cfg(),
+            self.provenance.clone(),
+            true,
+        )?;
+        self.ports
+            .send_weights(version, self.learner.updates(), &bytes)?;
+        self.learner.published();
+        Ok(())
+    }
+
+    fn report(&mut self) {
+        if let Some(stats) = self.learner.report(Instant::now()) {
+            let _ = self.ports.stats.send_copy(stats);
+        }
+    }
+
+    /// Training goes on while there is enough to learn from (checking for
+    /// a stop request only); before that the learner sleeps until a batch
+    /// rings, or a tick for its figures. False on a stop request.
+    fn wait(&self) -> anyhow::Result<bool> {
+        Ok(if self.learner.ready() {
+            self.ports.graph.wait(Duration::ZERO)
+        } else {
+            self.ports.waiter.wait(common::graph::TICK)?
+        })
+    }
+}
+
+/// The newest checkpoint that loads, if any, and the weights version to
+/// publish above.
+fn resume(
+    args: &Args,
+    setup: &Setup,
+    generations: Option<&Generations>,
+) -> anyhow::Result<(Option<Resumed>, u64)> {
+    let resumed = match generations {
+        Some(g) => g.load(|_, bytes| decode_checkpoint(bytes))?,
+        None => None,
+    };
+    let resumed = resumed.map(|loaded| {
+        for why in &loaded.passed_over {
+            eprintln!("learner-proc: warning: passed over a checkpoint that does not load: {why}");
+        }
+        (loaded.from, loaded.value)
+    });
+    let checkpointed = resumed.as_ref().map(|(_, r)| r.header.weights_version);
+    let on_disk = published_version(args.version_file.as_deref())?;
+    let (first, after_checkpoint) = (
+        first_version(checkpointed, setup, on_disk),
+        first_version(checkpointed, setup, 0),
+    );
+    if let Some((from, r)) = &resumed {
+        eprintln!(
+            "learner-proc: resumed {} at {} updates, weights version {after_checkpoint}, {}",
+            from.display(),
+            r.header.updates,
+            match &r.memory {
+                Some(m) => format!("with {} transitions in its replay memory", m.len()),
+                None => "with an empty replay memory".to_string(),
+            }
+        );
+    }
+    if on_disk > after_checkpoint {
+        eprintln!(
+            "learner-proc: weights versions continue above {on_disk}, the run's latest (from {})",
+            args.version_file
+                .as_ref()
+                .map_or("?".into(), |p| p.display().to_string())
+        );
+    }
+    Ok((resumed.map(|(_, r)| r), first))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -197,75 +334,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         args.publish_every > 0 && args.checkpoint_every > 0,
         "--publish-every and --checkpoint-every must be at least 1"
     );
-    let mut agent = Agent::new(&cfg);
-    let (mut weights_version, mut transitions) = (0u64, 0u64);
-    let mut kept_memory: Option<TransitionReplay> = None;
-    let generations = args
-        .checkpoint
-        .as_deref()
-        .map(learner_proc::checkpoint::Generations::new);
-    let loaded = match &generations {
-        Some(g) => g.load(
-            |_, bytes| -> anyhow::Result<(Header, Agent, Option<TransitionReplay>)> {
-                let (h, sections): (Header, _) = common::container::read("learner", bytes)?;
-                h.train.validate()?;
-                let (blobs, rest): (Vec<_>, Vec<_>) = sections
-                    .into_iter()
-                    .partition(|(n, _)| n.starts_with("blob"));
-                let mut agent = Agent::new(&h.train);
-                agent.restore(blobs.into_iter().map(|(_, b)| b).collect(), h.updates)?;
-                // A damaged memory fails this checkpoint, like damaged
-                // weights: the one before is tried.
-                let memory = match &h.replay {
-                    Some(r) => Some(TransitionReplay::restore(
-                        h.train.capacity,
-                        h.train.alpha,
-                        h.train.encoding.dims(),
-                        r,
-                        &rest,
-                    )?),
-                    None => None,
-                };
-                Ok((h, agent, memory))
-            },
-        )?,
-        None => None,
+    let setup = Setup {
+        publish_every: args.publish_every,
+        checkpoint_every: args.checkpoint_every,
+        checkpoint_interval: (args.checkpoint_secs > 0)
+            .then(|| Duration::from_secs(args.checkpoint_secs)),
     };
-    if let Some(loaded) = loaded {
-        for why in &loaded.passed_over {
-            eprintln!("learner-proc: warning: passed over a checkpoint that does not load: {why}");
-        }
-        let (h, restored, memory) = loaded.value;
-        cfg = h.train;
-        agent = restored;
-        kept_memory = memory;
-        // Versions published after the checkpoint (at most one per
-        // `publish_every` updates until the next checkpoint) may already be
-        // in the actors' hands: continue above them, so the next
-        // publication is newer than anything an actor holds.
-        weights_version =
-            h.weights_version + args.checkpoint_every.div_ceil(args.publish_every) + 1;
-        transitions = h.transitions;
-        eprintln!(
-            "learner-proc: resumed {} at {} updates, weights version {}, {}",
-            loaded.from.display(),
-            h.updates,
-            weights_version,
-            match &kept_memory {
-                Some(m) => format!("with {} transitions in its replay memory", m.len()),
-                None => "with an empty replay memory".to_string(),
-            }
-        );
-    }
-    let published = published_version(args.version_file.as_deref())?;
-    if published > weights_version {
-        eprintln!(
-            "learner-proc: weights versions continue above {published}, the run's latest (from {})",
-            args.version_file.as_ref().unwrap().display()
-        );
-        weights_version = published;
-    }
-    let obs_dim = cfg.encoding.dims();
+    let generations = args.checkpoint.as_deref().map(Generations::new);
+    let (resumed, first) = resume(&args, &setup, generations.as_ref())?;
     let mixture = match &args.mixture {
         Some(path) => common::mixture::Mixture::from_toml_file(path)?,
         None => common::mixture::Mixture::single(
@@ -273,263 +349,77 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("scenario `{}`", args.scenario))?,
         ),
     };
-    let bounds = common::graph::TransitionBounds::new(
-        &cfg.encoding,
+    let learner = Learner::new(
+        cfg,
         mixture.scenarios(),
-        cfg.reward.as_ref(),
-        cfg.n_step,
+        setup,
+        resumed,
+        first,
+        Instant::now(),
     );
-    let mut memory = kept_memory
-        .take()
-        .unwrap_or_else(|| TransitionReplay::new(cfg.capacity, cfg.alpha, obs_dim));
-    // Its own stream, apart from every actor's exploration.
-    let mut rng = StdRng::seed_from_u64(
-        cfg.seed
-            ^ (1u64 << 40)
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .rotate_left(17),
-    );
-
-    let graph = Graph::new(&args.run, "learner")?;
-    let transitions_service = graph.transitions()?;
-    let subscriber = transitions_service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("transitions subscriber: {e:?}"))?;
-    let weights_service = graph.weights()?;
-    // One provenance for every publication keeps the blob's size fixed.
     let provenance = format!("learner-proc, run {}", args.run);
-    let first = agent.policy_bytes_with(&cfg, provenance.clone(), true)?;
-    let publisher = weights_service
-        .publisher_builder()
-        .initial_max_slice_len(first.len())
-        .create()
-        .map_err(|e| anyhow::anyhow!("weights publisher: {e:?}"))?;
-    let weights_bell = graph.bell(Topic::Weights)?;
-    let transitions_inbox = graph.inbox(Topic::Transitions)?;
+    let sizing = learner
+        .agent()
+        .policy_bytes_with(learner.cfg(), provenance.clone(), true)?;
+    let graph = Graph::new(&args.run, "learner")?;
+    let inbox = graph.inbox(Topic::Transitions)?;
     let waiter = Waiter::new()?;
-    let _attached = waiter.attach(&transitions_inbox)?;
-    let stats_service = graph.stats()?;
-    let stats_pub = stats_service
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("stats publisher: {e:?}"))?;
-    let mut disk = Disk::default();
-    // Publishes `bytes` as `version`; false where the version could not be
-    // put on disk first (then nothing is published).
-    let publish =
-        |disk: &mut Disk, version: u64, updates: u64, bytes: &[u8]| -> anyhow::Result<bool> {
-            // On disk first: whatever an actor may hold, a restart goes above.
-            if let Some(path) = &args.version_file {
-                let written =
-                    common::container::write_atomic(path, format!("{version}\n").as_bytes());
-                if !disk.wrote("the weights version file", written.map_err(Into::into)) {
-                    return Ok(false);
-                }
-            }
-            let mut sample = publisher
-                .loan_slice_uninit(bytes.len())
-                .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
-            *sample.user_header_mut() = WeightsHeader {
-                version: GRAPH_VERSION,
-                weights_version: version,
-                updates,
-                published_ns: common::graph::unix_ns(),
-            };
-            sample
-                .write_from_slice(bytes)
-                .send()
-                .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
-            weights_bell.ring();
-            Ok(true)
-        };
-    // A publication that could not be made (its version not on disk) is
-    // owed, and tried again every second: actors without weights send
-    // nothing to learn from.
-    let mut owed = !publish(&mut disk, weights_version + 1, agent.updates(), &first)?;
-    if !owed {
-        weights_version += 1;
-    }
+    let _attached = waiter.attach(&inbox)?;
+    let mut p = Process {
+        ports: Ports::open(&graph, &inbox, &waiter, &sizing)?,
+        learner,
+        generations,
+        provenance,
+        args: &args,
+    };
+    p.publish()?;
     eprintln!(
         "learner-proc: run {} training {} ({})",
         args.run,
-        cfg.algorithm.as_str(),
-        if owed {
+        p.learner.cfg().algorithm.as_str(),
+        if p.learner.weights_version() == first {
             "no weights published yet: their version cannot be written".to_string()
         } else {
-            format!("published weights version {weights_version}")
+            format!("published weights version {}", p.learner.weights_version())
         }
     );
-
-    let (mut dropped, mut last_updates, mut last_transitions) =
-        (0u64, agent.updates(), transitions);
-    let mut tick = Instant::now();
-    let mut per_actor = [0u64; common::graph::MAX_SLOTS];
-    // Sums and counts of the critic's and the actor's losses.
-    let mut losses = (0.0f64, 0u64, 0.0f64, 0u64);
-    // Transitions that came with the actor's priority.
-    let mut prioritized = 0u64;
-    let mut schedule = learner_proc::checkpoint::Schedule::new(
-        args.checkpoint_every,
-        (args.checkpoint_secs > 0).then(|| Duration::from_secs(args.checkpoint_secs)),
-        agent.updates(),
-        Instant::now(),
-    );
-    let header = |agent: &Agent, weights_version, transitions| Header {
-        updates: agent.updates(),
-        weights_version,
-        transitions,
-        train: cfg.clone(),
-        replay: None,
-    };
     loop {
-        // Delivers the latest weights (history 1) to actors that have just
-        // attached, and wakes them.
-        let rang = transitions_inbox.drain();
-        let _ = publisher.update_connections();
-        if rang.attached {
-            weights_bell.ring();
-        }
-        // Each batch is read in place in shared memory into the replay's
-        // flat arrays.
-        while let Some(sample) = subscriber
-            .receive()
-            .map_err(|e| anyhow::anyhow!("transitions: {e:?}"))?
-        {
-            let h = *sample.user_header();
-            let data = sample.payload();
-            let refused = if !h.valid(data.len()) || h.obs_dim as usize != obs_dim {
-                Err(format!(
-                    "a header of {} transitions of {} floats for a payload of {} floats (observations here: {obs_dim})",
-                    h.count,
-                    h.obs_dim,
-                    data.len()
-                ))
-            } else {
-                bounds.check(data).map_err(|e| e.to_string())
-            };
-            if let Err(why) = refused {
-                dropped += 1;
-                let (host, slot) = common::graph::actor_origin(h.actor);
-                if dropped.is_power_of_two() {
-                    eprintln!(
-                        "learner-proc: dropped a batch from actor {slot} of host {host} ({dropped} so far): {why}"
-                    );
-                }
-                continue;
-            }
-            for t in WireTransition::read(&h, data) {
-                prioritized += t.priority.is_some() as u64;
-                memory.push(&t, t.priority.map(f64::from));
-                transitions += 1;
-            }
-            if let Some(n) = per_actor.get_mut(h.actor as usize) {
-                *n += h.count as u64;
-            }
-        }
-        let ready = memory.len() >= cfg.warmup.max(cfg.batch);
-        if ready {
-            let before = agent.updates();
-            let (critic, actor) = learn(&cfg, &mut agent, &mut memory, &mut rng);
-            losses.0 += critic as f64;
-            losses.1 += 1;
-            if let Some(a) = actor {
-                losses.2 += a as f64;
-                losses.3 += 1;
-            }
-            let u = agent.updates();
-            // A skipped update (not finite) publishes and saves nothing.
-            if u > before && u.is_multiple_of(args.publish_every) {
-                owed = true;
-            }
-            if let Some(g) = &generations
-                && u > before
-                && schedule.due(u, Instant::now())
-            {
-                let saved = save(
-                    g,
-                    &agent,
-                    &header(&agent, weights_version, transitions),
-                    args.keep_replay.then_some(&memory),
-                );
-                disk.wrote(&format!("the checkpoint {}", g.newest().display()), saved);
-                // Tried again at the next interval, not at every update.
-                schedule.saved(u, Instant::now());
-            }
-        }
-        // At once; while the disk fails, once a second.
-        if owed && (!disk.failing || tick.elapsed() >= Duration::from_secs(1)) {
-            let bytes = agent.policy_bytes_with(&cfg, provenance.clone(), true)?;
-            if publish(&mut disk, weights_version + 1, agent.updates(), &bytes)? {
-                weights_version += 1;
-                owed = false;
-            }
-        }
-        if tick.elapsed() >= Duration::from_secs(1) {
-            let secs = tick.elapsed().as_secs_f32();
-            let mut stats = LearnerStats {
-                version: GRAPH_VERSION,
-                updates: agent.updates(),
-                updates_per_s: (agent.updates() - last_updates) as f32 / secs,
-                replay: memory.len() as u64,
-                transitions,
-                transitions_per_s: (transitions - last_transitions) as f32 / secs,
-                dropped,
-                weights_version,
-                critic_loss: mean(losses.0, losses.1),
-                actor_loss: mean(losses.2, losses.3),
-                skipped: agent.skipped(),
-                disk_errors: disk.errors,
-                ..LearnerStats::default()
-            };
-            losses = (0.0, 0, 0.0, 0);
-            for (rate, n) in stats.per_actor.iter_mut().zip(per_actor.iter_mut()) {
-                *rate = *n as f32 / secs;
-                *n = 0;
-            }
-            let _ = stats_pub.send_copy(stats);
-            (last_updates, last_transitions) = (agent.updates(), transitions);
-            tick = Instant::now();
-        }
-        if args.max_updates > 0 && agent.updates() >= args.max_updates {
+        p.ports.welcome();
+        p.ingest()?;
+        p.learn();
+        p.publish()?;
+        p.report();
+        if args.max_updates > 0 && p.learner.updates() >= args.max_updates {
             break;
         }
-        // Training goes on while there is enough to learn from (checking
-        // for a stop request only); before that the learner sleeps until a
-        // batch rings, or a tick for its figures.
-        let go_on = if ready {
-            graph.wait(Duration::ZERO)
-        } else {
-            waiter.wait(TICK)?
-        };
-        if !go_on {
+        if !p.wait()? {
             break;
         }
     }
-    if let Some(g) = &generations {
-        save(
-            g,
-            &agent,
-            &header(&agent, weights_version, transitions),
-            args.keep_replay.then_some(&memory),
-        )
-        .context("the checkpoint on stop (the one before it is kept)")?;
+    if let Some(g) = &p.generations {
+        p.save(g)
+            .context("the checkpoint on stop (the one before it is kept)")?;
     }
+    let (learner, counts) = (&p.learner, p.learner.counts());
     if let Some(path) = &args.policy {
-        let bytes = agent.policy_bytes(
-            &cfg,
+        let bytes = learner.agent().policy_bytes(
+            learner.cfg(),
             format!(
                 "learner-proc, run {}, {} updates",
                 args.run,
-                agent.updates()
+                learner.updates()
             ),
         )?;
         common::container::write_durable(path, &bytes)?;
     }
     eprintln!(
-        "learner-proc: stopped at {} updates, {transitions} transitions ({prioritized} with the actor's priority), weights version {weights_version}, {dropped} batches dropped, {} updates skipped as not finite",
-        agent.updates(),
-        agent.skipped()
+        "learner-proc: stopped at {} updates, {} transitions ({} with the actor's priority), weights version {}, {} batches dropped, {} updates skipped as not finite",
+        learner.updates(),
+        counts.transitions,
+        counts.prioritized,
+        learner.weights_version(),
+        counts.dropped,
+        learner.agent().skipped()
     );
     Ok(())
 }
