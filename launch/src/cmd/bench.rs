@@ -399,28 +399,61 @@ pub fn summaries_each(
             (results, batch.threads())
         };
         tally.finish();
-        for (row, episodes) in rows.iter().zip(&results) {
-            let mut summary = summarize(&cfg.name, &row.label, episodes);
-            summary.plan_jobs = plan_jobs;
-            summary.bound = row.name == PlannerName::Clairvoyant;
-            summaries.push(summary);
-        }
-        compare_within(&mut summaries[first..], &results);
-        // Each planner against each baseline (its first row), seed by seed.
-        for base in &args.against {
-            let b = rows.iter().position(|row| row.name == *base);
-            if let Some(b) = b {
-                for (k, s) in summaries[first..].iter_mut().enumerate() {
-                    if k != b {
-                        s.vs.extend(crate::eval::paired(&results[k], &results[b], base.as_str()));
-                    }
-                }
-            }
-        }
-        adjust_holm(&mut summaries[first..]);
+        let labels: Vec<(&str, bool)> = rows
+            .iter()
+            .map(|row| (row.label.as_str(), row.name == PlannerName::Clairvoyant))
+            .collect();
+        // Each planner against each baseline (its first row).
+        let against: Vec<(usize, PlannerName)> = args
+            .against
+            .iter()
+            .filter_map(|&base| {
+                rows.iter()
+                    .position(|row| row.name == base)
+                    .map(|b| (b, base))
+            })
+            .collect();
+        summaries.extend(table_rows(
+            &cfg.name, &labels, &results, plan_jobs, &against,
+        ));
         scenario(&summaries[first..]);
     }
     Ok(summaries)
+}
+
+/// The rows of one scenario's table, as `launch bench` prints them: one
+/// per planner (`labels`: its label, and whether it is the clairvoyant
+/// bound), each over the same seeds (`results`, in the labels' order),
+/// with the averages over the seeds every planner reached the goal on,
+/// and each row against each baseline (`against`: the baseline's row),
+/// seed by seed, Holm-adjusted over the table. `plan_jobs`: the episodes
+/// that ran at once while planning times were measured.
+pub fn table_rows(
+    scenario: &str,
+    labels: &[(&str, bool)],
+    results: &[Vec<EpisodeResult>],
+    plan_jobs: usize,
+    against: &[(usize, PlannerName)],
+) -> Vec<Summary> {
+    let mut table: Vec<Summary> = labels
+        .iter()
+        .zip(results)
+        .map(|(&(label, bound), episodes)| Summary {
+            plan_jobs,
+            bound,
+            ..summarize(scenario, label, episodes)
+        })
+        .collect();
+    compare_within(&mut table, results);
+    for &(b, base) in against {
+        for (k, s) in table.iter_mut().enumerate() {
+            if k != b && b < results.len() {
+                s.vs.extend(crate::eval::paired(&results[k], &results[b], base.as_str()));
+            }
+        }
+    }
+    adjust_holm(&mut table);
+    table
 }
 
 /// The figures that need every row of a scenario's table: the averages
