@@ -8,6 +8,7 @@ use crate::keys;
 use crate::serve::RunSettings;
 use crate::session::{self, Credentials};
 use crate::wire;
+use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, TICK, Topic, Waiter, WeightsHeader};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -245,7 +246,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         let transitions = transitions_service
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("transitions subscriber: {e:?}"))?;
+            .context("transitions subscriber")?;
         let inbox = graph.inbox(Topic::Transitions)?;
         let waiter = Waiter::new()?;
         let _attached = waiter.attach(&inbox)?;
@@ -253,7 +254,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
         let episodes = episodes_service
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
+            .context("episodes subscriber")?;
         let mut counts = Counts::default();
         let mut window = Window::new(Instant::now());
         let (mut report, mut shown) = (Instant::now(), Instant::now());
@@ -276,10 +277,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                     .matching_status()
                     .wait()
                     .is_ok_and(|m| m.matching());
-            while let Some(sample) = transitions
-                .receive()
-                .map_err(|e| anyhow::anyhow!("transitions: {e:?}"))?
-            {
+            while let Some(sample) = transitions.receive().context("transitions")? {
                 let h = *sample.user_header();
                 if !h.valid(sample.payload().len()) {
                     continue;
@@ -299,10 +297,7 @@ pub fn run(j: Join) -> anyhow::Result<()> {
                     Err(_) => counts.dropped += h.count as u64,
                 }
             }
-            while let Some(e) = episodes
-                .receive()
-                .map_err(|e| anyhow::anyhow!("episodes: {e:?}"))?
-            {
+            while let Some(e) = episodes.receive().context("episodes")? {
                 if e.version == GRAPH_VERSION && reachable {
                     let _ = episodes_out.put(wire::encode_episode(&e)).wait();
                 }
@@ -425,18 +420,14 @@ fn local_weights(
                     .initial_max_slice_len(blob.len())
                     .allocation_strategy(iceoryx2::prelude::AllocationStrategy::PowerOfTwo)
                     .create()
-                    .map_err(|e| anyhow::anyhow!("weights publisher: {e:?}"))?,
+                    .context("weights publisher")?,
             );
         }
         let p = publisher.as_ref().expect("created above");
-        let sample = p
-            .loan_slice_uninit(blob.len())
-            .map_err(|e| anyhow::anyhow!("weights loan: {e:?}"))?;
+        let sample = p.loan_slice_uninit(blob.len()).context("weights loan")?;
         let mut sample = sample.write_from_slice(blob);
         *sample.user_header_mut() = h;
-        sample
-            .send()
-            .map_err(|e| anyhow::anyhow!("weights send: {e:?}"))?;
+        sample.send().context("weights send")?;
         bell.ring();
         if held.swap(h.weights_version, Ordering::Relaxed) == 0 {
             eprintln!("bridge-proc: first weights v{}", h.weights_version);

@@ -328,7 +328,7 @@ fn forward_weights(z: &zenoh::Session, run: &str, latest: &Mutex<Option<Vec<u8>>
         let sub = service
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?;
+            .context("weights subscriber")?;
         let inbox = graph.inbox(Topic::Weights)?;
         let waiter = Waiter::new()?;
         let _attached = waiter.attach(&inbox)?;
@@ -342,10 +342,7 @@ fn forward_weights(z: &zenoh::Session, run: &str, latest: &Mutex<Option<Vec<u8>>
         while waiter.wait_for(|| sub.has_samples().unwrap_or(true), TICK)? {
             inbox.drain();
             let mut newest = None;
-            while let Some(sample) = sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("weights: {e:?}"))?
-            {
+            while let Some(sample) = sub.receive().context("weights")? {
                 if sample.user_header().version == GRAPH_VERSION {
                     newest = Some(wire::encode_weights(sample.user_header(), sample.payload()));
                 }

@@ -603,16 +603,33 @@ impl Default for LearnerStats {
     }
 }
 
+/// Why the graph, or a port of it, could not be had.
 #[derive(Debug, Clone, thiserror::Error)]
-#[error("iceoryx2 {what}: {message}")]
-pub struct GraphError {
-    pub what: String,
-    pub message: String,
+pub enum GraphError {
+    /// iceoryx2 refused `what`; its own error is the source.
+    #[error("iceoryx2 {what}")]
+    Ipc {
+        what: String,
+        #[source]
+        source: std::sync::Arc<dyn std::error::Error + Send + Sync>,
+    },
+    /// A name or a folder the graph does not take.
+    #[error("{what}: {message}")]
+    Invalid { what: String, message: String },
+    /// The simulator did not answer `what` in time.
+    #[error("{what}: no answer from the simulator within {secs} s")]
+    NoAnswer { what: &'static str, secs: u64 },
 }
 
-fn err(what: impl Into<String>) -> impl FnOnce(String) -> GraphError {
+/// iceoryx2's error `e` in doing `what`, kept as the source.
+fn ipc<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> GraphError {
     let what = what.into();
-    move |message| GraphError { what, message }
+    move |e| GraphError::Ipc {
+        what,
+        source: std::sync::Arc::new(e),
+    }
 }
 
 /// Checks a run name: it becomes part of service names.
@@ -623,7 +640,7 @@ pub fn check_run_name(run: &str) -> Result<(), GraphError> {
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
     {
-        return Err(GraphError {
+        return Err(GraphError::Invalid {
             what: format!("run name {run:?}"),
             message: "use 1-64 letters, digits, '-' or '_'".into(),
         });
@@ -641,7 +658,7 @@ pub fn check_host_name(host: &str) -> Result<(), GraphError> {
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
     {
-        return Err(GraphError {
+        return Err(GraphError::Invalid {
             what: format!("host name {host:?}"),
             message: format!("use 1-{MAX_HOST_NAME} letters, digits, '-' or '_'"),
         });
@@ -683,18 +700,11 @@ pub fn iceoryx_config() -> Result<&'static Config, GraphError> {
             let uid = user_id();
             let root = shm_root();
             check_private_dir(&root, uid)?;
-            let bad = |what: &str| {
-                let what = what.to_string();
-                move |e| GraphError {
-                    what,
-                    message: format!("{e:?}"),
-                }
-            };
             let mut cfg = Config::default();
             let path = format!("{}/", root.display());
             cfg.global.set_root_path(
                 &iceoryx2::prelude::Path::new(path.as_bytes())
-                    .map_err(bad(&format!("root folder {path}")))?,
+                    .map_err(ipc(format!("root folder {path}")))?,
             );
             // The root's hash too: a domain per root, for segments in
             // /dev/shm that do not live under the root.
@@ -704,7 +714,7 @@ pub fn iceoryx_config() -> Result<&'static Config, GraphError> {
             // a Unix socket's path holds at most 107 bytes.
             let longest = path.len() + prefix.len() + 36;
             if longest > 107 {
-                return Err(GraphError {
+                return Err(GraphError::Invalid {
                     what: format!("shared-memory folder {}", root.display()),
                     message: format!(
                         "too long: its event sockets' paths would take {longest} bytes, a Unix socket's at most 107; set XDG_RUNTIME_DIR to a folder of at most {} bytes",
@@ -712,7 +722,7 @@ pub fn iceoryx_config() -> Result<&'static Config, GraphError> {
                     ),
                 });
             }
-            cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(bad("file name prefix"))?;
+            cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(ipc("file name prefix"))?;
             Ok(cfg)
         })
         .as_ref()
@@ -730,7 +740,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// folder of user `uid` that no other user may write or read.
 fn check_private_dir(dir: &std::path::Path, uid: u32) -> Result<(), GraphError> {
     use std::os::unix::fs::{DirBuilderExt, MetadataExt};
-    let fail = |message: String| GraphError {
+    let fail = |message: String| GraphError::Invalid {
         what: format!("shared-memory folder {}", dir.display()),
         message,
     };
@@ -832,13 +842,12 @@ impl Graph {
     pub fn new(run: &str, name: &str) -> Result<Self, GraphError> {
         check_run_name(run)?;
         reclaim_dead_nodes();
-        let node_name = NodeName::new(&format!("{run}/{name}"))
-            .map_err(|e| err("node name")(format!("{e:?}")))?;
+        let node_name = NodeName::new(&format!("{run}/{name}")).map_err(ipc("node name"))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(iceoryx_config()?)
             .create::<ipc::Service>()
-            .map_err(|e| err("node")(format!("{e:?}")))?;
+            .map_err(ipc("node"))?;
         Ok(Self {
             node,
             run: run.to_string(),
@@ -847,7 +856,7 @@ impl Graph {
 
     fn name(&self, suffix: &str) -> Result<ServiceName, GraphError> {
         let full = format!("td3dwa/{}/{suffix}", self.run);
-        ServiceName::new(&full).map_err(|e| err(format!("service name {full}"))(format!("{e:?}")))
+        ServiceName::new(&full).map_err(ipc(format!("service name {full}")))
     }
 
     pub fn obs(&self, slot: usize) -> Result<PubSub<ipc::Service, Observation, ()>, GraphError> {
@@ -861,7 +870,7 @@ impl Graph {
             .max_subscribers(4)
             .max_nodes(8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     /// The static map of the slot's current episode, sent before its first
@@ -881,7 +890,7 @@ impl Graph {
             .max_subscribers(4)
             .max_nodes(8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn cmd(&self, slot: usize) -> Result<PubSub<ipc::Service, Command, ()>, GraphError> {
@@ -894,7 +903,7 @@ impl Graph {
             .max_subscribers(1)
             .max_nodes(8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn transitions(&self) -> Result<PubSub<ipc::Service, [f32], TransitionHeader>, GraphError> {
@@ -910,7 +919,7 @@ impl Graph {
             .max_subscribers(1)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn weights(&self) -> Result<PubSub<ipc::Service, [u8], WeightsHeader>, GraphError> {
@@ -926,7 +935,7 @@ impl Graph {
             .max_subscribers(MAX_ACTORS + 2)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn episodes(&self) -> Result<PubSub<ipc::Service, EpisodeReport, ()>, GraphError> {
@@ -939,7 +948,7 @@ impl Graph {
             .max_subscribers(4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn stats(&self) -> Result<PubSub<ipc::Service, LearnerStats, ()>, GraphError> {
@@ -953,7 +962,7 @@ impl Graph {
             .max_subscribers(4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn results(&self) -> Result<PubSub<ipc::Service, EpisodeSummary, ()>, GraphError> {
@@ -966,7 +975,7 @@ impl Graph {
             .max_subscribers(MAX_SLOTS + 4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn hosts(&self) -> Result<PubSub<ipc::Service, HostsReport, ()>, GraphError> {
@@ -980,7 +989,7 @@ impl Graph {
             .max_subscribers(4)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     pub fn plans(&self) -> Result<PubSub<ipc::Service, [f32], PlanHeader>, GraphError> {
@@ -994,7 +1003,7 @@ impl Graph {
             .max_subscribers(2)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     /// The doorbell beside data service `suffix`.
@@ -1013,7 +1022,7 @@ impl Graph {
             .max_nodes(MAX_ACTORS + 8)
             .notifier_created_event(ATTACHED)
             .open_or_create()
-            .map_err(|e| err(format!("event service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("event service {name}")))
     }
 
     /// Who rings and who hears each doorbell (see the module's table).
@@ -1033,7 +1042,7 @@ impl Graph {
         let notifier = service
             .notifier_builder()
             .create()
-            .map_err(|e| err(format!("{topic:?} notifier"))(format!("{e:?}")))?;
+            .map_err(ipc(format!("{topic:?} notifier")))?;
         Ok(Bell {
             notifier,
             _service: service,
@@ -1046,7 +1055,7 @@ impl Graph {
         let listener = service
             .listener_builder()
             .create()
-            .map_err(|e| err(format!("{topic:?} listener"))(format!("{e:?}")))?;
+            .map_err(ipc(format!("{topic:?} listener")))?;
         Ok(Inbox {
             listener,
             _service: service,
@@ -1076,7 +1085,7 @@ impl Graph {
             .max_active_requests_per_client(1)
             .max_nodes(MAX_ACTORS + 8)
             .open_or_create()
-            .map_err(|e| err(format!("service {name}"))(format!("{e:?}")))
+            .map_err(ipc(format!("service {name}")))
     }
 
     /// Asks the run's simulator for a slot of its own and waits up to
@@ -1087,27 +1096,24 @@ impl Graph {
         let client = service
             .client_builder()
             .create()
-            .map_err(|e| err("slots client")(format!("{e:?}")))?;
+            .map_err(ipc("slots client"))?;
         let pending = client
             .send_copy(SlotRequest {
                 version: GRAPH_VERSION,
                 pid: std::process::id(),
             })
-            .map_err(|e| err("slot request")(format!("{e:?}")))?;
+            .map_err(ipc("slot request"))?;
         self.bell(Topic::Slots)?.ring();
         let start = std::time::Instant::now();
         loop {
-            if let Some(r) = pending
-                .receive()
-                .map_err(|e| err("slot grant")(format!("{e:?}")))?
-            {
+            if let Some(r) = pending.receive().map_err(ipc("slot grant"))? {
                 return Ok(*r);
             }
             if start.elapsed() >= patience {
-                return Err(err("slot request")(format!(
-                    "no answer from the simulator within {} s",
-                    patience.as_secs()
-                )));
+                return Err(GraphError::NoAnswer {
+                    what: "slot request",
+                    secs: patience.as_secs(),
+                });
             }
             // A one-off wait for the simulator's next wake, not a loop
             // of the graph's.
@@ -1231,7 +1237,7 @@ impl Waiter {
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(|e| err("waitset")(format!("{e:?}")))?;
+            .map_err(ipc("waitset"))?;
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         Ok(Self {
             waitset,
@@ -1243,7 +1249,7 @@ impl Waiter {
     pub fn attach<'w, 'i>(&'w self, inbox: &'i Inbox) -> Result<Attached<'w, 'i>, GraphError> {
         self.waitset
             .attach_notification(&inbox.listener)
-            .map_err(|e| err("waitset attach")(format!("{e:?}")))
+            .map_err(ipc("waitset attach"))
     }
 
     /// [`Waiter::wait`], but first polls `ready` (a subscriber has
@@ -1284,7 +1290,7 @@ impl Waiter {
                 Ok(WaitSetRunResult::TerminationRequest)
             )),
             Ok(_) => Ok(true),
-            Err(e) => Err(err("waitset wait")(format!("{e:?}"))),
+            Err(e) => Err(ipc("waitset wait")(e)),
         }
     }
 }
@@ -1321,6 +1327,24 @@ impl Transition {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_iceoryx2_failure_keeps_its_cause() {
+        // A service name iceoryx2 refuses (empty).
+        let e = ServiceName::new("")
+            .map_err(ipc("service name"))
+            .unwrap_err();
+        assert_eq!(e.to_string(), "iceoryx2 service name");
+        let cause = std::error::Error::source(&e).expect("iceoryx2's error as the source");
+        assert!(!cause.to_string().is_empty());
+        // A name the graph refuses says which and why, without a cause.
+        let e = check_run_name("a b").unwrap_err();
+        assert!(
+            e.to_string().contains("run name \"a b\": use 1-64 letters"),
+            "{e}"
+        );
+        assert!(std::error::Error::source(&e).is_none());
+    }
 
     #[test]
     fn transition_headers_check_the_payload() {

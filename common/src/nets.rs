@@ -16,13 +16,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoding::{ActionGrid, EncodingConfig};
 
+/// Why network weights could not be written or read.
 #[derive(Debug, thiserror::Error)]
-#[error("network weights: {0}")]
-pub struct WeightsError(String);
+pub enum WeightsError {
+    /// The file's container (see [`crate::container`]): not a policy
+    /// file, another format version, cut short.
+    #[error(transparent)]
+    Container(#[from] crate::container::ContainerError),
+    /// What the weights hold does not fit (sizes, sections, burn's
+    /// records: burn's message is kept).
+    #[error("network weights: {0}")]
+    Invalid(String),
+}
 
 impl WeightsError {
     pub fn new(message: impl Into<String>) -> Self {
-        Self(message.into())
+        Self::Invalid(message.into())
     }
 }
 
@@ -304,7 +313,7 @@ pub fn module_to_bytes<M: Module>(m: &M) -> Result<Vec<u8>, WeightsError> {
         .clone()
         .into_record()
         .into_bytes()
-        .map_err(|e| WeightsError(format!("encoding: {e}")))?;
+        .map_err(|e| WeightsError::Invalid(format!("encoding: {e}")))?;
     Ok(bytes.to_vec())
 }
 
@@ -313,10 +322,10 @@ pub fn module_to_bytes<M: Module>(m: &M) -> Result<Vec<u8>, WeightsError> {
 /// state keyed by id stays valid. A blob of another network is an error.
 pub fn module_from_bytes<M: Module>(fresh: M, bytes: &[u8]) -> Result<M, WeightsError> {
     let record = burn::store::ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes.to_vec()))
-        .map_err(|e| WeightsError(format!("decoding: {e}")))?;
+        .map_err(|e| WeightsError::Invalid(format!("decoding: {e}")))?;
     fresh
         .try_load_record(record)
-        .map_err(|e| WeightsError(format!("loading: {e}")))
+        .map_err(|e| WeightsError::Invalid(format!("loading: {e}")))
 }
 
 /// Which network a policy file holds.
@@ -366,7 +375,7 @@ pub fn policy_with_critic_to_bytes(
 ) -> Result<Vec<u8>, WeightsError> {
     let mut sections = vec![("weights", weights)];
     sections.extend(critic.map(|c| ("critic", c)));
-    crate::container::write("policy", header, &sections).map_err(|e| WeightsError(e.to_string()))
+    crate::container::write("policy", header, &sections).map_err(WeightsError::from)
 }
 
 /// A policy's bytes with its header's provenance replaced by what
@@ -376,13 +385,13 @@ pub fn with_provenance(
     provenance: impl FnOnce(&str) -> String,
 ) -> Result<Vec<u8>, WeightsError> {
     let (mut header, sections): (PolicyHeader, _) =
-        crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
+        crate::container::read("policy", bytes).map_err(WeightsError::from)?;
     header.provenance = provenance(&header.provenance);
     let sections: Vec<(&str, &[u8])> = sections
         .iter()
         .map(|(n, b)| (n.as_str(), b.as_slice()))
         .collect();
-    crate::container::write("policy", &header, &sections).map_err(|e| WeightsError(e.to_string()))
+    crate::container::write("policy", &header, &sections).map_err(WeightsError::from)
 }
 
 /// Reads a policy file's bytes into its header and a network on the plain
@@ -396,33 +405,33 @@ pub fn policy_with_critic_from_bytes(
     bytes: &[u8],
 ) -> Result<(PolicyHeader, PolicyNet, Option<Critic>), WeightsError> {
     let (header, sections): (PolicyHeader, _) =
-        crate::container::read("policy", bytes).map_err(|e| WeightsError(e.to_string()))?;
+        crate::container::read("policy", bytes).map_err(WeightsError::from)?;
     let names: Vec<&str> = sections.iter().map(|(n, _)| n.as_str()).collect();
     let (blob, critic) = match (names.as_slice(), header.kind) {
         (["weights"], _) => (&sections[0].1, None),
         (["weights", "critic"], PolicyKind::Td3) => (&sections[0].1, Some(&sections[1].1)),
         _ => {
-            return Err(WeightsError(format!(
+            return Err(WeightsError::Invalid(format!(
                 "sections {names:?}: a policy has `weights`, and a TD3 one may add `critic`"
             )));
         }
     };
     // Sizes from the header are checked before any is used.
     if let Err(e) = header.encoding.check() {
-        return Err(WeightsError(format!(
+        return Err(WeightsError::Invalid(format!(
             "{} = {}: {}",
             e.field, e.value, e.reason
         )));
     }
     if header.obs_dim != header.encoding.dims() {
-        return Err(WeightsError(format!(
+        return Err(WeightsError::Invalid(format!(
             "obs_dim {} does not match the encoding's {} values",
             header.obs_dim,
             header.encoding.dims()
         )));
     }
     if !(1..=4096).contains(&header.hidden) {
-        return Err(WeightsError(format!(
+        return Err(WeightsError::Invalid(format!(
             "hidden = {} must lie in 1..=4096",
             header.hidden
         )));
@@ -445,7 +454,7 @@ pub fn policy_with_critic_from_bytes(
             grid,
         ),
         (PolicyKind::Dqn, grid) => {
-            return Err(WeightsError(format!(
+            return Err(WeightsError::Invalid(format!(
                 "a DQN policy needs `actions` with 1..=1024 points, it has {grid:?}"
             )));
         }

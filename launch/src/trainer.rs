@@ -233,8 +233,8 @@ impl Trainer {
     /// A trainer that continues the run `bytes` was checkpointed from,
     /// with its configuration, at its next episode.
     pub fn resume(bytes: &[u8]) -> Result<Self, TrainerError> {
-        let (h, sections): (CheckpointHeader, _) = common::container::read("checkpoint", bytes)
-            .map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+        let (h, sections): (CheckpointHeader, _) =
+            common::container::read("checkpoint", bytes).map_err(TrainError::from)?;
         if h.algorithm != h.train.algorithm {
             return Err(TrainError::Checkpoint(format!(
                 "header says {} but its config says {}",

@@ -270,6 +270,8 @@ pub enum TrainError {
     },
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    #[error(transparent)]
+    Container(#[from] common::container::ContainerError),
     #[error("checkpoint: {0}")]
     Checkpoint(String),
 }
@@ -403,8 +405,7 @@ impl Agent {
             .map(|(n, b)| (n.as_str(), b.as_slice()))
             .chain(extra.iter().copied())
             .collect();
-        common::container::write(kind, header, &sections)
-            .map_err(|e| TrainError::Checkpoint(e.to_string()))
+        common::container::write(kind, header, &sections).map_err(TrainError::from)
     }
 
     /// Every network and optimiser as bytes (see [`Agent::restore`]).

@@ -119,10 +119,6 @@ fn main() {
     }
 }
 
-fn ipc<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
-    move |e| anyhow::anyhow!("{what}: {e:?}")
-}
-
 fn run(args: Args) -> anyhow::Result<()> {
     let scenario = ScenarioConfig::resolve(&args.scenario)
         .with_context(|| format!("scenario `{}`", args.scenario))?;
@@ -168,23 +164,23 @@ fn run(args: Args) -> anyhow::Result<()> {
     let obs_sub = obs_service
         .subscriber_builder()
         .create()
-        .map_err(ipc("obs subscriber"))?;
+        .context("obs subscriber")?;
     let map_service = graph.map(args.slot)?;
     let map_sub = map_service
         .subscriber_builder()
         .create()
-        .map_err(ipc("map subscriber"))?;
+        .context("map subscriber")?;
     let cmd_service = graph.cmd(args.slot)?;
     let cmd_pub = cmd_service
         .publisher_builder()
         .create()
-        .map_err(ipc("cmd publisher"))?;
+        .context("cmd publisher")?;
     let obs_inbox = graph.inbox(Topic::Obs(args.slot))?;
     let weights_service = graph.weights()?;
     let weights_sub = weights_service
         .subscriber_builder()
         .create()
-        .map_err(ipc("weights subscriber"))?;
+        .context("weights subscriber")?;
     let weights_inbox = graph.inbox(Topic::Weights)?;
     let transitions_service = graph.transitions()?;
     let mut transitions_pub = None;
@@ -192,7 +188,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let episodes_pub = episodes_service
         .publisher_builder()
         .create()
-        .map_err(ipc("episodes publisher"))?;
+        .context("episodes publisher")?;
     // An eval actor reports each episode's planning times.
     let plans_service = graph.plans()?;
     let plans_pub = match args.mode {
@@ -202,7 +198,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .publisher_builder()
                 .initial_max_slice_len(max_steps + 1)
                 .create()
-                .map_err(ipc("plans publisher"))?,
+                .context("plans publisher")?,
         ),
     };
     // Recording: the simulator's metrics of each episode, for its result.
@@ -212,7 +208,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             results_service
                 .subscriber_builder()
                 .create()
-                .map_err(ipc("results subscriber"))?,
+                .context("results subscriber")?,
         ),
         None => None,
     };
@@ -248,7 +244,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         // The inboxes before the messages they announce.
         obs_inbox.drain();
         weights_inbox.drain();
-        while let Some(sample) = weights_sub.receive().map_err(ipc("weights"))? {
+        while let Some(sample) = weights_sub.receive().context("weights")? {
             let h = *sample.user_header();
             if h.version == GRAPH_VERSION {
                 let held = actor.weights_version();
@@ -262,7 +258,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 actor.on_learner_updates(h.updates);
             }
         }
-        while let Some(sample) = map_sub.receive().map_err(ipc("map"))? {
+        while let Some(sample) = map_sub.receive().context("map")? {
             if let Err(e) = actor.on_map(sample.user_header(), sample.payload()) {
                 eprintln!("planner-proc: slot {}: {e}; map dropped", args.slot);
             }
@@ -272,7 +268,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         if let Some(obs) = waiting.take() {
             waiting = handle(&mut actor, &ports, &args, &obs)?;
         }
-        while let Some(sample) = obs_sub.receive().map_err(ipc("obs"))? {
+        while let Some(sample) = obs_sub.receive().context("obs")? {
             if let Some(w) = handle(&mut actor, &ports, &args, &sample)? {
                 waiting = Some(w);
             }
@@ -286,18 +282,16 @@ fn run(args: Args) -> anyhow::Result<()> {
                         .publisher_builder()
                         .initial_max_slice_len(n)
                         .create()
-                        .map_err(ipc("transitions publisher"))?,
+                        .context("transitions publisher")?,
                 );
             }
             let publisher = transitions_pub.as_ref().expect("created above");
-            let mut sample = publisher
-                .loan_slice_uninit(n)
-                .map_err(ipc("transitions loan"))?;
+            let mut sample = publisher.loan_slice_uninit(n).context("transitions loan")?;
             let header = actor.write_batch(sample.payload_mut());
             *sample.user_header_mut() = header;
             // SAFETY: `write_batch` wrote every float of the slice.
             let sample = unsafe { sample.assume_init() };
-            sample.send().map_err(ipc("transitions send"))?;
+            sample.send().context("transitions send")?;
             transitions_bell.ring();
         }
     }
@@ -345,10 +339,10 @@ fn handle(
         Step::Command(c) => {
             out.cmd
                 .loan_uninit()
-                .map_err(ipc("cmd loan"))?
+                .context("cmd loan")?
                 .write_payload(c)
                 .send()
-                .map_err(ipc("cmd"))?;
+                .context("cmd")?;
             out.cmd_bell.ring();
         }
         Step::Ended(end) => {
@@ -362,12 +356,9 @@ fn handle(
             if let (Some(publisher), Some((header, ms))) = (&out.plans, plans) {
                 let mut sample = publisher
                     .loan_slice_uninit(ms.len())
-                    .map_err(ipc("plans loan"))?;
+                    .context("plans loan")?;
                 *sample.user_header_mut() = header;
-                sample
-                    .write_from_slice(&ms)
-                    .send()
-                    .map_err(ipc("plans send"))?;
+                sample.write_from_slice(&ms).send().context("plans send")?;
             }
             if let (Some(rec), Some(dir), Some(sub)) = (recorder, &args.record, &out.results) {
                 match latest_summary(sub, args.slot, obs.episode)? {
@@ -407,7 +398,7 @@ fn latest_summary(
     episode: u64,
 ) -> anyhow::Result<Option<EpisodeSummary>> {
     let mut summary = None;
-    while let Some(r) = sub.receive().map_err(ipc("results"))? {
+    while let Some(r) = sub.receive().context("results")? {
         if r.version == GRAPH_VERSION && r.slot == slot as u32 && r.episode == episode {
             summary = Some(*r);
         }

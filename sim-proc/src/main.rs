@@ -133,18 +133,18 @@ impl Ports {
         let publisher = obs
             .publisher_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} obs publisher: {e:?}"))?;
+            .with_context(|| format!("slot {i} obs publisher"))?;
         let cmd = graph.cmd(i)?;
         let subscriber = cmd
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} cmd subscriber: {e:?}"))?;
+            .with_context(|| format!("slot {i} cmd subscriber"))?;
         let map = graph.map(i)?;
         let map_publisher = map
             .publisher_builder()
             .initial_max_slice_len(most_obstacles.max(1))
             .create()
-            .map_err(|e| anyhow::anyhow!("slot {i} map publisher: {e:?}"))?;
+            .with_context(|| format!("slot {i} map publisher"))?;
         Ok(Self {
             obs: publisher,
             map: map_publisher,
@@ -164,10 +164,7 @@ impl Ports {
     /// first: a plain-data struct, and all-zero bytes are a valid one),
     /// sends it and rings the slot's doorbell.
     fn send_observation(&self, slot: &Slot) -> anyhow::Result<()> {
-        let mut sample = self
-            .obs
-            .loan_uninit()
-            .map_err(|e| anyhow::anyhow!("observation loan: {e:?}"))?;
+        let mut sample = self.obs.loan_uninit().context("observation loan")?;
         // SAFETY: `Observation` is `#[repr(C)]` plain data (integers and
         // floats), for which all-zero bytes are a valid value.
         let mut sample = unsafe {
@@ -175,9 +172,7 @@ impl Ports {
             sample.assume_init()
         };
         slot.observe(sample.payload_mut());
-        sample
-            .send()
-            .map_err(|e| anyhow::anyhow!("observation send: {e:?}"))?;
+        sample.send().context("observation send")?;
         self.obs_bell.ring();
         Ok(())
     }
@@ -189,12 +184,12 @@ impl Ports {
         let mut sample = self
             .map
             .loan_slice_uninit(obstacles.len())
-            .map_err(|e| anyhow::anyhow!("map loan: {e:?}"))?;
+            .context("map loan")?;
         *sample.user_header_mut() = header;
         sample
             .write_from_slice(&obstacles)
             .send()
-            .map_err(|e| anyhow::anyhow!("map send: {e:?}"))?;
+            .context("map send")?;
         Ok(())
     }
 }
@@ -255,7 +250,7 @@ impl Process<'_> {
                     ports
                         .obs
                         .send_copy(*end)
-                        .map_err(|e| anyhow::anyhow!("slot {i} send: {e:?}"))?;
+                        .with_context(|| format!("slot {i} send"))?;
                     ports.obs_bell.ring();
                 }
                 Out::Ended(_, m) => {
@@ -330,7 +325,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let results = results_service
         .publisher_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("results publisher: {e:?}"))?;
+        .context("results publisher")?;
     let max_slots = args.max_slots.unwrap_or(args.slots);
     anyhow::ensure!(
         (args.slots..=common::graph::MAX_SLOTS).contains(&max_slots),
@@ -385,7 +380,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let server = slots_service
         .server_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("slots server: {e:?}"))?;
+        .context("slots server")?;
     let waiter = Waiter::new()?;
     let _attached = [waiter.attach(&commands)?, waiter.attach(&requests)?];
     eprintln!(
@@ -440,10 +435,7 @@ type SlotServer = iceoryx2::port::server::Server<ipc::Service, SlotRequest, (), 
 /// A slot for each requester, while there is room (the table's rule),
 /// its ports opened before its first map and observation go out.
 fn grant(p: &mut Process, table: &mut Table, server: &SlotServer) -> anyhow::Result<()> {
-    while let Some(request) = server
-        .receive()
-        .map_err(|e| anyhow::anyhow!("slot requests: {e:?}"))?
-    {
+    while let Some(request) = server.receive().context("slot requests")? {
         let mut grant = SlotGrant {
             version: GRAPH_VERSION,
             granted: 0,
@@ -496,7 +488,7 @@ fn serve_commands(p: &mut Process, table: &mut Table, attached: bool) -> anyhow:
             && let Some(sample) = ports
                 .cmd
                 .receive()
-                .map_err(|e| anyhow::anyhow!("slot {i} receive: {e:?}"))?
+                .with_context(|| format!("slot {i} receive"))?
         {
             let outs = table.command(i, &sample, Instant::now())?;
             drop(sample);

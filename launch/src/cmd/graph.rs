@@ -766,7 +766,7 @@ fn watch(
             weights_service
                 .subscriber_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?,
+                .context("weights subscriber")?,
         ),
         None => None,
     };
@@ -774,12 +774,12 @@ fn watch(
     let episodes = episodes_service
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
+        .context("episodes subscriber")?;
     let stats_service = graph.stats()?;
     let stats = stats_service
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("stats subscriber: {e:?}"))?;
+        .context("stats subscriber")?;
     // log.csv, as the one-process trainer writes it (episodes in the
     // order they ended, with the learner's latest figures).
     let first = rows.last().map_or(0, |r| r.log.episode + 1);
@@ -811,10 +811,7 @@ fn watch(
         g.dir.display()
     );
     while graph.wait(Duration::from_millis(20)) {
-        while let Some(r) = episodes
-            .receive()
-            .map_err(|e| anyhow::anyhow!("episodes: {e:?}"))?
-        {
+        while let Some(r) = episodes.receive().context("episodes")? {
             if r.version != GRAPH_VERSION {
                 continue;
             }
@@ -855,10 +852,7 @@ fn watch(
                 break;
             }
         }
-        while let Some(s) = stats
-            .receive()
-            .map_err(|e| anyhow::anyhow!("stats: {e:?}"))?
-        {
+        while let Some(s) = stats.receive().context("stats")? {
             latest = Some(*s);
             if measuring.is_none() && s.transitions > 0 {
                 measuring = Some(Instant::now());
@@ -868,7 +862,7 @@ fn watch(
             }
         }
         if let (Some(e), Some(w)) = (evaluator.as_deref_mut(), &weights) {
-            while let Some(sample) = w.receive().map_err(|e| anyhow::anyhow!("weights: {e:?}"))? {
+            while let Some(sample) = w.receive().context("weights")? {
                 let h = sample.user_header();
                 if h.version == GRAPH_VERSION {
                     e.offer(h.updates, first + done, sample.payload())?;

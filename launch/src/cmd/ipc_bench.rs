@@ -112,12 +112,12 @@ fn iceoryx2_trips(
     let obs_pub = obs_service
         .publisher_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("obs publisher: {e:?}"))?;
+        .context("obs publisher")?;
     let cmd_service = graph.cmd(0)?;
     let cmd_sub = cmd_service
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("cmd subscriber: {e:?}"))?;
+        .context("cmd subscriber")?;
     let bell = graph.bell(Topic::Obs(0))?;
     let inbox = graph.inbox(Topic::Cmd)?;
     let waiter = Waiter::new()?;
@@ -134,10 +134,10 @@ fn iceoryx2_trips(
         let t0 = Instant::now();
         obs_pub
             .loan_uninit()
-            .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?
+            .context("loan")?
             .write_payload(*obs)
             .send()
-            .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+            .context("send")?;
         if events {
             bell.ring();
         }
@@ -156,9 +156,7 @@ fn iceoryx2_trips(
                 );
                 inbox.drain();
             }
-            if let Some(c) = cmd_sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
+            if let Some(c) = cmd_sub.receive().context("receive")?
                 && c.step == k as u32
             {
                 break;
@@ -263,12 +261,12 @@ fn echo(peer: &str) -> anyhow::Result<()> {
         let obs_sub = obs_service
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("obs subscriber: {e:?}"))?;
+            .context("obs subscriber")?;
         let cmd_service = graph.cmd(0)?;
         let cmd_pub = cmd_service
             .publisher_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("cmd publisher: {e:?}"))?;
+            .context("cmd publisher")?;
         let inbox = graph.inbox(Topic::Obs(0))?;
         let bell = graph.bell(Topic::Cmd)?;
         let waiter = Waiter::new()?;
@@ -283,19 +281,16 @@ fn echo(peer: &str) -> anyhow::Result<()> {
                 );
                 inbox.drain();
             }
-            while let Some(o) = obs_sub
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive: {e:?}"))?
-            {
+            while let Some(o) = obs_sub.receive().context("receive")? {
                 if o.step == u32::MAX {
                     return Ok(());
                 }
                 cmd_pub
                     .loan_uninit()
-                    .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?
+                    .context("loan")?
                     .write_payload(Command::reply(&o, Twist::new(0.5, 0.0)))
                     .send()
-                    .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+                    .context("send")?;
                 if events {
                     bell.ring();
                 }

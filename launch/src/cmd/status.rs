@@ -7,6 +7,7 @@
 //! launch status --run td3
 //! ```
 
+use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, live_nodes};
 use iceoryx2::prelude::{ZeroCopySend, ipc};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
@@ -23,13 +24,10 @@ fn newest<T: Debug + Copy + ZeroCopySend + 'static>(
     let sub = service
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{what} subscriber: {e:?}"))?;
+        .with_context(|| format!("{what} subscriber"))?;
     let mut latest = None;
     for _ in 0..120 {
-        while let Some(s) = sub
-            .receive()
-            .map_err(|e| anyhow::anyhow!("{what}: {e:?}"))?
-        {
+        while let Some(s) = sub.receive().with_context(|| what.to_string())? {
             if version(&s) == GRAPH_VERSION {
                 latest = Some(*s);
             }
