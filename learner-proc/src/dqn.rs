@@ -11,6 +11,7 @@
 //! averaging, as TD3's do. A checkpoint is both networks and the optimiser
 //! as bytes plus the update counter.
 
+use crate::replay::Rows;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
@@ -116,17 +117,16 @@ impl Dqn {
     /// One double-DQN step on a batch; `act` holds action indices,
     /// `discount` each sample's bootstrap factor.
     /// Returns `(loss, |TD error| per sample)`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn update(
-        &mut self,
-        obs: &[f32],
-        act: &[usize],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Vec<f32>) {
+    pub fn update(&mut self, rows: &Rows<'_, usize>) -> (f32, Vec<f32>) {
+        let Rows {
+            state: obs,
+            action: act,
+            reward: rew,
+            next: next_obs,
+            discount,
+            weights,
+            len: batch,
+        } = *rows;
         let (d, n) = (self.cfg.obs_dim, self.cfg.actions.len());
         let next_t = tensor2(next_obs, batch, d, &self.plain);
         let pick = argmax_rows(&to_vec(self.online.valid().forward(next_t.clone())), n);
@@ -211,7 +211,15 @@ mod tests {
         let terminal = vec![0.0; b];
         let w = vec![1.0; b];
         for _ in 0..400 {
-            dqn.update(&obs, &act, &rew, &obs, &terminal, b, &w);
+            dqn.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &obs,
+                discount: &terminal,
+                len: b,
+                weights: &w,
+            });
         }
         let q = dqn.q_values(&obs[..3], 1);
         assert_eq!(dqn.act(&obs[..3], 1), vec![4]);
@@ -226,7 +234,15 @@ mod tests {
         let (act, rew, discount, w) =
             (vec![2, 9], vec![1.0, -0.5], vec![0.99, 0.0], vec![1.0, 0.5]);
         for _ in 0..5 {
-            a.update(&obs, &act, &rew, &obs, &discount, 2, &w);
+            a.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &obs,
+                discount: &discount,
+                len: 2,
+                weights: &w,
+            });
         }
         let ck = a.checkpoint().unwrap();
         let mut b = Dqn::new(DqnConfig {
@@ -235,8 +251,24 @@ mod tests {
         });
         b.restore(&ck, a.updates).unwrap();
         for _ in 0..3 {
-            let (la, _) = a.update(&obs, &act, &rew, &obs, &discount, 2, &w);
-            let (lb, _) = b.update(&obs, &act, &rew, &obs, &discount, 2, &w);
+            let (la, _) = a.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &obs,
+                discount: &discount,
+                len: 2,
+                weights: &w,
+            });
+            let (lb, _) = b.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &obs,
+                discount: &discount,
+                len: 2,
+                weights: &w,
+            });
             assert_eq!(la.to_bits(), lb.to_bits());
         }
         let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

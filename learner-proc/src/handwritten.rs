@@ -16,6 +16,7 @@
 //! Layout: a layer is [`Dense`] (`W` row-major `[inputs][outputs]`, as
 //! burn's `Linear`); a batch is row-major `[rows][features]`.
 
+use crate::replay::Rows;
 use crate::td3::{Td3, Td3Config};
 use common::nets::{ACT_DIM, Dense, PlainMlp, WeightsError, join_rows as join, matmul as mm};
 
@@ -291,17 +292,16 @@ impl HandTd3 {
     /// The critics' loss and gradients for a batch (nothing stepped):
     /// `(loss, |q1 - y|, grads of critic 1, grads of critic 2)` land in
     /// the scratch (`g`, `g2`).
-    #[allow(clippy::too_many_arguments)]
-    fn critic_pass(
-        &mut self,
-        obs: &[f32],
-        act: &[f32],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Vec<f32>) {
+    fn critic_pass(&mut self, rows: &Rows<'_, f32>) -> (f32, Vec<f32>) {
+        let Rows {
+            state: obs,
+            action: act,
+            reward: rew,
+            next: next_obs,
+            discount,
+            weights,
+            len: batch,
+        } = *rows;
         let d = self.cfg.obs_dim;
         let noise = self.smoothing_noise(batch);
         let s = &mut self.scratch;
@@ -394,18 +394,13 @@ impl HandTd3 {
     /// step is checked before anything moves; the delayed actor step after
     /// the critics have moved is checked on its own and skipped alone (the
     /// targets then stay too), counted the same.
-    #[allow(clippy::too_many_arguments)]
-    pub fn update(
-        &mut self,
-        obs: &[f32],
-        act: &[f32],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Option<f32>, Vec<f32>) {
-        let (loss, td) = self.critic_pass(obs, act, rew, next_obs, discount, batch, weights);
+    pub fn update(&mut self, rows: &Rows<'_, f32>) -> (f32, Option<f32>, Vec<f32>) {
+        let Rows {
+            state: obs,
+            len: batch,
+            ..
+        } = *rows;
+        let (loss, td) = self.critic_pass(rows);
         if !(loss.is_finite() && finite(&self.scratch.g) && finite(&self.scratch.g2)) {
             self.skipped += 1;
             return (loss, None, td);
@@ -685,17 +680,16 @@ impl HandDqn {
 
     /// The loss and its gradients (into the scratch's `g`), as
     /// `(loss, |TD error| per sample)`.
-    #[allow(clippy::too_many_arguments)]
-    fn pass(
-        &mut self,
-        obs: &[f32],
-        act: &[usize],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Vec<f32>) {
+    fn pass(&mut self, rows: &Rows<'_, usize>) -> (f32, Vec<f32>) {
+        let Rows {
+            state: obs,
+            action: act,
+            reward: rew,
+            next: next_obs,
+            discount,
+            weights,
+            len: batch,
+        } = *rows;
         let n = self.cfg.actions.len();
         let s = &mut self.scratch;
         self.online.forward(next_obs, batch, &mut s.next);
@@ -721,18 +715,8 @@ impl HandDqn {
     /// One double-DQN step, as [`crate::dqn::Dqn::update`]; one whose loss
     /// or gradients are not finite changes nothing and counts in
     /// `skipped` (as [`HandTd3::update`]).
-    #[allow(clippy::too_many_arguments)]
-    pub fn update(
-        &mut self,
-        obs: &[f32],
-        act: &[usize],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Vec<f32>) {
-        let out = self.pass(obs, act, rew, next_obs, discount, batch, weights);
+    pub fn update(&mut self, rows: &Rows<'_, usize>) -> (f32, Vec<f32>) {
+        let out = self.pass(rows);
         if !(out.0.is_finite() && finite(&self.scratch.g)) {
             self.skipped += 1;
             return out;
@@ -850,7 +834,15 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(3);
         let (d, b) = (41, 16);
         let x = batch(&mut rng, d, b);
-        let (loss, td) = fused.critic_pass(&x.obs, &x.act, &x.rew, &x.next, &x.discount, b, &x.w);
+        let (loss, td) = fused.critic_pass(&Rows {
+            state: &x.obs,
+            action: &x.act,
+            reward: &x.rew,
+            next: &x.next,
+            discount: &x.discount,
+            len: b,
+            weights: &x.w,
+        });
         // burn: the same loss, by autodiff.
         let (dev, plain) = (&burn.device, &burn.plain);
         let noise = tensor2(&fused.smoothing_noise(b), b, 2, plain);
@@ -910,8 +902,24 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         for _ in 0..6 {
             let x = batch(&mut rng, 41, 32);
-            let a = burn.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 32, &x.w);
-            let f = fused.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            let a = burn.update(&Rows {
+                state: &x.obs,
+                action: &x.act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 32,
+                weights: &x.w,
+            });
+            let f = fused.update(&Rows {
+                state: &x.obs,
+                action: &x.act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 32,
+                weights: &x.w,
+            });
             assert!(
                 (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
                 "{} {}",
@@ -958,8 +966,16 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(9);
         let batches: Vec<Batch> = (0..6).map(|_| batch(&mut rng, 41, 8)).collect();
         let step = |t: &mut HandTd3, x: &Batch| {
-            t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, 8, &x.w)
-                .2
+            t.update(&Rows {
+                state: &x.obs,
+                action: &x.act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 8,
+                weights: &x.w,
+            })
+            .2
         };
         for x in &batches[..3] {
             step(&mut a, x);
@@ -999,7 +1015,15 @@ mod tests {
         // Rewards big enough that some errors pass the Huber loss's knee.
         let rew: Vec<f32> = x.rew.iter().map(|r| 3.0 * r).collect();
         let act: Vec<usize> = (0..b).map(|i| (i * 7) % n).collect();
-        let (loss, td) = fused.pass(&x.obs, &act, &rew, &x.next, &x.discount, b, &x.w);
+        let (loss, td) = fused.pass(&Rows {
+            state: &x.obs,
+            action: &act,
+            reward: &rew,
+            next: &x.next,
+            discount: &x.discount,
+            len: b,
+            weights: &x.w,
+        });
         assert!(
             td.iter().any(|t| *t > 1.0) && td.iter().any(|t| *t < 1.0),
             "{td:?}"
@@ -1034,8 +1058,24 @@ mod tests {
         for _ in 0..6 {
             let x = batch(&mut rng, 41, 32);
             let act: Vec<usize> = (0..32).map(|_| rng.random_range(0..n)).collect();
-            let a = burn.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 32, &x.w);
-            let f = fused.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 32, &x.w);
+            let a = burn.update(&Rows {
+                state: &x.obs,
+                action: &act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 32,
+                weights: &x.w,
+            });
+            let f = fused.update(&Rows {
+                state: &x.obs,
+                action: &act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 32,
+                weights: &x.w,
+            });
             assert!(
                 (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
                 "{} {}",
@@ -1058,8 +1098,24 @@ mod tests {
         let x = batch(&mut rng, 41, 8);
         let act = vec![3; 8];
         let (ta, tb) = (
-            fused.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 8, &x.w),
-            back.update(&x.obs, &act, &x.rew, &x.next, &x.discount, 8, &x.w),
+            fused.update(&Rows {
+                state: &x.obs,
+                action: &act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 8,
+                weights: &x.w,
+            }),
+            back.update(&Rows {
+                state: &x.obs,
+                action: &act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: 8,
+                weights: &x.w,
+            }),
         );
         assert_eq!(ta.0.to_bits(), tb.0.to_bits());
         assert_eq!(fused.online, back.online);
@@ -1081,21 +1137,29 @@ mod tests {
             bad.rew[3] = poison;
             bad.obs[5] = if poison.is_nan() { poison } else { 1.0 };
             let before = td3.blobs();
-            let (loss, actor, _) = td3.update(
-                &bad.obs,
-                &bad.act,
-                &bad.rew,
-                &bad.next,
-                &bad.discount,
-                b,
-                &bad.w,
-            );
+            let (loss, actor, _) = td3.update(&Rows {
+                state: &bad.obs,
+                action: &bad.act,
+                reward: &bad.rew,
+                next: &bad.next,
+                discount: &bad.discount,
+                len: b,
+                weights: &bad.w,
+            });
             assert!(!loss.is_finite() && actor.is_none(), "{poison}: {loss}");
             assert_eq!(td3.blobs(), before, "{poison}: something moved");
         }
         assert_eq!((td3.skipped, td3.updates), (3, 0));
         let step = |t: &mut HandTd3, x: &Batch| {
-            t.update(&x.obs, &x.act, &x.rew, &x.next, &x.discount, b, &x.w)
+            t.update(&Rows {
+                state: &x.obs,
+                action: &x.act,
+                reward: &x.rew,
+                next: &x.next,
+                discount: &x.discount,
+                len: b,
+                weights: &x.w,
+            })
         };
         for _ in 0..2 {
             let (a, c) = (step(&mut td3, &good), step(&mut clean, &good));
@@ -1113,26 +1177,26 @@ mod tests {
         // checked, not the loss alone.
         bad.obs[7] = f32::NAN;
         let before = dqn.blobs();
-        dqn.update(
-            &bad.obs,
-            &act,
-            &bad.rew,
-            &bad.next,
-            &bad.discount,
-            b,
-            &bad.w,
-        );
+        dqn.update(&Rows {
+            state: &bad.obs,
+            action: &act,
+            reward: &bad.rew,
+            next: &bad.next,
+            discount: &bad.discount,
+            len: b,
+            weights: &bad.w,
+        });
         assert_eq!(dqn.blobs(), before);
         assert_eq!((dqn.skipped, dqn.updates), (1, 0));
-        let (loss, _) = dqn.update(
-            &good.obs,
-            &act,
-            &good.rew,
-            &good.next,
-            &good.discount,
-            b,
-            &good.w,
-        );
+        let (loss, _) = dqn.update(&Rows {
+            state: &good.obs,
+            action: &act,
+            reward: &good.rew,
+            next: &good.next,
+            discount: &good.discount,
+            len: b,
+            weights: &good.w,
+        });
         assert!(loss.is_finite() && dqn.updates == 1 && dqn.skipped == 1);
     }
 }

@@ -276,6 +276,22 @@ pub struct TransitionRef<'a> {
     pub next: &'a [f32],
 }
 
+/// One batch as an update takes it: `len` rows of each, states and next
+/// states of `obs_dim` floats a row; TD3's actions are two floats a row
+/// (window coordinates), the DQN's one action-grid index a row (`A`);
+/// `discount` is each row's bootstrap factor (gamma^n for an n-step
+/// return, 0 at a terminal state) and `weights` its importance weight.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a, A> {
+    pub state: &'a [f32],
+    pub action: &'a [A],
+    pub reward: &'a [f32],
+    pub next: &'a [f32],
+    pub discount: &'a [f32],
+    pub weights: &'a [f32],
+    pub len: usize,
+}
+
 /// A sampled batch gathered into contiguous rows, as the learners take it.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Gathered {
@@ -284,6 +300,38 @@ pub struct Gathered {
     pub reward: Vec<f32>,
     pub discount: Vec<f32>,
     pub next: Vec<f32>,
+}
+
+impl<'a, A> Rows<'a, A> {
+    /// The same rows with other actions (the DQN's grid indices for
+    /// TD3's window coordinates).
+    pub fn with_actions<B>(self, action: &'a [B]) -> Rows<'a, B> {
+        Rows {
+            state: self.state,
+            action,
+            reward: self.reward,
+            next: self.next,
+            discount: self.discount,
+            weights: self.weights,
+            len: self.len,
+        }
+    }
+}
+
+impl Gathered {
+    /// The gathered batch as an update takes it, with each row's
+    /// importance weight.
+    pub fn rows<'a>(&'a self, weights: &'a [f32]) -> Rows<'a, f32> {
+        Rows {
+            state: &self.state,
+            action: &self.action,
+            reward: &self.reward,
+            next: &self.next,
+            discount: &self.discount,
+            weights,
+            len: self.reward.len(),
+        }
+    }
 }
 
 impl TransitionReplay {

@@ -10,6 +10,7 @@
 //! network and both optimisers as byte blobs plus the update counter, and
 //! resumes bit for bit.
 
+use crate::replay::Rows;
 use std::collections::HashMap;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
@@ -271,17 +272,16 @@ impl Td3 {
     /// One TD3 step. `discount` is each sample's bootstrap factor: gamma^n
     /// for an n-step return, 0 at a terminal state. Returns `(critic_loss,
     /// actor_loss if updated, |q1 - y| per sample)`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn update(
-        &mut self,
-        obs: &[f32],
-        act: &[f32],
-        rew: &[f32],
-        next_obs: &[f32],
-        discount: &[f32],
-        batch: usize,
-        weights: &[f32],
-    ) -> (f32, Option<f32>, Vec<f32>) {
+    pub fn update(&mut self, rows: &Rows<'_, f32>) -> (f32, Option<f32>, Vec<f32>) {
+        let Rows {
+            state: obs,
+            action: act,
+            reward: rew,
+            next: next_obs,
+            discount,
+            weights,
+            len: batch,
+        } = *rows;
         let d = self.cfg.obs_dim;
         let (dev, plain) = (&self.device, &self.plain);
 
@@ -444,15 +444,15 @@ mod tests {
     }
 
     fn step(td3: &mut Td3, bt: &Batch, b: usize) -> (f32, Option<f32>, Vec<f32>) {
-        td3.update(
-            &bt.obs,
-            &bt.act,
-            &bt.rew,
-            &bt.next_obs,
-            &bt.discount,
-            b,
-            &bt.w,
-        )
+        td3.update(&Rows {
+            state: &bt.obs,
+            action: &bt.act,
+            reward: &bt.rew,
+            next: &bt.next_obs,
+            discount: &bt.discount,
+            len: b,
+            weights: &bt.w,
+        })
     }
 
     #[test]

@@ -471,14 +471,18 @@ pub fn learn(
     let batch = memory.sample(b, beta, rng);
     let mut g = Gathered::default();
     memory.gather(&batch.indices, &mut g);
-    let (s, a, r, n, discount) = (&g.state, &g.action, &g.reward, &g.next, &g.discount);
+    let rows = g.rows(&batch.weights);
     let skipped = agent.skipped();
     let (loss, aux, mut td) = match agent {
-        Agent::Td3(agent) => agent.update(s, a, r, n, discount, b, &batch.weights),
+        Agent::Td3(agent) => agent.update(&rows),
         Agent::Dqn(agent) => {
             let grid: ActionGrid = agent.cfg.actions;
-            let idx: Vec<usize> = a.chunks(2).map(|p| grid.index([p[0], p[1]])).collect();
-            let (l, td) = agent.update(s, &idx, r, n, discount, b, &batch.weights);
+            let idx: Vec<usize> = g
+                .action
+                .chunks(2)
+                .map(|p| grid.index([p[0], p[1]]))
+                .collect();
+            let (l, td) = agent.update(&rows.with_actions(&idx));
             (l, None, td)
         }
     };

@@ -13,6 +13,7 @@
 
 use learner_proc::dqn::{Dqn, DqnConfig};
 use learner_proc::flops;
+use learner_proc::replay::Rows;
 use learner_proc::td3::{Td3, Td3Config};
 use learner_proc::train::TrainConfig;
 use rand::{RngExt, SeedableRng};
@@ -116,24 +117,56 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for hidden in sizes {
         let mut td3 = Td3::new(Td3Config::new(obs_dim, hidden));
         let r = time(&mut || {
-            td3.update(&obs, &act, &rew, &next, &discount, b, &weights);
+            td3.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &next,
+                discount: &discount,
+                len: b,
+                weights: &weights,
+            });
         });
         let td3_flop = flops::td3_update(obs_dim, hidden, b, td3.cfg.policy_delay);
         report("td3-burn", hidden, td3_flop, r);
         let mut hand = learner_proc::handwritten::HandTd3::new(Td3Config::new(obs_dim, hidden));
         let r = time(&mut || {
-            hand.update(&obs, &act, &rew, &next, &discount, b, &weights);
+            hand.update(&Rows {
+                state: &obs,
+                action: &act,
+                reward: &rew,
+                next: &next,
+                discount: &discount,
+                len: b,
+                weights: &weights,
+            });
         });
         report("td3-hand", hidden, td3_flop, r);
         let mut dqn = Dqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
-            dqn.update(&obs, &actions, &rew, &next, &discount, b, &weights);
+            dqn.update(&Rows {
+                state: &obs,
+                action: &actions,
+                reward: &rew,
+                next: &next,
+                discount: &discount,
+                len: b,
+                weights: &weights,
+            });
         });
         let dqn_flop = flops::dqn_update(obs_dim, hidden, b, dqn.cfg.actions.len());
         report("dqn-burn", hidden, dqn_flop, r);
         let mut hand = learner_proc::handwritten::HandDqn::new(DqnConfig::new(obs_dim, hidden));
         let r = time(&mut || {
-            hand.update(&obs, &actions, &rew, &next, &discount, b, &weights);
+            hand.update(&Rows {
+                state: &obs,
+                action: &actions,
+                reward: &rew,
+                next: &next,
+                discount: &discount,
+                len: b,
+                weights: &weights,
+            });
         });
         report("dqn-hand", hidden, dqn_flop, r);
     }
