@@ -233,20 +233,11 @@ pub fn episode_start(
     start
 }
 
-/// Runs the evaluation episode of `seed` with `planner`.
+/// Runs the evaluation episode of `seed` with `planner`, and with
+/// `record` returns its [`Recording`] too: every step with what the
+/// planner considered (`plan_explained`, so planning times include
+/// building the candidate list).
 pub fn run_episode(
-    cfg: &ScenarioConfig,
-    seed: u64,
-    planner: &mut dyn Planner,
-    map_resolution: f32,
-) -> Result<EpisodeResult, EvalError> {
-    run_episode_recorded(cfg, seed, planner, map_resolution, false).map(|(r, _)| r)
-}
-
-/// [`run_episode`], and with `record` its [`Recording`]: every step with
-/// what the planner considered (`plan_explained`, so planning times
-/// include building the candidate list).
-pub fn run_episode_recorded(
     cfg: &ScenarioConfig,
     seed: u64,
     planner: &mut dyn Planner,
@@ -476,23 +467,9 @@ impl EpisodeResult {
     }
 }
 
-/// Runs every seed; `progress` is called after each episode.
+/// Runs every seed in turn; `episode` is called after each with its
+/// result, and with `record` its recording.
 pub fn evaluate(
-    cfg: &ScenarioConfig,
-    seeds: &[u64],
-    planner: &mut dyn Planner,
-    map_resolution: f32,
-    progress: impl FnMut(&EpisodeResult),
-) -> Result<(Summary, Vec<EpisodeResult>), EvalError> {
-    let mut progress = progress;
-    evaluate_recorded(cfg, seeds, planner, map_resolution, false, |r, _| {
-        progress(r)
-    })
-}
-
-/// [`evaluate`], handing each episode's recording (with `record`) to
-/// `episode` along with its result.
-pub fn evaluate_recorded(
     cfg: &ScenarioConfig,
     seeds: &[u64],
     planner: &mut dyn Planner,
@@ -502,7 +479,7 @@ pub fn evaluate_recorded(
 ) -> Result<(Summary, Vec<EpisodeResult>), EvalError> {
     let mut results = Vec::with_capacity(seeds.len());
     for &seed in seeds {
-        let (r, rec) = run_episode_recorded(cfg, seed, planner, map_resolution, record)?;
+        let (r, rec) = run_episode(cfg, seed, planner, map_resolution, record)?;
         episode(&r, rec);
         results.push(r);
     }
@@ -582,7 +559,7 @@ where
                             Some(p) => p,
                             slot => slot.insert(make(run)?),
                         };
-                        Ok(run_episode_recorded(
+                        Ok(run_episode(
                             batch.cfg,
                             batch.seeds[i],
                             planner.as_mut(),
@@ -844,8 +821,8 @@ mod tests {
         let cfg = ScenarioConfig::room_10x15();
         let mut a = GapFollower::new(&cfg.robot);
         let mut b = GapFollower::new(&cfg.robot);
-        let (sa, ra) = evaluate(&cfg, &[1, 2, 3], &mut a, 0.1, |_| {}).unwrap();
-        let (sb, rb) = evaluate(&cfg, &[1, 2, 3], &mut b, 0.1, |_| {}).unwrap();
+        let (sa, ra) = evaluate(&cfg, &[1, 2, 3], &mut a, 0.1, false, |_, _| {}).unwrap();
+        let (sb, rb) = evaluate(&cfg, &[1, 2, 3], &mut b, 0.1, false, |_, _| {}).unwrap();
         let strip = |r: &[EpisodeResult]| {
             r.iter()
                 .map(|e| (e.seed, e.outcome, e.steps, e.path_m.to_bits()))
@@ -943,7 +920,7 @@ mod tests {
         let mut cfg = ScenarioConfig::room_10x15();
         cfg.episode.max_steps = max_steps;
         let mut dwa = Dwa::new(&cfg.robot, cfg.episode.dt, &PlannerConfig::default());
-        let (r, rec) = run_episode_recorded(&cfg, 3, &mut dwa, 0.1, true).unwrap();
+        let (r, rec) = run_episode(&cfg, 3, &mut dwa, 0.1, true).unwrap();
         (r, rec.unwrap())
     }
 
@@ -1010,7 +987,7 @@ mod tests {
             &PlannerConfig::default(),
             policy,
         );
-        let (_, rec) = run_episode_recorded(&cfg, 3, &mut p, 0.1, true).unwrap();
+        let (_, rec) = run_episode(&cfg, 3, &mut p, 0.1, true).unwrap();
         let rec = rec.unwrap();
         assert_eq!(rec.info.planner, "td3-dwa");
         let s = &rec.steps[1];

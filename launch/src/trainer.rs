@@ -345,14 +345,10 @@ impl Trainer {
         Ok(())
     }
 
-    /// Runs one training episode and starts the next.
-    pub fn episode(&mut self) -> Result<EpisodeLog, TrainerError> {
-        self.episode_recorded(false).map(|(log, _)| log)
-    }
-
-    /// [`Trainer::episode`], and with `record` the episode's recording
-    /// (every pedestrian; no candidates: the policy acts alone).
-    pub fn episode_recorded(
+    /// Runs one training episode and starts the next; with `record`, also
+    /// returns the episode's recording (every pedestrian; no candidates:
+    /// the policy acts alone).
+    pub fn episode(
         &mut self,
         record: bool,
     ) -> Result<(EpisodeLog, Option<Recording>), TrainerError> {
@@ -566,7 +562,8 @@ pub fn held_out(
             &[seed],
             planner.as_mut(),
             cfg.path.resolution,
-            |_| {},
+            false,
+            |_, _| {},
         )
         .map_err(|e| fail(format!("held-out seed {seed} of {}: {e}", scenario.name)))?;
         for r in results {
@@ -657,7 +654,7 @@ mod tests {
         let mut t = Trainer::new(room.clone(), cfg.clone()).unwrap();
         let policy =
             Policy::from_bytes(&t.agent.policy_bytes(&cfg, "test".into()).unwrap()).unwrap();
-        let log = t.episode().unwrap();
+        let log = t.episode(false).unwrap().0;
         assert_eq!(t.memory.len() as u32, log.steps);
 
         let mut env = Env::starting_at(room.clone(), Mode::Train, 0).unwrap();
@@ -716,8 +713,8 @@ mod tests {
             },
         )
         .unwrap();
-        let a = t.episode().unwrap();
-        let b = t.episode().unwrap();
+        let a = t.episode(false).unwrap().0;
+        let b = t.episode(false).unwrap().0;
         assert_eq!((a.episode, b.episode), (0, 1));
         assert!(a.steps > 0 && a.steps <= 100);
         assert_eq!(t.memory.len() as u32, a.steps + b.steps);
@@ -736,7 +733,7 @@ mod tests {
         };
         cfg.encoding.pedestrians = 2;
         let mut t = Trainer::new(room, cfg).unwrap();
-        let log = t.episode().unwrap();
+        let log = t.episode(false).unwrap().0;
         assert!(log.steps > 0 && log.updates > 0, "{log:?}");
         let stored = t.memory.get(0);
         assert_eq!(stored.state.len(), 36 + 5 + 10);
@@ -775,7 +772,7 @@ mod tests {
         );
         let mut t = Trainer::new(room, cfg).unwrap();
         for _ in 0..4 {
-            t.episode().unwrap();
+            t.episode(false).unwrap();
         }
         assert!(t.memory.len() > 100);
         let mut wire = Vec::new();
@@ -864,7 +861,7 @@ mod tests {
         )
         .unwrap();
         for _ in 0..3 {
-            a.episode().unwrap();
+            a.episode(false).unwrap();
         }
         assert!(a.agent.updates() > 0);
         let bytes = a.checkpoint().unwrap();
@@ -882,7 +879,7 @@ mod tests {
         // refills first), the next episode is the same step for step.
         b.cfg.warmup = usize::MAX;
         a.cfg.warmup = usize::MAX;
-        let (la, lb) = (a.episode().unwrap(), b.episode().unwrap());
+        let (la, lb) = (a.episode(false).unwrap().0, b.episode(false).unwrap().0);
         assert_eq!(
             (la.steps, la.return_.to_bits(), la.outcome, la.updates),
             (lb.steps, lb.return_.to_bits(), lb.outcome, lb.updates)
@@ -952,7 +949,7 @@ mod tests {
         let mut seen = std::collections::BTreeSet::new();
         for _ in 0..80 {
             seen.insert(a.env.config().name.clone());
-            a.episode().unwrap();
+            a.episode(false).unwrap();
         }
         assert_eq!(seen.len(), 2, "{seen:?}");
         let b = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
@@ -965,7 +962,7 @@ mod tests {
         assert_eq!(c.episodes_done(), 80);
         for _ in 0..3 {
             assert_eq!(c.env.config().name, "empty-8x8");
-            c.episode().unwrap();
+            c.episode(false).unwrap();
         }
         let d = Trainer::resume(&c.checkpoint().unwrap()).unwrap();
         assert_eq!(*d.mixture(), Mixture::single(other));
@@ -981,7 +978,7 @@ mod tests {
         };
         let mut a = Trainer::new(empty_room(), cfg).unwrap();
         for _ in 0..2 {
-            a.episode().unwrap();
+            a.episode(false).unwrap();
         }
         let b = Trainer::resume(&a.checkpoint().unwrap()).unwrap();
         let obs = a.env.observation();
@@ -1003,7 +1000,7 @@ mod tests {
         let before = t.evaluate(&seeds).unwrap();
         let mut best = 0.0f32;
         for k in 0..budget {
-            t.episode().unwrap();
+            t.episode(false).unwrap();
             if k % 25 == 24 {
                 best = best.max(t.evaluate(&seeds).unwrap());
                 if best > 0.9 {

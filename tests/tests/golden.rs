@@ -33,8 +33,15 @@ fn measure() -> Value {
                 .map(|_| Policy::from_file(&weights).unwrap());
             let mut planner =
                 planner_proc::by_name(name, &cfg.robot, cfg.episode.dt, &pcfg, policy).unwrap();
-            let (_, results) =
-                evaluate(&cfg, &seeds, planner.as_mut(), pcfg.path.resolution, |_| {}).unwrap();
+            let (_, results) = evaluate(
+                &cfg,
+                &seeds,
+                planner.as_mut(),
+                pcfg.path.resolution,
+                false,
+                |_, _| {},
+            )
+            .unwrap();
             let rows: Vec<Value> = results
                 .iter()
                 .map(|r| json!([serde_json::to_value(r.outcome).unwrap(), r.steps]))

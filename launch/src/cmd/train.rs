@@ -540,7 +540,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .record_every
             .is_some_and(|n| trainer.episodes_done().is_multiple_of(n));
         let (log, rec) = trainer
-            .episode_recorded(record)
+            .episode(record)
             .with_context(|| format!("run {}", files.dir.display()))?;
         if let Some(rec) = rec {
             let path = files.dir.join("recordings").join(format!(
