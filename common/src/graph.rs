@@ -74,7 +74,10 @@ pub enum Topic {
 
 /// What a slot's episodes are for: `sim-proc --mode` and `planner-proc
 /// --mode` name the same.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum SlotMode {
     /// Training episodes from the slot's training seeds; the actor's
     /// policy explores and its transitions go to the learner.

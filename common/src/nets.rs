@@ -338,6 +338,16 @@ pub enum PolicyKind {
     Dqn,
 }
 
+impl PolicyKind {
+    /// Its name, as policy files and the command line spell it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Td3 => "td3",
+            Self::Dqn => "dqn",
+        }
+    }
+}
+
 /// What a planner needs to run a trained network: its kind and shape,
 /// the encoding it was trained on, and where it came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -129,7 +129,7 @@ pub struct Summary {
 /// them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Paired {
-    pub against: String,
+    pub against: planner_proc::PlannerName,
     pub collisions_only_this: usize,
     pub collisions_only_other: usize,
     pub collision_p: f64,
@@ -145,7 +145,11 @@ pub struct Paired {
 
 /// `this` against `other` (`against` names it), seed by seed; `None`
 /// unless both ran the same seeds in the same order.
-pub fn paired(this: &[EpisodeResult], other: &[EpisodeResult], against: &str) -> Option<Paired> {
+pub fn paired(
+    this: &[EpisodeResult],
+    other: &[EpisodeResult],
+    against: planner_proc::PlannerName,
+) -> Option<Paired> {
     if this.len() != other.len() || this.iter().zip(other).any(|(a, b)| a.seed != b.seed) {
         return None;
     }
@@ -168,7 +172,7 @@ pub fn paired(this: &[EpisodeResult], other: &[EpisodeResult], against: &str) ->
         common::stats::mcnemar_exact(s1, s2),
     );
     Some(Paired {
-        against: against.to_string(),
+        against,
         collisions_only_this: c1,
         collisions_only_other: c2,
         collision_p,
@@ -260,7 +264,7 @@ pub fn run_episode(
                 planner.route(),
                 &obs.scan,
                 seed,
-                "eval",
+                common::graph::SlotMode::Eval,
             )
         },
         steps: Vec::new(),
@@ -845,15 +849,15 @@ mod tests {
         use EvalOutcome::*;
         let a = [r(1, Goal), r(2, Collision), r(3, Collision), r(4, Timeout)];
         let b = [r(1, Collision), r(2, Collision), r(3, Goal), r(4, Goal)];
-        let p = paired(&a, &b, "b").unwrap();
+        let p = paired(&a, &b, planner_proc::PlannerName::Dwa).unwrap();
         assert_eq!((p.collisions_only_this, p.collisions_only_other), (1, 1));
         assert_eq!((p.successes_only_this, p.successes_only_other), (1, 2));
         assert_eq!(p.collision_p, 1.0);
         // Different seeds cannot be paired.
-        assert!(paired(&a[..3], &b, "b").is_none());
+        assert!(paired(&a[..3], &b, planner_proc::PlannerName::Dwa).is_none());
         let mut c = b.clone();
         c[0].seed = 9;
-        assert!(paired(&a, &c, "b").is_none());
+        assert!(paired(&a, &c, planner_proc::PlannerName::Dwa).is_none());
     }
 
     #[test]

@@ -375,7 +375,7 @@ impl Trainer {
                     Some(&self.route),
                     &obs.scan,
                     episode,
-                    "train",
+                    common::graph::SlotMode::Train,
                 )
             },
             steps: Vec::new(),

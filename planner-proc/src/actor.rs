@@ -487,8 +487,8 @@ impl Actor {
                     None => (self.s.planner.to_string(), route.as_ref()),
                 };
                 let (seed, mode) = match obs.eval {
-                    1 => (obs.eval_seed, "eval"),
-                    _ => (obs.episode, "train"),
+                    1 => (obs.eval_seed, SlotMode::Eval),
+                    _ => (obs.episode, SlotMode::Train),
                 };
                 Some(Recorder::new(EpisodeInfo {
                     source: format!("actor {}", self.s.actor),

@@ -486,10 +486,7 @@ impl PolicyPlanner {
 
 impl Planner for PolicyPlanner {
     fn name(&self) -> &str {
-        match self.policy.kind() {
-            PolicyKind::Td3 => "td3",
-            PolicyKind::Dqn => "dqn",
-        }
+        self.policy.kind().as_str()
     }
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {

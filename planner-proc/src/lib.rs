@@ -162,7 +162,8 @@ pub enum PlanError {
 /// The planners [`by_name`] builds: the one list of their names (a new
 /// planner is a variant here and an arm in [`by_name`]). Command lines
 /// take them as clap values, which reject an unknown name with the list.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum PlannerName {
     /// The Dynamic Window Approach (paper, Section II.A).
     Dwa,
@@ -338,6 +339,15 @@ mod tests {
         for p in PlannerName::value_variants() {
             let v = p.to_possible_value().unwrap();
             assert_eq!(v.get_name(), p.as_str());
+            // And the benchmark's JSON (a baseline's name) spells the same.
+            assert_eq!(serde_json::to_string(p).unwrap(), format!("\"{p}\""));
+        }
+        for m in common::graph::SlotMode::value_variants() {
+            assert_eq!(
+                serde_json::to_string(m).unwrap(),
+                format!("\"{}\"", m.as_str())
+            );
+            assert_eq!(m.to_possible_value().unwrap().get_name(), m.as_str());
         }
     }
 }

@@ -38,13 +38,6 @@ pub fn shipped(kind: PolicyKind) -> &'static [u8] {
     }
 }
 
-fn kind_name(kind: PolicyKind) -> &'static str {
-    match kind {
-        PolicyKind::Td3 => "td3",
-        PolicyKind::Dqn => "dqn",
-    }
-}
-
 /// Where the planners that need a trained policy find it.
 #[derive(Debug, Clone, clap::Args)]
 pub struct WeightsArgs {
@@ -60,7 +53,7 @@ impl WeightsArgs {
     /// The policy file for `kind` under `--weights`; `None` for the
     /// shipped one.
     fn file(&self, kind: PolicyKind) -> Option<PathBuf> {
-        let algorithm = kind_name(kind);
+        let algorithm = kind.as_str();
         let dir = self.weights.as_ref()?;
         let run = dir.join("policy.bin");
         Some(if run.exists() {
@@ -76,7 +69,7 @@ impl WeightsArgs {
         match self.file(kind) {
             Some(path) => Ok(path),
             None => {
-                let path = dir.join(format!("shipped-{}.policy", kind_name(kind)));
+                let path = dir.join(format!("shipped-{}.policy", kind.as_str()));
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 common::container::write_atomic(&path, shipped(kind))?;
@@ -87,7 +80,7 @@ impl WeightsArgs {
 
     /// The policy for `kind`: under `--weights`, or the shipped one.
     pub fn load(&self, kind: PolicyKind) -> anyhow::Result<Policy> {
-        let algorithm = kind_name(kind);
+        let algorithm = kind.as_str();
         let (policy, from) = match self.file(kind) {
             Some(path) => {
                 let policy = Policy::from_file(&path).with_context(|| {
@@ -104,7 +97,7 @@ impl WeightsArgs {
         anyhow::ensure!(
             policy.kind() == kind,
             "{from} holds a {} policy, a {algorithm} one is needed here",
-            kind_name(policy.kind())
+            policy.kind().as_str()
         );
         Ok(policy)
     }
@@ -448,7 +441,7 @@ pub fn table_rows(
     for &(b, base) in against {
         for (k, s) in table.iter_mut().enumerate() {
             if k != b && b < results.len() {
-                s.vs.extend(crate::eval::paired(&results[k], &results[b], base.as_str()));
+                s.vs.extend(crate::eval::paired(&results[k], &results[b], base));
             }
         }
     }
@@ -745,7 +738,7 @@ fn table(rows: &[Summary], against: &[PlannerName]) -> String {
     for s in rows {
         let mut paired = String::new();
         for b in against {
-            match s.vs.iter().find(|v| v.against == b.as_str()) {
+            match s.vs.iter().find(|v| v.against == *b) {
                 Some(v) => {
                     paired += &format!(
                         " {} | {} |",
@@ -922,7 +915,7 @@ struct CsvRow {
 
 impl From<&Summary> for CsvRow {
     fn from(s: &Summary) -> Self {
-        let dwa = s.vs.iter().find(|v| v.against == "dwa");
+        let dwa = s.vs.iter().find(|v| v.against == PlannerName::Dwa);
         Self {
             scenario: s.scenario.clone(),
             planner: s.planner.clone(),
@@ -1047,7 +1040,7 @@ mod tests {
         let mut fused = summary("room, big", "td3-dwa");
         fused.learned_share = 0.75;
         fused.vs.push(crate::eval::Paired {
-            against: "dwa".into(),
+            against: PlannerName::Dwa,
             collisions_only_this: 0,
             collisions_only_other: 1,
             collision_p: 1.0,

@@ -92,10 +92,7 @@ pub fn to_safetensors(policy: &Policy) -> anyhow::Result<Vec<u8>> {
             format!("{n}=relu,relu,{last}")
         })
         .collect();
-    let kind = match policy.kind() {
-        PolicyKind::Td3 => "td3",
-        PolicyKind::Dqn => "dqn",
-    };
+    let kind = policy.kind().as_str();
     let meta = HashMap::from([
         ("format".to_string(), FORMAT.to_string()),
         ("kind".to_string(), kind.to_string()),

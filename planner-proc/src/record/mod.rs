@@ -88,8 +88,8 @@ pub struct EpisodeInfo {
     pub planner: String,
     /// The evaluation seed, or the training episode's number.
     pub seed: u64,
-    /// "eval" or "train".
-    pub mode: String,
+    /// An evaluation episode (its seed in `seed`) or a training one.
+    pub mode: common::graph::SlotMode,
     /// Who recorded it: "bench", "actor 3", ...
     pub source: String,
     pub dt: f32,
@@ -270,7 +270,7 @@ impl EpisodeInfo {
         route: Option<&crate::global::Route>,
         scan: &common::msg::Scan,
         seed: u64,
-        mode: &str,
+        mode: common::graph::SlotMode,
     ) -> Self {
         let obstacles = map
             .obstacles
@@ -301,7 +301,7 @@ impl EpisodeInfo {
             scenario: cfg.name.clone(),
             planner: planner.to_string(),
             seed,
-            mode: mode.to_string(),
+            mode,
             source: String::new(),
             dt: cfg.episode.dt,
             room: [map.width, map.height],
