@@ -16,6 +16,7 @@
 //! noise_std = 0.02
 //! ```
 
+use crate::{check, field};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -886,97 +887,79 @@ impl ScenarioConfig {
 
     /// Checks ranges and relations the types cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let invalid = |b: check::Bad| ConfigError::Invalid {
+            origin: format!("scenario `{}`", self.name),
+            field: b.field,
+            value: b.value,
+            reason: b.reason,
+        };
         let bad = |field: &'static str, value: String, reason: &str| {
-            Err(ConfigError::Invalid {
-                origin: format!("scenario `{}`", self.name),
+            Err(invalid(check::Bad {
                 field,
                 value,
                 reason: reason.to_string(),
-            })
+            }))
         };
-        macro_rules! positive {
-            ($($f:ident).+) => {
-                let v = self.$($f).+;
-                if !(v.is_finite() && v > 0.0) {
-                    return bad(stringify!($($f).+), v.to_string(), "must be a finite number > 0");
-                }
-            };
-        }
-        macro_rules! non_negative {
-            ($($f:ident).+) => {
-                let v = self.$($f).+;
-                if !(v.is_finite() && v >= 0.0) {
-                    return bad(stringify!($($f).+), v.to_string(), "must be a finite number >= 0");
-                }
-            };
-        }
-        macro_rules! probability {
-            ($($f:ident).+) => {
-                let v = self.$($f).+;
-                if !(0.0..=1.0).contains(&v) {
-                    return bad(stringify!($($f).+), v.to_string(), "must lie in [0, 1]");
-                }
-            };
-        }
-        positive!(room.width);
-        positive!(room.height);
-        positive!(obstacles.size_min);
-        positive!(obstacles.size_max);
-        non_negative!(obstacles.weight_box);
-        non_negative!(obstacles.weight_circle);
-        non_negative!(obstacles.weight_polygon);
-        positive!(pedestrians.radius);
-        positive!(pedestrians.speed_min);
-        positive!(pedestrians.speed_max);
-        positive!(pedestrians.max_speed_factor);
-        positive!(pedestrians.waypoint_tolerance);
-        positive!(pedestrians.waypoint_timeout_s);
-        non_negative!(pedestrians.start_clearance);
-        non_negative!(pedestrians.warmup_s);
-        positive!(pedestrians.substep_s);
-        non_negative!(pedestrians.noise);
-        positive!(pedestrians.body.mass);
-        positive!(pedestrians.body.relaxation_time);
-        non_negative!(pedestrians.body.a);
-        positive!(pedestrians.body.b);
-        non_negative!(pedestrians.body.k);
-        non_negative!(pedestrians.body.kappa);
-        positive!(pedestrians.body.cutoff);
-        non_negative!(pedestrians.power_law.k);
-        positive!(pedestrians.power_law.tau0);
-        positive!(pedestrians.power_law.max_force);
-        positive!(pedestrians.power_law.sight);
-        probability!(pedestrians.power_law.behind_weight);
-        positive!(pedestrians.social.relaxation_time);
-        non_negative!(pedestrians.social.v0);
-        positive!(pedestrians.social.sigma);
-        non_negative!(pedestrians.social.u0);
-        positive!(pedestrians.social.r);
-        probability!(pedestrians.social.behind_weight);
-        non_negative!(pedestrians.social.step_time);
-        positive!(pedestrians.social.cutoff);
-        positive!(robot.radius);
-        positive!(robot.v_max);
-        positive!(robot.w_max);
-        positive!(robot.acc_v);
-        positive!(robot.acc_w);
-        positive!(lidar.fov_deg);
-        positive!(lidar.range_max);
-        non_negative!(lidar.noise_std);
-        probability!(lidar.dropout);
-        positive!(episode.dt);
-        positive!(episode.goal_tolerance);
-        non_negative!(episode.min_start_goal_distance);
-        non_negative!(episode.free_margin);
-        positive!(episode.grid_resolution);
-        non_negative!(reward.proximity_distance);
-        non_negative!(reward.discomfort_distance);
-        non_negative!(reward.ttc_horizon_s);
+        check::positive(field!(self.room.width)).map_err(&invalid)?;
+        check::positive(field!(self.room.height)).map_err(&invalid)?;
+        check::positive(field!(self.obstacles.size_min)).map_err(&invalid)?;
+        check::positive(field!(self.obstacles.size_max)).map_err(&invalid)?;
+        check::non_negative(field!(self.obstacles.weight_box)).map_err(&invalid)?;
+        check::non_negative(field!(self.obstacles.weight_circle)).map_err(&invalid)?;
+        check::non_negative(field!(self.obstacles.weight_polygon)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.radius)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.speed_min)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.speed_max)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.max_speed_factor)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.waypoint_tolerance)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.waypoint_timeout_s)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.start_clearance)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.warmup_s)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.substep_s)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.noise)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.body.mass)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.body.relaxation_time)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.body.a)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.body.b)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.body.k)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.body.kappa)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.body.cutoff)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.power_law.k)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.power_law.tau0)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.power_law.max_force)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.power_law.sight)).map_err(&invalid)?;
+        check::within(field!(self.pedestrians.power_law.behind_weight), 0.0, 1.0)
+            .map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.social.relaxation_time)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.social.v0)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.social.sigma)).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.social.u0)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.social.r)).map_err(&invalid)?;
+        check::within(field!(self.pedestrians.social.behind_weight), 0.0, 1.0).map_err(&invalid)?;
+        check::non_negative(field!(self.pedestrians.social.step_time)).map_err(&invalid)?;
+        check::positive(field!(self.pedestrians.social.cutoff)).map_err(&invalid)?;
+        check::positive(field!(self.robot.radius)).map_err(&invalid)?;
+        check::positive(field!(self.robot.v_max)).map_err(&invalid)?;
+        check::positive(field!(self.robot.w_max)).map_err(&invalid)?;
+        check::positive(field!(self.robot.acc_v)).map_err(&invalid)?;
+        check::positive(field!(self.robot.acc_w)).map_err(&invalid)?;
+        check::positive(field!(self.lidar.fov_deg)).map_err(&invalid)?;
+        check::positive(field!(self.lidar.range_max)).map_err(&invalid)?;
+        check::non_negative(field!(self.lidar.noise_std)).map_err(&invalid)?;
+        check::within(field!(self.lidar.dropout), 0.0, 1.0).map_err(&invalid)?;
+        check::positive(field!(self.episode.dt)).map_err(&invalid)?;
+        check::positive(field!(self.episode.goal_tolerance)).map_err(&invalid)?;
+        check::non_negative(field!(self.episode.min_start_goal_distance)).map_err(&invalid)?;
+        check::non_negative(field!(self.episode.free_margin)).map_err(&invalid)?;
+        check::positive(field!(self.episode.grid_resolution)).map_err(&invalid)?;
+        check::non_negative(field!(self.reward.proximity_distance)).map_err(&invalid)?;
+        check::non_negative(field!(self.reward.discomfort_distance)).map_err(&invalid)?;
+        check::non_negative(field!(self.reward.ttc_horizon_s)).map_err(&invalid)?;
 
         let o = &self.obstacles;
         if o.size_min > o.size_max {
             return bad(
-                "obstacles.size_min",
+                field!(self.obstacles.size_min).0,
                 o.size_min.to_string(),
                 &format!("must not exceed obstacles.size_max = {}", o.size_max),
             );
@@ -984,7 +967,7 @@ impl ScenarioConfig {
         let total = o.weight_box + o.weight_circle + o.weight_polygon;
         if o.count > 0 && !(total > 0.0 && total.is_finite()) {
             return bad(
-                "obstacles.weight_box",
+                field!(self.obstacles.weight_box).0,
                 format!(
                     "{} + {} + {}",
                     o.weight_box, o.weight_circle, o.weight_polygon
@@ -994,7 +977,7 @@ impl ScenarioConfig {
         }
         if o.count > MAX_OBSTACLES {
             return bad(
-                "obstacles.count",
+                field!(self.obstacles.count).0,
                 o.count.to_string(),
                 &format!("at most {MAX_OBSTACLES}"),
             );
@@ -1002,82 +985,79 @@ impl ScenarioConfig {
         let p = &self.pedestrians;
         if p.speed_min > p.speed_max {
             return bad(
-                "pedestrians.speed_min",
+                field!(self.pedestrians.speed_min).0,
                 p.speed_min.to_string(),
                 &format!("must not exceed pedestrians.speed_max = {}", p.speed_max),
             );
         }
         if p.max_speed_factor < 1.0 {
             return bad(
-                "pedestrians.max_speed_factor",
+                field!(self.pedestrians.max_speed_factor).0,
                 p.max_speed_factor.to_string(),
                 "must be >= 1",
             );
         }
         if p.count > MAX_PEDESTRIANS {
             return bad(
-                "pedestrians.count",
+                field!(self.pedestrians.count).0,
                 p.count.to_string(),
                 &format!("at most {MAX_PEDESTRIANS} fit in an observation"),
             );
         }
         if self.lidar.beams == 0 || self.lidar.beams > MAX_BEAMS {
             return bad(
-                "lidar.beams",
+                field!(self.lidar.beams).0,
                 self.lidar.beams.to_string(),
                 &format!("must lie in 1..={MAX_BEAMS}"),
             );
         }
         if self.lidar.fov_deg > 360.0 {
             return bad(
-                "lidar.fov_deg",
+                field!(self.lidar.fov_deg).0,
                 self.lidar.fov_deg.to_string(),
                 "must be <= 360",
             );
         }
         if self.episode.max_steps == 0 {
-            return bad("episode.max_steps", "0".into(), "must be >= 1");
+            return bad(field!(self.episode.max_steps).0, "0".into(), "must be >= 1");
         }
         if self.episode.start_change_every == 0 {
-            return bad("episode.start_change_every", "0".into(), "must be >= 1");
+            return bad(
+                field!(self.episode.start_change_every).0,
+                "0".into(),
+                "must be >= 1",
+            );
         }
         if !(1..=MAX_ATTEMPTS).contains(&self.episode.max_attempts) {
             return bad(
-                "episode.max_attempts",
+                field!(self.episode.max_attempts).0,
                 self.episode.max_attempts.to_string(),
                 &format!("must lie in 1..={MAX_ATTEMPTS}"),
             );
         }
         if self.episode.dt > 1.0 {
             return bad(
-                "episode.dt",
+                field!(self.episode.dt).0,
                 self.episode.dt.to_string(),
                 "must be at most 1 s",
             );
         }
         for (field, fov) in [
-            (
-                "pedestrians.social.fov_half_angle_deg",
-                self.pedestrians.social.fov_half_angle_deg,
-            ),
-            (
-                "pedestrians.power_law.fov_half_angle_deg",
-                self.pedestrians.power_law.fov_half_angle_deg,
-            ),
+            field!(self.pedestrians.social.fov_half_angle_deg),
+            field!(self.pedestrians.power_law.fov_half_angle_deg),
         ] {
             if !(0.0..=180.0).contains(&fov) {
                 return bad(field, fov.to_string(), "must lie in [0, 180]");
             }
         }
-        let r = &self.reward;
         for (field, v) in [
-            ("reward.progress", r.progress),
-            ("reward.goal", r.goal),
-            ("reward.collision", r.collision),
-            ("reward.proximity", r.proximity),
-            ("reward.time", r.time),
-            ("reward.discomfort", r.discomfort),
-            ("reward.ttc", r.ttc),
+            field!(self.reward.progress),
+            field!(self.reward.goal),
+            field!(self.reward.collision),
+            field!(self.reward.proximity),
+            field!(self.reward.time),
+            field!(self.reward.discomfort),
+            field!(self.reward.ttc),
         ] {
             if !v.is_finite() {
                 return bad(field, v.to_string(), "must be a finite number");
@@ -1085,7 +1065,7 @@ impl ScenarioConfig {
         }
         if self.obstacles.size_max >= self.room.width.min(self.room.height) {
             return bad(
-                "obstacles.size_max",
+                field!(self.obstacles.size_max).0,
                 self.obstacles.size_max.to_string(),
                 "must be smaller than the room's shorter side",
             );
@@ -1094,7 +1074,7 @@ impl ScenarioConfig {
             * (self.room.height / self.episode.grid_resolution) as f64;
         if cells > 16.0e6 {
             return bad(
-                "episode.grid_resolution",
+                field!(self.episode.grid_resolution).0,
                 self.episode.grid_resolution.to_string(),
                 &format!("gives {cells:.0} cells for this room; at most 16 million"),
             );
@@ -1102,7 +1082,7 @@ impl ScenarioConfig {
         let clear = 2.0 * (self.robot.radius + self.episode.free_margin);
         if self.room.width <= clear || self.room.height <= clear {
             return bad(
-                "room.width",
+                field!(self.room.width).0,
                 format!("{} x {}", self.room.width, self.room.height),
                 "the room is too small for the robot and its free margin",
             );
@@ -1115,7 +1095,7 @@ impl ScenarioConfig {
                 .is_none()
         {
             return bad(
-                "seeds.eval_count",
+                field!(self.seeds.eval_count).0,
                 self.seeds.eval_count.to_string(),
                 "eval_start + eval_count overflows",
             );

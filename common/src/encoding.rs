@@ -24,6 +24,7 @@
 //! Action: `a` in `[-1, 1]^2` spans the dynamic window, `-1` its lower
 //! edge and `1` its upper, so every action is feasible.
 
+use crate::{check, field};
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{DynamicWindow, Point2, Twist, VelocityLimits};
@@ -89,12 +90,7 @@ pub const MAX_SECTORS: usize = 360;
 
 /// An encoding setting out of its range: the field, its value, and what
 /// is asked of it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BadEncoding {
-    pub field: &'static str,
-    pub value: String,
-    pub reason: &'static str,
-}
+pub type BadEncoding = crate::check::Bad;
 
 impl EncodingConfig {
     /// Length of an encoded observation.
@@ -108,35 +104,14 @@ impl EncodingConfig {
     /// [`crate::msg::MAX_PEDESTRIANS`] (what an observation carries), and
     /// finite positive scales.
     pub fn check(&self) -> Result<(), BadEncoding> {
-        let bad = |field, value: String, reason| {
-            Err(BadEncoding {
-                field,
-                value,
-                reason,
-            })
-        };
-        if !(1..=MAX_SECTORS).contains(&self.sectors) {
-            return bad(
-                "encoding.sectors",
-                self.sectors.to_string(),
-                "must lie in 1..=360",
-            );
-        }
-        if self.pedestrians > crate::msg::MAX_PEDESTRIANS {
-            return bad(
-                "encoding.pedestrians",
-                self.pedestrians.to_string(),
-                "must lie in 0..=32",
-            );
-        }
-        for (field, v) in [
-            ("encoding.scan_range", self.scan_range),
-            ("encoding.distance_scale", self.distance_scale),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, v.to_string(), "must be a finite number > 0");
-            }
-        }
+        check::count(field!("encoding", self.sectors), 1, MAX_SECTORS)?;
+        check::count(
+            field!("encoding", self.pedestrians),
+            0,
+            crate::msg::MAX_PEDESTRIANS,
+        )?;
+        check::positive(field!("encoding", self.scan_range))?;
+        check::positive(field!("encoding", self.distance_scale))?;
         Ok(())
     }
 }

@@ -30,6 +30,7 @@
 //! assert!((p.x - 0.1).abs() < 1e-6);
 //! ```
 
+pub mod check;
 pub mod config;
 pub mod container;
 pub mod encoding;

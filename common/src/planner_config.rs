@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use crate::config::ConfigError;
+use crate::{check, field};
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -315,171 +316,86 @@ impl PlannerConfig {
     }
 
     pub fn validate(&self, source: &Path) -> Result<(), ConfigError> {
-        let bad = |field: &'static str, value: String, reason: &str| {
-            Err(ConfigError::Invalid {
-                origin: format!("planner config {}", source.display()),
-                field,
-                value,
-                reason: reason.to_string(),
-            })
+        let bad = |b: check::Bad| ConfigError::Invalid {
+            origin: format!("planner config {}", source.display()),
+            field: b.field,
+            value: b.value,
+            reason: b.reason,
         };
-        let positive = [
-            ("path.resolution", self.path.resolution),
-            ("path.lookahead", self.path.lookahead),
-            ("dwa.horizon_s", self.dwa.horizon_s),
-            ("dwa.step_s", self.dwa.step_s),
-            ("dwa.dist_cap", self.dwa.dist_cap),
-            ("dwa.field_resolution", self.dwa.field_resolution),
-            ("teb.dt_ref", self.teb.dt_ref),
-            ("teb.obstacle_influence", self.teb.obstacle_influence),
-            ("teb.goal_lookahead", self.teb.goal_lookahead),
-            ("tracker.cluster_gap", self.tracker.cluster_gap),
-            ("tracker.max_width", self.tracker.max_width),
-            ("tracker.radius", self.tracker.radius),
-            ("tracker.gate", self.tracker.gate),
-            ("tracker.accel_noise", self.tracker.accel_noise),
-            ("tracker.measurement_sd", self.tracker.measurement_sd),
-        ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, v.to_string(), "must be a finite number > 0");
-            }
-        }
-        let non_negative = [
-            ("path.margin", self.path.margin),
-            ("dwa.alpha", self.dwa.alpha),
-            ("dwa.beta", self.dwa.beta),
-            ("dwa.gamma", self.dwa.gamma),
-            ("dwa.safety_margin", self.dwa.safety_margin),
-            ("dwa.pedestrian_growth", self.dwa.pedestrian_growth),
-            ("dwa.horizon_growth", self.dwa.horizon_growth),
-            ("dwa.delta", self.dwa.delta),
-            ("dwa.learned_bonus", self.dwa.learned_bonus),
-            ("dwa.value_weight", self.dwa.value_weight),
-            ("teb.dt_hysteresis", self.teb.dt_hysteresis),
-            ("teb.min_obstacle_dist", self.teb.min_obstacle_dist),
-            ("tracker.static_margin", self.tracker.static_margin),
-        ];
-        for (field, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, v.to_string(), "must be a finite number >= 0");
-            }
-        }
-        let upper = [
-            ("path.resolution", self.path.resolution, 0.01, 1.0),
-            ("path.lookahead", self.path.lookahead, 0.0, 20.0),
-            ("path.margin", self.path.margin, 0.0, 2.0),
-            ("dwa.horizon_s", self.dwa.horizon_s, 0.0, 10.0),
-            ("dwa.step_s", self.dwa.step_s, 0.01, 1.0),
-            ("dwa.dist_cap", self.dwa.dist_cap, 0.0, 10.0),
-            ("dwa.field_resolution", self.dwa.field_resolution, 0.01, 0.5),
-            ("dwa.safety_margin", self.dwa.safety_margin, 0.0, 2.0),
-            (
-                "dwa.pedestrian_horizon_s",
-                self.dwa.pedestrian_horizon_s,
-                0.0,
-                10.0,
-            ),
-            (
-                "dwa.pedestrian_margin",
-                self.dwa.pedestrian_margin,
-                0.0,
-                2.0,
-            ),
-            ("teb.dt_ref", self.teb.dt_ref, 0.01, 5.0),
-            (
-                "teb.obstacle_influence",
-                self.teb.obstacle_influence,
-                0.0,
-                10.0,
-            ),
-            ("teb.goal_lookahead", self.teb.goal_lookahead, 0.0, 20.0),
-            (
-                "teb.min_obstacle_dist",
-                self.teb.min_obstacle_dist,
-                0.0,
-                5.0,
-            ),
-        ];
-        for (field, v, lo, hi) in upper {
-            if !(lo..=hi).contains(&v) {
-                return bad(field, v.to_string(), &format!("must lie in [{lo}, {hi}]"));
-            }
-        }
+        check::positive(field!(self.path.resolution)).map_err(&bad)?;
+        check::positive(field!(self.path.lookahead)).map_err(&bad)?;
+        check::positive(field!(self.dwa.horizon_s)).map_err(&bad)?;
+        check::positive(field!(self.dwa.step_s)).map_err(&bad)?;
+        check::positive(field!(self.dwa.dist_cap)).map_err(&bad)?;
+        check::positive(field!(self.dwa.field_resolution)).map_err(&bad)?;
+        check::positive(field!(self.teb.dt_ref)).map_err(&bad)?;
+        check::positive(field!(self.teb.obstacle_influence)).map_err(&bad)?;
+        check::positive(field!(self.teb.goal_lookahead)).map_err(&bad)?;
+        check::positive(field!(self.tracker.cluster_gap)).map_err(&bad)?;
+        check::positive(field!(self.tracker.max_width)).map_err(&bad)?;
+        check::positive(field!(self.tracker.radius)).map_err(&bad)?;
+        check::positive(field!(self.tracker.gate)).map_err(&bad)?;
+        check::positive(field!(self.tracker.accel_noise)).map_err(&bad)?;
+        check::positive(field!(self.tracker.measurement_sd)).map_err(&bad)?;
+        check::non_negative(field!(self.path.margin)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.alpha)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.beta)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.gamma)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.safety_margin)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.pedestrian_growth)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.horizon_growth)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.delta)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.learned_bonus)).map_err(&bad)?;
+        check::non_negative(field!(self.dwa.value_weight)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.dt_hysteresis)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.min_obstacle_dist)).map_err(&bad)?;
+        check::non_negative(field!(self.tracker.static_margin)).map_err(&bad)?;
+        check::within(field!(self.path.resolution), 0.01, 1.0).map_err(&bad)?;
+        check::within(field!(self.path.lookahead), 0.0, 20.0).map_err(&bad)?;
+        check::within(field!(self.path.margin), 0.0, 2.0).map_err(&bad)?;
+        check::within(field!(self.dwa.horizon_s), 0.0, 10.0).map_err(&bad)?;
+        check::within(field!(self.dwa.step_s), 0.01, 1.0).map_err(&bad)?;
+        check::within(field!(self.dwa.dist_cap), 0.0, 10.0).map_err(&bad)?;
+        check::within(field!(self.dwa.field_resolution), 0.01, 0.5).map_err(&bad)?;
+        check::within(field!(self.dwa.safety_margin), 0.0, 2.0).map_err(&bad)?;
+        check::within(field!(self.dwa.pedestrian_horizon_s), 0.0, 10.0).map_err(&bad)?;
+        check::within(field!(self.dwa.pedestrian_margin), 0.0, 2.0).map_err(&bad)?;
+        check::within(field!(self.teb.dt_ref), 0.01, 5.0).map_err(&bad)?;
+        check::within(field!(self.teb.obstacle_influence), 0.0, 10.0).map_err(&bad)?;
+        check::within(field!(self.teb.goal_lookahead), 0.0, 20.0).map_err(&bad)?;
+        check::within(field!(self.teb.min_obstacle_dist), 0.0, 5.0).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_max_vel)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_acc)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_kinematics_nh)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_kinematics_forward)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_optimaltime)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_obstacle)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_dynamic_obstacle)).map_err(&bad)?;
+        check::non_negative(field!(self.teb.weight_viapoint)).map_err(&bad)?;
+        check::count(field!(self.teb.max_bands), 1, 16).map_err(&bad)?;
+        check::count(field!(self.teb.feasibility_poses), 1, 100).map_err(&bad)?;
+        let h = field!(self.teb.selection_hysteresis);
+        check::rule(h.1 > 0.0 && h.1 <= 1.0, h, "must lie in (0, 1]").map_err(&bad)?;
+        check::count(field!(self.teb.max_iterations), 1, 100).map_err(&bad)?;
+        check::count(field!(self.dwa.n_v), 1, 100).map_err(&bad)?;
+        check::count(field!(self.dwa.n_w), 1, 100).map_err(&bad)?;
+        check::count(field!(self.dwa.value_candidates), 1, 1000).map_err(&bad)?;
+        check::rule(
+            self.dwa.horizon_s / self.dwa.step_s <= 1000.0,
+            field!(self.dwa.step_s),
+            "at most 1000 rollout steps",
+        )
+        .map_err(&bad)?;
         let t = &self.teb;
-        for (field, v) in [
-            ("teb.weight_max_vel", t.weight_max_vel),
-            ("teb.weight_acc", t.weight_acc),
-            ("teb.weight_kinematics_nh", t.weight_kinematics_nh),
-            ("teb.weight_kinematics_forward", t.weight_kinematics_forward),
-            ("teb.weight_optimaltime", t.weight_optimaltime),
-            ("teb.weight_obstacle", t.weight_obstacle),
-            ("teb.weight_dynamic_obstacle", t.weight_dynamic_obstacle),
-            ("teb.weight_viapoint", t.weight_viapoint),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, v.to_string(), "must be a finite number >= 0");
-            }
-        }
-        if !(1..=16).contains(&t.max_bands) {
-            return bad(
-                "teb.max_bands",
-                t.max_bands.to_string(),
-                "must lie in 1..=16",
-            );
-        }
-        if !(1..=100).contains(&t.feasibility_poses) {
-            return bad(
-                "teb.feasibility_poses",
-                t.feasibility_poses.to_string(),
-                "must lie in 1..=100",
-            );
-        }
-        if !(t.selection_hysteresis > 0.0 && t.selection_hysteresis <= 1.0) {
-            return bad(
-                "teb.selection_hysteresis",
-                t.selection_hysteresis.to_string(),
-                "must lie in (0, 1]",
-            );
-        }
-        if !(1..=100).contains(&t.max_iterations) {
-            return bad(
-                "teb.max_iterations",
-                t.max_iterations.to_string(),
-                "must lie in 1..=100",
-            );
-        }
-        if !(1..=100).contains(&self.dwa.n_v) || !(1..=100).contains(&self.dwa.n_w) {
-            return bad(
-                "dwa.n_v",
-                format!("{} x {}", self.dwa.n_v, self.dwa.n_w),
-                "n_v and n_w must each lie in 1..=100",
-            );
-        }
-        if !(1..=1000).contains(&self.dwa.value_candidates) {
-            return bad(
-                "dwa.value_candidates",
-                self.dwa.value_candidates.to_string(),
-                "must lie in 1..=1000",
-            );
-        }
-        if self.dwa.horizon_s / self.dwa.step_s > 1000.0 {
-            return bad(
-                "dwa.step_s",
-                self.dwa.step_s.to_string(),
-                "at most 1000 rollout steps",
-            );
-        }
-        if self.teb.min_samples < 2
-            || self.teb.min_samples > self.teb.max_samples
-            || self.teb.max_samples > 200
-        {
-            return bad(
-                "teb.min_samples",
-                format!("{}..{}", self.teb.min_samples, self.teb.max_samples),
-                "need 2 <= min_samples <= max_samples <= 200",
-            );
-        }
+        check::rule(
+            2 <= t.min_samples && t.min_samples <= t.max_samples && t.max_samples <= 200,
+            field!(self.teb.min_samples),
+            format!(
+                "need 2 <= min_samples <= max_samples = {} <= 200",
+                t.max_samples
+            ),
+        )
+        .map_err(&bad)?;
         Ok(())
     }
 }

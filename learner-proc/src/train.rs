@@ -11,6 +11,7 @@ use common::nets::{
     PolicyHeader, PolicyKind, WeightsError, module_to_bytes, policy_with_critic_to_bytes,
 };
 use common::planner_config::PathConfig;
+use common::{check, field};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 
@@ -126,96 +127,43 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Checks ranges the types cannot express.
     pub fn validate(&self) -> Result<(), TrainError> {
-        let bad = |field, value: String, reason| {
-            Err(TrainError::Config {
-                field,
-                value,
-                reason,
-            })
+        let bad = |b: check::Bad| TrainError::Config {
+            field: b.field,
+            value: b.value,
+            reason: b.reason,
         };
-        let unit = [
-            ("epsilon_start", self.epsilon_start as f64),
-            ("epsilon_decay", self.epsilon_decay as f64),
-            ("epsilon_min", self.epsilon_min as f64),
-            ("alpha", self.alpha),
-            ("beta_start", self.beta_start),
-            ("td3.gamma", self.td3.gamma as f64),
-            ("td3.tau", self.td3.tau as f64),
-            ("dqn.gamma", self.dqn.gamma as f64),
-            ("dqn.tau", self.dqn.tau as f64),
-        ];
-        for (field, v) in unit {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(field, v.to_string(), "must lie in [0, 1]");
-            }
+        check::within(field!(self.epsilon_start), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.epsilon_decay), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.epsilon_min), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.alpha), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.beta_start), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.td3.gamma), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.td3.tau), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.dqn.gamma), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.dqn.tau), 0.0, 1.0).map_err(&bad)?;
+        check::non_negative(field!(self.action_noise)).map_err(&bad)?;
+        check::non_negative(field!(self.td3.policy_noise)).map_err(&bad)?;
+        check::non_negative(field!(self.td3.noise_clip)).map_err(&bad)?;
+        check::positive(field!(self.td3.actor_lr)).map_err(&bad)?;
+        check::positive(field!(self.td3.critic_lr)).map_err(&bad)?;
+        check::positive(field!(self.dqn.lr)).map_err(&bad)?;
+        if let Some(r) = self.transitions_per_update {
+            check::positive(("transitions_per_update", r)).map_err(&bad)?;
         }
-        let non_negative = [
-            ("action_noise", self.action_noise as f64),
-            ("td3.policy_noise", self.td3.policy_noise as f64),
-            ("td3.noise_clip", self.td3.noise_clip as f64),
-        ];
-        for (field, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, v.to_string(), "must be a finite number >= 0");
-            }
-        }
-        for (field, v) in [
-            ("td3.actor_lr", self.td3.actor_lr),
-            ("td3.critic_lr", self.td3.critic_lr),
-            ("dqn.lr", self.dqn.lr),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, v.to_string(), "must be a finite number > 0");
-            }
-        }
-        if let Some(r) = self.transitions_per_update
-            && !(r.is_finite() && r > 0.0)
-        {
-            return bad(
-                "transitions_per_update",
-                r.to_string(),
-                "must be a finite number > 0",
-            );
-        }
-        if !(1..=65_536).contains(&self.batch) {
-            return bad("batch", self.batch.to_string(), "must lie in 1..=65536");
-        }
-        if !(1..=10_000_000).contains(&self.capacity) {
-            return bad(
-                "capacity",
-                self.capacity.to_string(),
-                "must lie in 1..=10000000",
-            );
-        }
-        for (field, v) in [
-            ("td3.hidden", self.td3.hidden),
-            ("dqn.hidden", self.dqn.hidden),
-        ] {
-            if !(1..=4096).contains(&v) {
-                return bad(field, v.to_string(), "must lie in 1..=4096");
-            }
-        }
+        check::count(field!(self.batch), 1, 65_536).map_err(&bad)?;
+        check::count(field!(self.capacity), 1, 10_000_000).map_err(&bad)?;
+        check::count(field!(self.td3.hidden), 1, 4096).map_err(&bad)?;
+        check::count(field!(self.dqn.hidden), 1, 4096).map_err(&bad)?;
         let grid = self.dqn.actions;
-        if !(1..=32).contains(&grid.n_v) || !(1..=32).contains(&grid.n_w) {
-            return bad(
-                "dqn.actions",
-                format!("{} x {}", grid.n_v, grid.n_w),
-                "n_v and n_w must lie in 1..=32",
-            );
-        }
-        if !(1..=100).contains(&self.n_step) {
-            return bad("n_step", self.n_step.to_string(), "must lie in 1..=100");
-        }
-        if !(1..=1000).contains(&self.update_every) {
-            return bad(
-                "update_every",
-                self.update_every.to_string(),
-                "must lie in 1..=1000",
-            );
-        }
-        if let Err(e) = self.encoding.check() {
-            return bad(e.field, e.value, e.reason);
-        }
+        check::rule(
+            (1..=32).contains(&grid.n_v) && (1..=32).contains(&grid.n_w),
+            ("dqn.actions", format!("{} x {}", grid.n_v, grid.n_w)),
+            "n_v and n_w must lie in 1..=32",
+        )
+        .map_err(&bad)?;
+        check::count(field!(self.n_step), 1, 100).map_err(&bad)?;
+        check::count(field!(self.update_every), 1, 1000).map_err(&bad)?;
+        self.encoding.check().map_err(&bad)?;
         Ok(())
     }
 }
@@ -266,7 +214,7 @@ pub enum TrainError {
     Config {
         field: &'static str,
         value: String,
-        reason: &'static str,
+        reason: String,
     },
     #[error(transparent)]
     Weights(#[from] WeightsError),
