@@ -1,6 +1,7 @@
 //! Range checks on configuration fields, in one style for every
 //! configuration file (scenarios, planners, training, encodings): each
-//! check names its field by its path in the code, through [`field!`], so
+//! check names its field by its path in the code, through
+//! [`field!`](crate::field), so
 //! renaming a field renames the message with it, and each says what the
 //! field must be in the same words.
 //!

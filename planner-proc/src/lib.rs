@@ -54,6 +54,7 @@ use common::planner_config::PedestrianSource;
 pub mod actor;
 pub mod banded;
 pub mod clairvoyant;
+pub mod cli;
 pub mod dwa;
 pub mod explore;
 pub mod field;

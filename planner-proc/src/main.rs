@@ -26,91 +26,12 @@ use common::planner_config::PlannerConfig;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use planner_proc::PlannerName;
-use planner_proc::actor::{Actor, ActorSettings, EpisodeEnd, EpsilonSchedule, Pace, Step};
+use planner_proc::actor::{Actor, ActorSettings, EpisodeEnd, Pace, Step};
 use planner_proc::learned::Policy;
 use planner_proc::record::ResultRecord;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "planner-proc",
-    about = "A td3-dwa actor: drives one simulator slot over iceoryx2"
-)]
-struct Args {
-    #[arg(long)]
-    run: String,
-    /// The slot of `sim-proc` to drive.
-    #[arg(long, default_value_t = 0)]
-    slot: usize,
-    /// The scenario `sim-proc` serves (its robot, control period and
-    /// episode length; each episode's map comes from the simulator).
-    #[arg(long, default_value = "room-10x15")]
-    scenario: String,
-    /// Must match `sim-proc --mode`.
-    #[arg(long, value_enum, default_value_t = SlotMode::Train)]
-    mode: SlotMode,
-    /// Eval: any planner. Train: td3 or dqn (the policy acts), td3-dwa or
-    /// dqn-dwa (the fused planner acts, its commands are the actions).
-    #[arg(long, value_enum, default_value_t = PlannerName::Td3)]
-    planner: PlannerName,
-    /// A policy file instead of the graph's published weights (eval).
-    #[arg(long)]
-    weights: Option<PathBuf>,
-    /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
-    #[arg(long)]
-    planner_config: Option<PathBuf>,
-    /// Training exploration.
-    #[arg(long, value_enum, default_value_t = EpsilonSchedule::Paper)]
-    epsilon: EpsilonSchedule,
-    /// The paper's schedule: epsilon at the first episode, its decay per
-    /// episode, its floor.
-    #[arg(long, default_value_t = 1.0)]
-    epsilon_start: f32,
-    #[arg(long, default_value_t = 0.992)]
-    epsilon_decay: f32,
-    #[arg(long, default_value_t = 0.05)]
-    epsilon_min: f32,
-    /// Episodes this actor already ran (a restart goes on with its
-    /// schedule).
-    #[arg(long, default_value_t = 0)]
-    first_episode: u64,
-    /// This actor's index and the number of actors (for `--epsilon apex`).
-    #[arg(long, default_value_t = 0)]
-    actor: usize,
-    #[arg(long, default_value_t = 1)]
-    actors: usize,
-    /// Transitions per message to the learner.
-    #[arg(long, default_value_t = 32)]
-    batch: usize,
-    /// n of the n-step returns, and the discount.
-    #[arg(long, default_value_t = 3)]
-    n_step: usize,
-    #[arg(long, default_value_t = 0.99)]
-    gamma: f32,
-    /// Gaussian noise on a continuous policy's action (window coordinates).
-    #[arg(long, default_value_t = 0.1)]
-    action_noise: f32,
-    /// Seeds exploration.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Record episodes into DIR as MCAP (`launch view DIR` shows them,
-    /// live while the graph runs).
-    #[arg(long, value_name = "DIR")]
-    record: Option<PathBuf>,
-    /// With --record: every Nth episode of this actor (the first, the
-    /// (N+1)-th, ...).
-    #[arg(long, default_value_t = 1)]
-    record_every: u64,
-    /// Train: the actors together take at most this many steps per
-    /// learner update (beyond --warmup), waiting for the learner's next
-    /// weights otherwise; this actor takes its 1/--actors share.
-    #[arg(long, value_name = "RATIO")]
-    pace: Option<f32>,
-    /// With --pace: the transitions the learner stores before it updates.
-    #[arg(long, default_value_t = 2000)]
-    warmup: u64,
-}
+use planner_proc::cli::ActorArgs as Args;
 
 fn main() {
     if let Err(e) = run(Args::parse()) {

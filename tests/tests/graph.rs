@@ -650,7 +650,7 @@ fn ctrl_c_stops_the_graph_cleanly() {
     attached.wait_for_stdout("episode 0: ");
     signal(
         "-INT",
-        &format!("planner-proc --run {run} --scenario room-10x15 --slot 2 "),
+        &format!("planner-proc --run {run} --slot 2 "),
     );
     let (status, _, err) = attached.finish();
     assert!(status.success(), "{err}");

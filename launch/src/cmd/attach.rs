@@ -15,6 +15,7 @@
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, SlotMode};
 use planner_proc::PlannerName;
+use planner_proc::cli::ActorArgs;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -76,16 +77,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.run
     );
     let exe = std::env::current_exe()?.with_file_name("planner-proc");
-    let mut record = Vec::new();
-    if let Some(n) = args.record_every {
-        let dir = args.runs.join(&args.run).join("recordings");
-        record = vec![
-            "--record".to_string(),
-            dir.display().to_string(),
-            "--record-every".to_string(),
-            n.to_string(),
-        ];
-    }
+    let recordings = args
+        .record_every
+        .map(|_| args.runs.join(&args.run).join("recordings"));
     // Ctrl-C (or SIGINT to this process alone) stops the actors, each
     // cleanly, and then this; a second one kills them.
     let presses = Arc::new(AtomicU32::new(0));
@@ -122,21 +116,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "attaching an actor ({}, {:?}) to slot {slot} of run {}",
                 args.planner, args.mode, args.run
             );
+            let spec = ActorArgs {
+                scenario: scenario.clone(),
+                actor,
+                planner: args.planner,
+                mode: args.mode,
+                record: recordings.clone(),
+                record_every: args.record_every.unwrap_or(1),
+                ..ActorArgs::new(&args.run, slot)
+            };
             let mut cmd = std::process::Command::new(&exe);
-            cmd.args(&record).args([
-                "--run",
-                &args.run,
-                "--scenario",
-                &scenario,
-                "--slot",
-                &slot.to_string(),
-                "--actor",
-                &actor.to_string(),
-                "--planner",
-                args.planner.as_str(),
-                "--mode",
-                args.mode.as_str(),
-            ]);
+            cmd.args(spec.to_args());
             let parent = std::process::id() as libc::pid_t;
             // SAFETY: prctl and getppid are async-signal-safe; they set
             // the child's parent-death signal before exec (and catch a

@@ -14,6 +14,7 @@ use common::msg::Outcome as EpisodeEnd;
 use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
 use planner_proc::actor::EpsilonSchedule;
+use planner_proc::cli::ActorArgs;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -134,6 +135,8 @@ pub(super) struct Proc {
     pub(super) actor: Option<usize>,
     pub(super) bin: &'static str,
     pub(super) args: Vec<String>,
+    /// An actor's settings, from which its command line is written.
+    pub(super) spec: Option<ActorArgs>,
     pub(super) log: PathBuf,
     /// The CPUs it may run on (empty: any).
     cpus: Vec<usize>,
@@ -155,11 +158,31 @@ impl Proc {
             actor: None,
             bin,
             args,
+            spec: None,
             log,
             cpus: cpus.to_vec(),
             child,
             restarts: 0,
         })
+    }
+
+    /// Actor `i` of a graph, started with `spec`.
+    pub(super) fn actor(
+        i: usize,
+        spec: ActorArgs,
+        log: PathBuf,
+        cpus: &[usize],
+    ) -> anyhow::Result<Self> {
+        let mut p = Self::start(
+            format!("actor {i}"),
+            "planner-proc",
+            spec.to_args(),
+            log,
+            cpus,
+        )?;
+        p.actor = Some(i);
+        p.spec = Some(spec);
+        Ok(p)
     }
 }
 
@@ -212,61 +235,28 @@ pub(super) fn actor_args(
     i: usize,
     planner_config: &Path,
     first_episode: u64,
-) -> Vec<String> {
+) -> ActorArgs {
     let t = &g.train;
-    let mut args: Vec<String> = [
-        "--run",
-        g.run,
-        "--scenario",
-        g.scenario,
-        "--planner",
-        trained_planner(t).as_str(),
-        "--epsilon",
-        g.epsilon.as_str(),
-        "--planner-config",
-    ]
-    .map(String::from)
-    .into();
-    args.push(planner_config.display().to_string());
-    for (flag, value) in [
-        ("--slot", i.to_string()),
-        ("--actor", i.to_string()),
-        ("--actors", g.actors.to_string()),
-        ("--seed", (t.seed ^ i as u64).to_string()),
-        ("--n-step", t.n_step.to_string()),
-        ("--gamma", t.gamma().to_string()),
-        ("--action-noise", t.action_noise.to_string()),
-        ("--epsilon-start", t.epsilon_start.to_string()),
-        ("--epsilon-decay", t.epsilon_decay.to_string()),
-        ("--epsilon-min", t.epsilon_min.to_string()),
-        ("--first-episode", first_episode.to_string()),
-    ] {
-        args.extend([flag.to_string(), value]);
-    }
-    if let Some(r) = t.transitions_per_update {
-        args.extend([
-            "--pace".to_string(),
-            r.to_string(),
-            "--warmup".to_string(),
-            t.warmup.max(t.batch).to_string(),
-        ]);
-    }
-    if let Some(n) = g.record_every {
-        args.extend([
-            "--record".to_string(),
-            g.dir.join("recordings").display().to_string(),
-            "--record-every".to_string(),
-            n.to_string(),
-        ]);
-    }
-    args
-}
-
-/// Sets `flag`'s value in `args`, adding the flag if it is not there.
-pub(super) fn set_arg(args: &mut Vec<String>, flag: &str, value: String) {
-    match args.iter().position(|a| a == flag) {
-        Some(k) if k + 1 < args.len() => args[k + 1] = value,
-        _ => args.extend([flag.to_string(), value]),
+    ActorArgs {
+        scenario: g.scenario.to_string(),
+        planner: trained_planner(t),
+        epsilon: g.epsilon,
+        planner_config: Some(planner_config.to_path_buf()),
+        actor: i,
+        actors: g.actors,
+        seed: t.seed ^ i as u64,
+        n_step: t.n_step as usize,
+        gamma: t.gamma(),
+        action_noise: t.action_noise,
+        epsilon_start: t.epsilon_start,
+        epsilon_decay: t.epsilon_decay,
+        epsilon_min: t.epsilon_min,
+        first_episode,
+        pace: t.transitions_per_update,
+        warmup: t.warmup.max(t.batch) as u64,
+        record: g.record_every.map(|_| g.dir.join("recordings")),
+        record_every: g.record_every.unwrap_or(1),
+        ..ActorArgs::new(g.run, i)
     }
 }
 
@@ -316,8 +306,9 @@ pub(super) fn restart_dead(
             anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
         }
         p.restarts += 1;
-        if let Some(i) = p.actor {
-            set_arg(&mut p.args, "--first-episode", first_episode(i).to_string());
+        if let (Some(i), Some(spec)) = (p.actor, p.spec.as_mut()) {
+            spec.first_episode = first_episode(i);
+            p.args = spec.to_args();
         }
         // A simulator with a slot book is told that it replaces one: a
         // book it does not find was lost, not never written.
@@ -529,15 +520,12 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             )?);
         }
         for i in 0..g.actors {
-            let mut actor = Proc::start(
-                format!("actor {i}"),
-                "planner-proc",
+            children.push(Proc::actor(
+                i,
                 actor_args(&g, i, &planner_config, 0),
                 log(&format!("actor{i}.log")),
                 &place.rest,
-            )?;
-            actor.actor = Some(i);
-            children.push(actor);
+            )?);
         }
         let rows = std::mem::take(&mut g.log);
         watch(&g, &mut children, rows, evaluator.as_mut())
@@ -1021,7 +1009,8 @@ mod tests {
         t.td3.gamma = 0.95;
         let dir = Path::new("/tmp/x");
         let g = run(dir, t);
-        let args = actor_args(&g, 2, Path::new("/tmp/x/planner.toml"), 40);
+        let spec = actor_args(&g, 2, Path::new("/tmp/x/planner.toml"), 40);
+        let args = spec.to_args();
         for (flag, want) in [
             ("--n-step", "5"),
             ("--gamma", "0.95"),
@@ -1045,7 +1034,7 @@ mod tests {
             },
         );
         assert_eq!(
-            value(&actor_args(&fused, 0, dir, 0), "--planner"),
+            value(&actor_args(&fused, 0, dir, 0).to_args(), "--planner"),
             "td3-dwa"
         );
         // Unpaced by default; paced, the rate and the learner's warmup.
@@ -1058,12 +1047,13 @@ mod tests {
                 ..TrainConfig::default()
             },
         );
-        let p = actor_args(&paced, 0, dir, 0);
+        let p = actor_args(&paced, 0, dir, 0).to_args();
         assert_eq!((value(&p, "--pace"), value(&p, "--warmup")), ("3", "500"));
-        let mut args = args;
-        set_arg(&mut args, "--first-episode", "41".into());
-        assert_eq!(value(&args, "--first-episode"), "41");
-        assert_eq!(args.iter().filter(|a| *a == "--first-episode").count(), 1);
+        // What planner-proc reads back is what was meant.
+        use clap::Parser;
+        let back =
+            ActorArgs::parse_from(std::iter::once("planner-proc".into()).chain(args.clone()));
+        assert_eq!(back, spec);
     }
 
     #[test]

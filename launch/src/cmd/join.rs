@@ -209,15 +209,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eval: None,
         };
         for i in 0..args.actors {
-            let mut actor = Proc::start(
-                format!("actor {i}"),
-                "planner-proc",
+            children.push(Proc::actor(
+                i,
                 actor_args(&g, i, &planner_config, 0),
                 fresh_log(&dir, &format!("actor{i}.log")),
                 &[],
-            )?;
-            actor.actor = Some(i);
-            children.push(actor);
+            )?);
         }
         eprintln!(
             "host {host} joined run {} at {} with {} actor(s); logs in {} (Ctrl-C leaves)",
