@@ -42,18 +42,12 @@ pub struct Args {
     pub record_every: Option<u64>,
     /// Actors to add, each on a slot the simulator creates for it (up to
     /// the graph's `--max-actors`).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::actor_count)]
     pub actors: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     common::graph::check_run_name(&args.run)?;
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
-        "--actors {}: must lie in 1..={}",
-        args.actors,
-        common::graph::MAX_ACTORS
-    );
     let meta = args.runs.join(&args.run).join("graph.toml");
     let text = std::fs::read_to_string(&meta).with_context(|| {
         format!(

@@ -173,7 +173,7 @@ pub struct Args {
     pub graph: bool,
     /// Eval actors with `--graph`; the seeds are dealt to them in turn.
     /// Default: `--jobs` (at most the graph's limit of actors).
-    #[arg(long)]
+    #[arg(long, value_parser = super::actor_count)]
     pub actors: Option<usize>,
     /// Record every episode into DIR as MCAP
     /// (`<scenario>-seed<N>-<planner>.mcap`; see `launch view`). Planning
@@ -280,11 +280,6 @@ pub fn summaries_each(
     anyhow::ensure!(jobs >= 1, "--jobs must be at least 1");
     // The graph's actors: as many as jobs, within what a graph serves.
     let actors = args.actors.unwrap_or(jobs.min(common::graph::MAX_ACTORS));
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&actors),
-        "--actors {actors}: must lie in 1..={}",
-        common::graph::MAX_ACTORS,
-    );
     let pcfg = match &args.planner_config {
         Some(p) => PlannerConfig::from_file(p)?,
         None => PlannerConfig::default(),

@@ -30,7 +30,7 @@ use std::time::Duration;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Actors in each run.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::actor_count)]
     pub actors: usize,
     /// Seconds per run.
     #[arg(long, default_value_t = 20)]
@@ -104,12 +104,6 @@ fn rate(stats: &[common::graph::LearnerStats]) -> f32 {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
-        "--actors {}: must lie in 1..={}",
-        args.actors,
-        common::graph::MAX_ACTORS
-    );
     let pid = std::process::id();
     let root = std::env::temp_dir().join(format!("td3dwa-hosts-bench-{pid}"));
     let _ = std::fs::remove_dir_all(&root);

@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long)]
     pub run: String,
     /// Actors to run here.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::actor_count)]
     pub actors: usize,
     /// This host's credentials file: `runs/NAME/join/HOST.toml` from the
     /// learner's host (written by launch train --listen). It names the
@@ -60,12 +60,6 @@ fn salt(host: &str) -> u64 {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     common::graph::check_run_name(&args.run)?;
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&args.actors),
-        "--actors {}: must lie in 1..={}",
-        args.actors,
-        common::graph::MAX_ACTORS
-    );
     let credentials = args.credentials.clone();
     let cred = bridge_proc::session::Credentials::read(&credentials).with_context(|| {
         format!(
