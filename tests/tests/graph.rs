@@ -648,10 +648,7 @@ fn ctrl_c_stops_the_graph_cleanly() {
     );
     attached.wait_for_stderr("to slot 2");
     attached.wait_for_stdout("episode 0: ");
-    signal(
-        "-INT",
-        &format!("planner-proc --run {run} --slot 2 "),
-    );
+    signal("-INT", &format!("planner-proc --run {run} --slot 2 "));
     let (status, _, err) = attached.finish();
     assert!(status.success(), "{err}");
 
