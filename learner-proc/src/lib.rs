@@ -40,6 +40,7 @@
 //! ```
 
 pub mod checkpoint;
+pub mod cli;
 pub mod dqn;
 pub mod flops;
 pub mod handwritten;

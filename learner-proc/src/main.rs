@@ -22,63 +22,10 @@ use iceoryx2::service::ipc;
 use learner_proc::checkpoint::Generations;
 use learner_proc::node::{Learner, Resumed, Setup, decode_checkpoint, first_version};
 use learner_proc::train::TrainConfig;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "learner-proc",
-    about = "The td3-dwa learner: replay and TD3/DQN over iceoryx2"
-)]
-struct Args {
-    #[arg(long)]
-    run: String,
-    /// Training settings (TOML, as `launch train --config`).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Overrides the config's `algorithm`.
-    #[arg(long, value_enum)]
-    algorithm: Option<learner_proc::train::Algorithm>,
-    /// Updates between weight publications.
-    #[arg(long, default_value_t = 100)]
-    publish_every: u64,
-    /// The checkpoint file: resumed from when it exists, written every
-    /// `--checkpoint-every` updates, every `--checkpoint-secs` seconds and
-    /// on stop.
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    #[arg(long, default_value_t = 5000)]
-    checkpoint_every: u64,
-    /// Seconds between checkpoints, whatever the count (0: by count only).
-    #[arg(long, default_value_t = 30)]
-    checkpoint_secs: u64,
-    /// A file that holds the latest published weights version, written
-    /// before each publication. A restarted learner, with a checkpoint or
-    /// without one, continues above it.
-    #[arg(long)]
-    version_file: Option<PathBuf>,
-    /// Where the final policy goes on stop (as `launch train`'s
-    /// `policy.bin`).
-    #[arg(long)]
-    policy: Option<PathBuf>,
-    /// Stop after this many updates (0: run until stopped).
-    #[arg(long, default_value_t = 0)]
-    max_updates: u64,
-    /// The scenario the actors' transitions come from (as sim-proc's
-    /// `--scenario`): it bounds the observations and rewards the learner
-    /// accepts (`common::graph::TransitionBounds`).
-    #[arg(long, default_value = "room-10x15")]
-    scenario: String,
-    /// A mixture of scenarios instead (as sim-proc's `--mixture`).
-    #[arg(long, conflicts_with = "scenario")]
-    mixture: Option<PathBuf>,
-    /// Keep the replay memory in each checkpoint too, so a learner
-    /// started again resumes with its memory instead of an empty one. A
-    /// full memory of the default 1,000,000 transitions of 41 numbers
-    /// adds about 350 MB to each checkpoint.
-    #[arg(long)]
-    keep_replay: bool,
-}
+use learner_proc::cli::LearnerArgs as Args;
 
 fn main() {
     if let Err(e) = run(Args::parse()) {

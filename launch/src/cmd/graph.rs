@@ -11,6 +11,7 @@ use crate::trainer::trained_planner;
 use anyhow::Context;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use common::msg::Outcome as EpisodeEnd;
+use learner_proc::cli::LearnerArgs;
 use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
 use planner_proc::actor::EpsilonSchedule;
@@ -439,45 +440,29 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                 &place.rest,
             )?);
         }
-        let mut learner = vec![
-            s("--run"),
-            run.clone(),
-            s("--algorithm"),
-            s(g.train.algorithm.as_str()),
-            s("--checkpoint"),
-            g.dir.join("learner.bin").display().to_string(),
-            s("--checkpoint-every"),
-            s("1000"),
-            s("--checkpoint-secs"),
-            g.checkpoint_secs.to_string(),
+        let learner = LearnerArgs {
+            algorithm: Some(g.train.algorithm),
+            checkpoint: Some(g.dir.join("learner.bin")),
+            checkpoint_every: 1000,
+            checkpoint_secs: g.checkpoint_secs,
             // A learner started again without a checkpoint still
             // publishes versions above the ones its actors hold.
-            s("--version-file"),
-            g.dir.join("weights.version").display().to_string(),
-            s("--policy"),
-            g.dir
-                .join(match evaluator {
-                    Some(_) => "policy-last.bin",
-                    None => "policy.bin",
-                })
-                .display()
-                .to_string(),
-        ];
-        if let Some(c) = g.config {
-            learner.extend([s("--config"), c.display().to_string()]);
-        }
-        if g.keep_replay {
-            learner.push(s("--keep-replay"));
-        }
-        // The world the transitions come from bounds what it accepts.
-        learner.extend(match g.mixture {
-            Some(m) => [s("--mixture"), m.display().to_string()],
-            None => [s("--scenario"), s(g.scenario)],
-        });
+            version_file: Some(g.dir.join("weights.version")),
+            policy: Some(g.dir.join(match evaluator {
+                Some(_) => "policy-last.bin",
+                None => "policy.bin",
+            })),
+            config: g.config.map(Path::to_path_buf),
+            keep_replay: g.keep_replay,
+            // The world the transitions come from bounds what it accepts.
+            scenario: g.scenario.to_string(),
+            mixture: g.mixture.map(Path::to_path_buf),
+            ..LearnerArgs::new(&run)
+        };
         children.push(Proc::start(
             s("learner-proc"),
             "learner-proc",
-            learner,
+            learner.to_args(),
             log("learner.log"),
             &place.learner,
         )?);
