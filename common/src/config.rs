@@ -102,6 +102,18 @@ pub enum ConfigError {
     },
 }
 
+impl ConfigError {
+    /// A field of `origin` (a file, a scenario) out of its range.
+    pub fn invalid(origin: &str, bad: check::Bad) -> Self {
+        Self::Invalid {
+            origin: origin.to_string(),
+            field: bad.field,
+            value: bad.value,
+            reason: bad.reason,
+        }
+    }
+}
+
 /// A whole scenario: the room, what is in it, the robot and its sensor, the
 /// episode rules, the reward and the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -887,12 +899,8 @@ impl ScenarioConfig {
 
     /// Checks ranges and relations the types cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let invalid = |b: check::Bad| ConfigError::Invalid {
-            origin: format!("scenario `{}`", self.name),
-            field: b.field,
-            value: b.value,
-            reason: b.reason,
-        };
+        let origin = format!("scenario `{}`", self.name);
+        let invalid = |b| ConfigError::invalid(&origin, b);
         let bad = |field: &'static str, value: String, reason: &str| {
             Err(invalid(check::Bad {
                 field,

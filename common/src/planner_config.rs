@@ -316,12 +316,8 @@ impl PlannerConfig {
     }
 
     pub fn validate(&self, source: &Path) -> Result<(), ConfigError> {
-        let bad = |b: check::Bad| ConfigError::Invalid {
-            origin: format!("planner config {}", source.display()),
-            field: b.field,
-            value: b.value,
-            reason: b.reason,
-        };
+        let origin = format!("planner config {}", source.display());
+        let bad = |b| ConfigError::invalid(&origin, b);
         check::positive(field!(self.path.resolution)).map_err(&bad)?;
         check::positive(field!(self.path.lookahead)).map_err(&bad)?;
         check::positive(field!(self.dwa.horizon_s)).map_err(&bad)?;

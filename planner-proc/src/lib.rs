@@ -350,5 +350,8 @@ mod tests {
             );
             assert_eq!(m.to_possible_value().unwrap().get_name(), m.as_str());
         }
+        // A recording's mode is read back only as one of them.
+        let odd: Result<common::graph::SlotMode, _> = serde_json::from_str("\"bogus\"");
+        assert!(odd.is_err());
     }
 }
