@@ -16,10 +16,10 @@
 //! which): it gives DWA the robot's limits.
 
 use anyhow::Context;
+use common::graph::{Command, MapHeader, Observation};
 use common::graph::{GRAPH_VERSION, Graph, TICK, Topic, Waiter};
 use common::kinematics::Twist;
 use common::map::EpisodeMap;
-use common::msg::{Command, MapHeader, Observation};
 use common::planner_config::PlannerConfig;
 use planner_proc::{EpisodeStart, PlannerName};
 use std::time::Duration;

@@ -18,8 +18,8 @@
 //! line in `planner_proc::by_name`.
 
 use common::config::ScenarioConfig;
+use common::graph::Observation;
 use common::kinematics::{Twist, wrap_angle};
-use common::msg::Observation;
 use common::planner_config::PlannerConfig;
 use launch::cmd::bench::{table_rows, tables, test_seeds};
 use launch::eval::{Batch, available_jobs, evaluate_parallel};

@@ -18,8 +18,8 @@
 //! room-10x15 reaches the goal, seed 0 does not). It is here to show the
 //! simulator's interface, not to drive well.
 
+use common::graph::Outcome;
 use common::kinematics::{Twist, wrap_angle};
-use common::msg::Outcome;
 use sim_proc::env::Env;
 
 fn main() -> anyhow::Result<()> {

@@ -419,7 +419,7 @@ mod tests {
                 version: GRAPH_VERSION,
                 actor: slot,
                 episode,
-                outcome: common::msg::Outcome::Goal.code(),
+                outcome: common::graph::Outcome::Goal.code(),
                 steps,
                 return_: 1.0,
                 epsilon: 0.5,

@@ -69,7 +69,7 @@ impl Ledger {
         if slot >= MAX_ACTORS {
             return Err(format!("slot {slot}"));
         }
-        if common::msg::Outcome::from_code(e.outcome).is_none() {
+        if common::graph::Outcome::from_code(e.outcome).is_none() {
             return Err(format!("outcome code {}", e.outcome));
         }
         if e.steps == 0 {
@@ -121,7 +121,7 @@ mod tests {
             version: common::graph::GRAPH_VERSION,
             actor: 0,
             episode,
-            outcome: common::msg::Outcome::Goal.code(),
+            outcome: common::graph::Outcome::Goal.code(),
             steps,
             return_: 9.5,
             epsilon: 0.3,

@@ -20,8 +20,8 @@ use crate::{check, field};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use crate::graph::{MAX_BEAMS, MAX_PEDESTRIANS};
 use crate::kinematics::VelocityLimits;
-use crate::msg::{MAX_BEAMS, MAX_PEDESTRIANS};
 
 /// The most static obstacles a scenario may ask for.
 pub const MAX_OBSTACLES: usize = 1_000;

@@ -101,14 +101,14 @@ impl EncodingConfig {
     /// Checks the sizes and scales before anything is sized from them
     /// (a policy file's header is untrusted input): sectors in
     /// 1..=[`MAX_SECTORS`], pedestrians at most
-    /// [`crate::msg::MAX_PEDESTRIANS`] (what an observation carries), and
+    /// [`crate::graph::MAX_PEDESTRIANS`] (what an observation carries), and
     /// finite positive scales.
     pub fn check(&self) -> Result<(), BadEncoding> {
         check::count(field!("encoding", self.sectors), 1, MAX_SECTORS)?;
         check::count(
             field!("encoding", self.pedestrians),
             0,
-            crate::msg::MAX_PEDESTRIANS,
+            crate::graph::MAX_PEDESTRIANS,
         )?;
         check::positive(field!("encoding", self.scan_range))?;
         check::positive(field!("encoding", self.distance_scale))?;

@@ -7,7 +7,8 @@
 //! - [`encoding`]: the observation as a learned policy sees it.
 //! - [`future`]: the replayed future of a crowd blind to the robot (for
 //!   the clairvoyant bound).
-//! - [`graph`]: the process graph's iceoryx2 services, named per run.
+//! - [`graph`]: the process graph's iceoryx2 services, named per run, and
+//!   what crosses them (its `wire` module, the step loop's messages among it).
 //! - [`grid`]: an occupancy grid of the static map and a reachability search.
 //! - [`kinematics`]: poses, velocities, the unicycle model of the paper's
 //!   eq. (1) integrated exactly, and the dynamic window of eqs. (2)-(3).
@@ -17,7 +18,6 @@
 //!   distances and the planners' occupancy grid of it.
 //! - [`mixture`]: a training mixture, several scenarios with weights.
 //! - [`planner_config`]: global path, DWA and TEB settings (TOML).
-//! - [`msg`]: `#[repr(C)]` zero-copy messages, named by direction.
 //! - [`stats`]: Wilson intervals and the exact McNemar test.
 //!
 //! ```
@@ -40,7 +40,6 @@ pub mod grid;
 pub mod kinematics;
 pub mod map;
 pub mod mixture;
-pub mod msg;
 #[cfg(feature = "nets")]
 pub mod nets;
 pub mod planner_config;

@@ -1,16 +1,16 @@
 //! An episode's static map as the processes exchange it: the room, the
 //! obstacles' shapes and poses, the start and the goal. The simulator
-//! sends it at each episode's start ([`crate::msg::MapHeader`] and a slice
-//! of [`crate::msg::WireObstacle`]); planners rasterise it with
+//! sends it at each episode's start ([`crate::graph::MapHeader`] and a slice
+//! of [`crate::graph::WireObstacle`]); planners rasterise it with
 //! [`EpisodeMap::occupancy`], the same code in one process and in the
 //! graph.
 //!
 //! The distances here are written out by hand (boxes, circles, convex
 //! polygons), so that this crate needs no geometry library.
 
+use crate::graph::{GRAPH_VERSION, MAX_POLYGON_VERTICES, MapHeader, WireObstacle};
 use crate::grid::OccupancyGrid;
 use crate::kinematics::{Point2, Pose2};
-use crate::msg::{GRAPH_VERSION, MAX_POLYGON_VERTICES, MapHeader, WireObstacle};
 
 /// An obstacle's geometry in its own frame (centred on the origin).
 #[derive(Debug, Clone, PartialEq)]

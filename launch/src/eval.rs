@@ -2,12 +2,12 @@
 //! process, deterministic by seed.
 
 use common::config::ScenarioConfig;
-use common::msg::Outcome;
+use common::graph::Outcome;
 use serde::Serialize;
 use std::time::Instant;
 
+use common::graph::Observation;
 use common::kinematics::Twist;
-use common::msg::Observation;
 use planner_proc::record::{EpisodeInfo, PedestrianRecord, Recording, ResultRecord, StepRecord, q};
 use planner_proc::{Deliberation, EpisodeStart, PlanError, Planner};
 use sim_proc::env::{Env, EpisodeMetrics};

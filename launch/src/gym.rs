@@ -12,8 +12,8 @@
 
 use common::config::ScenarioConfig;
 use common::encoding::action_to_twist;
+use common::graph::{Observation, Outcome};
 use common::kinematics::{Twist, VelocityLimits};
-use common::msg::{Observation, Outcome};
 use learner_proc::train::TrainConfig;
 use planner_proc::EpisodeStart;
 use planner_proc::explore::encode_observation;

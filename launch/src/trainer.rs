@@ -21,9 +21,9 @@
 
 use common::config::ScenarioConfig;
 use common::encoding::action_to_twist;
+use common::graph::{Observation, Outcome};
 use common::kinematics::Twist;
 use common::mixture::Mixture;
-use common::msg::{Observation, Outcome};
 use common::nets::WeightsError;
 use common::planner_config::{PathConfig, PlannerConfig};
 use learner_proc::replay::TransitionReplay;

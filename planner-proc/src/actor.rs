@@ -18,12 +18,12 @@
 
 use common::config::ScenarioConfig;
 use common::encoding::action_to_twist;
+use common::graph::{Command, MapHeader, Observation, Outcome, WireObstacle};
 use common::graph::{
     EpisodeReport, GRAPH_VERSION, PlanHeader, SlotMode, Transition, TransitionHeader,
 };
 use common::kinematics::{Twist, VelocityLimits};
 use common::map::{EpisodeMap, MapError};
-use common::msg::{Command, MapHeader, Observation, Outcome, WireObstacle};
 use common::nets::PolicyKind;
 use common::planner_config::PlannerConfig;
 use rand::rngs::StdRng;

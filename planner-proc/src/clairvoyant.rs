@@ -39,9 +39,9 @@ use std::sync::Arc;
 
 use common::config::RobotConfig;
 use common::future::WorldFuture;
+use common::graph::Observation;
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc, wrap_angle};
 use common::map::point_segment_distance;
-use common::msg::Observation;
 
 use crate::{EpisodeStart, PlanError, Planner};
 

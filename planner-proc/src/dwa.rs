@@ -57,8 +57,8 @@
 //! cycle, so a rollout pose costs one lookup.
 
 use common::config::RobotConfig;
+use common::graph::Observation;
 use common::kinematics::{DynamicWindow, Point2, Pose2, Twist, VelocityLimits, wrap_angle};
-use common::msg::Observation;
 use common::planner_config::{DwaConfig, PathConfig, PedestrianSource, PlannerConfig};
 
 use crate::field::DistanceField;
@@ -1002,7 +1002,7 @@ mod tests {
         // walks straight at the robot at 1 m/s.
         let mut o = obs(Twist::new(0.0, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
         o.pedestrian_count = 1;
-        o.pedestrians[0] = common::msg::PedestrianObs {
+        o.pedestrians[0] = common::graph::PedestrianObs {
             position: Point2::new(0.0, -1.5),
             velocity: Point2::new(0.0, 1.0),
             radius: 0.3,
@@ -1040,7 +1040,7 @@ mod tests {
         // too close there: standing is no longer admissible.
         let mut o = obs(Twist::new(0.0, 0.0), Point2::new(6.0, 0.0), &corridor(3.0));
         o.pedestrian_count = 1;
-        o.pedestrians[0] = common::msg::PedestrianObs {
+        o.pedestrians[0] = common::graph::PedestrianObs {
             position: Point2::new(-1.5, 0.75),
             velocity: Point2::new(1.0, 0.0),
             radius: 0.3,
@@ -1074,7 +1074,7 @@ mod tests {
         // and then the hardest braking stops 0.4 m on, far from it.
         let mut o = obs(Twist::new(1.0, 0.0), Point2::new(8.0, 0.0), &corridor(3.0));
         o.pedestrian_count = 1;
-        o.pedestrians[0] = common::msg::PedestrianObs {
+        o.pedestrians[0] = common::graph::PedestrianObs {
             position: Point2::new(2.4, -2.0),
             velocity: Point2::new(0.0, 1.0),
             radius: 0.25,

@@ -11,8 +11,8 @@
 //! - [`encode_observation`]: the observation as the policy sees it.
 
 use common::encoding::{ActionGrid, EncodingConfig, encode, twist_to_action};
+use common::graph::Observation;
 use common::kinematics::{DynamicWindow, Point2, Twist, VelocityLimits};
-use common::msg::Observation;
 
 use crate::global::Route;
 use rand::rngs::StdRng;

@@ -3,8 +3,8 @@
 //! goal; slow down as the way ahead narrows; turn in place when boxed in.
 
 use common::config::RobotConfig;
+use common::graph::Observation;
 use common::kinematics::{Twist, wrap_angle};
-use common::msg::Observation;
 
 use crate::{EpisodeStart, PlanError, Planner};
 

@@ -21,8 +21,8 @@ use std::path::Path;
 
 use common::config::RobotConfig;
 use common::encoding::{action_to_twist, encode};
+use common::graph::Observation;
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc};
-use common::msg::Observation;
 use common::nets::{
     Critic, PlainMlp, PolicyHeader, PolicyKind, PolicyNet, WeightsError,
     policy_with_critic_from_bytes, tensor2,

@@ -22,7 +22,7 @@
 //! use common::config::ScenarioConfig;
 //! use common::kinematics::{Point2, Pose2};
 //! use common::map::EpisodeMap;
-//! use common::msg::Observation;
+//! use common::graph::Observation;
 //! use common::planner_config::PlannerConfig;
 //! use planner_proc::{dwa::Dwa, EpisodeStart, Planner};
 //!
@@ -45,10 +45,10 @@
 //! assert!(cmd.v > 0.0);
 //! ```
 
+use common::graph::Observation;
 use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Pose2, Twist};
 use common::map::EpisodeMap;
-use common::msg::Observation;
 use common::planner_config::PedestrianSource;
 
 pub mod actor;
@@ -296,8 +296,8 @@ pub trait Planner {
 /// Hand-built observations for the planners' tests.
 #[cfg(test)]
 pub(crate) mod testing {
+    use common::graph::{Observation, Scan};
     use common::kinematics::{Point2, Pose2, Twist};
-    use common::msg::{Observation, Scan};
 
     /// An observation at the origin heading +x, with the goal at `goal`
     /// and scan points from `wall` (robot frame = world frame here).

@@ -21,7 +21,7 @@ use common::graph::{
     Bell, EpisodeReport, EpisodeSummary, GRAPH_VERSION, Graph, PlanHeader, SlotMode, TICK, Topic,
     Waiter,
 };
-use common::msg::{Command, Observation};
+use common::graph::{Command, Observation};
 use common::planner_config::PlannerConfig;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;

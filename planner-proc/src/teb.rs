@@ -31,8 +31,8 @@
 //! interval) and solved by a banded Cholesky ([`crate::banded`]).
 
 use common::config::RobotConfig;
+use common::graph::Observation;
 use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, wrap_angle};
-use common::msg::Observation;
 use common::planner_config::{PathConfig, PedestrianSource, PlannerConfig, TebConfig};
 
 use crate::banded::SymBanded;
@@ -982,7 +982,7 @@ impl Planner for Teb {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::msg::Scan;
+    use common::graph::Scan;
 
     fn teb() -> Teb {
         Teb::new(&RobotConfig::default(), 0.1, &PlannerConfig::default())
@@ -1197,7 +1197,7 @@ mod tests {
         let mut t = teb();
         t.reset(&map(None)).unwrap();
         let mut o = obs(None);
-        o.pedestrians[0] = common::msg::PedestrianObs {
+        o.pedestrians[0] = common::graph::PedestrianObs {
             position: Point2::new(1.45, 2.0),
             velocity: Point2::new(-0.5, 0.0),
             radius: 0.3,

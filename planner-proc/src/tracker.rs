@@ -21,9 +21,9 @@
 //! their points read as static. The planners then keep them in the scan's
 //! distance field, as any obstacle.
 
+use common::graph::{Observation, PedestrianObs};
 use common::grid::OccupancyGrid;
 use common::kinematics::{Point2, Twist};
-use common::msg::{Observation, PedestrianObs};
 pub use common::planner_config::TrackerConfig;
 
 use crate::{Deliberation, EpisodeStart, PlanError, Planner};
@@ -269,7 +269,7 @@ impl Tracker {
     pub fn observe(&mut self, obs: &Observation) -> Observation {
         let tracks = self.update(obs);
         let mut out = *obs;
-        let n = tracks.len().min(common::msg::MAX_PEDESTRIANS);
+        let n = tracks.len().min(common::graph::MAX_PEDESTRIANS);
         out.pedestrian_count = n as u32;
         out.pedestrians[..n].copy_from_slice(&tracks[..n]);
         out
@@ -324,9 +324,9 @@ impl Planner for Tracked {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use common::graph::Scan;
     use common::kinematics::Pose2;
     use common::map::ray_circle;
-    use common::msg::Scan;
 
     const ROOM: (f32, f32) = (10.0, 15.0);
 

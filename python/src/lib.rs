@@ -54,7 +54,7 @@ fn step_tuple(t: Transition) -> StepTuple {
 #[pyclass(unsendable, module = "td3dwa._native")]
 #[derive(Clone)]
 struct Observation {
-    inner: common::msg::Observation,
+    inner: common::graph::Observation,
 }
 
 #[pymethods]

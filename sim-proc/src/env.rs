@@ -9,9 +9,9 @@
 //! contact between two step ends is a collision.
 
 use common::config::ScenarioConfig;
+use common::graph::{GRAPH_VERSION, MAX_PEDESTRIANS, Observation, Outcome, PedestrianObs};
 use common::kinematics::{Point2, Twist};
 use common::mixture::Mixture;
-use common::msg::{GRAPH_VERSION, MAX_PEDESTRIANS, Observation, Outcome, PedestrianObs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;

@@ -17,8 +17,8 @@ use common::graph::{
     Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, SlotRequest, TICK, Topic,
     Waiter,
 };
+use common::graph::{Command, MapHeader, Observation, WireObstacle};
 use common::mixture::Mixture;
-use common::msg::{Command, MapHeader, Observation, WireObstacle};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;

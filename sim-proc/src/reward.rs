@@ -28,7 +28,7 @@
 //! default; a training file's `[reward]` switches it on.
 
 use common::config::RewardConfig;
-use common::msg::Outcome;
+use common::graph::Outcome;
 
 /// What a step's reward is computed from.
 #[derive(Debug, Clone, Copy)]

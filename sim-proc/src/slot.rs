@@ -4,9 +4,9 @@
 //! straight into shared memory ([`Slot::observe`]).
 
 use common::config::ScenarioConfig;
+use common::graph::{Command, GRAPH_VERSION, MapHeader, Observation, WireObstacle};
 use common::map::MapError;
 use common::mixture::Mixture;
-use common::msg::{Command, GRAPH_VERSION, MapHeader, Observation, WireObstacle};
 
 use crate::env::{Env, EpisodeMetrics, Mode};
 use crate::scenario::ScenarioError;
@@ -188,7 +188,7 @@ mod tests {
         }
         let end = s.take_terminal().unwrap();
         assert_eq!((end.episode, end.step), (0, 3));
-        assert_eq!(end.outcome(), Some(common::msg::Outcome::Timeout));
+        assert_eq!(end.outcome(), Some(common::graph::Outcome::Timeout));
         assert_eq!((s.observation().episode, s.observation().step), (1, 0));
         assert!(s.take_terminal().is_none());
     }

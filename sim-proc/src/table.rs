@@ -31,9 +31,9 @@
 
 use std::time::{Duration, Instant};
 
+use common::graph::{Command, Observation};
 use common::graph::{GRAPH_VERSION, MAX_SLOTS};
 use common::mixture::Mixture;
-use common::msg::{Command, Observation};
 
 use crate::book::Book;
 use crate::env::{EpisodeMetrics, Mode};

@@ -64,8 +64,6 @@ use iceoryx2::service::port_factory::request_response::PortFactory as ReqResp;
 use iceoryx2::waitset::{WaitSet, WaitSetGuard, WaitSetRunResult};
 use std::time::Duration;
 
-use crate::msg::{Command, MapHeader, Observation, WireObstacle};
-
 /// The `slots` request-response service.
 pub type SlotService = ReqResp<ipc::Service, SlotRequest, (), SlotGrant, ()>;
 

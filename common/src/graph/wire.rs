@@ -1,9 +1,12 @@
-//! What crosses the graph: the headers of messages without a fixed
-//! size, the figures the processes publish, and transitions on the wire.
+//! What crosses the graph: the step loop's observations, maps and
+//! commands ([`step`]), the headers of messages without a fixed size, the
+//! figures the processes publish, and transitions on the wire. One
+//! version, [`GRAPH_VERSION`], covers them all.
 
 use super::*;
 
-pub use crate::msg::GRAPH_VERSION;
+pub mod step;
+pub use step::*;
 
 /// Most actors (and slots) one graph serves.
 pub const MAX_ACTORS: usize = 64;
@@ -413,7 +416,7 @@ pub struct EpisodeReport {
     pub version: u32,
     pub actor: u32,
     pub episode: u64,
-    /// [`crate::msg::Outcome`] as its code.
+    /// [`Outcome`] as its code.
     pub outcome: u32,
     pub steps: u32,
     pub return_: f32,
@@ -431,7 +434,7 @@ pub struct EpisodeSummary {
     /// The evaluation seed when `eval` is 1.
     pub eval_seed: u64,
     pub eval: u32,
-    /// [`crate::msg::Outcome`] as its code.
+    /// [`Outcome`] as its code.
     pub outcome: u32,
     pub steps: u32,
     pub time_s: f32,

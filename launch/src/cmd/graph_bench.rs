@@ -27,8 +27,8 @@
 //! reach the learner, so a slow start is not measured.
 
 use common::config::ScenarioConfig;
+use common::graph::Observation;
 use common::graph::SlotMode;
-use common::msg::Observation;
 use learner_proc::replay::TransitionReplay;
 use learner_proc::train::{Agent, TrainConfig, learn};
 use planner_proc::actor::{Actor, ActorSettings, EpsilonSchedule, Step};

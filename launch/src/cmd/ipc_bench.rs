@@ -16,9 +16,9 @@
 //! spinning).
 
 use anyhow::Context;
+use common::graph::{Command, Observation};
 use common::graph::{Graph, Topic, Waiter};
 use common::kinematics::Twist;
-use common::msg::{Command, Observation};
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};

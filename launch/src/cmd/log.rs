@@ -5,7 +5,7 @@
 
 use crate::trainer::{EpisodeLog, HeldOut};
 use anyhow::Context;
-use common::msg::Outcome;
+use common::graph::Outcome;
 use std::path::Path;
 
 /// A row of `log.csv`.

@@ -39,8 +39,8 @@ use std::io::Cursor;
 
 use crate::{CandidateKind, Deliberation};
 use common::config::ScenarioConfig;
+use common::graph::Observation;
 use common::map::{EpisodeMap, ObstacleShape};
-use common::msg::Observation;
 
 /// The recording format's version, in [`EpisodeInfo::format`]: 2 added
 /// the Foxglove topics ([`foxglove_topics`]); 1 had only the project's.
@@ -268,7 +268,7 @@ impl EpisodeInfo {
         map: &EpisodeMap,
         planner: &str,
         route: Option<&crate::global::Route>,
-        scan: &common::msg::Scan,
+        scan: &common::graph::Scan,
         seed: u64,
         mode: common::graph::SlotMode,
     ) -> Self {
@@ -330,7 +330,7 @@ impl ResultRecord {
     /// The result the simulator of a process graph reported.
     pub fn from_summary(s: &common::graph::EpisodeSummary) -> Self {
         Self {
-            outcome: common::msg::Outcome::from_code(s.outcome)
+            outcome: common::graph::Outcome::from_code(s.outcome)
                 .map_or("unknown", |o| o.as_str())
                 .to_string(),
             steps: s.steps,

@@ -1,5 +1,6 @@
-//! Messages between processes: `#[repr(C)]`, plain data, fixed capacity
-//! with a length field, so iceoryx2 can hand them over without copying.
+//! The step loop's messages between the simulator and its actors:
+//! `#[repr(C)]`, plain data, fixed capacity with a length field, so
+//! iceoryx2 can hand them over without copying.
 //!
 //! Modules are named by who talks to whom, as in the process graph of
 //! docs/graph.md: `sim_to_planner` carries observations, `planner_to_sim` commands.
@@ -10,7 +11,7 @@ pub use planner_to_sim::Command;
 pub use sim_to_planner::{MapHeader, Observation, Outcome, PedestrianObs, Scan, WireObstacle};
 
 /// The version of every message between the graph's processes and hosts
-/// (these and `crate::graph`'s): bumped whenever a layout changes; a
+/// (these and the rest of `crate::graph::wire`): bumped whenever a layout changes; a
 /// receiver drops messages of any other version.
 pub const GRAPH_VERSION: u32 = 10;
 
