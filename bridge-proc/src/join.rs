@@ -21,28 +21,46 @@ use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
-#[derive(Debug, Clone)]
+/// A joining host's end: `bridge-proc join`'s flags (see [`crate::cli`]).
+#[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct Join {
     /// The learner's run.
+    #[arg(long)]
     pub run: String,
     /// This host's graph (its services' prefix here).
+    #[arg(long)]
     pub local: String,
     /// This host's name in the learner's graph: the one its credentials
     /// carry.
+    #[arg(long)]
     pub host: String,
-    /// The learner's endpoint, e.g. `tls/10.0.0.5:7447`.
+    /// The learner's endpoint, e.g. tls/10.0.0.5:7447.
+    #[arg(long)]
     pub connect: String,
-    /// This host's credentials file.
+    /// This host's credentials file (runs/RUN/join/HOST.toml on the
+    /// learner's host).
+    #[arg(long)]
     pub credentials: PathBuf,
-    /// Plain TCP to an address that is not loopback is taken.
+    /// Take plain TCP to an address that is not loopback.
+    #[arg(long)]
     pub insecure: bool,
     /// Where the run's settings are written (as the learner's end sent
     /// them: `launch join` derives this host's own from them).
+    #[arg(long)]
     pub dir: PathBuf,
     /// This host's actors, for its reports.
+    #[arg(long, default_value_t = 1)]
     pub actors: u32,
-    /// How long to keep trying to reach the learner at the start.
+    /// Seconds to keep trying to reach the learner at the start.
+    #[arg(long, value_name = "SECONDS", default_value = "60", value_parser = seconds)]
     pub patience: Duration,
+}
+
+/// Whole seconds, as `--patience` takes them.
+fn seconds(text: &str) -> Result<Duration, String> {
+    text.parse()
+        .map(Duration::from_secs)
+        .map_err(|_| format!("{text:?}: not a whole number of seconds"))
 }
 
 /// Transitions sent and dropped, for the reports.

@@ -53,6 +53,7 @@
 //! - Each batch is numbered, so the learner's end counts what was sent
 //!   and never arrived (`wire::Numbering`).
 
+pub mod cli;
 pub mod hosts;
 pub mod inbox;
 pub mod join;

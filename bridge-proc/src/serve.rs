@@ -25,23 +25,34 @@ use zenoh::sample::SampleKind;
 
 type TransitionsPublisher = Publisher<ipc::Service, [f32], common::graph::TransitionHeader>;
 
-/// What the learner's end serves.
-#[derive(Debug, Clone)]
+/// What the learner's end serves: `bridge-proc serve`'s flags (see
+/// [`crate::cli`]).
+#[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct Serve {
+    #[arg(long)]
     pub run: String,
-    /// A zenoh endpoint, e.g. `tls/0.0.0.0:7447`.
+    /// A zenoh endpoint, e.g. tls/0.0.0.0:7447.
+    #[arg(long)]
     pub listen: String,
-    /// The hosts admitted, each with its credentials file in `dir/join/`.
-    pub hosts: Vec<String>,
-    /// Plain TCP off this machine is taken (with a warning).
-    pub insecure: bool,
-    /// More names for the learner's certificate (what hosts dial).
-    pub tls_names: Vec<String>,
     /// The run's folder: credentials, and the settings it answers with
-    /// (`graph.toml`, `train.toml`, `scenario.toml`).
+    /// (graph.toml, train.toml, scenario.toml).
+    #[arg(long)]
     pub dir: PathBuf,
-    /// What each host may send (`crate::inbox::Rate`).
-    pub rate: crate::inbox::Rate,
+    /// The hosts admitted (comma-separated names), each with its
+    /// credentials file in DIR/join/.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub hosts: Vec<String>,
+    /// Take plain TCP to an address that is not loopback (with a warning).
+    #[arg(long)]
+    pub insecure: bool,
+    /// Another name or address for the learner's certificate (what hosts
+    /// dial).
+    #[arg(long = "tls-name")]
+    pub tls_names: Vec<String>,
+    /// What each host may send, MiB/s (a burst of one second's worth);
+    /// the rest is dropped on arrival and counted (`crate::inbox::Rate`).
+    #[arg(long, default_value_t = crate::inbox::Rate::DEFAULT_MIB_PER_S, value_parser = crate::inbox::Rate::parse_mib)]
+    pub host_rate: f64,
 }
 
 /// The run's settings as a joining host gets them: the texts of the run
@@ -85,93 +96,21 @@ const ACK_EVERY: Duration = Duration::from_millis(100);
 
 /// Runs until SIGINT or SIGTERM.
 pub fn run(s: Serve) -> anyhow::Result<()> {
-    common::graph::check_run_name(&s.run)?;
-    let transport = session::transport(&s.listen, s.insecure)?;
-    if transport == Transport::Insecure {
-        eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
-    }
-    let (admitted, revoked) = session::admit(&s.dir, &s.run, &s.hosts)?;
-    for r in revoked {
-        eprintln!(
-            "bridge-proc: host `{r}` is no longer admitted (not in --hosts); its credentials file is removed"
-        );
-    }
-    let tls = match transport {
-        Transport::Tls => Some(
-            session::Authority::in_run_folder(&s.dir, &s.run)?
-                .learner_tls(&session::learner_names(&s.listen, &s.tls_names))?,
-        ),
-        Transport::Loopback | Transport::Insecure => None,
-    };
-    let settings = RunSettings::read(&s.dir)?;
-    let config = session::serve_config_for_run(
-        &s.listen,
-        &s.dir.join(session::USERS_FILE),
-        &s.run,
-        &admitted,
-        tls.as_ref(),
-    )?;
-    let z = session::open(config, &s.listen)?;
-    let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
-    let weights_thread = {
-        let (z, run, latest) = (z.clone(), s.run.clone(), latest.clone());
-        std::thread::Builder::new()
-            .name("weights".into())
-            .spawn(move || forward_weights(&z, &run, &latest))?
-    };
-    let answer = toml::to_string(&settings)?;
-    let _queryable = z
-        .declare_queryable(keys::config(&s.run))
-        .callback(move |q| {
-            let _ = q.reply(q.key_expr().clone(), answer.clone()).wait();
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
-    // What hosts send: into each host's own queue, never blocking zenoh.
-    let inbox = Arc::new(Inbox::new(&s.hosts, s.rate));
-    let _data = {
-        let (inbox, run) = (inbox.clone(), s.run.clone());
-        z.declare_subscriber(keys::from_hosts(&s.run))
-            .callback(move |sample| {
-                let key = sample.key_expr().as_str();
-                let (host, what) = keys::parse_from_host(&run, key).unwrap_or(("", ""));
-                inbox.push(host, what, &sample.payload().to_bytes());
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?
-    };
-    let tokens = z
-        .liveliness()
-        .declare_subscriber(keys::hosts(&s.run))
-        .history(true)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh liveliness subscriber: {e}"))?;
-    let weights_out = z
-        .declare_publisher(keys::weights(&s.run))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
-
+    let router = Router::open(&s)?;
     let graph = Graph::new(&s.run, "bridge")?;
-    let mut ports = Ports {
-        transitions_service: graph.transitions()?,
-        transitions: None,
-        transitions_bell: graph.bell(Topic::Transitions)?,
-        episodes: graph
-            .episodes()?
-            .publisher_builder()
-            .create()
-            .context("episodes publisher")?,
-        hosts: graph
-            .hosts()?
-            .publisher_builder()
-            .create()
-            .context("hosts publisher")?,
+    let mut p = Process {
+        ports: Ports::open(&graph)?,
+        table: HostTable::default(),
+        acked: Instant::now(),
+        figures: Instant::now(),
+        run: &s.run,
+        router: &router,
     };
     eprintln!(
         "bridge-proc: run {} listening on {} ({}), admitting {}: their credentials are in {}",
         s.run,
         s.listen,
-        match transport {
+        match router.transport {
             Transport::Tls => "mutual TLS",
             Transport::Loopback => "plain TCP on loopback",
             Transport::Insecure => "plain TCP, insecure",
@@ -179,86 +118,26 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
         s.hosts.join(", "),
         s.dir.join(session::JOIN_DIR).display()
     );
-
-    let mut table = HostTable::default();
-    let resend = || {
-        if let Some(w) = latest.lock().expect("weights lock").clone() {
-            let _ = weights_out.put(w).wait();
-        }
-    };
-    let (mut figures, mut acked) = (Instant::now(), Instant::now());
-    let _ = ports
-        .hosts
-        .send_copy(table.report(1.0, Instant::now(), |_| (0, 0)));
+    p.report(1.0);
     while graph.wait(Duration::ZERO) {
         // Without weights going out the bridge is no use: its end makes
         // the launcher start it again. (The thread also ends on a stop
         // request, which may come between the check above and this one.)
-        if weights_thread.is_finished() {
+        if router.weights_thread.is_finished() {
             if !graph.wait(Duration::ZERO) {
                 break;
             }
             anyhow::bail!("the weights' forwarding stopped");
         }
-        // Hosts that come and go.
-        while let Ok(Some(t)) = tokens.try_recv() {
-            let Some(name) = keys::parse_host(&s.run, t.key_expr().as_str()) else {
-                continue;
-            };
-            let token = match t.kind() {
-                SampleKind::Put => Token::Appeared,
-                SampleKind::Delete => Token::Went,
-            };
-            let heard = table.token(name, token, Instant::now());
-            act(&heard, resend);
-        }
-        if let Some((name, message)) = inbox.next(Duration::from_millis(50)) {
-            let mut heard = Heard::default();
-            let why = match table.message(&name, &message, Instant::now(), &mut heard) {
-                Ok(forward) => ports.forward(forward).err().map(|e| {
-                    table.refuse(&name);
-                    format!("{e:#}")
-                }),
-                Err(why) => Some(why.to_string()),
-            };
-            let refused = table.refused();
-            if let Some(why) = why
-                && refused.is_power_of_two()
-            {
-                eprintln!("bridge-proc: refused a message from {name} ({refused} so far): {why}");
-            }
-            act(&heard, resend);
-        }
-        if acked.elapsed() >= ACK_EVERY {
-            let (acks, silent) = table.acks(Instant::now(), crate::join::SILENCE);
-            for name in silent {
-                eprintln!(
-                    "bridge-proc: host {name} silent for {} s; shown gone",
-                    crate::join::SILENCE.as_secs()
-                );
-            }
-            for AckFor { host, ack } in acks {
-                // Ahead of the weights on a slow link (a late ack would
-                // make the host take the learner for out of reach).
-                let _ = z
-                    .put(keys::ack(&s.run, &host), wire::encode_ack(&ack))
-                    .congestion_control(zenoh::qos::CongestionControl::Drop)
-                    .priority(zenoh::qos::Priority::InteractiveHigh)
-                    .express(true)
-                    .wait();
-            }
-            acked = Instant::now();
-        }
-        let elapsed = figures.elapsed();
-        if elapsed >= TICK {
-            let report = table.report(elapsed.as_secs_f32(), Instant::now(), |h| {
-                (inbox.dropped(h), inbox.over_rate(h))
-            });
-            let _ = ports.hosts.send_copy(report);
-            figures = Instant::now();
-        }
+        p.tokens();
+        p.message();
+        p.acks();
+        p.figures();
     }
     eprintln!("bridge-proc: stopped");
+    let Router {
+        z, weights_thread, ..
+    } = router;
     session::close_within(move || {
         let _ = weights_thread.join();
         drop(z);
@@ -266,13 +145,224 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Logs what `heard` says and puts the weights again where it asks.
-fn act(heard: &Heard, resend: impl Fn()) {
-    if let Some(line) = &heard.say {
-        eprintln!("bridge-proc: {line}");
+/// The zenoh end of the learner's bridge: the router hosts reach, and
+/// what it declared.
+struct Router {
+    z: zenoh::Session,
+    transport: Transport,
+    /// What hosts send: into each host's own queue (the subscriber's
+    /// callback), never blocking zenoh.
+    inbox: Arc<Inbox>,
+    /// The newest weights, for hosts that join later.
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+    weights_thread: std::thread::JoinHandle<()>,
+    tokens: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    weights_out: zenoh::pubsub::Publisher<'static>,
+    _queryable: zenoh::query::Queryable<()>,
+    _data: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Router {
+    /// Admits `s.hosts` (revoking the others' credentials), and opens the
+    /// router on `s.listen` with the run's settings as the answer to a
+    /// joining host's query.
+    fn open(s: &Serve) -> anyhow::Result<Self> {
+        common::graph::check_run_name(&s.run)?;
+        let transport = session::transport(&s.listen, s.insecure)?;
+        if transport == Transport::Insecure {
+            eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
+        }
+        let (admitted, revoked) = session::admit(&s.dir, &s.run, &s.hosts)?;
+        for r in revoked {
+            eprintln!(
+                "bridge-proc: host `{r}` is no longer admitted (not in --hosts); its credentials file is removed"
+            );
+        }
+        let tls = match transport {
+            Transport::Tls => Some(
+                session::Authority::in_run_folder(&s.dir, &s.run)?
+                    .learner_tls(&session::learner_names(&s.listen, &s.tls_names))?,
+            ),
+            Transport::Loopback | Transport::Insecure => None,
+        };
+        let settings = RunSettings::read(&s.dir)?;
+        let config = session::serve_config_for_run(
+            &s.listen,
+            &s.dir.join(session::USERS_FILE),
+            &s.run,
+            &admitted,
+            tls.as_ref(),
+        )?;
+        let z = session::open(config, &s.listen)?;
+        let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+        let weights_thread = {
+            let (z, run, latest) = (z.clone(), s.run.clone(), latest.clone());
+            std::thread::Builder::new()
+                .name("weights".into())
+                .spawn(move || forward_weights(&z, &run, &latest))?
+        };
+        let answer = toml::to_string(&settings)?;
+        let queryable = z
+            .declare_queryable(keys::config(&s.run))
+            .callback(move |q| {
+                let _ = q.reply(q.key_expr().clone(), answer.clone()).wait();
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh queryable: {e}"))?;
+        let inbox = Arc::new(Inbox::new(
+            &s.hosts,
+            crate::inbox::Rate::mib_per_s(s.host_rate),
+        ));
+        let data = {
+            let (inbox, run) = (inbox.clone(), s.run.clone());
+            z.declare_subscriber(keys::from_hosts(&s.run))
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let (host, what) = keys::parse_from_host(&run, key).unwrap_or(("", ""));
+                    inbox.push(host, what, &sample.payload().to_bytes());
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?
+        };
+        let tokens = z
+            .liveliness()
+            .declare_subscriber(keys::hosts(&s.run))
+            .history(true)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh liveliness subscriber: {e}"))?;
+        let weights_out = z
+            .declare_publisher(keys::weights(&s.run))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
+        Ok(Self {
+            z,
+            transport,
+            inbox,
+            latest,
+            weights_thread,
+            tokens,
+            weights_out,
+            _queryable: queryable,
+            _data: data,
+        })
     }
-    if heard.send_weights {
-        resend();
+
+    /// Puts the newest weights again (for a host that joined or came
+    /// back).
+    fn resend(&self) {
+        if let Some(w) = self.latest.lock().expect("weights lock").clone() {
+            let _ = self.weights_out.put(w).wait();
+        }
+    }
+}
+
+/// The serve loop's state: the host table between the router and this
+/// graph's ports, and when it last acknowledged and reported.
+struct Process<'a> {
+    run: &'a str,
+    router: &'a Router,
+    ports: Ports,
+    table: HostTable,
+    acked: Instant,
+    figures: Instant,
+}
+
+impl Process<'_> {
+    /// Hosts that come and go (their liveliness tokens).
+    fn tokens(&mut self) {
+        while let Ok(Some(t)) = self.router.tokens.try_recv() {
+            let Some(name) = keys::parse_host(self.run, t.key_expr().as_str()) else {
+                continue;
+            };
+            let token = match t.kind() {
+                SampleKind::Put => Token::Appeared,
+                SampleKind::Delete => Token::Went,
+            };
+            let heard = self.table.token(name, token, Instant::now());
+            self.act(&heard);
+        }
+    }
+
+    /// The next message from a host, forwarded into this graph or
+    /// refused (counted; said at each power of two).
+    fn message(&mut self) {
+        let Some((name, message)) = self.router.inbox.next(Duration::from_millis(50)) else {
+            return;
+        };
+        let mut heard = Heard::default();
+        let why = match self
+            .table
+            .message(&name, &message, Instant::now(), &mut heard)
+        {
+            Ok(forward) => self.ports.forward(forward).err().map(|e| {
+                self.table.refuse(&name);
+                format!("{e:#}")
+            }),
+            Err(why) => Some(why.to_string()),
+        };
+        let refused = self.table.refused();
+        if let Some(why) = why
+            && refused.is_power_of_two()
+        {
+            eprintln!("bridge-proc: refused a message from {name} ({refused} so far): {why}");
+        }
+        self.act(&heard);
+    }
+
+    /// Every [`ACK_EVERY`], each host told what arrived from it; a host
+    /// silent for `join::SILENCE` shown gone.
+    fn acks(&mut self) {
+        if self.acked.elapsed() < ACK_EVERY {
+            return;
+        }
+        let (acks, silent) = self.table.acks(Instant::now(), crate::join::SILENCE);
+        for name in silent {
+            eprintln!(
+                "bridge-proc: host {name} silent for {} s; shown gone",
+                crate::join::SILENCE.as_secs()
+            );
+        }
+        for AckFor { host, ack } in acks {
+            // Ahead of the weights on a slow link (a late ack would
+            // make the host take the learner for out of reach).
+            let _ = self
+                .router
+                .z
+                .put(keys::ack(self.run, &host), wire::encode_ack(&ack))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .priority(zenoh::qos::Priority::InteractiveHigh)
+                .express(true)
+                .wait();
+        }
+        self.acked = Instant::now();
+    }
+
+    /// Every tick, the hosts' figures to this graph's `hosts` service.
+    fn figures(&mut self) {
+        let elapsed = self.figures.elapsed();
+        if elapsed >= TICK {
+            self.report(elapsed.as_secs_f32());
+            self.figures = Instant::now();
+        }
+    }
+
+    /// The hosts' figures over the last `elapsed_s` seconds.
+    fn report(&mut self, elapsed_s: f32) {
+        let inbox = &self.router.inbox;
+        let report = self.table.report(elapsed_s, Instant::now(), |h| {
+            (inbox.dropped(h), inbox.over_rate(h))
+        });
+        let _ = self.ports.hosts.send_copy(report);
+    }
+
+    /// Logs what `heard` says and puts the weights again where it asks.
+    fn act(&self, heard: &Heard) {
+        if let Some(line) = &heard.say {
+            eprintln!("bridge-proc: {line}");
+        }
+        if heard.send_weights {
+            self.router.resend();
+        }
     }
 }
 
@@ -288,6 +378,24 @@ struct Ports {
 }
 
 impl Ports {
+    fn open(graph: &Graph) -> anyhow::Result<Self> {
+        Ok(Self {
+            transitions_service: graph.transitions()?,
+            transitions: None,
+            transitions_bell: graph.bell(Topic::Transitions)?,
+            episodes: graph
+                .episodes()?
+                .publisher_builder()
+                .create()
+                .context("episodes publisher")?,
+            hosts: graph
+                .hosts()?
+                .publisher_builder()
+                .create()
+                .context("hosts publisher")?,
+        })
+    }
+
     fn forward(&mut self, forward: Forward) -> anyhow::Result<()> {
         match forward {
             Forward::Transitions { header, floats } => {

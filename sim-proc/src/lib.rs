@@ -21,6 +21,7 @@
 //! - [`table`]: the simulator process's slot table: which numbers are
 //!   served, on which episodes and seeds, granted, freed and restarted
 //!   by which rules.
+//! - [`cli`]: `sim-proc`'s settings, parsed and written by one type.
 //! - [`bench`]: the env-steps-per-second benchmark behind `launch sim-bench`.
 //! - [`render`]: a scenario and an episode drawn to SVG or PNG.
 //!
@@ -39,6 +40,7 @@
 
 pub mod bench;
 pub mod book;
+pub mod cli;
 pub mod crowd;
 pub mod env;
 pub mod lidar;

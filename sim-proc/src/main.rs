@@ -14,11 +14,9 @@
 use anyhow::Context;
 use clap::Parser;
 use common::graph::{
-    Bell, EpisodeSummary, GRAPH_VERSION, Graph, SlotGrant, SlotMode, SlotRequest, TICK, Topic,
-    Waiter,
+    Bell, Command, EpisodeSummary, GRAPH_VERSION, Graph, MapHeader, Observation, SlotGrant,
+    SlotRequest, TICK, Topic, Waiter, WireObstacle,
 };
-use common::graph::{Command, MapHeader, Observation, WireObstacle};
-use common::mixture::Mixture;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -26,60 +24,13 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use sim_proc::book::Book;
+use sim_proc::cli::SimArgs;
 use sim_proc::slot::Slot;
 use sim_proc::table::{Out, SILENT, Setup, Silence, Table};
 use std::time::{Duration, Instant};
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "sim-proc",
-    about = "The td3-dwa simulator process: environment slots over iceoryx2"
-)]
-struct Args {
-    /// The graph's run name (the services' prefix).
-    #[arg(long)]
-    run: String,
-    /// Preset name or TOML file.
-    #[arg(long, default_value = "room-10x15")]
-    scenario: String,
-    /// train: a mixture of scenarios instead (a file `launch train`
-    /// writes from a training file's `[[scenario]]` entries; see
-    /// `common::mixture`).
-    #[arg(long, conflicts_with_all = ["scenario", "seeds"])]
-    mixture: Option<std::path::PathBuf>,
-    /// Environment slots to serve (one per actor).
-    #[arg(long, default_value_t = 1)]
-    slots: usize,
-    /// train: the most slots in all, counting those created on request.
-    /// Default: --slots.
-    #[arg(long)]
-    max_slots: Option<usize>,
-    /// train (training seeds) or eval (evaluation seeds, each run once).
-    #[arg(long, value_enum, default_value_t = SlotMode::Train)]
-    mode: SlotMode,
-    /// eval: the seeds, e.g. `0..100` or `3,7,1000..1010`, dealt to the
-    /// slots in turn (slot i of K runs the i-th, (i+K)-th, ...). Default:
-    /// the scenario's evaluation seeds.
-    #[arg(long)]
-    seeds: Option<String>,
-    /// train: keep the slot book in FILE (see `sim_proc::book`), written
-    /// after each episode start. A simulator that finds it at its start
-    /// goes on where the last one stood: each slot at the episode after
-    /// the one it was running, and a slot made on request served again
-    /// while its actor is there. A damaged book is reported and set
-    /// aside: a slot whose actor outlived the last simulator then starts
-    /// far ahead, the others at 0.
-    #[arg(long, value_name = "FILE")]
-    state: Option<std::path::PathBuf>,
-    /// This simulator replaces one that died (the launcher says so): a
-    /// missing book is then a lost one, not a first start, and a slot
-    /// whose actor outlived the dead simulator starts far ahead.
-    #[arg(long, requires = "state")]
-    restarted: bool,
-}
-
 fn main() {
-    if let Err(e) = run(Args::parse()) {
+    if let Err(e) = run(SimArgs::parse()) {
         eprintln!("sim-proc: error: {e:#}");
         std::process::exit(1);
     }
@@ -220,6 +171,14 @@ impl Process<'_> {
         }
     }
 
+    /// Whether a served slot has a command waiting.
+    fn commands_waiting(&self) -> bool {
+        self.ports
+            .iter()
+            .flatten()
+            .any(|s| s.cmd.has_samples().unwrap_or(true))
+    }
+
     /// Opens slot `i`'s ports.
     fn open(&mut self, i: usize) -> anyhow::Result<()> {
         if self.ports.len() <= i {
@@ -262,63 +221,10 @@ impl Process<'_> {
     }
 }
 
-fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        (1..=common::graph::MAX_ACTORS).contains(&args.slots),
-        "--slots {}: must lie in 1..={}",
-        args.slots,
-        common::graph::MAX_ACTORS
-    );
-    let mixture = match &args.mixture {
-        Some(path) => {
-            anyhow::ensure!(
-                args.mode == SlotMode::Train,
-                "--mixture: only with --mode train"
-            );
-            Mixture::from_toml_file(path)?
-        }
-        None => Mixture::single(
-            common::config::ScenarioConfig::resolve(&args.scenario)
-                .with_context(|| format!("scenario `{}`", args.scenario))?,
-        ),
-    };
-    let cfg = mixture.first();
-    let eval_seeds = match (args.mode, &args.seeds) {
-        (SlotMode::Train, None) => None,
-        (SlotMode::Train, Some(_)) => anyhow::bail!("--seeds: only with --mode eval"),
-        (SlotMode::Eval, None) => Some(cfg.seeds.eval_seeds()),
-        (SlotMode::Eval, Some(spec)) => {
-            Some(common::config::parse_seeds(spec).map_err(|e| anyhow::anyhow!("--seeds: {e}"))?)
-        }
-    };
-    if let Some(seeds) = &eval_seeds {
-        anyhow::ensure!(
-            seeds.len() >= args.slots,
-            "--slots {}: more slots than the {} evaluation seeds",
-            args.slots,
-            seeds.len()
-        );
-    }
-    anyhow::ensure!(
-        args.state.is_none() || args.mode == SlotMode::Train,
-        "--state: only with --mode train"
-    );
-    // A book that cannot be read is said and set aside, and the book is
-    // written anew. A first start without a book trusts its absence:
-    // every slot starts at 0, even where an actor is already waiting.
-    let (book, trusted) = match &args.state {
-        Some(path) if path.exists() => match std::fs::read_to_string(path)
-            .map_err(|e| e.to_string())
-            .and_then(|text| Book::from_toml(&text).map_err(|e| e.to_string()))
-        {
-            Ok(book) => (book, true),
-            Err(e) => {
-                eprintln!("sim-proc: slot book {}: {e}; set aside", path.display());
-                (Book::default(), false)
-            }
-        },
-        _ => (Book::default(), !args.restarted),
-    };
+fn run(args: SimArgs) -> anyhow::Result<()> {
+    let mixture = args.scenarios()?;
+    let plan = args.plan(&mixture)?;
+    let (book, trusted) = open_book(&args);
     let resumed = book.open().count() > 0;
     let graph = Graph::new(&args.run, "sim")?;
     let results_service = graph.results()?;
@@ -326,17 +232,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         .publisher_builder()
         .create()
         .context("results publisher")?;
-    let max_slots = args.max_slots.unwrap_or(args.slots);
-    anyhow::ensure!(
-        (args.slots..=common::graph::MAX_SLOTS).contains(&max_slots),
-        "--max-slots {max_slots}: must lie in {}..={}",
-        args.slots,
-        common::graph::MAX_SLOTS
-    );
-    anyhow::ensure!(
-        max_slots == args.slots || args.mode == SlotMode::Train,
-        "--max-slots: only with --mode train"
-    );
     let describe = mixture.describe();
     let most_obstacles = mixture
         .scenarios()
@@ -351,16 +246,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         ((common::graph::unix_ns() / 1_000_000_000) << 16).min(sim_proc::book::MAX_EPISODE / 2);
     let mut p = Process {
         graph: &graph,
-        ports: Vec::with_capacity(max_slots),
+        ports: Vec::with_capacity(plan.max_slots),
         results,
         keeper: Keeper::new(args.state.as_deref()),
         most_obstacles,
     };
     let setup = Setup {
         mixture,
-        slots: args.slots,
-        max_slots,
-        eval_seeds,
+        slots: plan.slots,
+        max_slots: plan.max_slots,
+        eval_seeds: plan.eval_seeds,
         book,
         untrusted: !trusted,
         far,
@@ -384,10 +279,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let waiter = Waiter::new()?;
     let _attached = [waiter.attach(&commands)?, waiter.attach(&requests)?];
     eprintln!(
-        "sim-proc: run {} serving {} slot(s) of {} (at most {max_slots}){}",
+        "sim-proc: run {} serving {} slot(s) of {describe} (at most {}){}",
         args.run,
-        args.slots,
-        describe,
+        plan.slots,
+        plan.max_slots,
         if resumed {
             ", going on from its slot book"
         } else {
@@ -397,13 +292,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut report = Instant::now();
     // Sleeps until an actor's command (or its arrival) or a request
     // rings, or a tick passes for the checks below.
-    let commands_waiting = |ports: &[Option<Ports>]| {
-        ports
-            .iter()
-            .flatten()
-            .any(|s| s.cmd.has_samples().unwrap_or(true))
-    };
-    while waiter.wait_for(|| commands_waiting(&p.ports), TICK)? {
+    while waiter.wait_for(|| p.commands_waiting(), TICK)? {
         let rang = commands.drain();
         requests.drain();
         grant(&mut p, &mut table, &server)?;
@@ -416,18 +305,40 @@ fn run(args: Args) -> anyhow::Result<()> {
         free_departed(&mut p, &mut table);
         restart_silent(&mut p, &mut table)?;
         if report.elapsed() >= Duration::from_secs(10) {
-            eprintln!(
-                "sim-proc: {} steps, {} episodes, {} commands dropped",
-                table.steps, table.episodes, table.dropped
-            );
+            eprintln!("sim-proc: {}", counts(&table));
             report = Instant::now();
         }
     }
-    eprintln!(
-        "sim-proc: stopped after {} steps, {} episodes, {} commands dropped",
-        table.steps, table.episodes, table.dropped
-    );
+    eprintln!("sim-proc: stopped after {}", counts(&table));
     Ok(())
+}
+
+/// What the table did so far, for the log.
+fn counts(table: &Table) -> String {
+    format!(
+        "{} steps, {} episodes, {} commands dropped",
+        table.steps, table.episodes, table.dropped
+    )
+}
+
+/// The slot book of `--state`, and whether it is trusted. A book that
+/// cannot be read is said and set aside (it is written anew). A first
+/// start without a book trusts its absence: every slot starts at 0, even
+/// where an actor is already waiting; a restart does not.
+fn open_book(args: &SimArgs) -> (Book, bool) {
+    match &args.state {
+        Some(path) if path.exists() => match std::fs::read_to_string(path)
+            .map_err(|e| e.to_string())
+            .and_then(|text| Book::from_toml(&text).map_err(|e| e.to_string()))
+        {
+            Ok(book) => (book, true),
+            Err(e) => {
+                eprintln!("sim-proc: slot book {}: {e}; set aside", path.display());
+                (Book::default(), false)
+            }
+        },
+        _ => (Book::default(), !args.restarted),
+    }
 }
 
 type SlotServer = iceoryx2::port::server::Server<ipc::Service, SlotRequest, (), SlotGrant, ()>;

@@ -9,6 +9,7 @@ use crate::eval::EpisodeResult;
 use crate::progress::Progress;
 use crate::trainer::trained_planner;
 use anyhow::Context;
+use bridge_proc::cli::BridgeArgs;
 use common::graph::Outcome as EpisodeEnd;
 use common::graph::{GRAPH_VERSION, Graph, SlotMode};
 use learner_proc::cli::LearnerArgs;
@@ -16,6 +17,7 @@ use learner_proc::train::TrainConfig;
 use planner_proc::PlannerName;
 use planner_proc::actor::EpsilonSchedule;
 use planner_proc::cli::ActorArgs;
+use sim_proc::cli::SimArgs;
 use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -38,25 +40,17 @@ pub struct Listen {
 }
 
 impl Listen {
-    /// `bridge-proc serve`'s flags after `--run`.
-    fn args(&self, dir: &std::path::Path) -> Vec<String> {
-        let mut a = vec![
-            "--listen".to_string(),
-            self.endpoint.clone(),
-            "--dir".to_string(),
-            dir.display().to_string(),
-            "--hosts".to_string(),
-            self.hosts.join(","),
-            "--host-rate".to_string(),
-            self.host_rate.to_string(),
-        ];
-        if self.insecure {
-            a.push("--insecure".into());
-        }
-        for n in &self.tls_names {
-            a.extend(["--tls-name".to_string(), n.clone()]);
-        }
-        a
+    /// `bridge-proc serve`'s settings for `run`, its folder `dir`.
+    fn serve(&self, run: &str, dir: &Path) -> BridgeArgs {
+        BridgeArgs::Serve(bridge_proc::serve::Serve {
+            run: run.to_string(),
+            listen: self.endpoint.clone(),
+            dir: dir.to_path_buf(),
+            hosts: self.hosts.clone(),
+            insecure: self.insecure,
+            tls_names: self.tls_names.clone(),
+            host_rate: self.host_rate,
+        })
     }
 }
 
@@ -129,15 +123,51 @@ pub(super) fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
+/// What a child of the graph runs: its process's settings, from which its
+/// command line is written at each start.
+#[derive(Debug, Clone)]
+pub(super) enum Spec {
+    Sim(SimArgs),
+    Learner(LearnerArgs),
+    Actor(ActorArgs),
+    Bridge(BridgeArgs),
+}
+
+impl Spec {
+    fn bin(&self) -> &'static str {
+        match self {
+            Self::Sim(_) => "sim-proc",
+            Self::Learner(_) => "learner-proc",
+            Self::Actor(_) => "planner-proc",
+            Self::Bridge(_) => "bridge-proc",
+        }
+    }
+
+    fn args(&self) -> Vec<String> {
+        match self {
+            Self::Sim(a) => a.to_args(),
+            Self::Learner(a) => a.to_args(),
+            Self::Actor(a) => a.to_args(),
+            Self::Bridge(a) => a.to_args(),
+        }
+    }
+
+    /// The settings of the child that replaces a dead one: a simulator is
+    /// told that it replaces one, an actor goes on `first_episode` of its
+    /// index into its exploration schedule.
+    fn restart(&mut self, first_episode: impl Fn(usize) -> u64) {
+        match self {
+            Self::Sim(a) => a.restart(),
+            Self::Actor(a) => a.first_episode = first_episode(a.actor),
+            Self::Learner(_) | Self::Bridge(_) => {}
+        }
+    }
+}
+
 /// One child of the graph and how to start it again.
 pub(super) struct Proc {
     pub(super) name: String,
-    /// The actor's index, for an actor.
-    pub(super) actor: Option<usize>,
-    pub(super) bin: &'static str,
-    pub(super) args: Vec<String>,
-    /// An actor's settings, from which its command line is written.
-    pub(super) spec: Option<ActorArgs>,
+    pub(super) spec: Spec,
     pub(super) log: PathBuf,
     /// The CPUs it may run on (empty: any).
     cpus: Vec<usize>,
@@ -147,19 +177,15 @@ pub(super) struct Proc {
 
 impl Proc {
     pub(super) fn start(
-        name: String,
-        bin: &'static str,
-        args: Vec<String>,
+        name: impl Into<String>,
+        spec: Spec,
         log: PathBuf,
         cpus: &[usize],
     ) -> anyhow::Result<Self> {
-        let child = spawn(bin, &args, &log, cpus)?;
+        let child = spawn(spec.bin(), &spec.args(), &log, cpus)?;
         Ok(Self {
-            name,
-            actor: None,
-            bin,
-            args,
-            spec: None,
+            name: name.into(),
+            spec,
             log,
             cpus: cpus.to_vec(),
             child,
@@ -174,16 +200,7 @@ impl Proc {
         log: PathBuf,
         cpus: &[usize],
     ) -> anyhow::Result<Self> {
-        let mut p = Self::start(
-            format!("actor {i}"),
-            "planner-proc",
-            spec.to_args(),
-            log,
-            cpus,
-        )?;
-        p.actor = Some(i);
-        p.spec = Some(spec);
-        Ok(p)
+        Self::start(format!("actor {i}"), Spec::Actor(spec), log, cpus)
     }
 }
 
@@ -307,21 +324,12 @@ pub(super) fn restart_dead(
             anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
         }
         p.restarts += 1;
-        if let (Some(i), Some(spec)) = (p.actor, p.spec.as_mut()) {
-            spec.first_episode = first_episode(i);
-            p.args = spec.to_args();
-        }
-        // A simulator with a slot book is told that it replaces one: a
-        // book it does not find was lost, not never written.
-        let has = |flag: &str| p.args.iter().any(|a| a == flag);
-        if p.bin == "sim-proc" && has("--state") && !has("--restarted") {
-            p.args.push("--restarted".to_string());
-        }
+        p.spec.restart(&first_episode);
         eprintln!(
             "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
             p.name, p.restarts
         );
-        p.child = spawn(p.bin, &p.args, &p.log, &p.cpus)?;
+        p.child = spawn(p.spec.bin(), &p.spec.args(), &p.log, &p.cpus)?;
     }
     Ok(())
 }
@@ -389,7 +397,6 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
         common::graph::MAX_ACTORS
     );
     std::fs::create_dir_all(g.dir).with_context(|| format!("creating {}", g.dir.display()))?;
-    let s = |x: &str| x.to_string();
     let run = g.run.to_string();
     // What `launch attach` needs to join this graph.
     super::write_atomic(
@@ -417,25 +424,17 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
     let result = (|| -> anyhow::Result<Outcome> {
         let log = |name: &str| fresh_log(g.dir, name);
         if g.actors > 0 {
+            let sim = SimArgs {
+                slots: g.actors,
+                max_slots: Some(g.max_actors.max(g.actors)),
+                state: Some(slot_book(g.dir, true)?),
+                scenario: g.scenario.to_string(),
+                mixture: g.mixture.map(Path::to_path_buf),
+                ..SimArgs::new(&run)
+            };
             children.push(Proc::start(
-                s("sim-proc"),
                 "sim-proc",
-                [
-                    s("--run"),
-                    run.clone(),
-                    s("--slots"),
-                    g.actors.to_string(),
-                    s("--max-slots"),
-                    g.max_actors.max(g.actors).to_string(),
-                    s("--state"),
-                    slot_book(g.dir, true)?.display().to_string(),
-                ]
-                .into_iter()
-                .chain(match g.mixture {
-                    Some(m) => [s("--mixture"), m.display().to_string()],
-                    None => [s("--scenario"), s(g.scenario)],
-                })
-                .collect(),
+                Spec::Sim(sim),
                 log("sim.log"),
                 &place.rest,
             )?);
@@ -460,9 +459,8 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
             ..LearnerArgs::new(&run)
         };
         children.push(Proc::start(
-            s("learner-proc"),
             "learner-proc",
-            learner.to_args(),
+            Spec::Learner(learner),
             log("learner.log"),
             &place.learner,
         )?);
@@ -494,12 +492,8 @@ pub fn run(mut g: GraphRun) -> anyhow::Result<Outcome> {
                 super::scenario(g.scenario)?.to_toml().as_bytes(),
             )?;
             children.push(Proc::start(
-                s("bridge"),
-                "bridge-proc",
-                [s("serve"), s("--run"), run.clone()]
-                    .into_iter()
-                    .chain(listen.args(g.dir))
-                    .collect(),
+                "bridge",
+                Spec::Bridge(listen.serve(&run, g.dir)),
                 log("bridge.log"),
                 &place.rest,
             )?);
@@ -599,56 +593,33 @@ pub fn evaluate(
         .subscriber_builder()
         .create()
         .map_err(|err| anyhow::anyhow!("plans subscriber: {err:?}"))?;
-    let s = |x: &str| x.to_string();
     let mut children: Vec<Proc> = Vec::new();
     let result = (|| -> anyhow::Result<Vec<EpisodeResult>> {
         let log = |name: &str| fresh_log(e.dir, name);
+        let sim = SimArgs {
+            scenario: e.scenario.to_string(),
+            slots: k,
+            mode: SlotMode::Eval,
+            seeds: Some(common::config::format_seeds(e.seeds)),
+            ..SimArgs::new(e.run)
+        };
         children.push(Proc::start(
-            s("sim-proc"),
             "sim-proc",
-            vec![
-                s("--run"),
-                s(e.run),
-                s("--scenario"),
-                s(e.scenario),
-                s("--slots"),
-                k.to_string(),
-                s("--mode"),
-                s(SlotMode::Eval.as_str()),
-                s("--seeds"),
-                common::config::format_seeds(e.seeds),
-            ],
+            Spec::Sim(sim),
             log("sim.log"),
             &[],
         )?);
         for i in 0..k {
-            let mut args = vec![
-                s("--run"),
-                s(e.run),
-                s("--scenario"),
-                s(e.scenario),
-                s("--slot"),
-                i.to_string(),
-                s("--actor"),
-                i.to_string(),
-                s("--mode"),
-                s(SlotMode::Eval.as_str()),
-                s("--planner"),
-                s(e.planner.as_str()),
-            ];
-            if let Some(w) = e.weights {
-                args.extend([s("--weights"), w.display().to_string()]);
-            }
-            if let Some(c) = e.planner_config {
-                args.extend([s("--planner-config"), c.display().to_string()]);
-            }
-            children.push(Proc::start(
-                format!("actor {i}"),
-                "planner-proc",
-                args,
-                log(&format!("actor{i}.log")),
-                &[],
-            )?);
+            let actor = ActorArgs {
+                scenario: e.scenario.to_string(),
+                actor: i,
+                mode: SlotMode::Eval,
+                planner: e.planner,
+                weights: e.weights.map(Path::to_path_buf),
+                planner_config: e.planner_config.map(Path::to_path_buf),
+                ..ActorArgs::new(e.run, i)
+            };
+            children.push(Proc::actor(i, actor, log(&format!("actor{i}.log")), &[])?);
         }
         // An episode's two halves, by (slot, episode), until both are in.
         let mut summaries = std::collections::HashMap::new();

@@ -15,9 +15,11 @@
 //! The credentials file names the host: its name in the run is the one
 //! the learner admitted it under (`launch train --listen ... --hosts`).
 
-use super::graph::{GraphRun, Proc, actor_args, fresh_log, restart_dead, slot_book, stop};
+use super::graph::{GraphRun, Proc, Spec, actor_args, fresh_log, restart_dead, slot_book, stop};
 use anyhow::Context;
+use bridge_proc::cli::BridgeArgs;
 use learner_proc::train::TrainConfig;
+use sim_proc::cli::SimArgs;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -92,33 +94,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // restarted bridge changes nothing the actors read.
     let learner = dir.join("learner");
     let _ = std::fs::remove_dir_all(&learner);
-    let s = |x: &str| x.to_string();
-    let mut bridge_args = vec![
-        s("join"),
-        s("--run"),
-        args.run.clone(),
-        s("--local"),
-        local.clone(),
-        s("--host"),
-        host.clone(),
-        s("--connect"),
-        endpoint.clone(),
-        s("--credentials"),
-        credentials.display().to_string(),
-        s("--dir"),
-        learner.display().to_string(),
-        s("--actors"),
-        args.actors.to_string(),
-        s("--patience"),
-        args.patience.to_string(),
-    ];
-    if args.insecure {
-        bridge_args.push(s("--insecure"));
-    }
+    let bridge = BridgeArgs::Join(bridge_proc::join::Join {
+        run: args.run.clone(),
+        local: local.clone(),
+        host: host.clone(),
+        connect: endpoint.clone(),
+        credentials: credentials.clone(),
+        insecure: args.insecure,
+        dir: learner.clone(),
+        actors: args.actors as u32,
+        patience: Duration::from_secs(args.patience),
+    });
     let mut children = vec![Proc::start(
-        s("bridge"),
-        "bridge-proc",
-        bridge_args,
+        "bridge",
+        Spec::Bridge(bridge),
         fresh_log(&dir, "bridge.log"),
         &[],
     )?];
@@ -158,19 +147,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // The learner's host paces its own actors; these explore freely.
         train.transitions_per_update = None;
         let scenario_arg = scenario.display().to_string();
+        let sim = SimArgs {
+            scenario: scenario_arg.clone(),
+            slots: args.actors,
+            state: Some(slot_book(&dir, false)?),
+            ..SimArgs::new(&local)
+        };
         children.push(Proc::start(
-            s("sim-proc"),
             "sim-proc",
-            vec![
-                s("--run"),
-                local.clone(),
-                s("--scenario"),
-                scenario_arg.clone(),
-                s("--slots"),
-                args.actors.to_string(),
-                s("--state"),
-                slot_book(&dir, false)?.display().to_string(),
-            ],
+            Spec::Sim(sim),
             fresh_log(&dir, "sim.log"),
             &[],
         )?);
