@@ -4,8 +4,12 @@
 //! [`ActorArgs::to_args`], so a flag is named in one place.
 
 use crate::PlannerName;
-use crate::actor::EpsilonSchedule;
+use crate::actor::{ActorSettings, EpsilonSchedule, Pace};
+use crate::learned::Policy;
+use anyhow::Context;
+use common::config::ScenarioConfig;
 use common::graph::SlotMode;
+use common::planner_config::PlannerConfig;
 use std::path::PathBuf;
 
 #[derive(Debug, Clone, PartialEq, clap::Parser)]
@@ -89,6 +93,46 @@ pub struct ActorArgs {
 }
 
 impl ActorArgs {
+    /// The actor these settings describe: the scenario and planner
+    /// settings they name read, and the policy file where one is given.
+    pub fn settings(&self) -> anyhow::Result<(ActorSettings, Option<Policy>)> {
+        let scenario = ScenarioConfig::resolve(&self.scenario)
+            .with_context(|| format!("scenario `{}`", self.scenario))?;
+        let planner_config = match &self.planner_config {
+            Some(p) => PlannerConfig::from_file(p)?,
+            None => PlannerConfig::default(),
+        };
+        let policy = match &self.weights {
+            Some(p) => Some(Policy::from_file(p)?),
+            None => None,
+        };
+        let settings = ActorSettings {
+            actor: self.actor,
+            actors: self.actors,
+            slot: self.slot,
+            mode: self.mode,
+            planner: self.planner,
+            scenario,
+            planner_config,
+            epsilon: self.epsilon,
+            epsilon_start: self.epsilon_start,
+            epsilon_decay: self.epsilon_decay,
+            epsilon_min: self.epsilon_min,
+            first_episode: self.first_episode,
+            batch: self.batch,
+            n_step: self.n_step,
+            gamma: self.gamma,
+            action_noise: self.action_noise,
+            seed: self.seed,
+            record_every: self.record.as_ref().map(|_| self.record_every),
+            pace: self.pace.map(|transitions_per_update| Pace {
+                transitions_per_update,
+                warmup: self.warmup,
+            }),
+        };
+        Ok((settings, policy))
+    }
+
     /// Settings for `slot` of `run`, every other one at its default.
     pub fn new(run: &str, slot: usize) -> Self {
         <Self as clap::Parser>::parse_from([

@@ -16,18 +16,16 @@
 
 use anyhow::Context;
 use clap::Parser;
-use common::config::ScenarioConfig;
 use common::graph::{
-    Bell, EpisodeReport, EpisodeSummary, GRAPH_VERSION, Graph, PlanHeader, SlotMode, TICK, Topic,
-    Waiter,
+    Bell, Command, EpisodeReport, EpisodeSummary, GRAPH_VERSION, Graph, Inbox, MapHeader,
+    Observation, PlanHeader, SlotMode, TICK, Topic, TransitionHeader, Waiter, WeightsHeader,
+    WireObstacle,
 };
-use common::graph::{Command, Observation};
-use common::planner_config::PlannerConfig;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use planner_proc::actor::{Actor, ActorSettings, EpisodeEnd, Pace, Step};
-use planner_proc::learned::Policy;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
+use planner_proc::actor::{Actor, EpisodeEnd, Step};
 use planner_proc::record::ResultRecord;
 use std::path::Path;
 
@@ -41,180 +39,42 @@ fn main() {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let scenario = ScenarioConfig::resolve(&args.scenario)
-        .with_context(|| format!("scenario `{}`", args.scenario))?;
-    let planner_config = match &args.planner_config {
-        Some(p) => PlannerConfig::from_file(p)?,
-        None => PlannerConfig::default(),
-    };
-    let policy = match &args.weights {
-        Some(p) => Some(Policy::from_file(p)?),
-        None => None,
-    };
-    let max_steps = scenario.episode.max_steps as usize;
-    let mut actor = Actor::new(
-        ActorSettings {
-            actor: args.actor,
-            actors: args.actors,
-            slot: args.slot,
-            mode: args.mode,
-            planner: args.planner,
-            scenario,
-            planner_config,
-            epsilon: args.epsilon,
-            epsilon_start: args.epsilon_start,
-            epsilon_decay: args.epsilon_decay,
-            epsilon_min: args.epsilon_min,
-            first_episode: args.first_episode,
-            batch: args.batch,
-            n_step: args.n_step,
-            gamma: args.gamma,
-            action_noise: args.action_noise,
-            seed: args.seed,
-            record_every: args.record.as_ref().map(|_| args.record_every),
-            pace: args.pace.map(|transitions_per_update| Pace {
-                transitions_per_update,
-                warmup: args.warmup,
-            }),
-        },
-        policy,
-    )?;
-
+    let (settings, policy) = args.settings()?;
+    let max_steps = settings.scenario.episode.max_steps as usize;
+    let mut actor = Actor::new(settings, policy)?;
     let graph = Graph::new(&args.run, &format!("actor{}", args.actor))?;
-    let obs_service = graph.obs(args.slot)?;
-    let obs_sub = obs_service
-        .subscriber_builder()
-        .create()
-        .context("obs subscriber")?;
-    let map_service = graph.map(args.slot)?;
-    let map_sub = map_service
-        .subscriber_builder()
-        .create()
-        .context("map subscriber")?;
-    let cmd_service = graph.cmd(args.slot)?;
-    let cmd_pub = cmd_service
-        .publisher_builder()
-        .create()
-        .context("cmd publisher")?;
-    let obs_inbox = graph.inbox(Topic::Obs(args.slot))?;
-    let weights_service = graph.weights()?;
-    let weights_sub = weights_service
-        .subscriber_builder()
-        .create()
-        .context("weights subscriber")?;
-    let weights_inbox = graph.inbox(Topic::Weights)?;
-    let transitions_service = graph.transitions()?;
-    let mut transitions_pub = None;
-    let episodes_service = graph.episodes()?;
-    let episodes_pub = episodes_service
-        .publisher_builder()
-        .create()
-        .context("episodes publisher")?;
-    // An eval actor reports each episode's planning times.
-    let plans_service = graph.plans()?;
-    let plans_pub = match args.mode {
-        SlotMode::Train => None,
-        SlotMode::Eval => Some(
-            plans_service
-                .publisher_builder()
-                .initial_max_slice_len(max_steps + 1)
-                .create()
-                .context("plans publisher")?,
-        ),
-    };
-    // Recording: the simulator's metrics of each episode, for its result.
-    let results_service = graph.results()?;
-    let results_sub = match &args.record {
-        Some(_) => Some(
-            results_service
-                .subscriber_builder()
-                .create()
-                .context("results subscriber")?,
-        ),
-        None => None,
-    };
-    // Created last: their arrival wakes the simulator and the learner,
-    // which deliver the current observation and weights (history 1) to the
-    // subscribers above and ring.
-    let cmd_bell = graph.bell(Topic::Cmd)?;
-    let transitions_bell = graph.bell(Topic::Transitions)?;
+    let inbound = In::open(&graph, args.slot)?;
+    let mut out = Out::open(&graph, &args, max_steps)?;
     eprintln!(
         "planner-proc: actor {} on slot {} of run {} ({}, {:?})",
         args.actor, args.slot, args.run, args.planner, args.mode
     );
-
     // Sleeps until the simulator's observation or the learner's weights
     // ring, handles what came, sends what it owes, and sleeps again.
     let waiter = Waiter::new()?;
-    let _attached = [waiter.attach(&obs_inbox)?, waiter.attach(&weights_inbox)?];
-    let ports = Out {
-        cmd: cmd_pub,
-        cmd_bell,
-        episodes: episodes_pub,
-        plans: plans_pub,
-        results: results_sub,
-    };
+    let _attached = [
+        waiter.attach(&inbound.obs_inbox)?,
+        waiter.attach(&inbound.weights_inbox)?,
+    ];
     let mut waiting: Option<Observation> = None;
-    // From each publication to its arrival here, ns, after the first
-    // (same clock as the learner's on one machine; across machines, as
-    // good as their sync).
-    let mut delays = Vec::new();
-    let arrived =
-        || obs_sub.has_samples().unwrap_or(true) || weights_sub.has_samples().unwrap_or(true);
-    while waiter.wait_for(arrived, TICK)? {
+    let mut delays = Delays::default();
+    while waiter.wait_for(|| inbound.arrived(), TICK)? {
         // The inboxes before the messages they announce.
-        obs_inbox.drain();
-        weights_inbox.drain();
-        while let Some(sample) = weights_sub.receive().context("weights")? {
-            let h = *sample.user_header();
-            if h.version == GRAPH_VERSION {
-                let held = actor.weights_version();
-                actor.on_weights(h.weights_version, sample.payload());
-                // Weights it took, but not its first: that one may be an
-                // old publication kept for newcomers (history), not one
-                // in flight.
-                if actor.weights_version() > held && held > 0 && h.published_ns > 0 {
-                    delays.push(common::graph::unix_ns().saturating_sub(h.published_ns));
-                }
-                actor.on_learner_updates(h.updates);
-            }
-        }
-        while let Some(sample) = map_sub.receive().context("map")? {
-            if let Err(e) = actor.on_map(sample.user_header(), sample.payload()) {
-                eprintln!("planner-proc: slot {}: {e}; map dropped", args.slot);
-            }
-        }
+        inbound.obs_inbox.drain();
+        inbound.weights_inbox.drain();
+        inbound.weights(&mut actor, &mut delays)?;
+        inbound.maps(&mut actor, args.slot)?;
         // The observation that waited for weights or its map, then the new
         // ones, read in place in shared memory.
         if let Some(obs) = waiting.take() {
-            waiting = handle(&mut actor, &ports, &args, &obs)?;
+            waiting = handle(&mut actor, &out, &args, &obs)?;
         }
-        while let Some(sample) = obs_sub.receive().context("obs")? {
-            if let Some(w) = handle(&mut actor, &ports, &args, &sample)? {
+        while let Some(sample) = inbound.obs.receive().context("obs")? {
+            if let Some(w) = handle(&mut actor, &out, &args, &sample)? {
                 waiting = Some(w);
             }
         }
-        // Full batches go to the learner, written straight into loaned
-        // shared memory.
-        while let Some(n) = actor.batch_len() {
-            if transitions_pub.is_none() {
-                transitions_pub = Some(
-                    transitions_service
-                        .publisher_builder()
-                        .initial_max_slice_len(n)
-                        .create()
-                        .context("transitions publisher")?,
-                );
-            }
-            let publisher = transitions_pub.as_ref().expect("created above");
-            let mut sample = publisher.loan_slice_uninit(n).context("transitions loan")?;
-            let header = actor.write_batch(sample.payload_mut());
-            *sample.user_header_mut() = header;
-            // SAFETY: `write_batch` wrote every float of the slice.
-            let sample = unsafe { sample.assume_init() };
-            sample.send().context("transitions send")?;
-            transitions_bell.ring();
-        }
+        out.batches(&mut actor)?;
     }
     eprintln!(
         "planner-proc: actor {} stopped after {} episodes (weights version {}, {} messages dropped)",
@@ -223,9 +83,96 @@ fn run(args: Args) -> anyhow::Result<()> {
         actor.weights_version(),
         actor.dropped()
     );
-    delays.sort_unstable();
-    let q = |q| common::stats::nearest_rank(&delays, q).map_or(f64::NAN, |d| d as f64 / 1e6);
-    if !delays.is_empty() {
+    delays.report();
+    Ok(())
+}
+
+/// What an actor hears: its slot's observations and maps, the learner's
+/// weights, and the doorbells that announce them.
+struct In {
+    obs: Subscriber<ipc::Service, Observation, ()>,
+    map: Subscriber<ipc::Service, [WireObstacle], MapHeader>,
+    weights: Subscriber<ipc::Service, [u8], WeightsHeader>,
+    obs_inbox: Inbox,
+    weights_inbox: Inbox,
+}
+
+impl In {
+    fn open(graph: &Graph, slot: usize) -> anyhow::Result<Self> {
+        Ok(Self {
+            obs: graph
+                .obs(slot)?
+                .subscriber_builder()
+                .create()
+                .context("obs subscriber")?,
+            map: graph
+                .map(slot)?
+                .subscriber_builder()
+                .create()
+                .context("map subscriber")?,
+            weights: graph
+                .weights()?
+                .subscriber_builder()
+                .create()
+                .context("weights subscriber")?,
+            obs_inbox: graph.inbox(Topic::Obs(slot))?,
+            weights_inbox: graph.inbox(Topic::Weights)?,
+        })
+    }
+
+    /// Whether an observation or weights wait.
+    fn arrived(&self) -> bool {
+        self.obs.has_samples().unwrap_or(true) || self.weights.has_samples().unwrap_or(true)
+    }
+
+    /// The learner's weights of this graph's version, handed to the
+    /// actor (which keeps the newest), their delays measured.
+    fn weights(&self, actor: &mut Actor, delays: &mut Delays) -> anyhow::Result<()> {
+        while let Some(sample) = self.weights.receive().context("weights")? {
+            let h = *sample.user_header();
+            if h.version == GRAPH_VERSION {
+                let held = actor.weights_version();
+                actor.on_weights(h.weights_version, sample.payload());
+                // Weights it took, but not its first: that one may be an
+                // old publication kept for newcomers (history), not one
+                // in flight.
+                if actor.weights_version() > held && held > 0 && h.published_ns > 0 {
+                    delays
+                        .0
+                        .push(common::graph::unix_ns().saturating_sub(h.published_ns));
+                }
+                actor.on_learner_updates(h.updates);
+            }
+        }
+        Ok(())
+    }
+
+    /// The slot's maps, handed to the actor; a bad one is said and
+    /// dropped.
+    fn maps(&self, actor: &mut Actor, slot: usize) -> anyhow::Result<()> {
+        while let Some(sample) = self.map.receive().context("map")? {
+            if let Err(e) = actor.on_map(sample.user_header(), sample.payload()) {
+                eprintln!("planner-proc: slot {slot}: {e}; map dropped");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// From each publication of weights to its arrival here, ns, after the
+/// first (the same clock as the learner's on one machine; across
+/// machines, as good as their sync).
+#[derive(Default)]
+struct Delays(Vec<u64>);
+
+impl Delays {
+    fn report(mut self) {
+        let delays = &mut self.0;
+        if delays.is_empty() {
+            return;
+        }
+        delays.sort_unstable();
+        let q = |q| common::stats::nearest_rank(delays, q).map_or(f64::NAN, |d| d as f64 / 1e6);
         eprintln!(
             "planner-proc: weights delay ms median {:.3} p99 {:.3} over {} publications",
             q(0.5),
@@ -233,16 +180,95 @@ fn run(args: Args) -> anyhow::Result<()> {
             delays.len()
         );
     }
-    Ok(())
 }
 
-/// Where an actor sends what its observations ask of it.
+/// Where an actor sends what its observations ask of it, and its batches.
 struct Out {
     cmd: Publisher<ipc::Service, Command, ()>,
     cmd_bell: Bell,
     episodes: Publisher<ipc::Service, EpisodeReport, ()>,
+    /// An evaluation actor's planning times of each episode.
     plans: Option<Publisher<ipc::Service, [f32], PlanHeader>>,
+    /// Recording: the simulator's metrics of each episode, for its result.
     results: Option<Subscriber<ipc::Service, EpisodeSummary, ()>>,
+    transitions_service: PubSub<ipc::Service, [f32], TransitionHeader>,
+    /// Created with the first batch's size.
+    transitions: Option<Publisher<ipc::Service, [f32], TransitionHeader>>,
+    transitions_bell: Bell,
+}
+
+impl Out {
+    fn open(graph: &Graph, args: &Args, max_steps: usize) -> anyhow::Result<Self> {
+        let plans = match args.mode {
+            SlotMode::Train => None,
+            SlotMode::Eval => Some(
+                graph
+                    .plans()?
+                    .publisher_builder()
+                    .initial_max_slice_len(max_steps + 1)
+                    .create()
+                    .context("plans publisher")?,
+            ),
+        };
+        let results = match &args.record {
+            Some(_) => Some(
+                graph
+                    .results()?
+                    .subscriber_builder()
+                    .create()
+                    .context("results subscriber")?,
+            ),
+            None => None,
+        };
+        let cmd = graph
+            .cmd(args.slot)?
+            .publisher_builder()
+            .create()
+            .context("cmd publisher")?;
+        let episodes = graph
+            .episodes()?
+            .publisher_builder()
+            .create()
+            .context("episodes publisher")?;
+        Ok(Self {
+            cmd,
+            episodes,
+            plans,
+            results,
+            transitions_service: graph.transitions()?,
+            transitions: None,
+            // Created last: their arrival wakes the simulator and the
+            // learner, which deliver the current observation and weights
+            // (history 1) to the subscribers, opened before, and ring.
+            cmd_bell: graph.bell(Topic::Cmd)?,
+            transitions_bell: graph.bell(Topic::Transitions)?,
+        })
+    }
+
+    /// Full batches to the learner, written straight into loaned shared
+    /// memory.
+    fn batches(&mut self, actor: &mut Actor) -> anyhow::Result<()> {
+        while let Some(n) = actor.batch_len() {
+            if self.transitions.is_none() {
+                self.transitions = Some(
+                    self.transitions_service
+                        .publisher_builder()
+                        .initial_max_slice_len(n)
+                        .create()
+                        .context("transitions publisher")?,
+                );
+            }
+            let publisher = self.transitions.as_ref().expect("created above");
+            let mut sample = publisher.loan_slice_uninit(n).context("transitions loan")?;
+            let header = actor.write_batch(sample.payload_mut());
+            *sample.user_header_mut() = header;
+            // SAFETY: `write_batch` wrote every float of the slice.
+            let sample = unsafe { sample.assume_init() };
+            sample.send().context("transitions send")?;
+            self.transitions_bell.ring();
+        }
+        Ok(())
+    }
 }
 
 /// Handles one observation: its command goes out at once (and rings the
