@@ -126,7 +126,7 @@ fn main() -> anyhow::Result<()> {
     )?;
     let rows = table_rows(
         &cfg.name,
-        &[("potential-field", false), ("dwa", false)],
+        &[("potential-field".into(), false), ("dwa".into(), false)],
         &results,
         batch.threads(),
         &[(1, PlannerName::Dwa)],

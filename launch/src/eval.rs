@@ -52,11 +52,66 @@ pub struct EpisodeResult {
     pub plan_ms: Vec<f32>,
 }
 
+/// A row's name in the benchmark: the planner's, and beside it what the
+/// row ran with where the table says so (`td3-dwa` with `tracked`
+/// pedestrians, `clairvoyant` as the `bound`). JSON and CSV write it as
+/// one string, `td3-dwa (tracked)`; a table's heading is
+/// [`Label::heading`], `TD3-DWA (tracked)`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Label {
+    pub planner: String,
+    pub note: Option<String>,
+}
+
+impl Label {
+    /// A row of `planner` with `note` beside it.
+    pub fn noted(planner: impl Into<String>, note: impl Into<String>) -> Self {
+        Self {
+            planner: planner.into(),
+            note: Some(note.into()),
+        }
+    }
+
+    /// The row's name in a table: the planner's in capitals, the note as
+    /// it is.
+    pub fn heading(&self) -> String {
+        let name = self.planner.to_uppercase();
+        match &self.note {
+            Some(n) => format!("{name} ({n})"),
+            None => name,
+        }
+    }
+}
+
+impl From<&str> for Label {
+    fn from(planner: &str) -> Self {
+        Self {
+            planner: planner.into(),
+            note: None,
+        }
+    }
+}
+
+impl std::fmt::Display for Label {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.note {
+            Some(n) => write!(f, "{} ({n})", self.planner),
+            None => f.write_str(&self.planner),
+        }
+    }
+}
+
+impl Serialize for Label {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 /// The figures of a run, as `launch bench` prints and writes them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
     pub scenario: String,
-    pub planner: String,
+    pub planner: Label,
     pub episodes: usize,
     pub collisions: usize,
     /// 95% Wilson interval of the collision rate.
@@ -609,7 +664,7 @@ where
         .collect()
 }
 
-pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Summary {
+pub fn summarize(scenario: &str, planner: impl Into<Label>, results: &[EpisodeResult]) -> Summary {
     let count = |o| results.iter().filter(|r| r.outcome == o).count();
     let goals: Vec<&EpisodeResult> = results
         .iter()
@@ -652,7 +707,7 @@ pub fn summarize(scenario: &str, planner: &str, results: &[EpisodeResult]) -> Su
     };
     Summary {
         scenario: scenario.to_string(),
-        planner: planner.to_string(),
+        planner: planner.into(),
         episodes: results.len(),
         collisions,
         collision_ci: ci(collisions),
@@ -729,6 +784,21 @@ mod tests {
             |_| -> anyhow::Result<Box<dyn Planner>> { Ok(Box::new(GapFollower::new(&cfg.robot))) },
             |run, r, _| episode(run, r),
         )
+    }
+
+    #[test]
+    fn a_label_is_one_string_in_json_and_a_heading_in_a_table() {
+        let noted = Label::noted("td3-dwa", "tracked");
+        assert_eq!(
+            serde_json::to_string(&noted).unwrap(),
+            "\"td3-dwa (tracked)\""
+        );
+        assert_eq!(noted.heading(), "TD3-DWA (tracked)");
+        let plain = Label::from("dqn-dwa");
+        assert_eq!(
+            (plain.to_string(), plain.heading()),
+            ("dqn-dwa".into(), "DQN-DWA".into())
+        );
     }
 
     #[test]

@@ -18,7 +18,7 @@
 //! how many. Each scenario's table is printed as soon as its episodes are
 //! done; progress goes to stderr.
 
-use crate::eval::{EpisodeResult, EvalOutcome, Summary, summarize};
+use crate::eval::{EpisodeResult, EvalOutcome, Label, Summary, summarize};
 use anyhow::Context;
 use common::config::ScenarioConfig;
 use common::nets::PolicyKind;
@@ -266,7 +266,7 @@ struct Row {
     pcfg: PlannerConfig,
     /// The row's name: the planner's, with its source where several ran
     /// or it is not the simulator's list.
-    label: String,
+    label: Label,
 }
 
 /// [`summaries`], handing each scenario's summaries to `scenario` as soon
@@ -308,8 +308,8 @@ pub fn summaries_each(
                 ..pcfg.clone()
             },
             label: match source {
-                PedestrianSource::Oracle if sources.len() == 1 => name.to_string(),
-                s => format!("{name} ({})", s.as_str()),
+                PedestrianSource::Oracle if sources.len() == 1 => name.as_str().into(),
+                s => Label::noted(name.as_str(), s.as_str()),
             },
         })
         .collect();
@@ -342,7 +342,7 @@ pub fn summaries_each(
             rows_here.push(Row {
                 name: PlannerName::Clairvoyant,
                 pcfg: pcfg.clone(),
-                label: "clairvoyant (bound)".into(),
+                label: Label::noted(PlannerName::Clairvoyant.as_str(), "bound"),
             });
         }
         let rows = &rows_here;
@@ -387,9 +387,9 @@ pub fn summaries_each(
             (results, batch.threads())
         };
         tally.finish();
-        let labels: Vec<(&str, bool)> = rows
+        let labels: Vec<(Label, bool)> = rows
             .iter()
-            .map(|row| (row.label.as_str(), row.name == PlannerName::Clairvoyant))
+            .map(|row| (row.label.clone(), row.name == PlannerName::Clairvoyant))
             .collect();
         // Each planner against each baseline (its first row).
         let against: Vec<(usize, PlannerName)> = args
@@ -418,7 +418,7 @@ pub fn summaries_each(
 /// that ran at once while planning times were measured.
 pub fn table_rows(
     scenario: &str,
-    labels: &[(&str, bool)],
+    labels: &[(Label, bool)],
     results: &[Vec<EpisodeResult>],
     plan_jobs: usize,
     against: &[(usize, PlannerName)],
@@ -426,10 +426,10 @@ pub fn table_rows(
     let mut table: Vec<Summary> = labels
         .iter()
         .zip(results)
-        .map(|(&(label, bound), episodes)| Summary {
+        .map(|((label, bound), episodes)| Summary {
             plan_jobs,
-            bound,
-            ..summarize(scenario, label, episodes)
+            bound: *bound,
+            ..summarize(scenario, label.clone(), episodes)
         })
         .collect();
     compare_within(&mut table, results);
@@ -756,10 +756,7 @@ fn table(rows: &[Summary], against: &[PlannerName]) -> String {
         }
         out += &format!(
             "| {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |{}\n",
-            match s.planner.split_once(' ') {
-                Some((name, source)) => format!("{} {source}", name.to_uppercase()),
-                None => s.planner.to_uppercase(),
-            },
+            s.planner.heading(),
             rate(s.collisions, s.episodes, s.collision_ci),
             s.collisions_pedestrian,
             s.collisions_static,
@@ -913,7 +910,7 @@ impl From<&Summary> for CsvRow {
         let dwa = s.vs.iter().find(|v| v.against == PlannerName::Dwa);
         Self {
             scenario: s.scenario.clone(),
-            planner: s.planner.clone(),
+            planner: s.planner.to_string(),
             episodes: s.episodes,
             collisions: s.collisions,
             collision_ci_lo: s.collision_ci[0],
