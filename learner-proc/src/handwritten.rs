@@ -771,6 +771,7 @@ impl HandDqn {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::replay::Owned;
     use burn::module::Module;
     use burn::tensor::Tensor;
     use common::nets::{tensor2, to_vec};
@@ -781,25 +782,16 @@ mod tests {
         (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
     }
 
-    struct Batch {
-        obs: Vec<f32>,
-        act: Vec<f32>,
-        rew: Vec<f32>,
-        next: Vec<f32>,
-        discount: Vec<f32>,
-        w: Vec<f32>,
-    }
-
-    fn batch(rng: &mut StdRng, d: usize, b: usize) -> Batch {
-        Batch {
-            obs: random(rng, b * d),
-            act: random(rng, b * 2),
-            rew: random(rng, b),
+    fn batch(rng: &mut StdRng, d: usize, b: usize) -> Owned {
+        Owned {
+            state: random(rng, b * d),
+            action: random(rng, b * 2),
+            reward: random(rng, b),
             next: random(rng, b * d),
             discount: (0..b)
                 .map(|i| if i % 5 == 0 { 0.0 } else { 0.97 })
                 .collect(),
-            w: (0..b).map(|_| rng.random_range(0.2f32..1.0)).collect(),
+            weights: (0..b).map(|_| rng.random_range(0.2f32..1.0)).collect(),
         }
     }
 
@@ -834,15 +826,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(3);
         let (d, b) = (41, 16);
         let x = batch(&mut rng, d, b);
-        let (loss, td) = fused.critic_pass(&Rows {
-            state: &x.obs,
-            action: &x.act,
-            reward: &x.rew,
-            next: &x.next,
-            discount: &x.discount,
-            len: b,
-            weights: &x.w,
-        });
+        let (loss, td) = fused.critic_pass(&x.rows());
         // burn: the same loss, by autodiff.
         let (dev, plain) = (&burn.device, &burn.plain);
         let noise = tensor2(&fused.smoothing_noise(b), b, 2, plain);
@@ -852,10 +836,10 @@ mod tests {
             .critic1_target
             .forward(next.clone(), next_act.clone())
             .min_pair(burn.critic2_target.forward(next, next_act));
-        let y =
-            (tensor2(&x.rew, b, 1, plain) + tensor2(&x.discount, b, 1, plain) * q_next).autodiff();
-        let (s, a) = (tensor2(&x.obs, b, d, dev), tensor2(&x.act, b, 2, dev));
-        let w = tensor2(&x.w, b, 1, dev);
+        let y = (tensor2(&x.reward, b, 1, plain) + tensor2(&x.discount, b, 1, plain) * q_next)
+            .autodiff();
+        let (s, a) = (tensor2(&x.state, b, d, dev), tensor2(&x.action, b, 2, dev));
+        let w = tensor2(&x.weights, b, 1, dev);
         let td1 = burn.critic1.forward(s.clone(), a.clone()) - y.clone();
         let td2 = burn.critic2.forward(s.clone(), a) - y;
         let burn_td = to_vec(td1.clone().detach().abs());
@@ -876,7 +860,7 @@ mod tests {
             assert!(rel(want, got) < 1e-4, "critic 2: {}", rel(want, got));
         }
         // The actor's.
-        let loss = fused.actor_pass(&x.obs, b);
+        let loss = fused.actor_pass(&x.state, b);
         let q = burn
             .critic1
             .forward(s.clone(), burn.actor.forward(s))
@@ -902,24 +886,8 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(5);
         for _ in 0..6 {
             let x = batch(&mut rng, 41, 32);
-            let a = burn.update(&Rows {
-                state: &x.obs,
-                action: &x.act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 32,
-                weights: &x.w,
-            });
-            let f = fused.update(&Rows {
-                state: &x.obs,
-                action: &x.act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 32,
-                weights: &x.w,
-            });
+            let a = burn.update(&x.rows());
+            let f = fused.update(&x.rows());
             assert!(
                 (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
                 "{} {}",
@@ -964,19 +932,8 @@ mod tests {
         let cfg = Td3Config::new(41, 16);
         let mut a = HandTd3::new(cfg.clone());
         let mut rng = StdRng::seed_from_u64(9);
-        let batches: Vec<Batch> = (0..6).map(|_| batch(&mut rng, 41, 8)).collect();
-        let step = |t: &mut HandTd3, x: &Batch| {
-            t.update(&Rows {
-                state: &x.obs,
-                action: &x.act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 8,
-                weights: &x.w,
-            })
-            .2
-        };
+        let batches: Vec<Owned> = (0..6).map(|_| batch(&mut rng, 41, 8)).collect();
+        let step = |t: &mut HandTd3, x: &Owned| t.update(&x.rows()).2;
         for x in &batches[..3] {
             step(&mut a, x);
         }
@@ -1013,16 +970,16 @@ mod tests {
         let b = 16;
         let x = batch(&mut rng, 41, b);
         // Rewards big enough that some errors pass the Huber loss's knee.
-        let rew: Vec<f32> = x.rew.iter().map(|r| 3.0 * r).collect();
+        let rew: Vec<f32> = x.reward.iter().map(|r| 3.0 * r).collect();
         let act: Vec<usize> = (0..b).map(|i| (i * 7) % n).collect();
         let (loss, td) = fused.pass(&Rows {
-            state: &x.obs,
+            state: &x.state,
             action: &act,
             reward: &rew,
             next: &x.next,
             discount: &x.discount,
             len: b,
-            weights: &x.w,
+            weights: &x.weights,
         });
         assert!(
             td.iter().any(|t| *t > 1.0) && td.iter().any(|t| *t < 1.0),
@@ -1040,13 +997,13 @@ mod tests {
         for (i, &a) in act.iter().enumerate() {
             one_hot[i * n + a] = 1.0;
         }
-        let q = (burn.online.forward(tensor2(&x.obs, b, 41, dev)) * tensor2(&one_hot, b, n, dev))
+        let q = (burn.online.forward(tensor2(&x.state, b, 41, dev)) * tensor2(&one_hot, b, n, dev))
             .sum_dim(1);
         let e = q - tensor2(&y, b, 1, dev);
         let a = e.abs();
         let inner = a.clone().clamp_max(1.0);
         let huber = inner.clone().square().mul_scalar(0.5) + (a - inner);
-        let l: Tensor<1> = (tensor2(&x.w, b, 1, dev) * huber).mean();
+        let l: Tensor<1> = (tensor2(&x.weights, b, 1, dev) * huber).mean();
         let burn_loss: f32 = l.clone().into_scalar();
         assert!((loss - burn_loss).abs() < 1e-5 * burn_loss.abs().max(1.0));
         let g = l.backward();
@@ -1058,24 +1015,8 @@ mod tests {
         for _ in 0..6 {
             let x = batch(&mut rng, 41, 32);
             let act: Vec<usize> = (0..32).map(|_| rng.random_range(0..n)).collect();
-            let a = burn.update(&Rows {
-                state: &x.obs,
-                action: &act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 32,
-                weights: &x.w,
-            });
-            let f = fused.update(&Rows {
-                state: &x.obs,
-                action: &act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 32,
-                weights: &x.w,
-            });
+            let a = burn.update(&x.rows().with_actions(&act));
+            let f = fused.update(&x.rows().with_actions(&act));
             assert!(
                 (a.0 - f.0).abs() < 1e-4 * a.0.abs().max(1.0),
                 "{} {}",
@@ -1098,24 +1039,8 @@ mod tests {
         let x = batch(&mut rng, 41, 8);
         let act = vec![3; 8];
         let (ta, tb) = (
-            fused.update(&Rows {
-                state: &x.obs,
-                action: &act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 8,
-                weights: &x.w,
-            }),
-            back.update(&Rows {
-                state: &x.obs,
-                action: &act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: 8,
-                weights: &x.w,
-            }),
+            fused.update(&x.rows().with_actions(&act)),
+            back.update(&x.rows().with_actions(&act)),
         );
         assert_eq!(ta.0.to_bits(), tb.0.to_bits());
         assert_eq!(fused.online, back.online);
@@ -1134,33 +1059,15 @@ mod tests {
         let good = batch(&mut rng, d, b);
         for poison in [3.0e38f32, f32::NAN, f32::INFINITY] {
             let mut bad = batch(&mut rng, d, b);
-            bad.rew[3] = poison;
-            bad.obs[5] = if poison.is_nan() { poison } else { 1.0 };
+            bad.reward[3] = poison;
+            bad.state[5] = if poison.is_nan() { poison } else { 1.0 };
             let before = td3.blobs();
-            let (loss, actor, _) = td3.update(&Rows {
-                state: &bad.obs,
-                action: &bad.act,
-                reward: &bad.rew,
-                next: &bad.next,
-                discount: &bad.discount,
-                len: b,
-                weights: &bad.w,
-            });
+            let (loss, actor, _) = td3.update(&bad.rows());
             assert!(!loss.is_finite() && actor.is_none(), "{poison}: {loss}");
             assert_eq!(td3.blobs(), before, "{poison}: something moved");
         }
         assert_eq!((td3.skipped, td3.updates), (3, 0));
-        let step = |t: &mut HandTd3, x: &Batch| {
-            t.update(&Rows {
-                state: &x.obs,
-                action: &x.act,
-                reward: &x.rew,
-                next: &x.next,
-                discount: &x.discount,
-                len: b,
-                weights: &x.w,
-            })
-        };
+        let step = |t: &mut HandTd3, x: &Owned| t.update(&x.rows());
         for _ in 0..2 {
             let (a, c) = (step(&mut td3, &good), step(&mut clean, &good));
             assert!(a.0.is_finite() && a.0 == c.0);
@@ -1175,28 +1082,12 @@ mod tests {
         // an observation does not reach it either (ReLU's max drops it),
         // but it makes the first layer's gradient NaN: the gradients are
         // checked, not the loss alone.
-        bad.obs[7] = f32::NAN;
+        bad.state[7] = f32::NAN;
         let before = dqn.blobs();
-        dqn.update(&Rows {
-            state: &bad.obs,
-            action: &act,
-            reward: &bad.rew,
-            next: &bad.next,
-            discount: &bad.discount,
-            len: b,
-            weights: &bad.w,
-        });
+        dqn.update(&bad.rows().with_actions(&act));
         assert_eq!(dqn.blobs(), before);
         assert_eq!((dqn.skipped, dqn.updates), (1, 0));
-        let (loss, _) = dqn.update(&Rows {
-            state: &good.obs,
-            action: &act,
-            reward: &good.rew,
-            next: &good.next,
-            discount: &good.discount,
-            len: b,
-            weights: &good.w,
-        });
+        let (loss, _) = dqn.update(&good.rows().with_actions(&act));
         assert!(loss.is_finite() && dqn.updates == 1 && dqn.skipped == 1);
     }
 }

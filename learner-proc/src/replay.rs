@@ -334,6 +334,34 @@ impl Gathered {
     }
 }
 
+/// A batch held whole, its rows and their importance weights: what the
+/// updates' tests build and hand them, as [`Owned::rows`].
+#[cfg(test)]
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Owned {
+    pub state: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next: Vec<f32>,
+    pub discount: Vec<f32>,
+    pub weights: Vec<f32>,
+}
+
+#[cfg(test)]
+impl Owned {
+    pub fn rows(&self) -> Rows<'_, f32> {
+        Rows {
+            state: &self.state,
+            action: &self.action,
+            reward: &self.reward,
+            next: &self.next,
+            discount: &self.discount,
+            weights: &self.weights,
+            len: self.reward.len(),
+        }
+    }
+}
+
 impl TransitionReplay {
     pub fn new(capacity: usize, alpha: f64, obs_dim: usize) -> Self {
         Self {

@@ -393,6 +393,7 @@ impl Td3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::replay::Owned;
 
     fn rand_vec(rng: &mut StdRng, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n)
@@ -404,55 +405,34 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
-    struct Batch {
-        obs: Vec<f32>,
-        act: Vec<f32>,
-        rew: Vec<f32>,
-        next_obs: Vec<f32>,
-        discount: Vec<f32>,
-        w: Vec<f32>,
-    }
-
     /// reward = -sum_i (a_i - 0.5)^2, every transition terminal.
-    fn bandit_batch(rng: &mut StdRng, obs_dim: usize, b: usize) -> Batch {
+    fn bandit_batch(rng: &mut StdRng, obs_dim: usize, b: usize) -> Owned {
         let act = rand_vec(rng, b * ACT_DIM, -1.0, 1.0);
         let rew = act
             .chunks(ACT_DIM)
             .map(|a| -a.iter().map(|x| (x - 0.5) * (x - 0.5)).sum::<f32>())
             .collect();
-        Batch {
-            obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
-            act,
-            rew,
-            next_obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
+        Owned {
+            state: rand_vec(rng, b * obs_dim, -1.0, 1.0),
+            action: act,
+            reward: rew,
+            next: rand_vec(rng, b * obs_dim, -1.0, 1.0),
             discount: vec![0.0; b],
-            w: vec![1.0; b],
+            weights: vec![1.0; b],
         }
     }
 
-    fn generic_batch(rng: &mut StdRng, obs_dim: usize, b: usize) -> Batch {
-        Batch {
-            obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
-            act: rand_vec(rng, b * ACT_DIM, -1.0, 1.0),
-            rew: rand_vec(rng, b, -1.0, 1.0),
-            next_obs: rand_vec(rng, b * obs_dim, -1.0, 1.0),
+    fn generic_batch(rng: &mut StdRng, obs_dim: usize, b: usize) -> Owned {
+        Owned {
+            state: rand_vec(rng, b * obs_dim, -1.0, 1.0),
+            action: rand_vec(rng, b * ACT_DIM, -1.0, 1.0),
+            reward: rand_vec(rng, b, -1.0, 1.0),
+            next: rand_vec(rng, b * obs_dim, -1.0, 1.0),
             discount: (0..b)
                 .map(|i| if i % 10 == 0 { 0.0 } else { 0.99 })
                 .collect(),
-            w: rand_vec(rng, b, 0.5, 1.0),
+            weights: rand_vec(rng, b, 0.5, 1.0),
         }
-    }
-
-    fn step(td3: &mut Td3, bt: &Batch, b: usize) -> (f32, Option<f32>, Vec<f32>) {
-        td3.update(&Rows {
-            state: &bt.obs,
-            action: &bt.act,
-            reward: &bt.rew,
-            next: &bt.next_obs,
-            discount: &bt.discount,
-            len: b,
-            weights: &bt.w,
-        })
     }
 
     #[test]
@@ -461,11 +441,11 @@ mod tests {
         let mut td3 = Td3::new(Td3Config::new(d, 16));
         let mut rng = StdRng::seed_from_u64(1);
         let bt = generic_batch(&mut rng, d, b);
-        let (cl, al, td) = step(&mut td3, &bt, b);
+        let (cl, al, td) = td3.update(&bt.rows());
         assert!(cl.is_finite() && al.is_none() && td.len() == b);
-        let (_, al, _) = step(&mut td3, &bt, b);
+        let (_, al, _) = td3.update(&bt.rows());
         assert!(al.is_some_and(f32::is_finite));
-        let a = td3.act(&bt.obs, b);
+        let a = td3.act(&bt.state, b);
         assert_eq!(a.len(), b * ACT_DIM);
         assert!(a.iter().all(|x| x.abs() <= 1.0));
         // Targets are plain (no autodiff), online nets are autodiff.
@@ -516,11 +496,11 @@ mod tests {
         cfg.actor_lr = 1e-3;
         cfg.critic_lr = 1e-3;
         let mut rng = StdRng::seed_from_u64(11);
-        let batches: Vec<Batch> = (0..10).map(|_| generic_batch(&mut rng, d, b)).collect();
+        let batches: Vec<Owned> = (0..10).map(|_| generic_batch(&mut rng, d, b)).collect();
 
         let mut a = Td3::new(cfg.clone());
         for bt in &batches[..6] {
-            step(&mut a, bt, b);
+            a.update(&bt.rows());
         }
         let ck = a.checkpoint().unwrap();
         assert!(!ck.blobs[6].is_empty() && !ck.blobs[7].is_empty());
@@ -544,13 +524,13 @@ mod tests {
         for t in [&mut a, &mut restored, &mut no_optim] {
             let mut losses = Vec::new();
             for bt in &batches[6..] {
-                let (cl, al, _) = step(t, bt, b);
+                let (cl, al, _) = t.update(&bt.rows());
                 losses.push((cl.to_bits(), al.map(f32::to_bits)));
             }
-            let probe = &batches[0].obs;
+            let probe = &batches[0].state;
             let q = t.critic1.valid().forward(
                 tensor2(probe, b, d, &t.plain),
-                tensor2(&batches[0].act, b, ACT_DIM, &t.plain),
+                tensor2(&batches[0].action, b, ACT_DIM, &t.plain),
             );
             outs.push((losses, bits(&t.act(probe, b)), bits(&to_vec(q))));
         }
@@ -569,7 +549,7 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(42);
         for _ in 0..500 {
             let bt = bandit_batch(&mut rng, d, b);
-            step(&mut td3, &bt, b);
+            td3.update(&bt.rows());
         }
         let probe = rand_vec(&mut rng, 5 * d, -1.0, 1.0);
         let a = td3.act(&probe, 5);
