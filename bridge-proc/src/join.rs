@@ -9,8 +9,11 @@ use crate::serve::RunSettings;
 use crate::session::{self, Credentials};
 use crate::wire;
 use anyhow::Context;
-use common::graph::{GRAPH_VERSION, Graph, TICK, Topic, Waiter, WeightsHeader};
+use common::graph::{
+    EpisodeReport, GRAPH_VERSION, Graph, TICK, Topic, TransitionHeader, Waiter, WeightsHeader,
+};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use iceoryx2::service::port_factory::PortFactory as _;
@@ -172,193 +175,296 @@ impl Window {
 
 /// Runs until SIGINT or SIGTERM.
 pub fn run(j: Join) -> anyhow::Result<()> {
-    common::graph::check_run_name(&j.run)?;
-    common::graph::check_run_name(&j.local)?;
-    crate::check_host_name(&j.host)?;
-    let cred = Credentials::read(&j.credentials)?;
-    anyhow::ensure!(
-        cred.run == j.run && cred.host == j.host,
-        "{}: credentials of host `{}` in run `{}`, not of `{}` in `{}`",
-        j.credentials.display(),
-        cred.host,
-        cred.run,
-        j.host,
-        j.run
-    );
-    if session::transport(&j.connect, j.insecure)? == session::Transport::Insecure {
-        eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
-    }
-    let z = session::connect(&j.connect, &cred, j.patience)?;
-    let settings = fetch_settings(&z, &j.run, j.patience)
-        .map_err(|e| e.context(format!("the settings of run `{}` at {}", j.run, j.connect)))?;
-    // One name, one host: a second host that takes a name in use would
-    // merge with the first (its actor ids, its exploration, its going).
-    let taken = z
-        .liveliness()
-        .get(keys::host(&j.run, &j.host))
-        .timeout(Duration::from_secs(2))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh liveliness query: {e}"))?;
-    anyhow::ensure!(
-        taken.recv().is_err(),
-        "host name `{}` is in use in run `{}`: another session holds it (this host's own, if it was just stopped: try again once the 3-s lease has passed), or join with another host's credentials file",
-        j.host,
-        j.run
-    );
-    // Only then the settings, which `launch join` waits for.
-    std::fs::create_dir_all(&j.dir)?;
-    settings.write(&j.dir)?;
-    eprintln!(
-        "bridge-proc: host {} joined run {} at {}; settings in {}",
-        j.host,
-        j.run,
-        j.connect,
-        j.dir.display()
-    );
-
-    // Weights first, then the token: the learner's end publishes the
-    // latest weights when it sees the token, and this host must hear them.
-    let weights_in = z
-        .declare_subscriber(keys::weights(&j.run))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let held = Arc::new(AtomicU64::new(0));
-    let weights_thread = {
-        let (local, stop, held) = (j.local.clone(), stop.clone(), held.clone());
-        std::thread::Builder::new()
-            .name("weights".into())
-            .spawn(move || {
-                if let Err(e) = local_weights(weights_in, &local, &stop, &held) {
-                    eprintln!("bridge-proc: weights: {e:#}");
-                }
-            })?
-    };
-    let _token = z
-        .liveliness()
-        .declare_token(keys::host(&j.run, &j.host))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh liveliness token: {e}"))?;
-    let publisher = |what: &str, priority| {
-        z.declare_publisher(keys::from_host(&j.run, &j.host, what))
-            .congestion_control(CongestionControl::Drop)
-            .priority(priority)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))
-    };
-    // The report, which keeps this host up at the learner's end, ahead of
-    // the batches on a slow link.
-    let (transitions_out, episodes_out, report_out) = (
-        publisher("transitions", Priority::Data)?,
-        publisher("episodes", Priority::Data)?,
-        publisher("report", Priority::InteractiveHigh)?,
-    );
-    let acks = z
-        .declare_subscriber(keys::ack(&j.run, &j.host))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
-
+    let link = Link::open(&j)?;
     let outcome = (|| -> anyhow::Result<()> {
         let graph = Graph::new(&j.local, "join")?;
         let transitions_service = graph.transitions()?;
-        let transitions = transitions_service
-            .subscriber_builder()
-            .create()
-            .context("transitions subscriber")?;
+        let episodes_service = graph.episodes()?;
         let inbox = graph.inbox(Topic::Transitions)?;
         let waiter = Waiter::new()?;
         let _attached = waiter.attach(&inbox)?;
-        let episodes_service = graph.episodes()?;
-        let episodes = episodes_service
-            .subscriber_builder()
-            .create()
-            .context("episodes subscriber")?;
-        let mut counts = Counts::default();
-        let mut window = Window::new(Instant::now());
-        let (mut report, mut shown) = (Instant::now(), Instant::now());
-        while waiter.wait_for(|| transitions.has_samples().unwrap_or(true), TICK / 4)? {
+        let mut p = Process {
+            link: &link,
+            actors: j.actors,
+            transitions: transitions_service
+                .subscriber_builder()
+                .create()
+                .context("transitions subscriber")?,
+            episodes: episodes_service
+                .subscriber_builder()
+                .create()
+                .context("episodes subscriber")?,
+            counts: Counts::default(),
+            window: Window::new(Instant::now()),
+            reported: Instant::now(),
+            shown: Instant::now(),
+        };
+        while waiter.wait_for(|| p.transitions.has_samples().unwrap_or(true), TICK / 4)? {
             inbox.drain();
             anyhow::ensure!(
-                !weights_thread.is_finished(),
+                !link.weights_thread.is_finished(),
                 "the weights' forwarding stopped"
             );
-            while let Ok(Some(sample)) = acks.try_recv() {
-                if let Ok(a) = wire::decode_ack(&sample.payload().to_bytes()) {
-                    window.on_ack(a.expected, counts.sent, Instant::now());
-                }
-            }
-            // No learner subscribed, or none heard of late (the network is
-            // down, or its end is): batches are dropped and counted, never
-            // queued.
-            let reachable = window.reachable(Instant::now())
-                && transitions_out
-                    .matching_status()
-                    .wait()
-                    .is_ok_and(|m| m.matching());
-            while let Some(sample) = transitions.receive().context("transitions")? {
-                let h = *sample.user_header();
-                if !h.valid(sample.payload().len()) {
-                    continue;
-                }
-                if !reachable {
-                    counts.dropped += h.count as u64;
-                    continue;
-                }
-                if !window.room(counts.sent, h.count, Instant::now()) {
-                    counts.dropped += h.count as u64;
-                    counts.behind += h.count as u64;
-                    continue;
-                }
-                let bytes = wire::encode_transitions(counts.sent, &h, sample.payload());
-                match transitions_out.put(bytes).wait() {
-                    Ok(()) => counts.sent += h.count as u64,
-                    Err(_) => counts.dropped += h.count as u64,
-                }
-            }
-            while let Some(e) = episodes.receive().context("episodes")? {
-                if e.version == GRAPH_VERSION && reachable {
-                    let _ = episodes_out.put(wire::encode_episode(&e)).wait();
-                }
-            }
-            if report.elapsed() >= TICK {
-                let r = wire::HostReport {
-                    version: GRAPH_VERSION,
-                    actors: j.actors,
-                    sent: counts.sent,
-                    dropped: counts.dropped,
-                    weights_version: held.load(Ordering::Relaxed),
-                };
-                let _ = report_out.put(wire::encode_report(&r)).wait();
-                report = Instant::now();
-            }
-            if shown.elapsed() >= Duration::from_secs(10) {
-                eprintln!(
-                    "bridge-proc: {} transitions sent, {} dropped ({} with the link behind), weights v{}{}",
-                    counts.sent,
-                    counts.dropped,
-                    counts.behind,
-                    held.load(Ordering::Relaxed),
-                    if reachable {
-                        ""
-                    } else {
-                        " (no learner reachable)"
-                    }
-                );
-                shown = Instant::now();
-            }
+            p.acks();
+            let reachable = p.reachable();
+            p.send_transitions(reachable)?;
+            p.send_episodes(reachable)?;
+            p.report();
+            p.show(reachable);
         }
         eprintln!(
             "bridge-proc: stopped after {} transitions sent, {} dropped",
-            counts.sent, counts.dropped
+            p.counts.sent, p.counts.dropped
         );
         Ok(())
     })();
-    stop.store(true, Ordering::Relaxed);
-    session::close_within(move || {
-        let _ = weights_thread.join();
-        drop(z);
-    });
+    link.close();
     outcome
+}
+
+/// The zenoh end of a joining host: a session with the learner's end,
+/// this host's token, and what it sends and hears.
+struct Link {
+    z: zenoh::Session,
+    /// Forwards the learner's weights into this host's graph.
+    weights_thread: std::thread::JoinHandle<()>,
+    stop: Arc<AtomicBool>,
+    /// The newest weights version forwarded.
+    held: Arc<AtomicU64>,
+    transitions: zenoh::pubsub::Publisher<'static>,
+    episodes: zenoh::pubsub::Publisher<'static>,
+    report: zenoh::pubsub::Publisher<'static>,
+    acks: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Link {
+    /// Checks `j`'s names and credentials, reaches the learner's end
+    /// within `j.patience`, writes the run's settings into `j.dir` once
+    /// this host's name is known to be free, and declares what it sends
+    /// and hears.
+    fn open(j: &Join) -> anyhow::Result<Self> {
+        common::graph::check_run_name(&j.run)?;
+        common::graph::check_run_name(&j.local)?;
+        crate::check_host_name(&j.host)?;
+        let cred = Credentials::read(&j.credentials)?;
+        anyhow::ensure!(
+            cred.run == j.run && cred.host == j.host,
+            "{}: credentials of host `{}` in run `{}`, not of `{}` in `{}`",
+            j.credentials.display(),
+            cred.host,
+            cred.run,
+            j.host,
+            j.run
+        );
+        if session::transport(&j.connect, j.insecure)? == session::Transport::Insecure {
+            eprintln!("bridge-proc: {}", session::INSECURE_WARNING);
+        }
+        let z = session::connect(&j.connect, &cred, j.patience)?;
+        let settings = fetch_settings(&z, &j.run, j.patience)
+            .map_err(|e| e.context(format!("the settings of run `{}` at {}", j.run, j.connect)))?;
+        // One name, one host: a second host that takes a name in use would
+        // merge with the first (its actor ids, its exploration, its going).
+        let taken = z
+            .liveliness()
+            .get(keys::host(&j.run, &j.host))
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh liveliness query: {e}"))?;
+        anyhow::ensure!(
+            taken.recv().is_err(),
+            "host name `{}` is in use in run `{}`: another session holds it (this host's own, if it was just stopped: try again once the 3-s lease has passed), or join with another host's credentials file",
+            j.host,
+            j.run
+        );
+        // Only then the settings, which `launch join` waits for.
+        std::fs::create_dir_all(&j.dir)?;
+        settings.write(&j.dir)?;
+        eprintln!(
+            "bridge-proc: host {} joined run {} at {}; settings in {}",
+            j.host,
+            j.run,
+            j.connect,
+            j.dir.display()
+        );
+        // Weights first, then the token: the learner's end publishes the
+        // latest weights when it sees the token, and this host must hear
+        // them.
+        let weights_in = z
+            .declare_subscriber(keys::weights(&j.run))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let held = Arc::new(AtomicU64::new(0));
+        let weights_thread = {
+            let (local, stop, held) = (j.local.clone(), stop.clone(), held.clone());
+            std::thread::Builder::new()
+                .name("weights".into())
+                .spawn(move || {
+                    if let Err(e) = local_weights(weights_in, &local, &stop, &held) {
+                        eprintln!("bridge-proc: weights: {e:#}");
+                    }
+                })?
+        };
+        let token = z
+            .liveliness()
+            .declare_token(keys::host(&j.run, &j.host))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh liveliness token: {e}"))?;
+        let publisher = |what: &str, priority| {
+            z.declare_publisher(keys::from_host(&j.run, &j.host, what))
+                .congestion_control(CongestionControl::Drop)
+                .priority(priority)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))
+        };
+        // The report, which keeps this host up at the learner's end, ahead
+        // of the batches on a slow link.
+        let (transitions, episodes, report) = (
+            publisher("transitions", Priority::Data)?,
+            publisher("episodes", Priority::Data)?,
+            publisher("report", Priority::InteractiveHigh)?,
+        );
+        let acks = z
+            .declare_subscriber(keys::ack(&j.run, &j.host))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+        Ok(Self {
+            z,
+            weights_thread,
+            stop,
+            held,
+            transitions,
+            episodes,
+            report,
+            acks,
+            _token: token,
+        })
+    }
+
+    /// Stops the weights' thread and closes the session, within a bound.
+    fn close(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let Self {
+            z, weights_thread, ..
+        } = self;
+        session::close_within(move || {
+            let _ = weights_thread.join();
+            drop(z);
+        });
+    }
+}
+
+/// The join loop's state: this graph's ports, what was sent, the window
+/// of what may be in flight, and when it last reported.
+struct Process<'a> {
+    link: &'a Link,
+    actors: u32,
+    transitions: Subscriber<ipc::Service, [f32], TransitionHeader>,
+    episodes: Subscriber<ipc::Service, EpisodeReport, ()>,
+    counts: Counts,
+    window: Window,
+    reported: Instant,
+    shown: Instant,
+}
+
+impl Process<'_> {
+    /// The learner's acknowledgements, into the window.
+    fn acks(&mut self) {
+        while let Ok(Some(sample)) = self.link.acks.try_recv() {
+            if let Ok(a) = wire::decode_ack(&sample.payload().to_bytes()) {
+                self.window
+                    .on_ack(a.expected, self.counts.sent, Instant::now());
+            }
+        }
+    }
+
+    /// Whether a learner is subscribed and was heard of late. Without
+    /// one (the network is down, or its end is), batches are dropped and
+    /// counted, never queued.
+    fn reachable(&self) -> bool {
+        self.window.reachable(Instant::now())
+            && self
+                .link
+                .transitions
+                .matching_status()
+                .wait()
+                .is_ok_and(|m| m.matching())
+    }
+
+    /// This graph's batches to the learner, numbered, while the window
+    /// has room; the others dropped and counted.
+    fn send_transitions(&mut self, reachable: bool) -> anyhow::Result<()> {
+        let c = &mut self.counts;
+        while let Some(sample) = self.transitions.receive().context("transitions")? {
+            let h = *sample.user_header();
+            if !h.valid(sample.payload().len()) {
+                continue;
+            }
+            if !reachable {
+                c.dropped += h.count as u64;
+                continue;
+            }
+            if !self.window.room(c.sent, h.count, Instant::now()) {
+                c.dropped += h.count as u64;
+                c.behind += h.count as u64;
+                continue;
+            }
+            let bytes = wire::encode_transitions(c.sent, &h, sample.payload());
+            match self.link.transitions.put(bytes).wait() {
+                Ok(()) => c.sent += h.count as u64,
+                Err(_) => c.dropped += h.count as u64,
+            }
+        }
+        Ok(())
+    }
+
+    /// This graph's ended episodes to the learner while it is reachable.
+    fn send_episodes(&mut self, reachable: bool) -> anyhow::Result<()> {
+        while let Some(e) = self.episodes.receive().context("episodes")? {
+            if e.version == GRAPH_VERSION && reachable {
+                let _ = self.link.episodes.put(wire::encode_episode(&e)).wait();
+            }
+        }
+        Ok(())
+    }
+
+    /// Every tick, this host's figures to the learner's end.
+    fn report(&mut self) {
+        if self.reported.elapsed() < TICK {
+            return;
+        }
+        let r = wire::HostReport {
+            version: GRAPH_VERSION,
+            actors: self.actors,
+            sent: self.counts.sent,
+            dropped: self.counts.dropped,
+            weights_version: self.link.held.load(Ordering::Relaxed),
+        };
+        let _ = self.link.report.put(wire::encode_report(&r)).wait();
+        self.reported = Instant::now();
+    }
+
+    /// Every 10 s, the figures in the log.
+    fn show(&mut self, reachable: bool) {
+        if self.shown.elapsed() < Duration::from_secs(10) {
+            return;
+        }
+        let c = &self.counts;
+        eprintln!(
+            "bridge-proc: {} transitions sent, {} dropped ({} with the link behind), weights v{}{}",
+            c.sent,
+            c.dropped,
+            c.behind,
+            self.link.held.load(Ordering::Relaxed),
+            if reachable {
+                ""
+            } else {
+                " (no learner reachable)"
+            }
+        );
+        self.shown = Instant::now();
+    }
 }
 
 /// Asks the learner's end for the run's settings until it answers.
