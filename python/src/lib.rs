@@ -11,18 +11,21 @@ use common::config::ScenarioConfig;
 use common::kinematics::Twist;
 use launch::gym::{Episodes, GymEnv, Transition, VecGymEnv, VecStep};
 use learner_proc::train::TrainConfig;
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use planner_proc::PlannerName;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use rand::{RngExt, SeedableRng};
+use sim_proc::render::{Trace, draw};
 
-/// A Rust error as a Python one, with its whole chain of causes.
 /// The most environments one vector environment steps: each holds a
 /// world, so a number beyond this (a typo, or a value from elsewhere)
 /// would exhaust memory and abort the interpreter instead of raising.
 const MAX_VEC_ENVS: usize = 1024;
 
+/// A Rust error as a Python one, with its whole chain of causes.
 fn value_err(e: impl Into<anyhow::Error>) -> PyErr {
     PyValueError::new_err(format!("{:#}", e.into()))
 }
@@ -107,6 +110,20 @@ impl Observation {
 #[pyclass(unsendable, module = "td3dwa._native")]
 struct Env {
     inner: GymEnv,
+    /// The episode's frames so far, while they are kept for `frame`.
+    trace: Option<Trace>,
+}
+
+impl Env {
+    /// The current state as the trace's next frame (or its first, at a
+    /// reset), where frames are kept.
+    fn keep(&mut self, reset: bool) {
+        match &mut self.trace {
+            Some(t) if !reset => t.push(self.inner.env()),
+            Some(t) => *t = Trace::start(self.inner.env()),
+            None => {}
+        }
+    }
 }
 
 #[pymethods]
@@ -127,14 +144,46 @@ impl Env {
             episode,
         )
         .map_err(runtime_err)?;
-        Ok(Self { inner })
+        Ok(Self { inner, trace: None })
     }
 
     /// Starts episode `episode`, or the next one.
     #[pyo3(signature = (episode=None))]
     fn reset(&mut self, py: Python<'_>, episode: Option<u64>) -> PyResult<()> {
         let inner = &mut self.inner;
-        py.detach(|| inner.reset(episode)).map_err(runtime_err)
+        py.detach(|| inner.reset(episode)).map_err(runtime_err)?;
+        self.keep(true);
+        Ok(())
+    }
+
+    /// Keeps each step's state from now on (the current one first), for
+    /// [`Env::frame`]; `False` stops.
+    #[pyo3(signature = (on=true))]
+    fn keep_frames(&mut self, on: bool) {
+        self.trace = on.then(|| Trace::start(self.inner.env()));
+    }
+
+    /// The current step drawn as `launch render` draws it (the room, the
+    /// robot's path and the pedestrians' trails so far, the robot, the
+    /// pedestrians and the LiDAR rays now), `px_per_m` pixels per metre:
+    /// an H x W x 3 array of uint8, the top row first.
+    #[pyo3(signature = (px_per_m=40.0))]
+    fn frame<'py>(&self, py: Python<'py>, px_per_m: f32) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let Some(trace) = &self.trace else {
+            return Err(PyRuntimeError::new_err(
+                "frame: no frames kept; call keep_frames() first (NavEnv(render_mode=\"rgb_array\") does)",
+            ));
+        };
+        if !(px_per_m.is_finite() && px_per_m > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "frame: px_per_m {px_per_m}: must be a number > 0"
+            )));
+        }
+        let rgb = draw(trace, trace.frames.len() - 1)
+            .to_rgb(px_per_m)
+            .map_err(value_err)?;
+        let (h, w) = (rgb.height as usize, rgb.width as usize);
+        PyArray1::from_vec(py, rgb.pixels).reshape([h, w, 3])
     }
 
     /// The encoded observation.
@@ -153,17 +202,23 @@ impl Env {
     /// terminated, truncated, outcome.
     fn step(&mut self, py: Python<'_>, action: (f32, f32)) -> PyResult<StepTuple> {
         let inner = &mut self.inner;
-        py.detach(|| inner.step([action.0, action.1]))
+        let out = py
+            .detach(|| inner.step([action.0, action.1]))
             .map(step_tuple)
-            .map_err(runtime_err)
+            .map_err(runtime_err)?;
+        self.keep(false);
+        Ok(out)
     }
 
     /// One step with a velocity command (v, w), as a planner gives it.
     fn step_command(&mut self, py: Python<'_>, command: (f32, f32)) -> PyResult<StepTuple> {
         let inner = &mut self.inner;
-        py.detach(|| inner.step_command(Twist::new(command.0, command.1)))
+        let out = py
+            .detach(|| inner.step_command(Twist::new(command.0, command.1)))
             .map(step_tuple)
-            .map_err(runtime_err)
+            .map_err(runtime_err)?;
+        self.keep(false);
+        Ok(out)
     }
 
     /// The command an action stands for now.
@@ -193,6 +248,11 @@ impl Env {
     #[getter]
     fn max_steps(&self) -> u32 {
         self.inner.env().config().episode.max_steps
+    }
+    /// The control period, s.
+    #[getter]
+    fn dt(&self) -> f32 {
+        self.inner.env().config().episode.dt
     }
     #[getter]
     fn scenario(&self) -> String {

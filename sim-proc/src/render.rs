@@ -322,6 +322,31 @@ impl Drawing {
 
     /// A PNG image.
     pub fn to_png(&self, px_per_m: f32) -> Result<Vec<u8>, RenderError> {
+        self.raster(px_per_m)?
+            .encode_png()
+            .map_err(|e| RenderError::Png(e.to_string()))
+    }
+
+    /// The image as rows of RGB pixels, the top row first (what a
+    /// Gymnasium environment's `render()` returns, as an H x W x 3 array).
+    pub fn to_rgb(&self, px_per_m: f32) -> Result<Rgb, RenderError> {
+        let pixmap = self.raster(px_per_m)?;
+        // The canvas is filled opaque white before anything is drawn, so
+        // every pixel is opaque and its premultiplied colour is its colour.
+        let pixels = pixmap
+            .data()
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        Ok(Rgb {
+            width: pixmap.width(),
+            height: pixmap.height(),
+            pixels,
+        })
+    }
+
+    /// The drawing rasterised, on opaque white.
+    fn raster(&self, px_per_m: f32) -> Result<tiny_skia::Pixmap, RenderError> {
         use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
         let (wp, hp) = self.size_px(px_per_m);
         if wp == 0 || hp == 0 || (wp as u64) * (hp as u64) > 64_000_000 {
@@ -401,10 +426,17 @@ impl Drawing {
                 }
             }
         }
-        pixmap
-            .encode_png()
-            .map_err(|e| RenderError::Png(e.to_string()))
+        Ok(pixmap)
     }
+}
+
+/// An image as rows of RGB pixels, the top row first: `pixels` holds
+/// `height * width * 3` bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rgb {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<u8>,
 }
 
 #[cfg(test)]
@@ -479,6 +511,32 @@ mod tests {
         assert_eq!(checked, 20);
         // And a pixel just outside the room's wall is white.
         assert_eq!(img.pixel(1, 1).unwrap().red(), 255);
+    }
+
+    #[test]
+    fn rgb_rows_are_the_png_s_pixels_top_row_first() {
+        let t = trace();
+        let d = draw(&t, 5);
+        let rgb = d.to_rgb(20.0).unwrap();
+        let img = tiny_skia::Pixmap::decode_png(&d.to_png(20.0).unwrap()).unwrap();
+        assert_eq!((rgb.width, rgb.height), d.size_px(20.0));
+        assert_eq!(rgb.pixels.len(), (rgb.width * rgb.height * 3) as usize);
+        for (i, p) in img.pixels().iter().enumerate() {
+            assert_eq!(p.alpha(), 255, "pixel {i} is not opaque");
+            assert_eq!(
+                &rgb.pixels[3 * i..3 * i + 3],
+                &[p.red(), p.green(), p.blue()],
+                "pixel {i}"
+            );
+        }
+        // The robot, drawn at step 5, is in the image; an empty one is
+        // refused.
+        assert!(
+            rgb.pixels
+                .chunks(3)
+                .any(|p| p == [ROBOT.0, ROBOT.1, ROBOT.2])
+        );
+        assert!(matches!(d.to_rgb(0.0), Err(RenderError::Size(..))));
     }
 
     #[test]
