@@ -6,6 +6,9 @@
   ``mode="eval"``, evaluation seed ``e``, as ``launch bench --seed-start e``).
 - :class:`NavVecEnv`: ``n`` of them stepped in one Rust call (Gymnasium's
   vector API, same-step autoreset).
+- Registered with Gymnasium on import: ``gymnasium.make("td3dwa/Room10x15-v0")``,
+  one id per preset (:data:`ENV_IDS`), and ``td3dwa/Nav-v0`` for a scenario
+  file (``scenario=PATH``); ``gymnasium.make_vec`` builds :class:`NavVecEnv`.
 - :class:`Planner`: DWA, TEB, TD3-DWA, DQN-DWA (and TD3, DQN, gap): reset on
   an environment, then ``act(observation) -> (v, w)``.
 - :func:`bench`: ``launch bench``'s figures as a list of dicts.
@@ -27,6 +30,7 @@ from . import _native
 from ._native import Observation, Planner, Policy
 
 __all__ = [
+    "ENV_IDS",
     "PRESETS",
     "NavEnv",
     "NavVecEnv",
@@ -73,12 +77,16 @@ class NavEnv(gym.Env):
 
     ``reset(seed=e)`` starts episode ``e``; ``reset()`` the next one
     (the first is ``episode``). ``options={"episode": e}`` does the same as
-    ``seed=e``. ``info`` carries the episode number and, after a step,
-    the outcome (``running``, ``goal``, ``collision``, ``timeout``).
-    Terminated is a goal or a collision; truncated, the step limit.
+    ``seed=e``. ``info["episode_number"]`` is the episode's number and, after
+    a step, ``info["outcome"]`` how it stands (``running``, ``goal``,
+    ``collision``, ``timeout``). ``render_mode="rgb_array"`` makes
+    :meth:`render` return the current step's frame. ``info["episode"]`` is left to wrappers
+    (Gymnasium's ``RecordEpisodeStatistics`` and Stable-Baselines3's
+    ``Monitor`` put their episode statistics there). Terminated is a goal or
+    a collision; truncated, the step limit.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
@@ -86,11 +94,24 @@ class NavEnv(gym.Env):
         mode: str = "train",
         train_config: str | None = None,
         episode: int = 0,
+        render_mode: str | None = None,
+        px_per_m: float = 40.0,
     ):
         super().__init__()
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(
+                f"render_mode {render_mode!r}: td3dwa opens no window; take render_mode=\"rgb_array\" "
+                "(frames, e.g. for gymnasium.wrappers.RecordVideo), or watch episodes with `launch view`"
+            )
         self._env = _native.Env(scenario, mode, train_config, episode)
         self._first = episode
         self._started = False
+        self.render_mode = render_mode
+        self._px_per_m = float(px_per_m)
+        if render_mode == "rgb_array":
+            self._env.keep_frames()
+        # One frame per control period: a video plays at the robot's pace.
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self._env.dt}
         self.observation_space = _observation_space(self._env.sectors, self._env.encoded_pedestrians)
         self.action_space = _action_space()
 
@@ -109,16 +130,27 @@ class NavEnv(gym.Env):
             episode = self._first
         self._env.reset(None if episode is None else int(episode))
         self._started = True
-        return self._env.encoded(), {"episode": self._env.episode}
+        return self._env.encoded(), {"episode_number": self._env.episode}
 
     def _result(self, out):
         reward, terminated, truncated, outcome = out
-        info = {"episode": self._env.episode, "outcome": outcome}
+        info = {"episode_number": self._env.episode, "outcome": outcome}
         return self._env.encoded(), float(reward), terminated, truncated, info
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float32).reshape(2)
         return self._result(self._env.step((float(a[0]), float(a[1]))))
+
+    def render(self):
+        """With ``render_mode="rgb_array"``: the current step as ``launch
+        render`` draws it (room, obstacles, start and goal, the robot's path
+        and the pedestrians' trails so far, the robot, the pedestrians and
+        the LiDAR rays now), an H x W x 3 uint8 array at ``px_per_m`` pixels
+        per metre. Without a render mode: ``None``."""
+        if self.render_mode is None:
+            gym.logger.warn("NavEnv.render: no render_mode was given (take render_mode=\"rgb_array\")")
+            return None
+        return self._env.frame(self._px_per_m)
 
     def step_command(self, v: float, w: float):
         """A step with a velocity command (a planner's), not an action."""
@@ -155,7 +187,12 @@ class NavVecEnv(gym.vector.VectorEnv):
         mode: str = "train",
         train_config: str | None = None,
         first: int = 0,
+        episode: int | None = None,
     ):
+        # ``episode``: :class:`NavEnv`'s name for the first episode, so that
+        # ``gymnasium.make_vec`` takes the keywords ``gymnasium.make`` does.
+        if episode is not None:
+            first = episode
         self._env = _native.VecEnv(num_envs, scenario, mode, train_config, first)
         self._first = first
         one = _native.Env(scenario, mode, train_config, first)
@@ -179,6 +216,37 @@ class NavVecEnv(gym.vector.VectorEnv):
         if ended.any():
             infos = {"final_obs": final, "_final_obs": ended}
         return obs, rewards, terminated, truncated, infos
+
+
+def _env_id(preset: str) -> str:
+    """``room-10x15-blind`` -> ``td3dwa/Room10x15Blind-v0``."""
+    return "td3dwa/" + "".join(part[:1].upper() + part[1:] for part in preset.split("-")) + "-v0"
+
+
+#: Gymnasium's id of each preset (``gymnasium.make(id)``), to the preset's
+#: name. ``td3dwa/Nav-v0`` takes any scenario (``scenario=`` a preset or a
+#: TOML file) and is not listed.
+ENV_IDS: dict[str, str] = {_env_id(p): p for p in PRESETS}
+
+
+def _register() -> None:
+    """Each preset's id, and ``td3dwa/Nav-v0``, with :class:`NavEnv` as
+    the environment and :class:`NavVecEnv` as its vector form. The
+    environment ends its own episodes at the scenario's step limit
+    (truncated), so no ``TimeLimit`` is added. ``mode``, ``train_config``
+    and ``episode`` pass through ``gymnasium.make``'s keywords."""
+    for env_id, preset in [*ENV_IDS.items(), ("td3dwa/Nav-v0", "room-10x15")]:
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="td3dwa:NavEnv",
+            vector_entry_point="td3dwa:NavVecEnv",
+            kwargs={"scenario": preset},
+        )
+
+
+_register()
 
 
 def bench(

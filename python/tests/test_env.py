@@ -41,11 +41,11 @@ def test_an_encoding_with_pedestrians_checks_too():
 def test_seeds_choose_episodes():
     env = td3dwa.NavEnv("room-10x15")
     a, info = env.reset(seed=3)
-    assert info["episode"] == 3
+    assert info["episode_number"] == 3
     b, _ = env.reset(seed=3)
     np.testing.assert_array_equal(a, b)
     c, info = env.reset()
-    assert info["episode"] == 4
+    assert info["episode_number"] == 4
     d, _ = td3dwa.NavEnv("room-10x15", episode=4).reset()
     np.testing.assert_array_equal(c, d)
     assert not np.array_equal(a, c)
