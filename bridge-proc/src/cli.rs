@@ -1,7 +1,7 @@
 //! The bridge process's settings as one type: `bridge-proc` parses its
-//! command line into [`BridgeArgs`], and whoever starts one (`launch train
-//! --listen`, `launch join`, the tests) writes it with
-//! [`BridgeArgs::to_args`], so a flag is named in one place.
+//! command line into [`BridgeArgs`], and the launcher (`launch train
+//! --listen`, `launch join`) writes it with [`BridgeArgs::to_args`], so a
+//! flag is named in one place.
 
 use crate::join::Join;
 use crate::serve::Serve;

@@ -1,6 +1,6 @@
 //! The actor process's settings as one type: `planner-proc` parses its
 //! command line into [`ActorArgs`], and whoever starts one (`launch train`,
-//! `launch join`, `launch attach`, the tests) writes it with
+//! `launch join`, `launch attach`, the evaluation graph) writes it with
 //! [`ActorArgs::to_args`], so a flag is named in one place.
 
 use crate::PlannerName;

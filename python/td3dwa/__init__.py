@@ -188,11 +188,18 @@ class NavVecEnv(gym.vector.VectorEnv):
         train_config: str | None = None,
         first: int = 0,
         episode: int | None = None,
+        render_mode: str | None = None,
     ):
         # ``episode``: :class:`NavEnv`'s name for the first episode, so that
         # ``gymnasium.make_vec`` takes the keywords ``gymnasium.make`` does.
         if episode is not None:
             first = episode
+        if render_mode is not None:
+            raise ValueError(
+                f"render_mode {render_mode!r}: NavVecEnv draws no frames; render one environment, "
+                "NavEnv(render_mode=\"rgb_array\") or gymnasium.make(id, render_mode=\"rgb_array\")"
+            )
+        self.render_mode = None
         self._env = _native.VecEnv(num_envs, scenario, mode, train_config, first)
         self._first = first
         one = _native.Env(scenario, mode, train_config, first)

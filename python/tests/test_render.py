@@ -116,3 +116,19 @@ def test_record_video_writes_every_frame_of_an_episode(tmp_path):
     assert tuple(meta["size"]) == (size[1], size[0])
     assert meta["fps"] == pytest.approx(env.metadata["render_fps"], rel=0.01)
     assert sum(1 for _ in reader) == steps + 1
+
+
+def test_human_through_make_is_gymnasiums_window_over_our_frames():
+    """gymnasium.make turns render_mode="human" into its HumanRendering
+    wrapper over the rgb_array frames (a pygame window where pygame is
+    installed); the vector env draws nothing and says so."""
+    from gymnasium.wrappers import HumanRendering
+
+    env = gym.make("td3dwa/Room10x15-v0", render_mode="human")
+    wrappers = []
+    while isinstance(env, gym.Wrapper):
+        wrappers.append(type(env))
+        env = env.env
+    assert HumanRendering in wrappers and env.render_mode == "rgb_array"
+    with pytest.raises(ValueError, match="NavVecEnv draws no frames"):
+        gym.make_vec("td3dwa/Room10x15-v0", num_envs=2, render_mode="rgb_array")

@@ -1,7 +1,8 @@
 //! The simulator process's settings as one type: `sim-proc` parses its
-//! command line into [`SimArgs`], and whoever starts one (`launch train`,
-//! `launch join`, the evaluation graph, the tests) writes it with
-//! [`SimArgs::to_args`], so a flag is named in one place. [`SimArgs::plan`]
+//! command line into [`SimArgs`], and the launcher (`launch train`,
+//! `launch join`, the evaluation graph) writes it with
+//! [`SimArgs::to_args`], so a flag is named in one place. (The end-to-end
+//! tests type their flags as a user would.) [`SimArgs::plan`]
 //! holds the checks between flags that clap does not make, and
 //! [`SimArgs::scenarios`] reads the scenarios they name.
 
