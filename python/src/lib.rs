@@ -543,6 +543,15 @@ fn run_bench(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
     serde_json::to_string(&summaries).map_err(runtime_err)
 }
 
+/// `launch train`'s settings as JSON: the built-in ones, or those of a
+/// training file (`learner_proc::train::TrainConfig`, every field
+/// resolved). What `td3dwa.compare_sb3` gives Stable-Baselines3.
+#[pyfunction]
+#[pyo3(signature = (path=None))]
+fn train_settings(path: Option<&str>) -> PyResult<String> {
+    serde_json::to_string(&load_train(path)?).map_err(runtime_err)
+}
+
 /// The simulator from Rust, with no Python in the loop: `n`
 /// environments of `scenario_name` stepped `steps` times each with
 /// uniform random actions (drawn from `seed`), reset as their episodes
@@ -617,6 +626,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Policy>()?;
     m.add_function(wrap_pyfunction!(run_bench, m)?)?;
     m.add_function(wrap_pyfunction!(rust_steps_per_s, m)?)?;
+    m.add_function(wrap_pyfunction!(train_settings, m)?)?;
     // Every preset's name, as `launch` knows them.
     m.add("PRESETS", common::config::PRESETS.to_vec())?;
     Ok(())

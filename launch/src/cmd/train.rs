@@ -154,6 +154,20 @@ pub struct Args {
     /// reported table uses.
     #[arg(long, default_value = "8000..8040")]
     pub eval_seeds: String,
+    /// A wall-clock budget: stop at the end of the first episode after
+    /// this many seconds of training, save as at the end, and say so (one
+    /// process only; `python -m td3dwa.compare_sb3` trains for the same
+    /// budget as Stable-Baselines3). `--resume` continues.
+    #[arg(long, value_name = "SECONDS", value_parser = positive_seconds, conflicts_with = "actors")]
+    pub seconds: Option<f64>,
+}
+
+/// `--seconds`: a positive, finite number of seconds.
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a positive number of seconds")),
+    }
 }
 
 /// The files of a run.
@@ -534,7 +548,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut updates_then = trainer.agent.updates();
     let mut since = Instant::now();
     let mut shown = String::new();
+    let budget = args.seconds.map(std::time::Duration::from_secs_f64);
+    let mut out_of_time = false;
     while trainer.episodes_done() < total && !stop.load(Ordering::SeqCst) {
+        if budget.is_some_and(|b| started.elapsed() >= b) {
+            out_of_time = true;
+            break;
+        }
         let t0 = Instant::now();
         let record = args
             .record_every
@@ -616,10 +636,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trainer.agent.updates()
     ));
     save(&trainer, &files, &rows, &held_out, args.window)?;
-    if stop.load(Ordering::SeqCst) {
+    if stop.load(Ordering::SeqCst) || out_of_time {
         eprintln!(
-            "stopped at episode {}; `launch train --run {name} --resume` continues",
-            trainer.episodes_done()
+            "stopped at episode {}{}; `launch train --run {name} --resume` continues",
+            trainer.episodes_done(),
+            if out_of_time {
+                format!(
+                    " after the {} s of --seconds",
+                    args.seconds.unwrap_or_default()
+                )
+            } else {
+                String::new()
+            }
         );
     }
     eprintln!(
