@@ -1,9 +1,11 @@
 """Shared helpers: reading the project's recordings with the `mcap`
 package (an independent MCAP reader)."""
 
+import importlib.util
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -37,3 +39,11 @@ def launch_bin():
         assert cargo, "no target/release/launch and no cargo to build it"
         subprocess.run([cargo, "build", "--release", "-p", "launch"], cwd=ROOT, check=True)
     return exe
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Say on stderr what was not tested for want of an optional extra,
+    as the Rust run does for the browser tests."""
+    if importlib.util.find_spec("stable_baselines3") is None:
+        print('td3dwa: the Stable-Baselines3 tests were skipped (pip install "./python[sb3]" runs them)',
+              file=sys.__stderr__)

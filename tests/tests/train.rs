@@ -279,6 +279,67 @@ fn ctrl_c_stops_training_after_a_final_checkpoint() {
 }
 
 #[test]
+fn a_wall_clock_budget_stops_training_at_an_episode_end_and_saves() {
+    let dir = scratch("train-seconds");
+    let cfg = small_config(&dir);
+    let runs = dir.join("runs");
+    let o = launch(&[
+        "train",
+        "--config",
+        &cfg,
+        "--runs",
+        runs.to_str().unwrap(),
+        "--run",
+        "s",
+        "--seconds",
+        "2",
+        "--episodes",
+        "1000000",
+    ]);
+    let err = text(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("after the 2 s of --seconds") && err.contains("--resume"),
+        "{err}"
+    );
+    let run = runs.join("s");
+    let episodes = log_episodes(&run);
+    assert!(!episodes.is_empty() && episodes.len() < 1_000_000);
+    let ck = text(&std::fs::read(run.join("checkpoint.bin")).unwrap());
+    assert!(
+        ck.contains(&format!("episodes_done = {}", episodes.len())),
+        "{ck:.400}"
+    );
+    assert!(run.join("policy.bin").is_file());
+
+    for (bad, says) in [
+        (
+            &["--seconds", "0"][..],
+            "\"0\" is not a positive number of seconds",
+        ),
+        (
+            &["--seconds", "soon"][..],
+            "\"soon\" is not a positive number",
+        ),
+        (
+            &["--seconds", "inf"][..],
+            "\"inf\" is not a positive number",
+        ),
+        (
+            &["--seconds", "5", "--actors", "2"][..],
+            "'--seconds <SECONDS>' cannot be used with '--actors <ACTORS>'",
+        ),
+    ] {
+        let mut a = vec!["train", "--runs", runs.to_str().unwrap(), "--run", "bad"];
+        a.extend_from_slice(bad);
+        let o = launch(&a);
+        let e = text(&o.stderr);
+        assert!(!o.status.success() && e.contains(says), "{bad:?}: {e}");
+    }
+    assert!(!runs.join("bad").exists());
+}
+
+#[test]
 fn bad_training_input_is_an_error_naming_it() {
     let dir = scratch("train-bad");
     let f = dir.join("bad.toml");
