@@ -14,6 +14,7 @@ import argparse
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
@@ -26,7 +27,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=50_000, help="env steps to train")
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--save", help="where to save the model (.zip)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch's threads (default 1: networks this small run fastest on one)")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
 
     env = gym.make(args.env)  # mode="train": the training seeds
     model = TD3(

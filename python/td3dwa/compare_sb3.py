@@ -22,7 +22,10 @@ Printed: env steps, updates (gradient steps of the critics), both per
 second of training; held-out goals and collisions with Wilson 95%
 intervals, and the seeds where exactly one of the two reached the goal
 with the exact two-sided sign test's p on them (paired on the seeds).
-``--json FILE`` writes the same figures.
+``--json FILE`` writes the same figures; ``--report FILE.md#NAME``
+puts the printed table in a Markdown file, between the lines
+``<!-- compare-sb3:NAME -->`` and ``<!-- /compare-sb3:NAME -->``, with
+the command that produced it (the README's table is written so).
 
 Needs the ``sb3`` extra (``pip install "./python[sb3]"``) and the
 ``launch`` binary (``cargo build --release -p launch``; found on PATH, at
@@ -193,7 +196,16 @@ def main(argv: list[str] | None = None) -> int:
                     "training episode this one (reset(seed=e)); launch train starts at 0 (default 0)")
     ap.add_argument("--launch", help="the launch binary (default: PATH, then ./target/release/launch)")
     ap.add_argument("--json", help="also write the figures to this file")
+    ap.add_argument("--report", metavar="FILE.md#NAME",
+                    help="put the table in FILE.md between <!-- compare-sb3:NAME --> and <!-- /compare-sb3:NAME -->")
     args = ap.parse_args(argv)
+    report = None
+    if args.report:
+        path, _, name = args.report.partition("#")
+        if not name:
+            ap.error(f"--report {args.report}: expected FILE.md#NAME")
+        report = (Path(path), name)
+        markers(report[0].read_text() if report[0].is_file() else "", name, args.report)
     if not (args.seconds > 0 and math.isfinite(args.seconds)):
         ap.error(f"--seconds {args.seconds}: not a positive number of seconds")
     if args.eval_episodes < 1:
@@ -226,19 +238,25 @@ def main(argv: list[str] | None = None) -> int:
     only_sb3 = sum(b == "goal" != a for a, b in zip(ours["outcomes"], sb3["outcomes"]))
     p = sign_test(only_ours, only_sb3)
 
-    print(f"{args.scenario}, {args.seconds:g} s of training each (torch threads {args.threads}), "
+    lines: list[str] = []
+
+    def say(line: str) -> None:
+        print(line)
+        lines.append(line)
+
+    say(f"{args.scenario}, {args.seconds:g} s of training each (torch threads {args.threads}), "
           f"held-out seeds {seeds.start}..{seeds.stop} (evaluation domain), raw policies")
-    print(f"{'trainer':<18} {'episodes':>8} {'env steps':>10} {'updates':>8} {'env steps/s':>11} "
+    say(f"{'trainer':<18} {'episodes':>8} {'env steps':>10} {'updates':>8} {'env steps/s':>11} "
           f"{'updates/s':>9}  {'goals':>5} {'(95% CI)':>13}  {'collisions':>10} {'(95% CI)':>13}")
     for name, r in rows.items():
         n = len(r["outcomes"])
         s, c = r["success_ci95"], r["collision_ci95"]
-        print(f"{name:<18} {r['episodes']:>8} {r['env_steps']:>10} {r['updates']:>8} "
+        say(f"{name:<18} {r['episodes']:>8} {r['env_steps']:>10} {r['updates']:>8} "
               f"{r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.0f}  {r['goals']:>2}/{n:<2} "
               f"({s[0]:.2f}..{s[1]:.2f})  {r['collisions']:>7}/{n:<2} ({c[0]:.2f}..{c[1]:.2f})")
     ratio = ours["env_steps_per_s"] / max(sb3["env_steps_per_s"], 1e-9)
-    print(f"env steps/s, launch train over stable-baselines3: {ratio:.2f}")
-    print(f"goal on one only: launch train {only_ours}, stable-baselines3 {only_sb3}; "
+    say(f"env steps/s, launch train over stable-baselines3: {ratio:.2f}")
+    say(f"goal on one only: launch train {only_ours}, stable-baselines3 {only_sb3}; "
           f"sign test p = {p:.3f}" + ("  (not significant)" if p >= 0.05 else ""))
     if args.json:
         out = {"scenario": args.scenario, "seconds": args.seconds, "threads": args.threads,
@@ -248,7 +266,33 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(args.json).with_name("." + Path(args.json).name + ".tmp")
         tmp.write_text(json.dumps(out, indent=1))
         os.replace(tmp, args.json)
+    if report:
+        command = "python -m td3dwa.compare_sb3 " + " ".join(argv if argv is not None else sys.argv[1:])
+        write_report(report[0], report[1], command, lines)
     return 0
+
+
+def markers(text: str, name: str, flag: str) -> tuple[int, int]:
+    """The line numbers of NAME's opening and closing markers in text."""
+    rows = text.splitlines()
+    opening, closing = f"<!-- compare-sb3:{name} -->", f"<!-- /compare-sb3:{name} -->"
+    if opening not in rows or closing not in rows[rows.index(opening):]:
+        raise SystemExit(f"--report {flag}: the file has no lines {opening} ... {closing}")
+    start = rows.index(opening)
+    return start, rows.index(closing, start)
+
+
+def write_report(path: Path, name: str, command: str, lines: list[str]) -> None:
+    """The table between NAME's markers in path, written atomically."""
+    text = path.read_text()
+    rows = text.splitlines()
+    start, end = markers(text, name, f"{path}#{name}")
+    block = [f"Produced by `{command}` ({os.cpu_count()} CPUs, {time.strftime('%Y-%m-%d')}):", "",
+             "```", *lines, "```"]
+    rows[start + 1:end] = block
+    tmp = path.with_name("." + path.name + ".tmp")
+    tmp.write_text("\n".join(rows) + ("\n" if text.endswith("\n") else ""))
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

@@ -45,5 +45,5 @@ def pytest_sessionfinish(session, exitstatus):
     """Say on stderr what was not tested for want of an optional extra,
     as the Rust run does for the browser tests."""
     if importlib.util.find_spec("stable_baselines3") is None:
-        print('td3dwa: the Stable-Baselines3 tests were skipped (pip install "./python[sb3]" runs them)',
+        print('\ntd3dwa: the Stable-Baselines3 tests were skipped (pip install "./python[sb3]" runs them)',
               file=sys.__stderr__)

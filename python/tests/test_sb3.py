@@ -27,8 +27,13 @@ except ImportError:
         raise
     pytest.skip(why, allow_module_level=True)
 
+import torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.env_checker import check_env
+
+# Networks this small run fastest on one thread, and a loaded machine's
+# other cores are not this test's.
+torch.set_num_threads(1)
 
 from td3dwa import compare_sb3
 
@@ -74,7 +79,8 @@ def test_the_example_script_trains_saves_and_scores(tmp_path):
     model_path = tmp_path / "model.zip"
     out = subprocess.run(
         [sys.executable, str(ROOT / "python" / "examples" / "sb3_td3.py"), "--steps", "2500",
-         "--eval-episodes", "2", "--save", str(model_path)],
+         "--eval-episodes", "2", "--save", str(model_path),
+         "--threads", "1"],
         capture_output=True, text=True, timeout=1200,
     )
     assert out.returncode == 0, out.stderr[-3000:]
@@ -88,11 +94,19 @@ def test_the_example_script_trains_saves_and_scores(tmp_path):
 
 def test_compare_sb3_trains_both_for_the_budget(tmp_path, launch_bin, capsys):
     out = tmp_path / "compare.json"
+    page = tmp_path / "page.md"
+    page.write_text("# A page\n\n<!-- compare-sb3:t -->\nold\n<!-- /compare-sb3:t -->\n\nafter\n")
     budget = 12.0
-    assert compare_sb3.main(["--seconds", str(budget), "--eval-episodes", "3",
-                             "--launch", str(launch_bin), "--json", str(out)]) == 0
+    argv = ["--seconds", str(budget), "--eval-episodes", "3", "--launch", str(launch_bin),
+            "--json", str(out), "--report", f"{page}#t"]
+    assert compare_sb3.main(argv) == 0
     printed = capsys.readouterr().out
     assert "launch train" in printed and "stable-baselines3" in printed
+    # The page holds what was printed, with the command, between its markers.
+    text = page.read_text()
+    assert text.startswith("# A page\n\n<!-- compare-sb3:t -->\nProduced by `python -m td3dwa.compare_sb3 --seconds 12.0")
+    assert text.endswith("```\n<!-- /compare-sb3:t -->\n\nafter\n") and "old" not in text
+    assert printed.strip() in text
     figures = json.loads(out.read_text())
     settings = json.loads(td3dwa._native.train_settings())
     for name, r in figures["trainers"].items():
@@ -128,11 +142,13 @@ def test_compare_sb3_takes_launch_trains_settings():
     "args,says",
     [(["--seconds", "0"], "--seconds 0.0: not a positive number"),
      (["--eval-episodes", "0"], "--eval-episodes 0: at least 1"),
-     (["--launch", "/nonexistent/launch"], "--launch /nonexistent/launch: no such file")],
+     (["--launch", "/nonexistent/launch"], "--launch /nonexistent/launch: no such file"),
+     (["--report", "README.md"], "--report README.md: expected FILE.md#NAME"),
+     (["--report", "README.md#nowhere"], "the file has no lines <!-- compare-sb3:nowhere -->")],
 )
 def test_compare_sb3_refuses_bad_flags_by_name(args, says):
     out = subprocess.run([sys.executable, "-m", "td3dwa.compare_sb3", *args],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode != 0
     assert says in out.stderr
 
