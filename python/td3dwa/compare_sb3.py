@@ -8,12 +8,22 @@ layers of ``[td3] hidden``), batch, learning rates, discount, target
 smoothing, policy delay, warm-up, replay capacity, n-step returns and
 Gaussian exploration noise: every one read from ``launch train``'s own
 settings (``_native.train_settings``), so the two cannot drift apart.
-What stays different is each library's own: ``launch train`` adds the
-paper's epsilon-greedy random actions and prioritized replay;
-Stable-Baselines3 samples its buffer uniformly.
+What stays different is each library's own exploration and replay:
+``launch train`` takes the paper's epsilon-greedy random actions
+(epsilon 1.0, times 0.992 per episode, so still mostly random when its
+warm-up ends) and prioritized replay; Stable-Baselines3 acts uniformly at
+random for its warm-up steps, then by its policy with the noise, and
+samples its buffer uniformly. ``--config FILE`` takes a ``launch train``
+settings file for both (its ``[encoding]`` and ``[path]`` reach
+``NavEnv``; a file with a ``[[scenario]]`` mixture, a ``[reward]``, DQN
+or ``execute = "fusion"`` is refused: ``NavEnv`` would not run it).
 
 Each trains for the same wall-clock budget, one after the other (not side
-by side: they would share the cores). Then both policies drive the same
+by side: they would share the cores). ``launch train`` checks the budget
+at each episode's start, so it may go on for the rest of one episode
+(at most 300 steps); its time also counts its process's start and its
+last save. Each row gives the seconds it took, and its rates are over
+them. Then both policies drive the same
 held-out evaluation seeds (default 8000..8040, the range ``launch train
 --eval-every`` scores on, which no reported table uses), raw (the network's
 action on the dynamic window, no DWA), through the same ``NavEnv.step``.
@@ -39,6 +49,7 @@ import csv
 import json
 import math
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -118,9 +129,9 @@ def sb3_settings(cfg: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def held_out(act, scenario: str, seeds: range) -> list[str]:
+def held_out(act, scenario: str, config: str | None, seeds: range) -> list[str]:
     """Each seed's outcome with ``act(obs) -> action`` driving."""
-    env = NavEnv(scenario, mode="eval")
+    env = NavEnv(scenario, mode="eval", train_config=config)
     outcomes = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
@@ -132,7 +143,7 @@ def held_out(act, scenario: str, seeds: range) -> list[str]:
     return outcomes
 
 
-def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], seed: int, threads: int):
+def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], config: str | None, threads: int):
     """SB3 TD3 on ``NavEnv`` for ``seconds`` of wall clock."""
     try:
         import torch
@@ -155,9 +166,11 @@ def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], seed: int, thr
             self.episodes += int(np.sum(self.locals["dones"]))
             return time.perf_counter() - self.t0 < seconds
 
-    env = NavEnv(scenario, mode="train")
+    env = NavEnv(scenario, mode="train", train_config=config)
     noise = NormalActionNoise(np.zeros(2), np.full(2, cfg["action_noise"]))
-    model = TD3("MlpPolicy", env, action_noise=noise, seed=seed, device="cpu", **sb3_settings(cfg))
+    # seed=0: SB3's first reset is reset(seed=0), training episode 0, where
+    # launch train starts too; the next ones follow in order.
+    model = TD3("MlpPolicy", env, action_noise=noise, seed=0, device="cpu", **sb3_settings(cfg))
     t0 = time.perf_counter()
     budget = Budget()
     model.learn(total_timesteps=10**12, callback=budget, log_interval=None)
@@ -166,10 +179,12 @@ def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], seed: int, thr
                    "episodes": budget.episodes, "seconds": wall}
 
 
-def train_ours(launch: Path, scenario: str, seconds: float, runs: Path):
+def train_ours(launch: Path, scenario: str, seconds: float, config: str | None, runs: Path):
     """``launch train`` for ``seconds`` of wall clock, in one process."""
     cmd = [str(launch), "train", "--scenario", scenario, "--seconds", str(seconds),
            "--episodes", str(10**9), "--run", "compare", "--runs", str(runs)]
+    if config:
+        cmd += ["--config", config]
     t0 = time.perf_counter()
     done = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
@@ -192,8 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=40, help="held-out episodes (default 40)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch's threads (default 1: launch train's learner runs on one)")
-    ap.add_argument("--seed", type=int, default=0, help="Stable-Baselines3's seed, which also makes its first "
-                    "training episode this one (reset(seed=e)); launch train starts at 0 (default 0)")
+    ap.add_argument("--config", help="a launch train settings file for both (default: launch train's own)")
     ap.add_argument("--launch", help="the launch binary (default: PATH, then ./target/release/launch)")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--report", metavar="FILE.md#NAME",
@@ -205,25 +219,41 @@ def main(argv: list[str] | None = None) -> int:
         if not name:
             ap.error(f"--report {args.report}: expected FILE.md#NAME")
         report = (Path(path), name)
-        markers(report[0].read_text() if report[0].is_file() else "", name, args.report)
+        if not report[0].is_file():
+            ap.error(f"--report {args.report}: no such file {path}")
+        markers(report[0].read_text(), name, args.report)
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        ap.error(f"--json {args.json}: no such folder {Path(args.json).resolve().parent}")
     if not (args.seconds > 0 and math.isfinite(args.seconds)):
         ap.error(f"--seconds {args.seconds}: not a positive number of seconds")
+    if args.eval_start < 0:
+        ap.error(f"--eval-start {args.eval_start}: seeds are 0 or more")
     if args.eval_episodes < 1:
         ap.error(f"--eval-episodes {args.eval_episodes}: at least 1")
     if args.threads < 1:
         ap.error(f"--threads {args.threads}: at least 1")
+    try:
+        cfg = json.loads(_native.train_settings(args.config))
+        NavEnv(args.scenario, mode="eval", train_config=args.config)
+    except ValueError as e:
+        ap.error(str(e))
+    for key, why in [("scenario", "a [[scenario]] mixture"), ("reward", "a [reward]")]:
+        if key in cfg:
+            ap.error(f"--config {args.config}: {why}, which NavEnv does not run; name the scenario with --scenario")
+    if cfg["algorithm"] != "td3" or cfg["execute"] != "policy":
+        ap.error(f"--config {args.config}: algorithm {cfg['algorithm']!r}, execute {cfg['execute']!r}; "
+                 "the comparison is of TD3 executing its own actions (td3, policy)")
     launch = find_launch(args.launch)
-    cfg = json.loads(_native.train_settings())
     seeds = range(args.eval_start, args.eval_start + args.eval_episodes)
 
     print(f"training launch train for {args.seconds:g} s ...", file=sys.stderr)
     with tempfile.TemporaryDirectory(prefix="td3dwa-compare-") as tmp:
-        run, ours = train_ours(launch, args.scenario, args.seconds, Path(tmp))
+        run, ours = train_ours(launch, args.scenario, args.seconds, args.config, Path(tmp))
         policy = Policy("td3", str(run))
-        ours["outcomes"] = held_out(lambda o: policy.outputs(o[None, :])[0], args.scenario, seeds)
+        ours["outcomes"] = held_out(lambda o: policy.outputs(o[None, :])[0], args.scenario, args.config, seeds)
     print(f"training Stable-Baselines3 TD3 for {args.seconds:g} s ...", file=sys.stderr)
-    model, sb3 = train_sb3(args.scenario, args.seconds, cfg, args.seed, args.threads)
-    sb3["outcomes"] = held_out(lambda o: model.predict(o, deterministic=True)[0], args.scenario, seeds)
+    model, sb3 = train_sb3(args.scenario, args.seconds, cfg, args.config, args.threads)
+    sb3["outcomes"] = held_out(lambda o: model.predict(o, deterministic=True)[0], args.scenario, args.config, seeds)
 
     rows = {"launch train": ours, "stable-baselines3": sb3}
     for r in rows.values():
@@ -244,14 +274,14 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
         lines.append(line)
 
-    say(f"{args.scenario}, {args.seconds:g} s of training each (torch threads {args.threads}), "
+    say(f"{args.scenario}, a budget of {args.seconds:g} s of training each (torch threads {args.threads}), "
           f"held-out seeds {seeds.start}..{seeds.stop} (evaluation domain), raw policies")
-    say(f"{'trainer':<18} {'episodes':>8} {'env steps':>10} {'updates':>8} {'env steps/s':>11} "
+    say(f"{'trainer':<18} {'seconds':>7} {'episodes':>8} {'env steps':>10} {'updates':>8} {'env steps/s':>11} "
           f"{'updates/s':>9}  {'goals':>5} {'(95% CI)':>13}  {'collisions':>10} {'(95% CI)':>13}")
     for name, r in rows.items():
         n = len(r["outcomes"])
         s, c = r["success_ci95"], r["collision_ci95"]
-        say(f"{name:<18} {r['episodes']:>8} {r['env_steps']:>10} {r['updates']:>8} "
+        say(f"{name:<18} {r['seconds']:>7.1f} {r['episodes']:>8} {r['env_steps']:>10} {r['updates']:>8} "
               f"{r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.0f}  {r['goals']:>2}/{n:<2} "
               f"({s[0]:.2f}..{s[1]:.2f})  {r['collisions']:>7}/{n:<2} ({c[0]:.2f}..{c[1]:.2f})")
     ratio = ours["env_steps_per_s"] / max(sb3["env_steps_per_s"], 1e-9)
@@ -259,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     say(f"goal on one only: launch train {only_ours}, stable-baselines3 {only_sb3}; "
           f"sign test p = {p:.3f}" + ("  (not significant)" if p >= 0.05 else ""))
     if args.json:
-        out = {"scenario": args.scenario, "seconds": args.seconds, "threads": args.threads,
+        out = {"scenario": args.scenario, "config": args.config, "seconds": args.seconds, "threads": args.threads,
                "eval_seeds": [seeds.start, seeds.stop], "trainers": rows,
                "goal_on_one_only": {"launch train": only_ours, "stable-baselines3": only_sb3},
                "sign_test_p": p}
@@ -267,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp.write_text(json.dumps(out, indent=1))
         os.replace(tmp, args.json)
     if report:
-        command = "python -m td3dwa.compare_sb3 " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = "python -m td3dwa.compare_sb3 " + shlex.join(argv if argv is not None else sys.argv[1:])
         write_report(report[0], report[1], command, lines)
     return 0
 

@@ -3,6 +3,7 @@ package (an independent MCAP reader)."""
 
 import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -44,6 +45,8 @@ def launch_bin():
 def pytest_sessionfinish(session, exitstatus):
     """Say on stderr what was not tested for want of an optional extra,
     as the Rust run does for the browser tests."""
-    if importlib.util.find_spec("stable_baselines3") is None:
+    if os.environ.get("TD3DWA_SKIP_SB3"):
+        print("\ntd3dwa: the Stable-Baselines3 tests were skipped (TD3DWA_SKIP_SB3 is set)", file=sys.__stderr__)
+    elif importlib.util.find_spec("stable_baselines3") is None:
         print('\ntd3dwa: the Stable-Baselines3 tests were skipped (pip install "./python[sb3]" runs them)',
               file=sys.__stderr__)

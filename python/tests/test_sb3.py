@@ -5,7 +5,8 @@ td3dwa.compare_sb3`` on a short budget.
 
 Needs the ``sb3`` extra (``pip install "./python[sb3]"``, which `.ci/run`
 installs); without it the tests are skipped (and the run says so on
-stderr), unless TD3DWA_REQUIRE_ALL is set."""
+stderr), unless TD3DWA_REQUIRE_ALL is set. TD3DWA_SKIP_SB3 skips them
+whatever is installed (.ci/wheel, whose run before had them)."""
 
 import json
 import os
@@ -19,13 +20,15 @@ import pytest
 import td3dwa
 from conftest import ROOT
 
+if os.environ.get("TD3DWA_SKIP_SB3"):
+    # .ci/wheel: the run before had them.
+    pytest.skip("TD3DWA_SKIP_SB3 is set", allow_module_level=True)
 try:
     import stable_baselines3  # noqa: F401
 except ImportError:
-    why = 'needs the sb3 extra: pip install "./python[sb3]"'
     if os.environ.get("TD3DWA_REQUIRE_ALL"):
         raise
-    pytest.skip(why, allow_module_level=True)
+    pytest.skip('needs the sb3 extra: pip install "./python[sb3]"', allow_module_level=True)
 
 import torch
 from stable_baselines3 import TD3
@@ -67,7 +70,7 @@ def test_sb3_td3_trains_on_the_env_unwrapped():
     assert all(1 <= s["l"] <= 300 for s in stats)
     assert sum(s["l"] for s in stats) <= 1500
     # SB3's Monitor counted the episodes we numbered: the env is on the next.
-    assert env.episode >= len(stats)
+    assert env.episode == len(stats)
     obs, _ = env.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
@@ -96,9 +99,12 @@ def test_compare_sb3_trains_both_for_the_budget(tmp_path, launch_bin, capsys):
     out = tmp_path / "compare.json"
     page = tmp_path / "page.md"
     page.write_text("# A page\n\n<!-- compare-sb3:t -->\nold\n<!-- /compare-sb3:t -->\n\nafter\n")
+    # A short warm-up, so that both update within the budget on a slow machine.
+    config = tmp_path / "train.toml"
+    config.write_text("warmup = 200\n")
     budget = 12.0
     argv = ["--seconds", str(budget), "--eval-episodes", "3", "--launch", str(launch_bin),
-            "--json", str(out), "--report", f"{page}#t"]
+            "--config", str(config), "--json", str(out), "--report", f"{page}#t"]
     assert compare_sb3.main(argv) == 0
     printed = capsys.readouterr().out
     assert "launch train" in printed and "stable-baselines3" in printed
@@ -108,7 +114,8 @@ def test_compare_sb3_trains_both_for_the_budget(tmp_path, launch_bin, capsys):
     assert text.endswith("```\n<!-- /compare-sb3:t -->\n\nafter\n") and "old" not in text
     assert printed.strip() in text
     figures = json.loads(out.read_text())
-    settings = json.loads(td3dwa._native.train_settings())
+    settings = json.loads(td3dwa._native.train_settings(str(config)))
+    assert settings["warmup"] == 200 and figures["config"] == str(config)
     for name, r in figures["trainers"].items():
         # Both learned: past the shared warm-up, one update per step after it.
         assert r["env_steps"] > settings["warmup"], name
@@ -144,7 +151,13 @@ def test_compare_sb3_takes_launch_trains_settings():
      (["--eval-episodes", "0"], "--eval-episodes 0: at least 1"),
      (["--launch", "/nonexistent/launch"], "--launch /nonexistent/launch: no such file"),
      (["--report", "README.md"], "--report README.md: expected FILE.md#NAME"),
-     (["--report", "README.md#nowhere"], "the file has no lines <!-- compare-sb3:nowhere -->")],
+     (["--report", "README.md#nowhere"], "the file has no lines <!-- compare-sb3:nowhere -->"),
+     (["--report", "nowhere.md#x"], "--report nowhere.md#x: no such file nowhere.md"),
+     (["--json", "/nonexistent/dir/out.json"], "--json /nonexistent/dir/out.json: no such folder /nonexistent/dir"),
+     (["--eval-start", "-1"], "--eval-start -1: seeds are 0 or more"),
+     (["--scenario", "room-1x1"], "room-1x1"),
+     (["--config", "launch/train/mixture-td3.toml"], "a [[scenario]] mixture, which NavEnv does not run"),
+     (["--config", "launch/train/dqn.toml"], "algorithm 'dqn'")],
 )
 def test_compare_sb3_refuses_bad_flags_by_name(args, says):
     out = subprocess.run([sys.executable, "-m", "td3dwa.compare_sb3", *args],

@@ -283,6 +283,7 @@ fn a_wall_clock_budget_stops_training_at_an_episode_end_and_saves() {
     let dir = scratch("train-seconds");
     let cfg = small_config(&dir);
     let runs = dir.join("runs");
+    let t0 = std::time::Instant::now();
     let o = launch(&[
         "train",
         "--config",
@@ -298,6 +299,9 @@ fn a_wall_clock_budget_stops_training_at_an_episode_end_and_saves() {
     ]);
     let err = text(&o.stderr);
     assert!(o.status.success(), "{err}");
+    // It trained for its budget (a bound from below only: a loaded machine
+    // may take longer for the episode it finishes).
+    assert!(t0.elapsed().as_secs_f64() >= 2.0, "{err}");
     assert!(
         err.contains("after the 2 s of --seconds") && err.contains("--resume"),
         "{err}"
