@@ -998,6 +998,52 @@ mod tests {
         (r, rec.unwrap())
     }
 
+    /// The MCAP file is the recording's topics and its timeline: what the
+    /// live server (`launch view --live`) also serves.
+    #[test]
+    fn the_file_holds_the_topics_and_the_timeline() {
+        use planner_proc::record::topics;
+        let (_, rec) = recorded(20);
+        let bytes = rec.to_mcap().unwrap();
+        let timeline = rec.timeline().unwrap();
+        assert!(timeline.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
+        let topics = topics();
+        let names: Vec<&str> = topics.iter().map(|t| t.topic).collect();
+        assert_eq!(
+            names,
+            [
+                "/episode",
+                "/step",
+                "/result",
+                "/tf",
+                "/scan",
+                "/scene",
+                "/path/global",
+                "/path/driven"
+            ]
+        );
+        let read: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(read.len(), timeline.len());
+        for (m, t) in read.iter().zip(&timeline) {
+            let topic = &topics[t.topic];
+            assert_eq!(m.channel.topic, topic.topic);
+            assert_eq!(m.channel.message_encoding, topic.message_encoding);
+            let schema = m.channel.schema.as_ref().unwrap();
+            assert_eq!(
+                (&schema.name, &schema.encoding, &schema.data[..]),
+                (
+                    &topic.schema_name,
+                    &topic.schema_encoding,
+                    &topic.schema[..]
+                )
+            );
+            assert_eq!((m.log_time, &m.data[..]), (t.t_ns, &t.data[..]));
+        }
+    }
+
     #[test]
     fn an_episode_reads_back_identical() {
         let (r, rec) = recorded(40);

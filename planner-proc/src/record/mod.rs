@@ -445,8 +445,84 @@ fn schema(title: &str) -> Vec<u8> {
     format!(r#"{{"title":"td3dwa.{title}","type":"object"}}"#).into_bytes()
 }
 
+/// A topic of a recording: its name, its schema and how its messages are
+/// encoded. [`topics`] lists them; the MCAP file and the live server
+/// (`launch view --live`) both declare them from here.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Topic {
+    pub topic: &'static str,
+    pub schema_name: String,
+    /// `jsonschema` or `protobuf`.
+    pub schema_encoding: String,
+    pub schema: Vec<u8>,
+    /// `json` or `protobuf`.
+    pub message_encoding: &'static str,
+}
+
+/// The project's topics (`/episode`, `/step`, `/result`), then the
+/// Foxglove ones in [`foxglove_topics::topics`]' order; a
+/// [`TimedMessage::topic`] indexes this list.
+pub fn topics() -> Vec<Topic> {
+    let own = |topic, title| Topic {
+        topic,
+        schema_name: format!("td3dwa.{title}"),
+        schema_encoding: "jsonschema".into(),
+        schema: schema(title),
+        message_encoding: "json",
+    };
+    let mut out = vec![
+        own("/episode", "Episode"),
+        own("/step", "Step"),
+        own("/result", "Result"),
+    ];
+    out.extend(foxglove_topics::topics().into_iter().map(|t| Topic {
+        topic: t.topic,
+        schema_name: t.schema.name,
+        schema_encoding: t.schema.encoding,
+        schema: t.schema.data.into_owned(),
+        message_encoding: "protobuf",
+    }));
+    out
+}
+
+/// Where [`topics`] puts the project's own.
+const EPISODE: usize = 0;
+const STEP: usize = 1;
+const RESULT: usize = 2;
+/// The first Foxglove topic's index in [`topics`].
+const FOXGLOVE: usize = 3;
+
+/// One message of a recording: its simulated time (ns), an index into
+/// [`topics`], and its bytes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimedMessage {
+    pub t_ns: u64,
+    pub topic: usize,
+    pub data: Vec<u8>,
+}
+
 impl Recording {
-    /// The recording as MCAP bytes.
+    /// Every message of the recording, in time order (a stable sort keeps
+    /// each step's own before its Foxglove ones): what
+    /// [`Recording::to_mcap`] writes and the live server sends.
+    pub fn timeline(&self) -> Result<Vec<TimedMessage>, RecordError> {
+        let m = |t_ns, topic, data| TimedMessage { t_ns, topic, data };
+        let mut all = Vec::with_capacity(4 * self.steps.len() + 8);
+        all.push(m(0, EPISODE, json("/episode", &self.info)?));
+        for s in &self.steps {
+            all.push(m(foxglove_topics::ns(s.t), STEP, json("/step", s)?));
+        }
+        let end = self.steps.last().map_or(0, |s| foxglove_topics::ns(s.t));
+        all.push(m(end, RESULT, json("/result", &self.result)?));
+        for f in foxglove_topics::messages(self) {
+            all.push(m(f.t_ns, FOXGLOVE + f.topic, f.data));
+        }
+        all.sort_by_key(|m| m.t_ns);
+        Ok(all)
+    }
+
+    /// The recording as MCAP bytes: [`topics`] and
+    /// [`Recording::timeline`].
     pub fn to_mcap(&self) -> Result<Vec<u8>, RecordError> {
         let mut w = mcap::WriteOptions::new()
             .compression(None)
@@ -455,40 +531,20 @@ impl Recording {
             .library(concat!("td3-dwa ", env!("CARGO_PKG_VERSION")))
             .create(Cursor::new(Vec::new()))?;
         let none = BTreeMap::new();
-        let channel = |w: &mut mcap::Writer<_>, topic: &str, title: &str| {
-            let s = w.add_schema(&format!("td3dwa.{title}"), "jsonschema", &schema(title))?;
-            w.add_channel(s, topic, "json", &none)
-        };
-        let episode = channel(&mut w, "/episode", "Episode")?;
-        let step = channel(&mut w, "/step", "Step")?;
-        let result = channel(&mut w, "/result", "Result")?;
-        let mut fox_channels = Vec::new();
-        for t in foxglove_topics::topics() {
-            let s = w.add_schema(&t.schema.name, &t.schema.encoding, &t.schema.data)?;
-            fox_channels.push(w.add_channel(s, t.topic, "protobuf", &none)?);
+        let mut channels = Vec::new();
+        for t in topics() {
+            let s = w.add_schema(&t.schema_name, &t.schema_encoding, &t.schema)?;
+            channels.push(w.add_channel(s, t.topic, t.message_encoding, &none)?);
         }
-        // Every message, in time order (a stable sort keeps each step's
-        // own before its Foxglove ones).
-        let mut all: Vec<(u64, u16, Vec<u8>)> = Vec::with_capacity(4 * self.steps.len() + 8);
-        all.push((0, episode, json("/episode", &self.info)?));
-        for s in &self.steps {
-            all.push((foxglove_topics::ns(s.t), step, json("/step", s)?));
-        }
-        let end = self.steps.last().map_or(0, |s| foxglove_topics::ns(s.t));
-        all.push((end, result, json("/result", &self.result)?));
-        for m in foxglove_topics::messages(self) {
-            all.push((m.t_ns, fox_channels[m.topic], m.data));
-        }
-        all.sort_by_key(|m| m.0);
-        for (seq, (t, channel_id, data)) in all.into_iter().enumerate() {
+        for (seq, m) in self.timeline()?.into_iter().enumerate() {
             w.write_to_known_channel(
                 &mcap::records::MessageHeader {
-                    channel_id,
+                    channel_id: channels[m.topic],
                     sequence: seq as u32 + 1,
-                    log_time: t,
-                    publish_time: t,
+                    log_time: m.t_ns,
+                    publish_time: m.t_ns,
                 },
-                &data,
+                &m.data,
             )?;
         }
         w.finish()?;
