@@ -6,6 +6,8 @@
 //!   N episodes, with recordings on request.
 //! - [`gym`]: the simulator stepped as a learning library steps it (the
 //!   Python package's environments).
+//! - [`live`]: `launch view --live`: the newest recording played to
+//!   Foxglove over its WebSocket protocol.
 //! - [`progress`]: a live bar on a terminal, plain lines elsewhere.
 //! - [`trainer`]: the one-process trainer: the simulator, an actor's
 //!   exploration and the learner in one loop.
@@ -15,6 +17,7 @@ use clap::{Parser, Subcommand};
 pub mod cmd;
 pub mod eval;
 pub mod gym;
+pub mod live;
 pub mod progress;
 pub mod trainer;
 

@@ -1,10 +1,12 @@
 //! `launch view`: the replay viewer, one web page with the recordings in
-//! it (`launch bench --record`, a training graph's recordings).
+//! it (`launch bench --record`, a training graph's recordings), or the
+//! newest of them live in Foxglove.
 //!
 //! ```text
 //! launch view out/rec --html out/view.html   # one self-contained page, then exit
 //! launch view out/rec                        # served on http://127.0.0.1:8765/
 //! launch view runs/td3                       # a graph's recordings, following new episodes live; its plots
+//! launch view --live runs/td3                # its newest episode to Foxglove on ws://127.0.0.1:8765
 //! ```
 //!
 //! PATH is a recording or a folder. A folder's `*.mcap` files are shown,
@@ -12,6 +14,12 @@
 //! and `bench.json` (a benchmark) become the page's plots. Served, the
 //! page asks every 2 s for recordings that appeared since, so it follows
 //! a running graph.
+//!
+//! With `--live` ([`crate::live`]) there is no page: the newest recording
+//! is played over the Foxglove WebSocket protocol with the recordings'
+//! own topics and schemas, paced at its simulated time (`--speed`),
+//! looped, and replaced at the end of a play by a newer one. An episode
+//! is served once its recording is written, after the episode ends.
 
 use anyhow::Context;
 use base64::Engine;
@@ -26,8 +34,15 @@ pub struct Args {
     /// A recording (`.mcap`) or a folder of them.
     pub path: PathBuf,
     /// Write the page, recordings included, to FILE and exit.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "live")]
     pub html: Option<PathBuf>,
+    /// Serve the newest recording to Foxglove over the Foxglove WebSocket
+    /// protocol instead of the page, looped until a newer one is written.
+    #[arg(long)]
+    pub live: bool,
+    /// With --live: play at this many times the simulated pace.
+    #[arg(long, value_name = "X", default_value = "1", value_parser = crate::live::parse_speed, requires = "live")]
+    pub speed: f64,
     /// Port to serve on (localhost only); 0 picks a free one.
     #[arg(long, default_value_t = 8765)]
     pub port: u16,
@@ -62,7 +77,7 @@ pub fn recordings(path: &Path) -> anyhow::Result<Vec<(String, Vec<u8>)>> {
 
 /// The `.mcap` files of a folder and of its `recordings/` folder, sorted
 /// by name (temporary files of a write in progress are not listed).
-fn recording_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+pub(crate) fn recording_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for d in [dir.to_path_buf(), dir.join("recordings")] {
         let Ok(entries) = std::fs::read_dir(&d) else {
@@ -107,6 +122,9 @@ pub fn page(recordings: &[(String, Vec<u8>)], dir: Option<&Path>, live: bool) ->
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.live {
+        return live(&args);
+    }
     let recs = recordings(&args.path)?;
     let dir = args.path.is_dir().then_some(args.path.as_path());
     if let Some(out) = &args.html {
@@ -133,6 +151,51 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     );
     serve(&server, &args.path, dir);
+    Ok(())
+}
+
+/// `--live`: the newest recording under PATH to Foxglove, until Ctrl-C.
+fn live(args: &Args) -> anyhow::Result<()> {
+    use crate::live::{Follower, LiveServer, MAX_FILE_BYTES, WallClock};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    anyhow::ensure!(
+        args.path.exists(),
+        "{}: no such file or folder",
+        args.path.display()
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("setting the Ctrl-C handler")?;
+    }
+    let server = LiveServer::start(args.port, &planner_proc::record::topics())?;
+    println!(
+        "serving {} (open it in Foxglove: Open connection > Foxglove WebSocket, or {}); Ctrl-C stops it",
+        server.url(),
+        server.app_url()
+    );
+    println!(
+        "following {}: its newest recording plays, looped, until a newer one is written",
+        args.path.display()
+    );
+    let mut follower = Follower::new(&args.path, MAX_FILE_BYTES);
+    crate::live::serve(
+        &mut follower,
+        args.speed,
+        &mut WallClock::default(),
+        &stop,
+        |e| println!("{}", e.describe()),
+        |m| server.send(m),
+    );
+    server.stop();
+    if follower.skipped > 0 {
+        eprintln!(
+            "{} files skipped (not recordings, or too large)",
+            follower.skipped
+        );
+    }
     Ok(())
 }
 

@@ -1,0 +1,668 @@
+//! `launch view --live`: a folder's newest recording played to Foxglove
+//! over the Foxglove WebSocket protocol, with the recordings' own topics
+//! and schemas ([`planner_proc::record::topics`]) and messages
+//! ([`Recording::timeline`]).
+//!
+//! Three parts, the first two free of sockets:
+//!
+//! - [`Follower`] picks what to play: the newest readable recording
+//!   under PATH (a recording, or a folder's `*.mcap` and its
+//!   `recordings/` folder). Newest is the latest modification time, then
+//!   the greatest name. Every file is untrusted: one over
+//!   [`MAX_FILE_BYTES`] is refused by its size before it is read, one
+//!   that does not decode is skipped, each with one stderr line naming
+//!   the file and counted in [`Follower::skipped`]; a file is tried
+//!   again only once it changes.
+//! - [`play`] sends a timeline paced at its simulated time (`t_ns`),
+//!   divided by a speed, on a [`Clock`].
+//! - [`LiveServer`]: the `foxglove` crate's WebSocket server on its own
+//!   [`foxglove::Context`], one raw channel per topic.
+//!
+//! [`serve`] ties them: it plays the newest recording to its end, then
+//! takes the newest again: the same one is looped, a newer one is
+//! switched to (recordings written in between are passed over). So a
+//! new episode starts at the end of the current play, never mid-way.
+
+use anyhow::Context as _;
+use planner_proc::record::{Recording, TimedMessage, Topic};
+use std::collections::HashSet;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+/// The largest recording read (a long training episode is a few MiB).
+pub const MAX_FILE_BYTES: u64 = 256 << 20;
+
+/// How long a wait for a recording sleeps between looks at the folder.
+pub const POLL: Duration = Duration::from_secs(1);
+
+/// The pause after a play, before the next.
+pub const BETWEEN_PLAYS: Duration = Duration::from_secs(1);
+
+/// The longest sleep between two looks at the stop flag.
+const STOP_CHECK: Duration = Duration::from_millis(100);
+
+/// A file as it was when listed; a file that is rewritten is another.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct FileState {
+    pub path: PathBuf,
+    pub len: u64,
+    pub modified: SystemTime,
+}
+
+/// A recording ready to play.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    pub file: FileState,
+    pub recording: Recording,
+    pub timeline: Vec<TimedMessage>,
+}
+
+impl Episode {
+    /// One line for the terminal: the file and what it holds.
+    pub fn describe(&self) -> String {
+        let i = &self.recording.info;
+        format!(
+            "playing {}: {} {} seed {} ({}), {} steps, {:.1} s simulated, {}",
+            self.file.path.display(),
+            i.scenario,
+            i.planner,
+            i.seed,
+            i.source,
+            self.recording.steps.len(),
+            self.timeline.last().map_or(0.0, |m| m.t_ns as f64 * 1e-9),
+            self.recording.result.outcome,
+        )
+    }
+}
+
+/// Reads and decodes a recording, refusing one over `max_bytes` by its
+/// size before reading it.
+pub fn load(file: &FileState, max_bytes: u64) -> anyhow::Result<Episode> {
+    let path = &file.path;
+    anyhow::ensure!(
+        file.len <= max_bytes,
+        "{} bytes, over the {max_bytes} bytes a recording may have",
+        file.len
+    );
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .context("opening")?
+        // The file may have grown since it was listed.
+        .take(max_bytes + 1)
+        .read_to_end(&mut bytes)
+        .context("reading")?;
+    anyhow::ensure!(
+        bytes.len() as u64 <= max_bytes,
+        "over the {max_bytes} bytes a recording may have"
+    );
+    // The error's own text: its source is already in it.
+    let recording = Recording::from_mcap(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let timeline = recording.timeline()?;
+    Ok(Episode {
+        file: file.clone(),
+        recording,
+        timeline,
+    })
+}
+
+/// The recording files under `path` as they are now (a file itself, or
+/// a folder's, as `launch view` lists them).
+fn listing(path: &Path) -> anyhow::Result<Vec<FileState>> {
+    let files = if path.is_dir() {
+        crate::cmd::view::recording_files(path)?
+    } else {
+        vec![path.to_path_buf()]
+    };
+    let mut out = Vec::with_capacity(files.len());
+    for p in files {
+        // A file removed since the listing is simply not there.
+        let Ok(m) = std::fs::metadata(&p) else {
+            continue;
+        };
+        if m.is_file() {
+            out.push(FileState {
+                len: m.len(),
+                modified: m.modified().unwrap_or(SystemTime::UNIX_EPOCH),
+                path: p,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Follows PATH: which recording to play next.
+#[derive(Debug)]
+pub struct Follower {
+    path: PathBuf,
+    max_bytes: u64,
+    playing: Option<FileState>,
+    bad: HashSet<FileState>,
+    last_error: Option<String>,
+    /// How many files were skipped (each counted once while unchanged).
+    pub skipped: usize,
+}
+
+impl Follower {
+    pub fn new(path: impl Into<PathBuf>, max_bytes: u64) -> Self {
+        Self {
+            path: path.into(),
+            max_bytes,
+            playing: None,
+            bad: HashSet::new(),
+            last_error: None,
+            skipped: 0,
+        }
+    }
+
+    /// The newest readable recording when it is not the one playing
+    /// (then it is the one playing); `None` to keep playing the current
+    /// one, or to keep waiting when there is none. Files that do not
+    /// read are reported on stderr, counted and passed over.
+    pub fn next(&mut self) -> Option<Episode> {
+        let mut files = match listing(&self.path) {
+            Ok(files) => files,
+            Err(e) => {
+                // Reported once, not at every look.
+                let e = format!("{e:#}");
+                if self.last_error.as_ref() != Some(&e) {
+                    eprintln!("{}: {e}", self.path.display());
+                    self.last_error = Some(e);
+                }
+                return None;
+            }
+        };
+        self.last_error = None;
+        files.sort_by(|a, b| {
+            (b.modified, b.path.file_name()).cmp(&(a.modified, a.path.file_name()))
+        });
+        for f in files {
+            if self.playing.as_ref() == Some(&f) {
+                return None;
+            }
+            if self.bad.contains(&f) {
+                continue;
+            }
+            match load(&f, self.max_bytes) {
+                Ok(episode) => {
+                    self.playing = Some(f);
+                    return Some(episode);
+                }
+                Err(e) => {
+                    eprintln!("skipping {}: {e:#}", f.path.display());
+                    self.skipped += 1;
+                    self.bad.insert(f);
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Time as [`play`] sees it.
+pub trait Clock {
+    /// Time since some fixed instant.
+    fn now(&self) -> Duration;
+    fn sleep(&mut self, d: Duration);
+}
+
+/// The machine's monotonic clock.
+#[derive(Debug)]
+pub struct WallClock(Instant);
+
+impl Default for WallClock {
+    fn default() -> Self {
+        Self(Instant::now())
+    }
+}
+
+impl Clock for WallClock {
+    fn now(&self) -> Duration {
+        self.0.elapsed()
+    }
+    fn sleep(&mut self, d: Duration) {
+        std::thread::sleep(d);
+    }
+}
+
+/// When a message at simulated `t_ns` is due, after the play's start,
+/// at `speed` times the simulated pace.
+pub fn due(t_ns: u64, speed: f64) -> Duration {
+    Duration::from_secs_f64(t_ns as f64 * 1e-9 / speed)
+}
+
+/// Sleeps on `clock` until `until`, in short sleeps so that `stop` is
+/// seen; false when stopped.
+fn wait_until(clock: &mut impl Clock, until: Duration, stop: &AtomicBool) -> bool {
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            return false;
+        }
+        let now = clock.now();
+        if now >= until {
+            return true;
+        }
+        clock.sleep((until - now).min(STOP_CHECK));
+    }
+}
+
+/// Sends `timeline` in order, each message when it is [`due`] after the
+/// first one's time; false when `stop` ended it early.
+pub fn play(
+    timeline: &[TimedMessage],
+    speed: f64,
+    clock: &mut impl Clock,
+    stop: &AtomicBool,
+    mut send: impl FnMut(&TimedMessage),
+) -> bool {
+    let start = clock.now();
+    let t0 = timeline.first().map_or(0, |m| m.t_ns);
+    for m in timeline {
+        if !wait_until(clock, start + due(m.t_ns - t0, speed), stop) {
+            return false;
+        }
+        send(m);
+    }
+    true
+}
+
+/// The `foxglove` crate's WebSocket server on localhost, one channel per
+/// recording topic.
+pub struct LiveServer {
+    handle: foxglove::WebSocketServerHandle,
+    channels: Vec<Arc<foxglove::RawChannel>>,
+    // The channels' context: the server's, not the process's global one.
+    _context: Arc<foxglove::Context>,
+}
+
+impl LiveServer {
+    /// Listens on 127.0.0.1:`port` (0: a free port) and advertises
+    /// `topics`.
+    pub fn start(port: u16, topics: &[Topic]) -> anyhow::Result<Self> {
+        let context = foxglove::Context::new();
+        let channels = topics
+            .iter()
+            .map(|t| {
+                context
+                    .channel_builder(t.topic)
+                    .schema(foxglove::Schema::new(
+                        t.schema_name.clone(),
+                        t.schema_encoding.clone(),
+                        t.schema.clone(),
+                    ))
+                    .message_encoding(t.message_encoding)
+                    .build_raw()
+                    .with_context(|| format!("channel {}", t.topic))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let handle = foxglove::WebSocketServer::new()
+            .name("td3-dwa")
+            .context(&context)
+            .bind("127.0.0.1", port)
+            .start_blocking()
+            .with_context(|| format!("listening on 127.0.0.1:{port}"))?;
+        Ok(Self {
+            handle,
+            channels,
+            _context: context,
+        })
+    }
+
+    pub fn port(&self) -> u16 {
+        self.handle.port()
+    }
+
+    /// The address clients connect to.
+    pub fn url(&self) -> String {
+        format!("ws://127.0.0.1:{}", self.port())
+    }
+
+    /// The Foxglove app's address with this server as its data source.
+    pub fn app_url(&self) -> String {
+        self.handle.app_url().to_string()
+    }
+
+    /// Sends `m` to the clients subscribed to its topic, logged now.
+    pub fn send(&self, m: &TimedMessage) {
+        if let Some(c) = self.channels.get(m.topic) {
+            c.log_with_meta(&m.data, foxglove::PartialMetadata::with_log_time(now_ns()));
+        }
+    }
+
+    /// Closes the connections and stops listening.
+    pub fn stop(self) {
+        self.handle.stop().wait_blocking();
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Plays what `follower` gives to `send` until `stop`: the newest
+/// recording to its end, then the newest again (a newer one, or the same
+/// once more), with `on_new` told of each new one.
+pub fn serve(
+    follower: &mut Follower,
+    speed: f64,
+    clock: &mut impl Clock,
+    stop: &AtomicBool,
+    mut on_new: impl FnMut(&Episode),
+    mut send: impl FnMut(&TimedMessage),
+) {
+    let mut current: Option<Episode> = None;
+    while !stop.load(Ordering::SeqCst) {
+        if let Some(e) = follower.next() {
+            on_new(&e);
+            current = Some(e);
+        }
+        let pause = match &current {
+            Some(e) => {
+                if !play(&e.timeline, speed, clock, stop, &mut send) {
+                    return;
+                }
+                BETWEEN_PLAYS
+            }
+            None => POLL,
+        };
+        let until = clock.now() + pause;
+        if !wait_until(clock, until, stop) {
+            return;
+        }
+    }
+}
+
+/// Whether `s` is a speed: a finite number above 0.
+pub fn parse_speed(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!(
+            "{s:?} is not a speed (a number above 0, 1 = simulated pace)"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+    use std::rc::Rc;
+
+    /// A clock that only moves when slept on.
+    #[derive(Default)]
+    struct FakeClock(Rc<Cell<Duration>>);
+
+    impl Clock for FakeClock {
+        fn now(&self) -> Duration {
+            self.0.get()
+        }
+        fn sleep(&mut self, d: Duration) {
+            self.0.set(self.0.get() + d);
+        }
+    }
+
+    /// A folder removed when dropped.
+    struct Folder(PathBuf);
+
+    impl Folder {
+        fn new(name: &str) -> Self {
+            let d = std::env::temp_dir().join(format!("td3dwa-live-{name}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&d);
+            std::fs::create_dir_all(d.join("recordings")).unwrap();
+            Self(d)
+        }
+    }
+
+    impl Drop for Folder {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn recording(max_steps: u32, seed: u64) -> Recording {
+        let mut cfg = common::config::ScenarioConfig::room_10x15();
+        cfg.episode.max_steps = max_steps;
+        let pcfg = common::planner_config::PlannerConfig::default();
+        let mut dwa = planner_proc::dwa::Dwa::new(&cfg.robot, cfg.episode.dt, &pcfg);
+        let (_, rec) = crate::eval::run_episode(&cfg, seed, &mut dwa, 0.1, true).unwrap();
+        rec.unwrap()
+    }
+
+    /// Writes `bytes` to `path` with modification time `secs` after the
+    /// epoch.
+    fn write(path: &Path, bytes: &[u8], secs: u64) {
+        std::fs::write(path, bytes).unwrap();
+        let f = std::fs::File::options().write(true).open(path).unwrap();
+        f.set_modified(SystemTime::UNIX_EPOCH + Duration::from_secs(secs))
+            .unwrap();
+    }
+
+    #[test]
+    fn the_newest_recording_is_taken_and_kept_until_a_newer_one() {
+        let f = Folder::new("newer");
+        let (a, b) = (recording(5, 1), recording(5, 2));
+        write(&f.0.join("a.mcap"), &a.to_mcap().unwrap(), 1000);
+        let mut follower = Follower::new(&f.0, MAX_FILE_BYTES);
+        let e = follower.next().unwrap();
+        assert_eq!(e.recording, a);
+        assert_eq!(e.timeline, a.timeline().unwrap());
+        // Nothing newer: keep playing it.
+        assert!(follower.next().is_none());
+        // An older file is not taken; a newer one in recordings/ is.
+        write(&f.0.join("recordings/old.mcap"), &b.to_mcap().unwrap(), 500);
+        assert!(follower.next().is_none());
+        write(&f.0.join("recordings/b.mcap"), &b.to_mcap().unwrap(), 2000);
+        assert_eq!(follower.next().unwrap().recording, b);
+        assert!(follower.next().is_none());
+        // The same time: the greater name is the newer.
+        write(&f.0.join("c.mcap"), &a.to_mcap().unwrap(), 2000);
+        assert_eq!(follower.next().unwrap().file.path, f.0.join("c.mcap"));
+        assert_eq!(follower.skipped, 0);
+    }
+
+    #[test]
+    fn a_bad_file_is_skipped_and_counted_once() {
+        let f = Folder::new("bad");
+        let a = recording(5, 1);
+        write(&f.0.join("a.mcap"), &a.to_mcap().unwrap(), 1000);
+        let mut follower = Follower::new(&f.0, MAX_FILE_BYTES);
+        assert!(follower.next().is_some());
+        // Newer, but not a recording: the current one plays on.
+        write(&f.0.join("b.mcap"), b"\x89MCAP0\r\nnot really", 2000);
+        assert!(follower.next().is_none());
+        assert_eq!(follower.skipped, 1);
+        // Not tried again while it is unchanged.
+        assert!(follower.next().is_none());
+        assert_eq!(follower.skipped, 1);
+        // A file rewritten is looked at again.
+        write(&f.0.join("b.mcap"), b"still not", 3000);
+        assert!(follower.next().is_none());
+        assert_eq!(follower.skipped, 2);
+        // A cut recording, and an MCAP file that is no recording.
+        let whole = a.to_mcap().unwrap();
+        write(&f.0.join("c.mcap"), &whole[..whole.len() / 2], 4000);
+        assert!(follower.next().is_none());
+        let mut empty = mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap();
+        empty.finish().unwrap();
+        write(&f.0.join("d.mcap"), &empty.into_inner().into_inner(), 5000);
+        assert!(follower.next().is_none());
+        assert_eq!(follower.skipped, 4);
+        let e = load(&listing(&f.0.join("d.mcap")).unwrap()[0], MAX_FILE_BYTES).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "no /episode message: not a td3-dwa recording"
+        );
+        // With only bad files there is nothing to play.
+        std::fs::remove_file(f.0.join("a.mcap")).unwrap();
+        let mut fresh = Follower::new(&f.0, MAX_FILE_BYTES);
+        assert!(fresh.next().is_none());
+        assert_eq!(fresh.skipped, 3);
+    }
+
+    #[test]
+    fn a_file_over_the_bound_is_refused_by_its_size() {
+        let f = Folder::new("big");
+        let bytes = recording(5, 1).to_mcap().unwrap();
+        write(&f.0.join("a.mcap"), &bytes, 1000);
+        let mut follower = Follower::new(&f.0, bytes.len() as u64 - 1);
+        assert!(follower.next().is_none());
+        assert_eq!(follower.skipped, 1);
+        // The size alone refuses it: a file that claims to be larger than
+        // it reads is never opened.
+        let state = FileState {
+            path: f.0.join("missing.mcap"),
+            len: 10,
+            modified: SystemTime::UNIX_EPOCH,
+        };
+        let e = load(&state, 9).unwrap_err().to_string();
+        assert!(e.contains("10 bytes, over the 9 bytes"), "{e}");
+        assert!(
+            load(&state, 10)
+                .unwrap_err()
+                .to_string()
+                .contains("opening")
+        );
+        assert!(Follower::new(&f.0, bytes.len() as u64).next().is_some());
+    }
+
+    #[test]
+    fn a_single_file_is_followed_as_it_changes() {
+        let f = Folder::new("single");
+        let path = f.0.join("a.mcap");
+        write(&path, &recording(5, 1).to_mcap().unwrap(), 1000);
+        let mut follower = Follower::new(&path, MAX_FILE_BYTES);
+        assert_eq!(follower.next().unwrap().recording.info.seed, 1);
+        assert!(follower.next().is_none());
+        write(&path, &recording(5, 2).to_mcap().unwrap(), 2000);
+        assert_eq!(follower.next().unwrap().recording.info.seed, 2);
+        let mut none = Follower::new(f.0.join("nothing.mcap"), MAX_FILE_BYTES);
+        assert!(none.next().is_none());
+    }
+
+    #[test]
+    fn the_server_listens_on_localhost_and_says_where() {
+        let topics = planner_proc::record::topics();
+        let server = LiveServer::start(0, &topics).unwrap();
+        let port = server.port();
+        assert_ne!(port, 0);
+        assert_eq!(server.url(), format!("ws://127.0.0.1:{port}"));
+        assert!(server.app_url().contains("ds=foxglove-websocket"));
+        assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_ok());
+        // Nobody subscribed: sending is a no-op, as is an unknown topic.
+        server.send(&message(0, 0));
+        server.send(&message(0, topics.len()));
+        // A port in use is an error that names it.
+        let e = LiveServer::start(port, &topics).err().unwrap();
+        assert!(
+            format!("{e:#}").contains(&format!("listening on 127.0.0.1:{port}")),
+            "{e:#}"
+        );
+        server.stop();
+        // The listener closes on the server's runtime, soon after.
+        let end = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+            assert!(Instant::now() < end, "still listening on {port}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn message(t_ns: u64, topic: usize) -> TimedMessage {
+        TimedMessage {
+            t_ns,
+            topic,
+            data: vec![topic as u8],
+        }
+    }
+
+    #[test]
+    fn pacing_follows_the_simulated_time() {
+        let timeline = [
+            message(0, 0),
+            message(0, 1),
+            message(100_000_000, 1),
+            message(250_000_000, 2),
+            message(2_000_000_000, 1),
+        ];
+        let stop = AtomicBool::new(false);
+        for speed in [1.0, 4.0, 0.5] {
+            let start = Duration::from_secs(7);
+            let mut clock = FakeClock(Rc::new(Cell::new(start)));
+            let time = clock.0.clone();
+            let mut sent = Vec::new();
+            assert!(play(&timeline, speed, &mut clock, &stop, |m| sent.push((
+                time.get() - start,
+                m.t_ns,
+                m.topic
+            ))));
+            // In order, each when due (the fake clock stands still
+            // between sleeps).
+            let want: Vec<_> = timeline
+                .iter()
+                .map(|m| {
+                    (
+                        Duration::from_secs_f64(m.t_ns as f64 * 1e-9 / speed),
+                        m.t_ns,
+                        m.topic,
+                    )
+                })
+                .collect();
+            assert_eq!(sent.len(), want.len());
+            for (s, w) in sent.iter().zip(&want) {
+                assert!(s.0.abs_diff(w.0) < Duration::from_micros(1), "{s:?} {w:?}");
+                assert_eq!((s.1, s.2), (w.1, w.2));
+            }
+        }
+        // A stop ends the play before the next message is due.
+        let stop = AtomicBool::new(false);
+        let mut clock = FakeClock::default();
+        let mut n = 0;
+        let done = play(&timeline, 1.0, &mut clock, &stop, |_| {
+            n += 1;
+            if n == 3 {
+                stop.store(true, Ordering::SeqCst);
+            }
+        });
+        assert!(!done);
+        assert_eq!(n, 3);
+    }
+
+    #[test]
+    fn serving_loops_the_newest_and_switches_at_the_end_of_a_play() {
+        let f = Folder::new("serve");
+        let (a, b) = (recording(5, 1), recording(5, 2));
+        write(&f.0.join("a.mcap"), &a.to_mcap().unwrap(), 1000);
+        let mut follower = Follower::new(&f.0, MAX_FILE_BYTES);
+        let stop = AtomicBool::new(false);
+        let mut clock = FakeClock::default();
+        let (mut started, mut episodes) = (Vec::new(), 0);
+        let n = a.timeline().unwrap().len();
+        let mut sent = 0;
+        serve(
+            &mut follower,
+            10.0,
+            &mut clock,
+            &stop,
+            |e| started.push(e.recording.info.seed),
+            |m| {
+                sent += 1;
+                if m.topic == 0 {
+                    episodes += 1;
+                    // During the second play of a, b appears; during b's
+                    // second, stop.
+                    if episodes == 2 {
+                        write(&f.0.join("b.mcap"), &b.to_mcap().unwrap(), 2000);
+                    }
+                    if episodes == 4 {
+                        stop.store(true, Ordering::SeqCst);
+                    }
+                }
+            },
+        );
+        assert_eq!(started, [1, 2]);
+        assert_eq!(sent, 3 * n + 1);
+    }
+}
