@@ -2,26 +2,18 @@
 (`mcap-protobuf-support`, from the descriptors the file carries), against
 the JSON schemas Foxglove publishes in the npm package `@foxglove/schemas`.
 
-The package is installed by `.ci/run` (`npm install --prefix
-python/tests/js @foxglove/schemas@2.1.0`); elsewhere the test is skipped
-with the command to run, unless TD3DWA_REQUIRE_ALL is set."""
-
-import base64
-import json
-import os
-import shutil
-import subprocess
+The package is installed by `.ci/run` (conftest.NPM_INSTALL); elsewhere
+the test is skipped with the command to run, unless TD3DWA_REQUIRE_ALL is
+set."""
 
 import jsonschema
 import pytest
-from google.protobuf.message import Message
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 import td3dwa
-from conftest import ROOT
+from conftest import published_schemas, strict, to_json
 
-PACKAGE = ROOT / "python" / "tests" / "js" / "node_modules" / "@foxglove" / "schemas" / "jsonschema"
 TOPICS = {
     "/tf": "FrameTransform",
     "/scan": "LaserScan",
@@ -29,57 +21,6 @@ TOPICS = {
     "/path/global": "PosesInFrame",
     "/path/driven": "PosesInFrame",
 }
-
-
-def published_schemas():
-    node = shutil.which("node")
-    if node is None or not PACKAGE.with_suffix(".js").exists():
-        why = "needs node and `npm install --prefix python/tests/js @foxglove/schemas@2.1.0`"
-        if os.environ.get("TD3DWA_REQUIRE_ALL"):
-            pytest.fail(why)
-        pytest.skip(why)
-    out = subprocess.run(
-        [node, "-e", "process.stdout.write(JSON.stringify(require(process.argv[1])))", str(PACKAGE)],
-        capture_output=True, text=True, check=True,
-    )
-    return json.loads(out.stdout)
-
-
-def strict(schema):
-    """The schema with every property it names required and no others
-    allowed: what we write must be exactly Foxglove's message."""
-    if isinstance(schema, dict):
-        schema = {k: strict(v) for k, v in schema.items()}
-        if schema.get("type") == "object" and "properties" in schema:
-            schema["required"] = sorted(schema["properties"])
-            schema["additionalProperties"] = False
-    elif isinstance(schema, list):
-        schema = [strict(v) for v in schema]
-    return schema
-
-
-def to_json(msg: Message):
-    """A decoded protobuf message in the JSON form Foxglove's JSON schemas
-    describe: times as {sec, nsec}, enums as integers, bytes as base64,
-    every field present."""
-    name = msg.DESCRIPTOR.full_name
-    if name in ("google.protobuf.Timestamp", "google.protobuf.Duration"):
-        return {"sec": msg.seconds, "nsec": msg.nanos}
-    out = {}
-    for f in msg.DESCRIPTOR.fields:
-        v = getattr(msg, f.name)
-        if f.message_type is not None:
-            if f.is_repeated:
-                out[f.name] = [to_json(x) for x in v]
-            else:
-                out[f.name] = to_json(v)
-        elif f.type == f.TYPE_BYTES:
-            out[f.name] = base64.b64encode(v).decode()
-        elif f.is_repeated:
-            out[f.name] = list(v)
-        else:
-            out[f.name] = v
-    return out
 
 
 @pytest.mark.parametrize("planner", ["dwa", "td3-dwa", "teb"])
