@@ -161,7 +161,7 @@ impl Follower {
     /// (then it is the one playing); `None` to keep playing the current
     /// one, or to keep waiting when there is none. Files that do not
     /// read are reported on stderr, counted and passed over.
-    pub fn next(&mut self) -> Option<Episode> {
+    pub fn newer(&mut self) -> Option<Episode> {
         let mut files = match listing(&self.path) {
             Ok(files) => files,
             Err(e) => {
@@ -356,7 +356,7 @@ pub fn serve(
 ) {
     let mut current: Option<Episode> = None;
     while !stop.load(Ordering::SeqCst) {
-        if let Some(e) = follower.next() {
+        if let Some(e) = follower.newer() {
             on_new(&e);
             current = Some(e);
         }
@@ -447,20 +447,20 @@ mod tests {
         let (a, b) = (recording(5, 1), recording(5, 2));
         write(&f.0.join("a.mcap"), &a.to_mcap().unwrap(), 1000);
         let mut follower = Follower::new(&f.0, MAX_FILE_BYTES);
-        let e = follower.next().unwrap();
+        let e = follower.newer().unwrap();
         assert_eq!(e.recording, a);
         assert_eq!(e.timeline, a.timeline().unwrap());
         // Nothing newer: keep playing it.
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         // An older file is not taken; a newer one in recordings/ is.
         write(&f.0.join("recordings/old.mcap"), &b.to_mcap().unwrap(), 500);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         write(&f.0.join("recordings/b.mcap"), &b.to_mcap().unwrap(), 2000);
-        assert_eq!(follower.next().unwrap().recording, b);
-        assert!(follower.next().is_none());
+        assert_eq!(follower.newer().unwrap().recording, b);
+        assert!(follower.newer().is_none());
         // The same time: the greater name is the newer.
         write(&f.0.join("c.mcap"), &a.to_mcap().unwrap(), 2000);
-        assert_eq!(follower.next().unwrap().file.path, f.0.join("c.mcap"));
+        assert_eq!(follower.newer().unwrap().file.path, f.0.join("c.mcap"));
         assert_eq!(follower.skipped, 0);
     }
 
@@ -470,26 +470,26 @@ mod tests {
         let a = recording(5, 1);
         write(&f.0.join("a.mcap"), &a.to_mcap().unwrap(), 1000);
         let mut follower = Follower::new(&f.0, MAX_FILE_BYTES);
-        assert!(follower.next().is_some());
+        assert!(follower.newer().is_some());
         // Newer, but not a recording: the current one plays on.
         write(&f.0.join("b.mcap"), b"\x89MCAP0\r\nnot really", 2000);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         assert_eq!(follower.skipped, 1);
         // Not tried again while it is unchanged.
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         assert_eq!(follower.skipped, 1);
         // A file rewritten is looked at again.
         write(&f.0.join("b.mcap"), b"still not", 3000);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         assert_eq!(follower.skipped, 2);
         // A cut recording, and an MCAP file that is no recording.
         let whole = a.to_mcap().unwrap();
         write(&f.0.join("c.mcap"), &whole[..whole.len() / 2], 4000);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         let mut empty = mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap();
         empty.finish().unwrap();
         write(&f.0.join("d.mcap"), &empty.into_inner().into_inner(), 5000);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         assert_eq!(follower.skipped, 4);
         let e = load(&listing(&f.0.join("d.mcap")).unwrap()[0], MAX_FILE_BYTES).unwrap_err();
         assert_eq!(
@@ -499,7 +499,7 @@ mod tests {
         // With only bad files there is nothing to play.
         std::fs::remove_file(f.0.join("a.mcap")).unwrap();
         let mut fresh = Follower::new(&f.0, MAX_FILE_BYTES);
-        assert!(fresh.next().is_none());
+        assert!(fresh.newer().is_none());
         assert_eq!(fresh.skipped, 3);
     }
 
@@ -509,7 +509,7 @@ mod tests {
         let bytes = recording(5, 1).to_mcap().unwrap();
         write(&f.0.join("a.mcap"), &bytes, 1000);
         let mut follower = Follower::new(&f.0, bytes.len() as u64 - 1);
-        assert!(follower.next().is_none());
+        assert!(follower.newer().is_none());
         assert_eq!(follower.skipped, 1);
         // The size alone refuses it: a file that claims to be larger than
         // it reads is never opened.
@@ -526,7 +526,7 @@ mod tests {
                 .to_string()
                 .contains("opening")
         );
-        assert!(Follower::new(&f.0, bytes.len() as u64).next().is_some());
+        assert!(Follower::new(&f.0, bytes.len() as u64).newer().is_some());
     }
 
     #[test]
@@ -535,12 +535,12 @@ mod tests {
         let path = f.0.join("a.mcap");
         write(&path, &recording(5, 1).to_mcap().unwrap(), 1000);
         let mut follower = Follower::new(&path, MAX_FILE_BYTES);
-        assert_eq!(follower.next().unwrap().recording.info.seed, 1);
-        assert!(follower.next().is_none());
+        assert_eq!(follower.newer().unwrap().recording.info.seed, 1);
+        assert!(follower.newer().is_none());
         write(&path, &recording(5, 2).to_mcap().unwrap(), 2000);
-        assert_eq!(follower.next().unwrap().recording.info.seed, 2);
+        assert_eq!(follower.newer().unwrap().recording.info.seed, 2);
         let mut none = Follower::new(f.0.join("nothing.mcap"), MAX_FILE_BYTES);
-        assert!(none.next().is_none());
+        assert!(none.newer().is_none());
     }
 
     #[test]
