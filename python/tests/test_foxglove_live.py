@@ -28,7 +28,8 @@ from conftest import JS, NPM_INSTALL, needs, published_schemas, read_recording, 
 
 CLIENT = JS / "live_client.mjs"
 CHECKED = {"/tf": "FrameTransform", "/scan": "LaserScan", "/scene": "SceneUpdate"}
-# Messages of each checked topic the client waits for.
+# Messages of each checked topic the client waits for, in each of the two
+# episodes.
 COUNT = 20
 # A generous bound on anything the test waits for, in seconds.
 DEADLINE = 120
@@ -178,6 +179,9 @@ def test_a_live_episode_follows_foxglove_s_published_schemas(tmp_path, launch_bi
         elif plays and m["topic"] == "/tf":
             plays[-1][2].append((len(plays[-1][1]) - 1, m["decoded"]))
     assert [p[0] for p in plays][:1] == ["dwa"] and "clairvoyant" in [p[0] for p in plays], [p[0] for p in plays]
+    # Both recordings were served for at least COUNT steps.
+    for planner in steps:
+        assert max(len(p[2]) for p in plays if p[0] == planner) >= COUNT, planner
     for planner, served_steps, tfs in plays:
         want = steps[planner]
         assert served_steps == want[: len(served_steps)], planner

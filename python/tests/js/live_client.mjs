@@ -7,9 +7,10 @@
 // line per message of /episode, /step, /tf, /scan and /scene: the topic,
 // the channel's schema as advertised (schemaName, schemaEncoding, schema:
 // base64 for protobuf, text for jsonschema), its message encoding, and
-// the message's bytes as base64. Exits 0 once it has COUNT messages of
-// each of /tf, /scan and /scene and EPISODES different /episode messages;
-// 2 when DEADLINE_S seconds pass first; 1 on a connection error.
+// the message's bytes as base64. Exits 0 once EPISODES different
+// episodes (/episode messages) have each been followed by COUNT messages
+// of each of /tf, /scan and /scene; 2 when DEADLINE_S seconds pass first;
+// 1 on a connection error.
 import protocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 
@@ -17,18 +18,19 @@ const { FoxgloveClient } = protocol;
 const [url, count, episodes, deadline] = process.argv.slice(2);
 const wanted = ["/tf", "/scan", "/scene"];
 const kept = new Set(["/episode", "/step", ...wanted]);
-const seen = Object.fromEntries(wanted.map((t) => [t, 0]));
-const episodesSeen = new Set();
+// By episode (its /episode message's bytes): messages of each wanted topic.
+const seen = new Map();
+let episode = null;
 
 // The foxglove crate's server speaks the v1 protocol under the name
 // "foxglove.sdk.v1"; the package's own name for it is offered too.
 const ws = new WebSocket(url, ["foxglove.sdk.v1", FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
 const client = new FoxgloveClient({ ws });
-const channels = new Map();
 const subscriptions = new Map();
 
 function finish(code, why) {
-  process.stderr.write(`live_client: ${why}; seen ${JSON.stringify(seen)}, ${episodesSeen.size} episodes\n`);
+  const counts = [...seen.values()].map((c) => JSON.stringify(c)).join(", ");
+  process.stderr.write(`live_client: ${why}; by episode: ${counts}\n`);
   client.close();
   process.exit(code);
 }
@@ -39,7 +41,6 @@ client.on("error", (e) => finish(1, `error: ${e.message ?? e}`));
 client.on("close", () => finish(1, "the server closed the connection"));
 client.on("advertise", (advertised) => {
   for (const c of advertised) {
-    channels.set(c.id, c);
     subscriptions.set(client.subscribe(c.id), c);
   }
 });
@@ -58,12 +59,16 @@ client.on("message", ({ subscriptionId, data }) => {
     data: bytes.toString("base64"),
   };
   process.stdout.write(JSON.stringify(line) + "\n");
-  if (c.topic in seen) {
-    seen[c.topic] += 1;
-  } else if (c.topic === "/episode") {
-    episodesSeen.add(line.data);
+  if (c.topic === "/episode") {
+    episode = line.data;
+    if (!seen.has(episode)) {
+      seen.set(episode, Object.fromEntries(wanted.map((t) => [t, 0])));
+    }
+  } else if (episode !== null && wanted.includes(c.topic)) {
+    seen.get(episode)[c.topic] += 1;
   }
-  if (wanted.every((t) => seen[t] >= Number(count)) && episodesSeen.size >= Number(episodes)) {
+  const done = [...seen.values()].filter((n) => wanted.every((t) => n[t] >= Number(count)));
+  if (done.length >= Number(episodes)) {
     finish(0, "done");
   }
 });
