@@ -11,11 +11,13 @@ the same settings and wall-clock budget: ``python -m td3dwa.compare_sb3``.
 """
 
 import argparse
+import sys
 
 import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import TD3
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
 from stable_baselines3.common.noise import NormalActionNoise
 
 import td3dwa  # registers the td3dwa/ ids
@@ -45,6 +47,8 @@ def main() -> None:
         seed=0,
         verbose=1,
     )
+    # Its table on stdout only (SB3's default logger also makes a folder in /tmp).
+    model.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)]))
     model.learn(total_timesteps=args.steps, log_interval=10)
     if args.save:
         model.save(args.save)

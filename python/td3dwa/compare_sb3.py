@@ -49,6 +49,7 @@ import csv
 import json
 import math
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -149,6 +150,7 @@ def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], config: str | 
         import torch
         from stable_baselines3 import TD3
         from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.logger import Logger
         from stable_baselines3.common.noise import NormalActionNoise
     except ImportError as e:
         raise SystemExit(f"{e}: install the sb3 extra, pip install \"./python[sb3]\"") from e
@@ -172,6 +174,8 @@ def train_sb3(scenario: str, seconds: float, cfg: dict[str, Any], config: str | 
     # launch train starts too; the next ones follow in order.
     model = TD3("MlpPolicy", env, action_noise=noise, seed=0, device="cpu", **sb3_settings(cfg))
     t0 = time.perf_counter()
+    # A logger with no outputs: SB3's default makes a folder in /tmp.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     budget = Budget()
     model.learn(total_timesteps=10**12, callback=budget, log_interval=None)
     wall = time.perf_counter() - t0
@@ -297,9 +301,16 @@ def main(argv: list[str] | None = None) -> int:
         tmp.write_text(json.dumps(out, indent=1))
         os.replace(tmp, args.json)
     if report:
-        command = "python -m td3dwa.compare_sb3 " + shlex.join(argv if argv is not None else sys.argv[1:])
+        command = "python -m td3dwa.compare_sb3 " + shell_words(argv if argv is not None else sys.argv[1:])
         write_report(report[0], report[1], command, lines)
     return 0
+
+
+def shell_words(args: list[str]) -> str:
+    """The arguments as a shell takes them, quoting only where one must
+    (``FILE.md#NAME`` needs none: ``#`` opens a comment only at a word's
+    start)."""
+    return " ".join(a if re.fullmatch(r"[\w@%+=:,./-][\w@%+=:,./#-]*", a) else shlex.quote(a) for a in args)
 
 
 def markers(text: str, name: str, flag: str) -> tuple[int, int]:

@@ -8,6 +8,7 @@ installs); without it the tests are skipped (and the run says so on
 stderr), unless TD3DWA_REQUIRE_ALL is set. TD3DWA_SKIP_SB3 skips them
 whatever is installed (.ci/wheel, whose run before had them)."""
 
+import io
 import json
 import os
 import subprocess
@@ -33,6 +34,7 @@ except ImportError:
 import torch
 from stable_baselines3 import TD3
 from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.logger import HumanOutputFormat, Logger
 
 # Networks this small run fastest on one thread, and a loaded machine's
 # other cores are not this test's.
@@ -59,9 +61,13 @@ def test_sb3_td3_trains_on_the_env_unwrapped():
     env = td3dwa.NavEnv("room-10x15")
     model = TD3("MlpPolicy", env, learning_starts=200, batch_size=64, seed=0, device="cpu",
                 policy_kwargs={"net_arch": [32, 32]})
+    table = io.StringIO()
+    model.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(table)]))
     # log_interval=1 dumps the logs at every episode's end: where an int
     # under info["episode"] once stopped it.
     model.learn(total_timesteps=1500, log_interval=1)
+    # The dumps hold the Monitor's statistics.
+    assert "ep_rew_mean" in table.getvalue() and "ep_len_mean" in table.getvalue()
     assert model.num_timesteps == 1500
     assert model._n_updates == 1500 - 200
     stats = list(model.ep_info_buffer)
@@ -164,6 +170,12 @@ def test_compare_sb3_refuses_bad_flags_by_name(args, says):
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode != 0
     assert says in out.stderr
+
+
+def test_the_reported_command_quotes_only_what_a_shell_needs():
+    assert compare_sb3.shell_words(["--report", "README.md#readme", "--seconds", "120"]) == \
+        "--report README.md#readme --seconds 120"
+    assert compare_sb3.shell_words(["--scenario", "a b.toml", "#x"]) == "--scenario 'a b.toml' '#x'"
 
 
 def test_wilson_and_sign_test():

@@ -191,14 +191,18 @@ fn every_benchmark_table_names_its_own_file_and_markers() {
             if !plain(file, &['.', '/', '-', '_'])
                 || !plain(marker, &[])
                 || file.starts_with("out/")
+                || file == "FILE.md"
             {
                 continue;
             }
             named += 1;
             let there = std::fs::read_to_string(root().join(file))
                 .unwrap_or_else(|e| panic!("{name}: --report {arg}: {file}: {e}"));
+            // `launch bench --report`'s markers, or `python -m
+            // td3dwa.compare_sb3 --report`'s.
             assert!(
-                there.contains(&format!("<!-- bench-report:{marker} -->")),
+                there.contains(&format!("<!-- bench-report:{marker} -->"))
+                    || there.contains(&format!("<!-- compare-sb3:{marker} -->")),
                 "{name}: --report {arg}: no such marker in {file}"
             );
         }
