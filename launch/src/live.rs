@@ -378,12 +378,10 @@ pub fn serve(
 
 /// Whether `s` is a speed: a finite number above 0.
 pub fn parse_speed(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-        _ => Err(format!(
-            "{s:?} is not a speed (a number above 0, 1 = simulated pace)"
-        )),
-    }
+    s.parse::<f64>()
+        .ok()
+        .filter(|&x| common::check::positive(("--speed", x)).is_ok())
+        .ok_or_else(|| format!("{s:?} is not a speed (a number above 0, 1 = simulated pace)"))
 }
 
 #[cfg(test)]
@@ -462,6 +460,15 @@ mod tests {
         write(&f.0.join("c.mcap"), &a.to_mcap().unwrap(), 2000);
         assert_eq!(follower.newer().unwrap().file.path, f.0.join("c.mcap"));
         assert_eq!(follower.skipped, 0);
+    }
+
+    #[test]
+    fn a_speed_is_a_finite_number_above_zero() {
+        assert_eq!(parse_speed("2.5"), Ok(2.5));
+        for bad in ["0", "-1", "nan", "inf", "fast", ""] {
+            let e = parse_speed(bad).unwrap_err();
+            assert!(e.contains(&format!("{bad:?} is not a speed")), "{e}");
+        }
     }
 
     #[test]

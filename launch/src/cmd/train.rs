@@ -164,10 +164,10 @@ pub struct Args {
 
 /// `--seconds`: a positive, finite number of seconds.
 fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-        _ => Err(format!("{s:?} is not a positive number of seconds")),
-    }
+    s.parse::<f64>()
+        .ok()
+        .filter(|&x| common::check::positive(("--seconds", x)).is_ok())
+        .ok_or_else(|| format!("{s:?} is not a positive number of seconds"))
 }
 
 /// The files of a run.
