@@ -21,7 +21,7 @@ use common::config::ScenarioConfig;
 use common::graph::Observation;
 use common::kinematics::{Twist, wrap_angle};
 use common::planner_config::PlannerConfig;
-use launch::cmd::bench::{table_rows, tables, test_seeds};
+use launch::cmd::bench::{Role, table_rows, tables, test_seeds};
 use launch::eval::{Batch, available_jobs, evaluate_parallel};
 use planner_proc::{EpisodeStart, PlanError, Planner, PlannerName};
 
@@ -126,7 +126,10 @@ fn main() -> anyhow::Result<()> {
     )?;
     let rows = table_rows(
         &cfg.name,
-        &[("potential-field".into(), false), ("dwa".into(), false)],
+        &[
+            ("potential-field".into(), Role::Planner),
+            ("dwa".into(), Role::Planner),
+        ],
         &results,
         batch.threads(),
         &[(1, PlannerName::Dwa)],

@@ -129,6 +129,9 @@ pub struct Summary {
     pub collisions_per_min: f32,
     /// This row is the clairvoyant bound, not a planner.
     pub bound: bool,
+    /// For a bound of limited foresight (`launch bench --foresight`): the
+    /// seconds of the crowd's true future it knows; `None` for the others.
+    pub foresight_s: Option<f32>,
     /// Seeds on which this planner avoided a collision that the
     /// clairvoyant bound did not (each shows the bound is not tight
     /// there); `None` without a bound in the table.
@@ -664,6 +667,13 @@ where
         .collect()
 }
 
+impl Summary {
+    /// A bound (the full one or one of limited foresight), not a planner.
+    pub fn is_reference(&self) -> bool {
+        self.bound || self.foresight_s.is_some()
+    }
+}
+
 pub fn summarize(scenario: &str, planner: impl Into<Label>, results: &[EpisodeResult]) -> Summary {
     let count = |o| results.iter().filter(|r| r.outcome == o).count();
     let goals: Vec<&EpisodeResult> = results
@@ -721,6 +731,7 @@ pub fn summarize(scenario: &str, planner: impl Into<Label>, results: &[EpisodeRe
             f32::NAN
         },
         bound: false,
+        foresight_s: None,
         beat_bound: None,
         successes,
         success_ci: ci(successes),

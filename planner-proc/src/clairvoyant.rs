@@ -3,10 +3,11 @@
 //! Where the pedestrians do not see the robot, their whole future on a seed
 //! is fixed, and the simulator can replay it ([`common::future`]). This
 //! planner is handed that future and the exact static map, and searches
-//! the robot's controls against them: whatever it still collides with, no
-//! planner driving the same robot could have avoided *by this search*,
-//! so its collision count per room is an estimate from above of the
-//! unavoidable ones (the floor printed beside the benchmark's tables).
+//! the robot's controls against them ([`crate::search`]): whatever it still
+//! collides with, no planner driving the same robot could have avoided *by
+//! this search*, so its collision count per room is an estimate from above
+//! of the unavoidable ones (the floor printed beside the benchmark's
+//! tables).
 //!
 //! It drives the same robot as every other planner: each command goes
 //! through the dynamic window of the robot's limits (as the simulator
@@ -14,35 +15,34 @@
 //! period. It sees no more than the world's future: the map, the goal, and
 //! where each pedestrian will be at each of the crowd's sub-steps.
 //!
-//! The search, every control period:
-//! - candidates are two-phase control laws over a horizon of
-//!   [`HORIZON_S`]: first a fixed target `(v, w)` from a grid over the
-//!   robot's limits, held for one of a few durations; then a pursuit of
-//!   the static navigation function's descent (a cost-to-go over the
-//!   exact map, Dijkstra on a 5 cm grid) at one of three speed caps
-//!   (full, half, standing). The previous cycle's best, shifted by one
-//!   period, is always among them, so a plan that stayed clear of the
-//!   known future is kept unless a better one appears.
-//! - each candidate is rolled out through the robot model and checked at
-//!   every one of the crowd's sub-steps: against each pedestrian (the
-//!   closest approach of the relative motion over the sub-step) and
-//!   against the static map (a lower bound of the distance), with
-//!   [`MARGIN`] to spare for the simulator's finer checks;
-//! - the chosen candidate is the one that stays clear longest (all of the
-//!   horizon, or to the goal), then the one with the least estimated time
-//!   to the goal, with a small penalty for passing pedestrians closer than
-//!   [`COMFORT_GAP`].
+//! **Limited foresight.** [`Clairvoyant::with_foresight`] knows the
+//! crowd's true future only `tau` seconds ahead: beyond, each pedestrian
+//! goes on at the velocity it has then (its last sub-step's), as a
+//! constant-velocity prediction would have it. The same search against
+//! that forecast, for `tau` from 0 up, says how much of a planner's
+//! collisions comes from what it could not know (the gap between the
+//! bound at `tau` and the full bound) and how much from how it planned
+//! (the gap between the planner and the bound at `tau = 0`, which knows
+//! the present exactly and predicts as the planners do).
+//!
+//! The search, every control period ([`crate::search`] has the details):
+//! two-phase control laws over [`HORIZON_S`], a fixed target from a grid
+//! over the robot's limits held for one of a few durations, then a pursuit
+//! of the static navigation function (Dijkstra on a 5 cm grid of the exact
+//! map) at full, half or no speed; the last cycle's best shifted by one;
+//! every candidate checked at every crowd sub-step with [`MARGIN`] to
+//! spare; the one that stays clear longest chosen, then the quickest to
+//! the goal with a small penalty for passing pedestrians closer than
+//! [`COMFORT_GAP`].
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
 use std::sync::Arc;
 
 use common::config::RobotConfig;
 use common::future::WorldFuture;
 use common::graph::Observation;
-use common::kinematics::{Point2, Pose2, Twist, VelocityLimits, integrate_arc, wrap_angle};
-use common::map::point_segment_distance;
+use common::kinematics::{Point2, Twist};
 
+use crate::search::{Forecast, NavGrid, Search, Settings};
 use crate::{EpisodeStart, PlanError, Planner};
 
 /// How far ahead each candidate is rolled out, s.
@@ -52,489 +52,105 @@ pub const HORIZON_S: f32 = 4.0;
 /// measures the robot's arc in finer chords than the sub-steps here.
 pub const MARGIN: f32 = 0.03;
 
-/// A new candidate replaces the last cycle's plan only when its estimated
-/// time to the goal is shorter by this much, s.
-pub const COMMITMENT_S: f32 = 1.0;
-
-/// Random candidates tried when every regular one collides within the
-/// horizon.
-const ESCAPE_SAMPLES: usize = 600;
-
 /// Passing a pedestrian closer than this surface gap, m, costs a little.
 pub const COMFORT_GAP: f32 = 0.25;
-
-/// The most crowd sub-steps per control period the search follows (more
-/// are rejected at reset).
-const MAX_SUBSTEPS: usize = 16;
 
 /// The static grid's cell, m.
 const CELL: f32 = 0.05;
 
-/// Distances beyond this are stored as this, m: only near ones matter.
-const FAR: f32 = 1.0;
-
-/// The pursuit heads for the point this many cells down the navigation
-/// function's descent.
-const LOOKAHEAD_CELLS: usize = 12;
-
 /// The reference planner; see the module's documentation.
 pub struct Clairvoyant {
-    limits: VelocityLimits,
-    radius: f32,
-    dt: f32,
+    search: Search,
     world: Option<Arc<WorldFuture>>,
-    grid: Grid,
-    /// The best candidate's commands from the last cycle.
-    plan: Vec<Twist>,
-    /// Its pursuit speed cap.
-    plan_cap: f32,
-}
-
-/// The exact map on a grid: a lower bound of the distance to walls and
-/// obstacles, the cost-to-go to the goal, and the pursuit's carrot.
-#[derive(Debug, Default)]
-struct Grid {
-    cols: usize,
-    rows: usize,
-    /// A lower bound of the distance from anywhere in the cell to the
-    /// nearest wall or obstacle, at most [`FAR`].
-    distance: Vec<f32>,
-    /// Path length from the cell to the goal, m (infinite where the robot
-    /// does not fit or cannot reach).
-    cost: Vec<f32>,
-    /// Where the pursuit heads from the cell.
-    carrot: Vec<Point2>,
-    goal: Point2,
-}
-
-impl Grid {
-    fn cell(&self, p: Point2) -> Option<usize> {
-        let (c, r) = ((p.x / CELL).floor(), (p.y / CELL).floor());
-        (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then(|| r as usize * self.cols + c as usize)
-    }
-
-    fn center(&self, i: usize) -> Point2 {
-        Point2::new(
-            ((i % self.cols) as f32 + 0.5) * CELL,
-            ((i / self.cols) as f32 + 0.5) * CELL,
-        )
-    }
-
-    fn distance(&self, p: Point2) -> f32 {
-        self.cell(p).map_or(-1.0, |i| self.distance[i])
-    }
-
-    fn cost(&self, p: Point2) -> f32 {
-        self.cell(p).map_or(f32::INFINITY, |i| self.cost[i])
-    }
-
-    fn build(world: &WorldFuture, radius: f32) -> Self {
-        let map = &world.map;
-        let cols = (map.width / CELL).ceil().max(1.0) as usize;
-        let rows = (map.height / CELL).ceil().max(1.0) as usize;
-        let mut g = Grid {
-            cols,
-            rows,
-            distance: vec![FAR; cols * rows],
-            cost: vec![f32::INFINITY; cols * rows],
-            carrot: vec![map.goal; cols * rows],
-            goal: map.goal,
-        };
-        // The distance is 1-Lipschitz: its value at a cell's centre less
-        // half the cell's diagonal bounds it over the whole cell.
-        let slack = CELL * std::f32::consts::FRAC_1_SQRT_2;
-        for i in 0..cols * rows {
-            let d = map.wall_distance(g.center(i));
-            g.distance[i] = g.distance[i].min(d - slack);
-        }
-        for o in &map.obstacles {
-            let (c, reach) = (o.pose.position(), o.bound_radius() + FAR + CELL);
-            let span = |v: f32, n: usize| {
-                let lo = ((v - reach) / CELL).floor().max(0.0) as usize;
-                let hi = (((v + reach) / CELL).ceil().max(0.0) as usize).min(n);
-                lo..hi
-            };
-            for r in span(c.y, rows) {
-                for col in span(c.x, cols) {
-                    let i = r * cols + col;
-                    let d = o.distance(g.center(i)) - slack;
-                    if d < g.distance[i] {
-                        g.distance[i] = d;
-                    }
-                }
-            }
-        }
-        g.navigation(radius);
-        g
-    }
-
-    /// Dijkstra from the goal over the cells the robot fits in, then each
-    /// cell's carrot down the descent.
-    fn navigation(&mut self, radius: f32) {
-        // At the cell's centre (the bound plus its slack): the robot's
-        // centre may pass through any cell whose centre it fits at.
-        let slack = CELL * std::f32::consts::FRAC_1_SQRT_2;
-        let fits = |g: &Grid, i: usize| g.distance[i] + slack > radius + 0.01;
-        // Cells where the rollouts may refuse the robot (the lower bound
-        // not clear by the margin) cost ten times their length: a descent
-        // through a gap the rollouts refuse leads the pursuit into it and
-        // holds it there, so the gap is taken only when no detour is
-        // shorter.
-        let tight = |g: &Grid, i: usize| g.distance[i] - radius < MARGIN;
-        let Some(goal) = self.cell(self.goal) else {
-            return;
-        };
-        let mut heap = BinaryHeap::new();
-        self.cost[goal] = 0.0;
-        heap.push(Reverse((0u32, goal)));
-        let (cols, rows) = (self.cols as i64, self.rows as i64);
-        let mut next = vec![usize::MAX; self.cost.len()];
-        while let Some(Reverse((bits, i))) = heap.pop() {
-            let d = f32::from_bits(bits);
-            if d > self.cost[i] {
-                continue;
-            }
-            let (c, r) = ((i as i64) % cols, (i as i64) / cols);
-            for (dc, dr) in [
-                (-1, 0),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nc, nr) = (c + dc, r + dr);
-                if nc < 0 || nr < 0 || nc >= cols || nr >= rows {
-                    continue;
-                }
-                let j = (nr * cols + nc) as usize;
-                if !fits(self, j) {
-                    continue;
-                }
-                let step = if dc != 0 && dr != 0 {
-                    CELL * std::f32::consts::SQRT_2
-                } else {
-                    CELL
-                } * if tight(self, j) { 10.0 } else { 1.0 };
-                let nd = d + step;
-                if nd < self.cost[j] {
-                    self.cost[j] = nd;
-                    next[j] = i;
-                    // Non-negative floats order as their bits.
-                    heap.push(Reverse((nd.to_bits(), j)));
-                }
-            }
-        }
-        for i in 0..self.cost.len() {
-            let mut k = i;
-            for _ in 0..LOOKAHEAD_CELLS {
-                if next[k] == usize::MAX {
-                    break;
-                }
-                k = next[k];
-            }
-            self.carrot[i] = if k == goal { self.goal } else { self.center(k) };
-        }
-    }
-}
-
-/// One candidate's control law: `prefix` commands first, then a fixed
-/// target for `hold` periods, then the pursuit at speeds up to `cap`.
-#[derive(Debug, Clone, Copy)]
-struct Law<'a> {
-    prefix: &'a [Twist],
-    target: Twist,
-    hold: usize,
-    cap: f32,
-}
-
-/// What every rollout of one planning cycle starts from.
-struct Cycle<'a> {
-    world: &'a WorldFuture,
-    /// The episode's step now.
-    step: usize,
-    pose: Pose2,
-    twist: Twist,
-    /// Per step of the horizon, the pedestrians worth checking
-    /// ([`Clairvoyant::nearby`]).
-    nearby: Vec<Vec<usize>>,
-}
-
-/// A rollout under way: its state after `k` periods.
-#[derive(Debug, Clone, Copy)]
-struct Roll {
-    k: usize,
-    pose: Pose2,
-    twist: Twist,
-    /// The comfort penalty so far, s.
-    penalty: f32,
-}
-
-impl Roll {
-    fn start(cycle: &Cycle) -> Self {
-        Self {
-            k: 0,
-            pose: cycle.pose,
-            twist: cycle.twist,
-            penalty: 0.0,
-        }
-    }
-}
-
-/// How a candidate fared.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Score {
-    /// Periods it stays clear (the horizon's count and one more when it
-    /// stays clear throughout or reaches the goal).
-    clear: usize,
-    /// Estimated time to the goal with the comfort penalty, s.
-    cost: f32,
-}
-
-impl Score {
-    fn better_than(&self, other: &Score) -> bool {
-        self.clear > other.clear || (self.clear == other.clear && self.cost < other.cost)
-    }
+    /// Seconds of the true future known; `None`: all of it.
+    foresight: Option<f32>,
+    forecast: Forecast,
+    name: String,
 }
 
 impl Clairvoyant {
+    /// The full bound: the crowd's whole future known.
     pub fn new(robot: &RobotConfig, dt: f32) -> Self {
+        let settings = Settings {
+            horizon_s: HORIZON_S,
+            margin: MARGIN,
+            comfort_gap: COMFORT_GAP,
+            ..Settings::default()
+        };
         Self {
-            limits: robot.limits(),
-            radius: robot.radius,
-            dt,
+            search: Search::new(settings, robot.limits(), robot.radius, dt),
             world: None,
-            grid: Grid::default(),
-            plan: Vec::new(),
-            plan_cap: robot.v_max,
+            foresight: None,
+            forecast: Forecast::default(),
+            name: "clairvoyant".into(),
         }
     }
 
-    fn horizon(&self) -> usize {
-        (HORIZON_S / self.dt).round().max(1.0) as usize
+    /// The bound that knows the crowd's true future `tau` seconds ahead
+    /// and predicts it at constant velocity beyond (`tau` is clamped to
+    /// 0..=[`HORIZON_S`]).
+    pub fn with_foresight(robot: &RobotConfig, dt: f32, tau: f32) -> Self {
+        let tau = if tau.is_finite() {
+            tau.clamp(0.0, HORIZON_S)
+        } else {
+            0.0
+        };
+        Self {
+            foresight: Some(tau),
+            name: format!("clairvoyant-tau{tau}"),
+            ..Self::new(robot, dt)
+        }
     }
 
-    /// For each step of the horizon, the pedestrians some candidate from
-    /// `pose` could come within a metre of (beyond contact) at the step's
-    /// start. The robot is then at most `v_max` times the elapsed time from
-    /// `pose`; a pedestrian farther than that and a metre and a step's
-    /// closing (robot and pedestrian each well under half a metre a
-    /// period) can neither touch it within the step nor pass closer than
-    /// [`COMFORT_GAP`], so leaving it out of every rollout changes no
-    /// score.
-    fn nearby(&self, world: &WorldFuture, step: usize, pose: Pose2) -> Vec<Vec<usize>> {
+    /// Seconds of the true future known; `None`: all of it.
+    pub fn foresight(&self) -> Option<f32> {
+        self.foresight
+    }
+
+    /// The crowd over the horizon from `step`, as this bound knows it.
+    fn forecast(&mut self, world: &WorldFuture, step: usize) {
         let crowd = &world.crowd;
         let s = crowd.substeps.max(1);
-        (0..self.horizon())
-            .map(|k| {
-                let reach = self.limits.v_max * k as f32 * self.dt + 1.0;
-                let row = crowd.row((step + k) * s);
-                (0..crowd.pedestrians())
-                    .filter(|&i| {
-                        pose.position().distance(row[i]) - (self.radius + crowd.radii[i]) <= reach
-                    })
-                    .collect()
-            })
-            .collect()
-    }
-
-    /// The pursuit's command from `pose`, turning at `w` now, at speeds
-    /// up to `cap`. With the carrot nearly behind, it keeps turning the
-    /// way it turns (else the bearing's sign flips about pi and it
-    /// dithers).
-    fn pursue(&self, pose: Pose2, w: f32, cap: f32) -> Twist {
-        let carrot = self
-            .grid
-            .cell(pose.position())
-            .map_or(self.grid.goal, |i| self.grid.carrot[i]);
-        let to = Point2::new(carrot.x - pose.x, carrot.y - pose.y);
-        let mut bearing = wrap_angle(to.y.atan2(to.x) - pose.theta);
-        if bearing.abs() > 2.5 && w * bearing < 0.0 {
-            bearing -= std::f32::consts::TAU.copysign(bearing);
-        }
-        let v = cap * bearing.cos().max(0.0).powi(2);
-        Twist::new(
-            v,
-            (2.5 * bearing).clamp(-self.limits.w_max, self.limits.w_max),
-        )
-    }
-
-    /// The command `law` gives after `roll.k` periods.
-    fn command(&self, law: &Law, roll: &Roll) -> Twist {
-        let k = roll.k;
-        if k < law.prefix.len() {
-            law.prefix[k]
-        } else if k < law.prefix.len() + law.hold {
-            law.target
-        } else {
-            self.pursue(roll.pose, roll.twist.w, law.cap)
-        }
-    }
-
-    /// Rolls `law` out from the cycle's pose and velocity; with `out`,
-    /// keeps the commands applied.
-    fn rollout(&self, cycle: &Cycle, law: Law, mut out: Option<&mut Vec<Twist>>) -> Score {
-        let mut roll = Roll::start(cycle);
-        while roll.k < self.horizon() {
-            let cmd = self.command(&law, &roll);
-            if let Some(score) = self.advance(cycle, &mut roll, cmd, out.as_deref_mut()) {
-                return score;
-            }
-        }
-        self.finish(cycle, &roll)
-    }
-
-    /// The grid's laws for one `target`: each hold of `holds` (ascending)
-    /// and each cap of `caps`, scored in that order by `each`. They share
-    /// the target's periods up to their hold, rolled out once: the same
-    /// scores as a [`Clairvoyant::rollout`] of each, with a third fewer
-    /// periods simulated.
-    fn rollout_holds(
-        &self,
-        cycle: &Cycle,
-        target: Twist,
-        holds: &[usize],
-        caps: &[f32],
-        mut each: impl FnMut(Score, usize, f32),
-    ) {
-        let horizon = self.horizon();
-        let mut shared = Roll::start(cycle);
-        // Where the target alone ends the rollout (a contact or the goal).
-        let mut ended: Option<Score> = None;
-        for &hold in holds {
-            while ended.is_none() && shared.k < hold.min(horizon) {
-                ended = self.advance(cycle, &mut shared, target, None);
-            }
-            for &cap in caps {
-                let score = ended.unwrap_or_else(|| {
-                    let mut roll = shared;
-                    while roll.k < horizon {
-                        let cmd = self.pursue(roll.pose, roll.twist.w, cap);
-                        if let Some(score) = self.advance(cycle, &mut roll, cmd, None) {
-                            return score;
-                        }
+        let h = crowd.dt / s as f32;
+        self.forecast.clear(self.search.horizon(), s);
+        let rows = self.forecast.rows();
+        let base = step * s;
+        // Sub-steps of the true future known beyond now.
+        let known = self
+            .foresight
+            .map_or(rows, |tau| ((tau / h).round() as usize).min(rows - 1));
+        for i in 0..crowd.pedestrians() {
+            let at = |j: usize| crowd.row(j)[i];
+            let last = base + known.min(rows - 1);
+            // The velocity of the last known sub-step (at the episode's
+            // first, the first sub-step's).
+            let (a, b) = if last > 0 {
+                (at(last - 1), at(last))
+            } else {
+                (at(0), at(1))
+            };
+            let v = Point2::new((b.x - a.x) / h, (b.y - a.y) / h);
+            let from = at(last);
+            self.forecast.push(
+                crowd.radii[i],
+                1.0,
+                true,
+                (0..rows).map(|j| {
+                    if j <= known {
+                        at(base + j)
+                    } else {
+                        let t = (j - known) as f32 * h;
+                        Point2::new(from.x + v.x * t, from.y + v.y * t)
                     }
-                    self.finish(cycle, &roll)
-                });
-                each(score, hold, cap);
-            }
-        }
-    }
-
-    /// One period of a rollout under `cmd` (through the dynamic window,
-    /// kept in `out`): the final score where it ends the rollout, with a
-    /// contact or at the goal.
-    fn advance(
-        &self,
-        cycle: &Cycle,
-        roll: &mut Roll,
-        cmd: Twist,
-        out: Option<&mut Vec<Twist>>,
-    ) -> Option<Score> {
-        let (world, k) = (cycle.world, roll.k);
-        let (pose, twist) = (roll.pose, roll.twist);
-        let crowd = &world.crowd;
-        let s = crowd.substeps.max(1);
-        let h = self.dt / s as f32;
-        let r = self.radius;
-        let applied = self.limits.window(twist, self.dt).clamp(cmd);
-        if let Some(o) = out {
-            o.push(applied);
-        }
-        let row0 = (cycle.step + k) * s;
-        let end = integrate_arc(pose, applied, self.dt);
-        let contact_at = Some(Score {
-            clear: k,
-            cost: f32::INFINITY,
-        });
-        // The step's sub-step positions, worked out only when something
-        // is near enough to matter.
-        let mut at: [Point2; MAX_SUBSTEPS + 1] = [Point2::default(); MAX_SUBSTEPS + 1];
-        let mut known = false;
-        let mut positions = |at: &mut [Point2; MAX_SUBSTEPS + 1]| {
-            if !known {
-                at[0] = pose.position();
-                for (m, a) in at.iter_mut().enumerate().take(s + 1).skip(1) {
-                    *a = integrate_arc(pose, applied, m as f32 * h).position();
-                }
-                known = true;
-            }
-        };
-        // Within a step the robot moves at most v_max dt, a pedestrian
-        // far less than a metre.
-        let travel = applied.v.abs() * self.dt;
-        if self.grid.distance(pose.position()) - r < MARGIN + travel + CELL {
-            positions(&mut at);
-            if at[1..=s]
-                .iter()
-                .any(|&p| self.grid.distance(p) - r < MARGIN)
-            {
-                return contact_at;
-            }
-        }
-        let mut gap_min = f32::INFINITY;
-        let first = crowd.row(row0);
-        for &i in &cycle.nearby[k] {
-            let contact = r + crowd.radii[i];
-            // More than a metre apart at the period's start, they are more
-            // than half a metre apart at its end (each moves well under a
-            // quarter): no contact, and a gap wider than COMFORT_GAP.
-            if pose.position().distance(first[i]) - contact > 1.0 {
-                continue;
-            }
-            positions(&mut at);
-            for m in 1..=s {
-                let (a, b) = (crowd.row(row0 + m - 1)[i], crowd.row(row0 + m)[i]);
-                let rel0 = Point2::new(at[m - 1].x - a.x, at[m - 1].y - a.y);
-                let rel1 = Point2::new(at[m].x - b.x, at[m].y - b.y);
-                let d = point_segment_distance(Point2::default(), rel0, rel1) - contact;
-                if d < MARGIN {
-                    return contact_at;
-                }
-                gap_min = gap_min.min(d);
-            }
-        }
-        roll.k += 1;
-        roll.pose = end;
-        roll.twist = applied;
-        if gap_min < COMFORT_GAP {
-            roll.penalty += 2.0 * (COMFORT_GAP - gap_min) / COMFORT_GAP * self.dt;
-        }
-        (end.position().distance(world.map.goal) <= world.goal_tolerance).then_some(Score {
-            clear: self.horizon() + 1,
-            cost: roll.k as f32 * self.dt + roll.penalty,
-        })
-    }
-
-    /// The score of a rollout clear through the horizon: the time driven,
-    /// the navigation function's time to go from where it ends, and the
-    /// comfort penalty.
-    fn finish(&self, cycle: &Cycle, roll: &Roll) -> Score {
-        let world = cycle.world;
-        let horizon = self.horizon();
-        let v_max = self.limits.v_max.max(1e-3);
-        let pose = roll.pose;
-        let to_go = self.grid.cost(pose.position());
-        let to_go = if to_go.is_finite() {
-            to_go
-        } else {
-            // Off the navigation function (squeezed against an obstacle):
-            // the straight line, and a second per metre more.
-            2.0 * pose.position().distance(world.map.goal)
-        };
-        Score {
-            clear: horizon + 1,
-            cost: horizon as f32 * self.dt + to_go / v_max + roll.penalty,
+                }),
+            );
         }
     }
 }
 
 impl Planner for Clairvoyant {
     fn name(&self) -> &str {
-        "clairvoyant"
+        &self.name
     }
 
     fn wants_future(&self) -> bool {
@@ -545,11 +161,13 @@ impl Planner for Clairvoyant {
         let world = episode
             .world
             .clone()
-            .filter(|w| (1..=MAX_SUBSTEPS).contains(&w.crowd.substeps))
+            .filter(|w| (1..=crate::search::MAX_SUBSTEPS).contains(&w.crowd.substeps))
+            .filter(|w| w.crowd.pedestrians() <= crate::search::MAX_AGENTS)
             .ok_or(PlanError::NoFuture)?;
-        self.grid = Grid::build(&world, self.radius);
+        let radius = self.search.radius();
+        self.search
+            .reset(NavGrid::from_map(&world.map, radius, CELL, MARGIN));
         self.world = Some(world);
-        self.plan.clear();
         Ok(())
     }
 
@@ -558,127 +176,29 @@ impl Planner for Clairvoyant {
             return Twist::default();
         };
         let step = obs.step as usize;
-        let (pose, twist) = (obs.pose, obs.velocity);
-        let l = self.limits;
-        let holds = [3, 8, 15, 25];
-        let caps = [l.v_max, 0.5 * l.v_max, 0.0];
-        let cycle = Cycle {
-            world: &world,
-            step,
-            pose,
-            twist,
-            nearby: self.nearby(&world, step, pose),
-        };
-        let mut best: Option<(Score, Law)> = None;
-        fn consider<'a>(score: Score, law: Law<'a>, best: &mut Option<(Score, Law<'a>)>) {
-            if best.as_ref().is_none_or(|(b, _)| score.better_than(b)) {
-                *best = Some((score, law));
-            }
-        }
-        // The last cycle's plan, one period on.
-        let shifted: Vec<Twist> = self.plan.iter().skip(1).copied().collect();
-        if !shifted.is_empty() {
-            let law = Law {
-                prefix: &shifted,
-                target: Twist::default(),
-                hold: 0,
-                cap: self.plan_cap,
-            };
-            let mut score = self.rollout(&cycle, law, None);
-            // Commitment: another candidate must be better by a margin,
-            // or two near-equal ones alternate and the robot dithers.
-            score.cost -= COMMITMENT_S;
-            consider(score, law, &mut best);
-        }
-        for &cap in &caps {
-            let law = Law {
-                prefix: &[],
-                target: Twist::default(),
-                hold: 0,
-                cap,
-            };
-            consider(self.rollout(&cycle, law, None), law, &mut best);
-        }
-        for iv in 0..5 {
-            let v = l.v_max * iv as f32 / 4.0;
-            for iw in 0..9 {
-                let w = l.w_max * (iw as f32 - 4.0) / 4.0;
-                let target = Twist::new(v, w);
-                self.rollout_holds(&cycle, target, &holds, &caps, |score, hold, cap| {
-                    let law = Law {
-                        prefix: &[],
-                        target,
-                        hold,
-                        cap,
-                    };
-                    consider(score, law, &mut best);
-                });
-            }
-        }
-        // Cornered within the horizon: a wider, random search of
-        // piecewise-constant targets (deterministic: seeded by the step).
-        let mut escape: Vec<Twist> = Vec::new();
-        if best.is_some_and(|(b, _)| b.clear <= self.horizon()) {
-            let mut state =
-                0x9E37_79B9_7F4A_7C15u64 ^ (step as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            let mut uniform = || {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state >> 40) as f32 / (1u64 << 24) as f32
-            };
-            let mut buf = Vec::with_capacity(self.horizon());
-            let mut found: Option<(Score, f32)> = None;
-            for _ in 0..ESCAPE_SAMPLES {
-                buf.clear();
-                while buf.len() < self.horizon() {
-                    let target = Twist::new(l.v_max * uniform(), l.w_max * (2.0 * uniform() - 1.0));
-                    let len = 3 + (uniform() * 12.0) as usize;
-                    buf.extend(std::iter::repeat_n(target, len));
-                }
-                buf.truncate(self.horizon());
-                let cap = if uniform() < 0.5 { 0.0 } else { l.v_max };
-                let law = Law {
-                    prefix: &buf,
-                    target: Twist::default(),
-                    hold: 0,
-                    cap,
-                };
-                let score = self.rollout(&cycle, law, None);
-                let current = found.map_or(best.map(|b| b.0), |f| Some(f.0));
-                if current.is_none_or(|b| score.better_than(&b)) {
-                    found = Some((score, cap));
-                    escape.clone_from(&buf);
-                }
-            }
-            if let Some((score, cap)) = found {
-                best = Some((
-                    score,
-                    Law {
-                        prefix: &escape,
-                        target: Twist::default(),
-                        hold: 0,
-                        cap,
-                    },
-                ));
-            }
-        }
-        let Some((_, law)) = best else {
-            return Twist::default();
-        };
-        let mut commands = Vec::with_capacity(self.horizon());
-        self.rollout(&cycle, law, Some(&mut commands));
-        self.plan_cap = law.cap;
-        let first = commands.first().copied().unwrap_or_default();
-        self.plan = commands;
-        first
+        self.forecast(&world, step);
+        let forecast = std::mem::take(&mut self.forecast);
+        let nav = self.search.nav();
+        let cycle = self.search.cycle(
+            &forecast,
+            &*nav,
+            obs.pose,
+            obs.velocity,
+            world.goal_tolerance,
+        );
+        let decision = self.search.decide(&cycle, &[], step as u64);
+        drop(cycle);
+        self.forecast = forecast;
+        decision.command
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::search::Law;
     use common::future::CrowdFuture;
+    use common::kinematics::{Pose2, integrate_arc};
     use common::map::EpisodeMap;
 
     fn world(crowd: CrowdFuture) -> Arc<WorldFuture> {
@@ -699,8 +219,17 @@ mod tests {
     /// alone; the smallest surface gap to the pedestrian, and whether the
     /// goal was reached.
     fn drive(world: Arc<WorldFuture>) -> (f32, bool) {
+        drive_with(world, None)
+    }
+
+    /// [`drive`] with `foresight` seconds of the future known (all of it
+    /// with `None`).
+    fn drive_with(world: Arc<WorldFuture>, foresight: Option<f32>) -> (f32, bool) {
         let robot = RobotConfig::default();
-        let mut p = Clairvoyant::new(&robot, 0.1);
+        let mut p = match foresight {
+            Some(tau) => Clairvoyant::with_foresight(&robot, 0.1, tau),
+            None => Clairvoyant::new(&robot, 0.1),
+        };
         let map = world.map.clone();
         let start = EpisodeStart {
             world: Some(world.clone()),
@@ -780,44 +309,139 @@ mod tests {
         };
         p.reset(&start).unwrap();
         let (holds, caps) = ([3, 8, 15, 25], [robot.v_max, 0.5 * robot.v_max, 0.0]);
-        let (mut ended_early, mut goals, mut compared) = (0, 0, 0);
-        for (step, pose, twist) in [
-            (0, map.start, Twist::default()),
-            (7, Pose2::new(1.4, 2.9, 0.3), Twist::new(0.8, 0.2)),
-            (15, Pose2::new(2.0, 3.3, -0.4), Twist::new(1.2, -0.5)),
-        ] {
-            let cycle = Cycle {
-                world: &w,
-                step,
-                pose,
-                twist,
-                nearby: p.nearby(&w, step, pose),
-            };
-            for iv in 0..5 {
-                for iw in 0..9 {
-                    let target = Twist::new(
-                        robot.v_max * iv as f32 / 4.0,
-                        robot.w_max * (iw as f32 - 4.0) / 4.0,
-                    );
-                    p.rollout_holds(&cycle, target, &holds, &caps, |shared, hold, cap| {
-                        let law = Law {
-                            prefix: &[],
-                            target,
-                            hold,
-                            cap,
-                        };
-                        let own = p.rollout(&cycle, law, None);
-                        assert_eq!(shared, own, "target {target:?} hold {hold} cap {cap}");
-                        compared += 1;
-                        ended_early += usize::from(own.clear <= hold);
-                        goals += usize::from(own.cost.is_finite() && own.cost < 4.0);
-                    });
+        let (mut ended_early, mut goals, mut compared, mut risky) = (0, 0, 0, 0);
+        let nav = p.search.nav();
+        for certain in [true, false] {
+            for (step, pose, twist) in [
+                (0, map.start, Twist::default()),
+                (7, Pose2::new(1.4, 2.9, 0.3), Twist::new(0.8, 0.2)),
+                (15, Pose2::new(2.0, 3.3, -0.4), Twist::new(1.2, -0.5)),
+            ] {
+                p.forecast(&w, step);
+                // The same walkers as possible futures of probability 0.6.
+                let mut forecast = p.forecast.clone();
+                if !certain {
+                    forecast.clear(p.search.horizon(), 2);
+                    for i in 0..p.forecast.agents() {
+                        let path = p.forecast.path(i).to_vec();
+                        forecast.push(p.forecast.radius(i), 0.6, false, path);
+                    }
+                }
+                let mut search = p.search.clone();
+                search.settings.risk_weight = 10.0;
+                let cycle = search.cycle(&forecast, &*nav, pose, twist, 0.3);
+                for iv in 0..5 {
+                    for iw in 0..9 {
+                        let target = Twist::new(
+                            robot.v_max * iv as f32 / 4.0,
+                            robot.w_max * (iw as f32 - 4.0) / 4.0,
+                        );
+                        search.rollout_holds(&cycle, target, &holds, &caps, |shared, hold, cap| {
+                            let law = Law {
+                                prefix: &[],
+                                target,
+                                hold,
+                                cap,
+                            };
+                            let own = search.rollout(&cycle, law, None);
+                            assert_eq!(shared, own, "target {target:?} hold {hold} cap {cap}");
+                            compared += 1;
+                            ended_early += usize::from(own.clear <= hold);
+                            goals += usize::from(own.cost.is_finite() && own.cost < 4.0);
+                            risky += usize::from(own.risk > 0.0);
+                        });
+                    }
                 }
             }
         }
-        assert_eq!(compared, 3 * 45 * 12);
-        // Both ways of ending inside the target's periods were met.
-        assert!(ended_early > 0 && goals > 0, "{ended_early} {goals}");
+        assert_eq!(compared, 2 * 3 * 45 * 12);
+        // Both ways of ending inside the target's periods were met, and
+        // uncertain walkers were met along the way.
+        assert!(
+            ended_early > 0 && goals > 0 && risky > 0,
+            "{ended_early} {goals} {risky}"
+        );
+    }
+
+    /// A walker that walks along the robot's way, then turns onto it:
+    /// the bound with the whole future knows the turn, the bound with
+    /// no foresight sees it going straight on; with foresight past the
+    /// horizon both forecasts are the truth.
+    #[test]
+    fn limited_foresight_predicts_at_constant_velocity_beyond_tau() {
+        let rows = 400;
+        let h = 0.05;
+        let positions: Vec<Point2> = (0..=rows)
+            .map(|j| {
+                let t = h * j as f32;
+                if t < 1.0 {
+                    Point2::new(5.0 + t, 1.0)
+                } else {
+                    Point2::new(6.0, 1.0 + (t - 1.0))
+                }
+            })
+            .collect();
+        let w = world(CrowdFuture {
+            dt: 0.1,
+            substeps: 2,
+            radii: vec![0.25],
+            positions: positions.clone(),
+        });
+        let robot = RobotConfig::default();
+        let map = w.map.clone();
+        let start = EpisodeStart {
+            world: Some(w.clone()),
+            ..EpisodeStart::new(&map, 0.05)
+        };
+        let mut full = Clairvoyant::new(&robot, 0.1);
+        let mut blind = Clairvoyant::with_foresight(&robot, 0.1, 0.0);
+        let mut half = Clairvoyant::with_foresight(&robot, 0.1, 0.5);
+        let mut long = Clairvoyant::with_foresight(&robot, 0.1, 9.0);
+        assert_eq!(long.foresight(), Some(HORIZON_S));
+        for p in [&mut full, &mut blind, &mut half, &mut long] {
+            p.reset(&start).unwrap();
+            p.forecast(&w, 2);
+        }
+        let j = |t: f32| (t / h).round() as usize;
+        // Two steps in (0.2 s): 2 s on, the truth is 1 m up the turn.
+        let truth = positions[4 + j(2.0)];
+        assert!(full.forecast.at(0, j(2.0)).distance(truth) < 1e-5);
+        assert!(long.forecast.at(0, j(2.0)).distance(truth) < 1e-5);
+        // No foresight: straight on at 1 m/s along x.
+        let straight = blind.forecast.at(0, j(2.0));
+        assert!(
+            straight.distance(Point2::new(7.2, 1.0)) < 1e-4,
+            "{straight:?}"
+        );
+        // Half a second: the truth to 0.7 s, then on along x.
+        assert!(half.forecast.at(0, j(0.5)).distance(positions[4 + j(0.5)]) < 1e-5);
+        let on = half.forecast.at(0, j(2.0));
+        assert!(on.distance(Point2::new(7.2, 1.0)) < 1e-4, "{on:?}");
+        // After the turn, no foresight predicts the new course.
+        blind.forecast(&w, 14);
+        let after = blind.forecast.at(0, j(1.0));
+        assert!(
+            after.distance(Point2::new(6.0, 1.4 + 1.0)) < 1e-3,
+            "{after:?}"
+        );
+        assert_eq!(blind.name(), "clairvoyant-tau0");
+    }
+
+    #[test]
+    fn with_no_foresight_it_still_steps_aside_from_a_straight_walker() {
+        let rows = 400;
+        let positions = (0..=rows)
+            .map(|j| Point2::new(9.5 - 1.3 * 0.05 * j as f32, 3.0))
+            .collect();
+        let w = world(CrowdFuture {
+            dt: 0.1,
+            substeps: 2,
+            radii: vec![0.25],
+            positions,
+        });
+        let (gap, goal) = drive_with(w, Some(0.0));
+        assert!(goal);
+        assert!(gap >= MARGIN * 0.5, "{gap}");
     }
 
     #[test]

@@ -62,6 +62,7 @@ pub mod gap;
 pub mod global;
 pub mod learned;
 pub mod record;
+pub mod search;
 pub mod teb;
 pub mod tracker;
 

@@ -57,6 +57,23 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
         2,
         "{stdout}"
     );
+    // Under each, the bounds of limited foresight, and their curve.
+    for tau in ["0", "0.5", "1", "2"] {
+        assert_eq!(
+            stdout
+                .matches(&format!("| BOUND (tau = {tau} s) | "))
+                .count(),
+            2,
+            "{stdout}"
+        );
+    }
+    assert_eq!(
+        stdout
+            .matches("\nForesight: the bound's collisions knowing")
+            .count(),
+        2,
+        "{stdout}"
+    );
     let (a, b, c) = (
         stdout.find("\nroom-10x15-actors\n").unwrap(),
         stdout.find("\nroom-25x25-actors\n").unwrap(),
@@ -68,8 +85,8 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     // a line per planner as it finishes, one per scenario at its end.
     let err = text(&o.stderr);
     for (room, rows) in [
-        ("room-10x15-actors", 3),
-        ("room-25x25-actors", 3),
+        ("room-10x15-actors", 7),
+        ("room-25x25-actors", 7),
         ("room-10x15", 2),
     ] {
         for planner in ["dwa", "gap"] {
@@ -87,12 +104,27 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 8);
+    assert_eq!(rows.len(), 16);
     assert_eq!(
         rows.iter().filter(|r| r["bound"] == true).count(),
         2,
         "{rows:?}"
     );
+    // The foresight rows: named by their tau, which the JSON carries.
+    let foresight: Vec<(String, f64)> = rows
+        .iter()
+        .filter(|r| !r["foresight_s"].is_null())
+        .map(|r| {
+            (
+                r["planner"].as_str().unwrap().to_string(),
+                r["foresight_s"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(foresight.len(), 8, "{rows:?}");
+    for (label, tau) in &foresight {
+        assert_eq!(label, &format!("bound (tau = {tau} s)"));
+    }
     for r in rows {
         for field in [
             "scenario",
@@ -153,7 +185,12 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
         assert!(ci[0].as_f64().unwrap() <= rate && rate <= ci[1].as_f64().unwrap());
     }
     let csv = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(csv.lines().count(), 9);
+    assert_eq!(csv.lines().count(), 17);
+    assert!(
+        csv.lines()
+            .any(|l| l.contains(",bound (tau = 0.5 s),") && l.contains(",false,0.5,")),
+        "{csv}"
+    );
     assert!(csv.starts_with("scenario,planner,episodes,collisions,collision_ci_lo"));
 }
 
@@ -300,6 +337,21 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
         "{}",
         text(&o.stderr)
     );
+    // A foresight past the bound's horizon, below 0, or not a number.
+    for (bad, says) in [
+        (
+            "5",
+            "5 s: the foresight lies within 0 and the bound's horizon, 4 s",
+        ),
+        ("-1", "-1 s: the foresight lies within 0"),
+        ("soon", "`soon` is not a number of seconds"),
+        ("0.5,NaN", "NaN s: the foresight lies within 0"),
+    ] {
+        let o = launch(&["bench", "--foresight", bad]);
+        assert!(!o.status.success());
+        let e = text(&o.stderr);
+        assert!(e.contains("--foresight") && e.contains(says), "{bad}: {e}");
+    }
     let dir = scratch("bench-bad");
     let f = dir.join("p.toml");
     std::fs::write(&f, "[dwa]\nn_v = 0\n").unwrap();
@@ -449,6 +501,8 @@ fn bench_results_do_not_depend_on_the_job_count() {
                 "dwa,teb,dqn-dwa,td3-dwa,td3,gap",
                 "--pedestrians",
                 "oracle,tracked",
+                "--foresight",
+                "0.5",
                 "--jobs",
                 jobs,
             ],
@@ -456,8 +510,9 @@ fn bench_results_do_not_depend_on_the_job_count() {
     };
     let (one_table, one) = run("1");
     let (three_table, three) = run("3");
-    // The planners with each source, and the clairvoyant bound once.
-    assert_eq!(one.as_array().unwrap().len(), 13);
+    // The planners with each source, the clairvoyant bound once and one
+    // bound of limited foresight.
+    assert_eq!(one.as_array().unwrap().len(), 14);
     let (a, b) = (without_planning_times(&one), without_planning_times(&three));
     for (a, b) in a.iter().zip(&b) {
         assert_eq!(a, b, "one job and three disagree");

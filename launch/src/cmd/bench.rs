@@ -153,6 +153,22 @@ pub struct Args {
     /// the pedestrians do not see the robot (the floor under each table).
     #[arg(long)]
     pub no_floor: bool,
+    /// The bounds of limited foresight run beside the full bound: each
+    /// knows the crowd's true future this many seconds ahead and predicts
+    /// it at constant velocity beyond, a row `bound (tau = X s)` each,
+    /// and the floor line sums them up as a curve (collisions against
+    /// foresight). At most 4 s, the bound's horizon.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_values_t = [0.0, 0.5, 1.0, 2.0],
+        value_parser = foresight_seconds,
+        allow_negative_numbers = true,
+    )]
+    pub foresight: Vec<f32>,
+    /// Leave out the bounds of limited foresight (the full bound stays).
+    #[arg(long)]
+    pub no_foresight: bool,
     #[command(flatten)]
     pub weights: WeightsArgs,
     /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
@@ -195,6 +211,21 @@ pub struct Args {
     /// are regenerated).
     #[arg(long, value_name = "FILE.md[#NAME]")]
     pub report: Option<String>,
+}
+
+/// A `--foresight` value: seconds within 0..=the bound's horizon.
+fn foresight_seconds(s: &str) -> Result<f32, String> {
+    let tau: f32 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    let horizon = planner_proc::clairvoyant::HORIZON_S;
+    if !(0.0..=horizon).contains(&tau) {
+        return Err(format!(
+            "{tau} s: the foresight lies within 0 and the bound's horizon, {horizon} s"
+        ));
+    }
+    Ok(tau)
 }
 
 pub fn make(
@@ -267,6 +298,40 @@ struct Row {
     /// The row's name: the planner's, with its source where several ran
     /// or it is not the simulator's list.
     label: Label,
+    /// What the row is: a planner, the full bound or a bound of limited
+    /// foresight.
+    role: Role,
+}
+
+impl Row {
+    /// The row's planner for `cfg`.
+    fn planner(
+        &self,
+        cfg: &ScenarioConfig,
+        weights: &WeightsArgs,
+    ) -> anyhow::Result<Box<dyn Planner>> {
+        match self.role {
+            Role::Foresight(tau) => Ok(Box::new(
+                planner_proc::clairvoyant::Clairvoyant::with_foresight(
+                    &cfg.robot,
+                    cfg.episode.dt,
+                    tau,
+                ),
+            )),
+            Role::Planner | Role::Bound => make(self.name, cfg, &self.pcfg, weights),
+        }
+    }
+}
+
+/// What a row of a table is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Role {
+    /// A planner.
+    Planner,
+    /// The clairvoyant bound: the floor.
+    Bound,
+    /// The bound knowing the crowd's true future this many seconds ahead.
+    Foresight(f32),
 }
 
 /// [`summaries`], handing each scenario's summaries to `scenario` as soon
@@ -311,6 +376,11 @@ pub fn summaries_each(
                 PedestrianSource::Oracle if sources.len() == 1 => name.as_str().into(),
                 s => Label::noted(name.as_str(), s.as_str()),
             },
+            role: if name == PlannerName::Clairvoyant {
+                Role::Bound
+            } else {
+                Role::Planner
+            },
         })
         .collect();
     // The clairvoyant bound needs the crowd's future: a crowd blind to the
@@ -343,7 +413,19 @@ pub fn summaries_each(
                 name: PlannerName::Clairvoyant,
                 pcfg: pcfg.clone(),
                 label: Label::noted(PlannerName::Clairvoyant.as_str(), "bound"),
+                role: Role::Bound,
             });
+        }
+        // The bounds of limited foresight, wherever a full bound runs.
+        if !args.no_foresight && rows_here.iter().any(|r| r.role == Role::Bound) {
+            for &tau in &args.foresight {
+                rows_here.push(Row {
+                    name: PlannerName::Clairvoyant,
+                    pcfg: pcfg.clone(),
+                    label: Label::noted("bound", format!("tau = {tau} s")),
+                    role: Role::Foresight(tau),
+                });
+            }
         }
         let rows = &rows_here;
         let first = summaries.len();
@@ -375,7 +457,7 @@ pub fn summaries_each(
             };
             let results = crate::eval::evaluate_parallel(
                 &batch,
-                |r| make(rows[r].name, cfg, &rows[r].pcfg, &args.weights),
+                |r| rows[r].planner(cfg, &args.weights),
                 |r, e, rec| {
                     tally.episode(r, e);
                     if let (Some(dir), Some(rec)) = (&args.record, rec) {
@@ -387,9 +469,9 @@ pub fn summaries_each(
             (results, batch.threads())
         };
         tally.finish();
-        let labels: Vec<(Label, bool)> = rows
+        let labels: Vec<(Label, Role)> = rows
             .iter()
-            .map(|row| (row.label.clone(), row.name == PlannerName::Clairvoyant))
+            .map(|row| (row.label.clone(), row.role))
             .collect();
         // Each planner against each baseline (its first row).
         let against: Vec<(usize, PlannerName)> = args
@@ -410,15 +492,15 @@ pub fn summaries_each(
 }
 
 /// The rows of one scenario's table, as `launch bench` prints them: one
-/// per planner (`labels`: its label, and whether it is the clairvoyant
-/// bound), each over the same seeds (`results`, in the labels' order),
+/// per planner (`labels`: its label, and whether it is a planner, the
+/// clairvoyant bound or a bound of limited foresight), each over the same seeds (`results`, in the labels' order),
 /// with the averages over the seeds every planner reached the goal on,
 /// and each row against each baseline (`against`: the baseline's row),
 /// seed by seed, Holm-adjusted over the table. `plan_jobs`: the episodes
 /// that ran at once while planning times were measured.
 pub fn table_rows(
     scenario: &str,
-    labels: &[(Label, bool)],
+    labels: &[(Label, Role)],
     results: &[Vec<EpisodeResult>],
     plan_jobs: usize,
     against: &[(usize, PlannerName)],
@@ -426,9 +508,13 @@ pub fn table_rows(
     let mut table: Vec<Summary> = labels
         .iter()
         .zip(results)
-        .map(|((label, bound), episodes)| Summary {
+        .map(|((label, role), episodes)| Summary {
             plan_jobs,
-            bound: *bound,
+            bound: *role == Role::Bound,
+            foresight_s: match role {
+                Role::Foresight(tau) => Some(*tau),
+                _ => None,
+            },
             ..summarize(scenario, label.clone(), episodes)
         })
         .collect();
@@ -445,11 +531,13 @@ pub fn table_rows(
 }
 
 /// The figures that need every row of a scenario's table: the averages
-/// over the seeds that every planner (the bound aside) reached the goal
+/// over the seeds that every planner (the bounds aside) reached the goal
 /// on, and against the bound, the seeds each planner avoided a collision
 /// it did not.
 fn compare_within(table: &mut [Summary], results: &[Vec<EpisodeResult>]) {
-    let planners: Vec<usize> = (0..table.len()).filter(|&k| !table[k].bound).collect();
+    let planners: Vec<usize> = (0..table.len())
+        .filter(|&k| !table[k].is_reference())
+        .collect();
     let seeds = results.first().map_or(0, Vec::len);
     let same = results.iter().all(|r| r.len() == seeds)
         && results
@@ -783,7 +871,7 @@ fn table(rows: &[Summary], against: &[PlannerName]) -> String {
     if let Some(b) = rows.iter().find(|s| s.bound) {
         let beaten: Vec<String> = rows
             .iter()
-            .filter(|s| !s.bound)
+            .filter(|s| !s.is_reference())
             .map(|s| format!("{} {}", s.planner, s.beat_bound.unwrap_or(0)))
             .collect();
         out += &format!(
@@ -796,6 +884,36 @@ fn table(rows: &[Summary], against: &[PlannerName]) -> String {
             100.0 * b.collision_ci[1],
             b.beat_bound.unwrap_or(0),
             beaten.join(", "),
+        );
+    }
+    let mut curve: Vec<&Summary> = rows.iter().filter(|s| s.foresight_s.is_some()).collect();
+    if !curve.is_empty() {
+        curve.sort_by(|a, b| {
+            a.foresight_s
+                .unwrap_or(0.0)
+                .total_cmp(&b.foresight_s.unwrap_or(0.0))
+        });
+        let point = |s: &Summary, tau: String| {
+            format!(
+                "{tau} {}/{} ({:.0}-{:.0}%)",
+                s.collisions,
+                s.episodes,
+                100.0 * s.collision_ci[0],
+                100.0 * s.collision_ci[1]
+            )
+        };
+        let mut points: Vec<String> = curve
+            .iter()
+            .map(|s| point(s, format!("{} s", s.foresight_s.unwrap_or(0.0))))
+            .collect();
+        if let Some(b) = rows.iter().find(|s| s.bound) {
+            points.push(point(b, "all".into()));
+        }
+        out += &format!(
+            "\nForesight: the bound's collisions knowing the crowd's true future tau ahead \
+             (constant velocity beyond; tau = 0 knows the present, as a planner's prediction \
+             does): {}.\n",
+            points.join(", ")
         );
     }
     out
@@ -878,6 +996,9 @@ struct CsvRow {
     collisions_static: usize,
     collisions_per_min: f32,
     bound: bool,
+    /// Seconds of the crowd's true future a bound of limited foresight
+    /// knows; empty for the other rows.
+    foresight_s: Option<f32>,
     beat_bound: Option<usize>,
     successes: usize,
     success_ci_lo: f64,
@@ -921,6 +1042,7 @@ impl From<&Summary> for CsvRow {
             collisions_static: s.collisions_static,
             collisions_per_min: s.collisions_per_min,
             bound: s.bound,
+            foresight_s: s.foresight_s,
             beat_bound: s.beat_bound,
             successes: s.successes,
             success_ci_lo: s.success_ci[0],
@@ -1008,6 +1130,7 @@ mod tests {
             collisions_static: 0,
             collisions_per_min: 0.5,
             bound: false,
+            foresight_s: None,
             beat_bound: None,
             successes: 3,
             success_ci: [0.3, 0.95],
@@ -1051,7 +1174,7 @@ mod tests {
             lines[0],
             "scenario,planner,episodes,collisions,collision_ci_lo,collision_ci_hi,\
              collisions_active,collisions_passive,collisions_pedestrian,collisions_static,\
-             collisions_per_min,bound,beat_bound,successes,\
+             collisions_per_min,bound,foresight_s,beat_bound,successes,\
              success_ci_lo,success_ci_hi,timeouts,no_path,avg_time_s,avg_path_m,\
              common_seeds,avg_time_common_s,avg_path_common_m,min_clearance_m,worst_clearance_m,min_pedestrian_gap_m,intimate_share,\
              learned_share,jerk,plan_ms_mean,plan_ms_p99,plan_jobs,vs_dwa_collision_p,vs_dwa_success_p"

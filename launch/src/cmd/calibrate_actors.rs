@@ -86,6 +86,8 @@ fn calibrate(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
         args.seed_start.to_string(),
         "--episodes".into(),
         args.episodes.to_string(),
+        // The full bound alone: the floor.
+        "--no-foresight".into(),
     ];
     if let Some(j) = args.jobs {
         command.extend(["--jobs".into(), j.to_string()]);
