@@ -240,6 +240,10 @@ impl PlainMlp {
         Self::new([&q.l1, &q.l2, &q.l3], false)
     }
 
+    pub fn from_predictor(p: &PredictorNet) -> Self {
+        Self::new([&p.l1, &p.l2, &p.l3], false)
+    }
+
     fn new(l: [&Linear; 3], tanh: bool) -> Self {
         Self {
             layers: l.map(Dense::from_linear),
@@ -481,6 +485,117 @@ pub fn policy_with_critic_from_bytes(
     Ok((header, net, critic))
 }
 
+/// The learned pedestrian predictor's network: a walker's features to
+/// [`PredictorHeader::modes`] futures (offsets at each of its points, in
+/// the walker's frame) and a logit per future.
+#[derive(Module, Debug)]
+pub struct PredictorNet {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+}
+
+impl PredictorNet {
+    pub fn new(inputs: usize, hidden: usize, outputs: usize, device: &Device) -> Self {
+        Self {
+            l1: LinearConfig::new(inputs, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            l3: LinearConfig::new(hidden, outputs).init(device),
+        }
+    }
+
+    /// `[B, inputs] -> [B, outputs]`.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let x = relu(self.l1.forward(x));
+        let x = relu(self.l2.forward(x));
+        self.l3.forward(x)
+    }
+}
+
+/// What a predictor file says of its network: the shape of its features
+/// and outputs, and where it came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictorHeader {
+    /// Feature values per walker.
+    pub inputs: usize,
+    pub hidden: usize,
+    /// Possible futures per walker.
+    pub modes: usize,
+    /// Points per future, `point_s` apart from `point_s` on.
+    pub points: usize,
+    pub point_s: f32,
+    /// The features' own layout version (`planner_proc::predict`).
+    pub features: u32,
+    /// How it was trained (seeds, samples, epochs), for people.
+    pub provenance: String,
+}
+
+impl PredictorHeader {
+    /// Output values per walker: each future's offsets, then a logit each.
+    pub fn outputs(&self) -> usize {
+        self.modes * (2 * self.points + 1)
+    }
+
+    /// Checks the sizes before any is used.
+    pub fn check(&self) -> Result<(), WeightsError> {
+        let bad = |what: String| Err(WeightsError::Invalid(what));
+        if !(1..=1024).contains(&self.inputs) {
+            return bad(format!("inputs = {} must lie in 1..=1024", self.inputs));
+        }
+        if !(1..=4096).contains(&self.hidden) {
+            return bad(format!("hidden = {} must lie in 1..=4096", self.hidden));
+        }
+        if !(1..=16).contains(&self.modes) {
+            return bad(format!("modes = {} must lie in 1..=16", self.modes));
+        }
+        if !(1..=100).contains(&self.points) {
+            return bad(format!("points = {} must lie in 1..=100", self.points));
+        }
+        if !(self.point_s.is_finite() && self.point_s > 0.0 && self.point_s <= 2.0) {
+            return bad(format!("point_s = {} must lie in (0, 2]", self.point_s));
+        }
+        Ok(())
+    }
+}
+
+/// A predictor file's bytes: the header and the network's burnpack blob.
+pub fn predictor_to_bytes(
+    header: &PredictorHeader,
+    net: &PredictorNet,
+) -> Result<Vec<u8>, WeightsError> {
+    let weights = module_to_bytes(net)?;
+    crate::container::write("predictor", header, &[("weights", &weights)])
+        .map_err(WeightsError::from)
+}
+
+/// Reads a predictor file's bytes into its header and network (plain CPU
+/// device), refusing sizes out of bounds and a network of another shape.
+pub fn predictor_from_bytes(bytes: &[u8]) -> Result<(PredictorHeader, PredictorNet), WeightsError> {
+    let (header, sections): (PredictorHeader, _) =
+        crate::container::read("predictor", bytes).map_err(WeightsError::from)?;
+    header.check()?;
+    let names: Vec<&str> = sections.iter().map(|(n, _)| n.as_str()).collect();
+    if names != ["weights"] {
+        return Err(WeightsError::Invalid(format!(
+            "sections {names:?}: a predictor has `weights` alone"
+        )));
+    }
+    let dev = Device::flex();
+    let net = module_from_bytes(
+        seeded_init(&dev, None, || {
+            materialize(PredictorNet::new(
+                header.inputs,
+                header.hidden,
+                header.outputs(),
+                &dev,
+            ))
+        }),
+        &sections[0].1,
+    )?;
+    Ok((header, net))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -669,5 +784,43 @@ mod tests {
         let a = to_vec(actor.forward(x));
         assert_eq!(a.len(), 4);
         assert!(a.iter().all(|v| v.abs() <= 1.0));
+    }
+
+    #[test]
+    fn a_predictor_file_round_trips_and_refuses_bad_sizes() {
+        let dev = Device::flex();
+        let header = PredictorHeader {
+            inputs: 5,
+            hidden: 8,
+            modes: 3,
+            points: 4,
+            point_s: 0.5,
+            features: 1,
+            provenance: "test".into(),
+        };
+        let net = seeded_init(&dev, Some(1), || {
+            materialize(PredictorNet::new(5, 8, header.outputs(), &dev))
+        });
+        let bytes = predictor_to_bytes(&header, &net).unwrap();
+        let (back, loaded) = predictor_from_bytes(&bytes).unwrap();
+        assert_eq!(back, header);
+        let x = tensor2(&[0.1, -0.2, 0.3, 0.4, -0.5], 1, 5, &dev);
+        assert_eq!(
+            bits(&to_vec(loaded.forward(x.clone()))),
+            bits(&to_vec(net.forward(x)))
+        );
+        // A header whose sizes are out of bounds is refused with the
+        // field named; one that does not fit the weights, by burn.
+        let patched = |from: &str, to: &str| {
+            let text = String::from_utf8_lossy(&bytes).into_owned();
+            let at = text.find(from).unwrap();
+            let mut bad = bytes.clone();
+            bad[at..at + from.len()].copy_from_slice(to.as_bytes());
+            predictor_from_bytes(&bad).unwrap_err().to_string()
+        };
+        assert!(patched("modes = 3", "modes = 0").contains("modes = 0"));
+        assert!(patched("points = 4", "points = 0").contains("points = 0"));
+        assert!(patched("hidden = 8", "hidden = 9").contains("loading"));
+        assert!(predictor_from_bytes(b"td3-dwa policy 1\n").is_err());
     }
 }

@@ -29,6 +29,98 @@ pub struct PlannerConfig {
     pub dwa: DwaConfig,
     pub teb: TebConfig,
     pub tracker: TrackerConfig,
+    pub search: SearchConfig,
+}
+
+/// Which pedestrian predictor a planner runs (`planner_proc::predict`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictorName {
+    /// Straight on at the velocity now.
+    Cv,
+    /// A fan of turns, settling within half a second.
+    Fan,
+    /// The network trained on the simulator's crowds.
+    #[default]
+    Learned,
+}
+
+impl PredictorName {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Cv => "cv",
+            Self::Fan => "fan",
+            Self::Learned => "learned",
+        }
+    }
+}
+
+impl std::fmt::Display for PredictorName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The search planners (`search`, `td3-search`: `planner_proc::hedge`):
+/// the bound's search over control laws, against each walker's predicted
+/// futures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SearchConfig {
+    /// The pedestrian predictor: `cv`, `fan` or `learned`. Default
+    /// `learned`.
+    pub predictor: PredictorName,
+    /// The learned predictor's file (`launch predictor-train` writes one).
+    /// Default: the shipped `weights/predictor.bin`, built in.
+    pub predictor_file: Option<std::path::PathBuf>,
+    /// How far ahead each candidate is rolled out, s. Default 4.
+    pub horizon_s: f32,
+    /// The clearance kept beyond contact with the static world and with
+    /// a walker's predicted futures, m. Default 0.05.
+    pub margin: f32,
+    /// Seconds of cost per unit of risk: a candidate that meets a
+    /// predicted future of probability p, t seconds ahead, costs
+    /// `risk_weight * p * exp(-t / risk_decay_s)` more. Default 20.
+    pub risk_weight: f32,
+    /// How fast a contact's weight falls with how far ahead it lies, s.
+    /// Default 1.
+    pub risk_decay_s: f32,
+    /// A new candidate replaces the last cycle's plan only when it is
+    /// cheaper by this much, s. Default 0.5.
+    pub commitment_s: f32,
+    /// Passing a predicted walker closer than this surface gap costs a
+    /// little, m. Default 0.25.
+    pub comfort_gap: f32,
+    /// Random candidates tried when the regular ones fall short. Default
+    /// 200.
+    pub escape_samples: usize,
+    /// The random candidates also run when the best carries more risk
+    /// than this. Default 0.3.
+    pub escape_risk: f32,
+    /// The nearest walkers predicted; the farther are left out. Default 12.
+    pub max_walkers: usize,
+    /// `td3-search`: the policy's trajectory over this many seconds (then
+    /// the pursuit) joins the candidates. Default 2.
+    pub policy_s: f32,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        Self {
+            predictor: PredictorName::Learned,
+            predictor_file: None,
+            horizon_s: 4.0,
+            margin: 0.05,
+            risk_weight: 20.0,
+            risk_decay_s: 1.0,
+            commitment_s: 0.5,
+            comfort_gap: 0.25,
+            escape_samples: 200,
+            escape_risk: 0.3,
+            max_walkers: 12,
+            policy_s: 2.0,
+        }
+    }
 }
 
 impl PedestrianSource {
@@ -376,6 +468,16 @@ impl PlannerConfig {
         check::count(field!(self.dwa.n_v), 1, 100).map_err(&bad)?;
         check::count(field!(self.dwa.n_w), 1, 100).map_err(&bad)?;
         check::count(field!(self.dwa.value_candidates), 1, 1000).map_err(&bad)?;
+        check::within(field!(self.search.horizon_s), 0.1, 10.0).map_err(&bad)?;
+        check::within(field!(self.search.margin), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.search.risk_weight), 0.0, 1e4).map_err(&bad)?;
+        check::within(field!(self.search.risk_decay_s), 0.01, 100.0).map_err(&bad)?;
+        check::within(field!(self.search.commitment_s), 0.0, 100.0).map_err(&bad)?;
+        check::within(field!(self.search.comfort_gap), 0.0, 2.0).map_err(&bad)?;
+        check::non_negative(field!(self.search.escape_risk)).map_err(&bad)?;
+        check::count(field!(self.search.escape_samples), 0, 10_000).map_err(&bad)?;
+        check::count(field!(self.search.max_walkers), 0, 64).map_err(&bad)?;
+        check::within(field!(self.search.policy_s), 0.0, 10.0).map_err(&bad)?;
         check::rule(
             self.dwa.horizon_s / self.dwa.step_s <= 1000.0,
             field!(self.dwa.step_s),

@@ -8,6 +8,9 @@
 //!   Python package's environments).
 //! - [`live`]: `launch view --live`: the newest recording played to
 //!   Foxglove over its WebSocket protocol.
+//! - [`prediction`]: pedestrian predictors measured on tracked walkers
+//!   (ADE, FDE, best of K, coverage), and the learned one's training
+//!   data.
 //! - [`progress`]: a live bar on a terminal, plain lines elsewhere.
 //! - [`trainer`]: the one-process trainer: the simulator, an actor's
 //!   exploration and the learner in one loop.
@@ -18,6 +21,7 @@ pub mod cmd;
 pub mod eval;
 pub mod gym;
 pub mod live;
+pub mod prediction;
 pub mod progress;
 pub mod trainer;
 
@@ -41,6 +45,8 @@ pub enum Command {
     IpcBench(cmd::ipc_bench::Args),
     Join(cmd::join::Args),
     LearnerBench(cmd::learner_bench::Args),
+    PredictorBench(cmd::predictor_bench::Args),
+    PredictorTrain(cmd::predictor_train::Args),
     Render(cmd::render::Args),
     SimBench(cmd::sim_bench::Args),
     Status(cmd::status::Args),
@@ -60,6 +66,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::IpcBench(a) => cmd::ipc_bench::run(a),
         Command::Join(a) => cmd::join::run(a),
         Command::LearnerBench(a) => cmd::learner_bench::run(a),
+        Command::PredictorBench(a) => cmd::predictor_bench::run(a),
+        Command::PredictorTrain(a) => cmd::predictor_train::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::SimBench(a) => cmd::sim_bench::run(a),
         Command::Status(a) => cmd::status::run(a),

@@ -23,6 +23,9 @@
 //!   publish, report) without IPC or files, driven by the binary and by
 //!   tests with hand-made batches.
 //!
+//! - [`predictor`]: the learned pedestrian predictor's training (a few
+//!   futures per walker, winner takes all).
+//!
 //! - [`flops`]: what an update costs in FLOPs, and a single-core matrix
 //!   product probe to hold it against.
 //!
@@ -45,6 +48,7 @@ pub mod dqn;
 pub mod flops;
 pub mod handwritten;
 pub mod node;
+pub mod predictor;
 pub mod replay;
 pub mod td3;
 pub mod train;

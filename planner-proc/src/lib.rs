@@ -60,7 +60,9 @@ pub mod explore;
 pub mod field;
 pub mod gap;
 pub mod global;
+pub mod hedge;
 pub mod learned;
+pub mod predict;
 pub mod record;
 pub mod search;
 pub mod teb;
@@ -146,6 +148,18 @@ pub struct Deliberation {
     pub carrot: Option<Point2>,
     /// Seconds between the poses of a sampled candidate.
     pub step_s: f32,
+    /// The walkers' predicted futures the planner weighed (the search
+    /// planners), world frame, a point per control period from now.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub predictions: Vec<Prediction>,
+}
+
+/// One predicted future of a walker.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Prediction {
+    /// Its probability.
+    pub weight: f32,
+    pub points: Vec<Point2>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -180,6 +194,12 @@ pub enum PlannerName {
     Td3,
     /// The DQN's action, executed.
     Dqn,
+    /// The bound's search against each walker's predicted futures
+    /// ([`hedge`]).
+    Search,
+    /// The same search with the TD3 policy's trajectory among its
+    /// candidates.
+    Td3Search,
     /// A reactive gap follower.
     Gap,
     /// The clairvoyant reference: a bound on the unavoidable collisions,
@@ -197,6 +217,8 @@ impl PlannerName {
             Self::Td3Dwa => "td3-dwa",
             Self::Td3 => "td3",
             Self::Dqn => "dqn",
+            Self::Search => "search",
+            Self::Td3Search => "td3-search",
             Self::Gap => "gap",
             Self::Clairvoyant => "clairvoyant",
         }
@@ -206,9 +228,9 @@ impl PlannerName {
     pub fn policy_kind(self) -> Option<common::nets::PolicyKind> {
         use common::nets::PolicyKind;
         match self {
-            Self::Td3Dwa | Self::Td3 => Some(PolicyKind::Td3),
+            Self::Td3Dwa | Self::Td3 | Self::Td3Search => Some(PolicyKind::Td3),
             Self::DqnDwa | Self::Dqn => Some(PolicyKind::Dqn),
-            Self::Dwa | Self::Teb | Self::Gap | Self::Clairvoyant => None,
+            Self::Dwa | Self::Teb | Self::Gap | Self::Clairvoyant | Self::Search => None,
         }
     }
 }
@@ -223,6 +245,28 @@ impl std::fmt::Display for PlannerName {
 pub enum MakeError {
     #[error("planner `{name}` needs a trained policy")]
     NoPolicy { name: PlannerName },
+    #[error("planner `{name}`: its pedestrian predictor: {message}")]
+    Predictor { name: PlannerName, message: String },
+}
+
+/// The predictor `cfg` names for planner `name`: the learned one from
+/// `search.predictor_file`, or the shipped one.
+fn predictor_for(
+    name: PlannerName,
+    cfg: &common::planner_config::SearchConfig,
+) -> Result<Box<dyn predict::Predictor + Send>, MakeError> {
+    let fail = |message: String| MakeError::Predictor { name, message };
+    let file = match (&cfg.predictor_file, cfg.predictor) {
+        (Some(path), common::planner_config::PredictorName::Learned) => Some(
+            std::fs::read(path).map_err(|e| fail(format!("reading {}: {e}", path.display())))?,
+        ),
+        _ => None,
+    };
+    let bytes = file.as_deref().unwrap_or(predict::shipped_predictor());
+    predict::by_name(cfg.predictor, Some(bytes)).map_err(|e| match &cfg.predictor_file {
+        Some(path) => fail(format!("{}: {e}", path.display())),
+        None => fail(e.to_string()),
+    })
 }
 
 /// Planner `name` for `robot` at control period `dt`; the learned ones run
@@ -248,6 +292,20 @@ pub fn by_name(
         PlannerName::Td3 | PlannerName::Dqn => {
             Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?))
         }
+        PlannerName::Search => Box::new(hedge::Hedge::new(
+            robot,
+            dt,
+            cfg,
+            predictor_for(name, &cfg.search)?,
+            None,
+        )),
+        PlannerName::Td3Search => Box::new(hedge::Hedge::new(
+            robot,
+            dt,
+            cfg,
+            predictor_for(name, &cfg.search)?,
+            Some(need(policy)?),
+        )),
     };
     Ok(match cfg.pedestrians {
         PedestrianSource::Oracle => planner,

@@ -576,6 +576,10 @@ impl Search {
         self.radius
     }
 
+    pub fn limits(&self) -> VelocityLimits {
+        self.limits
+    }
+
     pub fn dt(&self) -> f32 {
         self.dt
     }

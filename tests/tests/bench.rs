@@ -327,7 +327,7 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
     let e = text(&o.stderr);
     assert!(
         e.contains("invalid value 'magic'")
-            && e.contains("dwa, teb, dqn-dwa, td3-dwa, td3, dqn, gap"),
+            && e.contains("dwa, teb, dqn-dwa, td3-dwa, td3, dqn, search, td3-search, gap"),
         "{e}"
     );
     let o = launch(&["bench", "--jobs", "0"]);

@@ -939,17 +939,23 @@ fn report(tables: &str) -> String {
 /// Writes the report to `spec` (`FILE` or `FILE#NAME`, see
 /// [`Args::report`]).
 fn write_report(spec: &str, tables: &str) -> anyhow::Result<()> {
-    let body = report(tables);
+    write_marked(spec, "bench-report", &report(tables))
+}
+
+/// Writes `body` to `spec`: the whole of `FILE`, or in `FILE#NAME` what
+/// lies between the lines `<!-- PREFIX:NAME -->` and `<!-- /PREFIX:NAME
+/// -->` of an existing file.
+pub fn write_marked(spec: &str, prefix: &str, body: &str) -> anyhow::Result<()> {
     let (path, name) = match spec.split_once('#') {
         Some((p, n)) => (Path::new(p), Some(n)),
         None => (Path::new(spec), None),
     };
     let text = match name {
-        None => body,
+        None => body.to_string(),
         Some(name) => {
             let old = std::fs::read_to_string(path)
                 .with_context(|| format!("--report {spec}: reading {}", path.display()))?;
-            splice(&old, name, &body)
+            splice_marked(&old, prefix, name, body)
                 .with_context(|| format!("--report {spec}: {}", path.display()))?
         }
     };
@@ -960,9 +966,14 @@ fn write_report(spec: &str, tables: &str) -> anyhow::Result<()> {
 /// `text` with what lies between the markers of `name` replaced by
 /// `body`.
 pub fn splice(text: &str, name: &str, body: &str) -> anyhow::Result<String> {
+    splice_marked(text, "bench-report", name, body)
+}
+
+/// [`splice`] for markers `<!-- PREFIX:NAME -->`.
+pub fn splice_marked(text: &str, prefix: &str, name: &str, body: &str) -> anyhow::Result<String> {
     let (open, close) = (
-        format!("<!-- bench-report:{name} -->"),
-        format!("<!-- /bench-report:{name} -->"),
+        format!("<!-- {prefix}:{name} -->"),
+        format!("<!-- /{prefix}:{name} -->"),
     );
     let start = text
         .find(&open)

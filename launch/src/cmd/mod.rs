@@ -11,6 +11,8 @@ pub mod ipc_bench;
 pub mod join;
 pub mod learner_bench;
 pub mod log;
+pub mod predictor_bench;
+pub mod predictor_train;
 pub mod render;
 pub mod sim_bench;
 pub mod status;
