@@ -1030,7 +1030,8 @@ mod tests {
                 "/scan",
                 "/scene",
                 "/path/global",
-                "/path/driven"
+                "/path/driven",
+                "/predictions"
             ]
         );
         let read: Vec<_> = mcap::MessageStream::new(&bytes)
@@ -1127,6 +1128,58 @@ mod tests {
         assert!(s.trajectories[0].poses.len() > 5);
         let back = Recording::from_mcap(&rec.to_mcap().unwrap()).unwrap();
         assert_eq!(back.steps[1].trajectories, s.trajectories);
+    }
+
+    /// A search planner's recording carries the walkers' predicted
+    /// futures, in `/step` (read back as written) and on `/predictions`
+    /// (a line per future, from the walker); a DWA's has none.
+    #[test]
+    fn the_predicted_futures_are_recorded_and_drawn() {
+        use foxglove::messages::SceneUpdate;
+        let cfg = ScenarioConfig::resolve("room-10x15-actors").unwrap();
+        let mut cfg = cfg;
+        cfg.episode.max_steps = 30;
+        let pcfg = PlannerConfig::default();
+        let mut p = planner_proc::by_name(
+            planner_proc::PlannerName::Search,
+            &cfg.robot,
+            cfg.episode.dt,
+            &pcfg,
+            None,
+        )
+        .unwrap();
+        let (_, rec) = run_episode(&cfg, 9000, p.as_mut(), 0.1, true).unwrap();
+        let rec = rec.unwrap();
+        assert_eq!(rec.info.planner, "search");
+        let with: Vec<&StepRecord> = rec
+            .steps
+            .iter()
+            .filter(|s| !s.predictions.is_empty())
+            .collect();
+        assert!(with.len() > 10, "{} of {}", with.len(), rec.steps.len());
+        for s in &with {
+            for f in &s.predictions {
+                assert!(f.weight >= planner_proc::record::PREDICTION_MIN && f.weight <= 1.0);
+                // Now and every 0.2 s to 2 s.
+                assert_eq!(f.points.len(), 11);
+            }
+        }
+        let bytes = rec.to_mcap().unwrap();
+        assert_eq!(Recording::from_mcap(&bytes).unwrap(), rec);
+        let drawn = fox::<SceneUpdate>(&bytes, "/predictions");
+        assert_eq!(drawn.len(), rec.steps.len());
+        for ((_, _, scene), s) in drawn.iter().zip(&rec.steps) {
+            let lines = &scene.entities[0].lines;
+            assert_eq!(lines.len(), s.predictions.len());
+            for (l, f) in lines.iter().zip(&s.predictions) {
+                let first = l.points[0];
+                let near = |a: f64, b: f32| (a - b as f64).abs() < 1e-4;
+                assert!(near(first.x, f.points[0][0]) && near(first.y, f.points[0][1]));
+            }
+        }
+        let (_, dwa) = recorded(20);
+        assert!(dwa.steps.iter().all(|s| s.predictions.is_empty()));
+        assert!(fox::<SceneUpdate>(&dwa.to_mcap().unwrap(), "/predictions").is_empty());
     }
 
     /// Every message on `topic` of an MCAP file, decoded as `T`, with its

@@ -20,10 +20,11 @@ TOPICS = {
     "/scene": "SceneUpdate",
     "/path/global": "PosesInFrame",
     "/path/driven": "PosesInFrame",
+    "/predictions": "SceneUpdate",
 }
 
 
-@pytest.mark.parametrize("planner", ["dwa", "td3-dwa", "teb"])
+@pytest.mark.parametrize("planner", ["dwa", "td3-dwa", "teb", "search"])
 def test_the_foxglove_topics_follow_foxglove_s_published_schemas(tmp_path, planner):
     schemas = published_schemas()
     td3dwa.bench(scenarios=["room-10x15"], planners=[planner], episodes=1, seed_start=7, record=str(tmp_path))
@@ -43,6 +44,9 @@ def test_the_foxglove_topics_follow_foxglove_s_published_schemas(tmp_path, plann
     _, steps, _ = __import__("conftest").read_recording(path)
     assert seen["/tf"] == seen["/scan"] == len(steps)
     assert seen["/scene"] == len(steps) + 1 and seen["/path/global"] == 1 and seen["/path/driven"] >= 1
+    # The predicted futures: a scene per step from a planner that
+    # predicts, none from the others.
+    assert seen["/predictions"] == (len(steps) if planner == "search" else 0)
 
 
 def test_the_strict_schema_catches_a_wrong_message():

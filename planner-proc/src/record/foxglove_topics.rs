@@ -11,6 +11,7 @@
 //! | `/scene` | `foxglove.SceneUpdate` | first the room's walls, the obstacles and the goal (kept for the whole episode); then one per step: the robot's disc (in `base_link`), the pedestrians, the candidate trajectories, the chosen one (its own entity, `chosen`), the carrot |
 //! | `/path/global` | `foxglove.PosesInFrame` | one, at time 0: the route |
 //! | `/path/driven` | `foxglove.PosesInFrame` | the poses driven so far, once per simulated second and at the last step |
+//! | `/predictions` | `foxglove.SceneUpdate` | one per step of a planner that predicts walkers' futures (the search planners): each future as a line from the walker, as opaque as it is likely |
 //!
 //! Two things are drawn more sparsely than `/step` stores them, to keep a
 //! file near the size of the project's own topics: of a DWA's sampled
@@ -59,6 +60,7 @@ pub fn topics() -> Vec<FoxTopic> {
         t::<SceneUpdate>("/scene"),
         t::<PosesInFrame>("/path/global"),
         t::<PosesInFrame>("/path/driven"),
+        t::<SceneUpdate>("/predictions"),
     ]
 }
 
@@ -67,6 +69,7 @@ const SCAN: usize = 1;
 const SCENE: usize = 2;
 const GLOBAL: usize = 3;
 const DRIVEN: usize = 4;
+const PREDICTIONS: usize = 5;
 
 /// One message: an index into [`topics`], its time (ns) and its bytes.
 pub struct FoxMessage {
@@ -385,6 +388,24 @@ fn step_scene(rec: &Recording, s: &StepRecord, t_ns: u64) -> SceneUpdate {
     }
 }
 
+/// The step's predicted futures: a line each, from the walker, as opaque
+/// as it is likely.
+fn predictions_scene(s: &StepRecord, t_ns: u64) -> SceneUpdate {
+    let mut futures = entity("predictions", WORLD, t_ns);
+    for p in &s.predictions {
+        futures.lines.push(line(
+            line_primitive::Type::LineStrip,
+            p.points.iter().map(|&[x, y]| p3(x, y, 0.02)).collect(),
+            0.03,
+            rgba(0.55, 0.1, 0.85, (0.15 + 0.85 * p.weight as f64).min(1.0)),
+        ));
+    }
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![futures],
+    }
+}
+
 fn poses_in_world(t_ns: u64, poses: impl Iterator<Item = (f32, f32, f32)>) -> PosesInFrame {
     PosesInFrame {
         timestamp: stamp(t_ns),
@@ -416,6 +437,7 @@ pub fn messages(rec: &Recording) -> Vec<FoxMessage> {
     put(GLOBAL, 0, encode(&poses_in_world(0, route.chain(last))));
     let every = ((1.0 / info.dt.max(1e-3)).round() as usize).max(1);
     let n = info.scan_angle_increment as f64;
+    let predicts = rec.steps.iter().any(|s| !s.predictions.is_empty());
     for (k, s) in rec.steps.iter().enumerate() {
         let t_ns = ns(s.t);
         put(
@@ -444,6 +466,9 @@ pub fn messages(rec: &Recording) -> Vec<FoxMessage> {
             }),
         );
         put(SCENE, t_ns, encode(&step_scene(rec, s, t_ns)));
+        if predicts {
+            put(PREDICTIONS, t_ns, encode(&predictions_scene(s, t_ns)));
+        }
         if k % every == 0 || k + 1 == rec.steps.len() {
             let driven = rec.steps[..=k]
                 .iter()

@@ -9,12 +9,12 @@
 //! | topic | messages | content |
 //! |---|---|---|
 //! | `/episode` | one, first | [`EpisodeInfo`]: the room, obstacles, start, goal, global path, scan geometry |
-//! | `/step` | one per step | [`StepRecord`]: pose, velocity, command, reward, pedestrians, scan, carrot, candidates |
+//! | `/step` | one per step | [`StepRecord`]: pose, velocity, command, reward, pedestrians, scan, carrot, candidates, the walkers' predicted futures |
 //! | `/result` | one, last | [`ResultRecord`]: outcome and metrics |
 //!
 //! Beside them, the same episode in Foxglove's own schemas (protobuf), so
 //! that Foxglove's 3D panel draws it: `/tf`, `/scan`, `/scene`,
-//! `/path/global` and `/path/driven` ([`foxglove_topics`]). They are
+//! `/path/global`, `/path/driven` and `/predictions` ([`foxglove_topics`]). They are
 //! derived from the others and not read back.
 //!
 //! Messages are stamped with the simulated time in nanoseconds, and
@@ -160,7 +160,28 @@ pub struct StepRecord {
     pub chosen: Option<u32>,
     /// Planning time of this step, ms.
     pub plan_ms: f32,
+    /// The walkers' predicted futures the planner weighed (the search
+    /// planners; empty for the others and in older recordings).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub predictions: Vec<PredictionRecord>,
 }
+
+/// One predicted future of a walker, as recorded: the first
+/// [`PREDICTION_S`] of it, a point every [`PREDICTION_EVERY`] control
+/// periods, and only futures of probability [`PREDICTION_MIN`] or more.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictionRecord {
+    pub weight: f32,
+    /// [x, y] world frame, from where the walker is now.
+    pub points: Vec<[f32; 2]>,
+}
+
+/// How far ahead a recorded prediction reaches, s.
+pub const PREDICTION_S: f32 = 2.0;
+/// A recorded prediction keeps every this many of its points.
+pub const PREDICTION_EVERY: usize = 2;
+/// Futures less likely than this are not recorded.
+pub const PREDICTION_MIN: f32 = 0.05;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ResultRecord {
@@ -255,6 +276,24 @@ impl StepRecord {
             trajectories,
             chosen,
             plan_ms: q(plan_ms),
+            predictions: deliberation
+                .predictions
+                .iter()
+                .filter(|p| p.weight >= PREDICTION_MIN)
+                .map(|p| {
+                    let reach = (PREDICTION_S / deliberation.step_s.max(1e-3)).round() as usize;
+                    PredictionRecord {
+                        weight: q(p.weight),
+                        points: p
+                            .points
+                            .iter()
+                            .take(reach + 1)
+                            .step_by(PREDICTION_EVERY)
+                            .map(|c| [q(c.x), q(c.y)])
+                            .collect(),
+                    }
+                })
+                .collect(),
         }
     }
 }
