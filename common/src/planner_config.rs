@@ -80,13 +80,13 @@ pub struct SearchConfig {
     pub margin: f32,
     /// Seconds of cost per unit of risk: a candidate that meets a
     /// predicted future of probability p, t seconds ahead, costs
-    /// `risk_weight * p * exp(-t / risk_decay_s)` more. Default 20.
+    /// `risk_weight * p * exp(-t / risk_decay_s)` more. Default 120.
     pub risk_weight: f32,
     /// How fast a contact's weight falls with how far ahead it lies, s.
     /// Default 1.
     pub risk_decay_s: f32,
     /// A new candidate replaces the last cycle's plan only when it is
-    /// cheaper by this much, s. Default 0.5.
+    /// cheaper by this much, s. Default 0.2.
     pub commitment_s: f32,
     /// Passing a predicted walker closer than this surface gap costs a
     /// little, m. Default 0.25.
@@ -102,6 +102,18 @@ pub struct SearchConfig {
     /// `td3-search`: the policy's trajectory over this many seconds (then
     /// the pursuit) joins the candidates. Default 2.
     pub policy_s: f32,
+    /// After this many seconds without coming 0.3 m nearer the goal (by
+    /// the navigation function), the risk weighs `impatience` to the power
+    /// of the stalled time over this much until it does: a robot beside a
+    /// walker who waits for it to move otherwise waits for ever (the
+    /// freezing robot problem of Trautman & Krause 2010). Default 5.
+    pub patience_s: f32,
+    /// The risk weight's factor per stretch of patience once it is out.
+    /// Default 0.25.
+    pub impatience: f32,
+    /// Score each rollout by its best time to the goal along its second
+    /// half, not at its end. Default true.
+    pub score_along: bool,
 }
 
 impl Default for SearchConfig {
@@ -111,14 +123,17 @@ impl Default for SearchConfig {
             predictor_file: None,
             horizon_s: 4.0,
             margin: 0.05,
-            risk_weight: 20.0,
+            risk_weight: 120.0,
             risk_decay_s: 1.0,
-            commitment_s: 0.5,
+            commitment_s: 0.2,
             comfort_gap: 0.25,
             escape_samples: 200,
             escape_risk: 0.3,
             max_walkers: 12,
             policy_s: 2.0,
+            patience_s: 5.0,
+            impatience: 0.25,
+            score_along: true,
         }
     }
 }
@@ -247,6 +262,14 @@ pub struct DwaConfig {
     pub value_weight: f32,
     /// How many candidates value-aware fusion ranks again. Default 16.
     pub value_candidates: usize,
+    /// The pedestrian predictor of the check over the horizon: `cv` (the
+    /// default, the pedestrians' velocities now), or `fan` or `learned`
+    /// (`planner_proc::predict`), whose each possible future at least
+    /// `predictor_min_weight` likely a rollout must keep clear of, as of
+    /// a pedestrian; the learned one's file is `[search] predictor_file`.
+    pub predictor: PredictorName,
+    /// The least likely future the check keeps clear of. Default 0.1.
+    pub predictor_min_weight: f32,
 }
 
 /// The tracker's settings (`[tracker]` of the planner configuration).
@@ -370,6 +393,8 @@ impl Default for DwaConfig {
             moving_walkers: true,
             value_weight: 0.0,
             value_candidates: 16,
+            predictor: PredictorName::Cv,
+            predictor_min_weight: 0.1,
         }
     }
 }
@@ -468,6 +493,7 @@ impl PlannerConfig {
         check::count(field!(self.dwa.n_v), 1, 100).map_err(&bad)?;
         check::count(field!(self.dwa.n_w), 1, 100).map_err(&bad)?;
         check::count(field!(self.dwa.value_candidates), 1, 1000).map_err(&bad)?;
+        check::within(field!(self.dwa.predictor_min_weight), 0.0, 1.0).map_err(&bad)?;
         check::within(field!(self.search.horizon_s), 0.1, 10.0).map_err(&bad)?;
         check::within(field!(self.search.margin), 0.0, 1.0).map_err(&bad)?;
         check::within(field!(self.search.risk_weight), 0.0, 1e4).map_err(&bad)?;
@@ -478,6 +504,8 @@ impl PlannerConfig {
         check::count(field!(self.search.escape_samples), 0, 10_000).map_err(&bad)?;
         check::count(field!(self.search.max_walkers), 0, 64).map_err(&bad)?;
         check::within(field!(self.search.policy_s), 0.0, 10.0).map_err(&bad)?;
+        check::within(field!(self.search.patience_s), 0.0, 1e4).map_err(&bad)?;
+        check::within(field!(self.search.impatience), 0.0, 1.0).map_err(&bad)?;
         check::rule(
             self.dwa.horizon_s / self.dwa.step_s <= 1000.0,
             field!(self.dwa.step_s),

@@ -167,8 +167,17 @@ fn episode(
     while !env.outcome().is_terminal() {
         let obs = env.observation();
         let tracked = tracker.observe(&obs);
+        let robot = planner_proc::predict::Robot::at(obs.pose, obs.velocity);
         let walkers = histories.update(obs.episode, obs.step, tracked.pedestrians());
-        seen.push(walkers.to_vec());
+        seen.push(
+            walkers
+                .iter()
+                .map(|w| Walker {
+                    robot: Some(robot),
+                    ..w.clone()
+                })
+                .collect(),
+        );
         truth.push(env.crowd().pedestrians.iter().map(|p| p.position).collect());
         let cmd = driver.plan(&tracked);
         env.step(cmd)?;

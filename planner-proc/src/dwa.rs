@@ -64,6 +64,7 @@ use common::planner_config::{DwaConfig, PathConfig, PedestrianSource, PlannerCon
 use crate::field::DistanceField;
 use crate::global::Route;
 use crate::learned::Policy;
+use crate::predict::{Histories, Mode, Predictor};
 use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
 use common::nets::PolicyKind;
 
@@ -141,6 +142,13 @@ pub struct Dwa {
     pedestrians: Vec<(Point2, Point2, f32)>,
     /// The smallest gap to a pedestrian now.
     pedestrian_now: f32,
+    /// With a predictor other than constant velocity
+    /// (`[dwa] predictor`): it, the walkers' histories, and each possible
+    /// future kept (robot frame, a point per rollout step from now; the
+    /// radius plus the robot's).
+    predictor: Option<(Box<dyn Predictor + Send>, Histories)>,
+    futures: Vec<(Vec<Point2>, f32)>,
+    modes: Vec<Mode>,
     learned_commands: Vec<Twist>,
     learned_poses: Vec<Pose2>,
     /// The last cycle chose the learned candidate.
@@ -173,6 +181,9 @@ impl Dwa {
             policy: None,
             pedestrians: Vec::new(),
             pedestrian_now: f32::INFINITY,
+            predictor: None,
+            futures: Vec::new(),
+            modes: Vec::new(),
             learned_commands: Vec::new(),
             learned_poses: Vec::new(),
             chose_learned: false,
@@ -192,6 +203,13 @@ impl Dwa {
             policy: Some(policy),
             ..Self::new(robot, control_dt, cfg)
         }
+    }
+
+    /// The same planner checking its rollouts against `predictor`'s
+    /// possible futures instead of constant velocity (`[dwa] predictor`).
+    pub fn predicting(mut self, predictor: Box<dyn Predictor + Send>) -> Self {
+        self.predictor = Some((predictor, Histories::new(self.control_dt)));
+        self
     }
 
     pub fn policy(&self) -> Option<&Policy> {
@@ -258,6 +276,31 @@ impl Dwa {
                     }),
             );
         }
+        self.futures.clear();
+        if let Some((predictor, histories)) = self.predictor.as_mut()
+            && self.cfg.pedestrian_horizon_s > 0.0
+        {
+            let dt = self.cfg.step_s;
+            let steps = (self.cfg.pedestrian_horizon_s / dt).ceil() as usize;
+            let robot = crate::predict::Robot::at(obs.pose, obs.velocity);
+            let walkers = histories.update(obs.episode, obs.step, obs.pedestrians());
+            for w in walkers {
+                let w = crate::predict::Walker {
+                    robot: Some(robot),
+                    ..w.clone()
+                };
+                predictor.predict(&w, steps, dt, &mut self.modes);
+                for m in &self.modes {
+                    if m.weight >= self.cfg.predictor_min_weight {
+                        let path = std::iter::once(w.position)
+                            .chain(m.path.iter().copied())
+                            .map(|q| obs.pose.to_local(q))
+                            .collect();
+                        self.futures.push((path, w.radius.max(0.0) + self.radius));
+                    }
+                }
+            }
+        }
         self.pedestrian_now = self.pedestrian_clearance(Point2::new(0.0, 0.0), 0.0);
         self.clearance(Point2::new(0.0, 0.0))
     }
@@ -268,6 +311,22 @@ impl Dwa {
     pub fn pedestrian_clearance(&self, p: Point2, t: f32) -> f32 {
         if t > self.cfg.pedestrian_horizon_s {
             return f32::INFINITY;
+        }
+        if self.predictor.is_some() {
+            // Between the futures' points, the straight line.
+            let f = (t / self.cfg.step_s).max(0.0);
+            let (k, frac) = (f.floor() as usize, f.fract());
+            return self
+                .futures
+                .iter()
+                .map(|(path, r)| {
+                    let a = path[k.min(path.len() - 1)];
+                    let b = path[(k + 1).min(path.len() - 1)];
+                    let (qx, qy) = (a.x + (b.x - a.x) * frac, a.y + (b.y - a.y) * frac);
+                    let (dx, dy) = (p.x - qx, p.y - qy);
+                    (dx * dx + dy * dy).sqrt() - r
+                })
+                .fold(f32::INFINITY, f32::min);
         }
         self.pedestrians
             .iter()
@@ -801,6 +860,10 @@ impl Planner for Dwa {
 
     fn reset(&mut self, episode: &EpisodeStart) -> Result<(), PlanError> {
         self.route = None;
+        if let Some((predictor, histories)) = self.predictor.as_mut() {
+            predictor.reset(&episode.map);
+            histories.reset();
+        }
         self.route = Some(Route::for_episode(episode, self.radius, &self.path_cfg)?);
         Ok(())
     }
@@ -1143,5 +1206,37 @@ mod tests {
             .fold(f32::INFINITY, f32::min);
         assert_eq!(d.candidates[i].cost, min);
         assert!(d.candidates.iter().all(|c| c.poses.len() == 20));
+    }
+
+    #[test]
+    fn a_predictor_of_turns_narrows_the_clearance_where_a_walker_may_turn() {
+        use crate::predict::TurnFan;
+        // A walker beside the robot's way, walking along it: straight on it
+        // never comes near the robot's line; a fan of turns says it may.
+        let mut o = crate::testing::obs(Twist::new(0.5, 0.0), Point2::new(8.0, 0.0), &|_| 10.0);
+        o.pedestrian_count = 1;
+        o.pedestrians[0].position = Point2::new(2.0, 1.0);
+        o.pedestrians[0].velocity = Point2::new(1.0, 0.0);
+        o.pedestrians[0].radius = 0.25;
+        let mut cfg = PlannerConfig::default();
+        // The default fan's turns are 8% likely each.
+        cfg.dwa.predictor_min_weight = 0.05;
+        let mut cv = Dwa::new(&RobotConfig::default(), 0.1, &cfg);
+        let mut fan =
+            Dwa::new(&RobotConfig::default(), 0.1, &cfg).predicting(Box::new(TurnFan::default()));
+        cv.sense(&o);
+        fan.sense(&o);
+        let (p, t) = (Point2::new(3.0, 0.0), 1.0);
+        let (a, b) = (
+            cv.pedestrian_clearance(p, t),
+            fan.pedestrian_clearance(p, t),
+        );
+        assert!((a - (1.0 - 0.45)).abs() < 1e-4, "{a}");
+        assert!(b < a - 0.2, "{b} {a}");
+        // Now, where every future starts, the same.
+        let here = Point2::new(0.0, 0.0);
+        assert!(
+            (cv.pedestrian_clearance(here, 0.0) - fan.pedestrian_clearance(here, 0.0)).abs() < 1e-5
+        );
     }
 }

@@ -60,6 +60,10 @@ impl Statics for ScanStatics<'_> {
 /// own tolerance is larger).
 const GOAL_REACH: f32 = 0.2;
 
+/// A scan point this close to the map's occupied cells is static even
+/// beside a walker, m: a walker brushing an obstacle does not hide it.
+const ON_MAP: f32 = 0.1;
+
 /// The search planner; see the module's documentation.
 pub struct Hedge {
     cfg: SearchConfig,
@@ -70,6 +74,8 @@ pub struct Hedge {
     histories: Histories,
     field: DistanceField,
     field_error: f32,
+    /// The map's occupied cells grown by [`ON_MAP`].
+    on_map: Option<common::grid::OccupancyGrid>,
     route: Option<Route>,
     policy: Option<Policy>,
     forecast: Forecast,
@@ -78,8 +84,15 @@ pub struct Hedge {
     policy_poses: Vec<Pose2>,
     /// What the last cycle chose.
     last: Option<Decision>,
+    /// The nearest the robot has come to the goal (the navigation
+    /// function's length), and the seconds since it came 0.3 m nearer.
+    nearest: f32,
+    stalled_s: f32,
     dt: f32,
 }
+
+/// Coming this much nearer the goal is progress, m.
+const PROGRESS_M: f32 = 0.3;
 
 impl Hedge {
     /// `search` (without a policy) or `td3-search`, with `predictor`.
@@ -100,6 +113,7 @@ impl Hedge {
             risk_weight: s.risk_weight,
             risk_decay_s: s.risk_decay_s,
             escape_risk: s.escape_risk,
+            best_along: s.score_along,
         };
         let reach = robot.v_max * s.horizon_s + robot.radius + 0.5;
         let resolution = cfg.dwa.field_resolution;
@@ -112,6 +126,7 @@ impl Hedge {
             histories: Histories::new(dt),
             field: DistanceField::new(reach, resolution),
             field_error: resolution * std::f32::consts::SQRT_2,
+            on_map: None,
             route: None,
             policy,
             forecast: Forecast::default(),
@@ -119,7 +134,30 @@ impl Hedge {
             policy_commands: Vec::new(),
             policy_poses: Vec::new(),
             last: None,
+            nearest: f32::INFINITY,
+            stalled_s: 0.0,
             dt,
+        }
+    }
+
+    /// The risk weight of this cycle: the configured one, or less once the
+    /// robot has made no progress for `patience_s`, and less again with
+    /// every further `patience_s` without progress.
+    fn risk_weight(&mut self, pose: Pose2) -> f32 {
+        let to_go = self.search.nav().cost(pose.position());
+        if to_go.is_finite() && to_go < self.nearest - PROGRESS_M {
+            self.nearest = to_go;
+            self.stalled_s = 0.0;
+        } else {
+            self.stalled_s += self.dt;
+        }
+        let patience = self.cfg.patience_s.max(self.dt);
+        if self.stalled_s > patience {
+            // Once more for every further stretch of patience.
+            let stretches = self.stalled_s / patience;
+            self.cfg.risk_weight * self.cfg.impatience.powf(stretches)
+        } else {
+            self.cfg.risk_weight
         }
     }
 
@@ -139,7 +177,9 @@ impl Hedge {
                 .total_cmp(&walkers[b].position.distance(here))
         });
         for &i in order.iter().take(self.cfg.max_walkers) {
-            let w = &walkers[i];
+            let mut w = walkers[i].clone();
+            w.robot = Some(crate::predict::Robot::at(obs.pose, obs.velocity));
+            let w = &w;
             self.predictor.predict(w, horizon, self.dt, &mut self.modes);
             for m in &self.modes {
                 if m.weight <= 0.0 {
@@ -176,8 +216,26 @@ impl Hedge {
         !self.policy_commands.is_empty()
     }
 
+    /// The scan's points the planner takes as static: those the map
+    /// explains, and the rest that no walker of the list explains.
+    fn sense(&mut self, obs: &Observation) {
+        let on_map = self.on_map.as_ref();
+        let walkers = match self.source {
+            PedestrianSource::Oracle => &[][..],
+            PedestrianSource::Tracked => obs.pedestrians(),
+        };
+        self.field.build(obs.scan.points().filter(|p| {
+            let w = obs.pose.to_world(*p);
+            on_map.is_some_and(|g| g.cell_of(w).is_some_and(|(c, r)| !g.is_free(c, r)))
+                || walkers
+                    .iter()
+                    .all(|q| q.position.distance(w) >= q.radius + 0.1)
+        }));
+    }
+
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
-        self.field.build(crate::static_points(obs, self.source));
+        self.sense(obs);
+        self.search.settings.risk_weight = self.risk_weight(obs.pose);
         self.predict(obs);
         let proposed = self.propose(obs);
         let velocity = if obs.velocity.is_finite() {
@@ -289,8 +347,11 @@ impl Planner for Hedge {
             self.cfg.margin,
         ));
         self.predictor.reset(&episode.map);
+        self.on_map = Some(episode.map.inflated(ON_MAP));
         self.histories.reset();
         self.last = None;
+        self.nearest = f32::INFINITY;
+        self.stalled_s = 0.0;
         Ok(())
     }
 
@@ -312,5 +373,148 @@ impl Planner for Hedge {
                 .as_ref()
                 .is_some_and(|d| matches!(d.chosen, Chosen::Proposed(0)))
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::predict::{ConstantVelocity, Learned};
+    use common::graph::PedestrianObs;
+    use common::map::EpisodeMap;
+
+    fn room() -> EpisodeMap {
+        EpisodeMap {
+            width: 10.0,
+            height: 6.0,
+            obstacles: vec![],
+            start: Pose2::new(1.0, 3.0, 0.0),
+            goal: Point2::new(9.0, 3.0),
+        }
+    }
+
+    /// Drives `planner` in the empty room with the robot model alone and
+    /// one walker that does not see it, at `walker(t)`: the smallest
+    /// surface gap to it, and whether the goal was reached.
+    fn drive(planner: &mut Hedge, walker: impl Fn(f32) -> Point2) -> (f32, bool) {
+        let robot = RobotConfig::default();
+        let map = room();
+        planner.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        let mut obs = Observation::empty();
+        obs.pose = map.start;
+        obs.goal = map.goal;
+        let mut gap = f32::INFINITY;
+        for step in 0..300u32 {
+            let t = step as f32 * 0.1;
+            obs.step = step;
+            let (p, ahead) = (walker(t), walker(t + 0.1));
+            obs.pedestrian_count = 1;
+            obs.pedestrians[0] = PedestrianObs {
+                position: p,
+                velocity: Point2::new((ahead.x - p.x) / 0.1, (ahead.y - p.y) / 0.1),
+                radius: 0.25,
+            };
+            let cmd = planner.plan(&obs);
+            let applied = robot.limits().window(obs.velocity, 0.1).clamp(cmd);
+            assert_eq!(applied, cmd, "the command lies in the dynamic window");
+            // Checked at sub-steps of the period, as the simulator does.
+            for m in 1..=10 {
+                let at = integrate_arc(obs.pose, applied, 0.01 * m as f32).position();
+                gap = gap.min(at.distance(walker(t + 0.01 * m as f32)) - robot.radius - 0.25);
+            }
+            obs.pose = integrate_arc(obs.pose, applied, 0.1);
+            obs.velocity = applied;
+            if obs.pose.position().distance(map.goal) <= 0.3 {
+                return (gap, true);
+            }
+        }
+        (gap, false)
+    }
+
+    fn planner(predictor: Box<dyn Predictor + Send>) -> Hedge {
+        Hedge::new(
+            &RobotConfig::default(),
+            0.1,
+            &PlannerConfig::default(),
+            predictor,
+            None,
+        )
+    }
+
+    #[test]
+    fn it_steps_aside_from_a_walker_coming_head_on() {
+        // A walker blind to the robot down the robot's line at 1.2 m/s.
+        let walker = |t: f32| Point2::new(8.5 - 1.2 * t, 3.0);
+        for predictor in [
+            Box::new(ConstantVelocity) as Box<dyn Predictor + Send>,
+            Box::new(Learned::shipped().unwrap()),
+        ] {
+            let name = predictor.name();
+            let (gap, goal) = drive(&mut planner(predictor), walker);
+            assert!(goal, "{name}");
+            assert!(gap > 0.05, "{name}: {gap}");
+        }
+    }
+
+    #[test]
+    fn it_lets_a_faster_walker_from_behind_pass() {
+        // The walker starts behind the robot on its line and walks through
+        // it at 1.6 m/s (the robot cannot outrun it).
+        let walker = |t: f32| Point2::new(-0.5 + 1.6 * t, 3.0);
+        let (gap, goal) = drive(&mut planner(Box::new(ConstantVelocity)), walker);
+        assert!(goal);
+        assert!(gap > 0.0, "{gap}");
+    }
+
+    #[test]
+    fn with_a_policy_it_weighs_the_policys_trajectory_and_says_so() {
+        let policy = Policy::constant([1.0, 0.0]);
+        let mut p = Hedge::new(
+            &RobotConfig::default(),
+            0.1,
+            &PlannerConfig::default(),
+            Box::new(ConstantVelocity),
+            Some(policy),
+        );
+        assert_eq!(p.name(), "td3-search");
+        let map = room();
+        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        let mut obs = Observation::empty();
+        obs.pose = map.start;
+        obs.goal = map.goal;
+        obs.pedestrian_count = 1;
+        obs.pedestrians[0] = PedestrianObs {
+            position: Point2::new(5.0, 4.5),
+            velocity: Point2::new(0.0, -0.5),
+            radius: 0.25,
+        };
+        let mut d = Deliberation::default();
+        let cmd = p.plan_explained(&obs, &mut d);
+        assert!(cmd.is_finite());
+        assert!(p.learned_chosen().is_some());
+        // The chosen plan and the policy's trajectory, and the walker's
+        // one future (constant velocity) from where it is.
+        assert_eq!(d.candidates.len(), 2);
+        assert_eq!(d.candidates[1].kind, CandidateKind::Learned);
+        assert_eq!(d.predictions.len(), 1);
+        assert_eq!(d.predictions[0].points[0], Point2::new(5.0, 4.5));
+        assert!((d.predictions[0].points[10].y - 4.0).abs() < 1e-4);
+        // Without a policy: no such candidate, and no claim about it.
+        let mut plain = planner(Box::new(ConstantVelocity));
+        plain.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        plain.plan_explained(&obs, &mut d);
+        assert_eq!(d.candidates.len(), 1);
+        assert_eq!(plain.learned_chosen(), None);
+    }
+
+    #[test]
+    fn a_walker_who_stands_in_the_way_is_passed_in_time() {
+        // A walker standing on the robot's line: every way past it comes
+        // within reach of one of its possible futures; patience lets the
+        // robot go round it in the end.
+        let walker = |_: f32| Point2::new(3.0, 3.0);
+        let (gap, goal) = drive(&mut planner(Box::new(Learned::shipped().unwrap())), walker);
+        assert!(goal);
+        assert!(gap > 0.0, "{gap}");
     }
 }

@@ -279,16 +279,32 @@ pub fn by_name(
     policy: Option<learned::Policy>,
 ) -> Result<Box<dyn Planner>, MakeError> {
     let need = |p: Option<learned::Policy>| p.ok_or(MakeError::NoPolicy { name });
+    // The DWA family's check with a predictor other than constant velocity.
+    let predicting = |d: dwa::Dwa| -> Result<dwa::Dwa, MakeError> {
+        Ok(match cfg.dwa.predictor {
+            common::planner_config::PredictorName::Cv => d,
+            other => d.predicting(predictor_for(
+                name,
+                &common::planner_config::SearchConfig {
+                    predictor: other,
+                    ..cfg.search.clone()
+                },
+            )?),
+        })
+    };
     let planner: Box<dyn Planner> = match name {
-        PlannerName::Dwa => Box::new(dwa::Dwa::new(robot, dt, cfg)),
+        PlannerName::Dwa => Box::new(predicting(dwa::Dwa::new(robot, dt, cfg))?),
         PlannerName::Teb => Box::new(teb::Teb::new(robot, dt, cfg)),
         PlannerName::Gap => Box::new(gap::GapFollower::new(robot)),
         // A bound, not a planner: it reads no observation of the crowd,
         // so no tracker goes in front of it.
         PlannerName::Clairvoyant => return Ok(Box::new(clairvoyant::Clairvoyant::new(robot, dt))),
-        PlannerName::Td3Dwa | PlannerName::DqnDwa => {
-            Box::new(dwa::Dwa::with_policy(robot, dt, cfg, need(policy)?))
-        }
+        PlannerName::Td3Dwa | PlannerName::DqnDwa => Box::new(predicting(dwa::Dwa::with_policy(
+            robot,
+            dt,
+            cfg,
+            need(policy)?,
+        ))?),
         PlannerName::Td3 | PlannerName::Dqn => {
             Box::new(learned::PolicyPlanner::new(robot, dt, cfg, need(policy)?))
         }

@@ -38,7 +38,7 @@ pub const HISTORY: usize = 17;
 
 /// The layout of [`features`]: bump when it changes (a predictor file
 /// records the one it was trained on).
-pub const FEATURES_VERSION: u32 = 1;
+pub const FEATURES_VERSION: u32 = 2;
 
 /// Past positions the features read: every second period back to 1.6 s.
 const LAGS: [usize; 8] = [2, 4, 6, 8, 10, 12, 14, 16];
@@ -52,8 +52,11 @@ const RAY_RANGE: f32 = 4.0;
 /// The ray march's step, m.
 const RAY_STEP: f32 = 0.1;
 
+/// The robot is described as at most this far from a walker, m.
+const ROBOT_RANGE: f32 = 5.0;
+
 /// Feature values per walker.
-pub const FEATURES: usize = 2 * LAGS.len() + 2 + RAYS;
+pub const FEATURES: usize = 2 * LAGS.len() + 2 + RAYS + 5;
 
 /// A walker as a predictor sees it.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,6 +67,28 @@ pub struct Walker {
     /// Its positions one control period apart, oldest first, ending with
     /// `position`; at most [`HISTORY`], fewer for a young track.
     pub history: Vec<Point2>,
+    /// The robot that watches it, where known: walkers that see a robot
+    /// step aside, so where it is and how it moves are part of the
+    /// walker's situation.
+    pub robot: Option<Robot>,
+}
+
+/// The robot as a walker's situation holds it, world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Robot {
+    pub position: Point2,
+    pub velocity: Point2,
+}
+
+impl Robot {
+    /// The robot at `pose` driving at `twist`.
+    pub fn at(pose: common::kinematics::Pose2, twist: common::kinematics::Twist) -> Self {
+        let (s, c) = pose.theta.sin_cos();
+        Self {
+            position: pose.position(),
+            velocity: Point2::new(twist.v * c, twist.v * s),
+        }
+    }
 }
 
 impl Walker {
@@ -74,6 +99,7 @@ impl Walker {
             velocity,
             radius,
             history: vec![position],
+            robot: None,
         }
     }
 
@@ -120,7 +146,10 @@ pub struct Mode {
 }
 
 /// A predictor of walkers' futures.
-pub trait Predictor {
+pub trait Predictor: std::fmt::Debug {
+    /// A copy of it, boxed (planners that hold one are cloned).
+    fn boxed(&self) -> Box<dyn Predictor + Send>;
+
     /// A short name for tables, e.g. `"cv"`.
     fn name(&self) -> &'static str;
 
@@ -134,11 +163,21 @@ pub trait Predictor {
 
 pub use common::planner_config::PredictorName;
 
+impl Clone for Box<dyn Predictor + Send> {
+    fn clone(&self) -> Self {
+        self.boxed()
+    }
+}
+
 /// Straight lines at the velocity now.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ConstantVelocity;
 
 impl Predictor for ConstantVelocity {
+    fn boxed(&self) -> Box<dyn Predictor + Send> {
+        Box::new(*self)
+    }
+
     fn name(&self) -> &'static str {
         "cv"
     }
@@ -206,6 +245,10 @@ fn blocked_at(grid: &OccupancyGrid, p: Point2) -> bool {
 }
 
 impl Predictor for TurnFan {
+    fn boxed(&self) -> Box<dyn Predictor + Send> {
+        Box::new(self.clone())
+    }
+
     fn name(&self) -> &'static str {
         "fan"
     }
@@ -269,7 +312,9 @@ impl Predictor for TurnFan {
 /// (metres); its speed (m/s); the share of its track's history that is
 /// real (1 for a track [`HISTORY`] periods old); and the free distance
 /// along [`RAYS`] rays round it over `map` (static obstacles, to
-/// [`RAY_RANGE`], as a share of it).
+/// [`RAY_RANGE`], as a share of it); then whether the robot is known, its
+/// position relative to the walker (brought within [`ROBOT_RANGE`]) and
+/// its velocity.
 pub fn features(walker: &Walker, map: Option<&OccupancyGrid>, dt: f32, out: &mut [f32]) {
     assert_eq!(out.len(), FEATURES, "feature length");
     let heading = walker.heading(dt);
@@ -302,6 +347,27 @@ pub fn features(walker: &Walker, map: Option<&OccupancyGrid>, dt: f32, out: &mut
             }
         }
         out[n + 2 + r] = free / RAY_RANGE;
+    }
+    let o = n + 2 + RAYS;
+    match walker.robot {
+        Some(robot) if robot.position.is_finite() && robot.velocity.is_finite() => {
+            let (x, y) = local(robot.position);
+            let d = x.hypot(y);
+            let k = if d > ROBOT_RANGE {
+                ROBOT_RANGE / d
+            } else {
+                1.0
+            };
+            let v = robot.velocity;
+            out[o..o + 5].copy_from_slice(&[
+                1.0,
+                k * x,
+                k * y,
+                c * v.x + s * v.y,
+                -s * v.x + c * v.y,
+            ]);
+        }
+        _ => out[o..o + 5].copy_from_slice(&[0.0, ROBOT_RANGE, 0.0, 0.0, 0.0]),
     }
 }
 
@@ -444,6 +510,10 @@ pub fn decode(
 }
 
 impl Predictor for Learned {
+    fn boxed(&self) -> Box<dyn Predictor + Send> {
+        Box::new(self.clone())
+    }
+
     fn name(&self) -> &'static str {
         "learned"
     }
@@ -587,6 +657,7 @@ impl Histories {
                 velocity: t.velocity,
                 radius: t.radius,
                 history: t.positions.iter().copied().collect(),
+                robot: None,
             })
             .collect();
         &self.walkers
@@ -746,13 +817,16 @@ mod tests {
         assert!((a[2 * LAGS.len()] - 1.1).abs() < 1e-6);
         // Every ray free in an empty map; a wall 1 m ahead shortens the
         // first ray to about 1 m.
-        assert!(a[FEATURES - RAYS..].iter().all(|&r| r == 1.0));
+        let rays = 2 * LAGS.len() + 2;
+        assert!(a[rays..rays + RAYS].iter().all(|&r| r == 1.0));
+        // No robot known.
+        assert_eq!(a[rays + RAYS], 0.0);
         for r in 0..200 {
             let i = map.index(111, r);
             map.occupied[i] = true;
         }
         features(&walk(false), Some(&map), 0.1, &mut a);
-        let ahead = a[FEATURES - RAYS] * RAY_RANGE;
+        let ahead = a[rays] * RAY_RANGE;
         assert!((0.9..=1.2).contains(&ahead), "{ahead}");
     }
 }

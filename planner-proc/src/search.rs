@@ -52,6 +52,9 @@ pub const MAX_SUBSTEPS: usize = 16;
 /// function's descent, at the bound's 5 cm cells (scaled for others).
 const LOOKAHEAD_M: f32 = 0.6;
 
+/// The fewest points of a period's arc checked against the static world.
+const STATIC_SUBSTEPS: usize = 4;
+
 /// Distances beyond this are stored as this, m: only near ones matter.
 const FAR: f32 = 1.0;
 
@@ -78,6 +81,14 @@ pub struct Settings {
     /// The escape search also runs when the best candidate's risk exceeds
     /// this.
     pub escape_risk: f32,
+    /// Score a rollout by the best estimate of its time to the goal along
+    /// the second half of it (at each pose: the time to it, the navigation
+    /// function's length at full speed from there and the time to reach
+    /// full speed, the least of them) instead of at its end: a
+    /// pursuit at full speed may overrun the turn into a gap and end
+    /// farther from the goal than one that started later, and then waiting
+    /// wins every cycle. `false`: at the end (the bound's search).
+    pub best_along: bool,
 }
 
 impl Default for Settings {
@@ -91,6 +102,7 @@ impl Default for Settings {
             risk_weight: 0.0,
             risk_decay_s: 1.0,
             escape_risk: f32::INFINITY,
+            best_along: false,
         }
     }
 }
@@ -473,6 +485,9 @@ struct Roll {
     risk: f32,
     /// The agents met so far, one bit each.
     met: [u64; MAX_AGENTS / 64],
+    /// With [`Settings::best_along`]: the least time to the goal estimated
+    /// from the poses so far, s.
+    eta: f32,
 }
 
 impl Roll {
@@ -484,6 +499,7 @@ impl Roll {
             penalty: 0.0,
             risk: 0.0,
             met: [0; MAX_AGENTS / 64],
+            eta: f32::INFINITY,
         }
     }
 }
@@ -760,8 +776,14 @@ impl Search {
         let statics = cycle.statics;
         let travel = applied.v.abs() * self.dt;
         if statics.clearance(pose.position()) - r < margin + travel + statics.slack() {
-            positions(&mut at);
-            if at[1..=s].iter().any(|&p| statics.clearance(p) - r < margin) {
+            // At the forecast's sub-steps, and at least every quarter
+            // period: a period's arc is up to 12 cm long.
+            let n = s.max(STATIC_SUBSTEPS);
+            let hit = (1..=n).any(|m| {
+                let p = integrate_arc(pose, applied, m as f32 * self.dt / n as f32).position();
+                statics.clearance(p) - r < margin
+            });
+            if hit {
                 return contact_at;
             }
         }
@@ -807,6 +829,9 @@ impl Search {
         roll.k += 1;
         roll.pose = end;
         roll.twist = applied;
+        if self.settings.best_along && 2 * roll.k >= self.horizon() {
+            roll.eta = roll.eta.min(self.eta(roll));
+        }
         if discomfort > 0.0 {
             roll.penalty += 2.0 * discomfort / comfort * self.dt;
         }
@@ -831,22 +856,38 @@ impl Search {
     fn finish(&self, roll: &Roll) -> Score {
         let horizon = self.horizon();
         let v_max = self.limits.v_max.max(1e-3);
-        let pose = roll.pose;
+        let eta = if self.settings.best_along {
+            roll.eta.min(self.eta(roll))
+        } else {
+            horizon as f32 * self.dt + self.to_go(roll.pose) / v_max
+        };
+        Score {
+            clear: horizon + 1,
+            cost: eta + roll.penalty + self.risk_cost(roll.risk),
+            risk: roll.risk,
+        }
+    }
+
+    /// The time to the goal estimated from where `roll` is now: the time
+    /// so far, the navigation function's length at full speed, and the
+    /// time to reach full speed from the speed now.
+    fn eta(&self, roll: &Roll) -> f32 {
+        let l = &self.limits;
+        let v_max = l.v_max.max(1e-3);
+        roll.k as f32 * self.dt
+            + self.to_go(roll.pose) / v_max
+            + (v_max - roll.twist.v).max(0.0) / l.acc_v.max(1e-3)
+    }
+
+    /// The navigation function's path length to the goal from `pose`, m.
+    fn to_go(&self, pose: Pose2) -> f32 {
         let to_go = self.nav.cost(pose.position());
-        let to_go = if to_go.is_finite() {
+        if to_go.is_finite() {
             to_go
         } else {
             // Off the navigation function (squeezed against an obstacle):
             // the straight line, and a second per metre more.
             2.0 * pose.position().distance(self.nav.goal())
-        };
-        Score {
-            clear: horizon + 1,
-            cost: horizon as f32 * self.dt
-                + to_go / v_max
-                + roll.penalty
-                + self.risk_cost(roll.risk),
-            risk: roll.risk,
         }
     }
 

@@ -278,7 +278,7 @@ fn bench_runs_every_planner_out_of_the_box() {
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let out = text(&o.stdout);
-    for name in ["DWA", "TEB", "DQN-DWA", "TD3-DWA", "TD3"] {
+    for name in ["DWA", "TEB", "DQN-DWA", "TD3-DWA", "TD3", "SEARCH"] {
         assert!(
             out.contains(&format!("| {name} | ")),
             "{name} missing: {out}"

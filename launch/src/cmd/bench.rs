@@ -135,6 +135,7 @@ pub struct Args {
             PlannerName::DqnDwa,
             PlannerName::Td3Dwa,
             PlannerName::Td3,
+            PlannerName::Search,
         ]
     )]
     pub planners: Vec<PlannerName>,
@@ -1257,6 +1258,32 @@ mod tests {
         assert!(cfg.dwa.braking && cfg.dwa.delta > 0.0);
         cfg.dwa = Default::default();
         assert_eq!(cfg, PlannerConfig::default());
+    }
+
+    #[test]
+    fn the_prediction_ablations_change_only_the_predictors() {
+        use common::planner_config::PredictorName;
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("planners");
+        for (file, dwa, search) in [
+            ("predict-cv.toml", PredictorName::Cv, PredictorName::Cv),
+            ("predict-fan.toml", PredictorName::Fan, PredictorName::Fan),
+            (
+                "predict-learned.toml",
+                PredictorName::Learned,
+                PredictorName::Learned,
+            ),
+        ] {
+            let mut cfg = PlannerConfig::from_file(&dir.join(file)).unwrap();
+            assert_eq!(
+                (cfg.dwa.predictor, cfg.search.predictor),
+                (dwa, search),
+                "{file}"
+            );
+            cfg.dwa.predictor = PredictorName::Cv;
+            cfg.dwa.predictor_min_weight = PlannerConfig::default().dwa.predictor_min_weight;
+            cfg.search.predictor = PredictorName::Learned;
+            assert_eq!(cfg, PlannerConfig::default(), "{file}");
+        }
     }
 
     #[test]

@@ -161,8 +161,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     super::write_atomic(&args.out, &bytes)?;
+    let scenarios: String = args
+        .scenarios
+        .iter()
+        .map(|s| format!(" --scenario {s}"))
+        .collect();
     println!(
-        "wrote {} ({rows} walkers, {} epochs, winner's ADE {last:.3} m); measure it: launch predictor-bench --predictor {}",
+        "wrote {} ({rows} walkers, {} epochs, winner's ADE {last:.3} m); measure it on evaluation seeds: launch predictor-bench --predictor {}{scenarios}",
         args.out.display(),
         args.epochs,
         args.out.display()
