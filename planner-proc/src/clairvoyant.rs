@@ -258,21 +258,24 @@ mod tests {
         (gap, false)
     }
 
-    #[test]
-    fn it_steps_aside_from_a_walker_it_knows_is_coming() {
-        // A pedestrian walks straight down the robot's line towards it at
-        // 1.3 m/s; a robot that drove straight would meet it head on.
+    /// A pedestrian walking straight down the robot's line towards it at
+    /// 1.3 m/s: a robot that drove straight would meet it head on.
+    fn head_on() -> Arc<WorldFuture> {
         let rows = 400;
         let positions = (0..=rows)
             .map(|j| Point2::new(9.5 - 1.3 * 0.05 * j as f32, 3.0))
             .collect();
-        let w = world(CrowdFuture {
+        world(CrowdFuture {
             dt: 0.1,
             substeps: 2,
             radii: vec![0.25],
             positions,
-        });
-        let (gap, goal) = drive(w);
+        })
+    }
+
+    #[test]
+    fn it_steps_aside_from_a_walker_it_knows_is_coming() {
+        let (gap, goal) = drive(head_on());
         assert!(goal);
         assert!(gap >= MARGIN * 0.5, "{gap}");
     }
@@ -429,17 +432,7 @@ mod tests {
 
     #[test]
     fn with_no_foresight_it_still_steps_aside_from_a_straight_walker() {
-        let rows = 400;
-        let positions = (0..=rows)
-            .map(|j| Point2::new(9.5 - 1.3 * 0.05 * j as f32, 3.0))
-            .collect();
-        let w = world(CrowdFuture {
-            dt: 0.1,
-            substeps: 2,
-            radii: vec![0.25],
-            positions,
-        });
-        let (gap, goal) = drive_with(w, Some(0.0));
+        let (gap, goal) = drive_with(head_on(), Some(0.0));
         assert!(goal);
         assert!(gap >= MARGIN * 0.5, "{gap}");
     }

@@ -186,7 +186,7 @@ def test_the_vector_env_steps_its_own_episodes():
 
 def test_planners_act_within_the_limits():
     env = td3dwa.NavEnv("room-10x15", mode="eval")
-    for name in ["dwa", "teb", "td3-dwa", "dqn-dwa"]:
+    for name in ["dwa", "teb", "td3-dwa", "dqn-dwa", "search"]:
         p = td3dwa.Planner(name)
         assert p.name == name
         env.reset(seed=1)
