@@ -581,18 +581,34 @@ pub fn predictor_from_bytes(bytes: &[u8]) -> Result<(PredictorHeader, PredictorN
             "sections {names:?}: a predictor has `weights` alone"
         )));
     }
+    // The weights hold every parameter as an f32 at least: a section too
+    // short for the header's shape is refused before any network of that
+    // shape is built.
+    let (i, h, o) = (header.inputs, header.hidden, header.outputs());
+    let params = i * h + h + h * h + h + h * o + o;
+    if sections[0].1.len() < 4 * params {
+        return Err(WeightsError::Invalid(format!(
+            "the weights section holds {} bytes, too few for the {params} parameters \
+             of inputs = {i}, hidden = {h} and {o} outputs",
+            sections[0].1.len()
+        )));
+    }
     let dev = Device::flex();
-    let net = module_from_bytes(
-        seeded_init(&dev, None, || {
-            materialize(PredictorNet::new(
-                header.inputs,
-                header.hidden,
-                header.outputs(),
-                &dev,
-            ))
-        }),
+    let net: PredictorNet = module_from_bytes(
+        seeded_init(&dev, None, || materialize(PredictorNet::new(i, h, o, &dev))),
         &sections[0].1,
     )?;
+    for (name, layer) in [("l1", &net.l1), ("l2", &net.l2), ("l3", &net.l3)] {
+        let mut values = to_vec(layer.weight.val());
+        if let Some(b) = &layer.bias {
+            values.extend(to_vec(b.val()));
+        }
+        if values.iter().any(|x| !x.is_finite()) {
+            return Err(WeightsError::Invalid(format!(
+                "layer {name} holds a weight that is not finite"
+            )));
+        }
+    }
     Ok((header, net))
 }
 
@@ -820,7 +836,22 @@ mod tests {
         };
         assert!(patched("modes = 3", "modes = 0").contains("modes = 0"));
         assert!(patched("points = 4", "points = 0").contains("points = 0"));
-        assert!(patched("hidden = 8", "hidden = 9").contains("loading"));
+        let short = patched("hidden = 8", "hidden = 9");
+        assert!(
+            short.contains("loading") || short.contains("too few"),
+            "{short}"
+        );
+        // A header that claims a large network is refused by the size of
+        // its weights before one is built.
+        let big = patched("hidden = 8", "hidden=999");
+        assert!(big.contains("too few"), "{big}");
         assert!(predictor_from_bytes(b"td3-dwa policy 1\n").is_err());
+        // A weight that is not finite is refused, the layer named.
+        let w = to_vec(net.l2.weight.val())[3].to_le_bytes();
+        let at = bytes.windows(4).position(|b| b == w).unwrap();
+        let mut nan = bytes.clone();
+        nan[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let err = predictor_from_bytes(&nan).unwrap_err().to_string();
+        assert!(err.contains("not finite"), "{err}");
     }
 }

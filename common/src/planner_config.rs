@@ -268,7 +268,8 @@ pub struct DwaConfig {
     /// `predictor_min_weight` likely a rollout must keep clear of, as of
     /// a pedestrian; the learned one's file is `[search] predictor_file`.
     pub predictor: PredictorName,
-    /// The least likely future the check keeps clear of. Default 0.1.
+    /// The least likely future the check keeps clear of (each walker's
+    /// most likely one is kept whatever its weight). Default 0.1.
     pub predictor_min_weight: f32,
 }
 

@@ -290,8 +290,12 @@ impl Dwa {
                     ..w.clone()
                 };
                 predictor.predict(&w, steps, dt, &mut self.modes);
-                for m in &self.modes {
-                    if m.weight >= self.cfg.predictor_min_weight {
+                // The most likely future is kept whatever its weight, so no
+                // walker drops out of the check.
+                let likeliest = (0..self.modes.len())
+                    .max_by(|&a, &b| self.modes[a].weight.total_cmp(&self.modes[b].weight));
+                for (k, m) in self.modes.iter().enumerate() {
+                    if m.weight >= self.cfg.predictor_min_weight || Some(k) == likeliest {
                         let path = std::iter::once(w.position)
                             .chain(m.path.iter().copied())
                             .map(|q| obs.pose.to_local(q))

@@ -80,6 +80,12 @@ pub struct Hedge {
     policy: Option<Policy>,
     forecast: Forecast,
     modes: Vec<Mode>,
+    /// The walkers of this cycle's forecast: where each is, and its
+    /// radius.
+    predicted: Vec<(Point2, f32)>,
+    /// Walkers left out of a forecast because it was full
+    /// ([`crate::search::MAX_AGENTS`] futures), over the episode.
+    dropped: u64,
     policy_commands: Vec<Twist>,
     policy_poses: Vec<Pose2>,
     /// What the last cycle chose.
@@ -95,6 +101,14 @@ pub struct Hedge {
 const PROGRESS_M: f32 = 0.3;
 
 impl Hedge {
+    /// Walkers left out of this episode's forecasts because a forecast
+    /// was full (a predictor of many futures and a crowd of many walkers:
+    /// [`crate::search::MAX_AGENTS`] futures at most). Those walkers stay
+    /// obstacles of the scan.
+    pub fn dropped_walkers(&self) -> u64 {
+        self.dropped
+    }
+
     /// `search` (without a policy) or `td3-search`, with `predictor`.
     pub fn new(
         robot: &RobotConfig,
@@ -131,6 +145,8 @@ impl Hedge {
             policy,
             forecast: Forecast::default(),
             modes: Vec::new(),
+            predicted: Vec::new(),
+            dropped: 0,
             policy_commands: Vec::new(),
             policy_poses: Vec::new(),
             last: None,
@@ -161,10 +177,13 @@ impl Hedge {
         }
     }
 
-    /// The forecast of the cycle: each of the nearest walkers' futures.
+    /// The forecast of the cycle: each of the nearest walkers' futures,
+    /// whole walkers only (the farthest left out, and counted, where the
+    /// forecast would overflow).
     fn predict(&mut self, obs: &Observation) {
         let horizon = self.search.horizon();
         self.forecast.clear(horizon, 1);
+        self.predicted.clear();
         let walkers = self
             .histories
             .update(obs.episode, obs.step, obs.pedestrians());
@@ -176,18 +195,22 @@ impl Hedge {
                 .distance(here)
                 .total_cmp(&walkers[b].position.distance(here))
         });
-        for &i in order.iter().take(self.cfg.max_walkers) {
+        let nearest = &order[..order.len().min(self.cfg.max_walkers)];
+        for (n, &i) in nearest.iter().enumerate() {
             let mut w = walkers[i].clone();
             w.robot = Some(crate::predict::Robot::at(obs.pose, obs.velocity));
             let w = &w;
             self.predictor.predict(w, horizon, self.dt, &mut self.modes);
-            for m in &self.modes {
-                if m.weight <= 0.0 {
-                    continue;
-                }
+            let futures = self.modes.iter().filter(|m| m.weight > 0.0).count();
+            if self.forecast.agents() + futures > crate::search::MAX_AGENTS {
+                self.dropped += (nearest.len() - n) as u64;
+                break;
+            }
+            for m in self.modes.iter().filter(|m| m.weight > 0.0) {
                 let path = std::iter::once(w.position).chain(m.path.iter().copied());
                 self.forecast.push(w.radius, m.weight, false, path);
             }
+            self.predicted.push((w.position, w.radius));
         }
     }
 
@@ -217,26 +240,28 @@ impl Hedge {
     }
 
     /// The scan's points the planner takes as static: those the map
-    /// explains, and the rest that no walker of the list explains.
+    /// explains, and (tracked) the rest that no walker of this cycle's
+    /// forecast explains; a walker left out of the forecast stays an
+    /// obstacle. With the simulator's list, every point.
     fn sense(&mut self, obs: &Observation) {
         let on_map = self.on_map.as_ref();
         let walkers = match self.source {
             PedestrianSource::Oracle => &[][..],
-            PedestrianSource::Tracked => obs.pedestrians(),
+            PedestrianSource::Tracked => &self.predicted[..],
         };
         self.field.build(obs.scan.points().filter(|p| {
             let w = obs.pose.to_world(*p);
             on_map.is_some_and(|g| g.cell_of(w).is_some_and(|(c, r)| !g.is_free(c, r)))
                 || walkers
                     .iter()
-                    .all(|q| q.position.distance(w) >= q.radius + 0.1)
+                    .all(|&(q, radius)| q.distance(w) >= radius + 0.1)
         }));
     }
 
     fn cycle(&mut self, obs: &Observation, explain: Option<&mut Deliberation>) -> Twist {
+        self.predict(obs);
         self.sense(obs);
         self.search.settings.risk_weight = self.risk_weight(obs.pose);
-        self.predict(obs);
         let proposed = self.propose(obs);
         let velocity = if obs.velocity.is_finite() {
             obs.velocity
@@ -352,6 +377,7 @@ impl Planner for Hedge {
         self.last = None;
         self.nearest = f32::INFINITY;
         self.stalled_s = 0.0;
+        self.dropped = 0;
         Ok(())
     }
 
@@ -454,6 +480,59 @@ mod tests {
             assert!(goal, "{name}");
             assert!(gap > 0.05, "{name}: {gap}");
         }
+    }
+
+    /// Ten straight futures per walker, each as likely.
+    #[derive(Debug, Clone)]
+    struct Ten;
+
+    impl Predictor for Ten {
+        fn boxed(&self) -> Box<dyn Predictor + Send> {
+            Box::new(self.clone())
+        }
+        fn name(&self) -> &'static str {
+            "ten"
+        }
+        fn predict(&self, w: &crate::predict::Walker, steps: usize, dt: f32, out: &mut Vec<Mode>) {
+            out.clear();
+            for k in 0..10 {
+                let v = 0.1 * k as f32;
+                out.push(Mode {
+                    weight: 0.1,
+                    path: (1..=steps)
+                        .map(|j| Point2::new(w.position.x + v * j as f32 * dt, w.position.y))
+                        .collect(),
+                });
+            }
+        }
+    }
+
+    #[test]
+    fn a_full_forecast_leaves_out_whole_walkers_and_counts_them() {
+        // 32 walkers of 10 futures each is more than the forecast holds
+        // (256): the 25 nearest go in whole, 7 are counted out.
+        let mut cfg = PlannerConfig::default();
+        cfg.search.max_walkers = 64;
+        let mut p = Hedge::new(&RobotConfig::default(), 0.1, &cfg, Box::new(Ten), None);
+        let map = room();
+        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        let mut obs = Observation::empty();
+        obs.pose = map.start;
+        obs.goal = map.goal;
+        obs.pedestrian_count = 32;
+        for (i, q) in obs.pedestrians.iter_mut().enumerate() {
+            *q = PedestrianObs {
+                position: Point2::new(3.0 + 0.2 * (i % 16) as f32, 1.0 + 4.0 * (i / 16) as f32),
+                velocity: Point2::new(0.0, 0.0),
+                radius: 0.2,
+            };
+        }
+        assert!(p.plan(&obs).is_finite());
+        assert_eq!(p.forecast.agents(), 250);
+        assert_eq!(p.predicted.len(), 25);
+        assert_eq!(p.dropped_walkers(), 7);
+        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        assert_eq!(p.dropped_walkers(), 0);
     }
 
     #[test]

@@ -169,12 +169,18 @@ fn bench_prints_the_table_and_writes_json_and_csv() {
             n("collisions")
         );
         assert!(n("common_seeds") <= n("successes"), "{r}");
-        // The gap follower against DWA on the same seeds; DWA alone not.
+        // Every planner and the full bound against DWA on the same seeds;
+        // DWA alone not, nor the bounds of limited foresight (the floor's
+        // curve, kept out of the table's Holm family).
         let paired = r
             .get("vs")
             .and_then(|v| v.as_array())
             .and_then(|v| v.first());
-        assert_eq!(paired.is_some(), r["planner"] != "dwa", "{r}");
+        assert_eq!(
+            paired.is_some(),
+            r["planner"] != "dwa" && r["foresight_s"].is_null(),
+            "{r}"
+        );
         if let Some(p) = paired {
             assert_eq!(p["against"], "dwa", "{r}");
             let p = p["collision_p"].as_f64().unwrap();
@@ -352,6 +358,13 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
         let e = text(&o.stderr);
         assert!(e.contains("--foresight") && e.contains(says), "{bad}: {e}");
     }
+    let o = launch(&["bench", "--foresight", "1", "--no-foresight"]);
+    assert!(!o.status.success());
+    let e = text(&o.stderr);
+    assert!(
+        e.contains("--foresight") && e.contains("--no-foresight"),
+        "{e}"
+    );
     let dir = scratch("bench-bad");
     let f = dir.join("p.toml");
     std::fs::write(&f, "[dwa]\nn_v = 0\n").unwrap();

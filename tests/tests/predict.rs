@@ -39,7 +39,8 @@ fn a_trained_predictor_is_measured_and_drives_the_search_planner() {
     );
     let json = dir.join("p.json");
     let mut pasted: Vec<&str> = hint.split(' ').skip(1).collect();
-    pasted.extend(["--json", json.to_str().unwrap()]);
+    // Pasted, on 3 of its 100 seeds (the figures are not what is tested).
+    pasted.extend(["--json", json.to_str().unwrap(), "--episodes", "3"]);
     let o = launch(&pasted);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let table = text(&o.stdout);
@@ -52,7 +53,7 @@ fn a_trained_predictor_is_measured_and_drives_the_search_planner() {
     let rooms = v.as_array().unwrap();
     assert_eq!(rooms.len(), 1);
     assert_eq!(rooms[0]["scenario"], "room-10x15-actors");
-    assert_eq!(rooms[0]["seeds"], serde_json::json!([40000, 40100]));
+    assert_eq!(rooms[0]["seeds"], serde_json::json!([40000, 40003]));
     let predictors = rooms[0]["predictors"].as_array().unwrap();
     let names: Vec<&str> = predictors
         .iter()
@@ -138,6 +139,10 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
     .unwrap();
     let o = launch(&[
         "bench",
+        "--scenario",
+        "room-10x15",
+        "--episodes",
+        "1",
         "--planners",
         "search",
         "--planner-config",

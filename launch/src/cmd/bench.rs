@@ -165,6 +165,7 @@ pub struct Args {
         default_values_t = [0.0, 0.5, 1.0, 2.0],
         value_parser = foresight_seconds,
         allow_negative_numbers = true,
+        conflicts_with = "no_foresight",
     )]
     pub foresight: Vec<f32>,
     /// Leave out the bounds of limited foresight (the full bound stays).
@@ -172,7 +173,8 @@ pub struct Args {
     pub no_foresight: bool,
     #[command(flatten)]
     pub weights: WeightsArgs,
-    /// Planner settings (TOML: [path], [dwa], [teb]). Default: built in.
+    /// Planner settings (TOML: [path], [dwa], [teb], [tracker], [search]).
+    /// Default: built in.
     #[arg(long)]
     pub planner_config: Option<PathBuf>,
     /// Episodes run at the same time, each on a thread of its own.
@@ -419,7 +421,10 @@ pub fn summaries_each(
         }
         // The bounds of limited foresight, wherever a full bound runs.
         if !args.no_foresight && rows_here.iter().any(|r| r.role == Role::Bound) {
-            for &tau in &args.foresight {
+            for (i, &tau) in args.foresight.iter().enumerate() {
+                if args.foresight[..i].contains(&tau) {
+                    continue; // `--foresight 1,1`: one row
+                }
                 rows_here.push(Row {
                     name: PlannerName::Clairvoyant,
                     pcfg: pcfg.clone(),
@@ -520,9 +525,12 @@ pub fn table_rows(
         })
         .collect();
     compare_within(&mut table, results);
+    // The bounds of limited foresight are the floor's curve, not claims:
+    // they stay out of the paired tests, so the Holm family (and every
+    // adjusted p) is the one the table had without them.
     for &(b, base) in against {
         for (k, s) in table.iter_mut().enumerate() {
-            if k != b && b < results.len() {
+            if k != b && b < results.len() && s.foresight_s.is_none() {
                 s.vs.extend(crate::eval::paired(&results[k], &results[b], base));
             }
         }

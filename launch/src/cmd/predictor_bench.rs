@@ -19,6 +19,8 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context as _;
+
 use planner_proc::predict::PredictorName;
 
 use crate::prediction::{COVER_M, Episodes, Scores, collect, score};
@@ -151,7 +153,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         predictors.push(p);
     }
     let names = super::scenario_names(&args.scenarios, &super::predictor_train::ROOMS);
-    let seeds: Vec<u64> = (args.seed_start..args.seed_start + args.episodes).collect();
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let end = args
+        .seed_start
+        .checked_add(args.episodes)
+        .context("--seed-start + --episodes overflows")?;
+    let seeds: Vec<u64> = (args.seed_start..end).collect();
     let mut all = Vec::new();
     let mut printed = String::new();
     for name in &names {
@@ -159,7 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let data = collect(&cfg, &Episodes::Eval(seeds.clone()), 20, args.every, jobs)?;
         let scores = ScenarioScores {
             scenario: cfg.name.clone(),
-            seeds: [args.seed_start, args.seed_start + args.episodes],
+            seeds: [args.seed_start, end],
             unmatched: data.unmatched,
             cut_short: data.cut_short,
             predictors: predictors
