@@ -149,16 +149,22 @@ fn every_benchmark_table_names_its_own_file_and_markers() {
         let name = page.strip_prefix(root()).unwrap().display().to_string();
         let lines: Vec<&str> = text.lines().collect();
         for (k, line) in lines.iter().enumerate() {
-            let Some(marker) = line
-                .strip_prefix("<!-- bench-report:")
-                .and_then(|m| m.strip_suffix(" -->"))
-            else {
+            let Some((prefix, command, marker)) = [
+                ("bench-report", "launch bench"),
+                ("predictor-report", "launch predictor-bench"),
+            ]
+            .into_iter()
+            .find_map(|(prefix, command)| {
+                line.strip_prefix(&format!("<!-- {prefix}:"))
+                    .and_then(|m| m.strip_suffix(" -->"))
+                    .map(|m| (prefix, command, m))
+            }) else {
                 continue;
             };
-            let closing = format!("<!-- /bench-report:{marker} -->");
+            let closing = format!("<!-- /{prefix}:{marker} -->");
             assert!(
                 lines[k..].contains(&closing.as_str()),
-                "{name}: bench-report:{marker} is never closed"
+                "{name}: {prefix}:{marker} is never closed"
             );
             let produced = lines.get(k + 1).copied().unwrap_or("");
             // An empty section waits for its command.
@@ -167,8 +173,9 @@ fn every_benchmark_table_names_its_own_file_and_markers() {
             }
             let report = format!("--report {name}#{marker}`");
             assert!(
-                produced.starts_with("Produced by `launch bench") && produced.contains(&report),
-                "{name}: bench-report:{marker}: its first line does not name {report:?}: {produced}"
+                produced.starts_with(&format!("Produced by `{command} "))
+                    && (produced.contains(&report) || produced.contains(&report.replace('`', " "))),
+                "{name}: {prefix}:{marker}: its first line does not name {report:?}: {produced}"
             );
             tables += 1;
         }
@@ -189,7 +196,7 @@ fn every_benchmark_table_names_its_own_file_and_markers() {
                         .all(|c| c.is_ascii_alphanumeric() || extra.contains(&c))
             };
             if !plain(file, &['.', '/', '-', '_'])
-                || !plain(marker, &[])
+                || !plain(marker, &['-', '_'])
                 || file.starts_with("out/")
                 || file == "FILE.md"
             {
@@ -198,11 +205,12 @@ fn every_benchmark_table_names_its_own_file_and_markers() {
             named += 1;
             let there = std::fs::read_to_string(root().join(file))
                 .unwrap_or_else(|e| panic!("{name}: --report {arg}: {file}: {e}"));
-            // `launch bench --report`'s markers, or `python -m
-            // td3dwa.compare_sb3 --report`'s.
+            // `launch bench --report`'s markers, `launch predictor-bench
+            // --report`'s, or `python -m td3dwa.compare_sb3 --report`'s.
             assert!(
-                there.contains(&format!("<!-- bench-report:{marker} -->"))
-                    || there.contains(&format!("<!-- compare-sb3:{marker} -->")),
+                ["bench-report", "predictor-report", "compare-sb3"]
+                    .iter()
+                    .any(|prefix| there.contains(&format!("<!-- {prefix}:{marker} -->"))),
                 "{name}: --report {arg}: no such marker in {file}"
             );
         }
