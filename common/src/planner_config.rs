@@ -507,6 +507,18 @@ impl PlannerConfig {
         check::within(field!(self.search.policy_s), 0.0, 10.0).map_err(&bad)?;
         check::within(field!(self.search.patience_s), 0.0, 1e4).map_err(&bad)?;
         check::within(field!(self.search.impatience), 0.0, 1.0).map_err(&bad)?;
+        if let Some(file) = &self.search.predictor_file {
+            // A file no planner would read is a mistake to say, not to
+            // ignore.
+            check::rule(
+                self.search.predictor == PredictorName::Learned
+                    || self.dwa.predictor == PredictorName::Learned,
+                ("search.predictor_file", file.display()),
+                "names the learned predictor's file, but neither search.predictor \
+                 nor dwa.predictor is \"learned\"",
+            )
+            .map_err(&bad)?;
+        }
         check::rule(
             self.dwa.horizon_s / self.dwa.step_s <= 1000.0,
             field!(self.dwa.step_s),
@@ -553,6 +565,24 @@ mod tests {
             std::fs::write(&f, bad).unwrap();
             let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
             assert!(e.contains("p.toml"), "{bad}: {e}");
+        }
+        // A predictor file that no planner of the settings would read.
+        std::fs::write(
+            &f,
+            "[search]\npredictor = \"cv\"\npredictor_file = \"x.bin\"\n",
+        )
+        .unwrap();
+        let e = PlannerConfig::from_file(&f).unwrap_err().to_string();
+        assert!(
+            e.contains("search.predictor_file") && e.contains("x.bin") && e.contains("p.toml"),
+            "{e}"
+        );
+        for read in [
+            "[search]\npredictor_file = \"x.bin\"\n",
+            "[search]\npredictor = \"fan\"\npredictor_file = \"x.bin\"\n[dwa]\npredictor = \"learned\"\n",
+        ] {
+            std::fs::write(&f, read).unwrap();
+            assert!(PlannerConfig::from_file(&f).is_ok(), "{read}");
         }
         std::fs::write(&f, "[dwa]\nn_v = 5\n").unwrap();
         assert_eq!(PlannerConfig::from_file(&f).unwrap().dwa.n_v, 5);

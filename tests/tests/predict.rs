@@ -179,4 +179,25 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
     let o = launch(&["predictor-train", "--modes", "0"]);
     assert!(!o.status.success());
     assert!(text(&o.stderr).contains("--modes must lie in 1..=16"));
+    // A seed range past u64, and a predictor file no listed predictor reads.
+    let o = launch(&["predictor-bench", "--seed-start", &u64::MAX.to_string()]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("--seed-start + --episodes overflows"),
+        "{}",
+        text(&o.stderr)
+    );
+    let o = launch(&[
+        "predictor-bench",
+        "--predictors",
+        "cv",
+        "--predictor",
+        "x.bin",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("--predictor x.bin names the learned predictor's file"),
+        "{}",
+        text(&o.stderr)
+    );
 }

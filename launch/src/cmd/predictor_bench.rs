@@ -132,6 +132,13 @@ pub fn table(s: &ScenarioScores) -> String {
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     anyhow::ensure!(args.every > 0, "--every must be at least 1");
+    if let Some(path) = &args.predictor {
+        anyhow::ensure!(
+            args.predictors.contains(&PredictorName::Learned),
+            "--predictor {} names the learned predictor's file, but --predictors does not list learned",
+            path.display()
+        );
+    }
     let jobs = args.jobs.unwrap_or_else(crate::eval::available_jobs).max(1);
     let learned = match &args.predictor {
         Some(path) => Some(
