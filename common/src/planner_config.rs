@@ -114,6 +114,12 @@ pub struct SearchConfig {
     /// Score each rollout by its best time to the goal along its second
     /// half, not at its end. Default true.
     pub score_along: bool,
+    /// A robot already closer to a static obstacle than `margin` keeps,
+    /// for that cycle, the clearance it has (less 2 mm) instead: any
+    /// candidate may move that does not close in. Without it every
+    /// candidate then breaks the margin at once and none is preferred.
+    /// Default false (an experiment: docs/benchmark.md).
+    pub margin_from_here: bool,
 }
 
 impl Default for SearchConfig {
@@ -134,6 +140,7 @@ impl Default for SearchConfig {
             patience_s: 5.0,
             impatience: 0.25,
             score_along: true,
+            margin_from_here: false,
         }
     }
 }

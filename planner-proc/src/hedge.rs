@@ -128,6 +128,7 @@ impl Hedge {
             risk_decay_s: s.risk_decay_s,
             escape_risk: s.escape_risk,
             best_along: s.score_along,
+            margin_from_here: s.margin_from_here,
         };
         let reach = robot.v_max * s.horizon_s + robot.radius + 0.5;
         let resolution = cfg.dwa.field_resolution;

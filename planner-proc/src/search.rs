@@ -89,7 +89,15 @@ pub struct Settings {
     /// farther from the goal than one that started later, and then waiting
     /// wins every cycle. `false`: at the end (the bound's search).
     pub best_along: bool,
+    /// Where the cycle starts closer to the statics than `margin`, the
+    /// static checks keep the clearance there less [`HERE_SLACK`]
+    /// instead, so a candidate that does not close in stays clear.
+    /// `false`: the margin always (the bound's search).
+    pub margin_from_here: bool,
 }
+
+/// What [`Settings::margin_from_here`] gives up of the clearance now, m.
+pub const HERE_SLACK: f32 = 0.002;
 
 impl Default for Settings {
     fn default() -> Self {
@@ -103,6 +111,7 @@ impl Default for Settings {
             risk_decay_s: 1.0,
             escape_risk: f32::INFINITY,
             best_along: false,
+            margin_from_here: false,
         }
     }
 }
@@ -468,6 +477,9 @@ pub struct Cycle<'a> {
     pub twist: Twist,
     /// Within this distance of the goal, m, the episode ends as reached.
     pub goal_tolerance: f32,
+    /// The clearance the static checks keep this cycle, m
+    /// ([`Settings::margin_from_here`]).
+    pub static_margin: f32,
     /// Per period of the horizon, the agents worth checking
     /// ([`Search::nearby`]).
     nearby: Vec<Vec<usize>>,
@@ -615,7 +627,15 @@ impl Search {
         twist: Twist,
         goal_tolerance: f32,
     ) -> Cycle<'a> {
+        let margin = self.settings.margin;
+        let static_margin = if self.settings.margin_from_here {
+            let here = statics.clearance(pose.position()) - self.radius;
+            margin.min((here - HERE_SLACK).max(0.0))
+        } else {
+            margin
+        };
         Cycle {
+            static_margin,
             nearby: self.nearby(forecast, pose),
             forecast,
             statics,
@@ -775,13 +795,14 @@ impl Search {
         // sub-step can touch.
         let statics = cycle.statics;
         let travel = applied.v.abs() * self.dt;
-        if statics.clearance(pose.position()) - r < margin + travel + statics.slack() {
+        let static_margin = cycle.static_margin;
+        if statics.clearance(pose.position()) - r < static_margin + travel + statics.slack() {
             // At the forecast's sub-steps, and at least every quarter
             // period: a period's arc is up to 12 cm long.
             let n = s.max(STATIC_SUBSTEPS);
             let hit = (1..=n).any(|m| {
                 let p = integrate_arc(pose, applied, m as f32 * self.dt / n as f32).position();
-                statics.clearance(p) - r < margin
+                statics.clearance(p) - r < static_margin
             });
             if hit {
                 return contact_at;
@@ -1040,6 +1061,57 @@ mod tests {
         }
         assert!(f.is_full());
         assert!(!f.push(0.3, 0.5, false, [Point2::default()]));
+    }
+
+    /// A robot already inside the margin of a wall: with
+    /// `margin_from_here`, driving along the wall (closing in on nothing)
+    /// stays clear; without it every candidate is in contact at once.
+    #[test]
+    fn inside_the_margin_only_closing_in_counts_with_margin_from_here() {
+        let map = EpisodeMap {
+            width: 6.0,
+            height: 4.0,
+            obstacles: vec![],
+            start: Pose2::new(1.0, 0.23, 0.0),
+            goal: Point2::new(5.0, 0.5),
+        };
+        let nav = NavGrid::from_map(&map, 0.2, 0.05, 0.05);
+        /// The wall at y = 0, exactly.
+        struct Wall;
+        impl Statics for Wall {
+            fn clearance(&self, p: Point2) -> f32 {
+                p.y
+            }
+            fn slack(&self) -> f32 {
+                0.0
+            }
+        }
+        let limits = common::config::RobotConfig::default().limits();
+        let along = [Twist::new(0.3, 0.0); 40];
+        let towards = [Twist::new(0.3, -0.3); 40];
+        let mut scores = Vec::new();
+        for from_here in [false, true] {
+            let settings = Settings {
+                margin: 0.05,
+                margin_from_here: from_here,
+                ..Settings::default()
+            };
+            let mut search = Search::new(settings, limits, 0.2, 0.1);
+            search.reset(nav.clone());
+            let mut forecast = Forecast::default();
+            forecast.clear(search.horizon(), 1);
+            let cycle = search.cycle(&forecast, &Wall, map.start, Twist::default(), 0.2);
+            let clear = |prefix: &[Twist]| {
+                search
+                    .rollout(&cycle, Law::prefixed(prefix, 0.0), None)
+                    .clear
+            };
+            scores.push((clear(&along), clear(&towards)));
+        }
+        let (without, with) = (scores[0], scores[1]);
+        assert_eq!(without, (0, 0), "inside the margin, all in contact");
+        assert!(with.0 > 10, "along the wall: {with:?}");
+        assert!(with.1 < with.0, "into the wall: {with:?}");
     }
 
     /// A map with one box, and a robot of 0.2 m: the occupancy grid's
