@@ -420,16 +420,24 @@ mod tests {
         }
     }
 
+    /// `planner` reset on the empty room, and its first observation: the
+    /// robot at the start, no walker.
+    fn started(planner: &mut Hedge) -> Observation {
+        let map = room();
+        planner.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        let mut obs = Observation::empty();
+        obs.pose = map.start;
+        obs.goal = map.goal;
+        obs
+    }
+
     /// Drives `planner` in the empty room with the robot model alone and
     /// one walker that does not see it, at `walker(t)`: the smallest
     /// surface gap to it, and whether the goal was reached.
     fn drive(planner: &mut Hedge, walker: impl Fn(f32) -> Point2) -> (f32, bool) {
         let robot = RobotConfig::default();
         let map = room();
-        planner.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
-        let mut obs = Observation::empty();
-        obs.pose = map.start;
-        obs.goal = map.goal;
+        let mut obs = started(planner);
         let mut gap = f32::INFINITY;
         for step in 0..300u32 {
             let t = step as f32 * 0.1;
@@ -515,11 +523,7 @@ mod tests {
         let mut cfg = PlannerConfig::default();
         cfg.search.max_walkers = 64;
         let mut p = Hedge::new(&RobotConfig::default(), 0.1, &cfg, Box::new(Ten), None);
-        let map = room();
-        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
-        let mut obs = Observation::empty();
-        obs.pose = map.start;
-        obs.goal = map.goal;
+        let mut obs = started(&mut p);
         obs.pedestrian_count = 32;
         for (i, q) in obs.pedestrians.iter_mut().enumerate() {
             *q = PedestrianObs {
@@ -532,7 +536,7 @@ mod tests {
         assert_eq!(p.forecast.agents(), 250);
         assert_eq!(p.predicted.len(), 25);
         assert_eq!(p.dropped_walkers(), 7);
-        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        started(&mut p);
         assert_eq!(p.dropped_walkers(), 0);
     }
 
@@ -557,11 +561,7 @@ mod tests {
             Some(policy),
         );
         assert_eq!(p.name(), "td3-search");
-        let map = room();
-        p.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
-        let mut obs = Observation::empty();
-        obs.pose = map.start;
-        obs.goal = map.goal;
+        let mut obs = started(&mut p);
         obs.pedestrian_count = 1;
         obs.pedestrians[0] = PedestrianObs {
             position: Point2::new(5.0, 4.5),
@@ -581,7 +581,7 @@ mod tests {
         assert!((d.predictions[0].points[10].y - 4.0).abs() < 1e-4);
         // Without a policy: no such candidate, and no claim about it.
         let mut plain = planner(Box::new(ConstantVelocity));
-        plain.reset(&EpisodeStart::new(&map, 0.1)).unwrap();
+        started(&mut plain);
         plain.plan_explained(&obs, &mut d);
         assert_eq!(d.candidates.len(), 1);
         assert_eq!(plain.learned_chosen(), None);

@@ -110,12 +110,19 @@ fn a_trained_predictor_is_measured_and_drives_the_search_planner() {
     assert!(text(&o.stdout).contains("| SEARCH (tracked) | "));
 }
 
+/// Runs `launch` with `args`, which must fail: its stderr.
+fn refused(args: &[&str]) -> String {
+    let o = launch(args);
+    assert!(!o.status.success(), "{args:?} ran: {}", text(&o.stdout));
+    text(&o.stderr)
+}
+
 #[test]
 fn a_file_that_is_not_a_predictor_is_refused_by_name() {
     let dir = scratch("predict-bad");
     let bad = dir.join("not.bin");
     std::fs::write(&bad, b"td3-dwa policy 1\n3\nx=1").unwrap();
-    let o = launch(&[
+    let e = refused(&[
         "predictor-bench",
         "--scenario",
         "room-10x15-actors",
@@ -124,8 +131,6 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
         "--predictor",
         bad.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
-    let e = text(&o.stderr);
     assert!(
         e.contains(bad.to_str().unwrap()) && e.contains("not a td3-dwa predictor file"),
         "{e}"
@@ -137,7 +142,7 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
         format!("[search]\npredictor_file = \"{}\"\n", bad.display()),
     )
     .unwrap();
-    let o = launch(&[
+    let e = refused(&[
         "bench",
         "--scenario",
         "room-10x15",
@@ -148,8 +153,6 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
         "--planner-config",
         settings.to_str().unwrap(),
     ]);
-    assert!(!o.status.success());
-    let e = text(&o.stderr);
     assert!(
         e.contains("planner `search`: its pedestrian predictor")
             && e.contains(bad.to_str().unwrap()),
@@ -167,37 +170,38 @@ fn a_file_that_is_not_a_predictor_is_refused_by_name() {
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert!(!text(&o.stdout).contains("| learned |"));
-    // Bad counts are refused before any work.
-    for (flag, value, says) in [
-        ("--episodes", "0", "--episodes must be at least 1"),
-        ("--every", "0", "--every must be at least 1"),
+    // Bad counts, a seed range past u64 and a predictor file no listed
+    // predictor reads are refused before any work.
+    let max = u64::MAX.to_string();
+    for (args, says) in [
+        (
+            &["predictor-bench", "--episodes", "0"][..],
+            "--episodes must be at least 1",
+        ),
+        (
+            &["predictor-bench", "--every", "0"],
+            "--every must be at least 1",
+        ),
+        (
+            &["predictor-train", "--modes", "0"],
+            "--modes must lie in 1..=16",
+        ),
+        (
+            &["predictor-bench", "--seed-start", &max],
+            "--seed-start + --episodes overflows",
+        ),
+        (
+            &[
+                "predictor-bench",
+                "--predictors",
+                "cv",
+                "--predictor",
+                "x.bin",
+            ],
+            "--predictor x.bin names the learned predictor's file",
+        ),
     ] {
-        let o = launch(&["predictor-bench", flag, value]);
-        assert!(!o.status.success());
-        assert!(text(&o.stderr).contains(says), "{}", text(&o.stderr));
+        let e = refused(args);
+        assert!(e.contains(says), "{args:?}: {e}");
     }
-    let o = launch(&["predictor-train", "--modes", "0"]);
-    assert!(!o.status.success());
-    assert!(text(&o.stderr).contains("--modes must lie in 1..=16"));
-    // A seed range past u64, and a predictor file no listed predictor reads.
-    let o = launch(&["predictor-bench", "--seed-start", &u64::MAX.to_string()]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o.stderr).contains("--seed-start + --episodes overflows"),
-        "{}",
-        text(&o.stderr)
-    );
-    let o = launch(&[
-        "predictor-bench",
-        "--predictors",
-        "cv",
-        "--predictor",
-        "x.bin",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        text(&o.stderr).contains("--predictor x.bin names the learned predictor's file"),
-        "{}",
-        text(&o.stderr)
-    );
 }
