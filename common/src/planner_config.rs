@@ -120,6 +120,15 @@ pub struct SearchConfig {
     /// candidate then breaks the margin at once and none is preferred.
     /// Default false (an experiment: docs/benchmark.md).
     pub margin_from_here: bool,
+    /// `td3-search` with a policy that carries its critic (the graph's
+    /// weights do): the `value_candidates` cheapest candidates as clear
+    /// as the best are ranked again, each paying this many seconds times
+    /// how far the critic's Q(s, a) of its first command falls below the
+    /// best of theirs (min-max normalised over them). 0, the default, or
+    /// a policy without its critic: the search's cost alone.
+    pub value_weight: f32,
+    /// How many candidates the critic ranks again. Default 16.
+    pub value_candidates: usize,
 }
 
 impl Default for SearchConfig {
@@ -141,6 +150,8 @@ impl Default for SearchConfig {
             impatience: 0.25,
             score_along: true,
             margin_from_here: false,
+            value_weight: 0.0,
+            value_candidates: 16,
         }
     }
 }
@@ -514,6 +525,8 @@ impl PlannerConfig {
         check::within(field!(self.search.policy_s), 0.0, 10.0).map_err(&bad)?;
         check::within(field!(self.search.patience_s), 0.0, 1e4).map_err(&bad)?;
         check::within(field!(self.search.impatience), 0.0, 1.0).map_err(&bad)?;
+        check::within(field!(self.search.value_weight), 0.0, 1e3).map_err(&bad)?;
+        check::count(field!(self.search.value_candidates), 1, 1000).map_err(&bad)?;
         if let Some(file) = &self.search.predictor_file {
             // A file no planner would read is a mistake to say, not to
             // ignore.

@@ -166,8 +166,8 @@ pub struct Trainer {
     pub epsilon: f32,
     rng: StdRng,
     route: Route,
-    /// The fused planner that `execute = "fusion"` runs, on the policy as
-    /// it was at the episode's start.
+    /// The planner that `execute = "fusion"` or `"search"` runs, on the
+    /// policy as it was at the episode's start.
     fusion: Option<Box<dyn Planner>>,
     episodes_done: u64,
     steps: u64,
@@ -287,7 +287,7 @@ impl Trainer {
     }
 
     /// The action for `state`: random with probability epsilon, else the
-    /// policy's (or with `execute = "fusion"` the fused planner's command
+    /// policy's (or with `execute = "fusion"` or `"search"` the planner's command
     /// for `obs`, in window coordinates) with its exploration.
     fn explore(&mut self, state: &[f32], obs: &Observation) -> [f32; 2] {
         let discrete = match &self.agent {
@@ -314,10 +314,10 @@ impl Trainer {
         }
     }
 
-    /// With `execute = "fusion"`: the fused planner on the current policy,
+    /// With `execute = "fusion"` or `"search"`: the planner on the current policy,
     /// reset for the current episode.
     fn refresh_fusion(&mut self, episode: u64) -> Result<(), TrainerError> {
-        if self.cfg.execute != Execute::Fusion {
+        if self.cfg.execute == Execute::Policy {
             return Ok(());
         }
         let fail = |reason: String| TrainerError::Fusion { episode, reason };
@@ -511,12 +511,9 @@ impl Trainer {
     }
 }
 
-/// What training episodes run: the bare policy, or with `execute =
-/// "fusion"` the fused planner on it (the one-process trainer and the
-/// graph's actors alike).
 /// A policy's held-out score (`bytes`, a policy file or the graph's
-/// weights): the fused planner it ships in (TD3-DWA for TD3, DQN-DWA for
-/// the DQN), without exploration, on evaluation seeds `seeds` (evaluation
+/// weights): the planner it ships in ([`shipped_in`]), without
+/// exploration, on evaluation seeds `seeds` (evaluation
 /// domain, never trained on); with a mixture, seed k runs in entry k mod
 /// the entries' count. `episode` and `updates` say when it was trained to.
 pub fn held_out(
@@ -528,10 +525,7 @@ pub fn held_out(
     updates: u64,
 ) -> Result<HeldOut, TrainerError> {
     let policy = Policy::from_bytes(bytes)?;
-    let name = match cfg.algorithm {
-        Algorithm::Td3 => PlannerName::Td3Dwa,
-        Algorithm::Dqn => PlannerName::DqnDwa,
-    };
+    let name = shipped_in(cfg);
     let planner_cfg = PlannerConfig {
         path: cfg.path.clone(),
         ..PlannerConfig::default()
@@ -575,12 +569,26 @@ pub fn held_out(
     Ok(out)
 }
 
+/// What the training episodes run: the bare policy, its fusion, or the
+/// search planner on it (TD3 only: [`TrainConfig::validate`]).
 pub fn trained_planner(t: &TrainConfig) -> PlannerName {
     match (t.execute, t.algorithm) {
         (Execute::Policy, Algorithm::Td3) => PlannerName::Td3,
         (Execute::Policy, Algorithm::Dqn) => PlannerName::Dqn,
         (Execute::Fusion, Algorithm::Td3) => PlannerName::Td3Dwa,
-        (Execute::Fusion, Algorithm::Dqn) => PlannerName::DqnDwa,
+        (Execute::Fusion | Execute::Search, Algorithm::Dqn) => PlannerName::DqnDwa,
+        (Execute::Search, Algorithm::Td3) => PlannerName::Td3Search,
+    }
+}
+
+/// The planner a run's policy ships in, which the held-out evaluation
+/// scores: the search planner for a run trained with it driving, else
+/// the fusion (TD3-DWA for TD3, DQN-DWA for the DQN).
+pub fn shipped_in(t: &TrainConfig) -> PlannerName {
+    match (t.execute, t.algorithm) {
+        (Execute::Search, Algorithm::Td3) => PlannerName::Td3Search,
+        (_, Algorithm::Td3) => PlannerName::Td3Dwa,
+        (_, Algorithm::Dqn) => PlannerName::DqnDwa,
     }
 }
 
@@ -632,16 +640,41 @@ mod tests {
         t
     }
 
-    /// With `execute = "fusion"` the stored actions are the fused
-    /// planner's commands in window coordinates: replaying the episode
-    /// with TD3-DWA on the same (not yet updated) policy gives them back,
-    /// and they are not what the bare policy would have done.
+    /// With `execute = "fusion"` (or `"search"`) the stored actions are
+    /// the planner's commands in window coordinates: replaying the
+    /// episode with TD3-DWA (td3-search) on the same (not yet updated)
+    /// policy gives them back, and they are not what the bare policy
+    /// would have done.
     #[test]
     fn training_inside_the_fusion_stores_the_fused_command() {
+        stores_the_planners_command(Execute::Fusion, PlannerName::Td3Dwa);
+    }
+
+    #[test]
+    fn training_with_the_search_driving_stores_its_command() {
+        stores_the_planners_command(Execute::Search, PlannerName::Td3Search);
+        assert_eq!(
+            shipped_in(&TrainConfig {
+                execute: Execute::Search,
+                ..small()
+            }),
+            PlannerName::Td3Search,
+            "held out, the policy is scored in the planner that drove"
+        );
+        let dqn = TrainConfig {
+            execute: Execute::Search,
+            algorithm: Algorithm::Dqn,
+            ..small()
+        };
+        let e = dqn.validate().unwrap_err().to_string();
+        assert!(e.contains("execute") && e.contains("td3"), "{e}");
+    }
+
+    fn stores_the_planners_command(execute: Execute, name: PlannerName) {
         let mut room = ScenarioConfig::room_10x15();
         room.episode.max_steps = 40;
         let cfg = TrainConfig {
-            execute: Execute::Fusion,
+            execute,
             epsilon_start: 0.0,
             epsilon_min: 0.0,
             action_noise: 0.0,
@@ -662,8 +695,9 @@ mod tests {
             path: cfg.path.clone(),
             ..PlannerConfig::default()
         };
+        assert_eq!(trained_planner(&cfg), name);
         let mut fused = planner_proc::by_name(
-            PlannerName::Td3Dwa,
+            name,
             &room.robot,
             room.episode.dt,
             &planner_cfg,
@@ -691,13 +725,10 @@ mod tests {
                 ((bare[0] - stored[0]).abs() > 0.05 || (bare[1] - stored[1]).abs() > 0.05) as u32;
             env.step(action_to_twist(stored, &window)).unwrap();
         }
-        assert_eq!(
-            same, log.steps,
-            "every stored action is the fusion's command"
-        );
+        assert_eq!(same, log.steps, "every stored action is {name}'s command");
         assert!(
             differs_from_policy > log.steps / 2,
-            "the fusion's commands are mostly not the bare policy's: {differs_from_policy} of {}",
+            "{name}'s commands are mostly not the bare policy's: {differs_from_policy} of {}",
             log.steps
         );
     }

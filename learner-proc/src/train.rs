@@ -53,6 +53,10 @@ pub enum Execute {
     /// it shows them the states the fused planner will meet. The fusion's
     /// copy of the policy is refreshed at the start of every episode.
     Fusion,
+    /// The search planner on the policy (`td3-search`; TD3 only), in the
+    /// same way: its command is executed and stored as the action, so
+    /// the policy and its critic learn on the states the search meets.
+    Search,
 }
 
 /// Training settings; defaults are the paper's protocol where it has one.
@@ -98,7 +102,8 @@ pub struct TrainConfig {
     pub beta_steps: u64,
     /// Seeds exploration. Default 0.
     pub seed: u64,
-    /// What the episodes execute: `policy` (default) or `fusion`.
+    /// What the episodes execute: `policy` (default), `fusion` or
+    /// `search` (TD3 only).
     pub execute: Execute,
     /// The process graph (`launch train --actors N`): its actors together
     /// take at most this many steps per learner update beyond `warmup`,
@@ -164,6 +169,12 @@ impl TrainConfig {
         check::count(field!(self.n_step), 1, 100).map_err(&bad)?;
         check::count(field!(self.update_every), 1, 1000).map_err(&bad)?;
         self.encoding.check().map_err(&bad)?;
+        check::rule(
+            !(self.execute == Execute::Search && self.algorithm != Algorithm::Td3),
+            ("execute", "search".to_string()),
+            "the search planner runs a TD3 policy (td3-search): algorithm = \"td3\"",
+        )
+        .map_err(&bad)?;
         Ok(())
     }
 }

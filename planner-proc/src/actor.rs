@@ -105,7 +105,7 @@ pub struct Pace {
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
     #[error(
-        "--mode train trains a policy: --planner td3 or dqn (the policy acts), td3-dwa or dqn-dwa (the fusion acts), not {0}"
+        "--mode train trains a policy: --planner td3 or dqn (the policy acts), td3-dwa or dqn-dwa (the fusion acts), td3-search (the search acts), not {0}"
     )]
     TrainsNoPolicy(PlannerName),
     #[error("{what} {value}: must lie in {range}")]
@@ -252,10 +252,14 @@ impl Actor {
 
     /// Whether a planner runs the episodes: always in eval mode; in train
     /// mode when training inside the fusion (`--planner td3-dwa` or
-    /// `dqn-dwa`), where the fused planner's command is executed and
-    /// stored as the action.
+    /// `dqn-dwa`) or the search (`td3-search`), where the planner's
+    /// command is executed and stored as the action.
     fn plans(&self) -> bool {
-        !self.train() || matches!(self.s.planner, PlannerName::Td3Dwa | PlannerName::DqnDwa)
+        !self.train()
+            || matches!(
+                self.s.planner,
+                PlannerName::Td3Dwa | PlannerName::DqnDwa | PlannerName::Td3Search
+            )
     }
 
     pub fn weights_version(&self) -> u64 {
@@ -830,11 +834,23 @@ mod tests {
         ));
     }
 
-    /// `--mode train --planner td3-dwa`: the fused planner acts, and its
-    /// commands, in window coordinates, are the stored actions.
+    /// `--mode train --planner td3-dwa` (or `td3-search`): the planner
+    /// acts, and its commands, in window coordinates, are the stored
+    /// actions.
     #[test]
     fn a_training_actor_inside_the_fusion_stores_the_fused_commands() {
-        let mut s = settings(SlotMode::Train, PlannerName::Td3Dwa);
+        for name in [PlannerName::Td3Dwa, PlannerName::Td3Search] {
+            stores_the_planners_commands(name);
+        }
+        // An eval-only planner still cannot train.
+        let e = Actor::new(settings(SlotMode::Train, PlannerName::Teb), None)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("td3-dwa or dqn-dwa"), "{e}");
+    }
+
+    fn stores_the_planners_commands(name: PlannerName) {
+        let mut s = settings(SlotMode::Train, name);
         (s.epsilon_start, s.epsilon_min, s.action_noise) = (0.0, 0.0, 0.0);
         let mut a = Actor::new(s.clone(), None).unwrap();
         let (h, o) = map(0);
@@ -842,7 +858,7 @@ mod tests {
         let bytes = Policy::constant_bytes([0.5, 0.0]);
         a.on_weights(1, &bytes);
         let mut fused = crate::by_name(
-            PlannerName::Td3Dwa,
+            name,
             &s.scenario.robot,
             s.scenario.episode.dt,
             &s.planner_config,
@@ -865,7 +881,7 @@ mod tests {
             let executed = common::encoding::twist_to_action(c.twist, &window);
             assert!(
                 (executed[0] - want[step as usize][0]).abs() < 1e-4,
-                "{executed:?}"
+                "{name}: {executed:?}"
             );
         }
         a.on_observation(&obs(0, 6, Outcome::Goal)).unwrap();
@@ -874,14 +890,9 @@ mod tests {
         for (s, w) in stored.iter().zip(&want) {
             assert!(
                 (s[0] - w[0]).abs() < 1e-4 && (s[1] - w[1]).abs() < 1e-4,
-                "{stored:?} {want:?}"
+                "{name}: {stored:?} {want:?}"
             );
         }
-        // An eval-only planner still cannot train.
-        let e = Actor::new(settings(SlotMode::Train, PlannerName::Teb), None)
-            .err()
-            .unwrap();
-        assert!(e.to_string().contains("td3-dwa or dqn-dwa"), "{e}");
     }
 
     #[test]

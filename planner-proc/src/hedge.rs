@@ -26,6 +26,7 @@
 //!   to the bound's.
 
 use common::config::RobotConfig;
+use common::encoding::twist_to_action;
 use common::graph::Observation;
 use common::kinematics::{Point2, Pose2, Twist, integrate_arc};
 use common::planner_config::{PedestrianSource, PlannerConfig, SearchConfig};
@@ -34,7 +35,7 @@ use crate::field::DistanceField;
 use crate::global::Route;
 use crate::learned::Policy;
 use crate::predict::{Histories, Mode, Predictor};
-use crate::search::{Chosen, Decision, Forecast, Law, NavGrid, Search, Settings, Statics};
+use crate::search::{Chosen, Decision, Forecast, Law, NavGrid, Search, Settings, Statics, Value};
 use crate::{Candidate, CandidateKind, Deliberation, EpisodeStart, PlanError, Planner};
 
 /// The scan's static points as the search's static world: the distance
@@ -285,7 +286,28 @@ impl Hedge {
         let cycle = self
             .search
             .cycle(&forecast, &statics, obs.pose, velocity, GOAL_REACH);
-        let decision = self.search.decide(&cycle, &laws, obs.step as u64);
+        // The critic's second ranking, where it has a weight and the
+        // policy carries its critic.
+        let policy = self
+            .policy
+            .as_ref()
+            .filter(|p| proposed && self.cfg.value_weight > 0.0 && p.has_values());
+        let window = self.search.limits().window(velocity, self.dt);
+        let mut of = |first: &[Twist]| {
+            let actions: Vec<[f32; 2]> = first
+                .iter()
+                .map(|&c| twist_to_action(c, &window).map(|x| x.clamp(-1.0, 1.0)))
+                .collect();
+            policy?.values(&actions)
+        };
+        let value = policy.map(|_| Value {
+            weight: self.cfg.value_weight,
+            candidates: self.cfg.value_candidates,
+            of: &mut of,
+        });
+        let decision = self
+            .search
+            .decide_valued(&cycle, &laws, obs.step as u64, value);
         drop(cycle);
         drop(laws);
         if let Some(d) = explain {
@@ -489,6 +511,35 @@ mod tests {
             assert!(goal, "{name}");
             assert!(gap > 0.05, "{name}: {gap}");
         }
+    }
+
+    /// `value_weight`: with a critic that values slowness, td3-search's
+    /// first command is slower than the search's own choice; without a
+    /// critic, or with weight 0, the choice stands.
+    #[test]
+    fn the_critics_value_moves_td3_search_where_it_has_a_weight() {
+        use crate::learned::tests::policy_valuing_slowness;
+        let first = |weight: f32, policy: Policy| {
+            let mut cfg = PlannerConfig::default();
+            cfg.search.value_weight = weight;
+            cfg.search.value_candidates = 1000;
+            let mut p = Hedge::new(
+                &RobotConfig::default(),
+                0.1,
+                &cfg,
+                Box::new(ConstantVelocity),
+                Some(policy),
+            );
+            let mut obs = started(&mut p);
+            obs.velocity = Twist::new(0.4, 0.0);
+            p.plan(&obs)
+        };
+        let p = policy_valuing_slowness([0.5, 0.0]);
+        let own = first(0.0, p.clone());
+        let valued = first(100.0, p);
+        assert!(valued.v < own.v - 0.05, "{valued:?} against {own:?}");
+        let plain = first(100.0, Policy::constant([0.5, 0.0]));
+        assert_eq!(plain, own, "a policy without its critic");
     }
 
     /// Ten straight futures per walker, each as likely.

@@ -855,7 +855,7 @@ pub(crate) mod tests {
 
     /// A TD3 policy of constant action `action` whose critic says
     /// Q(s, a) = 1 - a[0]: the slower the better, whatever the state.
-    fn policy_valuing_slowness(action: [f32; 2]) -> Policy {
+    pub(crate) fn policy_valuing_slowness(action: [f32; 2]) -> Policy {
         use burn::module::Param;
         use burn::tensor::{Tensor, TensorData};
         let dev = burn::tensor::Device::flex();

@@ -918,16 +918,34 @@ impl Search {
     /// best one's first command, and its plan kept for the next cycle.
     /// `step` seeds the escape's random targets.
     pub fn decide(&mut self, cycle: &Cycle, proposed: &[Law], step: u64) -> Decision {
+        self.decide_valued(cycle, proposed, step, None)
+    }
+
+    /// [`Search::decide`], and with `value` the finalists ranked again by
+    /// a learned value of their first command ([`Value`]).
+    pub fn decide_valued(
+        &mut self,
+        cycle: &Cycle,
+        proposed: &[Law],
+        step: u64,
+        value: Option<Value>,
+    ) -> Decision {
         let l = self.limits;
         let holds = [3, 8, 15, 25];
         let caps = [l.v_max, 0.5 * l.v_max, 0.0];
         let mut best: Option<(Score, Law, Chosen)> = None;
+        // Every candidate, for the value's second ranking.
+        let mut all: Option<Vec<(Score, Law, Chosen)>> = value.as_ref().map(|_| Vec::new());
         fn consider<'a>(
             score: Score,
             law: Law<'a>,
             chosen: Chosen,
             best: &mut Option<(Score, Law<'a>, Chosen)>,
+            all: &mut Option<Vec<(Score, Law<'a>, Chosen)>>,
         ) {
+            if let Some(all) = all {
+                all.push((score, law, chosen));
+            }
             if best.as_ref().is_none_or(|(b, _, _)| score.better_than(b)) {
                 *best = Some((score, law, chosen));
             }
@@ -940,7 +958,7 @@ impl Search {
             // Commitment: another candidate must be better by a margin,
             // or two near-equal ones alternate and the robot dithers.
             score.cost -= self.settings.commitment_s;
-            consider(score, law, Chosen::Kept, &mut best);
+            consider(score, law, Chosen::Kept, &mut best, &mut all);
         }
         for &cap in &caps {
             let law = Law::prefixed(&[], cap);
@@ -949,6 +967,7 @@ impl Search {
                 law,
                 Chosen::Pursuit,
                 &mut best,
+                &mut all,
             );
         }
         for iv in 0..5 {
@@ -963,7 +982,7 @@ impl Search {
                         hold,
                         cap,
                     };
-                    consider(score, law, Chosen::Grid, &mut best);
+                    consider(score, law, Chosen::Grid, &mut best, &mut all);
                 });
             }
         }
@@ -973,6 +992,7 @@ impl Search {
                 *law,
                 Chosen::Proposed(j),
                 &mut best,
+                &mut all,
             );
         }
         // Cornered within the horizon, or at risk: a wider, random search
@@ -1009,7 +1029,13 @@ impl Search {
             }
             if let Some((score, cap)) = found {
                 best = Some((score, Law::prefixed(&escape, cap), Chosen::Escape));
+                if let Some(all) = all.as_mut() {
+                    all.push((score, Law::prefixed(&escape, cap), Chosen::Escape));
+                }
             }
+        }
+        if let (Some(v), Some(all), Some(b)) = (value, all, best) {
+            best = Some(self.revalue(cycle, v, all, b));
         }
         let Some((score, law, chosen)) = best else {
             return Decision {
@@ -1034,7 +1060,63 @@ impl Search {
             commands,
         }
     }
+
+    /// The finalists (as clear as `best`, the `value.candidates` cheapest)
+    /// ranked again: each pays `value.weight` seconds times how far its
+    /// first command's value falls below the best of theirs, min-max
+    /// normalised over them. Where the values cannot be had (or are not
+    /// finite), `best` stands.
+    fn revalue<'a>(
+        &self,
+        cycle: &Cycle,
+        value: Value,
+        mut all: Vec<(Score, Law<'a>, Chosen)>,
+        best: (Score, Law<'a>, Chosen),
+    ) -> (Score, Law<'a>, Chosen) {
+        all.retain(|(s, _, _)| s.clear == best.0.clear && s.cost.is_finite());
+        all.sort_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
+        all.truncate(value.candidates);
+        if all.len() < 2 || value.weight <= 0.0 {
+            return best;
+        }
+        let window = self.limits.window(cycle.twist, self.dt);
+        let start = Roll::start(cycle);
+        let first: Vec<Twist> = all
+            .iter()
+            .map(|(_, law, _)| window.clamp(self.command(law, &start)))
+            .collect();
+        let Some(q) = (value.of)(&first).filter(|q| q.len() == first.len()) else {
+            return best;
+        };
+        if !q.iter().all(|x| x.is_finite()) {
+            return best;
+        }
+        let (lo, hi) = q
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+                (lo.min(x), hi.max(x))
+            });
+        let span = (hi - lo).max(1e-6);
+        let priced = |i: usize| all[i].0.cost + value.weight * (hi - q[i]) / span;
+        let i = (0..all.len())
+            .min_by(|&a, &b| priced(a).total_cmp(&priced(b)))
+            .unwrap_or(0);
+        all[i]
+    }
 }
+
+/// A learned value for [`Search::decide_valued`]: the values of first
+/// commands (the critic's Q(s, a) of each in the policy's window
+/// coordinates, say), their weight in seconds, and how many of the
+/// cheapest candidates are ranked again.
+pub struct Value<'v> {
+    pub weight: f32,
+    pub candidates: usize,
+    pub of: ValueOf<'v>,
+}
+
+/// The values of first commands, `None` where there are none.
+pub type ValueOf<'v> = &'v mut dyn FnMut(&[Twist]) -> Option<Vec<f32>>;
 
 #[cfg(test)]
 mod tests {
@@ -1117,6 +1199,93 @@ mod tests {
     /// A map with one box, and a robot of 0.2 m: the occupancy grid's
     /// bound never exceeds the exact distance, and both navigation
     /// functions lead round the box.
+    /// The critic's second ranking moves the choice among finalists as
+    /// clear as the best, towards the first command it values, and never
+    /// to a less clear one; without values (or with a weight of 0) the
+    /// choice is [`Search::decide`]'s.
+    #[test]
+    fn a_learned_value_reranks_only_the_finalists() {
+        // An open room, the goal 4 m ahead: many candidates stay clear.
+        let map = EpisodeMap {
+            width: 8.0,
+            height: 6.0,
+            obstacles: vec![],
+            start: Pose2::new(2.0, 3.0, 0.0),
+            goal: Point2::new(6.0, 3.0),
+        };
+        let nav = NavGrid::from_map(&map, 0.2, 0.05, 0.05);
+        struct Open;
+        impl Statics for Open {
+            fn clearance(&self, _: Point2) -> f32 {
+                10.0
+            }
+            fn slack(&self) -> f32 {
+                0.0
+            }
+        }
+        let limits = common::config::RobotConfig::default().limits();
+        let decide = |value: Option<(f32, ValueOf)>| {
+            let mut search = Search::new(Settings::default(), limits, 0.2, 0.1);
+            search.reset(nav.clone());
+            let mut forecast = Forecast::default();
+            forecast.clear(search.horizon(), 1);
+            let start = Twist::new(0.3, 0.0);
+            let cycle = search.cycle(&forecast, &Open, map.start, start, 0.2);
+            let value = value.map(|(weight, of)| Value {
+                weight,
+                candidates: 16,
+                of,
+            });
+            search.decide_valued(&cycle, &[], 0, value)
+        };
+        let plain = decide(None);
+        // A value that prefers turning left over everything else.
+        let mut left = |first: &[Twist]| Some(first.iter().map(|c| c.w).collect());
+        let turned = decide(Some((100.0, &mut left)));
+        assert!(
+            turned.command.w > plain.command.w,
+            "{:?} against {:?}",
+            turned.command,
+            plain.command
+        );
+        assert_eq!(turned.score.clear, plain.score.clear);
+        let mut left = |first: &[Twist]| Some(first.iter().map(|c| c.w).collect());
+        assert_eq!(decide(Some((0.0, &mut left))), plain, "no weight");
+        let mut none = |_: &[Twist]| None;
+        assert_eq!(decide(Some((100.0, &mut none))), plain, "no values");
+        let mut nan = |first: &[Twist]| Some(vec![f32::NAN; first.len()]);
+        assert_eq!(decide(Some((100.0, &mut nan))), plain, "not finite");
+        let mut short = |_: &[Twist]| Some(vec![1.0]);
+        assert_eq!(decide(Some((100.0, &mut short))), plain, "too few");
+
+        // A wall 0.6 m ahead: whatever the value, no candidate that meets
+        // it earlier than the best is taken.
+        struct Ahead;
+        impl Statics for Ahead {
+            fn clearance(&self, p: Point2) -> f32 {
+                2.6 - p.x
+            }
+            fn slack(&self) -> f32 {
+                0.0
+            }
+        }
+        let mut search = Search::new(Settings::default(), limits, 0.2, 0.1);
+        search.reset(nav.clone());
+        let mut forecast = Forecast::default();
+        forecast.clear(search.horizon(), 1);
+        let cycle = search.cycle(&forecast, &Ahead, map.start, Twist::new(0.5, 0.0), 0.2);
+        let best = search.clone().decide(&cycle, &[], 0);
+        // Full speed ahead is what this value wants most.
+        let mut ahead = |first: &[Twist]| Some(first.iter().map(|c| c.v).collect());
+        let v = Value {
+            weight: 1000.0,
+            candidates: 1000,
+            of: &mut ahead,
+        };
+        let valued = search.decide_valued(&cycle, &[], 0, Some(v));
+        assert_eq!(valued.score.clear, best.score.clear, "{valued:?}");
+    }
+
     #[test]
     fn the_occupancy_grids_bound_stays_below_the_true_distance() {
         use common::map::{MapObstacle, ObstacleShape};
