@@ -1295,6 +1295,15 @@ mod tests {
     }
 
     #[test]
+    fn the_value_ablation_changes_only_the_searchs_value_weight() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("planners/search-value.toml");
+        let mut cfg = PlannerConfig::from_file(&file).unwrap();
+        assert!(cfg.search.value_weight > 0.0);
+        cfg.search.value_weight = 0.0;
+        assert_eq!(cfg, PlannerConfig::default());
+    }
+
+    #[test]
     fn a_report_replaces_only_its_section() {
         let text =
             "intro\n<!-- bench-report:paper -->\nold table\n<!-- /bench-report:paper -->\nrest\n";
