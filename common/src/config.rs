@@ -114,6 +114,20 @@ impl ConfigError {
     }
 }
 
+/// What [`is_file_safe_name`] allows, in words.
+pub const NAME_RULE: &str = "a scenario's name goes into file names: 1 to 64 of A-Z, a-z, 0-9, '.', '_' and '-', not dots alone";
+
+/// Whether `name` may name a scenario: it becomes part of file and folder
+/// names (`bench --record`, Python's `td3dwa.bench`), so a name that is a
+/// path (`../x`), empty, only dots or long is refused.
+pub fn is_file_safe_name(name: &str) -> bool {
+    (1..=64).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+        && !name.bytes().all(|b| b == b'.')
+}
+
 /// A whole scenario: the room, what is in it, the robot and its sensor, the
 /// episode rules, the reward and the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -827,6 +841,14 @@ impl ScenarioConfig {
             && let Some(stem) = path.file_stem()
         {
             cfg.name = stem.to_string_lossy().into_owned();
+            if !is_file_safe_name(&cfg.name) {
+                return Err(ConfigError::Invalid {
+                    origin: format!("scenario file {}", path.display()),
+                    field: "name",
+                    value: format!("{:?} (the file's own name: it sets none)", cfg.name),
+                    reason: format!("{NAME_RULE}; set `name` in the file"),
+                });
+            }
         }
         Ok(cfg)
     }
@@ -901,6 +923,12 @@ impl ScenarioConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let origin = format!("scenario `{}`", self.name);
         let invalid = |b| ConfigError::invalid(&origin, b);
+        check::rule(
+            is_file_safe_name(&self.name),
+            ("name", format!("{:?}", self.name)),
+            NAME_RULE,
+        )
+        .map_err(&invalid)?;
         let bad = |field: &'static str, value: String, reason: &str| {
             Err(invalid(check::Bad {
                 field,
@@ -1153,6 +1181,49 @@ mod tests {
             ScenarioConfig::resolve("room-1x1"),
             Err(ConfigError::UnknownPreset(_))
         ));
+    }
+
+    /// A scenario's name goes into file names, so a path, an empty name,
+    /// dots alone or a long name is refused, naming the file and field;
+    /// every preset's name passes.
+    #[test]
+    fn a_scenario_name_that_is_a_path_is_refused() {
+        for bad in [
+            "../../x",
+            "a/b",
+            "",
+            "..",
+            ".",
+            "a b",
+            "x\\y",
+            &"n".repeat(65),
+        ] {
+            let e = parse(&format!("name = {bad:?}\n")).unwrap_err().to_string();
+            assert!(
+                e.contains("test.toml") && e.contains("`name`") && e.contains("file names"),
+                "{bad:?}: {e}"
+            );
+        }
+        for good in ["room-10x15-actors", "a.b_c-1", &"n".repeat(64)] {
+            assert_eq!(parse(&format!("name = {good:?}\n")).unwrap().name, good);
+        }
+        for preset in PRESETS {
+            assert!(is_file_safe_name(preset), "{preset}");
+        }
+        // A file that sets no name takes its own, which must pass too.
+        let dir = std::env::temp_dir().join(format!("td3dwa-name-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let odd = dir.join("my room.toml");
+        std::fs::write(&odd, "[room]\nwidth = 12.0\n").unwrap();
+        let e = ScenarioConfig::from_file(&odd).unwrap_err().to_string();
+        assert!(
+            e.contains("my room.toml") && e.contains("set `name`"),
+            "{e}"
+        );
+        let fine = dir.join("my-room.toml");
+        std::fs::write(&fine, "[room]\nwidth = 12.0\n").unwrap();
+        assert_eq!(ScenarioConfig::from_file(&fine).unwrap().name, "my-room");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -228,9 +228,10 @@ fn resume(
     args: &Args,
     setup: &Setup,
     generations: Option<&Generations>,
+    mixture: &common::mixture::Mixture,
 ) -> anyhow::Result<(Option<Resumed>, u64)> {
     let resumed = match generations {
-        Some(g) => g.load(|_, bytes| decode_checkpoint(bytes))?,
+        Some(g) => g.load(|_, bytes| decode_checkpoint(bytes, mixture.scenarios()))?,
         None => None,
     };
     let resumed = resumed.map(|loaded| {
@@ -287,8 +288,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         checkpoint_interval: (args.checkpoint_secs > 0)
             .then(|| Duration::from_secs(args.checkpoint_secs)),
     };
-    let generations = args.checkpoint.as_deref().map(Generations::new);
-    let (resumed, first) = resume(&args, &setup, generations.as_ref())?;
     let mixture = match &args.mixture {
         Some(path) => common::mixture::Mixture::from_toml_file(path)?,
         None => common::mixture::Mixture::single(
@@ -296,6 +295,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("scenario `{}`", args.scenario))?,
         ),
     };
+    let generations = args.checkpoint.as_deref().map(Generations::new);
+    let (resumed, first) = resume(&args, &setup, generations.as_ref(), &mixture)?;
     let learner = Learner::new(
         cfg,
         mixture.scenarios(),

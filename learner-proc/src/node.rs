@@ -86,9 +86,15 @@ pub enum CheckpointError {
     Replay(#[from] ReplayError),
 }
 
-/// Decodes a checkpoint. A damaged memory fails it like damaged weights
-/// (the binary then tries the one before).
-pub fn decode_checkpoint(bytes: &[u8]) -> Result<Resumed, CheckpointError> {
+/// Decodes a checkpoint of a run on `scenarios`. A damaged memory fails
+/// it like damaged weights (the binary then tries the one before), and so
+/// does a memory holding a transition the live check would refuse
+/// ([`TransitionBounds`] of the checkpoint's own settings): a checkpoint
+/// file is as untrusted as a batch from a host.
+pub fn decode_checkpoint<'a>(
+    bytes: &[u8],
+    scenarios: impl IntoIterator<Item = &'a common::config::ScenarioConfig>,
+) -> Result<Resumed, CheckpointError> {
     let (header, sections): (CheckpointHeader, _) =
         common::container::read(CHECKPOINT_KIND, bytes)?;
     header.train.validate()?;
@@ -107,6 +113,30 @@ pub fn decode_checkpoint(bytes: &[u8]) -> Result<Resumed, CheckpointError> {
         )?),
         None => None,
     };
+    if let Some(m) = &memory {
+        let t = &header.train;
+        let bounds = TransitionBounds::new(&t.encoding, scenarios, t.reward.as_ref(), t.n_step);
+        let mut row = Vec::with_capacity(common::graph::stride(m.obs_dim()));
+        for i in 0..m.len() {
+            let r = m.get(i);
+            row.clear();
+            common::graph::WireTransition {
+                state: r.state,
+                action: r.action,
+                reward: r.reward,
+                discount: r.discount,
+                priority: None,
+                next: r.next,
+            }
+            .write(&mut row);
+            bounds.check(&row).map_err(|e| {
+                ReplayError::new(format!(
+                    "stored transition {i}: {} = {} is outside [{}, {}]",
+                    e.field, e.value, e.lo, e.hi
+                ))
+            })?;
+        }
+    }
     Ok(Resumed {
         header,
         agent,
@@ -706,7 +736,7 @@ mod tests {
         }
         assert_eq!(l.weights_version(), 4);
         for keep in [false, true] {
-            let resumed = decode_checkpoint(&l.checkpoint(keep).unwrap()).unwrap();
+            let resumed = decode_checkpoint(&l.checkpoint(keep).unwrap(), [&room()]).unwrap();
             assert_eq!(
                 (
                     resumed.header.updates,
@@ -740,7 +770,31 @@ mod tests {
         // A damaged checkpoint is an error, not a panic.
         let mut bytes = l.checkpoint(true).unwrap();
         bytes.truncate(bytes.len() - 7);
-        assert!(decode_checkpoint(&bytes).is_err());
-        assert!(decode_checkpoint(b"not a checkpoint").is_err());
+        assert!(decode_checkpoint(&bytes, [&room()]).is_err());
+        assert!(decode_checkpoint(b"not a checkpoint", [&room()]).is_err());
+
+        // A tampered memory: one stored reward, finite but beyond any the
+        // run's world gives, fails the checkpoint as the live check would
+        // refuse the batch; the untouched file loads.
+        let bytes = l.checkpoint(true).unwrap();
+        let (header, mut sections): (CheckpointHeader, _) =
+            common::container::read(CHECKPOINT_KIND, &bytes).unwrap();
+        let reward = crate::replay::REPLAY_SECTIONS[3];
+        let (_, b) = sections.iter_mut().find(|(n, _)| n == reward).unwrap();
+        b[4..8].copy_from_slice(&1.0e5f32.to_le_bytes());
+        let named: Vec<(&str, &[u8])> = sections
+            .iter()
+            .map(|(n, b)| (n.as_str(), b.as_slice()))
+            .collect();
+        let tampered = common::container::write(CHECKPOINT_KIND, &header, &named).unwrap();
+        let e = decode_checkpoint(&tampered, [&room()])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("stored transition 1") && e.contains("reward = 100000"),
+            "{e}"
+        );
+        assert!(decode_checkpoint(&bytes, [&room()]).is_ok());
     }
 }

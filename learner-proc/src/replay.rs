@@ -478,6 +478,12 @@ pub struct ReplayHeader {
 #[error("replay in the checkpoint: {0}")]
 pub struct ReplayError(String);
 
+impl ReplayError {
+    pub fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+}
+
 /// The names of a saved replay's sections, in order.
 pub const REPLAY_SECTIONS: [&str; 6] = [
     "replay.priorities",

@@ -538,7 +538,13 @@ fn run_bench(py: Python<'_>, args: Vec<String>) -> PyResult<String> {
         bench
             .join()
             .map_err(|_| PyRuntimeError::new_err("the benchmark's thread panicked"))?
-            .map_err(runtime_err)
+            .map_err(|e| {
+                // A bad scenario file is bad input, as NavEnv says of it.
+                let config = e
+                    .chain()
+                    .any(|c| c.downcast_ref::<common::config::ConfigError>().is_some());
+                if config { value_err(e) } else { runtime_err(e) }
+            })
     })?;
     serde_json::to_string(&summaries).map_err(runtime_err)
 }

@@ -65,6 +65,19 @@ def test_bad_input_is_a_clear_error():
         env.step(np.zeros((3, 2), np.float32))
 
 
+def test_a_scenario_name_that_is_a_path_is_refused(tmp_path):
+    """A scenario's name goes into the recordings' file names: a name that
+    is a path is refused before anything is written."""
+    f = tmp_path / "evil.toml"
+    f.write_text('name = "../../escaped"\n')
+    out = tmp_path / "a" / "b"
+    with pytest.raises(ValueError, match="evil.toml.*`name`.*file names"):
+        td3dwa.bench(scenarios=[str(f)], planners=["dwa"], episodes=1, record=str(out))
+    with pytest.raises(ValueError, match="evil.toml.*`name`.*file names"):
+        td3dwa.NavEnv(str(f))
+    assert not list(tmp_path.rglob("*.mcap"))
+
+
 def drive(env, planner, seed):
     """An evaluation episode of `planner` in `env`: the pose, command and
     reward of every step, and the outcome."""

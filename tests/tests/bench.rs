@@ -372,6 +372,34 @@ fn bench_rejects_unknown_planners_and_bad_configs() {
     assert!(!o.status.success());
     let e = text(&o.stderr);
     assert!(e.contains("dwa.n_v") && e.contains("p.toml"), "{e}");
+    // A scenario whose name is a path: the recordings would be written
+    // outside the chosen folder, so it is refused before anything runs.
+    let evil = dir.join("evil.toml");
+    std::fs::write(&evil, "name = \"../../escaped\"\n").unwrap();
+    let rec = dir.join("a").join("b");
+    let o = launch(&[
+        "bench",
+        "--scenario",
+        evil.to_str().unwrap(),
+        "--planners",
+        "dwa",
+        "--episodes",
+        "1",
+        "--no-floor",
+        "--record",
+        rec.to_str().unwrap(),
+        "--json",
+        dir.join("b.json").to_str().unwrap(),
+        "--csv",
+        dir.join("b.csv").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = text(&o.stderr);
+    assert!(
+        e.contains("evil.toml") && e.contains("`name`") && e.contains("file names"),
+        "{e}"
+    );
+    assert!(!dir.join("escaped-seed0-dwa.mcap").exists() && !rec.exists());
 }
 
 #[test]

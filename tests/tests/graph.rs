@@ -614,6 +614,47 @@ fn two_users_graphs_of_one_run_name_run_side_by_side() {
     }
 }
 
+/// The launcher's own files failing (`log.csv` where a folder stands, as
+/// a full disk fails a write) do not end the graph: it says so once,
+/// trains on, and writes them again once it can. Before, the watch loop
+/// returned the error and the whole graph stopped.
+#[test]
+fn a_failed_log_write_does_not_end_the_graph() {
+    let dir = scratch("graph-log-fails");
+    let run = format!("e2e-log-fails-{}", std::process::id());
+    let graph = start_graph(&dir, &run, "1", "100000000", &[]);
+    let log = dir.join("runs").join(&run).join("log.csv");
+    wait_for(
+        "log.csv to be written",
+        || log.is_file().then_some(()),
+        || graph.stderr(),
+    );
+    std::fs::remove_file(&log).unwrap();
+    std::fs::create_dir(&log).unwrap();
+    graph.wait_for_stderr("cannot write the run's files");
+    // Still training: the weights go on.
+    let before = wait_for_status(&run, "the weights version", |out| out.contains("weights v"));
+    let version = status_weights_version(&before).expect("a weights version");
+    wait_for_status(
+        &run,
+        "newer weights while log.csv cannot be written",
+        |out| status_weights_version(out).is_some_and(|v| v > version),
+    );
+    std::fs::remove_dir(&log).unwrap();
+    graph.wait_for_stderr("are written again");
+    graph.signal("-INT");
+    let (status, _, err) = graph.finish();
+    assert!(status.success(), "{err}");
+    assert_eq!(
+        err.matches("cannot write the run's files").count(),
+        1,
+        "said once: {err}"
+    );
+    let rows = read(&log);
+    assert!(rows.lines().count() > 1, "{rows}");
+    assert!(left_running(&run).is_empty(), "{}", left_running(&run));
+}
+
 #[test]
 fn ctrl_c_stops_the_graph_cleanly() {
     let dir = scratch("graph-ctrlc");

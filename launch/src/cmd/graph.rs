@@ -729,6 +729,9 @@ fn watch(
     let first = rows.last().map_or(0, |r| r.log.episode + 1);
     let (mut written, mut last_write) = (rows.len(), Instant::now());
     let mut last_plot = Instant::now();
+    // Why the run's files could not be written last time, if they could
+    // not.
+    let mut failing: Option<String> = None;
     let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
     let mut all = Vec::new();
     let (mut done, mut latest) = (0u64, None);
@@ -858,14 +861,42 @@ fn watch(
         let end = done >= g.episodes
             || g.duration
                 .is_some_and(|d| measuring.is_some_and(|t| t.elapsed() >= d));
-        if rows.len() > written && (end || last_write.elapsed() >= Duration::from_secs(2)) {
+        let owed = rows.len() > written || evaluator.as_deref().is_some_and(|e| e.owes());
+        if owed && (end || last_write.elapsed() >= Duration::from_secs(2)) {
             // The plot (a point per episode) less often.
             let plot = end || last_plot.elapsed() >= Duration::from_secs(30);
-            save_log(g, &rows, evaluator.as_deref(), plot)?;
-            if plot {
-                last_plot = Instant::now();
+            let saved = save_log(g, &rows, evaluator.as_deref(), plot)
+                .and_then(|()| evaluator.as_deref_mut().map_or(Ok(()), |e| e.flush()));
+            // A write that fails (a full disk) costs the run nothing: the
+            // rows stay in memory and are written again every 2 s.
+            let line = match saved {
+                Ok(()) => {
+                    if plot {
+                        last_plot = Instant::now();
+                    }
+                    written = rows.len();
+                    failing.take().map(|_| {
+                        format!("the run's files in {} are written again", g.dir.display())
+                    })
+                }
+                Err(e) => {
+                    let why = format!("{e:#}");
+                    let new = failing.as_deref() != Some(why.as_str());
+                    failing = Some(why.clone());
+                    new.then(|| {
+                        format!(
+                            "cannot write the run's files ({why}); training goes on, \
+                             and they are written again every 2 s"
+                        )
+                    })
+                }
+            };
+            if let Some(line) = line {
+                match &progress {
+                    Some(p) => p.println(line),
+                    None => eprintln!("{line}"),
+                }
             }
-            written = rows.len();
             last_write = Instant::now();
         }
         if end {

@@ -41,6 +41,10 @@ pub struct Evaluator {
     /// The weights being scored, and the thread scoring them.
     running: Option<(Vec<u8>, Scoring)>,
     dropped: u64,
+    /// What is owed to disk ([`Evaluator::flush`]): the best policy's
+    /// file, and whether `eval.csv` is behind the scores.
+    owed_policy: Option<Vec<u8>>,
+    owed_csv: bool,
 }
 
 impl Evaluator {
@@ -62,6 +66,8 @@ impl Evaluator {
             next,
             running: None,
             dropped: 0,
+            owed_policy: None,
+            owed_csv: false,
         })
     }
 
@@ -90,8 +96,8 @@ impl Evaluator {
     }
 
     /// A score that is ready (with `wait`, the one being computed, if
-    /// any): its row is written to `eval.csv`, and its policy to
-    /// `policy.bin` when it is the best so far.
+    /// any): its row is owed to `eval.csv`, and its policy to `policy.bin`
+    /// when it is the best so far ([`Evaluator::flush`] writes them).
     pub fn poll(&mut self, wait: bool) -> anyhow::Result<Option<HeldOut>> {
         match &self.running {
             Some((_, t)) if wait || t.is_finished() => {}
@@ -113,15 +119,35 @@ impl Evaluator {
         };
         if h.beats(self.best.as_ref()) {
             self.best = Some(h);
-            super::write_atomic(&self.dir.join("policy.bin"), &self.kept(&policy, &h)?)?;
+            self.owed_policy = Some(self.kept(&policy, &h)?);
         }
         self.rows.push(h);
         self.next = next_after(h.updates, self.every);
-        super::write_atomic(
-            &self.dir.join("eval.csv"),
-            &super::log::eval_csv(&self.rows)?,
-        )?;
+        self.owed_csv = true;
         Ok(Some(h))
+    }
+
+    /// Whether a score is not yet on disk.
+    pub fn owes(&self) -> bool {
+        self.owed_policy.is_some() || self.owed_csv
+    }
+
+    /// Writes what the scores owe the disk: the best policy to
+    /// `policy.bin`, the rows to `eval.csv`. What fails stays owed, for
+    /// the next call (a full disk costs the run nothing but the wait).
+    pub fn flush(&mut self) -> anyhow::Result<()> {
+        if let Some(bytes) = &self.owed_policy {
+            super::write_atomic(&self.dir.join("policy.bin"), bytes)?;
+            self.owed_policy = None;
+        }
+        if self.owed_csv {
+            super::write_atomic(
+                &self.dir.join("eval.csv"),
+                &super::log::eval_csv(&self.rows)?,
+            )?;
+            self.owed_csv = false;
+        }
+        Ok(())
     }
 
     /// The best policy's bytes, its provenance naming the mixture and the
@@ -157,6 +183,7 @@ impl Evaluator {
     /// it is the last policy, as without evaluation.
     pub fn finish(&mut self) -> anyhow::Result<()> {
         self.poll(true)?;
+        self.flush()?;
         let (best, last) = (
             self.dir.join("policy.bin"),
             self.dir.join("policy-last.bin"),
@@ -213,6 +240,7 @@ mod tests {
         e.offer(230, 9, &standing).unwrap();
         let second = e.poll(true).unwrap().expect("a score");
         assert_eq!(second.updates, 230);
+        e.flush().unwrap();
         let best = if second.beats(Some(&first)) {
             &standing
         } else {
@@ -241,6 +269,19 @@ mod tests {
         let log = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
         assert_eq!(log.lines().count(), 3, "{log}");
         assert!(log.lines().nth(2).unwrap().starts_with("9,230,2,"), "{log}");
+
+        // A write that fails (eval.csv a folder: a full disk fails the
+        // same way) stays owed, and the next flush writes it.
+        e.offer(330, 10, &ahead).unwrap();
+        e.poll(true).unwrap().expect("a score");
+        std::fs::remove_file(dir.join("eval.csv")).unwrap();
+        std::fs::create_dir(dir.join("eval.csv")).unwrap();
+        assert!(e.flush().is_err());
+        assert!(e.flush().is_err(), "still owed");
+        std::fs::remove_dir(dir.join("eval.csv")).unwrap();
+        e.flush().unwrap();
+        let log = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
+        assert_eq!(log.lines().count(), 4, "{log}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
