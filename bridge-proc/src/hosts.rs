@@ -18,8 +18,8 @@ use crate::inbox::Message;
 use crate::ledger::Ledger;
 use crate::wire;
 use common::graph::{
-    EpisodeReport, GRAPH_VERSION, HostEntry, HostsReport, MAX_ACTORS, MAX_HOST_NAME, MAX_HOSTS,
-    TransitionHeader, remote_actor,
+    Admission, EpisodeReport, GRAPH_VERSION, HostEntry, HostsReport, MAX_ACTORS, MAX_HOST_NAME,
+    MAX_HOSTS, TransitionHeader, remote_actor,
 };
 use std::time::{Duration, Instant};
 
@@ -133,6 +133,10 @@ pub enum Refused {
     Episode(String),
     #[error("unknown message kind {0:?}")]
     Kind(String),
+    #[error("observations of {got} floats, the run's are {want}")]
+    ObsDim { got: u32, want: usize },
+    #[error("transitions out of the run's bounds: {0}")]
+    OutOfBounds(#[from] common::graph::OutOfBounds),
 }
 
 /// An acknowledgement for one host.
@@ -153,20 +157,22 @@ pub struct HostTable {
     refused: u64,
     /// The floats of the last batch decoded.
     floats: Vec<f32>,
+    /// What a message must pass before it is forwarded or credited.
+    admission: Admission,
 }
 
-impl Default for HostTable {
-    fn default() -> Self {
+impl HostTable {
+    /// A table admitting what `admission` allows.
+    pub fn new(admission: Admission) -> Self {
         Self {
             hosts: Vec::new(),
             next_number: 1,
             refused: 0,
             floats: Vec::new(),
+            admission,
         }
     }
-}
 
-impl HostTable {
     /// Messages refused so far, all hosts together.
     pub fn refused(&self) -> u64 {
         self.refused
@@ -263,7 +269,7 @@ impl HostTable {
                 send_weights: h.resend(now),
             };
         }
-        let outcome = Self::take(h, &mut self.floats, message);
+        let outcome = Self::take(h, &mut self.floats, &self.admission, message);
         if outcome.is_err() {
             self.refused += 1;
             h.refused += 1;
@@ -278,7 +284,12 @@ impl HostTable {
         })
     }
 
-    fn take(h: &mut Host, floats: &mut Vec<f32>, message: &Message) -> Result<Taken, Refused> {
+    fn take(
+        h: &mut Host,
+        floats: &mut Vec<f32>,
+        admission: &Admission,
+        message: &Message,
+    ) -> Result<Taken, Refused> {
         let bytes = &message.bytes;
         match message.what.as_str() {
             "transitions" => {
@@ -287,6 +298,15 @@ impl HostTable {
                 if slot as usize >= MAX_ACTORS {
                     return Err(Refused::Slot(slot));
                 }
+                // The learner's own check, before anything is credited:
+                // a batch it would refuse buys no episode.
+                if header.obs_dim as usize != admission.obs_dim {
+                    return Err(Refused::ObsDim {
+                        got: header.obs_dim,
+                        want: admission.obs_dim,
+                    });
+                }
+                admission.bounds.check(floats)?;
                 header.actor = remote_actor(h.number, slot).ok_or(Refused::Slot(slot))?;
                 h.numbering.arrived(seq, header.count);
                 h.transitions += header.count as u64;
@@ -297,7 +317,7 @@ impl HostTable {
             "episodes" => {
                 let mut e = wire::decode_episode(bytes)?;
                 h.ledger
-                    .episode(e.actor as usize, &e)
+                    .episode(e.actor as usize, &e, admission.min_goal_steps)
                     .map_err(Refused::Episode)?;
                 e.actor = remote_actor(h.number, e.actor).ok_or(Refused::Slot(e.actor))?;
                 h.episodes += 1;
@@ -393,6 +413,27 @@ mod tests {
     use super::*;
     use common::graph::stride;
 
+    /// A run of a small encoding (6 floats an observation) in
+    /// `room-10x15`.
+    fn admission() -> Admission {
+        let t = common::graph::TransitionSettings {
+            encoding: common::encoding::EncodingConfig {
+                sectors: 1,
+                pedestrians: 0,
+                ..Default::default()
+            },
+            reward: None,
+            n_step: 3,
+        };
+        Admission::new(&t, &common::config::ScenarioConfig::room_10x15())
+    }
+
+    fn table() -> HostTable {
+        HostTable::new(admission())
+    }
+
+    const OBS: u32 = 6;
+
     fn msg(what: &str, bytes: Vec<u8>) -> Message {
         Message {
             what: what.into(),
@@ -400,26 +441,37 @@ mod tests {
         }
     }
 
-    /// Batch `seq` of `count` transitions of 3 floats from `slot`.
+    /// Batch `seq` of `count` transitions of [`OBS`] floats from `slot`.
     fn batch(seq: u64, slot: u32, count: u32) -> Message {
+        batch_of(seq, slot, count, OBS, 0.5)
+    }
+
+    /// Batch `seq` of `count` transitions of `obs_dim` floats, each
+    /// `value`, from `slot`.
+    fn batch_of(seq: u64, slot: u32, count: u32, obs_dim: u32, value: f32) -> Message {
         let h = TransitionHeader {
             version: GRAPH_VERSION,
             actor: slot,
             count,
-            obs_dim: 3,
+            obs_dim,
         };
-        let data = vec![0.5f32; count as usize * stride(3)];
+        let data = vec![value; count as usize * stride(obs_dim as usize)];
         msg("transitions", wire::encode_transitions(seq, &h, &data))
     }
 
+    /// A goal of `steps` on `slot`.
     fn episode(slot: u32, episode: u64, steps: u32) -> Message {
+        ended(slot, episode, steps, common::graph::Outcome::Goal)
+    }
+
+    fn ended(slot: u32, episode: u64, steps: u32, outcome: common::graph::Outcome) -> Message {
         msg(
             "episodes",
             wire::encode_episode(&EpisodeReport {
                 version: GRAPH_VERSION,
                 actor: slot,
                 episode,
-                outcome: common::graph::Outcome::Goal.code(),
+                outcome: outcome.code(),
                 steps,
                 return_: 1.0,
                 epsilon: 0.5,
@@ -440,7 +492,7 @@ mod tests {
     #[test]
     fn host_numbers_never_wrap_into_local_actor_ids() {
         let now = Instant::now();
-        let mut t = HostTable::default();
+        let mut t = table();
         // Names cycled through the table: each new name a new number, the
         // gone ones making room.
         for i in 0..40 {
@@ -479,7 +531,7 @@ mod tests {
     #[test]
     fn batches_go_on_under_the_hosts_actor_ids_and_bad_ones_are_refused_and_counted() {
         let now = Instant::now();
-        let mut t = HostTable::default();
+        let mut t = table();
         // Before its token: a stranger.
         assert_eq!(
             take(&mut t, "a", &batch(0, 0, 2), now),
@@ -490,7 +542,7 @@ mod tests {
         match take(&mut t, "b", &batch(0, 3, 2), now).unwrap() {
             Forward::Transitions { header, floats } => {
                 assert_eq!(header.actor, remote_actor(2, 3).unwrap());
-                assert_eq!((header.count, floats.len()), (2, 2 * stride(3)));
+                assert_eq!((header.count, floats.len()), (2, 2 * stride(OBS as usize)));
             }
             other => panic!("{other:?}"),
         }
@@ -530,7 +582,7 @@ mod tests {
     #[test]
     fn episodes_pass_only_when_transitions_paid_for_them_and_a_rejoin_numbers_anew() {
         let now = Instant::now();
-        let mut t = HostTable::default();
+        let mut t = table();
         t.token("a", Token::Appeared, now);
         // An episode far longer than anything sent.
         let forged = take(&mut t, "a", &episode(0, 1, 5000), now);
@@ -546,21 +598,57 @@ mod tests {
         }
         // The same number again is refused, until the host joins anew.
         take(&mut t, "a", &batch(200, 0, 10), now).unwrap();
-        assert!(take(&mut t, "a", &episode(0, 1, 5), now).is_err());
+        let short = ended(0, 1, 5, common::graph::Outcome::Collision);
+        assert!(take(&mut t, "a", &short, now).is_err());
         t.token("a", Token::Went, now);
         t.token("a", Token::Appeared, now);
         assert!(matches!(
-            take(&mut t, "a", &episode(0, 1, 5), now),
+            take(&mut t, "a", &short, now),
             Ok(Forward::Episode(_))
         ));
         assert_eq!(t.report(1.0, now, |_| (0, 0)).hosts[0].episodes, 2);
+    }
+
+    /// Batches the learner would refuse (another observation size, a
+    /// value out of the run's bounds) are refused here, before they are
+    /// credited: they buy no episode, and a one-step goal buys none.
+    #[test]
+    fn batches_the_learner_would_refuse_buy_no_episode() {
+        let now = Instant::now();
+        let mut t = table();
+        t.token("a", Token::Appeared, now);
+        let wrong = take(&mut t, "a", &batch_of(0, 0, 64, OBS + 1, 0.5), now);
+        assert_eq!(
+            wrong,
+            Err(Refused::ObsDim {
+                got: OBS + 1,
+                want: OBS as usize
+            })
+        );
+        let far = take(&mut t, "a", &batch_of(64, 0, 64, OBS, 50.0), now);
+        assert!(matches!(far, Err(Refused::OutOfBounds(_))), "{far:?}");
+        assert!(
+            far.unwrap_err().to_string().contains("state[0] = 50"),
+            "names the field"
+        );
+        // Nothing was credited: an episode of more than the unpaid
+        // allowance is refused, and a one-step goal whatever the credit.
+        assert!(take(&mut t, "a", &episode(0, 1, 100), now).is_err());
+        take(&mut t, "a", &batch(128, 0, 64), now).unwrap();
+        let goal = take(&mut t, "a", &episode(0, 2, 1), now);
+        assert!(
+            matches!(&goal, Err(Refused::Episode(why)) if why.contains("at least")),
+            "{goal:?}"
+        );
+        assert!(take(&mut t, "a", &episode(0, 3, 100), now).is_ok());
+        assert_eq!(t.refused(), 4);
     }
 
     #[test]
     fn weights_go_again_on_joining_at_most_once_a_second_and_to_a_host_heard_after_silence() {
         let t0 = Instant::now();
         let silence = Duration::from_secs(5);
-        let mut t = HostTable::default();
+        let mut t = table();
         assert!(t.token("a", Token::Appeared, t0).send_weights);
         // A token dropped and declared in a loop.
         t.token("a", Token::Went, t0);

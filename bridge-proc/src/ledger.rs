@@ -5,18 +5,22 @@
 //! reports of 40 bytes) would end the run as if trained, with a log made
 //! up.
 //!
-//! Each slot of a host holds a credit: the transitions it sent, less the
-//! steps of the episodes it reported. An actor sends one transition per
-//! step of an episode with a path, in batches of at most
-//! [`MAX_BATCH`], so a report may arrive before the last batch of its
-//! episode and an episode without a path sends none: the credit of a
-//! slot that has sent transitions may go [`MAX_BATCH`] below zero, and
-//! no further; the slots that have sent none share one such allowance
-//! per host (an actor's first episode may end before its first batch),
-//! so a host cannot multiply it by its 64 slots. A report is also refused
-//! when its episode number does not grow on its slot, its outcome is not
-//! one, its step count is 0 or its return or exploration rate is not a
-//! number of the kind the actor sends.
+//! Each slot of a host holds a credit: the transitions it sent (only
+//! those that passed the learner's own bounds check, which the caller
+//! runs first: `common::graph::Admission`), less the steps of the
+//! episodes it reported. An actor sends one transition per step of an
+//! episode with a path, in batches of at most [`MAX_BATCH`], so a report
+//! may arrive before the last batch of its episode and an episode
+//! without a path sends none: the credit of a slot that has sent
+//! transitions may go below zero by at most [`MAX_BATCH`] or what it has
+//! sent, whichever is less (so 64 one-transition batches on 64 slots buy
+//! 64 steps, not 4,096); the slots that have sent none share one
+//! [`MAX_BATCH`] allowance per host (an actor's first episode may end
+//! before its first batch). A report is also refused when its episode
+//! number does not grow on its slot, its outcome is not one, its step
+//! count is 0, a goal comes in fewer steps than the run's world allows
+//! (the nearest start at full speed), or its return or exploration rate
+//! is not a number of the kind the actor sends.
 //!
 //! A host that joins again (its token appears anew) may number its
 //! episodes from 0 again (a fresh folder, a fresh slot book): its
@@ -32,6 +36,9 @@ pub struct Ledger {
     last: [Option<u64>; MAX_ACTORS],
     /// Whether the slot has sent transitions.
     paid: [bool; MAX_ACTORS],
+    /// The transitions each slot has sent (capped at [`MAX_BATCH`]: what
+    /// its allowance below zero can be).
+    sent: [u32; MAX_ACTORS],
 }
 
 impl Default for Ledger {
@@ -40,6 +47,7 @@ impl Default for Ledger {
             credit: [0; MAX_ACTORS],
             last: [None; MAX_ACTORS],
             paid: [false; MAX_ACTORS],
+            sent: [0; MAX_ACTORS],
         }
     }
 }
@@ -54,6 +62,7 @@ impl Ledger {
         if let Some(c) = self.credit.get_mut(slot) {
             *c = (*c + count as i64).min(MAX_CREDIT);
             self.paid[slot] = true;
+            self.sent[slot] = self.sent[slot].saturating_add(count).min(MAX_BATCH as u32);
         }
     }
 
@@ -64,8 +73,13 @@ impl Ledger {
     }
 
     /// Admits the report `e` of `slot`, or says why not (then nothing
-    /// changes).
-    pub fn episode(&mut self, slot: usize, e: &EpisodeReport) -> Result<(), String> {
+    /// changes); a goal takes at least `min_goal_steps`.
+    pub fn episode(
+        &mut self,
+        slot: usize,
+        e: &EpisodeReport,
+        min_goal_steps: u32,
+    ) -> Result<(), String> {
         if slot >= MAX_ACTORS {
             return Err(format!("slot {slot}"));
         }
@@ -74,6 +88,12 @@ impl Ledger {
         }
         if e.steps == 0 {
             return Err("an episode of 0 steps".into());
+        }
+        if e.outcome == common::graph::Outcome::Goal.code() && e.steps < min_goal_steps {
+            return Err(format!(
+                "a goal in {} steps, where the run's world needs at least {min_goal_steps}",
+                e.steps
+            ));
         }
         if !e.return_.is_finite() || !(0.0..=1.0).contains(&e.epsilon) {
             return Err(format!(
@@ -91,7 +111,7 @@ impl Ledger {
         let after = self.credit[slot] - e.steps as i64;
         let slack = MAX_BATCH as i64;
         let short = if self.paid[slot] {
-            after < -slack
+            after < -(self.sent[slot] as i64).min(slack)
         } else {
             // The unpaid slots' deficits together, this one's as it would be.
             let others: i64 = (0..MAX_ACTORS)
@@ -145,7 +165,7 @@ mod tests {
                 pending -= 64;
                 sent += 64;
             }
-            l.episode(2, &report(k as u64 + 10, steps)).unwrap();
+            l.episode(2, &report(k as u64 + 10, steps), 0).unwrap();
         }
         assert!(sent > 0);
     }
@@ -155,16 +175,16 @@ mod tests {
         let mut l = Ledger::default();
         // Forged goals: the slack of one batch, then nothing.
         let admitted = (0..3300u64)
-            .filter(|&i| l.episode(0, &report(i, 1)).is_ok())
+            .filter(|&i| l.episode(0, &report(i, 1), 0).is_ok())
             .count();
         assert_eq!(admitted, MAX_BATCH);
         // Transitions buy episodes again.
         l.transitions(0, 200);
-        assert!(l.episode(0, &report(5000, 150)).is_ok());
-        assert!(l.episode(0, &report(5001, 150)).is_err());
+        assert!(l.episode(0, &report(5000, 150), 0).is_ok());
+        assert!(l.episode(0, &report(5001, 150), 0).is_err());
         // Replays, bad codes, zero steps, NaN returns.
         l.transitions(1, 10_000);
-        l.episode(1, &report(7, 10)).unwrap();
+        l.episode(1, &report(7, 10), 0).unwrap();
         for (e, why) in [
             (report(7, 10), "after episode 7"),
             (report(3, 10), "after episode 7"),
@@ -191,36 +211,65 @@ mod tests {
                 "exploration rate 7",
             ),
         ] {
-            let got = l.episode(1, &e).unwrap_err();
+            let got = l.episode(1, &e, 0).unwrap_err();
             assert!(got.contains(why), "{got}");
         }
-        assert!(l.episode(MAX_ACTORS, &report(1, 1)).is_err());
+        assert!(l.episode(MAX_ACTORS, &report(1, 1), 0).is_err());
         // The allowance of slots that sent nothing is one for the host,
         // not one per slot.
         let mut l = Ledger::default();
         let admitted = (0..MAX_ACTORS)
             .flat_map(|slot| (0..100u64).map(move |i| (slot, i)))
-            .filter(|&(slot, i)| l.episode(slot, &report(i, 1)).is_ok())
+            .filter(|&(slot, i)| l.episode(slot, &report(i, 1), 0).is_ok())
             .count();
         assert_eq!(admitted, MAX_BATCH);
+    }
+
+    /// The crediting bypass: a host sends 64 one-transition batches (52
+    /// bytes each), one per slot, then floods one-step reports. Before,
+    /// each slot's own allowance of a batch bought 65 episodes, some
+    /// 4,160 in all, enough to end a default run with 100% success.
+    #[test]
+    fn tiny_batches_on_every_slot_buy_no_flood_of_episodes() {
+        let mut l = Ledger::default();
+        for slot in 0..MAX_ACTORS {
+            l.transitions(slot, 1);
+        }
+        let goals = (0..MAX_ACTORS)
+            .flat_map(|slot| (0..100u64).map(move |i| (slot, i)))
+            .filter(|&(slot, i)| l.episode(slot, &report(i, 1), 70).is_ok())
+            .count();
+        assert_eq!(goals, 0, "a one-step goal where 70 steps are the least");
+        let why = l.episode(0, &report(200, 1), 70).unwrap_err();
+        assert!(why.contains("at least 70"), "{why}");
+        let collision = |i| EpisodeReport {
+            outcome: common::graph::Outcome::Collision.code(),
+            ..report(i, 1)
+        };
+        let collisions = (0..MAX_ACTORS)
+            .flat_map(|slot| (300..400u64).map(move |i| (slot, i)))
+            .filter(|&(slot, i)| l.episode(slot, &collision(i), 70).is_ok())
+            .count();
+        // What was sent, and as much again below zero: 2 steps a slot.
+        assert_eq!(collisions, 2 * MAX_ACTORS);
     }
 
     #[test]
     fn a_host_that_joins_again_numbers_anew_and_buys_nothing_by_it() {
         let mut l = Ledger::default();
         l.transitions(0, 100);
-        l.episode(0, &report(25, 90)).unwrap();
-        assert!(l.episode(0, &report(0, 5)).is_err());
+        l.episode(0, &report(25, 90), 0).unwrap();
+        assert!(l.episode(0, &report(0, 5), 0).is_err());
         // Joined again from a fresh folder: episode 0 is taken, on the
         // credit left (10 and one batch's slack), no more.
         l.rejoined();
-        l.episode(0, &report(0, 70)).unwrap();
-        assert!(l.episode(0, &report(1, 10)).is_err());
+        l.episode(0, &report(0, 70), 0).unwrap();
+        assert!(l.episode(0, &report(1, 10), 0).is_err());
         // Nor does joining again refill the allowance of unpaid slots.
         let mut l = Ledger::default();
         let forged = |l: &mut Ledger| {
             (0..100u64)
-                .filter(|&i| l.episode(3, &report(i, 1)).is_ok())
+                .filter(|&i| l.episode(3, &report(i, 1), 0).is_ok())
                 .count()
         };
         assert_eq!(forged(&mut l), MAX_BATCH);

@@ -100,7 +100,7 @@ pub fn run(s: Serve) -> anyhow::Result<()> {
     let graph = Graph::new(&s.run, "bridge")?;
     let mut p = Process {
         ports: Ports::open(&graph)?,
-        table: HostTable::default(),
+        table: HostTable::new(router.admission.clone()),
         acked: Instant::now(),
         figures: Instant::now(),
         run: &s.run,
@@ -160,6 +160,8 @@ struct Router {
     weights_out: zenoh::pubsub::Publisher<'static>,
     _queryable: zenoh::query::Queryable<()>,
     _data: zenoh::pubsub::Subscriber<()>,
+    /// What a host's messages must pass (the run's own bounds).
+    admission: common::graph::Admission,
 }
 
 impl Router {
@@ -186,6 +188,8 @@ impl Router {
             Transport::Loopback | Transport::Insecure => None,
         };
         let settings = RunSettings::read(&s.dir)?;
+        let admission = common::graph::Admission::from_texts(&settings.train, &settings.scenario)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", s.dir.display()))?;
         let config = session::serve_config_for_run(
             &s.listen,
             &s.dir.join(session::USERS_FILE),
@@ -244,6 +248,7 @@ impl Router {
             weights_out,
             _queryable: queryable,
             _data: data,
+            admission,
         })
     }
 

@@ -496,10 +496,9 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
     );
     let line = host_line(&out, "liar").unwrap();
     assert_eq!(accounted(line), 3300, "{line}");
-    assert!(
-        figure(line, " episodes").is_some_and(|n| n <= MAX_BATCH as u64),
-        "{line}"
-    );
+    // One-step goals, where the run's world needs far more: none counts
+    // (once, a batch's allowance of them did).
+    assert_eq!(figure(line, " episodes"), Some(0), "{line}");
     let refused_reports = figure(line, " messages refused here").unwrap();
     // Batches of the default observation (41 floats).
     let (obs_dim, count) = (41usize, 4u32);
@@ -528,14 +527,13 @@ fn a_lying_host_is_refused_counted_and_the_run_goes_on() {
         "transitions",
         bridge_proc::wire::encode_transitions(0, &long, &data),
     );
-    // The long one refused here, the other two by the learner.
+    // All three refused here, before they are credited: the bridge runs
+    // the learner's own bounds check (the NaN and 3e38 batches were once
+    // passed on and bought credit, and only the learner dropped them).
     let out = wait_for_status(&run, "the liar's batches refused", |out| {
-        let refused = host_line(out, "liar").and_then(|l| figure(l, " messages refused here"));
-        let learner = out.lines().find(|l| l.contains("learner: "));
-        refused.is_some_and(|n| n > refused_reports)
-            && learner
-                .and_then(|l| figure(l, " dropped"))
-                .is_some_and(|n| n >= 2)
+        host_line(out, "liar")
+            .and_then(|l| figure(l, " messages refused here"))
+            .is_some_and(|n| n >= refused_reports + 3)
     });
     let line = host_line(&out, "liar").unwrap();
     // A message far beyond the largest a host sends (8 MiB) is refused

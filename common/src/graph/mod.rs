@@ -45,10 +45,12 @@
 //! Every header carries [`GRAPH_VERSION`]; a receiver drops (and counts) a
 //! message of another version or with impossible values.
 
+mod admission;
 mod bell;
 mod names;
 mod wire;
 
+pub use admission::*;
 use bell::ATTACHED;
 pub use bell::*;
 pub use names::*;
