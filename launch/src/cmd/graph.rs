@@ -172,7 +172,7 @@ pub(super) struct Proc {
     /// The CPUs it may run on (empty: any).
     cpus: Vec<usize>,
     pub(super) child: Child,
-    pub(super) restarts: u32,
+    pub(super) restarts: Restarts,
 }
 
 impl Proc {
@@ -189,7 +189,7 @@ impl Proc {
             log,
             cpus: cpus.to_vec(),
             child,
-            restarts: 0,
+            restarts: Restarts::default(),
         })
     }
 
@@ -286,8 +286,42 @@ pub(super) fn fresh_log(dir: &Path, name: &str) -> PathBuf {
     p
 }
 
-/// Restarts of one child before the launcher gives up.
-pub(super) const MAX_RESTARTS: u32 = 5;
+/// Restarts of one child within [`RESTART_WINDOW`] before the launcher
+/// gives up.
+pub(super) const MAX_RESTARTS: usize = 5;
+
+/// The window [`MAX_RESTARTS`] counts in: a child that dies now and then
+/// over a long run (an out-of-memory kill a day) is started again each
+/// time; one that dies over and over ends the graph.
+pub(super) const RESTART_WINDOW: Duration = Duration::from_secs(600);
+
+/// One child's recent restarts.
+#[derive(Debug, Default)]
+pub(super) struct Restarts(VecDeque<Instant>);
+
+impl Restarts {
+    /// Whether the child may start again at `now`, counting it if so:
+    /// fewer than [`MAX_RESTARTS`] restarts within the window before.
+    pub(super) fn allow(&mut self, now: Instant) -> bool {
+        while self
+            .0
+            .front()
+            .is_some_and(|&t| now.saturating_duration_since(t) >= RESTART_WINDOW)
+        {
+            self.0.pop_front();
+        }
+        if self.0.len() >= MAX_RESTARTS {
+            return false;
+        }
+        self.0.push_back(now);
+        true
+    }
+
+    /// Restarts within the window.
+    pub(super) fn recent(&self) -> usize {
+        self.0.len()
+    }
+}
 
 /// The simulator's slot book in a run's folder (`sim-proc --state`),
 /// kept across a restart of the simulator, which then goes on where the
@@ -311,7 +345,7 @@ pub(super) fn slot_book(dir: &Path, fresh: bool) -> anyhow::Result<PathBuf> {
 /// the learner from its checkpoint, an actor from the episode count
 /// `first_episode` gives for it (its exploration schedule goes on); the
 /// others go on meanwhile. A child that died more than [`MAX_RESTARTS`]
-/// times ends the graph.
+/// times within [`RESTART_WINDOW`] ends the graph.
 pub(super) fn restart_dead(
     children: &mut [Proc],
     first_episode: impl Fn(usize) -> u64,
@@ -320,14 +354,20 @@ pub(super) fn restart_dead(
         let Some(status) = p.child.try_wait()? else {
             continue;
         };
-        if p.restarts >= MAX_RESTARTS {
-            anyhow::bail!("{} stopped ({status}); see {}", p.name, p.log.display());
+        if !p.restarts.allow(Instant::now()) {
+            anyhow::bail!(
+                "{} stopped ({status}), {MAX_RESTARTS} times within {} s; see {}",
+                p.name,
+                RESTART_WINDOW.as_secs(),
+                p.log.display()
+            );
         }
-        p.restarts += 1;
         p.spec.restart(&first_episode);
         eprintln!(
-            "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS})",
-            p.name, p.restarts
+            "{} stopped ({status}); starting it again ({} of {MAX_RESTARTS} within {} s)",
+            p.name,
+            p.restarts.recent(),
+            RESTART_WINDOW.as_secs()
         );
         p.child = spawn(p.spec.bin(), &p.spec.args(), &p.log, &p.cpus)?;
     }
@@ -946,6 +986,29 @@ fn save_log(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Five restarts within the window are allowed, a sixth is not;
+    /// once the first has aged out of the window, one more is.
+    #[test]
+    fn restarts_count_within_a_window() {
+        let t0 = Instant::now();
+        let mut r = Restarts::default();
+        for k in 0..MAX_RESTARTS {
+            assert!(r.allow(t0 + Duration::from_secs(k as u64)), "restart {k}");
+        }
+        assert!(!r.allow(t0 + Duration::from_secs(60)));
+        assert_eq!(r.recent(), MAX_RESTARTS);
+        // The first restart's window is over: room for one.
+        let later = t0 + RESTART_WINDOW;
+        assert!(r.allow(later));
+        assert!(!r.allow(later));
+        // A child that dies once a day starts again each time.
+        let mut daily = Restarts::default();
+        for day in 0..30u64 {
+            assert!(daily.allow(t0 + Duration::from_secs(86_400 * day)));
+        }
+        assert_eq!(daily.recent(), 1);
+    }
 
     fn run<'a>(dir: &'a Path, train: TrainConfig) -> GraphRun<'a> {
         GraphRun {
