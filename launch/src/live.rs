@@ -275,6 +275,7 @@ pub struct LiveServer {
     channels: Vec<Arc<foxglove::RawChannel>>,
     // The channels' context: the server's, not the process's global one.
     _context: Arc<foxglove::Context>,
+    gate: Gate,
 }
 
 impl LiveServer {
@@ -297,21 +298,26 @@ impl LiveServer {
                     .with_context(|| format!("channel {}", t.topic))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
+        // The clients' port is the gate's; the server itself listens on a
+        // free loopback port behind it.
+        let gate = Gate::bind(port).with_context(|| format!("listening on 127.0.0.1:{port}"))?;
         let handle = foxglove::WebSocketServer::new()
             .name("td3-dwa")
             .context(&context)
-            .bind("127.0.0.1", port)
+            .bind("127.0.0.1", 0)
             .start_blocking()
-            .with_context(|| format!("listening on 127.0.0.1:{port}"))?;
+            .context("starting the Foxglove server on a loopback port")?;
+        let gate = gate.open(handle.port())?;
         Ok(Self {
             handle,
             channels,
             _context: context,
+            gate,
         })
     }
 
     pub fn port(&self) -> u16 {
-        self.handle.port()
+        self.gate.port
     }
 
     /// The address clients connect to.
@@ -321,7 +327,9 @@ impl LiveServer {
 
     /// The Foxglove app's address with this server as its data source.
     pub fn app_url(&self) -> String {
-        self.handle.app_url().to_string()
+        foxglove::AppUrl::new()
+            .with_websocket(self.url())
+            .to_string()
     }
 
     /// Sends `m` to the clients subscribed to its topic, logged now.
@@ -333,8 +341,167 @@ impl LiveServer {
 
     /// Closes the connections and stops listening.
     pub fn stop(self) {
+        self.gate.close();
         self.handle.stop().wait_blocking();
     }
+}
+
+/// The most a request's head may hold before it is refused, bytes.
+const MAX_HEAD: usize = 16 << 10;
+
+/// How long a client may take to send its request's head.
+const HEAD_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The live server's front door on 127.0.0.1: it reads each request's
+/// head, refuses with `403` one whose `Host` is not this server's own
+/// loopback address (DNS rebinding) or whose `Origin` is a web page other
+/// than the Foxglove app's or one served from loopback (any site the user
+/// visits could otherwise read the recording being played), and passes
+/// the rest, bytes unchanged, to the Foxglove server behind it. The
+/// `foxglove` crate's server has no hook for either header.
+struct Gate {
+    port: u16,
+    listener: Option<std::net::TcpListener>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Gate {
+    fn bind(port: u16) -> std::io::Result<Self> {
+        let listener = std::net::TcpListener::bind(("127.0.0.1", port))?;
+        Ok(Self {
+            port: listener.local_addr()?.port(),
+            listener: Some(listener),
+            stop: Arc::new(AtomicBool::new(false)),
+            thread: None,
+        })
+    }
+
+    /// Starts passing admitted connections to `inner` (a loopback port).
+    fn open(mut self, inner: u16) -> anyhow::Result<Self> {
+        let listener = self.listener.take().expect("bound, not yet open");
+        let (stop, port) = (self.stop.clone(), self.port);
+        self.thread = Some(std::thread::Builder::new().name("live-gate".into()).spawn(
+            move || {
+                for conn in listener.incoming() {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let Ok(conn) = conn else { continue };
+                    let _ = std::thread::Builder::new()
+                        .name("live-conn".into())
+                        .spawn(move || pass(conn, port, inner));
+                }
+            },
+        )?);
+        Ok(self)
+    }
+
+    fn close(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Wakes the accept.
+        let _ = std::net::TcpStream::connect(("127.0.0.1", self.port));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// One client of the gate on `port`: refused, or joined to `inner`.
+fn pass(mut client: std::net::TcpStream, port: u16, inner: u16) {
+    use std::io::Write;
+    let _ = client.set_read_timeout(Some(HEAD_TIMEOUT));
+    let mut head = Vec::with_capacity(1024);
+    let mut buf = [0u8; 2048];
+    let end = loop {
+        if let Some(i) = head.windows(4).position(|w| w == b"\r\n\r\n") {
+            break Some(i + 4);
+        }
+        if head.len() > MAX_HEAD {
+            break None;
+        }
+        match client.read(&mut buf) {
+            Ok(0) | Err(_) => return,
+            Ok(n) => head.extend_from_slice(&buf[..n]),
+        }
+    };
+    let verdict = match end {
+        Some(end) => admit(&String::from_utf8_lossy(&head[..end]), port),
+        None => Err(format!("a request head over {MAX_HEAD} bytes")),
+    };
+    if let Err(why) = verdict {
+        let body = format!("refused: {why}\n");
+        let _ = write!(
+            client,
+            "HTTP/1.1 403 Forbidden\r\nContent-Type: text/plain\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        );
+        return;
+    }
+    let _ = client.set_read_timeout(None);
+    let Ok(mut server) = std::net::TcpStream::connect(("127.0.0.1", inner)) else {
+        return;
+    };
+    if server.write_all(&head).is_err() {
+        return;
+    }
+    let (Ok(mut from_client), Ok(mut to_client)) = (client.try_clone(), server.try_clone()) else {
+        return;
+    };
+    let up = std::thread::spawn(move || {
+        let _ = std::io::copy(&mut from_client, &mut server);
+        let _ = server.shutdown(std::net::Shutdown::Write);
+    });
+    let _ = std::io::copy(&mut to_client, &mut client);
+    let _ = client.shutdown(std::net::Shutdown::Both);
+    let _ = up.join();
+}
+
+/// Whether a request's head (`head`, up to its blank line) may reach the
+/// live server on `port`; why not, otherwise.
+pub fn admit(head: &str, port: u16) -> Result<(), String> {
+    let header = |name: &str| {
+        head.split("\r\n").skip(1).find_map(|line| {
+            let (k, v) = line.split_once(':')?;
+            k.trim().eq_ignore_ascii_case(name).then(|| v.trim())
+        })
+    };
+    match header("Host") {
+        Some(h) if crate::cmd::view::own_host(h, port) => {}
+        Some(h) => {
+            return Err(format!(
+                "Host {h:?} is not this server's address (127.0.0.1:{port} or localhost:{port})"
+            ));
+        }
+        None => return Err("no Host header".into()),
+    }
+    match header("Origin") {
+        // Not a browser page: a client program sends none.
+        None => Ok(()),
+        Some(o) if allowed_origin(o) => Ok(()),
+        Some(o) => Err(format!(
+            "Origin {o:?}: only the Foxglove app ({FOXGLOVE_APP}) and pages served from loopback may connect"
+        )),
+    }
+}
+
+/// The Foxglove app's origin.
+pub const FOXGLOVE_APP: &str = "https://app.foxglove.dev";
+
+/// The Foxglove app, or a page served from loopback (any port).
+fn allowed_origin(origin: &str) -> bool {
+    let o = origin.to_ascii_lowercase();
+    o == FOXGLOVE_APP
+        || ["http://127.0.0.1", "http://localhost", "http://[::1]"]
+            .iter()
+            .any(|base| {
+                o.strip_prefix(base).is_some_and(|rest| {
+                    rest.is_empty()
+                        || rest
+                            .strip_prefix(':')
+                            .is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))
+                })
+            })
 }
 
 fn now_ns() -> u64 {
@@ -575,6 +742,80 @@ mod tests {
             assert!(Instant::now() < end, "still listening on {port}");
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// The gate: a page of another origin, a rebound Host or no Host is
+    /// refused with 403 naming why; the Foxglove app, loopback pages and
+    /// programs (no Origin) get through to the server behind it.
+    #[test]
+    fn only_the_foxglove_app_loopback_pages_and_programs_may_connect() {
+        let ok = "GET / HTTP/1.1\r\nHost: 127.0.0.1:9000\r\n";
+        for head in [
+            format!("{ok}\r\n"),
+            format!("{ok}Origin: https://app.foxglove.dev\r\n\r\n"),
+            format!("{ok}origin: http://localhost:5173\r\n\r\n"),
+            format!("{ok}Origin: http://127.0.0.1\r\n\r\n"),
+            "GET / HTTP/1.1\r\nhost: localhost:9000\r\n\r\n".to_string(),
+        ] {
+            assert_eq!(admit(&head, 9000), Ok(()), "{head}");
+        }
+        for (head, says) in [
+            (
+                format!("{ok}Origin: https://evil.example\r\n\r\n"),
+                "Origin \"https://evil.example\"",
+            ),
+            (
+                format!("{ok}Origin: http://localhost.evil.example\r\n\r\n"),
+                "Origin",
+            ),
+            (
+                format!("{ok}Origin: https://app.foxglove.dev.evil\r\n\r\n"),
+                "Origin",
+            ),
+            (format!("{ok}Origin: null\r\n\r\n"), "Origin \"null\""),
+            (
+                "GET / HTTP/1.1\r\nHost: evil.example:9000\r\n\r\n".into(),
+                "Host \"evil.example:9000\"",
+            ),
+            (
+                "GET / HTTP/1.1\r\nHost: 127.0.0.1:9001\r\n\r\n".into(),
+                "Host",
+            ),
+            ("GET / HTTP/1.1\r\n\r\n".into(), "no Host"),
+        ] {
+            let why = admit(&head, 9000).unwrap_err();
+            assert!(why.contains(says), "{head}: {why}");
+        }
+
+        // Through a running server: the refusal is an HTTP answer.
+        let server = LiveServer::start(0, &planner_proc::record::topics()).unwrap();
+        let port = server.port();
+        let ask = |extra: &str| {
+            use std::io::Write;
+            let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            c.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+            write!(
+                c,
+                "GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: Upgrade\r\nUpgrade: websocket\r\n\
+                 Sec-WebSocket-Version: 13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\
+                 Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n{extra}\r\n"
+            )
+            .unwrap();
+            let mut answer = Vec::new();
+            let mut buf = [0u8; 1024];
+            while !answer.windows(4).any(|w| w == b"\r\n\r\n") {
+                match c.read(&mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => answer.extend_from_slice(&buf[..n]),
+                }
+            }
+            String::from_utf8_lossy(&answer).into_owned()
+        };
+        let refused = ask("Origin: https://evil.example\r\n");
+        assert!(refused.starts_with("HTTP/1.1 403"), "{refused}");
+        let through = ask("Origin: https://app.foxglove.dev\r\n");
+        assert!(through.starts_with("HTTP/1.1 101"), "{through}");
+        server.stop();
     }
 
     fn message(t_ns: u64, topic: usize) -> TimedMessage {

@@ -241,9 +241,9 @@ fn serve(server: &tiny_http::Server, path: &Path, dir: Option<&Path>) {
     }
 }
 
-/// Whether a `Host` header names this viewer on the loopback address at
-/// `port`.
-fn own_host(host: &str, port: u16) -> bool {
+/// Whether a `Host` header names this viewer (or the live server) on the
+/// loopback address at `port`.
+pub(crate) fn own_host(host: &str, port: u16) -> bool {
     ["127.0.0.1", "localhost", "[::1]"]
         .iter()
         .any(|name| host.eq_ignore_ascii_case(&format!("{name}:{port}")))
