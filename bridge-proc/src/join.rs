@@ -482,9 +482,7 @@ fn fetch_settings(
             .map_err(|e| anyhow::anyhow!("zenoh get: {e}"))?;
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result() {
-                let text = String::from_utf8(sample.payload().to_bytes().into_owned())?;
-                return toml::from_str(&text)
-                    .map_err(|e| anyhow::anyhow!("the settings the learner sent: {e}"));
+                return settings_from(&sample.payload().to_bytes());
             }
         }
         anyhow::ensure!(
@@ -494,6 +492,21 @@ fn fetch_settings(
         );
         std::thread::sleep(Duration::from_secs(1));
     }
+}
+
+/// The learner's settings reply, checked: at most
+/// [`wire::MAX_SETTINGS`] bytes (before it is read as text), UTF-8, the
+/// three files' texts.
+fn settings_from(bytes: &[u8]) -> anyhow::Result<RunSettings> {
+    anyhow::ensure!(
+        bytes.len() <= wire::MAX_SETTINGS,
+        "the settings the learner sent: {} bytes, over the {} a reply may hold",
+        bytes.len(),
+        wire::MAX_SETTINGS
+    );
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| anyhow::anyhow!("the settings the learner sent are not UTF-8: {e}"))?;
+    toml::from_str(text).map_err(|e| anyhow::anyhow!("the settings the learner sent: {e}"))
 }
 
 /// The learner's weights into this host's graph (history 1: an actor
@@ -563,6 +576,31 @@ fn local_weights(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A settings reply over the bound is refused by its size, before it
+    /// is read as text or parsed; bytes that are not UTF-8 or not the
+    /// settings are refused naming why; a sound one reads back.
+    #[test]
+    fn a_settings_reply_is_bounded_before_it_is_parsed() {
+        let huge = vec![b'a'; wire::MAX_SETTINGS + 1];
+        let e = settings_from(&huge).unwrap_err().to_string();
+        assert!(e.contains("over the 1048576"), "{e}");
+        let e = settings_from(&[0xff, 0xfe]).unwrap_err().to_string();
+        assert!(e.contains("not UTF-8"), "{e}");
+        let e = settings_from(b"graph = 3").unwrap_err().to_string();
+        assert!(e.contains("the settings the learner sent"), "{e}");
+        let sound = RunSettings {
+            graph: "g".into(),
+            train: "t".into(),
+            scenario: "s".into(),
+        };
+        let bytes = toml::to_string(&sound).unwrap();
+        assert_eq!(settings_from(bytes.as_bytes()).unwrap(), sound);
+        // And zenoh itself takes nothing larger than a weights publication.
+        let c = crate::session::join_config("tcp/127.0.0.1:7447", None).unwrap();
+        let max = c.get_json("transport/link/rx/max_message_size").unwrap();
+        assert_eq!(max, (wire::MAX_LEARNER_MESSAGE + 4096).to_string());
+    }
 
     #[test]
     fn the_window_follows_what_arrives_and_never_closes_for_good() {

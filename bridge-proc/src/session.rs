@@ -629,7 +629,8 @@ pub fn serve_config_for_run(
     Ok(c)
 }
 
-/// A joining host's end: a client of `endpoint`, with `credentials`
+/// A joining host's end: a client of `endpoint` that takes no message
+/// larger than a weights publication, with `credentials`
 /// (none: as a stranger would try). Over `tls/`, the host presents its
 /// certificate and takes a learner's certificate for the address it
 /// dialled, signed by the run's authority (or a public web authority,
@@ -643,6 +644,13 @@ pub fn join_config(
         &mut c,
         "connect/endpoints",
         &format!("[{}]", quoted(endpoint)),
+    )?;
+    // What the learner's end sends is at most a weights publication:
+    // larger is refused before it is assembled (zenoh's default, 1 GiB).
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        &(crate::wire::MAX_LEARNER_MESSAGE + 4096).to_string(),
     )?;
     if let Some(cr) = credentials {
         set(&mut c, "transport/auth/usrpwd/user", &quoted(&cr.user))?;

@@ -223,6 +223,16 @@ impl Numbering {
 
 const WEIGHTS_HEADER: usize = 28;
 
+/// The largest message a host takes from the learner's end: a weights
+/// publication of [`MAX_WEIGHTS`] (the settings reply and the
+/// acknowledgements are far smaller). A host's zenoh refuses a larger
+/// one before it is assembled (`session::join_config`).
+pub const MAX_LEARNER_MESSAGE: usize = WEIGHTS_HEADER + MAX_WEIGHTS;
+
+/// The largest settings reply a host reads (the run's `graph.toml`,
+/// `train.toml` and `scenario.toml`, a few KiB).
+pub const MAX_SETTINGS: usize = 1 << 20;
+
 /// A weights publication: its header, then the blob.
 pub fn encode_weights(h: &WeightsHeader, blob: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(WEIGHTS_HEADER + blob.len());
