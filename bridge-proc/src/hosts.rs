@@ -54,6 +54,39 @@ struct Host {
     numbering: wire::Numbering,
     /// When the latest weights were last put again for it.
     weights_resent: Option<Instant>,
+    /// Lines about it: when one was last said, and those held back since.
+    said: Throttle,
+}
+
+/// At most one line a second about one thing (a host whose token comes
+/// and goes in a loop would fill the log), with a count of those held
+/// back in the next line said.
+#[derive(Debug, Clone, Default)]
+struct Throttle {
+    last: Option<Instant>,
+    held: u64,
+}
+
+impl Throttle {
+    const EVERY: Duration = Duration::from_secs(1);
+
+    /// `line` to say at `now`, or `None` to hold it back.
+    fn say(&mut self, line: String, now: Instant) -> Option<String> {
+        if self
+            .last
+            .is_some_and(|t| now.saturating_duration_since(t) < Self::EVERY)
+        {
+            self.held += 1;
+            return None;
+        }
+        self.last = Some(now);
+        let held = std::mem::take(&mut self.held);
+        Some(if held > 0 {
+            format!("{line} ({held} more such lines since the last, not shown)")
+        } else {
+            line
+        })
+    }
 }
 
 impl Host {
@@ -74,6 +107,7 @@ impl Host {
             refused: 0,
             numbering: wire::Numbering::default(),
             weights_resent: None,
+            said: Throttle::default(),
         }
     }
 
@@ -159,6 +193,8 @@ pub struct HostTable {
     floats: Vec<f32>,
     /// What a message must pass before it is forwarded or credited.
     admission: Admission,
+    /// Lines about names refused.
+    refusals_said: Throttle,
 }
 
 impl HostTable {
@@ -170,6 +206,7 @@ impl HostTable {
             refused: 0,
             floats: Vec::new(),
             admission,
+            refusals_said: Throttle::default(),
         }
     }
 
@@ -210,10 +247,11 @@ impl HostTable {
     /// The token of host `name` appeared or went.
     pub fn token(&mut self, name: &str, token: Token, now: Instant) -> Heard {
         let Some(h) = self.get_or_add(name, now) else {
+            let line = format!(
+                "host {name:?} refused (a bad name, {MAX_HOSTS} hosts alive already, or the run's host numbers used up)"
+            );
             return Heard {
-                say: Some(format!(
-                    "host {name:?} refused (a bad name, {MAX_HOSTS} hosts alive already, or the run's host numbers used up)"
-                )),
+                say: self.refusals_said.say(line, now),
                 send_weights: false,
             };
         };
@@ -227,8 +265,9 @@ impl HostTable {
                 }
                 h.alive = true;
                 h.token = true;
+                let line = format!("host {name} (number {}) joined", h.number);
                 Heard {
-                    say: Some(format!("host {name} (number {}) joined", h.number)),
+                    say: h.said.say(line, now),
                     send_weights: h.resend(now),
                 }
             }
@@ -236,7 +275,7 @@ impl HostTable {
                 h.alive = false;
                 h.token = false;
                 Heard {
-                    say: Some(format!("host {name} gone")),
+                    say: h.said.say(format!("host {name} gone"), now),
                     send_weights: false,
                 }
             }
@@ -265,7 +304,7 @@ impl HostTable {
             // up again, and gets the latest weights.
             h.alive = true;
             *heard = Heard {
-                say: Some(format!("host {name} heard again")),
+                say: h.said.say(format!("host {name} heard again"), now),
                 send_weights: h.resend(now),
             };
         }
@@ -512,14 +551,16 @@ mod tests {
         assert!(id >= 1 << 16, "{id:#x} is a local actor's id");
         let refused = t.token("one-more", Token::Appeared, now);
         assert!(refused.say.unwrap().contains("refused") && !refused.send_weights);
+        // A second later: lines about the same host are not held back.
+        let later = now + Duration::from_secs(2);
         assert!(
-            t.token("last", Token::Appeared, now)
+            t.token("last", Token::Appeared, later)
                 .say
                 .unwrap()
                 .contains("joined")
         );
         assert!(
-            t.token("bad name!", Token::Appeared, now)
+            t.token("bad name!", Token::Appeared, later)
                 .say
                 .unwrap()
                 .contains("refused")
@@ -642,6 +683,39 @@ mod tests {
         );
         assert!(take(&mut t, "a", &episode(0, 3, 100), now).is_ok());
         assert_eq!(t.refused(), 4);
+    }
+
+    /// A host whose token comes and goes in a loop gets at most one line
+    /// a second in the log, the next saying how many were held back; so
+    /// does a flood of refused names; another host's lines are its own.
+    #[test]
+    fn a_flapping_token_gets_a_line_a_second() {
+        let now = Instant::now();
+        let mut t = table();
+        let mut lines = Vec::new();
+        for k in 0..1000 {
+            let token = if k % 2 == 0 {
+                Token::Appeared
+            } else {
+                Token::Went
+            };
+            lines.extend(t.token("a", token, now).say);
+            lines.extend(t.token(&format!("bad name {k}"), Token::Appeared, now).say);
+        }
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(
+            t.token("b", Token::Appeared, now)
+                .say
+                .unwrap()
+                .contains("host b")
+        );
+        let later = now + Duration::from_secs(1);
+        let next = t.token("a", Token::Appeared, later).say.unwrap();
+        assert!(next.contains("999 more such lines"), "{next}");
+        let refused = t.token("bad!", Token::Appeared, later).say.unwrap();
+        assert!(refused.contains("999 more such lines"), "{refused}");
+        // The table still knows the host's state: it is up.
+        assert!(t.hosts.iter().find(|h| h.name == "a").unwrap().alive);
     }
 
     #[test]

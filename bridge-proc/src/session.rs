@@ -621,12 +621,34 @@ pub fn serve_config_for_run(
         "transport/link/rx/max_message_size",
         &(crate::wire::MAX_HOST_MESSAGE + 4096).to_string(),
     )?;
+    // Sessions about the number of hosts (each may hold a stale one while
+    // it reconnects), not zenoh's 1,000, and a short accept: a peer that
+    // opens links and never finishes them holds little for long.
+    let sessions = max_sessions(hosts.len());
+    set(
+        &mut c,
+        "transport/unicast/max_sessions",
+        &sessions.to_string(),
+    )?;
+    set(
+        &mut c,
+        "transport/unicast/accept_pending",
+        &sessions.to_string(),
+    )?;
+    set(&mut c, "transport/unicast/accept_timeout", "3000")?;
     set(
         &mut c,
         "access_control",
         &access_control(run, hosts, tls.is_some()).to_string(),
     )?;
     Ok(c)
+}
+
+/// The sessions the learner's end accepts for `hosts` admitted hosts:
+/// two each (one stale while it reconnects) and a few for strangers to
+/// be refused on.
+pub fn max_sessions(hosts: usize) -> usize {
+    2 * hosts + 4
 }
 
 /// A joining host's end: a client of `endpoint` that takes no message
