@@ -808,16 +808,7 @@ mod tests {
         assert!(t.memory.len() > 100);
         let mut wire = Vec::new();
         for i in 0..t.memory.len() {
-            let r = t.memory.get(i);
-            common::graph::WireTransition {
-                state: r.state,
-                action: r.action,
-                reward: r.reward,
-                discount: r.discount,
-                priority: None,
-                next: r.next,
-            }
-            .write(&mut wire);
+            t.memory.get(i).wire().write(&mut wire);
         }
         assert_eq!(bounds.check(&wire), Ok(()));
     }

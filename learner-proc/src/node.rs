@@ -118,17 +118,8 @@ pub fn decode_checkpoint<'a>(
         let bounds = TransitionBounds::new(&t.encoding, scenarios, t.reward.as_ref(), t.n_step);
         let mut row = Vec::with_capacity(common::graph::stride(m.obs_dim()));
         for i in 0..m.len() {
-            let r = m.get(i);
             row.clear();
-            common::graph::WireTransition {
-                state: r.state,
-                action: r.action,
-                reward: r.reward,
-                discount: r.discount,
-                priority: None,
-                next: r.next,
-            }
-            .write(&mut row);
+            m.get(i).wire().write(&mut row);
             bounds.check(&row).map_err(|e| {
                 ReplayError::new(format!(
                     "stored transition {i}: {} = {} is outside [{}, {}]",

@@ -276,6 +276,21 @@ pub struct TransitionRef<'a> {
     pub next: &'a [f32],
 }
 
+impl<'a> TransitionRef<'a> {
+    /// As it travels from an actor (without a priority), for the checks
+    /// of the wire's layout (`common::graph::TransitionBounds`).
+    pub fn wire(&self) -> common::graph::WireTransition<'a> {
+        common::graph::WireTransition {
+            state: self.state,
+            action: self.action,
+            reward: self.reward,
+            discount: self.discount,
+            priority: None,
+            next: self.next,
+        }
+    }
+}
+
 /// One batch as an update takes it: `len` rows of each, states and next
 /// states of `obs_dim` floats a row; TD3's actions are two floats a row
 /// (window coordinates), the DQN's one action-grid index a row (`A`);
