@@ -1122,6 +1122,29 @@ pub type ValueOf<'v> = &'v mut dyn FnMut(&[Twist]) -> Option<Vec<f32>>;
 mod tests {
     use super::*;
 
+    /// A static world given by its exact clearance (no slack).
+    struct Exact(fn(Point2) -> f32);
+
+    impl Statics for Exact {
+        fn clearance(&self, p: Point2) -> f32 {
+            (self.0)(p)
+        }
+        fn slack(&self) -> f32 {
+            0.0
+        }
+    }
+
+    /// A search of `settings` over `nav` (the default robot, 0.2 m, 0.1
+    /// s), and an empty forecast over its horizon.
+    fn searching(settings: Settings, nav: &NavGrid) -> (Search, Forecast) {
+        let limits = common::config::RobotConfig::default().limits();
+        let mut search = Search::new(settings, limits, 0.2, 0.1);
+        search.reset(nav.clone());
+        let mut forecast = Forecast::default();
+        forecast.clear(search.horizon(), 1);
+        (search, forecast)
+    }
+
     #[test]
     fn a_forecast_pads_short_paths_and_refuses_what_it_cannot_hold() {
         let mut f = Forecast::default();
@@ -1158,17 +1181,6 @@ mod tests {
             goal: Point2::new(5.0, 0.5),
         };
         let nav = NavGrid::from_map(&map, 0.2, 0.05, 0.05);
-        /// The wall at y = 0, exactly.
-        struct Wall;
-        impl Statics for Wall {
-            fn clearance(&self, p: Point2) -> f32 {
-                p.y
-            }
-            fn slack(&self) -> f32 {
-                0.0
-            }
-        }
-        let limits = common::config::RobotConfig::default().limits();
         let along = [Twist::new(0.3, 0.0); 40];
         let towards = [Twist::new(0.3, -0.3); 40];
         let mut scores = Vec::new();
@@ -1178,11 +1190,10 @@ mod tests {
                 margin_from_here: from_here,
                 ..Settings::default()
             };
-            let mut search = Search::new(settings, limits, 0.2, 0.1);
-            search.reset(nav.clone());
-            let mut forecast = Forecast::default();
-            forecast.clear(search.horizon(), 1);
-            let cycle = search.cycle(&forecast, &Wall, map.start, Twist::default(), 0.2);
+            let (search, forecast) = searching(settings, &nav);
+            // The wall at y = 0, exactly.
+            let wall = Exact(|p| p.y);
+            let cycle = search.cycle(&forecast, &wall, map.start, Twist::default(), 0.2);
             let clear = |prefix: &[Twist]| {
                 search
                     .rollout(&cycle, Law::prefixed(prefix, 0.0), None)
@@ -1214,23 +1225,10 @@ mod tests {
             goal: Point2::new(6.0, 3.0),
         };
         let nav = NavGrid::from_map(&map, 0.2, 0.05, 0.05);
-        struct Open;
-        impl Statics for Open {
-            fn clearance(&self, _: Point2) -> f32 {
-                10.0
-            }
-            fn slack(&self) -> f32 {
-                0.0
-            }
-        }
-        let limits = common::config::RobotConfig::default().limits();
         let decide = |value: Option<(f32, ValueOf)>| {
-            let mut search = Search::new(Settings::default(), limits, 0.2, 0.1);
-            search.reset(nav.clone());
-            let mut forecast = Forecast::default();
-            forecast.clear(search.horizon(), 1);
+            let (mut search, forecast) = searching(Settings::default(), &nav);
             let start = Twist::new(0.3, 0.0);
-            let cycle = search.cycle(&forecast, &Open, map.start, start, 0.2);
+            let cycle = search.cycle(&forecast, &Exact(|_| 10.0), map.start, start, 0.2);
             let value = value.map(|(weight, of)| Value {
                 weight,
                 candidates: 16,
@@ -1260,20 +1258,9 @@ mod tests {
 
         // A wall 0.6 m ahead: whatever the value, no candidate that meets
         // it earlier than the best is taken.
-        struct Ahead;
-        impl Statics for Ahead {
-            fn clearance(&self, p: Point2) -> f32 {
-                2.6 - p.x
-            }
-            fn slack(&self) -> f32 {
-                0.0
-            }
-        }
-        let mut search = Search::new(Settings::default(), limits, 0.2, 0.1);
-        search.reset(nav.clone());
-        let mut forecast = Forecast::default();
-        forecast.clear(search.horizon(), 1);
-        let cycle = search.cycle(&forecast, &Ahead, map.start, Twist::new(0.5, 0.0), 0.2);
+        let (mut search, forecast) = searching(Settings::default(), &nav);
+        let wall = Exact(|p| 2.6 - p.x);
+        let cycle = search.cycle(&forecast, &wall, map.start, Twist::new(0.5, 0.0), 0.2);
         let best = search.clone().decide(&cycle, &[], 0);
         // Full speed ahead is what this value wants most.
         let mut ahead = |first: &[Twist]| Some(first.iter().map(|c| c.v).collect());
