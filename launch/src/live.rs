@@ -813,6 +813,24 @@ mod tests {
         };
         let refused = ask("Origin: https://evil.example\r\n");
         assert!(refused.starts_with("HTTP/1.1 403"), "{refused}");
+        // Garbage: a head that never ends is refused past its bound, and
+        // bytes that are no HTTP get a 403 for want of a Host.
+        let raw = |bytes: &[u8]| {
+            use std::io::Write;
+            let mut c = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            c.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+            let _ = c.write_all(bytes);
+            let mut answer = String::new();
+            let _ = c.read_to_string(&mut answer);
+            answer
+        };
+        let endless = raw(&vec![b'x'; MAX_HEAD + 4096]);
+        assert!(
+            endless.starts_with("HTTP/1.1 403") && endless.contains("over 16384 bytes"),
+            "{endless}"
+        );
+        let noise = raw(&[0xff, 0x00, 0x13, b'\r', b'\n', b'\r', b'\n']);
+        assert!(noise.contains("no Host header"), "{noise}");
         let through = ask("Origin: https://app.foxglove.dev\r\n");
         assert!(through.starts_with("HTTP/1.1 101"), "{through}");
         server.stop();
